@@ -1,0 +1,150 @@
+"""params.yaml -> one dataclass per section.
+
+Each module owns the dataclass of its section (``SimulatorConfig`` lives in simulator.py, ...), so the
+defaults sit next to the code that uses them; this module only maps section names to those classes,
+rejects unknown keys and wrong types with the file and field named, and applies ``key=value``
+overrides (``download.source=akit``) the way ``dvc exp run -S`` does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+
+# section name -> "module:Class". Imported lazily so that loading one section does not import torch.
+SECTIONS: dict[str, str] = {
+    "download": "libeamsnet.sources:DownloadConfig",
+    "simulator": "libeamsnet.simulator:SimulatorConfig",
+    "synthesize": "libeamsnet.errormodel:SynthesizeConfig",
+    "window": "libeamsnet.windowing:WindowConfig",
+    "model": "libeamsnet.model:ModelConfig",
+    "train": "libeamsnet.training:TrainConfig",
+    "evaluate": "libeamsnet.evaluation:EvaluateConfig",
+}
+TOP_LEVEL_KEYS = {"seed", "patterns"}
+
+
+def require(cond: bool, field: str, problem: str) -> None:
+    """Used by the sections' ``check()``; the loader adds the file and section to the message."""
+    if not cond:
+        raise ConfigError("", field, problem)
+
+
+def section_class(name: str) -> type:
+    mod, cls = SECTIONS[name].split(":")
+    return getattr(importlib.import_module(mod), cls)
+
+
+def _convert(value: Any, tp: Any, where: str, field: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, where, field)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        return _convert(value, next(a for a in args if a is not type(None)), where, field)
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(where, field, f"expected a list, got {value!r}")
+        (item_tp, *_) = typing.get_args(tp) or (Any,)
+        items = [_convert(v, item_tp, where, f"{field}[{i}]") for i, v in enumerate(value)]
+        return items if origin is list else tuple(items)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(where, field, f"expected a mapping, got {value!r}")
+        return dict(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(where, field, f"expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(where, field, f"expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(where, field, f"expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(where, field, f"expected a string, got {value!r}")
+        return value
+    return value
+
+
+def build(cls: type, data: Any, where: str, prefix: str = ""):
+    """Build dataclass ``cls`` from a mapping, rejecting unknown keys, then run its ``check()``."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(where, prefix or cls.__name__, f"expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(where, f"{prefix}.{unknown[0]}".lstrip("."), f"unknown key (known: {sorted(names)})")
+    kwargs = {k: _convert(v, hints[k], where, f"{prefix}.{k}".lstrip(".")) for k, v in data.items()}
+    obj = cls(**kwargs)
+    if hasattr(obj, "check"):
+        try:
+            obj.check()
+        except ConfigError as e:
+            raise ConfigError(where, f"{prefix}.{e.field}".lstrip("."), e.problem) from None
+    return obj
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError("override", text, "expected key=value, e.g. download.source=akit")
+    key, raw = text.split("=", 1)
+    return key.split("."), yaml.safe_load(raw)
+
+
+def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(str(path), "file", "does not exist")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(str(path), "file", f"is not valid YAML: {e}") from e
+    if not isinstance(raw, dict):
+        raise ConfigError(str(path), "file", "expected a mapping of sections")
+    for text in overrides or []:
+        keys, value = parse_override(text)
+        node = raw
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    unknown = sorted(set(raw) - set(SECTIONS) - TOP_LEVEL_KEYS)
+    if unknown:
+        raise ConfigError(str(path), unknown[0], f"unknown section (known: {sorted(set(SECTIONS) | TOP_LEVEL_KEYS)})")
+    return raw
+
+
+def load_section(name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None):
+    """The dataclass of one section of params.yaml (its defaults where the section is absent)."""
+    raw = read_params(path, overrides)
+    return build(section_class(name), raw.get(name), f"{path} [{name}]", "")
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1}; dataclasses are expanded (used for experiment tracking)."""
+    if dataclasses.is_dataclass(d):
+        d = dataclasses.asdict(d)
+    out: dict[str, Any] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    else:
+        out[prefix] = d
+    return out

@@ -1,0 +1,69 @@
+"""Shared fixtures: the repository paths, the real data in ../shared, and a tiny pipeline config."""
+
+from __future__ import annotations
+
+import copy
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+# Small enough for seconds-long pipeline runs, big enough for every split to have windows.
+TINY = {
+    "simulator": {"train_val_seconds": 240, "test_seconds": 60},
+    "train": {"epochs": 1, "progress_bar": False},
+    "patterns": ["missing-2-4", "missing-1-2-3"],
+}
+
+
+def merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = merge(out.get(k) or {}, v) if isinstance(v, dict) else copy.deepcopy(v)
+    return out
+
+
+def tiny_params_dict(extra: dict | None = None) -> dict:
+    base = yaml.safe_load((REPO / "params.yaml").read_text())
+    return merge(merge(base, TINY), extra or {})
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"the real Snapir data folder {SHARED_DATA} is absent")
+    return SHARED_DATA
+
+
+def make_pipeline_repo(dest: Path, params: dict) -> Path:
+    """A throwaway copy of the project (dvc.yaml, pipelines/, src/) with its own params.yaml."""
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy(REPO / "dvc.yaml", dest / "dvc.yaml")
+    for d in ("pipelines", "src"):
+        shutil.copytree(REPO / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=dest, check=True, env=dvc_env())
+    subprocess.run([sys.executable, "-m", "dvc", "config", "core.analytics", "false"], cwd=dest, check=True, env=dvc_env())
+    return dest
+
+
+def dvc_env() -> dict:
+    """`python` in dvc.yaml commands must be this interpreter (the venv's)."""
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.setdefault("MPLBACKEND", "Agg")
+    return env
+
+
+def dvc(repo: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    r = subprocess.run([sys.executable, "-m", "dvc", *args], cwd=repo, env=dvc_env(), capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise AssertionError(f"dvc {' '.join(args)} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
+    return r
