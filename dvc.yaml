@@ -8,6 +8,7 @@ stages:
       - src/libeamsnet/sources.py
       - src/libeamsnet/download.py
       - src/libeamsnet/simulator.py
+      - src/libeamsnet/motion.py
       - src/libeamsnet/rawdata.py
     params:
       - download
@@ -40,3 +41,150 @@ stages:
     metrics:
       - metrics/window_summary.json:
           cache: false
+
+  train:
+    foreach: ${patterns}
+    do:
+      cmd: python pipelines/train.py --pattern ${item} --windows data/windows --out models/${item}
+      deps:
+        - pipelines/train.py
+        - src/libeamsnet/model.py
+        - src/libeamsnet/datamodule.py
+        - src/libeamsnet/lit_module.py
+        - src/libeamsnet/training.py
+        - data/windows
+      params:
+        - model
+        - train
+        - tracking.enabled
+      outs:
+        - models/${item}/mlflow_run.json
+        - models/${item}/model.ckpt
+        - models/${item}/last.ckpt:
+            persist: true    # kept for `train.resume: true` after an interrupted run
+      metrics:
+        - models/${item}/train_metrics.json:
+            cache: false
+
+  evaluate:
+    foreach: ${patterns}
+    do:
+      cmd: python pipelines/evaluate.py --pattern ${item} --windows data/windows --model models/${item}/model.ckpt --out metrics/eval/${item}
+      deps:
+        - pipelines/evaluate.py
+        - src/libeamsnet/evaluation.py
+        - src/libeamsnet/baselines.py
+        - src/libeamsnet/metrics.py
+        - data/windows
+        - models/${item}/model.ckpt
+        - models/${item}/mlflow_run.json
+      params:
+        - synthesize
+        - evaluate
+        - tracking.enabled
+      outs:
+        - metrics/eval/${item}/estimates.npz
+      metrics:
+        - metrics/eval/${item}/metrics.json:
+            cache: false
+      plots:
+        - metrics/eval/${item}/speed.csv:
+            cache: false
+
+  summarize:
+    cmd: python pipelines/summarize.py --params params.yaml --metrics metrics/eval --out metrics/summary
+    deps:
+      - pipelines/summarize.py
+      - src/libeamsnet/summary.py
+      - metrics/eval
+    params:
+      - patterns
+    outs:
+      - metrics/summary.csv:
+          cache: false
+      - metrics/summary.md:
+          cache: false
+    plots:
+      - metrics/summary_bars.csv:
+          cache: false
+          template: bar_horizontal
+          x: test_vaf
+          y: variant
+      - metrics/summary_bars.png:
+          cache: false
+
+  promote:
+    cmd: python pipelines/promote.py --params params.yaml --models models --out metrics/promotion.json
+    deps:
+      - pipelines/promote.py
+      - src/libeamsnet/registry.py
+      - metrics/eval          # after every evaluate@<pattern>
+    params:
+      - patterns
+      - download.source
+      - tracking
+    metrics:
+      - metrics/promotion.json:
+          cache: false
+
+plots:
+  - test VAF per variant:
+      template: bar_horizontal
+      x: test_vaf
+      y:
+        metrics/summary_bars.csv: variant
+  - test RMSE % per variant:
+      template: bar_horizontal
+      x: test_rmse_pct
+      y:
+        metrics/summary_bars.csv: variant
+  - test speed missing-1-2:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-2/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-1-3:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-3/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-1-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-4/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-2-3:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-2-3/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-2-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-2-4/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-3-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-1-2-3:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-2-3/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-1-2-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-2-4/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-1-3-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-1-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]
+  - test speed missing-2-3-4:
+      template: linear
+      x: sample
+      y:
+        metrics/eval/missing-2-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]

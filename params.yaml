@@ -104,6 +104,45 @@ window:
   rate_hz: 100.0
   max_jitter: 0.05
 
+model:                       # LiBeamsNet (paper values; docs/deviations.md)
+  conv_filters: 6            # one Conv1d shared by the accelerometer and gyroscope heads
+  kernel_size: 2
+  conv_activation: tanh
+  hidden: [512, 256, 64]     # fully connected widths after flatten+concat (1188 inputs)
+  activation: relu
+  dropout: 0.2               # nn.Dropout: off at inference (the reference code's F.dropout is not)
+  window: 100                # IMU samples per window
+  normalize: false           # standardise inputs with training-split statistics (paper: no)
+
+train:                       # paper: 50 epochs, batch 32, lr 0.01, RMSprop
+  epochs: 50
+  batch_size: 32
+  lr: 0.01
+  optimizer: rmsprop         # rmsprop | adam | adamw | sgd
+  weight_decay: 0.0
+  target: measured           # missing beams as the DVL measures them | reference (error-free beams)
+  seed: 0
+  accelerator: cpu           # cpu | gpu | auto ... (Lightning); devices/strategy for several GPUs
+  devices: 1
+  strategy: auto
+  precision: 32-true
+  num_threads: 0             # torch.set_num_threads; 0 = torch's default
+  resume: false              # continue from models/<pattern>/last.ckpt (or pipelines/train.py --resume)
+  progress_bar: true
+  val_every: 1
+  # Speed knobs (docs/training.md); none changes the mathematics of the paper's training.
+  compile_optimizer: true    # RMSprop update as one torch.compile'd kernel (eager fallback)
+  steps_per_batch: 8         # optimizer steps per Lightning batch (fewer per-step overheads); 1 = textbook
+  fast_dropout: true         # dropout mask from torch.rand (same distribution as bernoulli_)
+  malloc_tuning: true        # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
+  val_batch_size: 1024       # validation batch; the val loss is the exact mean whatever the size
+  progress_refresh: 5
+
+tracking:                    # MLflow (docs/mlflow.md)
+  enabled: true
+  uri: ""                    # empty: sqlite:///<repo>/mlruns/mlflow.db (absolute); MLFLOW_TRACKING_URI overrides
+  experiment: libeamsnet
+
 evaluate:
   splits: [val, test]        # splits scored (each of train | val | test)
   batch_size: 4096           # model inference batch; does not change the numbers

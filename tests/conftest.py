@@ -20,6 +20,7 @@ TINY = {
     "simulator": {"train_val_seconds": 240, "test_seconds": 60},
     "train": {"epochs": 1, "progress_bar": False},
     "patterns": ["missing-2-4", "missing-1-2-3"],
+    "tracking": {"enabled": False},  # the MLflow tests turn it on with their own store
 }
 
 

@@ -97,3 +97,27 @@ def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_
             assert len(z["v"]) == summary[split]["count"]
             for n, (c, _) in zip(runs, exp):
                 assert (z["mission"] == n).sum() == c
+
+
+@pytest.mark.slow
+def test_tiny_full_pipeline_two_variants(tmp_path):
+    """download -> ... -> train@<p> -> evaluate@<p> -> summarize on a tiny dataset, 1 epoch, 2 variants."""
+    repo = make_pipeline_repo(tmp_path / "full", tiny_params_dict())
+    r = dvc(repo, "repro")
+    for p in ("missing-2-4", "missing-1-2-3"):
+        assert f"Running stage 'train@{p}'" in r.stdout and f"Running stage 'evaluate@{p}'" in r.stdout
+        m = json.loads((repo / f"metrics/eval/{p}/metrics.json").read_text())
+        for split in ("val", "test"):
+            assert set(m[split]) >= {"model", "ls4", "mmse", "imu_ablation"}
+            assert np.isfinite(m[split]["model"]["rmse"]) and m[split]["ls4"]["rmse"] < 0.1
+        tm = json.loads((repo / f"models/{p}/train_metrics.json").read_text())
+        assert tm["pattern"] == p and tm["epochs_run"] == 1
+    assert "train@missing-1-2'" not in r.stdout  # only the configured patterns run
+    table = (repo / "metrics/summary.md").read_text()
+    assert "missing-2-4" in table and "missing-1-2-3" in table and "MMSE" in table
+    shown = dvc(repo, "metrics", "show")
+    assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout
+    plots = dvc(repo, "plots", "show", "--json")
+    assert "summary_bars.csv" in plots.stdout
+    again = dvc(repo, "repro")
+    assert "Running stage" not in again.stdout

@@ -28,6 +28,7 @@ SECTIONS: dict[str, str] = {
     "model": "libeamsnet.model:ModelConfig",
     "train": "libeamsnet.training:TrainConfig",
     "evaluate": "libeamsnet.evaluation:EvaluateConfig",
+    "tracking": "libeamsnet.tracking:TrackingConfig",
 }
 TOP_LEVEL_KEYS = {"seed", "patterns"}
 

@@ -1,0 +1,200 @@
+"""Training throughput: a plain PyTorch loop vs. the Lightning path of ``libeamsnet.training.train``.
+
+    python bench/train_throughput.py [--n-train 10400] [--n-val 2000] [--epochs 3] [--rounds 2]
+                                     [--set train.num_threads=1 ...] [--out bench/results/train_throughput.json]
+
+Both run the paper's settings (batch 32, RMSprop lr 0.01, the paper model, pattern missing-2-4) on the
+same synthetic windows, each in a fresh process (so process-wide settings of one -- thread count,
+malloc tuning, compiled kernels -- cannot leak into the other), alternating plain/lightning for
+``--rounds`` rounds so that load from other processes hits both alike. The first epoch of every run is
+warm-up (torch.compile, caches) and excluded from samples/s; it is reported separately.
+
+plain loop = the reference: tensors preloaded, per step ``x[idx]`` from a fresh ``randperm`` each
+epoch, forward, MSE, ``zero_grad``/``backward``/default ``torch.optim.RMSprop`` step, torch defaults.
+lightning  = ``train()`` exactly as the pipeline calls it (progress bar off), incl. validation and
+checkpointing per epoch; samples/s counts the training steps only (the same work as the plain loop),
+``epoch_s`` is the full epoch (training + validation + both checkpoints).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PATTERN = "missing-2-4"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_windows(path: Path, n_train: int, n_val: int, window: int = 100, seed: int = 0) -> None:
+    """Random windows with the data contract's shapes/dtypes; beams depend on the IMU so the loss moves."""
+    import numpy as np
+
+    from libeamsnet.io import save_npz
+
+    rng = np.random.default_rng(seed)
+    h = np.array([[0.5, 0.5, 0.7], [-0.5, 0.5, 0.7], [0.5, -0.5, 0.7], [-0.5, -0.5, 0.7]], np.float32)
+    for split, n in (("train", n_train), ("val", n_val), ("test", n_val)):
+        acc = rng.normal(0, 1, (n, 3, window)).astype(np.float32)
+        gyro = rng.normal(0, 0.1, (n, 3, window)).astype(np.float32)
+        v = (0.5 * acc.mean(2) + rng.normal(0, 0.1, (n, 3))).astype(np.float32)
+        ref = v @ h.T
+        meas = (1.01 * ref + 0.01 + rng.normal(0, 0.01, ref.shape)).astype(np.float32)
+        save_npz(path / f"{split}.npz", acc=acc, gyro=gyro, v=v, beams_ref=ref, beams_meas=meas,
+                 time=np.arange(n, dtype=np.float64), mission=np.zeros(n, np.int64))
+
+
+def worker_plain(windows: Path, epochs: int) -> dict:
+    import torch
+
+    from libeamsnet.model import LiBeamsNet, ModelConfig
+    from libeamsnet.patterns import get_pattern
+
+    p = get_pattern(PATTERN)
+    with __import__("numpy").load(windows / "train.npz") as z:
+        acc, gyro = torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"])
+        beams = torch.from_numpy(z["beams_meas"])
+    x_beams, y = beams[:, p.available_idx].contiguous(), beams[:, p.missing_idx].contiguous()
+    n = acc.shape[0]
+    torch.manual_seed(0)
+    model = LiBeamsNet(ModelConfig(), p)
+    opt = torch.optim.RMSprop(model.parameters(), lr=0.01)
+    times = []
+    for _ in range(epochs):
+        t = time.perf_counter()
+        perm = torch.randperm(n)
+        for i in range(0, n, 32):
+            idx = perm[i:i + 32]
+            loss = torch.nn.functional.mse_loss(model(acc[idx], gyro[idx], x_beams[idx]), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        times.append(time.perf_counter() - t)
+    return {"n_train": n, "train_s": times, "threads": torch.get_num_threads()}
+
+
+def worker_lightning(windows: Path, epochs: int, overrides: list[str]) -> dict:
+    t_import = time.perf_counter()
+    import lightning.pytorch as pl
+    import torch
+
+    from libeamsnet.config import build
+    from libeamsnet.model import ModelConfig
+    from libeamsnet.training import TrainConfig, train
+
+    t_imported = time.perf_counter()
+    import yaml
+
+    kv = {k: yaml.safe_load(v) for k, v in (o.removeprefix("train.").split("=", 1) for o in overrides)}
+    cfg = build(TrainConfig, {"epochs": epochs, "progress_bar": False, **kv}, "bench")
+
+    class EpochClock(pl.Callback):  # full epoch wall time: training + validation + checkpoints
+        def __init__(self):
+            self.ends = []
+
+        def on_train_epoch_end(self, trainer, pl_module):
+            self.ends.append(time.perf_counter())
+
+    clock = EpochClock()
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        metrics = train(PATTERN, ModelConfig(), cfg, windows, out, callbacks=[clock])
+        hist = torch.load(Path(out) / "last.ckpt", weights_only=True)["libeamsnet_history"]
+    epoch_s = [b - a for a, b in zip([t0] + clock.ends[:-1], clock.ends)]
+    return {"n_train": metrics["n_train"], "train_s": [h["train_time_s"] for h in hist], "epoch_s": epoch_s,
+            "import_s": t_imported - t_import, "train_call_s": metrics["wall_time_s"],
+            "threads": torch.get_num_threads(), "config": {k: getattr(cfg, k) for k in kv}}
+
+
+def run_worker(kind: str, windows: Path, epochs: int, overrides: list[str]) -> dict:
+    cmd = [sys.executable, __file__, "--worker", kind, "--windows", str(windows), "--epochs", str(epochs)]
+    for o in overrides:
+        cmd += ["--set", o]
+    t = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if res.returncode != 0:
+        sys.exit(f"{kind} worker failed:\n{res.stderr[-3000:]}")
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    out["process_s"] = time.perf_counter() - t
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n-train", type=int, default=10400)
+    ap.add_argument("--n-val", type=int, default=2000)
+    ap.add_argument("--epochs", type=int, default=3, help="per run, the first one is warm-up")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], help="train.<field>=<value> for the lightning run")
+    ap.add_argument("--out", default=str(ROOT / "bench/results/train_throughput.json"))
+    ap.add_argument("--worker", choices=["plain", "lightning"], help=argparse.SUPPRESS)
+    ap.add_argument("--windows", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        fn = worker_plain if a.worker == "plain" else lambda w, e: worker_lightning(w, e, a.set)
+        print(json.dumps(fn(Path(a.windows), a.epochs)))
+        return
+
+    load0 = os.getloadavg()
+    runs = {"plain": [], "lightning": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        windows = Path(tmp)
+        make_windows(windows, a.n_train, a.n_val)
+        for r in range(a.rounds):
+            for kind in ("plain", "lightning"):
+                res = run_worker(kind, windows, a.epochs, a.set)
+                runs[kind].append(res)
+                print(f"round {r + 1} {kind:9s} train s/epoch {[round(x, 3) for x in res['train_s']]}", flush=True)
+
+    def steady(kind, key="train_s"):
+        return [x for res in runs[kind] for x in res[key][1:]]  # drop each run's warm-up epoch
+
+    n = a.n_train
+    plain, lit = steady("plain"), steady("lightning")
+    sps = {k: n / statistics.median(v) for k, v in (("plain", plain), ("lightning", lit))}
+    sps_best = {k: n / min(v) for k, v in (("plain", plain), ("lightning", lit))}
+    epoch_s = statistics.median(steady("lightning", "epoch_s"))
+    first_epoch_s = statistics.median(res["epoch_s"][0] for res in runs["lightning"])
+    process_s = statistics.median(res["process_s"] for res in runs["lightning"])
+    # One pipeline stage = a fresh process: startup + imports + data + compile + epochs. process_s of a
+    # run with E epochs = overhead + first epoch + (E-1) * epoch_s; extrapolate to 50 epochs.
+    overhead_s = process_s - first_epoch_s - (a.epochs - 1) * epoch_s
+    stage_50_s = overhead_s + first_epoch_s + 49 * epoch_s
+    result = {
+        "command": " ".join([Path(sys.executable).name, "bench/train_throughput.py", *sys.argv[1:]]),
+        "n_train": n, "n_val": a.n_val, "epochs_per_run": a.epochs, "rounds": a.rounds, "overrides": a.set,
+        "plain_samples_per_s": round(sps["plain"], 1),
+        "lightning_samples_per_s": round(sps["lightning"], 1),
+        "ratio": round(sps["lightning"] / sps["plain"], 3),
+        "plain_samples_per_s_best_epoch": round(sps_best["plain"], 1),
+        "lightning_samples_per_s_best_epoch": round(sps_best["lightning"], 1),
+        "ratio_best_epoch": round(sps_best["lightning"] / sps_best["plain"], 3),
+        "lightning_epoch_s_full": round(epoch_s, 3),
+        "lightning_first_epoch_s": round(first_epoch_s, 3),
+        "lightning_process_overhead_s": round(overhead_s, 2),
+        "estimate_stage_50_epochs_s": round(stage_50_s, 1),
+        "estimate_10_patterns_x_50_epochs_min": round(10 * stage_50_s / 60, 2),
+        "runs": runs,
+        "host": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": load0,
+                 "loadavg_end": os.getloadavg(), "torch": __import__("torch").__version__},
+    }
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"plain loop  {result['plain_samples_per_s']:8.0f} samples/s (median epoch; best {result['plain_samples_per_s_best_epoch']:.0f})")
+    print(f"lightning   {result['lightning_samples_per_s']:8.0f} samples/s (median epoch; best {result['lightning_samples_per_s_best_epoch']:.0f})")
+    print(f"ratio       {result['ratio']:8.2f}x (best-epoch ratio {result['ratio_best_epoch']:.2f}x)")
+    print(f"full epoch ({n} windows, incl. validation + checkpoints): {epoch_s:.2f} s; first epoch {first_epoch_s:.2f} s;"
+          f" per-process overhead {overhead_s:.1f} s")
+    print(f"estimate: one 50-epoch stage {stage_50_s:.0f} s; 10 patterns {10 * stage_50_s / 60:.1f} min  -> {out}")
+
+
+if __name__ == "__main__":
+    main()
