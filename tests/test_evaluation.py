@@ -386,7 +386,8 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     fake.load_model = load_model
     monkeypatch.setitem(sys.modules, "libeamsnet.training", fake)
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"synthesize": {"tilt_deg": 20.0}, "evaluate": {"splits": ["val", "test"]}}))
+    params.write_text(yaml.safe_dump({"synthesize": {"tilt_deg": 20.0}, "evaluate": {"splits": ["val", "test"]},
+                                      "tracking": {"enabled": False}}))
     ckpt = tmp_path / "model.ckpt"
     ckpt.write_bytes(b"x")
     main = _script("evaluate").main

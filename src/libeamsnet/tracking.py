@@ -718,10 +718,12 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
     Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training)."""
     params = read_params(params_path, overrides)
     cfg = load_config(params)
+    if not cfg.enabled:  # no run record needed when nothing is logged
+        print("mlflow: tracking disabled (tracking.enabled: false); nothing logged")
+        return None
     record = RunRecord.read(record_path)
-    if not cfg.enabled or not record.enabled:
-        print("mlflow: tracking disabled " + ("(tracking.enabled: false)" if not cfg.enabled else
-                                              f"when the model was trained ({record_path})") + "; nothing logged")
+    if not record.enabled:
+        print(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
         return None
     tracker = Tracker.open(TrackingConfig(enabled=True, uri=record.tracking_uri or "",
                                           experiment=record.experiment or cfg.experiment),
