@@ -58,6 +58,10 @@ def make_pipeline_repo(dest: Path, params: dict) -> Path:
 def dvc_env() -> dict:
     """`python` in dvc.yaml commands must be this interpreter (the venv's)."""
     env = dict(os.environ)
+    # The throwaway pipelines choose their store in params.yaml; an inherited MLFLOW_TRACKING_URI (which
+    # mlflow.set_tracking_uri exports for child processes) would override it.
+    for key in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI"):
+        env.pop(key, None)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env.setdefault("MPLBACKEND", "Agg")
     return env
