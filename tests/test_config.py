@@ -49,3 +49,12 @@ def test_missing_or_invalid_file(tmp_path):
 def test_flatten():
     assert flatten({"a": {"b": 1, "c": [1, 2]}, "d": "x"}) == {"a.b": 1, "a.c": [1, 2], "d": "x"}
     assert flatten(WindowConfig())["alignment"] == "forward"
+
+
+def test_small_float_as_dvc_writes_it(tmp_path):
+    # `dvc exp run -S synthesize.bias=0.00001` writes `bias: 1e-05`, which PyYAML reads as a string
+    p = write(tmp_path, "synthesize:\n  bias: 1e-05\n  noise_std: 4.2E-2\n")
+    cfg = load_section("synthesize", p)
+    assert cfg.bias == 1e-05 and cfg.noise_std == 0.042
+    with pytest.raises(ConfigError, match="expected a number"):
+        load_section("synthesize", write(tmp_path, "synthesize:\n  bias: small\n"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import re
 import types
 import typing
 from pathlib import Path
@@ -64,6 +65,9 @@ def _convert(value: Any, tp: Any, where: str, field: str) -> Any:
             raise ConfigError(where, field, f"expected a mapping, got {value!r}")
         return dict(value)
     if tp is float:
+        # YAML 1.1 (PyYAML) reads 1e-05, which `dvc exp run -S` writes for small floats, as a string.
+        if isinstance(value, str) and re.fullmatch(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?", value.strip()):
+            value = float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(where, field, f"expected a number, got {value!r}")
         return float(value)
