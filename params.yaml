@@ -148,3 +148,35 @@ evaluate:
   batch_size: 4096           # model inference batch; does not change the numbers
   plot_split: test           # split written to speed.csv / estimates.npz (must be in splits)
   mmse_error_model: true     # MMSE subtracts the known bias b and uses (1+s)H from the synthesize section
+
+optuna:                          # hyperparameter studies: libeamsnet tune (docs/hpo.md)
+  patterns: [missing-2-4]        # --pattern overrides; one study per pattern
+  trials: 20                     # trials per run of the command (--trials); 0 = until timeout_s
+  timeout_s: 0.0                 # no new trial after this many seconds (0 = no limit)
+  epochs: 10                     # epochs cap of a trial (the pipeline's train.epochs is not changed)
+  objective: val_vaf             # val_vaf (maximize) | val_rmse (minimize): validation speed after LS
+  study_name: "libeamsnet-{pattern}"
+  storage: ""                    # "": journal file optuna/journal.log | journal:PATH | sqlite:///PATH | postgresql://...
+  sampler_seed: 0
+  tpe_startup_trials: 5          # random trials before TPE
+  pruner: median                 # median | hyperband | none
+  n_startup_trials: 3            # median: no pruning before this many trials have finished
+  n_warmup_steps: 2              # median: no pruning in a trial's first 2 epochs
+  interval_steps: 1
+  hyperband_min_resource: 1      # hyperband: epochs of the first rung (max_resource = epochs)
+  hyperband_reduction_factor: 3
+  heartbeat_s: 30                # RDB storages: a trial without a heartbeat for 2x this is failed
+  compile_optimizer: false       # trials: the compiled RMSprop step recompiles for every new lr
+  best_params_out: "optuna/best-{pattern}.yaml"   # relative paths: to the repository root
+  plots_dir: "optuna/plots/{study}"
+  plots: true
+  experiment: ""                 # MLflow experiment; empty: <tracking.experiment>-optuna
+  space:                         # what a trial samples; null = not tuned (the model/train value is kept)
+    lr: {low: 1.0e-4, high: 3.0e-2, log: true}           # train.lr
+    weight_decay: {low: 1.0e-7, high: 1.0e-3, log: true} # train.weight_decay
+    dropout: {low: 0.0, high: 0.5}                        # model.dropout
+    batch_size: [16, 32, 64, 128]                         # train.batch_size
+    conv_filters: [4, 6, 8, 12]                           # model.conv_filters
+    hidden: [[256, 512, 1024], [128, 256], [32, 64, 128]] # model.hidden: width choices per layer
+    optimizer: [rmsprop, adam, adamw]                     # train.optimizer (rmsprop | adam | adamw | sgd)
+    normalize: null                                       # model.normalize, e.g. [false, true] (paper: false)

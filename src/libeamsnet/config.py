@@ -30,6 +30,7 @@ SECTIONS: dict[str, str] = {
     "train": "libeamsnet.training:TrainConfig",
     "evaluate": "libeamsnet.evaluation:EvaluateConfig",
     "tracking": "libeamsnet.tracking:TrackingConfig",
+    "optuna": "libeamsnet.hpo_space:OptunaConfig",
 }
 TOP_LEVEL_KEYS = {"seed", "patterns"}
 

@@ -1,0 +1,164 @@
+"""Inference latency of LiBeamsNet on this CPU: the exported TorchScript file vs the eager model.
+
+The paper's network (default ModelConfig, 6 conv filters, FC 512-256-64; normalisation on, with
+data/windows/norm.json when present), pattern missing-2-4, random weights (the cost does not depend on
+them). Timed, each on the same inputs, under torch.inference_mode:
+
+* ``eager``             LiBeamsNetServing (what mlflow.pytorch.load_model returns), flat row in
+* ``eager_rearranged``  export.LiBeamsNetExport run eagerly (the export's maths without TorchScript)
+* ``exported``          model.pt written by export.export_serving (scripted + frozen), torch.jit.load'ed
+* ``exported_optimized`` the same with --optimize (torch.jit.optimize_for_inference)
+
+Single-sample latency = batch 1, median (and p10 / p90) of ``--runs`` calls after a warm-up;
+throughput = samples/s at batch ``--batch``, median of ``--batch-runs`` calls. The variants are timed
+interleaved (10 blocks of calls each, A B C D A B ...), so that the load of a shared machine affects
+them alike. For each thread count in ``--threads`` (torch.set_num_threads; 1 is the fair vehicle
+setting for batch 1).
+Target: exported batch-1 latency < 0.2 ms (``ok`` in the JSON: the median over all calls, at the
+better thread count). The load average at start and end is recorded: on a shared machine compare
+``best_block_median_ms`` too.
+Usage: python bench/latency.py [--runs 3000] [--threads 1 2] [--batch 1024] [--out bench/results/latency.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from libeamsnet import export, serving
+from libeamsnet.io import write_json
+from libeamsnet.model import LiBeamsNet, ModelConfig
+from libeamsnet.patterns import get_pattern
+
+TARGET_MS = 0.2
+REPO = Path(__file__).resolve().parents[1]
+
+
+def build(pattern: str = "missing-2-4"):
+    torch.manual_seed(0)
+    model = LiBeamsNet(ModelConfig(normalize=True), get_pattern(pattern))
+    norm_path = REPO / "data" / "windows" / "norm.json"
+    if norm_path.is_file():
+        model.set_normalization(json.loads(norm_path.read_text()))
+    return serving.serving_from_model(model.eval(), 20.0)
+
+
+def inputs(sv, n: int, seed: int = 0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0.0, 0.2, (n, sv.n_inputs)).astype(np.float32)
+    x[:, 200:300] -= 9.81  # acc z
+    x[:, 600:] += 1.0
+    return torch.from_numpy(x)
+
+
+def _calls(fn, x: torch.Tensor, n: int) -> np.ndarray:
+    ts = np.empty(n)
+    clock = time.perf_counter
+    for i in range(n):
+        t = clock()
+        fn(x)
+        ts[i] = clock() - t
+    return ts
+
+
+def interleaved(variants: dict, x: torch.Tensor, runs: int, rounds: int, warmup: int) -> dict[str, np.ndarray]:
+    """Per-call times [s] of every variant, measured in ``rounds`` interleaved blocks (A B C D A B ...),
+    so that a change in the machine's load hits all variants alike."""
+    for fn in variants.values():
+        _calls(fn, x, warmup)
+    per = max(1, runs // rounds)
+    out: dict[str, list] = {k: [] for k in variants}
+    for _ in range(rounds):
+        for k, fn in variants.items():
+            out[k].append(_calls(fn, x, per))
+    return {k: np.stack(v) for k, v in out.items()}  # (rounds, per)
+
+
+def latency_stats(ts: np.ndarray) -> dict:
+    """``median_ms`` over all calls; ``best_block_median_ms``: the lowest of the blocks' medians (the
+    least disturbed stretch of a shared machine)."""
+    ms = ts * 1e3
+    flat = ms.reshape(-1)
+    return {"median_ms": float(np.median(flat)), "p10_ms": float(np.percentile(flat, 10)),
+            "p90_ms": float(np.percentile(flat, 90)), "min_ms": float(flat.min()),
+            "best_block_median_ms": float(np.median(ms, axis=1).min()), "runs": int(flat.size)}
+
+
+def throughput_stats(ts: np.ndarray, batch: int) -> dict:
+    med = float(np.median(ts.reshape(-1)))
+    return {"batch": batch, "median_ms": med * 1e3, "samples_per_s": batch / med, "runs": int(len(ts))}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--batch-runs", type=int, default=30)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "latency.json"))
+    a = ap.parse_args(argv)
+
+    load0 = os.getloadavg()
+    sv = build()
+    with tempfile.TemporaryDirectory() as tmp:
+        plain = export.export_serving(sv, Path(tmp) / "plain")
+        opt = export.export_serving(sv, Path(tmp) / "opt", optimize=True)
+        variants = {
+            "eager": sv,
+            "eager_rearranged": export.LiBeamsNetExport(sv).eval(),
+            "exported": torch.jit.load(str(plain.model)),
+            "exported_optimized": torch.jit.load(str(opt.model)),
+        }
+    x1, xb = inputs(sv, 1), inputs(sv, a.batch, seed=1)
+    with torch.inference_mode():
+        ref = sv(xb)
+        max_diff = {k: float((f(xb) - ref).abs().max()) for k, f in variants.items()}
+
+    results: dict = {}
+    for threads in a.threads:
+        torch.set_num_threads(threads)
+        block = {}
+        with torch.inference_mode():
+            one = interleaved(variants, x1, a.runs, rounds=10, warmup=300)
+            many = interleaved(variants, xb, a.batch_runs, rounds=a.batch_runs // 3, warmup=3)
+            for name in variants:
+                block[name] = {"batch1": latency_stats(one[name]), "batch": throughput_stats(many[name], a.batch)}
+                print(f"threads {threads} {name:19s} batch 1: {block[name]['batch1']['median_ms']:.4f} ms median "
+                      f"(p90 {block[name]['batch1']['p90_ms']:.4f}, best block "
+                      f"{block[name]['batch1']['best_block_median_ms']:.4f}); batch {a.batch}: "
+                      f"{block[name]['batch']['samples_per_s']:,.0f} samples/s", flush=True)
+        results[f"threads_{threads}"] = block
+    best = min(results[k]["exported"]["batch1"]["median_ms"] for k in results)
+    out = {
+        "what": "LiBeamsNet missing-2-4 (paper-size network, normalisation on) inference on the CPU: batch-1 latency "
+                "and batch throughput, eager vs exported TorchScript (libeamsnet.export)",
+        "target_batch1_ms": TARGET_MS,
+        "exported_batch1_median_ms_best": best,
+        "ok": bool(best < TARGET_MS),
+        "max_abs_diff_vs_eager": max_diff,
+        "results": results,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "loadavg_at_start": load0,
+        "loadavg_at_end": os.getloadavg(),
+        "note": "the development machine's 2 cores are shared with other jobs: medians, not means",
+    }
+    write_json(a.out, out)
+    print(f"exported batch-1 median {best:.4f} ms (target < {TARGET_MS} ms: {'ok' if out['ok'] else 'MISSED'}) -> {a.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
+    sys.exit(0)

@@ -1,0 +1,118 @@
+"""`mlflow models serve -m models:/libeamsnet-missing-2-4@champion --env-manager local` answers what
+`libeamsnet predict` computes."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from libeamsnet import predict, serving
+from libeamsnet.patterns import get_pattern
+from libeamsnet.windowing import WindowConfig, window_starts
+
+from mlflow_store import template_db  # noqa: F401 (fixture)
+from test_predict import make_recording, register_champions
+
+pytestmark = pytest.mark.slow
+PATTERN = "missing-2-4"
+UP_TIMEOUT_S = 180
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory, template_db):
+    """A temp store with a missing-2-4 champion and `mlflow models serve` over it (killed at the end)."""
+    import mlflow
+
+    d = tmp_path_factory.mktemp("serve")
+    (d / "mlruns").mkdir()
+    shutil.copy(template_db, d / "mlruns" / "mlflow.db")
+    uri = f"sqlite:///{d / 'mlruns' / 'mlflow.db'}"
+    previous = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)  # never a stray ./mlflow.db
+    register_champions(uri, [PATTERN], seed0=7)
+    port = free_port()
+    log = d / "serve.log"
+    exe = Path(sys.executable).with_name("mlflow")
+    # mlflow serve execs `uvicorn` by name: the venv's bin must be on PATH even when pytest runs as
+    # .venv/bin/python without an activated venv.
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "PYTHONWARNINGS": "ignore",
+           "PATH": f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    with open(log, "wb") as f:
+        proc = subprocess.Popen([str(exe), "models", "serve", "-m", f"models:/libeamsnet-{PATTERN}@champion",
+                                 "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port), "-w", "1"],
+                                stdout=f, stderr=subprocess.STDOUT, env=env, cwd=d, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + UP_TIMEOUT_S
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"mlflow models serve exited ({proc.returncode}):\n{log.read_text()[-3000:]}")
+            try:
+                with urllib.request.urlopen(f"{base}/ping", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except (urllib.error.URLError, OSError):
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"mlflow models serve not up after {UP_TIMEOUT_S} s:\n{log.read_text()[-3000:]}")
+            time.sleep(0.5)
+        yield {"base": base, "uri": uri}
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
+        mlflow.set_tracking_uri(previous)
+
+
+def invoke(base: str, body: dict) -> dict:
+    req = urllib.request.Request(f"{base}/invocations", data=json.dumps(body).encode(),
+                                 headers={"Content-Type": "application/json"}, method="POST")
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
+
+
+def test_served_model_answers_what_predict_computes(served):
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    # predict on a recording whose samples all have beams 1 and 3 only (pattern missing-2-4)
+    beams = np.nan_to_num(rec.beams, nan=0.4)
+    beams[:, [1, 3]] = np.nan
+    rec = predict.Recording(rec.imu, rec.imu_time, beams, rec.dvl_time)
+    pred = predict.predict_recording(rec, tracking_uri=served["uri"])
+    assert set(pred.path) == {"model"}
+    rows = np.array([3, 11])  # two samples
+    starts, valid = window_starts(rec.imu_time, rec.dvl_time, WindowConfig())
+    assert valid[rows].all()
+    acc, gyro = predict.imu_windows(rec, rows, starts, 100)
+    frame = serving.input_frame(acc, gyro, beams[np.ix_(rows, [0, 2])], get_pattern(PATTERN))
+
+    split = invoke(served["base"], {"dataframe_split": frame.to_dict(orient="split")})
+    out = np.array([[r[c] for c in ("beam_2", "beam_4", "vx", "vy", "vz")] for r in split["predictions"]])
+    np.testing.assert_allclose(out[:, 2:], pred.velocity[rows], atol=1e-5)
+    np.testing.assert_allclose(out[:, :2], pred.beams[np.ix_(rows, [1, 3])], atol=1e-5)
+
+    arr = invoke(served["base"], {"inputs": frame.to_numpy().tolist()})  # unnamed rows in the column order
+    out2 = np.array([[r[c] for c in ("beam_2", "beam_4", "vx", "vy", "vz")] for r in arr["predictions"]])
+    np.testing.assert_allclose(out2, out, atol=1e-6)
+    assert pred.model_version[rows[0]] == "1" and pred.model_uri[rows[0]] == f"models:/libeamsnet-{PATTERN}/1"
