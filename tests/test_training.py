@@ -275,6 +275,44 @@ def test_fast_rmsprop_matches_torch(compiled, weight_decay):
     assert torch.allclose(sq_ref, sq_fast, rtol=1e-6)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fast_rmsprop_flushes_subnormal_running_averages(compiled):
+    """A weight whose gradient stays 0 (a dead unit) must not leave its square_avg in the subnormal
+    range (slow arithmetic); the update of every weight stays torch's to float precision."""
+    from libeamsnet.lit_module import FastRMSprop
+
+    torch.manual_seed(0)
+    w_ref, w_fast = torch.nn.Parameter(torch.randn(1000)), torch.nn.Parameter(torch.zeros(1000))
+    w_fast.data.copy_(w_ref.data)
+    opt_ref = torch.optim.RMSprop([w_ref], lr=0.01)
+    opt_fast = FastRMSprop([w_fast], lr=0.01, compile=compiled)
+    g = torch.randn(1000)
+    g[:500] = 0.0  # half the weights are "dead"
+    for opt, w in ((opt_ref, w_ref), (opt_fast, w_fast)):
+        w.grad = g.clone()
+        opt.step()
+        opt.state[w]["square_avg"][:500] = 1e-39  # subnormal float32, as after ~9,000 steps of decay
+        for _ in range(3):
+            w.grad = g.clone()
+            opt.step()
+    assert opt_fast.use_compile == compiled
+    sq_ref, sq_fast = opt_ref.state[w_ref]["square_avg"], opt_fast.state[w_fast]["square_avg"]
+    assert bool((sq_ref[:500] > 0).all()) and float(sq_ref[:500].max()) < 1.18e-38  # torch keeps subnormals
+    assert bool((sq_fast[:500] == 0).all())  # flushed
+    assert torch.allclose(sq_fast[500:], sq_ref[500:], rtol=1e-6)
+    assert torch.allclose(w_fast, w_ref, rtol=1e-6, atol=1e-7)  # same parameters
+
+
+def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path):
+    """The plain per-step path (raw optimizer) still advances Lightning's global_step once per
+    minibatch, which ModelCheckpoint and the loggers rely on."""
+    out = tmp_path / "steps"
+    train(PATTERN, SMALL_MODEL, cfg(epochs=2, steps_per_batch=3), windows, out)
+    ckpt = torch.load(out / "last.ckpt", weights_only=True)
+    steps_per_epoch = -(-200 // cfg().batch_size)  # 200 training windows
+    assert ckpt["global_step"] == 2 * steps_per_epoch
+
+
 def test_fast_dropout_statistics():
     from libeamsnet.lit_module import FastDropout
 

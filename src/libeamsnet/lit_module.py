@@ -35,6 +35,7 @@ from .patterns import get_pattern
 log = logging.getLogger(__name__)
 
 OPTIMIZERS = ("rmsprop", "adam", "adamw", "sgd")
+_TINY = 1.1754944e-38  # smallest normal float32
 _BLOCK = 1 << 16  # eager fallback: 64 Ki floats per block, so grad/param/square_avg/scratch fit in L2
 
 
@@ -43,7 +44,13 @@ def _rmsprop_update(params, grads, square_avgs, lr: float, alpha: float, eps: fl
     ops so that the compiled version fuses it into one loop per tensor."""
     if weight_decay != 0:
         grads = torch._foreach_add(grads, params, alpha=weight_decay)
-    torch._foreach_mul_(square_avgs, alpha)
+    # Flush-to-zero of the running average, done here instead of by the CPU's FTZ/DAZ flags (those are
+    # per thread and miss the OpenMP workers): a weight whose gradient stays 0 (a dead ReLU unit) sees
+    # its square_avg decay by alpha per step into the subnormal range (< 1.2e-38) within ~30 epochs,
+    # and subnormal arithmetic is ~100x slower on x86 (epochs 2.5x longer). The update of such a
+    # weight is g / (sqrt(s) + eps) = 0 either way; once g != 0 again, s < 1.2e-38 next to
+    # (1 - alpha) g^2 and eps = 1e-8 changes nothing representable.
+    torch._foreach_mul_(square_avgs, [torch.where(s >= _TINY, alpha, 0.0) for s in square_avgs])
     torch._foreach_addcmul_(square_avgs, grads, grads, value=1 - alpha)
     avg = torch._foreach_add(torch._foreach_sqrt(square_avgs), eps)
     torch._foreach_addcdiv_(params, grads, avg, value=-lr)
@@ -74,6 +81,7 @@ def _rmsprop_update_blocked(params, grads, square_avgs, lr, alpha, eps, weight_d
     for p, g, s in zip(params, grads, square_avgs):
         if weight_decay != 0:
             g = g.add(p, alpha=weight_decay)
+        s.masked_fill_(s < _TINY, 0.0)  # flush subnormals, as in _rmsprop_update
         if not (p.is_contiguous() and g.is_contiguous() and s.is_contiguous()):
             s.mul_(alpha).addcmul_(g, g, value=1 - alpha)
             p.addcdiv_(g, s.sqrt().add_(eps), value=-lr)
@@ -218,15 +226,37 @@ class LiBeamsNetModule(LightningModule):
         # A batch may be a chunk of several minibatches (TrainConfig.steps_per_batch): one optimizer
         # step per ``batch_size`` rows, in order -- the same steps as one Lightning batch each.
         acc, gyro, beams, target = batch
-        opt = self.optimizers()
+        lopt = self.optimizers()
+        plain = self._plain_steps()
         bs = self.hparams.batch_size
         for i in range(0, target.shape[0], bs):
             y = target[i:i + bs]
             loss = F.mse_loss(self.model(acc[i:i + bs], gyro[i:i + bs], beams[i:i + bs]), y)
-            opt.zero_grad()
-            self.manual_backward(loss)
-            opt.step()
+            lopt.zero_grad()
+            if plain:
+                # What manual_backward + LightningOptimizer.step reduce to on one device at 32/64-bit
+                # precision, minus the per-step on_after_backward / on_before_optimizer_step hooks
+                # (none of ours uses them); the loop's step counter (global_step) still advances.
+                loss.backward()
+                lopt._on_before_step()
+                lopt.optimizer.step()
+                lopt._on_after_step()
+            else:
+                self.manual_backward(loss)
+                lopt.step()
             self._train_losses.append((loss.detach(), y.numel()))
+
+    def _plain_steps(self) -> bool:
+        """True when the raw optimizer and loss.backward() are exactly what Lightning would call: one
+        process on one device at 32/64-bit precision (no gradient scaler, no DDP/FSDP/DeepSpeed)."""
+        from lightning.pytorch.plugins.precision import DoublePrecision, Precision
+        from lightning.pytorch.strategies import SingleDeviceStrategy
+
+        if getattr(self, "_plain", None) is None:
+            strategy = self.trainer.strategy
+            self._plain = (type(strategy) is SingleDeviceStrategy
+                           and type(strategy.precision_plugin) in (Precision, DoublePrecision))
+        return self._plain
 
     # --- per-epoch bookkeeping -------------------------------------------------------------------
     # ``history`` (one dict per finished epoch) travels in every checkpoint, so train_metrics.json

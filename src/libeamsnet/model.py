@@ -71,6 +71,8 @@ class LiBeamsNet(nn.Module):
 
     def set_normalization(self, norm: dict) -> None:
         """``norm`` as in data/windows/norm.json (training split only)."""
+        if not self.cfg.normalize:  # forward() skips the buffers then: refuse instead of ignoring them
+            raise ValueError("set_normalization() on a model built with normalize: false")
         avail = self.pattern.available_idx
         as_t = lambda k: torch.as_tensor(norm[k], dtype=torch.float32)
         self.acc_mean.copy_(as_t("acc_mean").view(1, 3, 1))
@@ -82,11 +84,12 @@ class LiBeamsNet(nn.Module):
 
     def forward(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
         """acc, gyro: (B, 3, window); beams: (B, n_available) measured beams -> (B, n_missing)."""
-        acc = (acc - self.acc_mean) / self.acc_std
-        gyro = (gyro - self.gyro_mean) / self.gyro_std
-        beams_n = (beams - self.beams_mean) / self.beams_std
+        if self.cfg.normalize:  # otherwise the buffers are 0 and 1: six no-op kernels per step
+            acc = (acc - self.acc_mean) / self.acc_std
+            gyro = (gyro - self.gyro_mean) / self.gyro_std
+            beams = (beams - self.beams_mean) / self.beams_std
         # One conv for both sensors: run it once on the stacked batch (same weights, one kernel call).
         z = self.conv_act(self.conv(torch.cat([acc, gyro], dim=0)))
         b = acc.shape[0]
         z = torch.cat([z[:b].flatten(1), z[b:].flatten(1)], dim=1)
-        return self.head(torch.cat([self.fc(z), beams_n], dim=1))
+        return self.head(torch.cat([self.fc(z), beams], dim=1))
