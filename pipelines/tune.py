@@ -48,12 +48,6 @@ def main(argv=None):
     if a.apply:
         values = hpo_space.read_best_params(a.apply)
         print(hpo_space.dvc_flags(values) if a.apply_as == "dvc" else hpo_space.set_flags(values))
-        small = hpo_space.dvc_exponent_floats(values) if a.apply_as == "dvc" else []
-        if small:
-            print(f"warning: dvc exp run -S writes {', '.join(f'{k}={values[k]!r}' for k in small)} into params.yaml "
-                  "as YAML 1.2 floats that PyYAML reads as strings: if the train stage then reports 'expected a "
-                  "number', set those keys in params.yaml by hand (e.g. 1.0e-05) or use --apply-as set",
-                  file=sys.stderr)
         return None
 
     from libeamsnet.config import build, load_section, read_params

@@ -364,8 +364,11 @@ def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, window
     assert rc == 0 and words[::2] == ["-S"] * len(values)
     parsed = dict(w.split("=", 1) for w in words[1::2])
     assert {k: yaml.safe_load(v) for k, v in parsed.items()} == values
-    # DVC writes 1e-05 back without a '.', which PyYAML reads as a string: the command says so
-    assert "train.weight_decay=1e-05" in err and "PyYAML reads as strings" in err
+    # DVC writes 1e-05 back into params.yaml without a '.'; the params loader still reads a number
+    assert not err
+    dvc_written = tmp_path / "dvc_written.yaml"
+    dvc_written.write_text("train:\n  weight_decay: 1e-05\n")
+    assert config.load_section("train", dvc_written).weight_decay == 1e-05
     rc, out, err = _tune(["--apply", str(path), "--apply-as", "set"], capsys)
     words = shlex.split(out)
     assert rc == 0 and words[::2] == ["--set"] * len(values) and not err

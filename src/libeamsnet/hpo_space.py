@@ -307,9 +307,3 @@ def dvc_flags(values: dict[str, Any]) -> str:
 def set_flags(values: dict[str, Any]) -> str:
     """The ``--set`` flags of a pipelines/ script (train.py ...), shell-quoted (use with ``eval``)."""
     return " ".join(f"--set {shlex.quote(o)}" for o in overrides_from(values))
-
-
-def dvc_exponent_floats(values: dict[str, Any]) -> list[str]:
-    """Keys whose float value ``dvc exp run -S`` writes back to params.yaml in exponent form without a
-    '.' (``1e-05``: Python's repr below 1e-4), which PyYAML - and so libeamsnet.config - reads as a string."""
-    return [k for k, v in values.items() if isinstance(v, float) and "e" in repr(v) and "." not in repr(v)]

@@ -1,0 +1,30 @@
+"""Atomic writes: all or nothing, and the file mode a plain open() would give."""
+
+import os
+
+import numpy as np
+import pytest
+
+from libeamsnet.io import atomic_path, load_npz, save_npz, write_json
+
+
+def test_atomic_outputs_get_the_umask_mode_not_mkstemps_0600(tmp_path):
+    old = os.umask(0o022)
+    try:
+        write_json(tmp_path / "m.json", {"a": 1})
+        save_npz(tmp_path / "w.npz", x=np.zeros(3))
+    finally:
+        os.umask(old)
+    for name in ("m.json", "w.npz"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name
+
+
+def test_a_failed_write_leaves_neither_a_partial_file_nor_a_temp_file(tmp_path):
+    target = tmp_path / "out.npz"
+    save_npz(target, x=np.arange(3.0))
+    with pytest.raises(RuntimeError):
+        with atomic_path(target, suffix=".npz") as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed")
+    assert [p.name for p in tmp_path.iterdir()] == ["out.npz"]
+    np.testing.assert_array_equal(load_npz(target, {"x": 1})["x"], np.arange(3.0))
