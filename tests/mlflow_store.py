@@ -6,11 +6,13 @@ session and copied for each test (``store`` fixture).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -36,21 +38,30 @@ def template_db(tmp_path_factory) -> Path:
     return db
 
 
+@contextlib.contextmanager
+def copied_store(template_db: Path, mlruns: Path) -> Iterator[str]:
+    """A copy of the empty template store at ``mlruns``/mlflow.db, the process's tracking URI for the
+    block (models:/ URIs resolve there, never to a stray ./mlflow.db); yields its URI."""
+    import mlflow
+
+    mlruns.mkdir(parents=True, exist_ok=True)
+    shutil.copy(template_db, mlruns / "mlflow.db")
+    uri = f"sqlite:///{mlruns / 'mlflow.db'}"
+    previous = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    try:
+        yield uri
+    finally:
+        mlflow.set_tracking_uri(previous)
+
+
 @pytest.fixture
 def store(tmp_path, template_db, monkeypatch) -> str:
     """A fresh (copied) sqlite store in tmp_path/mlruns; returns its URI. MLFLOW_TRACKING_URI unset."""
-    import mlflow
-
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.delenv("LIBEAMSNET_MLFLOW_DIR", raising=False)
-    db = tmp_path / "mlruns" / "mlflow.db"
-    db.parent.mkdir(parents=True)
-    shutil.copy(template_db, db)
-    previous = mlflow.get_tracking_uri()
-    uri = f"sqlite:///{db}"
-    mlflow.set_tracking_uri(uri)  # models:/ URIs resolve here (never a stray ./mlflow.db)
-    yield uri
-    mlflow.set_tracking_uri(previous)
+    with copied_store(template_db, tmp_path / "mlruns") as uri:
+        yield uri
 
 
 def tiny_model(pattern: str = "missing-2-4", seed: int = 0):

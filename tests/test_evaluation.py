@@ -23,7 +23,7 @@ from libeamsnet.cli import run as cli_run
 from libeamsnet.config import build, load_section
 from libeamsnet.errormodel import SynthesizeConfig, beam_matrix, synthesize_beams
 from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.evaluation import (METHODS, EvalOutputs, EvaluateConfig, evaluate, imu_mean_windows,
+from libeamsnet.evaluation import (METHODS, EvaluateConfig, evaluate, imu_mean_windows,
                                    model_velocity, predict_missing)
 from libeamsnet.io import load_npz, save_npz
 from libeamsnet.model import LiBeamsNet, ModelConfig

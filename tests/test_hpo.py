@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import runpy
 import shlex
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from libeamsnet.tracking import TrackingConfig
 from libeamsnet.training import TrainConfig
 
 from mlflow_store import REPO, store, template_db  # noqa: F401 (fixtures)
+from httpserver import free_port
 from test_training import write_windows
 
 PATTERN = "missing-2-4"
@@ -137,17 +137,11 @@ def test_null_keeps_the_params_value_and_params_file_section_loads(tmp_path):
 
 # --- bad inputs fail before any training ------------------------------------------------------------
 
-def _closed_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_unreachable_postgres_fails_fast_naming_the_uri(tmp_path, windows, monkeypatch):
     import lightning.pytorch as pl
 
     monkeypatch.setattr(pl.Trainer, "fit", lambda *a, **k: pytest.fail("Trainer.fit was reached"))
-    port = _closed_port()
+    port = free_port()
     cfg = optuna_cfg(tmp_path, storage=f"postgresql://hpo:s3cret@127.0.0.1:{port}/optuna")
     t0 = time.perf_counter()
     with pytest.raises(HPOError) as e:
@@ -176,7 +170,7 @@ def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
     cases = [(["--pattern", "missing-5"], "patterns: unknown pattern 'missing-5'"),
              (["--set", "optuna.space.optimizer=[adam, lbfgs]"], "space.optimizer: unknown optimizer 'lbfgs'"),
              (["--set", "optuna.pruner=sometimes"], "pruner: must be one of"),
-             (["--storage", f"postgresql://127.0.0.1:{_closed_port()}/x"], "is not reachable"),
+             (["--storage", f"postgresql://127.0.0.1:{free_port()}/x"], "is not reachable"),
              (["--windows", str(tmp_path / "nowhere")], "val.npz: file: does not exist"),
              (["--windows", str(no_train)], "train.npz: file: does not exist")]
     for extra, words in cases:

@@ -30,6 +30,7 @@ import yaml
 from optuna.trial import TrialState
 
 from mlflow_store import REPO, _quiet_env, template_db  # noqa: F401 (fixture)
+from httpserver import free_port
 from test_training import write_windows
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")]
@@ -44,12 +45,6 @@ def _pg_bin() -> Path | None:
         if (d / "initdb").is_file() and (d / "pg_ctl").is_file() and (d / "postgres").is_file():
             return d
     return None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +66,7 @@ def postgres():
         for p in (base, sock):
             os.chown(p, user.pw_uid, user.pw_gid)
     kw = {"user": user.pw_name} if user is not None else {}
-    port = _free_port()
+    port = free_port()
     started = False
     try:
         subprocess.run([str(bin_dir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8",

@@ -6,12 +6,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -19,7 +15,8 @@ import pytest
 
 from libeamsnet import registry, tracking
 
-from mlflow_store import fake_metrics, template_db, tiny_model  # noqa: F401 (fixtures)
+from httpserver import free_port, server_process
+from mlflow_store import copied_store, fake_metrics, template_db, tiny_model  # noqa: F401 (fixtures)
 
 pytestmark = pytest.mark.slow
 
@@ -29,38 +26,24 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--disable-dev-shm-usage", "--hide-scrollbars", "--window-size=1500,1000"]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def ui_store(tmp_path_factory, template_db):
     """Two pipelines (parents), one child per pattern each, two registered versions per pattern, promoted."""
-    import mlflow
-
-    d = tmp_path_factory.mktemp("ui") / "mlruns"
-    d.mkdir()
-    shutil.copy(template_db, d / "mlflow.db")
-    uri = f"sqlite:///{d / 'mlflow.db'}"
-    previous = mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(uri)
-    t = tracking.Tracker.open(tracking.TrackingConfig(), uri=uri)
-    parents, children = [], {}
-    for i in range(2):
-        parent = t.get_or_create_parent(f"pipeline-{i}", {tracking.TAG_DATA_SOURCE: "simulated"})
-        parents.append(parent)
-        for pattern, vafs in PATTERNS.items():
-            child = t.start_child_run(pattern, parent, {"seed": i, "train.epochs": 1})
-            t.log_metrics(child, {"val_loss": 0.1 / (i + 1)})
-            res = t.log_evaluation(child, fake_metrics(pattern, vafs[i]), [], tiny_model(pattern, seed=i), pattern,
-                                   "simulated")
-            assert res["version"] is not None
-            children.setdefault(parent, []).append(child)
-        rows = registry.promote(list(PATTERNS), "simulated", t.client)
-        t.finish_run(parent)
-    mlflow.set_tracking_uri(previous)
+    with copied_store(template_db, tmp_path_factory.mktemp("ui") / "mlruns") as uri:
+        t = tracking.Tracker.open(tracking.TrackingConfig(), uri=uri)
+        parents, children = [], {}
+        for i in range(2):
+            parent = t.get_or_create_parent(f"pipeline-{i}", {tracking.TAG_DATA_SOURCE: "simulated"})
+            parents.append(parent)
+            for pattern, vafs in PATTERNS.items():
+                child = t.start_child_run(pattern, parent, {"seed": i, "train.epochs": 1})
+                t.log_metrics(child, {"val_loss": 0.1 / (i + 1)})
+                res = t.log_evaluation(child, fake_metrics(pattern, vafs[i]), [], tiny_model(pattern, seed=i),
+                                       pattern, "simulated")
+                assert res["version"] is not None
+                children.setdefault(parent, []).append(child)
+            rows = registry.promote(list(PATTERNS), "simulated", t.client)
+            t.finish_run(parent)
     return {"uri": uri, "experiment_id": t.experiment_id, "parents": parents, "children": children, "rows": rows}
 
 
@@ -68,37 +51,13 @@ def ui_store(tmp_path_factory, template_db):
 def server(ui_store, tmp_path_factory):
     """`mlflow server` on a free 127.0.0.1 port; always stopped at the end."""
     port = free_port()
-    log = tmp_path_factory.mktemp("server") / "server.log"
     exe = Path(sys.executable).with_name("mlflow")
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    with open(log, "wb") as f:
-        proc = subprocess.Popen([str(exe), "server", "--backend-store-uri", ui_store["uri"], "--host", "127.0.0.1",
-                                 "--port", str(port), "--workers", "1"], stdout=f, stderr=subprocess.STDOUT,
-                                env=env, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"mlflow server exited ({proc.returncode}):\n{log.read_text()[-3000:]}")
-            try:
-                with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except (urllib.error.URLError, OSError):
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"mlflow server not up after 120 s:\n{log.read_text()[-3000:]}")
-            time.sleep(0.5)
+    with server_process([str(exe), "server", "--backend-store-uri", ui_store["uri"], "--host", "127.0.0.1",
+                         "--port", str(port), "--workers", "1"], f"{base}/health",
+                        tmp_path_factory.mktemp("server") / "server.log", "mlflow server", 120, env=env):
         yield base
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=8)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
 
 
 def api(base: str, path: str, body: dict | None = None) -> dict:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 import json
 import runpy
-import shutil
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from libeamsnet.errors import DataError
 from libeamsnet.patterns import PATTERN_NAMES
 from libeamsnet.predict import PredictError, Recording
 
-from mlflow_store import REPO, fake_metrics, run_python, store, template_db, tiny_model  # noqa: F401
+from mlflow_store import REPO, copied_store, fake_metrics, run_python, store, template_db, tiny_model  # noqa: F401
 
 TILT = 20.0
 
@@ -67,17 +66,9 @@ def register_champions(uri, patterns, source="simulated", seed0=0):
 @pytest.fixture(scope="module")
 def champions(tmp_path_factory, template_db):
     """A store with a champion for each of the ten patterns."""
-    import mlflow
-
-    d = tmp_path_factory.mktemp("predict") / "mlruns"
-    d.mkdir()
-    shutil.copy(template_db, d / "mlflow.db")
-    uri = f"sqlite:///{d / 'mlflow.db'}"
-    previous = mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(uri)
-    register_champions(uri, PATTERN_NAMES)
-    yield uri
-    mlflow.set_tracking_uri(previous)
+    with copied_store(template_db, tmp_path_factory.mktemp("predict") / "mlruns") as uri:
+        register_champions(uri, PATTERN_NAMES)
+        yield uri
 
 
 def direct_model(uri, pattern_name, imu, ping, beams_row):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from libeamsnet.evaluation import model_velocity, predict_missing
 from libeamsnet.patterns import get_pattern
 from libeamsnet.registry import RegistryError
 
-from mlflow_store import REPO, run_python, store, template_db, tiny_model  # noqa: F401 (fixtures)
+from mlflow_store import REPO, copied_store, run_python, store, template_db, tiny_model  # noqa: F401 (fixtures)
 
 
 def imu_batch(n: int, pattern: str, seed: int = 1):
@@ -98,18 +97,10 @@ def test_model_has_signature_example_and_loads_with_pyfunc_and_pytorch(store):
 def reg(tmp_path_factory, template_db):
     """One store and one logged model for the registration / promotion tests (each test uses its own
     pattern, so they do not interact)."""
-    import mlflow
-
-    d = tmp_path_factory.mktemp("registry") / "mlruns"
-    d.mkdir()
-    shutil.copy(template_db, d / "mlflow.db")
-    uri = f"sqlite:///{d / 'mlflow.db'}"
-    previous = mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(uri)
-    t = tracking.Tracker.open(tracking.TrackingConfig(), uri=uri)
-    _, info = log_into_new_run(t, tiny_model("missing-2-4"), "missing-2-4")
-    yield t, info.model_uri
-    mlflow.set_tracking_uri(previous)
+    with copied_store(template_db, tmp_path_factory.mktemp("registry") / "mlruns") as uri:
+        t = tracking.Tracker.open(tracking.TrackingConfig(), uri=uri)
+        _, info = log_into_new_run(t, tiny_model("missing-2-4"), "missing-2-4")
+        yield t, info.model_uri
 
 
 def add(reg, pattern, vaf, source="simulated", run=None):

@@ -5,13 +5,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import signal
-import socket
-import subprocess
 import sys
-import time
-import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -22,7 +16,8 @@ from libeamsnet import predict, serving
 from libeamsnet.patterns import get_pattern
 from libeamsnet.windowing import WindowConfig, window_starts
 
-from mlflow_store import template_db  # noqa: F401 (fixture)
+from httpserver import free_port, server_process
+from mlflow_store import copied_store, template_db  # noqa: F401 (fixture)
 from test_predict import make_recording, register_champions
 
 pytestmark = pytest.mark.slow
@@ -30,60 +25,23 @@ PATTERN = "missing-2-4"
 UP_TIMEOUT_S = 180
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, template_db):
     """A temp store with a missing-2-4 champion and `mlflow models serve` over it (killed at the end)."""
-    import mlflow
-
     d = tmp_path_factory.mktemp("serve")
-    (d / "mlruns").mkdir()
-    shutil.copy(template_db, d / "mlruns" / "mlflow.db")
-    uri = f"sqlite:///{d / 'mlruns' / 'mlflow.db'}"
-    previous = mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(uri)  # never a stray ./mlflow.db
-    register_champions(uri, [PATTERN], seed0=7)
-    port = free_port()
-    log = d / "serve.log"
-    exe = Path(sys.executable).with_name("mlflow")
-    # mlflow serve execs `uvicorn` by name: the venv's bin must be on PATH even when pytest runs as
-    # .venv/bin/python without an activated venv.
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "PYTHONWARNINGS": "ignore",
-           "PATH": f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    with open(log, "wb") as f:
-        proc = subprocess.Popen([str(exe), "models", "serve", "-m", f"models:/libeamsnet-{PATTERN}@champion",
-                                 "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port), "-w", "1"],
-                                stdout=f, stderr=subprocess.STDOUT, env=env, cwd=d, start_new_session=True)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + UP_TIMEOUT_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"mlflow models serve exited ({proc.returncode}):\n{log.read_text()[-3000:]}")
-            try:
-                with urllib.request.urlopen(f"{base}/ping", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except (urllib.error.URLError, OSError):
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"mlflow models serve not up after {UP_TIMEOUT_S} s:\n{log.read_text()[-3000:]}")
-            time.sleep(0.5)
-        yield {"base": base, "uri": uri}
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
-        mlflow.set_tracking_uri(previous)
+    with copied_store(template_db, d / "mlruns") as uri:
+        register_champions(uri, [PATTERN], seed0=7)
+        port = free_port()
+        exe = Path(sys.executable).with_name("mlflow")
+        # mlflow serve execs `uvicorn` by name: the venv's bin must be on PATH even when pytest runs as
+        # .venv/bin/python without an activated venv.
+        env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "PYTHONWARNINGS": "ignore",
+               "PATH": f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+        base = f"http://127.0.0.1:{port}"
+        with server_process([str(exe), "models", "serve", "-m", f"models:/libeamsnet-{PATTERN}@champion",
+                             "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port), "-w", "1"],
+                            f"{base}/ping", d / "serve.log", "mlflow models serve", UP_TIMEOUT_S, env=env, cwd=d):
+            yield {"base": base, "uri": uri}
 
 
 def invoke(base: str, body: dict) -> dict:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from libeamsnet import tracking
 from libeamsnet.errors import ConfigError
 from libeamsnet.tracking import TrackingConfig, TrackingError
 
+from httpserver import free_port
 from mlflow_store import fake_metrics, store, template_db, tiny_model  # noqa: F401 (fixtures)
 
 
@@ -29,12 +29,6 @@ def make_repo(root: Path, params: dict | None = None) -> Path:
     w.mkdir(parents=True, exist_ok=True)
     np.savez(w / "train.npz", v=np.arange(6.0).reshape(2, 3))
     return root
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
