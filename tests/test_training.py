@@ -303,9 +303,13 @@ def test_fast_rmsprop_flushes_subnormal_running_averages(compiled):
     assert torch.allclose(w_fast, w_ref, rtol=1e-6, atol=1e-7)  # same parameters
 
 
-def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path):
+def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path, monkeypatch):
     """The plain per-step path (raw optimizer) still advances Lightning's global_step once per
     minibatch, which ModelCheckpoint and the loggers rely on."""
+    from lightning.pytorch.core.optimizer import LightningOptimizer
+
+    # one CPU device at 32-true: the plain path is taken, Lightning's wrapper step never runs
+    monkeypatch.setattr(LightningOptimizer, "step", lambda *a, **k: pytest.fail("LightningOptimizer.step called"))
     out = tmp_path / "steps"
     train(PATTERN, SMALL_MODEL, cfg(epochs=2, steps_per_batch=3), windows, out)
     ckpt = torch.load(out / "last.ckpt", weights_only=True)

@@ -206,6 +206,7 @@ class LiBeamsNetModule(LightningModule):
         self.automatic_optimization = False
         self.history: list[dict] = []
         self.history_start: int | None = None  # len(history) when this fit started (set in on_train_start)
+        self._plain = False  # raw optimizer steps (set in on_train_start, see _plain_steps)
         self._reset_sums()
 
     def _reset_sums(self) -> None:
@@ -227,7 +228,7 @@ class LiBeamsNetModule(LightningModule):
         # step per ``batch_size`` rows, in order -- the same steps as one Lightning batch each.
         acc, gyro, beams, target = batch
         lopt = self.optimizers()
-        plain = self._plain_steps()
+        plain = self._plain
         bs = self.hparams.batch_size
         for i in range(0, target.shape[0], bs):
             y = target[i:i + bs]
@@ -248,15 +249,14 @@ class LiBeamsNetModule(LightningModule):
 
     def _plain_steps(self) -> bool:
         """True when the raw optimizer and loss.backward() are exactly what Lightning would call: one
-        process on one device at 32/64-bit precision (no gradient scaler, no DDP/FSDP/DeepSpeed)."""
+        process on one device at 32/64-bit precision (no gradient scaler, no DDP/FSDP/DeepSpeed).
+        Decided once per fit (on_train_start), not per step."""
         from lightning.pytorch.plugins.precision import DoublePrecision, Precision
         from lightning.pytorch.strategies import SingleDeviceStrategy
 
-        if getattr(self, "_plain", None) is None:
-            strategy = self.trainer.strategy
-            self._plain = (type(strategy) is SingleDeviceStrategy
-                           and type(strategy.precision_plugin) in (Precision, DoublePrecision))
-        return self._plain
+        strategy = self.trainer.strategy
+        return (type(strategy) is SingleDeviceStrategy
+                and type(strategy.precision_plugin) in (Precision, DoublePrecision))
 
     # --- per-epoch bookkeeping -------------------------------------------------------------------
     # ``history`` (one dict per finished epoch) travels in every checkpoint, so train_metrics.json
@@ -270,6 +270,7 @@ class LiBeamsNetModule(LightningModule):
 
     def on_train_start(self) -> None:
         self.history_start = len(self.history)
+        self._plain = self._plain_steps()
 
     def on_train_epoch_start(self) -> None:
         # Dropout masks from a generator state that depends only on (seed, epoch), like the shuffling:
