@@ -119,20 +119,13 @@ def check_storage(storage: str, root: str | os.PathLike, timeout_s: float = 5.0)
         if not os.access(folder, os.W_OK) or (Path(where).exists() and not os.access(where, os.W_OK)):
             raise HPOError(f"optuna storage journal:{where}: not writable")
         return f"journal:{where}"
-    import sqlalchemy
+    from .tracking import database_unreachable
 
-    scheme = where.split(":", 1)[0].split("+")[0].lower()
-    connect_args = {"connect_timeout": max(1, int(timeout_s))} if scheme in ("postgresql", "mysql") else {}
-    try:
-        engine = sqlalchemy.create_engine(where, connect_args=connect_args)
-        with engine.connect():
-            pass
-        engine.dispose()
-    except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
-        reason = (str(e).splitlines() or [type(e).__name__])[0][:300]
-        raise HPOError(f"optuna storage {redact(where)} is not reachable ({type(e).__name__}: {reason}); "
+    problem = database_unreachable(where, timeout_s)
+    if problem:
+        raise HPOError(f"optuna storage {redact(where)} is not reachable ({problem}); "
                        "start the database or pass another --storage (empty: the journal file "
-                       f"{DEFAULT_JOURNAL})") from None
+                       f"{DEFAULT_JOURNAL})")
     return redact(where)
 
 

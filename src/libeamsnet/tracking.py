@@ -264,6 +264,23 @@ def _env(**values: str) -> Iterator[None]:
                 os.environ[k] = v
 
 
+def database_unreachable(url: str, timeout_s: float = 5.0) -> str | None:
+    """None if one SQLAlchemy connection to ``url`` opens (within ``timeout_s`` on PostgreSQL/MySQL),
+    else "<ExceptionType>: <first line of its message>". Used for the MLflow and the Optuna stores."""
+    import sqlalchemy
+
+    scheme = url.split(":", 1)[0].split("+")[0].lower()
+    connect_args = {"connect_timeout": max(1, int(timeout_s))} if scheme in ("postgresql", "mysql") else {}
+    try:
+        engine = sqlalchemy.create_engine(url, connect_args=connect_args)
+        with engine.connect():
+            pass
+        engine.dispose()
+    except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
+        return f"{type(e).__name__}: {(str(e).splitlines() or [type(e).__name__])[0][:300]}"
+    return None
+
+
 def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
     """Raise one TrackingError naming ``uri`` if the store cannot be used - fast (no retries)."""
     scheme = _scheme(uri)
@@ -293,17 +310,9 @@ def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
             raise TrackingError(f"tracking store {uri}: {db} is not writable; {hint}")
         return
     if scheme in DB_SCHEMES:
-        import sqlalchemy
-
-        connect_args = {"connect_timeout": max(1, int(timeout_s))} if scheme in ("postgresql", "mysql") else {}
-        try:
-            engine = sqlalchemy.create_engine(uri, connect_args=connect_args)
-            with engine.connect():
-                pass
-            engine.dispose()
-        except Exception as e:  # noqa: BLE001
-            reason = str(e).splitlines()[0][:300]
-            raise TrackingError(f"tracking database {uri} is not reachable ({type(e).__name__}: {reason}); {hint}") from None
+        problem = database_unreachable(uri, timeout_s)
+        if problem:
+            raise TrackingError(f"tracking database {uri} is not reachable ({problem}); {hint}")
         return
     raise TrackingError(f"tracking URI {uri!r}: unsupported scheme {scheme!r}; {hint}")
 
