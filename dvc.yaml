@@ -5,11 +5,11 @@ stages:
     cmd: python pipelines/download.py --out data/raw
     deps:
       - pipelines/download.py
-      - src/libeamsnet/sources.py
-      - src/libeamsnet/download.py
-      - src/libeamsnet/simulator.py
-      - src/libeamsnet/motion.py
-      - src/libeamsnet/rawdata.py
+      - src/libeamsnet/cli/download.py
+      - src/libeamsnet/data/sources.py
+      - src/libeamsnet/data/download.py
+      - src/libeamsnet/data/rawdata.py
+      - src/libeamsnet/simulator
     params:
       - download
       - simulator
@@ -20,7 +20,8 @@ stages:
     cmd: python pipelines/synthesize.py --raw data/raw --out data/beams
     deps:
       - pipelines/synthesize.py
-      - src/libeamsnet/errormodel.py
+      - src/libeamsnet/cli/synthesize.py
+      - src/libeamsnet/physics/beams.py
       - data/raw
     params:
       - synthesize
@@ -31,7 +32,8 @@ stages:
     cmd: python pipelines/window.py --raw data/raw --beams data/beams --out data/windows --summary metrics/window_summary.json
     deps:
       - pipelines/window.py
-      - src/libeamsnet/windowing.py
+      - src/libeamsnet/cli/window.py
+      - src/libeamsnet/data/windowing.py
       - data/raw
       - data/beams
     params:
@@ -48,14 +50,15 @@ stages:
       cmd: python pipelines/train.py --pattern ${item} --windows data/windows --out models/${item}
       deps:
         - pipelines/train.py
-        - src/libeamsnet/model.py
-        - src/libeamsnet/datamodule.py
-        - src/libeamsnet/lit_module.py
-        - src/libeamsnet/training.py
+        - src/libeamsnet/cli/train.py
+        - src/libeamsnet/models
+        - src/libeamsnet/data/datamodule.py
+        - src/libeamsnet/data/windows.py
         - data/windows
       params:
         - model
         - train
+        - window.length
         - tracking.enabled
       outs:
         - models/${item}/mlflow_run.json
@@ -72,9 +75,10 @@ stages:
       cmd: python pipelines/evaluate.py --pattern ${item} --windows data/windows --model models/${item}/model.ckpt --out metrics/eval/${item}
       deps:
         - pipelines/evaluate.py
-        - src/libeamsnet/evaluation.py
-        - src/libeamsnet/baselines.py
-        - src/libeamsnet/metrics.py
+        - src/libeamsnet/cli/evaluate.py
+        - src/libeamsnet/evaluation/evaluate.py
+        - src/libeamsnet/models/inference.py
+        - src/libeamsnet/physics
         - data/windows
         - models/${item}/model.ckpt
         - models/${item}/mlflow_run.json
@@ -95,7 +99,8 @@ stages:
     cmd: python pipelines/summarize.py --params params.yaml --metrics metrics/eval --out metrics/summary
     deps:
       - pipelines/summarize.py
-      - src/libeamsnet/summary.py
+      - src/libeamsnet/cli/summarize.py
+      - src/libeamsnet/evaluation/summary.py
       - metrics/eval
     params:
       - patterns
@@ -115,9 +120,12 @@ stages:
 
   promote:
     cmd: python pipelines/promote.py --params params.yaml --models models --out metrics/promotion.json
+    always_changed: true     # its effect (the registry's aliases, the parent runs) is outside DVC's outputs
     deps:
       - pipelines/promote.py
-      - src/libeamsnet/registry.py
+      - src/libeamsnet/cli/promote.py
+      - src/libeamsnet/mlops/promotion.py
+      - src/libeamsnet/mlops/registry.py
       - metrics/eval          # after every evaluate@<pattern>
     params:
       - patterns

@@ -1,8 +1,6 @@
 # libeamsnet configuration: the only place for settings. Each section is a dataclass in the module
 # that uses it (see libeamsnet.config.SECTIONS); unknown keys are rejected.
-# Override one value for a run: dvc exp run -S synthesize.noise_std=0.02, or --set on a pipelines/ script.
-
-seed: 0
+# Override one value for a run: dvc exp run -S synthesize.noise_std=0.02, or --set on a libeamsnet command.
 
 # The missing-beam patterns to train and evaluate (dvc.yaml expands train@<pattern>, evaluate@<pattern>).
 patterns:
@@ -34,61 +32,74 @@ download:
 
 simulator:                   # the embedded 6-DOF AUV simulator (docs/simulator.md); used by source: simulated
   seed: 0
-  train_val_seconds: 13900   # ~ the paper's TrainAndValidation (13,886 s); tests use a few hundred
-  test_seconds: 2000         # ~ the paper's Test (2,001 s), "another day"
-  train_val_missions: 9
-  test_missions: 1
-  dvl_mounting_yaw_deg: 45.0 # as in the BeamsNet data: forward = (x - y)/sqrt(2), beams 2/4 aft/fore
-  dvl_lever_arm_m: [0.0, 0.0, 0.0]
-  gravity_mps2: 9.81
-  latitude_deg: 32.8
-  earth_rate: true
-  survey_speeds_mps: [1.5, 2.05]
-  survey_speed_weights: [0.25, 0.75]
-  slow_fraction: 0.14
-  slow_fraction_trend: 4.0
-  slow_surge_mps: [-0.15, 0.15]
-  surface_block_seconds: [300.0, 600.0]
-  leg_seconds: [60.0, 300.0]
-  turn_rate_deg_s: [3.0, 8.0]
-  turn_speed_factor: 0.85
-  sideslip_gain_s: 1.5
-  turn_roll_factor: 1.0
-  survey_depth_m: [8.0, 30.0]
-  depth_change_prob: 0.3
-  max_flight_path_deg: 15.0
-  current_mps: 0.12
-  surface_current_mps: 0.1
-  static_roll_deg: [0.0, 2.0]
-  trim_pitch_deg: [-0.3, 0.8]
-  attitude_jitter_deg: [0.3, 0.045, 0.08]
-  velocity_jitter_mps: [0.01, 0.02, 0.03]
-  sea_state_hs_m: 0.5
-  wave_period_s: 5.0
-  wave_roll_gain: 1.0
-  wave_pitch_gain: 0.7
-  hull_length_m: 4.5
-  test_survey_speeds_mps: [1.8, 2.05]
-  test_survey_speed_weights: [0.3, 0.7]
-  test_slow_fraction: 0.75
-  test_slow_surge_mps: [-0.6, 0.1]
-  test_sea_state_hs_m: 0.6
-  test_wave_period_s: 6.0
-  test_current_mps: 0.15
-  test_surface_current_mps: 0.3
-  test_bias_scale: 2.0
-  acc_noise_std: 0.003
-  gyro_noise_std: 1.0e-4
-  acc_bias_std: 0.005
-  gyro_bias_std: 1.0e-5
   speed_cues: true           # thruster vibration ~ speed (a documented assumption); false = pure kinematics
-  vibration_acc_rms: [0.015, 0.03, 0.02]
-  vibration_freq_hz: 24.0
-  vibration_freq_per_mps: 0.0
-  vibration_speed_exponent: 0.5
-  vibration_ref_speed_mps: 2.0
-  vibration_mission_spread: 0.3
-  trim_pitch_deg_per_mps2: 0.0
+  days:                      # what differs between the two recording days
+    train:                   # TrainAndValidation (the train and val splits)
+      seconds: 13900         # ~ the paper's TrainAndValidation (13,886 s); tests use a few hundred
+      missions: 9
+      survey_speeds_mps: [1.5, 2.05]
+      survey_speed_weights: [0.25, 0.75]
+      slow_fraction: 0.14
+      slow_surge_mps: [-0.15, 0.15]
+      sea_state_hs_m: 0.5
+      wave_period_s: 5.0
+      current_mps: 0.12
+      surface_current_mps: 0.1
+      bias_scale: 1.0
+    test:                    # Test: "another day" (other speeds, sea, currents, IMU biases)
+      seconds: 2000          # ~ the paper's Test (2,001 s)
+      missions: 1
+      survey_speeds_mps: [1.8, 2.05]
+      survey_speed_weights: [0.3, 0.7]
+      slow_fraction: 0.75
+      slow_surge_mps: [-0.6, 0.1]
+      sea_state_hs_m: 0.6
+      wave_period_s: 6.0
+      current_mps: 0.15
+      surface_current_mps: 0.3
+      bias_scale: 2.0
+  dvl:
+    mounting_yaw_deg: 45.0   # as in the BeamsNet data: forward = (x - y)/sqrt(2), beams 2/4 aft/fore
+    lever_arm_m: [0.0, 0.0, 0.0]
+  earth:
+    gravity_mps2: 9.81
+    latitude_deg: 32.8
+    earth_rate: true
+  motion:
+    slow_fraction_trend: 4.0
+    surface_block_seconds: [300.0, 600.0]
+    leg_seconds: [60.0, 300.0]
+    turn_rate_deg_s: [3.0, 8.0]
+    turn_speed_factor: 0.85
+    sideslip_gain_s: 1.5
+    turn_roll_factor: 1.0
+    survey_depth_m: [8.0, 30.0]
+    depth_change_prob: 0.3
+    max_flight_path_deg: 15.0
+    static_roll_deg: [0.0, 2.0]
+    trim_pitch_deg: [-0.3, 0.8]
+    trim_pitch_deg_per_mps2: 0.0
+    attitude_jitter_deg: [0.3, 0.045, 0.08]
+    velocity_jitter_mps: [0.01, 0.02, 0.03]
+  sea:
+    wave_roll_gain: 1.0
+    wave_pitch_gain: 0.7
+    hull_length_m: 4.5
+  imu:
+    acc_noise_std: 0.003
+    gyro_noise_std: 1.0e-4
+    acc_bias_std: 0.005
+    gyro_bias_std: 1.0e-5
+  vibration:
+    acc_rms: [0.015, 0.03, 0.02]
+    freq_hz: 24.0
+    freq_per_mps: 0.0
+    speed_exponent: 0.5
+    ref_speed_mps: 2.0
+    mission_spread: 0.3
+  ahrs:                      # the attitude channel (roll, pitch, heading at the DVL pings)
+    roll_pitch_noise_deg: 0.1
+    yaw_noise_deg: 0.5
 
 synthesize:                  # the DVL error model y = H(v(1+s)) + b + n (paper eq. 4)
   seed: 1
@@ -111,7 +122,6 @@ model:                       # LiBeamsNet (paper values; docs/deviations.md)
   hidden: [512, 256, 64]     # fully connected widths after flatten+concat (1188 inputs)
   activation: relu
   dropout: 0.2               # nn.Dropout: off at inference (the reference code's F.dropout is not)
-  window: 100                # IMU samples per window
   normalize: false           # standardise inputs with training-split statistics (paper: no)
 
 train:                       # paper: 50 epochs, batch 32, lr 0.01, RMSprop

@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from libeamsnet.errormodel import SynthesizeConfig, synthesize_beams
-from libeamsnet.evaluation import EvaluateConfig, evaluate
+from libeamsnet.physics.beams import SynthesizeConfig, synthesize_beams
+from libeamsnet.evaluation.evaluate import EvaluateConfig, evaluate
 from libeamsnet.io import save_npz, write_json
-from libeamsnet.model import LiBeamsNet, ModelConfig
+from libeamsnet.models.config import ModelConfig
+from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
 
 SIZES = {"train": 14_000, "val": 3_500, "test": 2_000}

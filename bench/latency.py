@@ -34,9 +34,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from libeamsnet import export, serving
+from libeamsnet.deploy import export
+from libeamsnet.mlops import flavor
 from libeamsnet.io import write_json
-from libeamsnet.model import LiBeamsNet, ModelConfig
+from libeamsnet.models.config import ModelConfig
+from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
 
 TARGET_MS = 0.2
@@ -49,7 +51,7 @@ def build(pattern: str = "missing-2-4"):
     norm_path = REPO / "data" / "windows" / "norm.json"
     if norm_path.is_file():
         model.set_normalization(json.loads(norm_path.read_text()))
-    return serving.serving_from_model(model.eval(), 20.0)
+    return flavor.serving_from_model(model.eval(), 20.0)
 
 
 def inputs(sv, n: int, seed: int = 0) -> torch.Tensor:

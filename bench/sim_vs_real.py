@@ -121,8 +121,8 @@ def fmt(x, nd=3):
 def markdown(res: dict) -> str:
     s = res["speed"]
     lines = [f"# Simulator vs real data (`{res['command']}`)", "",
-             f"Simulation of the full-size dataset: {res['simulate_seconds']:.2f} s ({res['sim_config']['train_val_seconds']}"
-             f" + {res['sim_config']['test_seconds']} s of data).", "",
+             f"Simulation of the full-size dataset: {res['simulate_seconds']:.2f} s ({res['sim_config']['days']['train']['seconds']}"
+             f" + {res['sim_config']['days']['test']['seconds']} s of data).", "",
              "## Speed [m/s] (BeamsNet V files vs simulated V; DVL frame, forward = (x - y)/sqrt 2)", "",
              "| data | mean | std | p5 | p25 | p50 | p75 | p95 |", "|---|---|---|---|---|---|---|---|"]
     for key, d in s.items():
@@ -155,14 +155,20 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "sim_vs_real"))
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="simulator overrides (YAML values), e.g. speed_cues=false")
+                   help="simulator overrides (YAML values, dotted keys), e.g. speed_cues=false vibration.freq_hz=20")
     a = p.parse_args()
     shared = Path(a.shared)
 
     import yaml
     from libeamsnet.config import build
-    cfg = build(SimulatorConfig, {"seed": a.seed, **{kv.split("=", 1)[0]: yaml.safe_load(kv.split("=", 1)[1])
-                                                   for kv in a.set}}, "--set")
+    data: dict = {"seed": a.seed}
+    for kv in a.set:  # dotted keys into the nested section, as `dvc exp run -S simulator.<key>=...`
+        keys, value = kv.split("=", 1)[0].split("."), yaml.safe_load(kv.split("=", 1)[1])
+        node = data
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    cfg = build(SimulatorConfig, data, "--set")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         simulate(cfg, tmp)

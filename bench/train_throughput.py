@@ -1,4 +1,4 @@
-"""Training throughput: a plain PyTorch loop vs. the Lightning path of ``libeamsnet.training.train``.
+"""Training throughput: a plain PyTorch loop vs. the Lightning path of ``libeamsnet.models.training.train``.
 
     python bench/train_throughput.py [--n-train 10400] [--n-val 3500] [--epochs 4] [--rounds 3]
                                      [--threads 0] [--data data/windows] [--set train.<field>=<value> ...]
@@ -58,7 +58,8 @@ def worker_plain(windows: Path, epochs: int, threads: int = 0) -> dict:
     if threads > 0:
         torch.set_num_threads(threads)
 
-    from libeamsnet.model import LiBeamsNet, ModelConfig
+    from libeamsnet.models.config import ModelConfig
+    from libeamsnet.models.net import LiBeamsNet
     from libeamsnet.patterns import get_pattern
 
     p = get_pattern(PATTERN)
@@ -91,8 +92,9 @@ def worker_lightning(windows: Path, epochs: int, overrides: list[str]) -> dict:
     import torch
 
     from libeamsnet.config import build
-    from libeamsnet.model import ModelConfig
-    from libeamsnet.training import TrainConfig, train
+    from libeamsnet.models.config import ModelConfig
+    from libeamsnet.models.config import TrainConfig
+    from libeamsnet.models.training import train
 
     t_imported = time.perf_counter()
     import yaml

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from libeamsnet.io import write_json
-from libeamsnet.rawdata import from_beamsnet_arrays
-from libeamsnet.windowing import WindowConfig, make_windows
+from libeamsnet.data.rawdata import from_beamsnet_arrays
+from libeamsnet.data.windowing import WindowConfig, make_windows
 
 
 def reference_loop(imu_in: np.ndarray, v: np.ndarray, beams: np.ndarray):

@@ -1,34 +1,8 @@
-"""DVC stage `download`: fetch (or simulate) the recordings -> data/raw/{train,val,test}.npz, meta.json.
-
-Usage: python pipelines/download.py [--params params.yaml] [--set download.source=akit] [--out data/raw]
-"""
+"""DVC stage `download`: fetch (or simulate) the recordings -> data/raw/{train,val,test}.npz, meta.json (libeamsnet.cli.download; --help lists the options)."""
 
 import sys
-from pathlib import Path
 
-from libeamsnet.cli import base_parser, run
-from libeamsnet.config import load_section
-from libeamsnet.io import write_json
-from libeamsnet.rawdata import SPLITS, save_split
-from libeamsnet.sources import load_source
-
-
-def main(argv=None):
-    p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--out", default="data/raw")
-    a = p.parse_args(argv)
-    cfg = load_section("download", a.params, a.overrides)
-    sim = load_section("simulator", a.params, a.overrides) if cfg.source == "simulated" else None
-    splits = load_source(cfg, sim)
-    out = Path(a.out)
-    meta = {"source": cfg.source, "splits": {}}
-    for name in SPLITS:
-        save_split(out / f"{name}.npz", splits[name])
-        s = splits[name]
-        meta["splits"][name] = {"dvl_samples": len(s.dvl_v), "imu_samples": len(s.imu), "missions": s.missions()}
-        print(f"{name:5s}: {len(s.dvl_v):6d} DVL samples, {len(s.imu):8d} IMU samples, missions {s.missions()}")
-    write_json(out / "meta.json", meta)
-
+from libeamsnet.cli import stage
 
 if __name__ == "__main__":
-    sys.exit(run(main))
+    sys.exit(stage("download"))

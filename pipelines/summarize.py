@@ -1,47 +1,8 @@
-"""DVC stage `summarize`: one table of every variant's metrics (test split; val too in the CSV).
+"""DVC stage `summarize`: one table of every variant's metrics (test split; val too in the CSV) (libeamsnet.cli.summarize; --help lists the options)."""
 
-Writes <out>.csv, <out>.md, <out>_bars.csv (DVC bar chart: x=test_vaf / test_rmse_pct, y=variant) and
-<out>_bars.png. With --params, only the patterns listed in params.yaml are summarised (a folder may
-still hold metrics of a pattern that was dropped from the list).
-Usage: python pipelines/summarize.py [--params params.yaml] [--metrics metrics/eval | metrics/eval/missing-2-4/metrics.json ...]
-       [--out metrics/summary] [--no-png]
-"""
-
-import argparse
 import sys
-from pathlib import Path
 
-from libeamsnet.cli import run
-from libeamsnet.config import read_params
-from libeamsnet.errors import DataError
-from libeamsnet.patterns import get_pattern
-from libeamsnet.summary import write_summary
-
-
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--params", default=None, help="summarise only the `patterns` listed in this file")
-    p.add_argument("--metrics", nargs="+", default=["metrics/eval"],
-                   help="metrics.json files and/or folders holding <pattern>/metrics.json")
-    p.add_argument("--out", default="metrics/summary", help="output prefix (default metrics/summary)")
-    p.add_argument("--no-png", action="store_true", help="skip the matplotlib bar chart")
-    a = p.parse_args(argv)
-    inputs = a.metrics
-    if a.params:
-        patterns = [get_pattern(n).name for n in read_params(a.params).get("patterns", [])]
-        folders = [Path(m) for m in a.metrics if Path(m).is_dir()]
-        inputs = [m for m in a.metrics if not Path(m).is_dir()]
-        for name in patterns:
-            found = [f / name / "metrics.json" for f in folders if (f / name / "metrics.json").is_file()]
-            if not found:
-                raise DataError(folders[0] / name / "metrics.json" if folders else name, "file",
-                                f"no metrics for pattern {name} (run evaluate@{name} first)")
-            inputs += found[:1]
-    paths = write_summary(inputs, a.out, png=not a.no_png)
-    print("summarize: wrote " + ", ".join(str(x) for x in paths.values()))
-    print(Path(paths["md"]).read_text())
-    return paths
-
+from libeamsnet.cli import stage
 
 if __name__ == "__main__":
-    sys.exit(run(main))
+    sys.exit(stage("summarize"))

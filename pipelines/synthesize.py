@@ -1,36 +1,8 @@
-"""DVC stage `synthesize`: beams from the reference DVL velocity with the error model (paper eq. 4).
-
-Writes data/beams/{train,val,test}.npz with `beams_ref` (error-free H v) and `beams_meas`
-(H(v(1+s)) + b + n), row-aligned with data/raw/<split>.npz.
-Usage: python pipelines/synthesize.py [--params params.yaml] [--set synthesize.noise_std=0.02] [--raw data/raw] [--out data/beams]
-"""
+"""DVC stage `synthesize`: beams from the reference DVL velocity with the error model (paper eq. 4) (libeamsnet.cli.synthesize; --help lists the options)."""
 
 import sys
-from pathlib import Path
 
-import numpy as np
-
-from libeamsnet.cli import base_parser, run
-from libeamsnet.config import load_section
-from libeamsnet.errormodel import synthesize_beams
-from libeamsnet.io import save_npz
-from libeamsnet.rawdata import SPLITS, load_split
-
-
-def main(argv=None):
-    p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--raw", default="data/raw")
-    p.add_argument("--out", default="data/beams")
-    a = p.parse_args(argv)
-    cfg = load_section("synthesize", a.params, a.overrides)
-    # One child stream per split: changing the test data never changes the training noise.
-    seeds = np.random.SeedSequence(cfg.seed).spawn(len(SPLITS))
-    for name, seed in zip(SPLITS, seeds):
-        raw = load_split(Path(a.raw) / f"{name}.npz")
-        ref, meas = synthesize_beams(raw.dvl_v, cfg, np.random.default_rng(seed))
-        save_npz(Path(a.out) / f"{name}.npz", beams_ref=ref, beams_meas=meas)
-        print(f"{name:5s}: {len(ref)} beam samples, error model {cfg.values()}")
-
+from libeamsnet.cli import stage
 
 if __name__ == "__main__":
-    sys.exit(run(main))
+    sys.exit(stage("synthesize"))

@@ -1,50 +1,8 @@
-"""DVC stage `window`: pair each DVL sample with its 1 s IMU window -> data/windows/{split}.npz.
-
-Also writes data/windows/norm.json (training-split statistics for optional input normalisation) and
-a summary (counts, dropped, mean speed per split; DVC metrics, outside the out folder).
-Usage: python pipelines/window.py [--params params.yaml] [--set window.alignment=causal] [--raw data/raw]
-       [--beams data/beams] [--out data/windows] [--summary metrics/window_summary.json]
-"""
+"""DVC stage `window`: pair each DVL sample with its 1 s IMU window -> data/windows/{split}.npz (libeamsnet.cli.window; --help lists the options)."""
 
 import sys
-from pathlib import Path
 
-from libeamsnet.cli import base_parser, run
-from libeamsnet.config import load_section
-from libeamsnet.errors import DataError
-from libeamsnet.io import load_npz, save_npz, write_json
-from libeamsnet.rawdata import SPLITS, load_split
-from libeamsnet.windowing import make_windows, norm_stats, split_summary
-
-
-def main(argv=None):
-    p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--raw", default="data/raw")
-    p.add_argument("--beams", default="data/beams")
-    p.add_argument("--out", default="data/windows")
-    p.add_argument("--summary", default="metrics/window_summary.json")
-    a = p.parse_args(argv)
-    cfg = load_section("window", a.params, a.overrides)
-    summary, windows = {"alignment": cfg.alignment, "length": cfg.length}, {}
-    for name in SPLITS:
-        raw = load_split(Path(a.raw) / f"{name}.npz")
-        beams_path = Path(a.beams) / f"{name}.npz"
-        beams = load_npz(beams_path, {"beams_ref": 2, "beams_meas": 2})
-        for key in ("beams_ref", "beams_meas"):
-            if beams[key].shape != (len(raw.dvl_v), 4):
-                raise DataError(beams_path, key, f"expected shape ({len(raw.dvl_v)}, 4) to match the raw split, "
-                                                 f"got {beams[key].shape} (rerun synthesize)")
-        w, dropped = make_windows(raw, beams["beams_ref"], beams["beams_meas"], cfg)
-        if len(w["v"]) == 0:
-            raise DataError(Path(a.raw) / f"{name}.npz", "imu", f"no DVL sample has a complete {cfg.length}-sample IMU window")
-        windows[name] = w
-        summary[name] = split_summary(w, dropped)
-        print(f"{name:5s}: {summary[name]['count']} windows, {dropped} dropped, mean speed {summary[name]['mean_speed']:.3f} m/s")
-    for name, w in windows.items():  # write only after every split succeeded
-        save_npz(Path(a.out) / f"{name}.npz", **w)
-    write_json(Path(a.out) / "norm.json", norm_stats(windows["train"]))
-    write_json(a.summary, summary)
-
+from libeamsnet.cli import stage
 
 if __name__ == "__main__":
-    sys.exit(run(main))
+    sys.exit(stage("window"))

@@ -15,9 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from libeamsnet import predict, rawdata, serving
+from libeamsnet.deploy import predict
+from libeamsnet.data import rawdata
+from libeamsnet.mlops import flavor
 from libeamsnet.patterns import get_pattern
-from libeamsnet.windowing import WindowConfig, window_starts
+from libeamsnet.data.windowing import WindowConfig, gather_windows, window_starts
 
 
 def main(out: Path) -> None:
@@ -33,8 +35,8 @@ def main(out: Path) -> None:
 
     rows = np.flatnonzero((~np.isnan(rec.beams) == [True, False, True, False]).all(1))[:2]
     starts, _ = window_starts(rec.imu_time, rec.dvl_time, WindowConfig())
-    acc, gyro = predict.imu_windows(rec, rows, starts, 100)
-    frame = serving.input_frame(acc, gyro, rec.beams[np.ix_(rows, [0, 2])], get_pattern("missing-2-4"))
+    acc, gyro = gather_windows(rec.imu, starts[rows], 100)
+    frame = flavor.input_frame(acc, gyro, rec.beams[np.ix_(rows, [0, 2])], get_pattern("missing-2-4"))
     (out / "request.json").write_text(json.dumps({"dataframe_split": frame.to_dict(orient="split")}))
     print(f"{out / 'recording.npz'}: {len(rec.beams)} pings; {out / 'request.json'}: pings {rows.tolist()}")
 

@@ -1,6 +1,6 @@
 """params.yaml -> one dataclass per section.
 
-Each module owns the dataclass of its section (``SimulatorConfig`` lives in simulator.py, ...), so the
+Each subpackage owns the dataclass of its section (``SimulatorConfig`` lives in simulator/config.py, ...), so the
 defaults sit next to the code that uses them; this module only maps section names to those classes,
 rejects unknown keys and wrong types with the file and field named, and applies ``key=value``
 overrides (``download.source=akit``) the way ``dvc exp run -S`` does.
@@ -22,17 +22,17 @@ from .errors import ConfigError
 
 # section name -> "module:Class". Imported lazily so that loading one section does not import torch.
 SECTIONS: dict[str, str] = {
-    "download": "libeamsnet.sources:DownloadConfig",
-    "simulator": "libeamsnet.simulator:SimulatorConfig",
-    "synthesize": "libeamsnet.errormodel:SynthesizeConfig",
-    "window": "libeamsnet.windowing:WindowConfig",
-    "model": "libeamsnet.model:ModelConfig",
-    "train": "libeamsnet.training:TrainConfig",
-    "evaluate": "libeamsnet.evaluation:EvaluateConfig",
-    "tracking": "libeamsnet.tracking:TrackingConfig",
-    "optuna": "libeamsnet.hpo_space:OptunaConfig",
+    "download": "libeamsnet.data.sources:DownloadConfig",
+    "simulator": "libeamsnet.simulator.config:SimulatorConfig",
+    "synthesize": "libeamsnet.physics.beams:SynthesizeConfig",
+    "window": "libeamsnet.data.windowing:WindowConfig",
+    "model": "libeamsnet.models.config:ModelConfig",
+    "train": "libeamsnet.models.config:TrainConfig",
+    "evaluate": "libeamsnet.evaluation.evaluate:EvaluateConfig",
+    "tracking": "libeamsnet.mlops.store:TrackingConfig",
+    "optuna": "libeamsnet.hpo.config:OptunaConfig",
 }
-TOP_LEVEL_KEYS = {"seed", "patterns"}
+TOP_LEVEL_KEYS = {"patterns"}
 
 
 def require(cond: bool, field: str, problem: str) -> None:

@@ -7,13 +7,18 @@ caches a truncated file.
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
+import math
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+
+from . import errors
 
 
 def _umask() -> int:
@@ -66,19 +71,147 @@ def write_text(path: str | os.PathLike, text: str) -> None:
 def load_npz(path: str | os.PathLike, required: dict[str, int] | None = None) -> dict[str, np.ndarray]:
     """Load an ``.npz`` (no pickles) into a dict, checking that each ``required`` key exists with
     the given number of dimensions. Raises DataError naming the file and key."""
-    from .errors import DataError
-
     path = Path(path)
     if not path.is_file():
-        raise DataError(path, "file", "does not exist (run the earlier pipeline stage first: dvc repro)")
+        raise errors.DataError(path, "file", "does not exist (run the earlier pipeline stage first: dvc repro)")
     try:
         with np.load(path, allow_pickle=False) as z:
             out = {k: z[k] for k in z.files}
     except Exception as e:  # zipfile.BadZipFile, ValueError, EOFError ...: truncated or not npz
-        raise DataError(path, "file", f"cannot be read as .npz ({type(e).__name__}: {e})") from e
+        raise errors.DataError(path, "file", f"cannot be read as .npz ({type(e).__name__}: {e})") from e
     for key, ndim in (required or {}).items():
         if key not in out:
-            raise DataError(path, key, f"missing array (file has {sorted(out)})")
+            raise errors.DataError(path, key, f"missing array (file has {sorted(out)})")
         if out[key].ndim != ndim:
-            raise DataError(path, key, f"expected {ndim} dimensions, got shape {out[key].shape}")
+            raise errors.DataError(path, key, f"expected {ndim} dimensions, got shape {out[key].shape}")
     return out
+
+
+# ------------------------------------------------------------------------------- reading files
+def sha256_file(path: str | os.PathLike, h=None) -> str:
+    """Hex sha256 of a file, streamed; with ``h`` (a hashlib object) the file is added to it instead."""
+    import hashlib
+
+    own = h is None
+    h = hashlib.sha256() if own else h
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_npy(path: str | os.PathLike, name: str, ndim: int, kind: str = "float") -> np.ndarray:
+    """One .npy array, never unpickled; ``kind`` "float" or "numeric"; finite. Raises DataError."""
+    path = Path(path)
+    if not path.is_file():
+        raise errors.DataError(path, name, "file does not exist")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        if "allow_pickle" in str(e):  # an object array: loading it would run arbitrary pickled code
+            raise errors.DataError(path, name, "holds Python objects (object dtype); refusing to unpickle, "
+                                        "expected a float array") from None
+        raise errors.DataError(path, name, f"cannot be read as .npy, truncated or corrupt ({e})") from None
+    except (OSError, EOFError) as e:
+        raise errors.DataError(path, name, f"cannot be read as .npy, truncated or corrupt ({e})") from None
+    if not isinstance(arr, np.ndarray):  # np.load returns an NpzFile for a zip archive
+        arr.close()
+        raise errors.DataError(path, name, "is an .npz archive, expected a single .npy array")
+    ok = arr.dtype.kind == "f" if kind == "float" else arr.dtype.kind in "fiu"
+    if not ok:
+        raise errors.DataError(path, name, f"expected a {kind} dtype, got {arr.dtype}")
+    if arr.ndim != ndim:
+        raise errors.DataError(path, name, f"expected {ndim} dimensions, got shape {arr.shape}")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        raise errors.DataError(path, name, f"holds NaN/inf (first at index {bad}, value {arr[bad]})")
+    return arr
+
+
+# ----------------------------------------------------------------------------- CSV columns
+# The one CSV column reader: named columns of a CSV with a header line, as a float64 array.
+# Columns are found by name in any order (extra columns are ignored). A name is compared without case,
+# spacing and punctuation; its unit in brackets must agree when the caller gives one (``Time [s]`` does
+# not match ``Time [ms]``) and is ignored when the caller gives none (``acc_x`` matches ``ACC X
+# [m/s^2]``). Errors name the file, the column and the 1-based line.
+
+
+def _key(name: str) -> tuple[str, str | None]:
+    """'ACC X [m/s^2]' -> ('accx', 'm/s^2'), 'beam_1' -> ('beam1', None)."""
+    m = re.search(r"\[(.*?)\]", str(name))
+    unit = "".join(m.group(1).split()).lower() if m else None
+    base = re.sub(r"[^a-z0-9]", "", re.sub(r"\[.*?\]|\(.*?\)", "", str(name).lower()))
+    return base, unit
+
+
+def _matches(wanted: str, header: str) -> bool:
+    (wb, wu), (hb, hu) = _key(wanted), _key(header)
+    return wb == hb and (wu is None or wu == hu)
+
+
+def _first_bad_cell(path: Path, columns: tuple[str, ...], idx: list[int], allow_nan: bool) -> "errors.DataError | None":
+    """Slow, exact scan (only after the fast parser failed): the first missing/non-numeric/non-finite cell."""
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        reader = csv.reader(f)
+        next(reader, None)
+        for row in reader:
+            if not row:
+                continue
+            for col, j in zip(columns, idx):
+                cell = row[j].strip() if j < len(row) else ""
+                if cell == "" and not allow_nan:
+                    return errors.DataError(path, col, f"line {reader.line_num}: missing value (the row has {len(row)} fields)")
+                if cell == "":
+                    continue
+                try:
+                    x = float(cell)
+                except ValueError:
+                    return errors.DataError(path, col, f"line {reader.line_num}: non-numeric value {row[j]!r}")
+                if not math.isfinite(x) and not (allow_nan and math.isnan(x)):
+                    return errors.DataError(path, col, f"line {reader.line_num}: non-finite value {row[j]!r}")
+    return None
+
+
+def _column_indices(path: Path, header: list[str], columns: tuple[str, ...]) -> list[int]:
+    idx = []
+    for col in columns:
+        hits = [j for j, h in enumerate(header) if _matches(col, h)]
+        if len(hits) != 1:
+            problem = "missing column" if not hits else f"column appears {len(hits)} times"
+            raise errors.DataError(path, col, f"{problem} in the header (line 1 is {header}; expected the columns "
+                                       f"{list(columns)}, in any order)")
+        idx.append(hits[0])
+    return idx
+
+
+def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_nan: bool = False,
+                     increasing: str | None = None) -> np.ndarray:
+    """(rows, len(columns)) float64. Empty cells and ``nan`` are NaN, allowed only with ``allow_nan``;
+    ``increasing``: a column that must increase strictly (a time stamp)."""
+    import pandas as pd
+
+    path = Path(path)
+    if not path.is_file():
+        raise errors.DataError(path, "file", "does not exist")
+    with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a BOM must not rename column 1
+        header = next(csv.reader([f.readline()]), [])
+    idx = _column_indices(path, header, columns)
+    try:  # pandas' C parser: ~0.1 s for 40,000 rows
+        frame = pd.read_csv(path, usecols=idx, encoding="utf-8-sig", dtype=np.float64,
+                            keep_default_na=False, na_values=["", "nan", "NaN"], skip_blank_lines=True)
+    except (ValueError, pd.errors.ParserError) as e:
+        raise (_first_bad_cell(path, columns, idx, allow_nan) or errors.DataError(path, "file", f"cannot be parsed: {e}")) from None
+    data = frame[[frame.columns[sorted(idx).index(j)] for j in idx]].to_numpy(dtype=np.float64)
+    if len(data) == 0:
+        raise errors.DataError(path, "file", "has no data rows")
+    bad = ~np.isfinite(data) if not allow_nan else np.isinf(data)
+    if bad.any():
+        raise _first_bad_cell(path, columns, idx, allow_nan) or errors.DataError(path, "file", "holds NaN/inf")
+    if increasing is not None:
+        j = columns.index(increasing)
+        t = data[:, j]
+        step = np.diff(t)
+        if np.any(~(step > 0)):
+            k = int(np.argmax(~(step > 0))) + 1
+            raise errors.DataError(path, increasing, f"line {k + 2}: time {t[k]} s does not increase (previous {t[k - 1]} s)")
+    return data

@@ -1,0 +1,58 @@
+"""Velocity for every DVL sample of a recording, whatever beams it lost (`libeamsnet predict`).
+
+Per DVL sample: >= 3 beams -> least squares on them (path ls4 / ls3); 1-2 beams -> the registry's
+champion of that pattern regresses the missing beams, then least squares on all four (path model);
+0 beams -> NaN (path none, flag no_beams). Bad samples are flagged, never given a silent number.
+See docs/usage.md for the input formats and the output columns.
+Usage: libeamsnet predict --input rec.npz --out pred.csv
+       libeamsnet predict --input imu.csv --dvl dvl.csv --out pred.npz [--fallback mmse] [--alias champion]
+       [--alignment forward|causal] [--prior data/windows/train.npz] [--tracking-uri sqlite:///...]
+"""
+
+from pathlib import Path
+
+from .common import base_parser
+from ..config import load_section, read_params
+
+
+def main(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    p.add_argument("--input", required=True, help="recording: .npz, or the IMU .csv (with --dvl)")
+    p.add_argument("--dvl", default=None, help="the DVL beams .csv (time, beam_1..beam_4) of a CSV recording")
+    p.add_argument("--out", required=True, help="output .csv or .npz (one row per DVL sample)")
+    p.add_argument("--alias", default="champion", help="registry alias to use (default champion; e.g. champion-akit)")
+    p.add_argument("--fallback", default="error", choices=["error", "mmse"],
+                   help="a 1-2 beam pattern without a model: error (default) or the MMSE baseline (path mmse)")
+    p.add_argument("--prior", default=None,
+                   help="MMSE prior for --fallback mmse: windows .npz with v (default data/windows/train.npz) or prior JSON")
+    p.add_argument("--alignment", default=None, choices=["forward", "causal"],
+                   help="IMU window rule (default: window.alignment of the params file, i.e. as the models were trained)")
+    p.add_argument("--tracking-uri", default=None,
+                   help="MLflow store (default: $MLFLOW_TRACKING_URI, else tracking.uri, else <repo>/mlruns/mlflow.db)")
+    a = p.parse_args(argv)
+
+    params = Path(a.params)
+    overrides = list(a.overrides) + ([f"window.alignment={a.alignment}"] if a.alignment else [])
+    if params.is_file():
+        synth = load_section("synthesize", params, overrides)
+        window = load_section("window", params, overrides)
+        evaluate = load_section("evaluate", params, overrides)
+        raw = read_params(params, overrides)
+    else:  # outside a checkout: the defaults (forward alignment, 20 deg tilt)
+        from ..data.windowing import WindowConfig
+        from ..evaluation.evaluate import EvaluateConfig
+        from ..physics.beams import SynthesizeConfig
+
+        synth, window, evaluate, raw = SynthesizeConfig(), WindowConfig(alignment=a.alignment or "forward"), EvaluateConfig(), {}
+
+    from ..deploy.predict import PredictOptions, predict_file
+    from ..mlops.store import load_config, resolve_uri
+
+    uri = a.tracking_uri or resolve_uri(load_config(raw) if raw else None)
+    opts = PredictOptions(tracking_uri=uri, alias=a.alias, fallback=a.fallback, prior=a.prior, synth=synth,
+                          window=window, use_error_model=evaluate.mmse_error_model)
+    pred = predict_file(a.input, a.out, dvl_path=a.dvl, opts=opts)
+    print(f"predict: {a.input} -> {a.out} (alignment {window.alignment}, tilt {synth.tilt_deg} deg)")
+    print(pred.summary())
+    return pred
+

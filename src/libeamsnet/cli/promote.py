@@ -1,0 +1,36 @@
+"""DVC stage `promote`: move the registry aliases champion / challenger of every variant's model.
+
+For each pattern in params.yaml, among the versions of registered model libeamsnet-<pattern> evaluated on
+the current data source (download.source) and split, the highest test VAF holds `champion` and
+`champion-<source>`; a newer version that is not better gets `challenger`; ties keep the incumbent;
+versions of other data sources are never compared (docs/mlflow.md). Then the pipeline's parent runs
+(from models/<pattern>/mlflow_run.json) get the table as an artifact and are marked FINISHED.
+Writes <out> (DVC metrics, keyed by pattern) and prints the table. Idempotent.
+Usage: libeamsnet promote [--params params.yaml] [--set k=v] [--models models]
+       [--out metrics/promotion.json] [--split test]
+"""
+
+from pathlib import Path
+
+from ..config import read_params
+from ..io import write_json
+from ..patterns import PATTERN_NAMES, get_pattern
+from .common import base_parser
+
+
+def main(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    p.add_argument("--models", default="models", help="folder with <pattern>/mlflow_run.json (default models)")
+    p.add_argument("--out", default="metrics/promotion.json", help="output JSON (default metrics/promotion.json)")
+    p.add_argument("--split", default="test", help="the split whose VAF ranks the versions (default test)")
+    a = p.parse_args(argv)
+    params = read_params(a.params, a.overrides)
+    patterns = [get_pattern(n).name for n in (params.get("patterns") or PATTERN_NAMES)]
+    source = str((params.get("download") or {}).get("source", "simulated"))
+
+    from ..mlops.promotion import promote_stage  # lazy: mlflow only once the params are known to be valid
+    from ..mlops.store import load_config
+
+    summary = promote_stage(load_config(params), patterns, source, Path(a.models), a.split)
+    write_json(a.out, summary)
+    return summary

@@ -1,0 +1,250 @@
+"""The data sources of the ``download`` stage (section ``download`` of params.yaml).
+
+Each source yields the three splits as validated ``RawSplit``s:
+
+- ``simulated`` (default, offline): the embedded simulator writes BeamsNet-layout files, read like the
+  real BeamsNet data and split the same way.
+- ``beamsnet``: the LiBeamsNet paper's dataset (github.com/ansfl/BeamsNet). Validation is the
+  chronologically last quarter of TrainAndValidation, exactly as the reference code's ``X[-N // 4:]``
+  (note: ``-N // 4`` is ``(-N) // 4``, i.e. the last ceil(N/4) samples); test is the Test folder.
+- ``akit``: the A-KIT runs (github.com/ansfl/A-KIT), one mission per trajectory, split by id.
+"""
+
+from __future__ import annotations
+
+import math
+import urllib.parse
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import require
+from ..io import load_npy, read_csv_columns
+from .download import fetch
+from ..errors import ConfigError, DataError
+from .rawdata import SPLITS, RawSplit, from_beamsnet_arrays
+
+SOURCES = ("simulated", "beamsnet", "akit")
+AKIT_TRAJECTORIES = range(1, 14)  # the repository has runs 1..13
+
+# Relative path -> sha256. The V files' hashes are those of the published files (data README); the
+# IMU files have none published, so they are checked by their .npy header and size (check_beamsnet_imu).
+BEAMSNET_FILES: dict[str, str | None] = {
+    "dataset/TrainAndValidation/IMU_in.npy": None,
+    "dataset/TrainAndValidation/V.npy": "0c525b3f30e71f0d385af5c256930b0fc8bb9cc2e53581cda46943bb49308ed5",
+    "dataset/Test/IMU_in_test.npy": None,
+    "dataset/Test/V_test.npy": "ee517105d2a2856d5c5ee062c979d7a11e2fe929ae776bb341c8bf1ebe1014f7",
+}
+AKIT_IMU_COLUMNS = ("ACC X [m/s^2]", "ACC Y [m/s^2]", "ACC Z [m/s^2]",
+                    "GYRO X [rad/s]", "GYRO Y [rad/s]", "GYRO Z [rad/s]")
+AKIT_DVL_COLUMNS = ("DVL X [m/s]", "DVL Y [m/s]", "DVL Z [m/s]")
+TIME_COLUMN = "Time [s]"
+BEAMSNET_TEST_MISSION = 1  # TrainAndValidation is mission 0 (its nine runs are not delimited)
+
+
+@dataclass
+class BeamsnetConfig:
+    base_url: str = "https://raw.githubusercontent.com/ansfl/BeamsNet/main"
+    val_fraction: float = 0.25  # the last fraction of TrainAndValidation (paper: a quarter)
+
+    def check(self) -> None:
+        require(bool(self.base_url.strip()), "base_url", "must not be empty")
+        require(0.0 < self.val_fraction < 1.0, "val_fraction", f"must be in (0, 1), got {self.val_fraction}")
+
+
+@dataclass
+class AkitConfig:
+    base_url: str = "https://raw.githubusercontent.com/ansfl/A-KIT/main"
+    train: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6, 7, 8])
+    val: list[int] = field(default_factory=lambda: [9])
+    test: list[int] = field(default_factory=lambda: [10, 11, 12, 13])
+
+    def check(self) -> None:
+        require(bool(self.base_url.strip()), "base_url", "must not be empty")
+        seen: dict[int, str] = {}
+        for split in SPLITS:
+            ids = getattr(self, split)
+            require(len(ids) > 0, split, "is empty: every split needs at least one trajectory")
+            for i in ids:
+                require(isinstance(i, int) and not isinstance(i, bool) and i in AKIT_TRAJECTORIES, split,
+                        f"unknown trajectory id {i!r} (A-KIT has trajectories 1..13)")
+                if i in seen:
+                    where = "twice in this split" if seen[i] == split else f"also in {seen[i]}"
+                    require(False, split, f"trajectory {i} is {where}: the splits must not overlap")
+                seen[i] = split
+
+
+@dataclass
+class DownloadConfig:
+    source: str = "simulated"  # simulated | beamsnet | akit
+    cache_dir: str = "data/cache"  # downloaded / simulated files (not the stage output)
+    retries: int = 3
+    timeout_s: float = 30.0
+    progress: bool = True
+    beamsnet: BeamsnetConfig = field(default_factory=BeamsnetConfig)
+    akit: AkitConfig = field(default_factory=AkitConfig)
+
+    def check(self) -> None:
+        require(self.source in SOURCES, "source", f"unknown source {self.source!r} (valid: {', '.join(SOURCES)})")
+        require(bool(self.cache_dir.strip()), "cache_dir", "must not be empty")
+        require(self.retries >= 0, "retries", f"must be >= 0, got {self.retries}")
+        require(self.timeout_s > 0, "timeout_s", f"must be > 0, got {self.timeout_s}")
+        for name in ("beamsnet", "akit"):
+            try:
+                getattr(self, name).check()
+            except ConfigError as e:  # report the nested key as config.build would: akit.train
+                raise ConfigError(e.where, f"{name}.{e.field}", e.problem) from None
+
+
+def _url(base_url: str, rel: str) -> str:
+    if "://" not in base_url:  # a plain folder path: a local mirror (the repository's layout)
+        base_url = Path(base_url).expanduser().resolve().as_uri()
+    return base_url.rstrip("/") + "/" + urllib.parse.quote(rel)
+
+
+def _fetch(cfg: DownloadConfig, source: str, rel: str, **kw) -> Path:
+    base = getattr(cfg, source).base_url
+    return fetch(_url(base, rel), Path(cfg.cache_dir) / source / rel, retries=cfg.retries, timeout=cfg.timeout_s,
+                 progress=cfg.progress, base_url_key=f"download.{source}.base_url", **kw)
+
+
+# ---------------------------------------------------------------- file readers
+
+def concat_splits(parts: list[RawSplit]) -> RawSplit:
+    return RawSplit(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in RawSplit.__dataclass_fields__})
+
+
+# ---------------------------------------------------------------- BeamsNet layout (beamsnet, simulated)
+
+def check_beamsnet_imu(path: Path) -> None:
+    """Header-only check of a downloaded IMU_in file: float (3, N*100, 2), and the file size the
+    header implies (catches a truncated download without a published hash)."""
+    with open(path, "rb") as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                    else np.lib.format.read_array_header_2_0)  # 2.0 and 3.0 share the layout
+            shape, _, dtype = read(f)
+        except (ValueError, EOFError, OSError) as e:
+            raise DataError(path, "IMU_in", f"is not a .npy file ({e})") from None
+        data_start = f.tell()
+    if dtype.kind != "f" or len(shape) != 3 or shape[0] != 3 or shape[2] != 2 or shape[1] % 100:
+        raise DataError(path, "IMU_in", f"expected float (3, N*100, 2), header says {dtype} {shape}")
+    want = data_start + math.prod(shape) * dtype.itemsize
+    if path.stat().st_size != want:
+        raise DataError(path, "IMU_in", f"file is {path.stat().st_size} bytes, its header implies {want} (truncated?)")
+
+
+def load_beamsnet_dir(folder: str | Path, imu_name: str, v_name: str, missions_name: str | None = None,
+                      mission: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read a BeamsNet-layout folder -> (imu_in (3, N*100, 2), v (3, N), mission (N,) int64), checked.
+
+    Mission ids come from ``missions_name`` (N integers) when that file exists, else ``mission``.
+    Raises DataError naming the file, the array and what was expected."""
+    folder = Path(folder)
+    imu_path, v_path = folder / imu_name, folder / v_name
+    v = load_npy(v_path, "V", ndim=2)
+    if v.shape[0] != 3 or v.shape[1] < 1:
+        raise DataError(v_path, "V", f"expected shape (3, N) with N >= 1, got {v.shape}")
+    n = v.shape[1]
+    imu = load_npy(imu_path, "IMU_in", ndim=3)
+    if imu.shape[0] != 3 or imu.shape[2] != 2:
+        raise DataError(imu_path, "IMU_in", f"expected shape (3, N*100, 2), got {imu.shape}")
+    if imu.shape[1] != 100 * n:
+        raise DataError(imu_path, "IMU_in", f"IMU length {imu.shape[1]} is not 100x the DVL length {n} of "
+                                            f"{v_path.name} (expected {100 * n} samples)")
+    mis = np.full(n, mission, dtype=np.int64)
+    if missions_name is not None and (folder / missions_name).is_file():
+        m_path = folder / missions_name
+        m = load_npy(m_path, "mission_ids", ndim=1, kind="numeric")
+        if m.shape != (n,):
+            raise DataError(m_path, "mission_ids", f"expected shape ({n},) (one id per DVL sample), got {m.shape}")
+        if m.dtype.kind == "f" and not np.all(m == np.round(m)):
+            raise DataError(m_path, "mission_ids", "expected integer ids, got non-integral values")
+        mis = m.astype(np.int64)
+    return imu, v, mis
+
+
+def n_validation(n: int, fraction: float) -> int:
+    """Samples in the validation tail: ceil(n * fraction), i.e. len(x[-n // 4:]) for a quarter."""
+    return math.ceil(round(n * fraction, 9))  # round: 0.1 * 30 must not become 4 through float error
+
+
+def paper_split(imu_in: np.ndarray, v: np.ndarray, mission: np.ndarray, val_fraction: float,
+                where: str = "<memory>") -> tuple[RawSplit, RawSplit]:
+    """TrainAndValidation -> (train, val): val = the last ``n_validation`` DVL samples and their 100x IMU
+    samples; its times continue those of train (t0 = number of training samples)."""
+    n = v.shape[1]
+    n_val = n_validation(n, val_fraction)
+    n_train = n - n_val
+    if n_train < 1:
+        raise DataError(where, "V", f"{n} DVL samples are too few to split off a validation fraction {val_fraction}")
+    k = 100 * n_train
+    train = from_beamsnet_arrays(imu_in[:, :k], v[:, :n_train], mission[:n_train], 0.0, where)
+    val = from_beamsnet_arrays(imu_in[:, k:], v[:, n_train:], mission[n_train:], float(n_train), where)
+    return train, val
+
+
+def _beamsnet_splits(root: Path, val_fraction: float, missions: bool) -> dict[str, RawSplit]:
+    tv, te = root / "TrainAndValidation", root / "Test"
+    imu, v, mis = load_beamsnet_dir(tv, "IMU_in.npy", "V.npy", "mission_ids.npy" if missions else None)
+    train, val = paper_split(imu, v, mis, val_fraction, str(tv))
+    imu, v, mis = load_beamsnet_dir(te, "IMU_in_test.npy", "V_test.npy",
+                                    "mission_ids_test.npy" if missions else None, mission=BEAMSNET_TEST_MISSION)
+    return {"train": train, "val": val, "test": from_beamsnet_arrays(imu, v, mis, 0.0, str(te))}
+
+
+def load_beamsnet(cfg: DownloadConfig) -> dict[str, RawSplit]:
+    for rel, sha in BEAMSNET_FILES.items():
+        _fetch(cfg, "beamsnet", rel, sha256=sha, verify=None if sha else check_beamsnet_imu)
+    return _beamsnet_splits(Path(cfg.cache_dir) / "beamsnet" / "dataset", cfg.beamsnet.val_fraction, missions=False)
+
+
+def load_simulated(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSplit]:
+    from ..simulator import SimulatorConfig, simulate  # imported here: only this source needs it
+
+    folder = Path(cfg.cache_dir) / "simulated"
+    simulate(simulator_cfg if simulator_cfg is not None else SimulatorConfig(), folder)
+    return _beamsnet_splits(folder, cfg.beamsnet.val_fraction, missions=True)
+
+
+# ---------------------------------------------------------------- A-KIT
+
+def read_akit_run(imu_csv: str | Path, dvl_csv: str | Path, mission: int) -> RawSplit:
+    """One A-KIT trajectory (the two CSV files) -> RawSplit; columns matched by name, times as in the file."""
+    imu = read_csv_columns(imu_csv, (TIME_COLUMN, *AKIT_IMU_COLUMNS), increasing=TIME_COLUMN)
+    dvl = read_csv_columns(dvl_csv, (TIME_COLUMN, *AKIT_DVL_COLUMNS), increasing=TIME_COLUMN)
+    return RawSplit(
+        imu=imu[:, 1:], imu_time=imu[:, 0], imu_mission=np.full(len(imu), mission, dtype=np.int64),
+        dvl_v=dvl[:, 1:], dvl_time=dvl[:, 0], dvl_mission=np.full(len(dvl), mission, dtype=np.int64),
+    ).validate(f"{imu_csv} + {dvl_csv}")
+
+
+def load_akit(cfg: DownloadConfig) -> dict[str, RawSplit]:
+    files: dict[int, tuple[Path, Path]] = {}
+    for split in SPLITS:  # download everything first: network problems surface before parsing
+        for n in getattr(cfg.akit, split):
+            files[n] = tuple(_fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv")
+                             for kind in ("IMU", "DVL"))
+    return {split: concat_splits([read_akit_run(*files[n], mission=n) for n in getattr(cfg.akit, split)])
+            for split in SPLITS}
+
+
+# ---------------------------------------------------------------- entry point
+
+def load_source(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSplit]:
+    """The configured source's {"train", "val", "test"} splits, each validated."""
+    try:
+        cfg.check()  # also when built in code: e.g. an unknown trajectory fails before any download
+    except ConfigError as e:
+        raise ConfigError("download", e.field, e.problem) from None
+    if cfg.source == "beamsnet":
+        splits = load_beamsnet(cfg)
+    elif cfg.source == "akit":
+        splits = load_akit(cfg)
+    else:
+        splits = load_simulated(cfg, simulator_cfg)
+    for name, split in splits.items():
+        split.validate(f"download.source={cfg.source} [{name}]")
+    return splits

@@ -1,0 +1,222 @@
+"""Export a registered LiBeamsNet for a vehicle computer: one TorchScript file + one JSON.
+
+``export_champion("missing-2-4", out_dir)`` writes
+
+* ``model.pt``   a frozen TorchScript module: ``torch.jit.load("model.pt")(x)`` with ``x`` float32
+                 (B, 6 W + k) in the MLflow model's input layout (acc_x_0..acc_z_{W-1},
+                 gyro_x_0..gyro_z_{W-1}, the k available measured beams ascending; m/s^2, rad/s,
+                 m/s) returns (B, m + 3): the m regressed missing beams, then vx, vy, vz from least
+                 squares on all four beams - the MLflow model's output (to 1e-5 x (1 + |y|)). The
+                 input normalisation (the model's buffers) and the LS matrix pinv(H) are constants
+                 inside it. Loading it needs only ``torch`` (no libeamsnet, no MLflow, no pickle).
+* ``model.json`` the contract: pattern, available / missing beams, beam geometry (tilt, H, the LS
+                 matrix), window length and rate, alignment, input and output columns, the registry
+                 model and version it came from, the torch version, the .pt's sha256 and a
+                 self-test (one input row and its expected output).
+
+The module is ``LiBeamsNetExport``: the same mathematics as ``LiBeamsNetServing``, rearranged for
+batch-1 latency (few, larger ops): the Conv1d as one matmul over the unfolded windows, acc and gyro
+normalised and convolved in one pass, the first Linear's columns permuted to match, and the head, the
+beam normalisation and the least squares folded into one Linear. bench/latency.py measures it.
+ONNX is not offered: onnxruntime is not installed here to verify it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..errors import LibeamsnetError
+from ..io import atomic_path, sha256_file, write_json
+from ..mlops import flavor
+from ..physics.beams import beam_matrix
+
+FORMAT = "libeamsnet-torchscript/1"
+TOLERANCE = 1e-5
+MODEL_FILE, SPEC_FILE = "model.pt", "model.json"
+
+
+class ExportError(LibeamsnetError):
+    """The model cannot be exported, or the export does not reproduce it."""
+
+
+class LiBeamsNetExport(nn.Module):
+    """(B, 6 W + k) float -> (B, m + 3): missing beams, then the LS velocity (as LiBeamsNetServing)."""
+
+    def __init__(self, serving):
+        super().__init__()
+        mod = serving.model
+        cfg = mod.cfg
+        self.w, self.k, self.f = int(cfg.window), int(cfg.kernel_size), int(cfg.conv_filters)
+        self.lout = self.w - self.k + 1
+        detach = lambda t: t.detach().to(torch.float32).clone()
+        self.register_buffer("imu_mean", detach(torch.cat([mod.acc_mean, mod.gyro_mean], 1)).reshape(1, 2, 3, 1))
+        self.register_buffer("imu_std", detach(torch.cat([mod.acc_std, mod.gyro_std], 1)).reshape(1, 2, 3, 1))
+        # conv1d(3 -> F, kernel k) == unfold(k) windows (.., 3 k) @ weight (3 k, F); index (channel, tap)
+        self.register_buffer("conv_w", detach(mod.conv.weight).reshape(self.f, 3 * self.k).t().contiguous())
+        self.register_buffer("conv_b", detach(mod.conv.bias))
+        self.conv_act = mod.conv_act
+        linears = [m for m in mod.fc if isinstance(m, nn.Linear)]
+        acts = [m for m in mod.fc if not isinstance(m, (nn.Linear, nn.Dropout, nn.Flatten))]
+        if len(linears) != len(acts) or not linears:
+            raise ExportError(f"unexpected LiBeamsNet fc layout: {mod.fc}")
+        first = linears[0]
+        # The model flattens the conv output as (sensor, filter, time); ours is (sensor, time, filter).
+        w0 = detach(first.weight).reshape(first.out_features, 2, self.f, self.lout).permute(0, 1, 3, 2)
+        fc0 = nn.Linear(first.in_features, first.out_features)
+        with torch.no_grad():
+            fc0.weight.copy_(w0.reshape(first.out_features, -1))
+            fc0.bias.copy_(detach(first.bias))
+        layers: list[nn.Module] = [fc0, acts[0]]
+        for lin, act in zip(linears[1:], acts[1:]):
+            layers += [lin, act]
+        self.fc = nn.Sequential(*layers)
+        # Head, beam normalisation and least squares folded into one Linear (float64 while folding):
+        #   missing = h Wh^T + ((y_a - mu) / sd) Wb^T + b          (the head on [fc(z), normalised beams])
+        #   v       = y_a L_a + missing L_m                         (LS on the four beams, L = pinv(H)^T)
+        #   [missing, v] = h (Wh^T M) + y_a (Wb'^T M + [0, L_a]) + b' M,   M = [I, L_m]
+        avail, miss = serving.pattern.available_idx, serving.pattern.missing_idx
+        width, m = linears[-1].out_features, len(miss)
+        f64 = lambda t: t.detach().to(torch.float64)
+        w, bias = f64(mod.head.weight), f64(mod.head.bias)
+        wh, wb = w[:, :width], w[:, width:] / f64(mod.beams_std).reshape(1, -1)
+        bias = bias - wb @ f64(mod.beams_mean).reshape(-1)
+        ls = f64(serving.ls_matrix)  # (4, 3)
+        M = torch.cat([torch.eye(m, dtype=torch.float64), ls[miss]], 1)
+        direct = torch.cat([torch.zeros(len(avail), m, dtype=torch.float64), ls[avail]], 1)
+        out_w = torch.cat([wh.t() @ M, wb.t() @ M + direct], 0).t()  # (m + 3, width + k) on [h, y_a]
+        self.out = nn.Linear(width + len(avail), m + 3)
+        with torch.no_grad():
+            self.out.weight.copy_(out_w.to(torch.float32))
+            self.out.bias.copy_((bias @ M).to(torch.float32))
+        self.eval()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b = x.shape[0]
+        x = x.to(torch.float32)
+        w = self.w
+        imu = (x[:, : 6 * w].reshape(b, 2, 3, w) - self.imu_mean) / self.imu_std
+        u = imu.reshape(2 * b, 3, w).unfold(2, self.k, 1).permute(0, 2, 1, 3).reshape(2 * b, self.lout, 3 * self.k)
+        z = self.conv_act(torch.matmul(u, self.conv_w) + self.conv_b).reshape(b, -1)
+        beams = x[:, 6 * w:]
+        return self.out(torch.cat([self.fc(z), beams], 1))
+
+
+def script_module(serving, optimize: bool = False) -> torch.jit.ScriptModule:
+    """``LiBeamsNetExport`` scripted and frozen (weights and buffers become constants);
+    ``optimize``: also ``torch.jit.optimize_for_inference`` (oneDNN-specific rewrites: faster
+    batches on x86, less portable)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript deprecation notices
+        m = torch.jit.freeze(torch.jit.script(LiBeamsNetExport(serving).eval()))
+        if optimize:
+            m = torch.jit.optimize_for_inference(m)
+    return m
+
+
+@dataclass(frozen=True)
+class ExportPaths:
+    model: Path
+    spec: Path
+
+
+def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None = None, optimize: bool = False,
+                   alignment: str | None = None, example=None) -> ExportPaths:
+    """Write ``model.pt`` + ``model.json`` for a ``LiBeamsNetServing``; the scripted module is checked
+    against the eager one on ``example`` (default: serving.make_input_example + random rows) first."""
+    serving = serving.eval()
+    if example is None:
+        frame = flavor.make_input_example(serving, 8)
+        example = frame.to_numpy(np.float32)
+    x = torch.as_tensor(np.ascontiguousarray(example, dtype=np.float32))
+    scripted = script_module(serving, optimize)
+    with torch.inference_mode():
+        want = serving(x).numpy()
+        got = scripted(x).numpy()
+        got1 = scripted(x[:1]).numpy()
+    # float32 sums of ~1,200 terms, summed in another order by the frozen graph: the bound is
+    # |got - want| <= TOLERANCE * (1 + |want|) (np.allclose with atol = rtol = 1e-5).
+    err = max(float(np.max(np.abs(got - want) / (1 + np.abs(want)))),
+              float(np.max(np.abs(got1 - want[:1]) / (1 + np.abs(want[:1])))))
+    if err > TOLERANCE:
+        raise ExportError(f"the TorchScript export differs from the model by {err:.3g} x (1 + |output|)"
+                          f" (> {TOLERANCE})")
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model_path, spec_path = out_dir / MODEL_FILE, out_dir / SPEC_FILE
+    with atomic_path(model_path, suffix=".pt") as tmp:
+        torch.jit.save(scripted, str(tmp))
+    meta = serving.metadata()
+    p = serving.pattern
+    H = beam_matrix(serving.tilt_deg)
+    spec = {
+        "format": FORMAT,
+        "file": MODEL_FILE,
+        "sha256": sha256_file(model_path),
+        "pattern": p.name,
+        "available_beams": list(p.available),
+        "missing_beams": list(p.missing),
+        "beam_geometry": {
+            "tilt_deg": serving.tilt_deg,
+            "azimuth_deg": [45.0 + 90.0 * i for i in range(4)],
+            "H": H.tolist(),
+            "ls_matrix": np.linalg.pinv(H).T.tolist(),
+            "note": "beam i (1..4) unit vector = row i of H in the DVL frame; y = H v; v = y @ ls_matrix",
+        },
+        "window": {"length": serving.window, "rate_hz": 100.0, "alignment": alignment,
+                   "rule": "forward: the IMU samples starting at the first one at or after the DVL ping; "
+                           "causal: the samples ending at the last one at or before it"},
+        "input": {"shape": [-1, serving.n_inputs], "dtype": "float32", "columns": serving.input_columns,
+                  "layout": meta["input_layout"],
+                  "units": {"acc": "m/s^2", "gyro": "rad/s", "beam": "m/s"}, "frame": "IMU body frame; beams: DVL"},
+        "output": {"shape": [-1, len(serving.output_columns)], "dtype": "float32", "columns": serving.output_columns,
+                   "units": "m/s", "velocity_frame": "DVL"},
+        "normalization": "inside the model (training-split statistics as buffers, frozen)",
+        "model": {**(source or {}), "model_config": meta["model_config"]},
+        "torch_version": torch.__version__,
+        "libeamsnet_version": meta["libeamsnet_version"],
+        "optimized_for_inference": optimize,
+        "self_test": {"input": [float(v) for v in x[0].tolist()], "output": [float(v) for v in want[0].tolist()],
+                      "tolerance": TOLERANCE, "tolerance_rule": "|y - output| <= tolerance * (1 + |output|)"},
+        "usage": "m = torch.jit.load('model.pt'); y = m(torch.tensor(x, dtype=torch.float32).reshape(-1, "
+                 f"{serving.n_inputs}))",
+    }
+    write_json(spec_path, spec)
+    return ExportPaths(model_path, spec_path)
+
+
+def export_champion(pattern: str, out_dir: str | os.PathLike | None = None, *, alias: str = "champion",
+                    tracking_uri: str | None = None, optimize: bool = False, alignment: str | None = None) -> ExportPaths:
+    """Export ``models:/libeamsnet-<pattern>@<alias>`` (default folder ``exports/<pattern>``).
+    ``alignment``: recorded in the JSON when the model's training run did not log ``window.alignment``."""
+    from ..patterns import get_pattern
+    from .champions import ChampionModels
+
+    name = get_pattern(pattern).name
+    models = ChampionModels(tracking_uri, alias)
+    lm = models.get(name)
+    if lm is None:
+        raise models.missing_error([name])
+    mv = models.client.get_model_version(lm.name, lm.version)
+    source = {"registered_model": lm.name, "version": lm.version, "alias": alias, "model_uri": lm.uri,
+              "run_id": lm.run_id, "data_source": mv.tags.get("data_source"), "test_vaf": mv.tags.get("test_vaf"),
+              "tracking_uri": models.uri}
+    # the alignment the model was trained with (its run's window.alignment), else the caller's default
+    return export_serving(lm.serving, out_dir or Path("exports") / name, source=source, optimize=optimize,
+                          alignment=lm.alignment or alignment or "forward")
+
+
+def load_exported(path: str | os.PathLike):
+    """``(torch.jit.load(model.pt), spec dict)`` of an export folder (or the .pt path)."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    spec = json.loads((folder / SPEC_FILE).read_text())
+    return torch.jit.load(str(folder / spec.get("file", MODEL_FILE)), map_location="cpu"), spec

@@ -1,0 +1,67 @@
+"""The ``promote`` stage's work: move the aliases of every pattern's model, then close the pipeline's
+parent runs (the promotion table as their artifact). The alias rules are in ``registry``."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from ..io import write_json
+from . import registry
+from .runs import RUN_FILE, RunRecord, Tracker
+from .store import TrackingConfig, with_retry
+
+
+def _records(models_dir: Path, patterns: list[str]) -> list[RunRecord]:
+    """The run records of the patterns' trained models (tracking enabled ones only)."""
+    out = []
+    for name in patterns:
+        path = Path(models_dir) / name / RUN_FILE
+        if path.is_file():
+            rec = RunRecord.read(path)
+            if rec.enabled and rec.run_id:
+                out.append(rec)
+    return out
+
+
+def close_parents(tracker: Tracker, records: list[RunRecord], table: str, summary: dict) -> list[str]:
+    """Every RUNNING parent of ``records`` gets the promotion table and is marked FINISHED."""
+    finished = []
+    for pid in sorted({r.parent_run_id for r in records if r.parent_run_id}):
+        try:
+            run_info = with_retry(tracker.client.get_run, pid).info
+        except Exception as e:  # noqa: BLE001 - a parent from another store: report, do not fail
+            print(f"promote: parent run {pid} not found in the store ({type(e).__name__}); skipped")
+            continue
+        if run_info.status != "RUNNING":
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "promotion.txt").write_text(table + "\n")
+            write_json(Path(tmp) / "promotion.json", summary)
+            tracker.log_artifacts(pid, [Path(tmp) / "promotion.txt", Path(tmp) / "promotion.json"], "promotion")
+        tracker.write(tracker.client.set_tag, pid, "libeamsnet.promoted", "true")
+        tracker.finish_run(pid, "FINISHED")
+        finished.append(pid)
+    return finished
+
+
+def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, models_dir: Path,
+                  split: str = "test") -> dict:
+    """Promote, print the table, close the parents; -> the summary written to metrics/promotion.json."""
+    summary = {"enabled": cfg.enabled, "data_source": data_source, "split": split, "patterns": {}}
+    if not cfg.enabled:
+        print("promote: tracking disabled (tracking.enabled: false); nothing promoted")
+        return summary
+    records = _records(models_dir, patterns)
+    uri = next((r.tracking_uri for r in records if r.tracking_uri), None)
+    tracker = Tracker.open(cfg, uri=uri)
+    rows = registry.promote(patterns, data_source, tracker.client, split=split)
+    table = registry.format_table(rows)
+    print(f"promote: data source {data_source!r}, split {split}\n{table}")
+    for r in rows:
+        d = r.as_dict()
+        for k in ("champion_version", "candidate_version", "previous_champion"):
+            d[k] = int(d[k]) if d[k] is not None else None
+        summary["patterns"][r.pattern] = d
+    summary["parents_finished"] = close_parents(tracker, records, table, summary)
+    return summary

@@ -1,0 +1,309 @@
+"""MLflow runs of the pipeline: keys and tags, the run record, the ``Tracker`` and the Lightning logger.
+
+One ``dvc repro`` = one *parent* run per pipeline, one *child* run per variant (pattern), although every
+stage is its own process: the parent is found again by its deterministic pipeline key = hash(params.yaml
+without ``patterns``/``tracking``) + the data hash of ``data/windows`` (dvc.lock's ``window`` out, else a
+content hash of the files). ``models/<pattern>/mlflow_run.json`` (``RunRecord``) tells later stages
+which run a model belongs to.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+from ..errors import DataError
+from ..io import sha256_file, write_json
+from ..uris import sqlite_path
+from .store import (TrackingConfig, TrackingError, artifact_location, check_reachable, ensure_store, git,
+                    repo_root, resolve_uri, with_retry, write)
+
+RUN_FILE = "mlflow_run.json"
+TAG_KEY = "libeamsnet.pipeline_key"
+TAG_ROLE = "libeamsnet.role"  # pipeline | variant | duplicate | study | trial
+TAG_PATTERN = "pattern"
+TAG_DATA_SOURCE = "data_source"
+TAG_DATA_HASH = "libeamsnet.data_hash"
+TAG_PARAMS_HASH = "libeamsnet.params_hash"
+TAG_GIT_COMMIT = "libeamsnet.git_commit"
+TAG_GIT_DIRTY = "libeamsnet.git_dirty"
+PARENT_TAG = "mlflow.parentRunId"
+KEY_EXCLUDED = ("patterns", "tracking")  # params sections that do not change what a pipeline computes
+
+
+# --------------------------------------------------------------------------- keys, hashes, tags
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def params_hash(params: dict) -> str:
+    """Hash of params.yaml without the sections that do not change what a pipeline computes."""
+    return _digest({k: v for k, v in params.items() if k not in KEY_EXCLUDED})[:16]
+
+
+def data_hash(windows_dir: str | os.PathLike = "data/windows", root: str | os.PathLike | None = None) -> str:
+    """``dvc:<md5>`` of the ``window`` stage's out in dvc.lock, else ``sha256:<hash>`` of the files."""
+    import yaml
+
+    root = Path(root) if root is not None else repo_root()
+    wdir = Path(windows_dir)
+    abs_w = (wdir if wdir.is_absolute() else Path.cwd() / wdir).resolve()
+    lock = root / "dvc.lock"
+    if lock.is_file():
+        try:
+            stages = (yaml.safe_load(lock.read_text()) or {}).get("stages", {})
+        except yaml.YAMLError:
+            stages = {}
+        for out in (stages.get("window") or {}).get("outs", []) or []:
+            if (root / out.get("path", "")).resolve() == abs_w:
+                h = out.get("md5") or out.get("etag") or out.get("checksum")
+                if h:
+                    return f"dvc:{h}"
+    h = hashlib.sha256()
+    files = sorted(p for p in abs_w.rglob("*") if p.is_file()) if abs_w.is_dir() else []
+    for p in files:
+        h.update(str(p.relative_to(abs_w)).encode() + b"\0")
+        sha256_file(p, h)
+    return f"sha256:{h.hexdigest()[:32]}" if files else "none"
+
+
+def pipeline_key(params: dict, data: str) -> str:
+    return hashlib.sha256(f"{params_hash(params)}|{data}".encode()).hexdigest()[:16]
+
+
+def pipeline_tags(params: dict, data: str, root: str | os.PathLike | None = None) -> dict[str, str]:
+    """Tags of a parent run (children copy them): key, git commit, data hash, params hash, source."""
+    root = Path(root) if root is not None else repo_root()
+    commit = git(root, "rev-parse", "HEAD")
+    dirty = git(root, "status", "--porcelain", "--untracked-files=no")
+    source = str((params.get("download") or {}).get("source", "unknown"))
+    tags = {TAG_KEY: pipeline_key(params, data), TAG_DATA_HASH: data, TAG_PARAMS_HASH: params_hash(params),
+            TAG_DATA_SOURCE: source, TAG_GIT_COMMIT: commit or "unknown",
+            TAG_GIT_DIRTY: "unknown" if dirty is None else str(bool(dirty)).lower()}
+    if commit:
+        tags["mlflow.source.git.commit"] = commit
+    return tags
+
+
+# ---------------------------------------------------------------------------------- run record
+@dataclass
+class RunRecord:
+    """``models/<pattern>/mlflow_run.json``: which run a trained model belongs to."""
+
+    enabled: bool
+    run_id: str | None = None
+    parent_run_id: str | None = None
+    tracking_uri: str | None = None
+    experiment_id: str | None = None
+    experiment: str | None = None
+    pattern: str | None = None
+    pipeline_key: str | None = None
+    data_source: str | None = None
+
+    def write(self, path: str | os.PathLike) -> None:
+        write_json(path, dataclasses.asdict(self))
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> "RunRecord":
+        path = Path(path)
+        if not path.is_file():
+            raise DataError(path, "file", "does not exist (rerun the train stage: dvc repro train@<pattern>)")
+        try:
+            data = json.loads(path.read_text())
+            names = {f.name for f in dataclasses.fields(cls)}
+            return cls(**{k: v for k, v in data.items() if k in names})
+        except (json.JSONDecodeError, TypeError) as e:
+            raise DataError(path, "file", f"is not a run record ({e})") from e
+
+
+# -------------------------------------------------------------------------------------- tracker
+class Tracker:
+    """One tracking store + experiment. Writes go through ``self.write`` (lock + retry)."""
+
+    def __init__(self, uri: str, experiment: str = "libeamsnet"):
+        self.uri, self.experiment = uri, experiment
+        self._client = None
+        self._experiment_id: str | None = None
+
+    @classmethod
+    def open(cls, cfg: TrackingConfig | None = None, start: str | os.PathLike | None = None,
+             uri: str | None = None) -> "Tracker":
+        """Resolve the URI, check that it is reachable (fast, before any training) and make sure the
+        store and the experiment exist."""
+        cfg = cfg or TrackingConfig()
+        uri = uri or resolve_uri(cfg, start)
+        check_reachable(uri)
+        t = cls(uri, cfg.experiment)
+        _ = t.experiment_id
+        return t
+
+    @property
+    def client(self):
+        if self._client is None:
+            self._client = ensure_store(self.uri)
+        return self._client
+
+    def write(self, fn: Callable, *args, **kwargs):
+        return write(self.uri, fn, *args, **kwargs)
+
+    @property
+    def experiment_id(self) -> str:
+        if self._experiment_id is None:
+            self._experiment_id = self._ensure_experiment()
+        return self._experiment_id
+
+    def _ensure_experiment(self) -> str:
+        from mlflow.exceptions import MlflowException
+
+        c = self.client
+
+        def get_or_create() -> str:
+            exp = c.get_experiment_by_name(self.experiment)
+            if exp is None:
+                try:
+                    return c.create_experiment(self.experiment, artifact_location=artifact_location(self.uri))
+                except MlflowException as e:  # created meanwhile (a server, without our lock)
+                    exp = c.get_experiment_by_name(self.experiment)
+                    if exp is None:
+                        raise TrackingError(f"{self.uri}: cannot create experiment {self.experiment!r}: {e}") from e
+            if exp.lifecycle_stage == "deleted":
+                raise TrackingError(f"{self.uri}: experiment {self.experiment!r} is deleted; restore it "
+                                    f"(mlflow experiments restore --experiment-id {exp.experiment_id}) or "
+                                    "set tracking.experiment to another name")
+            return exp.experiment_id
+
+        return self.write(get_or_create)
+
+    # ------------------------------------------------------------------------------ runs
+    def find_runs(self, flt: str, experiment_id: str | None = None) -> list:
+        """Runs matching the search filter ``flt``, oldest first (ties broken by run id)."""
+        runs = with_retry(self.client.search_runs, [experiment_id or self.experiment_id], flt, max_results=100,
+                          order_by=["attributes.start_time ASC"])
+        return sorted(runs, key=lambda r: (r.info.start_time, r.info.run_id))
+
+    def find_or_create_run(self, flt: str, tags: dict[str, str], run_name: str) -> str:
+        """The oldest run matching ``flt``, created (with ``tags``) if there is none.
+
+        On sqlite, search + create happen under the store lock (no duplicates). On a server, a racing
+        process may create a second run: the earliest one wins and the later one is marked
+        ``libeamsnet.role=duplicate`` and KILLED (not deleted)."""
+
+        def find_or_create() -> str:
+            found = self.find_runs(flt)
+            if found:
+                return found[0].info.run_id
+            return self.client.create_run(self.experiment_id, tags=tags, run_name=run_name).info.run_id
+
+        run_id = self.write(find_or_create)
+        if sqlite_path(self.uri) is None:  # create-then-dedupe where there is no shared lock
+            found = self.find_runs(flt)
+            winner = found[0].info.run_id if found else run_id
+            if winner != run_id:
+                self.write(self.client.set_tag, run_id, TAG_ROLE, "duplicate")
+                self.write(self.client.set_terminated, run_id, "KILLED")
+                run_id = winner
+        return run_id
+
+    def get_or_create_parent(self, key: str, tags: dict[str, str] | None = None) -> str:
+        """The RUNNING pipeline (parent) run tagged ``libeamsnet.pipeline_key=<key>``, created if absent."""
+        tags = {**(tags or {}), TAG_KEY: key, TAG_ROLE: "pipeline"}
+        flt = f"tags.`{TAG_KEY}` = '{key}' and tags.`{TAG_ROLE}` = 'pipeline' and attributes.status = 'RUNNING'"
+        return self.find_or_create_run(flt, tags, f"pipeline-{tags.get(TAG_DATA_SOURCE, 'unknown')}-{key[:8]}")
+
+    def start_child_run(self, pattern: str, parent_id: str, params_flat: dict[str, Any],
+                        tags: dict[str, str] | None = None) -> str:
+        """A child run of ``parent_id`` for one variant, with the params logged; returns its id."""
+        from mlflow.entities import Param
+
+        parent = with_retry(self.client.get_run, parent_id)
+        inherited = {k: v for k, v in parent.data.tags.items()
+                     if k.startswith("libeamsnet.") and k != TAG_ROLE or k in (TAG_DATA_SOURCE, "mlflow.source.git.commit")}
+        run_tags = {**inherited, **(tags or {}), PARENT_TAG: parent_id, TAG_ROLE: "variant", TAG_PATTERN: pattern}
+        run = self.write(self.client.create_run, self.experiment_id, tags=run_tags, run_name=pattern)
+        run_id = run.info.run_id
+        params = [Param(str(k)[:250], str(v)[:6000]) for k, v in {**params_flat, "pattern": pattern}.items()]
+        for i in range(0, len(params), 100):
+            self.write(self.client.log_batch, run_id, params=params[i:i + 100])
+        return run_id
+
+    def finish_run(self, run_id: str, status: str = "FINISHED", only_if_running: bool = False) -> bool:
+        if only_if_running and with_retry(self.client.get_run, run_id).info.status != "RUNNING":
+            return False
+        self.write(self.client.set_terminated, run_id, status)
+        return True
+
+    def log_metrics(self, run_id: str, metrics: dict[str, float], step: int = 0) -> None:
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        items = [Metric(k, float(v), ts, step) for k, v in metrics.items()]
+        for i in range(0, len(items), 500):
+            self.write(self.client.log_batch, run_id, metrics=items[i:i + 500])
+
+    def log_artifacts(self, run_id: str, paths: Iterable[str | os.PathLike], artifact_path: str = "evaluation") -> list[str]:
+        logged = []
+        for p in map(Path, paths):
+            if p.is_dir():
+                self.write(self.client.log_artifacts, run_id, str(p), artifact_path)
+            elif p.is_file():
+                self.write(self.client.log_artifact, run_id, str(p), artifact_path)
+            else:
+                continue
+            logged.append(str(p))
+        return logged
+
+    @contextlib.contextmanager
+    def active_run(self, run_id: str) -> Iterator[None]:
+        """The fluent API pointed at this store with ``run_id`` active (ended FINISHED on exit)."""
+        import mlflow
+
+        previous = mlflow.get_tracking_uri()
+        mlflow.set_tracking_uri(self.uri)
+        try:
+            with mlflow.start_run(run_id=run_id):
+                yield
+        finally:
+            mlflow.set_tracking_uri(previous)
+
+
+# --------------------------------------------------------------------------- Lightning logger
+_logger_cls = None
+
+
+def _retrying_logger_class():
+    global _logger_cls
+    if _logger_cls is None:
+        from lightning.pytorch.loggers import MLFlowLogger
+
+        class RetryingMLFlowLogger(MLFlowLogger):
+            """MLFlowLogger whose writes take the store lock and retry on "database is locked".
+            ``log_hyperparams`` is a no-op: the flattened params.yaml is already logged on the run
+            (Lightning's hparams would collide with those keys)."""
+
+            def log_hyperparams(self, params, *args, **kwargs) -> None:
+                return None
+
+            def log_metrics(self, metrics, step=None) -> None:
+                write(self._tracking_uri, super().log_metrics, metrics, step)
+
+            def finalize(self, status: str = "success") -> None:
+                write(self._tracking_uri, super().finalize, status)
+
+        _logger_cls = RetryingMLFlowLogger
+    return _logger_cls
+
+
+def lightning_logger(record: RunRecord):
+    """A Lightning ``MLFlowLogger`` writing into the existing run ``record.run_id`` (per-epoch
+    ``train_loss`` / ``val_loss`` from the LightningModule's ``self.log``); False if disabled."""
+    if not record.enabled or not record.run_id:
+        return False
+    return _retrying_logger_class()(experiment_name=record.experiment or "libeamsnet",
+                                    tracking_uri=record.tracking_uri, run_id=record.run_id)

@@ -1,0 +1,85 @@
+"""Checkpoints of ``training.train``: read them back, rebuild the network, write them atomically.
+
+A checkpoint is Lightning's dict; its ``hyper_parameters`` hold the pattern and the model config, which
+is how ``load_model`` rebuilds the network (``weights_only`` loading: no pickle is executed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..errors import DataError
+from ..io import atomic_path
+from ..patterns import PATTERN_NAMES, get_pattern
+from .config import ModelConfig
+
+
+def read_checkpoint(path: str | Path, expected_pattern: str | None = None) -> dict:
+    """A checkpoint written by ``train()`` as a dict (CPU tensors); DataError if missing, unreadable,
+    not ours, or of another pattern than ``expected_pattern``."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "file", "does not exist (train the model first: libeamsnet train --pattern ... or dvc repro)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, pickle error, not a torch file ...
+        raise DataError(path, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not isinstance(hp, dict) or "pattern" not in hp or "model" not in hp or "state_dict" not in ckpt:
+        raise DataError(path, "hyper_parameters", "not a LiBeamsNet checkpoint (no pattern/model config/state_dict)")
+    if expected_pattern is not None and hp["pattern"] != expected_pattern:
+        raise DataError(path, "pattern", f"checkpoint is for pattern {hp['pattern']}, expected {expected_pattern}")
+    return ckpt
+
+
+def load_model(ckpt_path: str | Path, expected_pattern: str | None = None):
+    """The trained ``LiBeamsNet`` of a checkpoint, in eval mode on the CPU."""
+    from .net import LiBeamsNet
+
+    ckpt = read_checkpoint(ckpt_path, expected_pattern)
+    hp = ckpt["hyper_parameters"]
+    if hp["pattern"] not in PATTERN_NAMES:
+        raise DataError(ckpt_path, "pattern", f"unknown pattern {hp['pattern']!r}")
+    model = LiBeamsNet(ModelConfig(**hp["model"]), get_pattern(hp["pattern"]))
+    state = {k.removeprefix("model."): v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise DataError(ckpt_path, "state_dict", f"does not match the model config: {e}") from e
+    return model.eval()
+
+
+def read_norm(windows_dir: str | Path) -> dict:
+    path = Path(windows_dir) / "norm.json"
+    if not path.is_file():
+        raise DataError(path, "file", "does not exist (needed because model.normalize is true)")
+    try:
+        norm = json.loads(path.read_text())
+    except ValueError as e:
+        raise DataError(path, "file", f"is not valid JSON: {e}") from e
+    for key, n in (("acc_mean", 3), ("acc_std", 3), ("gyro_mean", 3), ("gyro_std", 3),
+                   ("beams_mean", 4), ("beams_std", 4)):
+        v = norm.get(key)
+        if not (isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
+            raise DataError(path, key, f"expected a list of {n} finite numbers, got {v!r}")
+        if key.endswith("_std") and min(v) <= 0:
+            raise DataError(path, key, f"standard deviations must be > 0, got {v}")
+    return norm
+
+
+def atomic_checkpoint_io():
+    """Lightning CheckpointIO that writes to a temp file and renames: a run killed while saving
+    keeps the previous last.ckpt intact instead of leaving a truncated one to resume from."""
+    import torch
+    from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
+
+    class AtomicCheckpointIO(TorchCheckpointIO):
+        def save_checkpoint(self, checkpoint, path, storage_options=None):
+            with atomic_path(path, suffix=".ckpt") as tmp:
+                torch.save(checkpoint, tmp)
+
+    return AtomicCheckpointIO()

@@ -1,0 +1,1 @@
+"""Building blocks of the training step: the optimizers and the dropout layer."""

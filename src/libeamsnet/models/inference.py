@@ -1,0 +1,66 @@
+"""Inference with a trained LiBeamsNet: regressed missing beams, batched, and the LS velocity from them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import DataError
+from ..patterns import Pattern
+from ..physics.beams import least_squares
+
+
+def check_model(model, pattern: Pattern) -> int:
+    """The model must be a LiBeamsNet of ``pattern``; returns its window length."""
+    mp = getattr(model, "pattern", None)
+    if mp is None or not hasattr(model, "cfg"):
+        raise DataError("<model>", "type", f"expected a LiBeamsNet model, got {type(model).__name__}")
+    if tuple(mp.missing) != tuple(pattern.missing):
+        raise DataError("<model>", "pattern", f"model was trained for {mp.name}, evaluating {pattern.name}")
+    return int(model.cfg.window)
+
+
+def predict_missing(model, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray,
+                    batch_size: int = 4096) -> np.ndarray:
+    """Regressed missing beams (N, n_missing) float64, batched, in eval mode under inference_mode.
+
+    ``acc`` / ``gyro`` may be (N, 3, W) or a single (3, W) window broadcast to every sample (the IMU
+    ablation). The model's train/eval mode is restored afterwards.
+    """
+    import torch
+
+    n = len(beams_avail)
+    param = next(model.parameters(), None)
+    device = param.device if param is not None else torch.device("cpu")
+    as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=device)
+    acc_t, gyro_t, beams_t = as_t(acc), as_t(gyro), as_t(beams_avail)
+    was_training = model.training
+    model.eval()
+    out = []
+    try:
+        with torch.inference_mode():
+            for i in range(0, n, batch_size):
+                j = min(i + batch_size, n)
+                a = acc_t.expand(j - i, -1, -1) if acc_t.ndim == 2 else acc_t[i:j]
+                g = gyro_t.expand(j - i, -1, -1) if gyro_t.ndim == 2 else gyro_t[i:j]
+                out.append(model(a, g, beams_t[i:j]).double().cpu())
+    finally:
+        model.train(was_training)
+    pred = torch.cat(out).numpy() if out else np.zeros((0, len(model.pattern.missing)))
+    if pred.shape != (n, len(model.pattern.missing)):
+        raise DataError("<model>", "output", f"expected shape {(n, len(model.pattern.missing))}, got {pred.shape}")
+    if not np.isfinite(pred).all():
+        raise DataError("<model>", "output", "holds NaN/inf")
+    return pred
+
+
+def model_velocity(H: np.ndarray, pattern: Pattern, beams_meas: np.ndarray, missing_pred: np.ndarray) -> np.ndarray:
+    """LS on the measured available beams completed with the regressed missing beams."""
+    full = np.array(beams_meas, dtype=np.float64, copy=True)
+    full[:, pattern.missing_idx] = missing_pred
+    return least_squares(H, full)
+
+
+def imu_mean_windows(train: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Training-set mean acc and gyro windows, (3, W) float32 each (mean over samples, float64 sum)."""
+    return (train["acc"].mean(axis=0, dtype=np.float64).astype(np.float32),
+            train["gyro"].mean(axis=0, dtype=np.float64).astype(np.float32))

@@ -1,0 +1,76 @@
+"""DVL beam geometry and the error model of the unit under test (LiBeamsNet paper, eq. 4).
+
+Beam i (1..4) of the Janus "x" layout points at azimuth psi_i = 45 deg + (i-1) * 90 deg and tilt theta
+from the vertical; its unit vector in the DVL frame is
+    b_i = [cos(psi_i) sin(theta), sin(psi_i) sin(theta), cos(theta)],
+so the error-free beam velocities are y = H v with H = [b_1; b_2; b_3; b_4] (4 x 3), and the measured
+ones are
+    y = H (v (1 + s)) + b + n,   n ~ N(0, sigma^2)
+with scale factor s, bias b and white noise n per beam (s and b constant, as in the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import require
+
+# The paper's values; the BeamsNet reference code instead uses noise std 0.042**2 (= 0.001764) and bias
+# 0.001 (see docs/deviations.md). `synthesize.preset: beamsnet-code` (or `paper`) replaces the three
+# explicit values below; the default `none` uses them as written in params.yaml.
+PRESETS = {
+    "paper": {"scale_factor": 0.007, "bias": 0.0001, "noise_std": 0.042},
+    "beamsnet-code": {"scale_factor": 0.007, "bias": 0.001, "noise_std": 0.042**2},
+}
+
+
+@dataclass
+class SynthesizeConfig:
+    seed: int = 1
+    tilt_deg: float = 20.0
+    preset: str = "none"  # none (use the values below) | paper | beamsnet-code
+    scale_factor: float = 0.007
+    bias: float = 0.0001
+    noise_std: float = 0.042
+
+    def check(self) -> None:
+        require(0.0 < self.tilt_deg < 90.0, "tilt_deg", f"must be in (0, 90) degrees, got {self.tilt_deg}")
+        require(self.preset in ("none", *PRESETS), "preset", f"must be one of {['none', *PRESETS]}, got {self.preset!r}")
+        require(self.noise_std >= 0.0, "noise_std", f"must be >= 0 m/s, got {self.noise_std}")
+        require(-0.5 < self.scale_factor < 0.5, "scale_factor", f"must be a fraction in (-0.5, 0.5), got {self.scale_factor}")
+
+    def values(self) -> dict[str, float]:
+        """The error-model values in force: the preset's, or the explicit ones for ``none``."""
+        if self.preset == "none":
+            return {"scale_factor": self.scale_factor, "bias": self.bias, "noise_std": self.noise_std}
+        return dict(PRESETS[self.preset])
+
+
+def beam_matrix(tilt_deg: float = 20.0) -> np.ndarray:
+    """H (4 x 3): row i is the unit vector of beam i+1 in the DVL frame."""
+    psi = np.deg2rad(45.0 + 90.0 * np.arange(4))
+    th = np.deg2rad(tilt_deg)
+    return np.stack([np.cos(psi) * np.sin(th), np.sin(psi) * np.sin(th), np.full(4, np.cos(th))], axis=1)
+
+
+def least_squares(H: np.ndarray, beams: np.ndarray) -> np.ndarray:
+    """v = pinv(H) y for each row of ``beams`` (N, k) with the k rows of H in use -> (N, 3)."""
+    return beams @ np.linalg.pinv(H).T
+
+
+def synthesize_beams(v: np.ndarray, cfg: SynthesizeConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """v (N, 3) reference DVL velocity -> (beams_ref, beams_meas), each (N, 4)."""
+    p = cfg.values()
+    H = beam_matrix(cfg.tilt_deg)
+    beams_ref = v @ H.T
+    noise = rng.standard_normal(beams_ref.shape) * p["noise_std"]
+    beams_meas = (v * (1.0 + p["scale_factor"])) @ H.T + p["bias"] + noise
+    return beams_ref, beams_meas
+
+
+def noise_covariance(cfg: SynthesizeConfig, beams: list[int] | None = None) -> np.ndarray:
+    """R of the measured beams (0-based indices ``beams``, default all four): sigma^2 I."""
+    k = 4 if beams is None else len(beams)
+    return np.eye(k) * cfg.values()["noise_std"] ** 2

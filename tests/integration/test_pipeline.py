@@ -1,0 +1,124 @@
+"""End-to-end: `dvc repro` on a throwaway copy of the project with a tiny config."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from helpers.pipeline import dvc, make_pipeline_repo, tiny_params_dict
+
+FRONT = ["download", "synthesize", "window"]
+
+
+@pytest.fixture(scope="module")
+def front_repo(tmp_path_factory):
+    repo = make_pipeline_repo(tmp_path_factory.mktemp("pipe"), tiny_params_dict())
+    r = dvc(repo, "repro", *FRONT)
+    return repo, r.stdout
+
+
+def test_front_half_runs_and_writes_validated_windows(front_repo):
+    repo, out = front_repo
+    for stage in FRONT:
+        assert f"Running stage '{stage}'" in out
+    summary = json.loads((repo / "metrics/window_summary.json").read_text())
+    for split in ("train", "val", "test"):
+        with np.load(repo / f"data/windows/{split}.npz") as z:
+            n = len(z["v"])
+            assert z["acc"].shape == (n, 3, 100) and z["acc"].dtype == np.float32
+            assert z["beams_meas"].shape == (n, 4)
+        assert summary[split]["count"] == n > 0
+        assert 0.3 < summary[split]["mean_speed"] < 3.0
+    norm = json.loads((repo / "data/windows/norm.json").read_text())
+    assert norm["n"] == summary["train"]["count"]  # statistics from the training split only
+    # the paper split: validation = last quarter of TrainAndValidation
+    assert summary["val"]["count"] == 240 // 4
+
+
+def test_second_repro_does_nothing(front_repo):
+    repo, _ = front_repo
+    r = dvc(repo, "repro", *FRONT)
+    assert "Running stage" not in r.stdout
+    assert "up to date" in r.stdout.lower() or "didn't change" in r.stdout.lower()
+
+
+def test_error_model_change_reruns_only_synthesize_and_later(front_repo):
+    repo, _ = front_repo
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    before = np.load(repo / "data/windows/train.npz")["beams_meas"]
+    params["synthesize"]["noise_std"] = 0.01
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    r = dvc(repo, "repro", *FRONT)
+    assert "Running stage 'download'" not in r.stdout
+    assert "Running stage 'synthesize'" in r.stdout and "Running stage 'window'" in r.stdout
+    after = np.load(repo / "data/windows/train.npz")["beams_meas"]
+    assert after.shape == before.shape and not np.array_equal(after, before)
+
+
+def test_bad_params_fail_with_file_and_field_and_leave_outputs(tmp_path):
+    repo = make_pipeline_repo(tmp_path / "bad", tiny_params_dict({"download": {"source": "nowhere"}}))
+    r = dvc(repo, "repro", "download", check=False)
+    assert r.returncode != 0
+    assert "download" in (r.stdout + r.stderr) and "nowhere" in (r.stdout + r.stderr)
+    assert not (repo / "data/raw/train.npz").exists()
+
+
+def expected_akit_windows(run_dir, n):
+    """Independent count from the CSV rows: a DVL row has a window when 100 IMU rows exist from the
+    first IMU row at or after its time (the forward rule), with no gap."""
+    imu_t = np.loadtxt(run_dir / f"IMU_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0)
+    dvl_t = np.loadtxt(run_dir / f"DVL_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0)
+    count = 0
+    for t in dvl_t:
+        first = next((k for k, ti in enumerate(imu_t) if ti >= t - 1e-6), None)
+        if first is not None and first + 100 <= len(imu_t) and imu_t[first + 99] - imu_t[first] < 1.0:
+            count += 1
+    return count, len(dvl_t)
+
+
+def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_data):
+    from helpers.httpserver import serve
+
+    akit = shared_data / "akit"
+    train, val, test = [1, 2, 3, 4, 5, 6, 7], [9], [8]
+    with serve(akit) as srv:
+        params = tiny_params_dict({"download": {"source": "akit", "progress": False, "akit": {
+            "base_url": srv.url, "train": train, "val": val, "test": test}}})
+        repo = make_pipeline_repo(tmp_path / "akit", params)
+        dvc(repo, "repro", *FRONT)
+    summary = json.loads((repo / "metrics/window_summary.json").read_text())
+    for split, runs in (("train", train), ("val", val), ("test", test)):
+        exp = [expected_akit_windows(akit / f"Data/Trajectory{n}", n) for n in runs]
+        assert summary[split]["count"] == sum(c for c, _ in exp)
+        assert summary[split]["dropped"] == sum(rows - c for c, rows in exp)
+        assert summary[split]["missions"] == runs
+        with np.load(repo / f"data/windows/{split}.npz") as z:
+            assert len(z["v"]) == summary[split]["count"]
+            for n, (c, _) in zip(runs, exp):
+                assert (z["mission"] == n).sum() == c
+
+
+@pytest.mark.slow
+def test_tiny_full_pipeline_two_variants(tmp_path):
+    """download -> ... -> train@<p> -> evaluate@<p> -> summarize on a tiny dataset, 1 epoch, 2 variants."""
+    repo = make_pipeline_repo(tmp_path / "full", tiny_params_dict())
+    r = dvc(repo, "repro")
+    for p in ("missing-2-4", "missing-1-2-3"):
+        assert f"Running stage 'train@{p}'" in r.stdout and f"Running stage 'evaluate@{p}'" in r.stdout
+        m = json.loads((repo / f"metrics/eval/{p}/metrics.json").read_text())
+        for split in ("val", "test"):
+            assert set(m[split]) >= {"model", "ls4", "mmse", "imu_ablation"}
+            assert np.isfinite(m[split]["model"]["rmse"]) and m[split]["ls4"]["rmse"] < 0.1
+        tm = json.loads((repo / f"models/{p}/train_metrics.json").read_text())
+        assert tm["pattern"] == p and tm["epochs_run"] == 1
+    assert "train@missing-1-2'" not in r.stdout  # only the configured patterns run
+    table = (repo / "metrics/summary.md").read_text()
+    assert "missing-2-4" in table and "missing-1-2-3" in table and "MMSE" in table
+    shown = dvc(repo, "metrics", "show")
+    assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout
+    plots = dvc(repo, "plots", "show", "--json")
+    assert "summary_bars.csv" in plots.stdout
+    again = dvc(repo, "repro")
+    ran = [line for line in again.stdout.splitlines() if line.startswith("Running stage")]
+    assert ran == ["Running stage 'promote':"]  # only promote, whose effect is outside DVC's outputs

@@ -1,0 +1,58 @@
+"""End-to-end with MLflow on: a tiny `dvc repro` logs one parent run with a child per variant, registers
+and promotes; a cached rerun logs nothing; a changed setting adds versions and keeps the rules."""
+
+import json
+
+import pytest
+import yaml
+
+from helpers.pipeline import dvc, make_pipeline_repo, tiny_params_dict
+
+PATTERNS = ["missing-2-4", "missing-1-2-3"]
+
+
+@pytest.mark.slow
+def test_tracked_pipeline_parent_children_registry(tmp_path):
+    from mlflow import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
+    (tmp_path / "store").mkdir()
+    params = tiny_params_dict({"tracking": {"enabled": True, "uri": uri, "experiment": "tiny"}})
+    repo = make_pipeline_repo(tmp_path / "repo", params)
+    dvc(repo, "repro")
+
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    exp = client.get_experiment_by_name("tiny")
+    runs = client.search_runs([exp.experiment_id])
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    assert len(parents) == 1 and len(children) == len(PATTERNS)
+    assert {c.data.tags["mlflow.parentRunId"] for c in children} == {parents[0].info.run_id}
+    for c in children:
+        m = c.data.metrics
+        assert {"test_vaf", "test_rmse_pct", "val_r2", "test_ls4_vaf", "test_mmse_rmse"} <= set(m)
+        assert c.data.params["train.epochs"] == "1"
+        assert len(client.get_metric_history(c.info.run_id, "val_loss")) == 1
+    for p in PATTERNS:
+        run = json.loads((repo / f"models/{p}/mlflow_run.json").read_text())
+        mv = client.get_model_version_by_alias(f"libeamsnet-{p}", "champion")
+        assert mv.tags["run_id"] == run["run_id"] and mv.tags["data_source"] == "simulated"
+    promo = json.loads((repo / "metrics/promotion.json").read_text())
+    assert set(promo["patterns"]) == set(PATTERNS)
+
+    # cached: nothing runs, nothing is logged twice
+    again = dvc(repo, "repro")
+    assert "Running stage 'train@" not in again.stdout
+    assert len(client.search_runs([exp.experiment_id])) == len(runs)
+
+    # a changed setting: new parent, new versions; the champion follows the promotion rules
+    params["train"]["epochs"] = 2
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    dvc(repo, "repro")
+    runs2 = client.search_runs([exp.experiment_id])
+    assert len([r for r in runs2 if "mlflow.parentRunId" not in r.data.tags]) == 2
+    for p in PATTERNS:
+        versions = client.search_model_versions(f"name='libeamsnet-{p}'")
+        assert len(versions) == 2
+        best = max(versions, key=lambda v: (float(v.tags["test_vaf"]), -int(v.version)))
+        assert client.get_model_version_by_alias(f"libeamsnet-{p}", "champion").version == best.version

@@ -1,0 +1,139 @@
+"""The package's shape: imports run one way (no cycles, no import against the layer order), modules
+and functions stay small. The import graph counts every import, also those inside functions."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[2] / "src" / "libeamsnet"
+# core -> physics -> simulator -> data -> models -> nav -> evaluation -> mlops -> hpo -> deploy -> cli
+LAYERS = {"core": 0, "physics": 1, "simulator": 2, "data": 3, "models": 4, "nav": 5, "evaluation": 6,
+          "mlops": 7, "hpo": 8, "deploy": 9, "cli": 10}
+MAX_MODULE_LINES = 400
+MAX_FUNCTION_LINES = 80
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def layer(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else "core"
+
+
+def resolve(module: str, is_pkg: bool, node: ast.ImportFrom) -> list[str]:
+    """Absolute libeamsnet modules an ``import`` / ``from ... import`` names."""
+    if node.level == 0:
+        base = node.module or ""
+    else:
+        parts = module.split(".") if is_pkg else module.split(".")[:-1]
+        parts = parts[: len(parts) - (node.level - 1)]
+        base = ".".join(parts + ([node.module] if node.module else []))
+    out = [base]
+    # `from . import registry` names a module too
+    out += [f"{base}.{a.name}" for a in node.names]
+    return out
+
+
+def graph() -> dict[str, set[str]]:
+    files = {module_name(p): p for p in SRC.rglob("*.py")}
+    edges: dict[str, set[str]] = {m: set() for m in files}
+    for mod, path in files.items():
+        is_pkg = path.name == "__init__.py"
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom):
+                names = resolve(mod, is_pkg, node)
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            for n in names:
+                if n in files and n != mod:
+                    edges[mod].add(n)
+    return edges
+
+
+def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(edges[m]):
+            # a package's __init__ importing its own submodules is not a cycle of the design
+            if state.get(n) == 1:
+                return stack[stack.index(n):] + [n]
+            if n not in state:
+                found = visit(n)
+                if found:
+                    return found
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(edges):
+        if m not in state:
+            found = visit(m)
+            if found:
+                return found
+    return None
+
+
+def test_no_import_cycle():
+    cycle = find_cycle(graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_imports_follow_the_layer_order():
+    wrong = []
+    for mod, targets in graph().items():
+        for t in targets:
+            if LAYERS[layer(t)] > LAYERS[layer(mod)]:
+                wrong.append(f"{mod} ({layer(mod)}) imports {t} ({layer(t)})")
+    assert not wrong, "imports against the direction core -> ... -> cli:\n" + "\n".join(sorted(wrong))
+
+
+def test_the_checker_sees_a_planted_cycle_and_a_wrong_direction():
+    edges = {"libeamsnet.a": {"libeamsnet.b"}, "libeamsnet.b": {"libeamsnet.a"}}
+    assert find_cycle(edges) == ["libeamsnet.a", "libeamsnet.b", "libeamsnet.a"]
+    assert LAYERS[layer("libeamsnet.cli.train")] > LAYERS[layer("libeamsnet.physics.beams")]
+    assert layer("libeamsnet.io") == "core" and layer("libeamsnet.data") == "data"
+
+
+def test_every_subpackage_has_a_layer():
+    subs = {p.name for p in SRC.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert subs <= set(LAYERS), f"subpackages without a layer: {sorted(subs - set(LAYERS))}"
+
+
+def test_modules_and_functions_are_small():
+    long_modules, long_functions = [], []
+    for path in sorted(SRC.rglob("*.py")):
+        text = path.read_text()
+        n = len(text.splitlines())
+        if n > MAX_MODULE_LINES:
+            long_modules.append(f"{path.relative_to(SRC)}: {n} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_FUNCTION_LINES:
+                    long_functions.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name}: {length} lines")
+    assert not long_modules, f"modules over {MAX_MODULE_LINES} lines: {long_modules}"
+    assert not long_functions, f"functions over {MAX_FUNCTION_LINES} lines: {long_functions}"
+
+
+@pytest.mark.parametrize("module", ["libeamsnet.config", "libeamsnet.models.config", "libeamsnet.hpo.config",
+                                    "libeamsnet.simulator.config", "libeamsnet.data.sources"])
+def test_config_modules_do_not_import_torch(module):
+    """Loading params must stay cheap: a config section never imports torch, Lightning or MLflow."""
+    import subprocess
+    import sys
+
+    code = f"import sys, {module}; print(sorted(m for m in ('torch', 'lightning', 'mlflow') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", f"{module} imports {out}"

@@ -1,0 +1,375 @@
+"""Optuna studies (libeamsnet.hpo, `libeamsnet tune`) on tiny synthetic windows.
+
+Every study here trains a narrow network for 1-2 epochs on 200 windows with the eager optimizer, on a
+journal file in tmp_path; MLflow goes to a copied sqlite store (tests/mlflow_store.py). Multi-process
+workers, SIGKILL and PostgreSQL are in tests/test_hpo_postgres.py (slow).
+"""
+
+from __future__ import annotations
+
+import runpy
+import shlex
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+import yaml
+from optuna.trial import TrialState
+
+from libeamsnet import config
+from libeamsnet.hpo import objective, space
+from libeamsnet.hpo import storage as hstorage
+from libeamsnet.hpo import study as hstudy
+from libeamsnet.hpo import config as hcfg
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.hpo.storage import HPOError, Worker
+from libeamsnet.hpo.config import OptunaConfig
+from libeamsnet.models.config import ModelConfig
+from libeamsnet.mlops.store import TrackingConfig
+from libeamsnet.models.config import TrainConfig
+
+from helpers.paths import REPO
+from helpers.httpserver import free_port
+from helpers.data import write_windows
+
+PATTERN = "missing-2-4"
+pytestmark = pytest.mark.filterwarnings("ignore:.*log_every_n_steps")  # 200 windows: one batch per epoch
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+SMALL_SPACE = {"hidden": [[16, 32], [8]], "batch_size": [32, 64], "conv_filters": [2, 4],
+               "lr": {"low": 1e-3, "high": 5e-3, "log": True}}
+
+
+def optuna_cfg(tmp_path: Path, **kw) -> OptunaConfig:
+    """Built through the loader (as params.yaml's optuna section would be)."""
+    data = {"epochs": 2, "trials": 2, "storage": f"journal:{tmp_path / 'journal.log'}",
+            "best_params_out": str(tmp_path / "best-{pattern}.yaml"), "plots_dir": str(tmp_path / "plots/{study}"),
+            "plots": False, "space": SMALL_SPACE, **kw}
+    return config.build(OptunaConfig, data, "params.yaml [optuna]")
+
+
+MODEL = ModelConfig(hidden=[16, 8], conv_filters=2)
+TRAIN = TrainConfig(progress_bar=False, compile_optimizer=False)
+
+
+@pytest.fixture(scope="module")
+def windows(tmp_path_factory) -> Path:
+    return write_windows(tmp_path_factory.mktemp("windows"))
+
+
+def study_of(cfg: OptunaConfig, pattern: str = PATTERN):
+    return optuna.load_study(study_name=cfg.study_for(pattern), storage=hstorage.open_storage(cfg.storage, "/"))
+
+
+class PruneTrials(optuna.pruners.BasePruner):
+    """Deterministic: prunes the given trial numbers at their first report, never the others."""
+
+    def __init__(self, numbers):
+        self.numbers = set(numbers)
+
+    def prune(self, study, trial) -> bool:
+        return trial.number in self.numbers
+
+
+def fail_train_on_call(monkeypatch, calls: dict[int, BaseException]):
+    """Make the n-th call (0-based) of training.train raise ``calls[n]``; other calls train normally."""
+    from libeamsnet.models import training
+
+    real, count = training.train, {"n": 0}
+
+    def train(*a, **k):
+        n = count["n"]
+        count["n"] += 1
+        if n in calls:
+            raise calls[n]
+        return real(*a, **k)
+
+    monkeypatch.setattr(training, "train", train)
+
+
+# --- config ----------------------------------------------------------------------------------------
+
+def test_defaults_are_valid_and_the_section_is_registered():
+    from libeamsnet.models import training
+
+    cfg = OptunaConfig()
+    cfg.check()
+    assert cfg.direction == "maximize" and config.build(OptunaConfig, {"objective": "val_rmse"}, "x").direction == "minimize"
+    assert config.SECTIONS["optuna"].split(":")[1] == "OptunaConfig"
+    assert cfg.study_for("missing-1-3") == "libeamsnet-missing-1-3"
+
+
+@pytest.mark.parametrize("data, field, words", [
+    ({"patterns": ["missing-9-9"]}, "patterns", "unknown pattern 'missing-9-9'"),
+    ({"space": {"lr": {"low": 0.1, "high": 0.01, "log": True}}}, "space.lr.low/high", "low 0.1 > high 0.01"),
+    ({"space": {"lr": {"low": 0.0, "high": 0.01, "log": True}}}, "space.lr.low", "> 0 for a log-scale"),
+    ({"space": {"dropout": {"low": 0.2}}}, "space.dropout.low/high", "both are required"),
+    ({"space": {"batch_size": []}}, "space.batch_size", "empty list of choices"),
+    ({"space": {"hidden": [[64], []]}}, "space.hidden[1]", "empty list of width choices"),
+    ({"space": {"optimizer": ["adam", "lbfgs"]}}, "space.optimizer", "unknown optimizer 'lbfgs'"),
+    ({"space": {"dropout": {"low": 0.1, "high": 1.0}}}, "space.dropout", "[0, 1)"),
+    ({"pruner": "sometimes"}, "pruner", "must be one of ['median', 'hyperband', 'none']"),
+    ({"objective": "test_vaf"}, "objective", "must be one of ['val_vaf', 'val_rmse']"),
+    ({"storage": "redis://127.0.0.1"}, "storage", "journal:PATH, sqlite:///PATH, postgresql://"),
+    ({"patterns": ["missing-1-2", "missing-2-4"], "study_name": "one"}, "study_name", "must contain {pattern}"),
+    ({"space": {"typo": 1}}, "space.typo", "unknown key"),
+])
+def test_bad_config_names_the_field(data, field, words):
+    with pytest.raises(ConfigError) as e:
+        config.build(OptunaConfig, data, "params.yaml [optuna]")
+    assert str(e.value).startswith(f"params.yaml [optuna]: {field}: ")
+    assert words in str(e.value)
+
+
+def test_null_keeps_the_params_value_and_params_file_section_loads(tmp_path):
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump({"train": {"lr": 0.004}, "optuna": {"space": {"lr": None, "optimizer": ["adam"]}}}))
+    cfg = hcfg.load_config(p, ["optuna.trials=7", "optuna.space.normalize=[true]"])
+    assert cfg.trials == 7 and cfg.space.lr is None and cfg.space.optimizer == ["adam"]
+    study = optuna.create_study()
+    sample = space.suggest(study.ask(), cfg.space)
+    assert "train.lr" not in sample and sample["train.optimizer"] == "adam" and sample["model.normalize"] is True
+    m, t = space.apply_sample(sample, ModelConfig(), config.load_section("train", p), epochs=3)
+    assert t.lr == 0.004 and t.optimizer == "adam" and t.epochs == 3 and m.normalize is True
+    assert hcfg.SearchSpace().normalize is None  # not tuned by default (the paper does not normalise)
+
+
+# --- bad inputs fail before any training ------------------------------------------------------------
+
+def test_unreachable_postgres_fails_fast_naming_the_uri(tmp_path, windows, monkeypatch):
+    import lightning.pytorch as pl
+
+    monkeypatch.setattr(pl.Trainer, "fit", lambda *a, **k: pytest.fail("Trainer.fit was reached"))
+    port = free_port()
+    cfg = optuna_cfg(tmp_path, storage=f"postgresql://hpo:s3cret@127.0.0.1:{port}/optuna")
+    t0 = time.perf_counter()
+    with pytest.raises(HPOError) as e:
+        hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows))
+    assert time.perf_counter() - t0 < 10
+    assert f"postgresql://hpo:***@127.0.0.1:{port}/optuna is not reachable" in str(e.value)
+    assert "s3cret" not in str(e.value)
+
+
+def _tune(argv, capsys) -> tuple[int, str, str]:
+    from libeamsnet.cli import command_main
+    from libeamsnet.cli.common import run
+
+    rc = run(command_main("tune"), argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"tracking": {"enabled": False}}))
+    base = ["--params", str(params), "--windows", str(windows), "--storage", f"journal:{tmp_path / 'journal.log'}"]
+    no_train = tmp_path / "no-train"
+    no_train.mkdir()
+    (no_train / "val.npz").write_bytes((windows / "val.npz").read_bytes())
+    cases = [(["--pattern", "missing-5"], "patterns: unknown pattern 'missing-5'"),
+             (["--set", "optuna.space.optimizer=[adam, lbfgs]"], "space.optimizer: unknown optimizer 'lbfgs'"),
+             (["--set", "optuna.pruner=sometimes"], "pruner: must be one of"),
+             (["--storage", f"postgresql://127.0.0.1:{free_port()}/x"], "is not reachable"),
+             (["--windows", str(tmp_path / "nowhere")], "val.npz: file: does not exist"),
+             (["--windows", str(no_train)], "train.npz: file: does not exist")]
+    for extra, words in cases:
+        rc, out, err = _tune(base + extra, capsys)
+        assert rc == 2, (extra, out, err)
+        assert err.startswith("error: ") and err.count("\n") == 1 and words in err, (extra, err)
+        assert "Traceback" not in err
+    assert not (tmp_path / "journal.log").exists()
+
+
+# --- studies -----------------------------------------------------------------------------------------
+
+def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windows, store, monkeypatch):
+    from mlflow import MlflowClient
+
+    from libeamsnet.models.lit_module import TrainingDiverged
+
+    fail_train_on_call(monkeypatch, {2: TrainingDiverged("training loss became nan in epoch 1")})
+    cfg = optuna_cfg(tmp_path, trials=4, plots=True)
+    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(uri=store)),
+                           pruner=PruneTrials({1}))
+    study = study_of(cfg)
+    states = [t.state for t in study.trials]
+    assert states == [TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.COMPLETE]
+    assert (res.n_trials, res.n_complete, res.n_pruned, res.n_fail) == (4, 2, 1, 1)
+    assert res.trials_this_run == [0, 1, 2, 3]
+    # the validation metric reached the pruning callback after every epoch; pruned at the first report
+    for t in (study.trials[0], study.trials[3]):
+        assert sorted(t.intermediate_values) == [0, 1]
+    assert sorted(study.trials[1].intermediate_values) == [0]
+    best = max((study.trials[0], study.trials[3]), key=lambda t: t.value)
+    assert res.best_trial == best.number and res.best_value == best.value
+
+    c = MlflowClient(store)
+    exp = c.get_experiment_by_name("libeamsnet-optuna")
+    runs = c.search_runs([exp.experiment_id])
+    parents = [r for r in runs if r.data.tags.get("libeamsnet.role") == "study"]
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    parent = parents[0]
+    assert parent.data.tags["optuna.best_trial"] == str(best.number)
+    assert parent.data.metrics["n_trials"] == 4 and parent.data.metrics["n_pruned"] == 1
+    assert parent.data.metrics["best_val_vaf"] == pytest.approx(best.value)
+    assert parent.data.params["optuna.epochs"] == "2"
+    arts = {a.path for a in c.list_artifacts(parent.info.run_id, "plots")}
+    assert "plots/optimization_history.png" in arts and "plots/intermediate_values.png" in arts
+    assert [a.path for a in c.list_artifacts(parent.info.run_id, "best_params")] == ["best_params/best-missing-2-4.yaml"]
+    children = {int(r.data.tags["optuna.trial_number"]): r for r in runs if r.data.tags.get("libeamsnet.role") == "trial"}
+    assert sorted(children) == [0, 1, 2, 3]
+    expect = {0: ("COMPLETE", "FINISHED"), 1: ("PRUNED", "KILLED"), 2: ("FAIL", "FAILED"), 3: ("COMPLETE", "FINISHED")}
+    for n, (state, status) in expect.items():
+        r = children[n]
+        assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert (r.data.tags["optuna.state"], r.info.status) == (state, status), n
+        assert float(r.data.params["train.lr"]) == pytest.approx(study.trials[n].params["train.lr"])
+        assert study.trials[n].user_attrs["mlflow_run_id"] == r.info.run_id
+    assert "nan" in children[2].data.tags["optuna.error"]
+    for n in (0, 3):  # per-epoch curves + the final value given to Optuna
+        hist = c.get_metric_history(children[n].info.run_id, "val_vaf")
+        assert len(hist) == 2
+        assert hist[-1].value == pytest.approx(study.trials[n].intermediate_values[1])
+        assert children[n].data.metrics["objective"] == pytest.approx(study.trials[n].value)
+    assert len(c.get_metric_history(children[1].info.run_id, "val_vaf")) == 1
+    assert all(Path(p).is_file() for p in res.plots) and {Path(p).name for p in res.plots} >= {
+        "optimization_history.png", "param_importances.png", "intermediate_values.png"}
+
+
+def test_interrupted_study_resumes_with_the_same_name(tmp_path, windows, store, monkeypatch):
+    from mlflow import MlflowClient
+
+    fail_train_on_call(monkeypatch, {1: KeyboardInterrupt()})
+    cfg = optuna_cfg(tmp_path, trials=2, pruner="none")
+    track = TrackingConfig(uri=store)
+    with pytest.raises(KeyboardInterrupt):
+        hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track))
+    assert [t.state for t in study_of(cfg).trials] == [TrialState.COMPLETE, TrialState.FAIL]
+    c = MlflowClient(store)
+    exp = c.get_experiment_by_name("libeamsnet-optuna")
+    [parent] = [r for r in c.search_runs([exp.experiment_id]) if r.data.tags["libeamsnet.role"] == "study"]
+    assert parent.info.status == "KILLED"
+
+    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track))  # the same command again
+    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track))
+    trials = study_of(cfg).trials
+    assert [t.number for t in trials] == [0, 1, 2, 3, 4, 5] and res.trials_this_run == [4, 5]
+    assert res.n_complete == 5 and res.n_fail == 1
+    runs = c.search_runs([exp.experiment_id])
+    parents = [r for r in runs if r.data.tags["libeamsnet.role"] == "study"]
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"  # one parent for the whole study
+    assert sum(r.data.tags.get("mlflow.parentRunId") == parents[0].info.run_id for r in runs) == 6
+    # trials after the resume are not replays of the first ones (per-trial seeds)
+    assert len({t.params["train.lr"] for t in trials}) == 6
+
+
+def test_a_dead_local_workers_trial_is_failed_and_the_study_continues(tmp_path, windows):
+    cfg = optuna_cfg(tmp_path, trials=1, pruner="none")
+    storage = hstorage.open_storage(cfg.storage, "/")
+    study = optuna.create_study(study_name=cfg.study_for(PATTERN), storage=storage, direction="maximize")
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    me = Worker.current()
+    orphan = study.ask()  # the trial of a worker that was SIGKILLed: RUNNING for ever without a reaper
+    orphan.set_user_attr("worker", {**me.as_attr(), "pid": dead.pid, "start": 1})
+    elsewhere = study.ask()  # a live worker on another host must not be touched
+    elsewhere.set_user_attr("worker", {**me.as_attr(), "host": "other-host"})
+    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(enabled=False)))
+    states = [t.state for t in study_of(cfg).trials]
+    assert states == [TrialState.FAIL, TrialState.RUNNING, TrialState.COMPLETE]
+    assert res.reaped == [0] and res.trials_this_run == [2]
+    assert not (tmp_path / "mlruns").exists()  # tracking disabled: nothing logged anywhere
+
+
+def test_test_split_is_never_read(tmp_path, windows, monkeypatch):
+    import shutil
+
+    w = tmp_path / "windows"
+    w.mkdir()
+    for name in ("train.npz", "val.npz", "norm.json"):  # no test.npz at all
+        shutil.copy(windows / name, w / name)
+    opened = []
+    real_load = np.load
+    monkeypatch.setattr(np, "load", lambda f, *a, **k: (opened.append(str(f)), real_load(f, *a, **k))[1])
+    res = hstudy.run_study(PATTERN, optuna_cfg(tmp_path, trials=1), hstudy.StudySetup(MODEL, TRAIN, w))
+    assert res.n_complete == 1
+    assert opened and not [p for p in opened if "test" in Path(p).name]
+
+
+def test_validation_metric_is_the_evaluation_stages_val_metric(windows):
+    from libeamsnet.physics.beams import SynthesizeConfig
+    from libeamsnet.evaluation.evaluate import EvaluateConfig, evaluate
+    from libeamsnet.models.net import LiBeamsNet
+    from libeamsnet.patterns import get_pattern
+
+    import torch
+
+    torch.manual_seed(0)
+    model = LiBeamsNet(MODEL, get_pattern(PATTERN)).eval()
+    val = objective.ValData.load(windows, get_pattern(PATTERN), 100, tilt_deg=20.0)
+    ours = objective.val_speed_metrics(model, val)
+    ref = evaluate(get_pattern(PATTERN), model, windows, SynthesizeConfig(tilt_deg=20.0), None,
+                   EvaluateConfig(splits=["val"], plot_split="val"))["val"]["model"]
+    assert ours == pytest.approx(ref)
+    assert objective.objective_value(ours, "val_vaf") == pytest.approx(ref["vaf"])
+    assert objective.objective_value(ours, "val_rmse") == pytest.approx(ref["rmse"])
+
+
+def test_per_trial_seeds_are_reproducible_across_workers():
+    cfg = OptunaConfig(sampler_seed=3)
+    sp = hcfg.SearchSpace()
+    one = optuna.create_study(sampler=hstorage.make_sampler(cfg))
+    a = [space.suggest(one.ask(), sp) for _ in range(3)]
+    # the same study seen by two workers with their own samplers: trial n gets the same point
+    storage = optuna.storages.InMemoryStorage()
+    w1 = optuna.create_study(storage=storage, study_name="s", sampler=hstorage.make_sampler(cfg))
+    w2 = optuna.load_study(storage=storage, study_name="s", sampler=hstorage.make_sampler(cfg))
+    b = [space.suggest(w.ask(), sp) for w in (w1, w2, w1)]
+    assert a == b and a[0] != a[1]
+    other = optuna.create_study(sampler=hstorage.make_sampler(OptunaConfig(sampler_seed=4)))
+    assert space.suggest(other.ask(), sp) != a[0]
+
+
+# --- best parameters -----------------------------------------------------------------------------------
+
+def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, windows, capsys):
+    res = hstudy.run_study(PATTERN, optuna_cfg(tmp_path, trials=2, pruner="none"), hstudy.StudySetup(MODEL, TRAIN, windows))
+    path = Path(res.best_params_path)
+    assert path == tmp_path / "best-missing-2-4.yaml"
+    values = space.read_best_params(path)
+    assert values == res.best_params and set(values) >= {"train.lr", "model.hidden", "train.optimizer"}
+    values["train.weight_decay"] = 1e-05  # PyYAML reads "1e-05" as a string: the writer must add the '.'
+    space.write_best_params(path, values, ["test"])
+    values = space.read_best_params(path)
+
+    params = tmp_path / "params.yaml"
+    params.write_text((REPO / "params.yaml").read_text())
+    overrides = space.overrides_from(values)
+    train_cfg = config.load_section("train", params, overrides)
+    model_cfg = config.load_section("model", params, overrides)
+    for key, v in values.items():
+        section, name = key.split(".")
+        assert getattr({"train": train_cfg, "model": model_cfg}[section], name) == v, key
+    assert train_cfg.weight_decay == 1e-05
+
+    rc, out, err = _tune(["--apply", str(path)], capsys)
+    words = shlex.split(out)
+    assert rc == 0 and words[::2] == ["-S"] * len(values)
+    parsed = dict(w.split("=", 1) for w in words[1::2])
+    assert {k: yaml.safe_load(v) for k, v in parsed.items()} == values
+    # DVC writes 1e-05 back into params.yaml without a '.'; the params loader still reads a number
+    assert not err
+    dvc_written = tmp_path / "dvc_written.yaml"
+    dvc_written.write_text("train:\n  weight_decay: 1e-05\n")
+    assert config.load_section("train", dvc_written).weight_decay == 1e-05
+    rc, out, err = _tune(["--apply", str(path), "--apply-as", "set"], capsys)
+    words = shlex.split(out)
+    assert rc == 0 and words[::2] == ["--set"] * len(values) and not err
+    assert config.load_section("train", params, words[1::2]).weight_decay == 1e-05
+
+    path.write_text("lr: 0.1\n")
+    with pytest.raises(DataError, match="expected a dotted params key"):
+        space.read_best_params(path)

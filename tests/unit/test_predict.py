@@ -1,0 +1,313 @@
+"""`libeamsnet predict`: every beam-dropout path against a direct computation, bad input, no champion."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import runpy
+
+import numpy as np
+import pytest
+
+from libeamsnet.cli import command_main
+
+from libeamsnet.deploy import predict
+from libeamsnet.mlops import registry
+from libeamsnet.mlops import runs
+from libeamsnet.mlops import store as st
+from libeamsnet.physics.beams import SynthesizeConfig
+from libeamsnet.errors import DataError
+from libeamsnet.patterns import PATTERN_NAMES
+from libeamsnet.deploy.predict import PredictError, Recording
+
+from helpers.data import H_by_hand, make_recording
+from helpers.mlflow_store import copied_store, fake_metrics, register_champions, run_python, tiny_model
+
+from helpers.paths import REPO
+
+TILT = 20.0
+
+
+@pytest.fixture(scope="module")
+def champions(tmp_path_factory, template_db):
+    """A store with a champion for each of the ten patterns."""
+    with copied_store(template_db, tmp_path_factory.mktemp("predict") / "mlruns") as uri:
+        register_champions(uri, PATTERN_NAMES)
+        yield uri
+
+
+def direct_model(uri, pattern_name, imu, ping, beams_row):
+    """The registered champion's own forward (mlflow.pytorch flavor) + LS by hand, for one ping."""
+    import mlflow.pytorch
+    import torch
+
+    from libeamsnet.patterns import get_pattern
+
+    net = mlflow.pytorch.load_model(f"models:/libeamsnet-{pattern_name}@champion")
+    p = get_pattern(pattern_name)
+    win = imu[100 * ping: 100 * ping + 100].T.astype(np.float32)  # (6, 100)
+    with torch.no_grad():
+        missing = net.model(torch.from_numpy(win[None, :3].copy()), torch.from_numpy(win[None, 3:].copy()),
+                            torch.tensor(beams_row[p.available_idx][None], dtype=torch.float32)).double().numpy()[0]
+    full = beams_row.copy()
+    full[p.missing_idx] = missing
+    return np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], full
+
+
+def test_every_path_matches_a_direct_computation(champions):
+    from mlflow import MlflowClient
+
+    rec, subset = make_recording()
+    pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=champions))
+    client = MlflowClient(champions)
+    n = len(subset)
+    assert pred.velocity.shape == (n, 3) and len(pred.path) == n
+    seen = set()
+    for i, s in enumerate(subset):
+        y = rec.beams[i]
+        seen.add(s)
+        missing_label = "missing-" + ("-".join(str(j + 1) for j in range(4) if j not in s) or "none")
+        assert pred.pattern[i] == missing_label and pred.n_beams[i] == len(s)
+        if len(s) >= 3:
+            want = np.linalg.lstsq(H_by_hand()[list(s)], y[list(s)], rcond=None)[0]
+            assert pred.path[i] == ("ls4" if len(s) == 4 else "ls3") and pred.flag[i] == ""
+            np.testing.assert_allclose(pred.velocity[i], want, atol=1e-10)
+            assert pred.model_version[i] == ""
+        elif len(s) == 0:
+            assert pred.path[i] == "none" and pred.flag[i] == "no_beams"
+            assert np.isnan(pred.velocity[i]).all() and np.isnan(pred.speed[i])
+        elif rec.dvl_time[i] * 100 + 100 > len(rec.imu):  # the pings past the end of the IMU
+            assert pred.path[i] == "none" and pred.flag[i] == "imu_window_incomplete"
+            assert np.isnan(pred.velocity[i]).all()
+        else:
+            name = registry.model_name(missing_label)
+            want, full = direct_model(champions, missing_label, rec.imu, int(rec.dvl_time[i]), y)
+            assert pred.path[i] == "model" and pred.flag[i] == ""
+            np.testing.assert_allclose(pred.velocity[i], want, atol=1e-5)
+            np.testing.assert_allclose(pred.beams[i], full, atol=1e-5)
+            champ = client.get_model_version_by_alias(name, "champion").version
+            assert pred.model_version[i] == str(champ) and pred.model_uri[i] == f"models:/{name}/{champ}"
+    assert len(seen) == 16
+    np.testing.assert_allclose(pred.speed, np.linalg.norm(pred.velocity, axis=1))
+    counts = pred.counts()["path"]
+    assert counts["ls4"] == 2 * 2 + 1 and counts["ls3"] == 4 * 2 * 2 and counts["model"] == 10 * 2 * 2
+    assert counts["none"] == 1 * 2 * 2 + 1 and counts["mmse"] == 0
+    assert set(pred.models) == set(PATTERN_NAMES)  # each champion loaded once
+
+
+def test_model_runs_batched_once_per_pattern(champions, monkeypatch):
+    calls = []
+    real = predict.predict_missing
+    monkeypatch.setattr(predict, "predict_missing", lambda m, a, g, b, bs=4096: calls.append(len(b)) or real(m, a, g, b, bs))
+    rec, _ = make_recording(n_cycles=3, extra=False)
+    predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=champions))
+    assert len(calls) == 10 and all(c == 3 * 2 for c in calls)  # one batched call per pattern
+
+
+def test_files_npz_and_csv_and_the_cli(champions, tmp_path):
+    rec, _ = make_recording(n_cycles=1)
+    predict.save_recording(rec, tmp_path / "rec.npz")
+    predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
+    a = predict.predict_file(tmp_path / "rec.npz", tmp_path / "out.csv", opts=predict.PredictOptions(tracking_uri=champions))
+    b = predict.predict_file(tmp_path / "imu.csv", tmp_path / "out.npz", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions))
+    np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-6, equal_nan=True)
+    assert (a.path == b.path).all() and (a.flag == b.flag).all()
+
+    import pandas as pd
+
+    frame = pd.read_csv(tmp_path / "out.csv", keep_default_na=False, na_values=["nan"])
+    assert list(frame.columns) == list(predict.OUTPUT_COLUMNS)
+    np.testing.assert_allclose(frame[["vx", "vy", "vz"]].to_numpy(), a.velocity, atol=1e-8, equal_nan=True)
+    assert list(frame["path"]) == list(a.path) and list(frame["flag"].fillna("")) == list(a.flag)
+    z = np.load(tmp_path / "out.npz")
+    assert set(predict.OUTPUT_COLUMNS) <= set(z.files) and str(z["alignment"]) == "forward"
+    assert set(json.loads(str(z["models"]))) == set(a.models)
+    np.testing.assert_allclose(np.column_stack([z["vx"], z["vy"], z["vz"]]), b.velocity, equal_nan=True)
+
+    # A-KIT-style column names (units in brackets, any case) are accepted
+    imu = pd.read_csv(tmp_path / "imu.csv")
+    imu.columns = ["Time [s]", "ACC X [m/s^2]", "ACC Y [m/s^2]", "ACC Z [m/s^2]", "GYRO X [rad/s]",
+                   "GYRO Y [rad/s]", "GYRO Z [rad/s]"]
+    imu[imu.columns[::-1]].to_csv(tmp_path / "imu_akit.csv", index=False)
+    c = predict.predict_file(tmp_path / "imu_akit.csv", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions))
+    np.testing.assert_allclose(c.velocity, b.velocity, equal_nan=True)
+
+    main = command_main("predict")
+    out = main(["--params", str(tmp_path / "absent.yaml"), "--input", str(tmp_path / "rec.npz"),
+                "--out", str(tmp_path / "cli.csv"), "--tracking-uri", champions])
+    np.testing.assert_allclose(out.velocity, a.velocity, equal_nan=True)
+    assert (tmp_path / "cli.csv").is_file()
+
+
+# ---------------------------------------------------------------------------------- bad input
+def test_structural_errors_are_clear(tmp_path):
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    with pytest.raises(DataError, match=r"imu: expected shape \(M, 6\)"):
+        Recording(rec.imu[:, :5], rec.imu_time, rec.beams, rec.dvl_time).validate()
+    with pytest.raises(DataError, match=r"beams: expected shape \(N, 4\)"):
+        Recording(rec.imu, rec.imu_time, rec.beams[:, :3], rec.dvl_time).validate()
+    with pytest.raises(DataError, match="imu_time.*match imu"):
+        Recording(rec.imu, rec.imu_time[:-1], rec.beams, rec.dvl_time).validate()
+    t = rec.imu_time.copy()
+    t[50] = t[49]
+    with pytest.raises(DataError, match="imu_time: must increase strictly"):
+        Recording(rec.imu, t, rec.beams, rec.dvl_time).validate()
+    with pytest.raises(DataError, match="must be at 100 Hz.*50 Hz"):
+        Recording(rec.imu, rec.imu_time * 2, rec.beams, rec.dvl_time).validate()
+    t = rec.dvl_time.copy()
+    t[3] = np.nan
+    with pytest.raises(DataError, match="dvl_time: holds NaN"):
+        Recording(rec.imu, rec.imu_time, rec.beams, t).validate()
+
+    predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
+    import pandas as pd
+
+    pd.read_csv(tmp_path / "imu.csv").drop(columns=["gyro_z"]).to_csv(tmp_path / "imu5.csv", index=False)
+    with pytest.raises(DataError, match="gyro_z: missing column"):
+        predict.read_recording(tmp_path / "imu5.csv", tmp_path / "dvl.csv")
+    pd.read_csv(tmp_path / "dvl.csv").drop(columns=["beam_3"]).to_csv(tmp_path / "dvl3.csv", index=False)
+    with pytest.raises(DataError, match="beam_3: missing column"):
+        predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl3.csv")
+    with pytest.raises(DataError, match="two files"):
+        predict.read_recording(tmp_path / "imu.csv")
+    np.savez(tmp_path / "bad.npz", imu=rec.imu, imu_time=rec.imu_time, beams=rec.beams)
+    with pytest.raises(DataError, match="dvl_time: missing array"):
+        predict.read_recording(tmp_path / "bad.npz")
+
+
+def test_per_sample_flags_never_a_silent_number(champions):
+    rec, subset = make_recording(n_cycles=1, extra=False)
+    two = [i for i, s in enumerate(subset) if len(s) == 2]
+    four = [i for i, s in enumerate(subset) if len(s) == 4]
+    beams, imu = rec.beams.copy(), rec.imu.copy()
+    beams[four[0], 1] = 12.0  # out of physical range
+    beams[two[0], subset[two[0]][0]] = -np.inf
+    imu[100 * two[1] + 37, 4] = np.nan  # NaN inside a model sample's IMU window
+    imu[100 * four[1] + 5, 0] = np.nan  # ... and inside an LS sample's window: irrelevant to LS
+    pred = predict.predict_recording(Recording(imu, rec.imu_time, beams, rec.dvl_time), opts=predict.PredictOptions(tracking_uri=champions))
+    for i, fl in ((four[0], "beam_out_of_range"), (two[0], "beam_out_of_range"), (two[1], "imu_nan")):
+        assert pred.flag[i] == fl and pred.path[i] == "none" and np.isnan(pred.velocity[i]).all()
+    assert pred.path[four[1]] == "ls4" and np.isfinite(pred.velocity[four[1]]).all()
+    bad = pred.flag != ""
+    assert np.isnan(pred.velocity[bad]).all() and np.isfinite(pred.velocity[~bad]).all()
+
+    # an IMU shorter than one window: every model sample is flagged, LS samples still work
+    short = Recording(rec.imu[:80], rec.imu_time[:80], rec.beams, rec.dvl_time)
+    p2 = predict.predict_recording(short, opts=predict.PredictOptions(tracking_uri=champions))
+    assert set(p2.flag[[i for i, s in enumerate(subset) if len(s) in (1, 2)]]) == {"imu_window_incomplete"}
+    assert set(p2.path[[i for i, s in enumerate(subset) if len(s) >= 3]]) <= {"ls3", "ls4"}
+
+
+# ------------------------------------------------------------------------ no champion / MMSE fallback
+def test_no_champion_is_an_error_listing_the_registry(champions, store):
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    with pytest.raises(PredictError) as e:
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=champions, alias="champion-akit"))
+    msg = str(e.value)
+    assert "no 'champion-akit' model for pattern(s) missing-1-2" in msg and "libeamsnet-missing-2-4 (champion v1" in msg
+    assert "--fallback mmse" in msg
+    register_champions(store, ["missing-2-4"])  # a store with one champion only
+    with pytest.raises(PredictError, match=r"missing-1-2, missing-1-3.*registered: libeamsnet-missing-2-4 \(champion v1"):
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store))
+    # only LS samples: no model is needed, nothing is opened
+    only_ls = Recording(rec.imu, rec.imu_time, np.nan_to_num(rec.beams, nan=0.3), rec.dvl_time)
+    assert set(predict.predict_recording(only_ls, opts=predict.PredictOptions(tracking_uri="sqlite:////nonexistent/x.db")).path) == {"ls4"}
+    with pytest.raises(PredictError, match="no MLflow store at /nonexistent/x.db"):
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri="sqlite:////nonexistent/x.db"))
+
+
+def test_mmse_fallback_by_hand(champions, store, tmp_path):
+    register_champions(store, ["missing-2-4"])
+    rec, subset = make_recording(n_cycles=1, extra=False)
+    rng = np.random.default_rng(5)
+    v_train = rng.normal([1.0, -0.2, 0.0], [0.4, 0.3, 0.05], (500, 3))
+    np.savez(tmp_path / "train.npz", v=v_train)
+    with pytest.raises(PredictError, match="no MMSE prior"):
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "absent.npz"))
+    cfg = SynthesizeConfig()
+    pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "train.npz", synth=cfg))
+    mu, S = v_train.mean(0), np.cov(v_train.T)
+    H = H_by_hand()
+    for i, s in enumerate(subset):
+        if len(s) not in (1, 2):
+            continue
+        if s == (0, 2):  # beams 1, 3 present = missing-2-4: its champion
+            assert pred.path[i] == "model" and pred.flag[i] == ""
+            continue
+        A = (1 + cfg.scale_factor) * H[list(s)]
+        R = np.eye(len(s)) * cfg.noise_std ** 2
+        want = mu + S @ A.T @ np.linalg.solve(A @ S @ A.T + R, rec.beams[i, list(s)] - cfg.bias - A @ mu)
+        assert pred.path[i] == "mmse" and pred.flag[i] == "no_champion"
+        np.testing.assert_allclose(pred.velocity[i], want, atol=1e-10)
+    # a stored prior (JSON) gives the same numbers
+    from libeamsnet.physics.baselines import fit_gaussian_prior
+
+    predict.save_prior(tmp_path / "prior.json", fit_gaussian_prior(v_train))
+    p2 = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "prior.json"))
+    np.testing.assert_allclose(p2.velocity, pred.velocity, atol=1e-12, equal_nan=True)
+    assert "mmse" in pred.summary()
+
+
+def test_cli_error_is_one_line(champions, tmp_path):
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    predict.save_recording(rec, tmp_path / "rec.npz")
+    r = run_python("import sys; from libeamsnet.cli import main; sys.argv[0] = 'libeamsnet'; sys.exit(main())",
+                   "predict", "--params", str(tmp_path / "none.yaml"), "--input", str(tmp_path / "rec.npz"),
+                   "--out", str(tmp_path / "o.csv"), "--tracking-uri", champions, "--alias", "nope")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("error: no 'nope' model for pattern(s)")
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_static_models_and_mmse_for_pings_without_imu_window(tmp_path):
+    """Models given directly (no registry); with --fallback mmse, pings whose window is incomplete get
+    the MMSE estimate, still flagged."""
+    import torch
+
+    rec, subset = make_recording(n_cycles=1, extra=True)
+    keep = [i for i, s in enumerate(subset) if s in ((0, 2), (0, 1, 2, 3), (1, 2, 3))]
+    rec = Recording(rec.imu, rec.imu_time, rec.beams[keep], rec.dvl_time[keep])
+    net = tiny_model("missing-2-4", seed=11)
+    np.savez(tmp_path / "train.npz", v=np.random.default_rng(2).normal(1.0, 0.3, (100, 3)))
+    pred = predict.predict_recording(rec, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions(fallback="mmse", prior=tmp_path / "train.npz"))
+    kinds = [subset[i] for i in keep]
+    for j, s in enumerate(kinds):
+        ping = int(rec.dvl_time[j])
+        if s != (0, 2):
+            assert pred.path[j] == ("ls4" if len(s) == 4 else "ls3")
+        elif 100 * ping + 100 <= len(rec.imu):
+            win = rec.imu[100 * ping: 100 * ping + 100].T.astype(np.float32)
+            with torch.no_grad():
+                miss = net(torch.from_numpy(win[None, :3].copy()), torch.from_numpy(win[None, 3:].copy()),
+                           torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32)).double().numpy()[0]
+            full = rec.beams[j].copy()
+            full[[1, 3]] = miss
+            np.testing.assert_allclose(pred.velocity[j], np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], atol=1e-5)
+            assert pred.path[j] == "model" and pred.model_uri[j] == "models:/local/0"
+        else:
+            assert pred.path[j] == "mmse" and pred.flag[j] == "imu_window_incomplete"
+            assert np.isfinite(pred.velocity[j]).all()
+    assert {"model", "mmse", "ls3", "ls4"} <= set(pred.path)
+
+
+@pytest.mark.slow
+def test_cli_in_a_fresh_process_uses_only_the_given_store(champions, tmp_path):
+    """No process-wide MLflow URI set (as for a user in a shell): the models are read from
+    --tracking-uri alone and no ./mlflow.db appears in the working directory."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    predict.save_recording(rec, tmp_path / "rec.npz")
+    exe = str(Path(sys.executable).with_name("libeamsnet"))
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
+    env["PYTHONWARNINGS"] = "ignore"
+    for cmd in (["predict", "--input", "rec.npz", "--out", "out.npz"], ["export", "--pattern", "missing-2-4", "--out", "exp"]):
+        r = subprocess.run([exe, *cmd, "--params", "absent.yaml", "--tracking-uri", champions], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr[-3000:]
+    assert not (tmp_path / "mlflow.db").exists()
+    z = np.load(tmp_path / "out.npz")
+    assert set(z["path"]) == {"ls4", "ls3", "model", "none"} and (tmp_path / "exp" / "model.pt").is_file()

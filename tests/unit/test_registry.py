@@ -1,0 +1,272 @@
+"""The MLflow model (serving wrapper, both flavors), registration and champion/challenger promotion."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from libeamsnet.mlops import registry
+from libeamsnet.mlops import flavor
+from libeamsnet.mlops import runs
+from libeamsnet.mlops import store as st
+from libeamsnet.physics.beams import beam_matrix
+from libeamsnet.models.inference import model_velocity, predict_missing
+from libeamsnet.patterns import get_pattern
+from libeamsnet.mlops.registry import RegistryError
+
+from helpers.mlflow_store import copied_store, run_python, tiny_model
+
+from helpers.paths import REPO
+
+
+def imu_batch(n: int, pattern: str, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    acc = rng.normal(0, 0.3, (n, 3, 100)).astype(np.float32)
+    acc[:, 2] -= 9.81
+    gyro = rng.normal(0, 0.01, (n, 3, 100)).astype(np.float32)
+    v = rng.normal([1.0, 0.1, 0.05], 0.2, (n, 3))
+    beams = (v @ beam_matrix(20.0).T).astype(np.float32)
+    return acc, gyro, beams
+
+
+def log_into_new_run(tracker, model, pattern, tilt=20.0):
+    parent = tracker.get_or_create_parent("k-" + pattern, {"data_source": "simulated"})
+    run_id = tracker.start_child_run(pattern, parent, {"seed": 0})
+    with tracker.active_run(run_id):
+        info = flavor.log_model(flavor.serving_from_model(model, tilt), run_id=run_id)
+    return run_id, info
+
+
+# -------------------------------------------------------------------------------- the model
+def test_model_has_signature_example_and_loads_with_pyfunc_and_pytorch(store):
+    import mlflow
+    import pandas as pd
+    from mlflow.models import Model
+
+    pattern = "missing-2-4"
+    t = runs.Tracker.open(st.TrackingConfig(), uri=store)
+    model = tiny_model(pattern, seed=3)
+    run_id, info = log_into_new_run(t, model, pattern)
+
+    meta = Model.load(info.model_uri)
+    assert len(meta.signature.inputs.inputs) == 602
+    assert meta.signature.outputs.input_names() == ["beam_2", "beam_4", "vx", "vy", "vz"]
+    example = meta.load_input_example(mlflow.artifacts.download_artifacts(info.model_uri))
+    assert list(example.columns) == flavor.input_columns(get_pattern(pattern))
+    assert example.columns[0] == "acc_x_0" and example.columns[300] == "gyro_x_0" and example.columns[-1] == "beam_3"
+    assert meta.metadata["pattern"] == pattern and meta.metadata["tilt_deg"] == 20.0
+    assert meta.metadata["available_beams"] == [1, 3] and meta.metadata["missing_beams"] == [2, 4]
+
+    acc, gyro, beams = imu_batch(7, pattern)
+    avail = get_pattern(pattern).available_idx
+    frame = flavor.input_frame(acc, gyro, beams[:, avail], get_pattern(pattern))
+    wrapper = flavor.serving_from_model(model, 20.0)
+    with torch.no_grad():
+        direct = wrapper(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy()
+
+    # the wrapper computes what the evaluation computes: regressed beams + LS on all four beams
+    missing = predict_missing(model, acc, gyro, beams[:, avail])
+    np.testing.assert_allclose(direct[:, :2], missing, atol=1e-5)
+    np.testing.assert_allclose(direct[:, 2:], model_velocity(beam_matrix(20.0), get_pattern(pattern), beams, missing),
+                               atol=1e-4)
+
+    pf = mlflow.pyfunc.load_model(info.model_uri)
+    out = pf.predict(frame)
+    assert list(out.columns) == ["beam_2", "beam_4", "vx", "vy", "vz"]
+    np.testing.assert_allclose(out.to_numpy(), direct, atol=1e-6)
+    shuffled = frame[frame.columns[::-1]]  # named columns: order does not matter
+    np.testing.assert_allclose(pf.predict(shuffled).to_numpy(), direct, atol=1e-6)
+    np.testing.assert_allclose(pf.predict(frame.to_numpy(np.float64)).to_numpy(), direct, atol=1e-6)  # ndarray
+    with pytest.raises(Exception, match="beam_1"):
+        pf.predict(frame.rename(columns={"beam_1": "beam_9"}))
+
+    pt = mlflow.pytorch.load_model(info.model_uri)
+    assert isinstance(pt, flavor.LiBeamsNetServing) and not pt.training
+    assert pt.pattern.name == pattern and pt.tilt_deg == 20.0
+    with torch.no_grad():
+        np.testing.assert_allclose(pt(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy(), direct, atol=1e-6)
+        np.testing.assert_allclose(pt.model(torch.from_numpy(acc), torch.from_numpy(gyro),
+                                            torch.from_numpy(beams[:, avail])).numpy(), missing, atol=1e-5)
+    rebuilt = flavor.load_serving(info.model_uri)  # from the weights, no pickle
+    with torch.no_grad():
+        np.testing.assert_allclose(rebuilt(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy(), direct, atol=1e-6)
+    assert isinstance(pd.DataFrame(out), pd.DataFrame)
+
+
+# -------------------------------------------------------------------------------- registration
+@pytest.fixture(scope="module")
+def reg(tmp_path_factory, template_db):
+    """One store and one logged model for the registration / promotion tests (each test uses its own
+    pattern, so they do not interact)."""
+    with copied_store(template_db, tmp_path_factory.mktemp("registry") / "mlruns") as uri:
+        t = runs.Tracker.open(st.TrackingConfig(), uri=uri)
+        _, info = log_into_new_run(t, tiny_model("missing-2-4"), "missing-2-4")
+        yield t, info.model_uri
+
+
+def add(reg, pattern, vaf, source="simulated", run=None):
+    t, model_uri = reg
+    n = len(registry.versions(t.client, registry.model_name(pattern)))
+    return registry.register_version(run or f"run-{pattern}-{source}-{n}", model_uri, pattern, vaf, source,
+                                     client=t.client)
+
+
+def aliases(reg, pattern) -> dict:
+    t, _ = reg
+    return dict(t.client.get_registered_model(registry.model_name(pattern)).aliases)
+
+
+def test_registration_tags_and_refusal_of_another_pattern(reg):
+    t, model_uri = reg
+    mv = add(reg, "missing-1-2", 93.25, run="run-a")
+    assert mv.name == "libeamsnet-missing-1-2"
+    assert {k: mv.tags[k] for k in registry.VERSION_TAGS} == {
+        "test_vaf": "93.25", "data_source": "simulated", "run_id": "run-a", "pattern": "missing-1-2", "split": "test"}
+    assert t.client.get_registered_model("libeamsnet-missing-1-2").tags["pattern"] == "missing-1-2"
+    # the same run again: no second version
+    assert add(reg, "missing-1-2", 93.25, run="run-a").version == mv.version
+    assert len(registry.versions(t.client, "libeamsnet-missing-1-2")) == 1
+    # a name held by another pattern is refused, and nothing is added
+    with pytest.raises(RegistryError, match="missing-1-2.*not 'missing-3-4'"):
+        registry.register_version("run-b", model_uri, "missing-3-4", 99.0, "simulated", client=t.client,
+                                  name="libeamsnet-missing-1-2")
+    t.client.create_registered_model("libeamsnet-missing-3-4", tags={"pattern": "missing-1-3"})
+    with pytest.raises(RegistryError, match="refusing"):
+        add(reg, "missing-3-4", 99.0)
+    assert len(registry.versions(t.client, "libeamsnet-missing-1-2")) == 1
+    assert registry.versions(t.client, "libeamsnet-missing-3-4") == []
+
+
+def test_promotion_worse_better_tie_and_idempotence(reg):
+    t, _ = reg
+    p = "missing-1-3"
+    add(reg, p, 90.0)
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version) == ("first champion", "1")
+    assert aliases(reg, p) == {"champion": 1, "champion-simulated": 1}
+
+    add(reg, p, 85.0)  # v2, worse: champion stays, v2 is the challenger
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version, row.candidate_version, row.candidate_vaf) == ("kept", "1", "2", 85.0)
+    assert aliases(reg, p) == {"champion": 1, "champion-simulated": 1, "challenger": 2, "challenger-simulated": 2}
+
+    add(reg, p, 90.0)  # v3, a tie: the incumbent keeps it
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version) == ("kept", "1")
+    assert aliases(reg, p)["challenger"] == 3
+
+    add(reg, p, 95.5)  # v4, better: promoted
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version, row.previous_champion, row.champion_vaf) == ("promoted", "4", "1", 95.5)
+    before = t.client.get_registered_model(registry.model_name(p))
+    assert before.aliases["champion"] == 4 and before.aliases["challenger"] == 3  # nothing deleted
+
+    (row,) = registry.promote([p], "simulated", t.client)  # again: nothing changes
+    after = t.client.get_registered_model(registry.model_name(p))
+    assert row.action == "unchanged" and after.aliases == before.aliases
+    assert after.last_updated_timestamp == before.last_updated_timestamp
+    assert len(registry.versions(t.client, registry.model_name(p))) == 4
+
+    table = registry.format_table(registry.promote([p, "missing-2-3"], "simulated", t.client))
+    assert "v4" in table and "95.500" in table and "no versions" in table
+
+
+def test_other_data_sources_are_never_compared(reg):
+    t, _ = reg
+    p = "missing-1-4"
+    add(reg, p, 80.0, "simulated")  # v1
+    registry.promote([p], "simulated", t.client)
+    add(reg, p, 99.0, "akit")  # v2: far better VAF, but on other data
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version) == ("unchanged", "1")
+    assert "challenger" not in aliases(reg, p)  # v2 is not a simulated candidate
+    (row,) = registry.promote([p], "akit", t.client)
+    assert (row.action, row.champion_version) == ("first champion", "2")
+    a = aliases(reg, p)
+    assert a["champion-akit"] == 2 and a["champion-simulated"] == 1 and a["champion"] == 2
+    add(reg, p, 10.0, "simulated")  # v3: worse on simulated
+    (row,) = registry.promote([p], "simulated", t.client)
+    a = aliases(reg, p)
+    assert row.champion_version == "1" and a["champion"] == 1 and a["champion-akit"] == 2
+    assert a["challenger-simulated"] == 3
+
+
+def test_missing_vaf_ranks_below_any_number(reg):
+    t, _ = reg
+    p = "missing-1-2-3"
+    add(reg, p, None)
+    add(reg, p, 1.0)
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == "2" and row.champion_vaf == 1.0
+
+
+LOAD_CHAMPION = r"""
+import json, sys
+import mlflow, numpy as np, torch
+mlflow.set_tracking_uri(sys.argv[1])
+x = np.load(sys.argv[2])
+pf = mlflow.pyfunc.load_model("models:/libeamsnet-missing-1-2-4@champion")
+pt = mlflow.pytorch.load_model("models:/libeamsnet-missing-1-2-4@champion")
+with torch.no_grad():
+    y = pt(torch.from_numpy(x)).numpy()
+print(json.dumps({"pyfunc": pf.predict(x).to_numpy().tolist(), "pytorch": y.tolist(),
+                  "pattern": pf.metadata.metadata["pattern"], "cls": type(pt).__name__}))
+"""
+
+
+def test_champion_loads_in_a_fresh_process(reg, tmp_path):
+    t, _ = reg
+    p = "missing-1-2-4"
+    models = {seed: tiny_model(p, seed=seed) for seed in (1, 2)}
+    for seed, vaf in ((1, 90.0), (2, 95.0)):
+        run_id, info = log_into_new_run(t, models[seed], p)
+        registry.register_version(run_id, info.model_uri, p, vaf, "simulated", client=t.client)
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == "2"
+    acc, gyro, beams = imu_batch(4, p, seed=5)
+    x = flavor.flat_input(acc, gyro, beams[:, get_pattern(p).available_idx])
+    np.save(tmp_path / "x.npy", x)
+    with torch.no_grad():
+        expected = flavor.serving_from_model(models[2], 20.0)(torch.from_numpy(x)).numpy()
+        other = flavor.serving_from_model(models[1], 20.0)(torch.from_numpy(x)).numpy()
+    assert not np.allclose(expected, other)
+    r = run_python(LOAD_CHAMPION, t.uri, str(tmp_path / "x.npy"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["pattern"] == p and got["cls"] == "LiBeamsNetServing"
+    np.testing.assert_allclose(np.array(got["pyfunc"]), expected, atol=1e-6)
+    np.testing.assert_allclose(np.array(got["pytorch"]), expected, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- the promote stage
+def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_path, monkeypatch):
+    from libeamsnet import cli
+
+    t, model_uri = reg
+    p = "missing-2-3-4"
+    parent = t.get_or_create_parent("stage-key", {"data_source": "simulated"})
+    child = t.start_child_run(p, parent, {})
+    registry.register_version(child, model_uri, p, 88.0, "simulated", client=t.client)
+    rec = runs.RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=t.uri,
+                             experiment_id=t.experiment_id, experiment=t.experiment, pattern=p)
+    rec.write(tmp_path / "models" / p / "mlflow_run.json")
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"patterns": [p, "missing-2-3"], "download": {"source": "simulated"}}))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    args = ["promote", "--params", str(params), "--models", str(tmp_path / "models"), "--out", str(tmp_path / "promotion.json")]
+    assert cli.main(args) == 0  # = `libeamsnet promote ...`
+    out = json.loads((tmp_path / "promotion.json").read_text())
+    assert out["patterns"][p]["champion_version"] == 1 and out["patterns"][p]["action"] == "first champion"
+    assert out["patterns"]["missing-2-3"]["action"] == "no versions" and out["parents_finished"] == [parent]
+    run = t.client.get_run(parent)
+    assert run.info.status == "FINISHED" and run.data.tags["libeamsnet.promoted"] == "true"
+    assert {a.path for a in t.client.list_artifacts(parent, "promotion")} == {"promotion/promotion.json",
+                                                                             "promotion/promotion.txt"}
+    assert cli.main(args) == 0
+    again = json.loads((tmp_path / "promotion.json").read_text())
+    assert again["patterns"][p]["action"] == "unchanged" and again["parents_finished"] == []
+    assert (REPO / "pipelines" / "promote.py").is_file()

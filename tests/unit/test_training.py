@@ -1,0 +1,337 @@
+"""Training: data module checks, the Lightning training loop, checkpoints/resume, the fast optimizer.
+
+Tiny synthetic window files in tmp_path; the optimizer is the eager fallback except in the test that
+checks the compiled kernel, so that the whole file runs in well under a minute on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from libeamsnet.config import load_section
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.io import save_npz, write_json
+from libeamsnet.models.config import ModelConfig
+from libeamsnet.models.net import LiBeamsNet
+from libeamsnet.patterns import ALL_PATTERNS, PATTERN_NAMES, get_pattern
+from libeamsnet.models.checkpoint import load_model
+from libeamsnet.models.config import TrainConfig
+from libeamsnet.models.training import train
+
+from helpers.data import write_windows
+
+PATTERN = "missing-2-4"
+SMALL_MODEL = ModelConfig(hidden=[32, 16])  # same architecture, narrower: fast tests
+
+
+def cfg(**kw) -> TrainConfig:
+    base = dict(epochs=2, progress_bar=False, compile_optimizer=False, lr=1e-3)
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def windows(tmp_path_factory) -> Path:
+    return write_windows(tmp_path_factory.mktemp("windows"))
+
+
+@pytest.fixture(scope="module")
+def one_epoch(windows, tmp_path_factory) -> tuple[Path, dict]:
+    """One default 1-epoch run, shared by the tests that only need some trained checkpoint."""
+    out = tmp_path_factory.mktemp("one_epoch")
+    return out, train(PATTERN, SMALL_MODEL, cfg(epochs=1), windows, out)
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_model(path).state_dict()
+
+
+def no_fit(monkeypatch):
+    """Make any Trainer.fit fail loudly: errors must come before the first training step."""
+    import lightning.pytorch as pl
+
+    def fit(*a, **k):
+        raise AssertionError("Trainer.fit was reached")
+
+    monkeypatch.setattr(pl.Trainer, "fit", fit)
+
+
+# --- model / module shapes -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", PATTERN_NAMES)
+def test_output_shape_per_pattern(name):
+    from libeamsnet.models.lit_module import LiBeamsNetModule
+
+    p = get_pattern(name)
+    module = LiBeamsNetModule(name, vars(ModelConfig()))
+    acc, gyro = torch.randn(5, 3, 100), torch.randn(5, 3, 100)
+    beams = torch.randn(5, len(p.available))
+    assert module(acc, gyro, beams).shape == (5, len(p.missing))
+    assert LiBeamsNet(ModelConfig(), p).eval()(acc, gyro, beams).shape == (5, len(p.missing))
+    assert len(ALL_PATTERNS) == 10
+
+
+# --- training outputs -----------------------------------------------------------------------------
+
+def test_train_writes_checkpoints_and_metrics(windows, tmp_path):
+    out = tmp_path / "m"
+    metrics = train(PATTERN, SMALL_MODEL, cfg(epochs=3), windows, out)
+    assert {p.name for p in out.iterdir()} >= {"model.ckpt", "last.ckpt", "train_metrics.json"}
+    on_disk = json.loads((out / "train_metrics.json").read_text())
+    assert on_disk == metrics
+    assert metrics["pattern"] == PATTERN and metrics["n_train"] == 200 and metrics["n_val"] == 60
+    assert metrics["epochs_run"] == 3 and metrics["samples_per_s"] > 0
+    assert np.isfinite(metrics["best_val_loss"]) and np.isfinite(metrics["train_loss"])
+    hist = torch.load(out / "last.ckpt", weights_only=True)["libeamsnet_history"]
+    assert hist[-1]["val_loss"] < hist[0]["val_loss"]  # it learns something
+    assert metrics["best_val_loss"] == min(h["val_loss"] for h in hist)
+    # model.ckpt holds the best epoch's weights: its validation loss is best_val_loss
+    from libeamsnet.data.datamodule import load_window_tensors as load_windows
+
+    val = load_windows(windows / "val.npz", 100)
+    p = get_pattern(PATTERN)
+    model = load_model(out / "model.ckpt", PATTERN)
+    with torch.no_grad():
+        pred = model(val["acc"], val["gyro"], val["beams_meas"][:, p.available_idx])
+    mse = float(((pred - val["beams_meas"][:, p.missing_idx]) ** 2).mean())
+    assert mse == pytest.approx(metrics["best_val_loss"], rel=1e-5)
+    assert not model.training
+
+
+def test_reference_target_differs(windows, tmp_path, one_epoch):
+    m = train(PATTERN, SMALL_MODEL, cfg(epochs=1, target="reference"), windows, tmp_path / "r")
+    assert m["best_val_loss"] != one_epoch[1]["best_val_loss"]
+
+
+def test_resume_continues_from_last_checkpoint(windows, tmp_path):
+    out = tmp_path / "run"
+    first = train(PATTERN, SMALL_MODEL, cfg(epochs=2), windows, out)
+    assert first["epochs_run"] == 2
+    resumed = train(PATTERN, SMALL_MODEL, cfg(epochs=4, resume=True), windows, out)
+    assert resumed["resumed_from_epoch"] == 2 and resumed["epochs_this_run"] == 2 and resumed["epochs_run"] == 4
+    hist = torch.load(out / "last.ckpt", weights_only=True)
+    assert [h["epoch"] for h in hist["libeamsnet_history"]] == [1, 2, 3, 4]
+    assert hist["epoch"] == 3  # Lightning's 0-based counter of the last finished epoch
+    # ... and it is the same run as an uninterrupted one (shuffling and dropout depend on seed+epoch)
+    straight = tmp_path / "straight"
+    train(PATTERN, SMALL_MODEL, cfg(epochs=4), windows, straight)
+    a, b = weights(out / "last.ckpt"), weights(straight / "last.ckpt")
+    assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+    # resuming a finished run trains nothing and keeps the metrics
+    again = train(PATTERN, SMALL_MODEL, cfg(epochs=4, resume=True), windows, out)
+    assert again["epochs_this_run"] == 0 and again["epochs_run"] == 4
+    assert again["best_val_loss"] == resumed["best_val_loss"]
+
+
+def test_same_seed_same_weights_and_chunking_changes_nothing(windows, tmp_path, one_epoch):
+    runs = {"b": cfg(epochs=1), "k1": cfg(epochs=1, steps_per_batch=1), "seed1": cfg(epochs=1, seed=1)}
+    for name, c in runs.items():
+        train(PATTERN, SMALL_MODEL, c, windows, tmp_path / name)
+    w = {name: weights(tmp_path / name / "last.ckpt") for name in runs}
+    w["a"] = weights(one_epoch[0] / "last.ckpt")
+    assert all(torch.equal(w["a"][k], w["b"][k]) for k in w["a"])
+    # steps_per_batch only regroups the same minibatches into Lightning batches
+    assert all(torch.allclose(w["a"][k], w["k1"][k], atol=1e-6) for k in w["a"])
+    assert not torch.equal(w["a"]["conv.weight"], w["seed1"]["conv.weight"])
+
+
+def test_other_optimizers_and_sparse_validation(tmp_path):
+    d = write_windows(tmp_path / "w", n_train=64, n_val=16)
+    for name in ("adam", "adamw", "sgd"):
+        m = train(PATTERN, SMALL_MODEL, cfg(epochs=1, optimizer=name), d, tmp_path / name)
+        assert np.isfinite(m["best_val_loss"]), name
+    m = train(PATTERN, SMALL_MODEL, cfg(epochs=3, val_every=2), d, tmp_path / "val2")
+    hist = torch.load(tmp_path / "val2" / "last.ckpt", weights_only=True)["libeamsnet_history"]
+    assert [h["val_loss"] is not None for h in hist] == [False, True, False]
+    assert m["best_epoch"] == 2 and m["epochs_run"] == 3
+
+
+def test_divergence_is_a_clean_error(tmp_path):
+    from libeamsnet.errors import LibeamsnetError
+
+    d = write_windows(tmp_path / "w", n_train=64, n_val=16)
+    with pytest.raises(LibeamsnetError, match="training loss became (nan|inf).*lower train.lr"):
+        train(PATTERN, SMALL_MODEL, cfg(epochs=1, optimizer="sgd", lr=1e12), d, tmp_path / "o")
+
+
+# --- checkpoints ----------------------------------------------------------------------------------
+
+def test_load_model_rejects_other_pattern_and_bad_files(windows, tmp_path, one_epoch):
+    out = one_epoch[0]
+    with pytest.raises(DataError, match=r"missing-2-4.*missing-1-3|missing-1-3.*missing-2-4") as e:
+        load_model(out / "model.ckpt", expected_pattern="missing-1-3")
+    assert "model.ckpt" in str(e.value)
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(DataError, match="cannot be read"):
+        load_model(bad)
+    with pytest.raises(DataError, match="does not exist"):
+        load_model(tmp_path / "nope.ckpt")
+    # resuming into a folder that holds another pattern's run is refused before training
+    with pytest.raises(DataError, match="missing-1-3"):
+        train("missing-1-3", SMALL_MODEL, cfg(resume=True), windows, out)
+
+
+# --- bad inputs fail before any training step -----------------------------------------------------
+
+def test_unknown_pattern(windows, tmp_path, monkeypatch):
+    no_fit(monkeypatch)
+    with pytest.raises(ConfigError, match="missing-5") as e:
+        train("missing-5", SMALL_MODEL, cfg(), windows, tmp_path / "o")
+    assert all(n in str(e.value) for n in PATTERN_NAMES)
+
+
+def test_window_length_mismatch(tmp_path, monkeypatch):
+    d = write_windows(tmp_path / "w50", n_train=20, n_val=10, window=50)
+    no_fit(monkeypatch)
+    with pytest.raises(DataError, match=r"train\.npz: acc: expected shape \(N, 3, 100\).*got \(20, 3, 50\)"):
+        train(PATTERN, SMALL_MODEL, cfg(), d, tmp_path / "o")
+
+
+def _nan_gyro(split, arrays):
+    if split == "val":
+        arrays["gyro"][3, 1, 7] = np.nan
+
+
+def _short_beams(split, arrays):
+    if split == "train":
+        arrays["beams_meas"] = arrays["beams_meas"][:-1]
+
+
+@pytest.mark.parametrize("corrupt, message", [
+    (_nan_gyro, r"val\.npz: gyro: holds 1 NaN/inf values \(first in row 3\)"),
+    (_short_beams, r"train\.npz: beams_meas: expected shape \(N, 4\) with N=20"),
+])
+def test_bad_window_arrays_fail_before_training(tmp_path, monkeypatch, corrupt, message):
+    d = write_windows(tmp_path / "bad", n_train=20, n_val=10, corrupt=corrupt)
+    no_fit(monkeypatch)
+    with pytest.raises(DataError, match=message):
+        train(PATTERN, SMALL_MODEL, cfg(), d, tmp_path / "o")
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("lr", 0, "lr: must be a positive number"), ("lr", -0.1, "lr: must be a positive number"),
+    ("batch_size", 0, "batch_size: must be >= 1"), ("epochs", 0, "epochs: must be >= 1"),
+    ("optimizer", "adagrad", "optimizer: must be one of"), ("target", "truth", "target: must be one of"),
+    ("accelerator", "quantum", "accelerator: must be one of"), ("precision", "8-bit", "precision: must be one of"),
+])
+def test_bad_train_config(windows, tmp_path, monkeypatch, field, value, message):
+    params = tmp_path / "params.yaml"
+    params.write_text(f"model:\n  hidden: [32, 16]\ntrain:\n  {field}: {value}\n")
+    with pytest.raises(ConfigError, match=message) as e:
+        load_section("train", params)
+    assert "params.yaml [train]" in str(e.value)
+    no_fit(monkeypatch)
+    with pytest.raises(ConfigError, match=message):
+        train(PATTERN, SMALL_MODEL, TrainConfig(**{field: value}), windows, tmp_path / "o")
+
+
+# --- the optimizer ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("compiled, weight_decay", [(False, 0.0), (False, 0.01), (True, 0.0)])
+def test_fast_rmsprop_matches_torch(compiled, weight_decay):
+    from libeamsnet.models.components.optimizers import FastRMSprop
+
+    torch.manual_seed(0)
+    ref = LiBeamsNet(ModelConfig(), get_pattern(PATTERN))
+    fast = LiBeamsNet(ModelConfig(), get_pattern(PATTERN))
+    fast.load_state_dict(ref.state_dict())
+    opt_ref = torch.optim.RMSprop(ref.parameters(), lr=0.01, weight_decay=weight_decay)
+    opt_fast = FastRMSprop(fast.parameters(), lr=0.01, weight_decay=weight_decay, compile=compiled)
+    for step in range(5):
+        for p_ref, p_fast in zip(ref.parameters(), fast.parameters()):
+            g = torch.randn_like(p_ref) * 10 ** (step - 3)  # also tiny and large gradients
+            p_ref.grad, p_fast.grad = g.clone(), g.clone()
+        opt_ref.step()
+        opt_fast.step()
+    assert opt_fast.use_compile == compiled  # no silent fallback in the compiled case
+    for (name, a), b in zip(ref.named_parameters(), fast.parameters()):
+        assert torch.allclose(a, b, rtol=1e-6, atol=1e-7), name
+    # same state layout: the fast optimizer's state restores into torch's RMSprop
+    torch.optim.RMSprop(ref.parameters(), lr=0.01).load_state_dict(opt_fast.state_dict())
+    sq_ref = opt_ref.state[next(ref.parameters())]["square_avg"]
+    sq_fast = opt_fast.state[next(fast.parameters())]["square_avg"]
+    assert torch.allclose(sq_ref, sq_fast, rtol=1e-6)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fast_rmsprop_flushes_subnormal_running_averages(compiled):
+    """A weight whose gradient stays 0 (a dead unit) must not leave its square_avg in the subnormal
+    range (slow arithmetic); the update of every weight stays torch's to float precision."""
+    from libeamsnet.models.components.optimizers import FastRMSprop
+
+    torch.manual_seed(0)
+    w_ref, w_fast = torch.nn.Parameter(torch.randn(1000)), torch.nn.Parameter(torch.zeros(1000))
+    w_fast.data.copy_(w_ref.data)
+    opt_ref = torch.optim.RMSprop([w_ref], lr=0.01)
+    opt_fast = FastRMSprop([w_fast], lr=0.01, compile=compiled)
+    g = torch.randn(1000)
+    g[:500] = 0.0  # half the weights are "dead"
+    for opt, w in ((opt_ref, w_ref), (opt_fast, w_fast)):
+        w.grad = g.clone()
+        opt.step()
+        opt.state[w]["square_avg"][:500] = 1e-39  # subnormal float32, as after ~9,000 steps of decay
+        for _ in range(3):
+            w.grad = g.clone()
+            opt.step()
+    assert opt_fast.use_compile == compiled
+    sq_ref, sq_fast = opt_ref.state[w_ref]["square_avg"], opt_fast.state[w_fast]["square_avg"]
+    assert bool((sq_ref[:500] > 0).all()) and float(sq_ref[:500].max()) < 1.18e-38  # torch keeps subnormals
+    assert bool((sq_fast[:500] == 0).all())  # flushed
+    assert torch.allclose(sq_fast[500:], sq_ref[500:], rtol=1e-6)
+    assert torch.allclose(w_fast, w_ref, rtol=1e-6, atol=1e-7)  # same parameters
+
+
+def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path, monkeypatch):
+    """The plain per-step path (raw optimizer) still advances Lightning's global_step once per
+    minibatch, which ModelCheckpoint and the loggers rely on."""
+    from lightning.pytorch.core.optimizer import LightningOptimizer
+
+    # one CPU device at 32-true: the plain path is taken, Lightning's wrapper step never runs
+    monkeypatch.setattr(LightningOptimizer, "step", lambda *a, **k: pytest.fail("LightningOptimizer.step called"))
+    out = tmp_path / "steps"
+    train(PATTERN, SMALL_MODEL, cfg(epochs=2, steps_per_batch=3), windows, out)
+    ckpt = torch.load(out / "last.ckpt", weights_only=True)
+    steps_per_epoch = -(-200 // cfg().batch_size)  # 200 training windows
+    assert ckpt["global_step"] == 2 * steps_per_epoch
+
+
+def test_fast_dropout_statistics():
+    from libeamsnet.models.components.dropout import FastDropout
+
+    torch.manual_seed(0)
+    d = FastDropout(0.2)
+    y = d(torch.ones(200_000))
+    kept = y != 0
+    assert abs(kept.float().mean().item() - 0.8) < 0.005
+    assert torch.allclose(y[kept], torch.full_like(y[kept], 1 / 0.8))
+    assert torch.equal(d.eval()(torch.ones(10)), torch.ones(10))
+
+
+# --- the entry point ------------------------------------------------------------------------------
+
+def test_pipeline_cli(windows, tmp_path, capsys):
+    from libeamsnet.cli import command_main
+    from libeamsnet.cli.common import run as cli_run
+    params = tmp_path / "params.yaml"
+    params.write_text("model:\n  hidden: [32, 16]\ntrain:\n  epochs: 3\n  progress_bar: false\n"
+                      "  compile_optimizer: false\ntracking:\n  enabled: false\n")
+    out = tmp_path / "models" / PATTERN
+
+    def run(*argv):  # the script's __main__: errors -> one line on stderr, exit code 2
+        return cli_run(command_main("train"), list(argv))
+
+    rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.epochs=1",
+             "--windows", str(windows), "--out", str(out))
+    assert rc == 0 and json.loads((out / "train_metrics.json").read_text())["epochs_run"] == 1
+    capsys.readouterr()
+    rc = run("--pattern", "missing-9", "--params", str(params), "--windows", str(windows), "--out", str(out))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "missing-9" in err and "missing-1-2-3" in err
+    rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.lr=0", "--windows", str(windows),
+             "--out", str(out))
+    assert rc == 2 and "lr: must be a positive number" in capsys.readouterr().err

@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+
+from libeamsnet.data.rawdata import RawSplit, from_beamsnet_arrays
+from libeamsnet.data.windowing import WindowConfig, make_windows, norm_stats, split_summary
+
+
+def ramp_split(n=10, mission=0):
+    """BeamsNet-layout data whose IMU value is the IMU sample index: windows must hold 100n..100n+99."""
+    k = np.arange(100 * n, dtype=np.float64)
+    imu_in = np.stack([np.stack([k + a * 1e6, -(k + a * 1e6)], axis=1) for a in range(3)])  # (3, 100n, 2)
+    v = np.stack([np.arange(n), np.zeros(n), np.zeros(n)]).astype(np.float64)
+    return from_beamsnet_arrays(imu_in, v, mission)
+
+
+def beams_for(raw):
+    n = len(raw.dvl_v)
+    return np.arange(4 * n, dtype=np.float64).reshape(n, 4), -np.arange(4 * n, dtype=np.float64).reshape(n, 4)
+
+
+def test_forward_window_matches_paper_pairing():
+    raw = ramp_split(10)
+    w, dropped = make_windows(raw, *beams_for(raw), WindowConfig())
+    assert dropped == 0 and w["acc"].shape == (10, 3, 100) and w["gyro"].shape == (10, 3, 100)
+    for n in range(10):
+        np.testing.assert_array_equal(w["acc"][n, 0], np.arange(100 * n, 100 * n + 100))
+        np.testing.assert_array_equal(w["acc"][n, 2], np.arange(100 * n, 100 * n + 100) + 2e6)
+        np.testing.assert_array_equal(w["gyro"][n, 1], -(np.arange(100 * n, 100 * n + 100) + 1e6))
+    np.testing.assert_array_equal(w["v"][:, 0], np.arange(10))
+    np.testing.assert_array_equal(w["beams_ref"], beams_for(raw)[0])
+    assert w["acc"].dtype == np.float32
+
+
+def test_causal_window_is_the_second_before():
+    raw = ramp_split(10)
+    w, dropped = make_windows(raw, *beams_for(raw), WindowConfig(alignment="causal"))
+    assert dropped == 1  # DVL sample 0 has no past second
+    np.testing.assert_array_equal(w["time"], np.arange(1, 10))
+    for i, n in enumerate(range(1, 10)):
+        np.testing.assert_array_equal(w["acc"][i, 0], np.arange(100 * n - 99, 100 * n + 1))
+
+
+def test_incomplete_window_dropped_and_counted_per_mission():
+    a, b = ramp_split(5, mission=1), ramp_split(4, mission=2)
+    # drop the last IMU row of mission 1 (like the A-KIT run with 39,999 rows)
+    keep = np.ones(len(a.imu), bool)
+    keep[-1] = False
+    raw = RawSplit(
+        imu=np.concatenate([a.imu[keep], b.imu]),
+        imu_time=np.concatenate([a.imu_time[keep], b.imu_time + 1000]),
+        imu_mission=np.concatenate([a.imu_mission[keep], b.imu_mission]),
+        dvl_v=np.concatenate([a.dvl_v, b.dvl_v]),
+        dvl_time=np.concatenate([a.dvl_time, b.dvl_time + 1000]),
+        dvl_mission=np.concatenate([a.dvl_mission, b.dvl_mission]),
+    ).validate()
+    w, dropped = make_windows(raw, *beams_for(raw), WindowConfig())
+    assert dropped == 1 and len(w["v"]) == 8
+    np.testing.assert_array_equal(w["mission"], [1] * 4 + [2] * 4)
+    # mission 2's windows come from mission 2's IMU, not the end of mission 1
+    np.testing.assert_array_equal(w["acc"][4, 0], np.arange(100))
+    s = split_summary(w, dropped)
+    assert s["count"] == 8 and s["dropped"] == 1 and s["missions"] == [1, 2]
+
+
+def test_time_stamped_alignment_with_jittered_clock():
+    # A-KIT-like clocks: IMU dt 0.0100002 s, DVL dt 1.0025 s
+    t_imu = np.linspace(0, 40, 4001)
+    t_dvl = np.linspace(0, 40, 40)
+    imu = np.repeat(t_imu[:, None], 6, axis=1)
+    raw = RawSplit(imu, t_imu, np.zeros(4001, np.int64), np.ones((40, 3)), t_dvl, np.zeros(40, np.int64)).validate()
+    w, dropped = make_windows(raw, np.zeros((40, 4)), np.zeros((40, 4)), WindowConfig())
+    assert dropped == 1  # the DVL sample at t=40 has no second after it
+    first = w["acc"][:, 0, 0]
+    assert np.all(first >= w["time"] - 1e-6) and np.all(first - w["time"] < 0.0101)
+    assert np.all(w["acc"][:, 0, -1] - first < 1.0)
+
+
+def test_gap_in_imu_drops_window():
+    raw = ramp_split(6)
+    t = raw.imu_time.copy()
+    t[250:] += 0.5  # a half-second IMU gap inside DVL sample 2's window
+    raw = RawSplit(raw.imu, t, raw.imu_mission, raw.dvl_v, raw.dvl_time, raw.dvl_mission).validate()
+    w, dropped = make_windows(raw, *beams_for(raw), WindowConfig())
+    assert 2 not in w["time"] and dropped >= 1
+
+
+def test_vectorised_windowing_is_fast_enough_to_run_on_full_size():
+    # functional check on ~1.6 M samples (speed itself is measured in bench/window_speed.py)
+    raw = ramp_split(16_000)
+    w, dropped = make_windows(raw, *beams_for(raw), WindowConfig())
+    assert len(w["v"]) == 16_000 and dropped == 0
+    np.testing.assert_array_equal(w["acc"][12_345, 0, :3], [1_234_500, 1_234_501, 1_234_502])
+
+
+def test_norm_stats_from_train_only():
+    raw = ramp_split(4)
+    w, _ = make_windows(raw, *beams_for(raw), WindowConfig())
+    s = norm_stats(w)
+    assert s["n"] == 4 and len(s["acc_mean"]) == 3 and len(s["beams_std"]) == 4
+    assert s["acc_mean"][0] == pytest.approx(np.arange(400).mean())
