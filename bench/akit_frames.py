@@ -23,8 +23,10 @@ import numpy as np
 
 from libeamsnet.io import write_json
 from libeamsnet.nav.akit import dvl_vs_gt, gyro_window_error, load_akit_run
-from libeamsnet.nav.frames import AKIT_FIRST_UPLOAD as AKIT, NONE, DvlMounting, FrameCorrection, \
-    attitude_rotation, check_consistency, failed_checks, rz
+from libeamsnet.nav.consistency import CheckOptions, check_consistency
+from libeamsnet.nav.frames import AKIT_FIRST_UPLOAD as AKIT, NONE, DvlMounting, FrameCorrection
+from libeamsnet.nav.rotations import attitude_rotation, rz
+from libeamsnet.nav.verdicts import failed_checks
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,9 +62,9 @@ def summary(report) -> dict:
 
 
 def check_run(run, horizon_s: float = 5.0):
-    return check_consistency(run.imu, run.imu_time, run.dvl_v, run.dvl_time, run.attitude, run.gravity,
-                             f"run {run.run} ({run.correction})", mounting=run.mounting, latitude_rad=run.latitude,
-                             horizon_s=horizon_s)
+    options = CheckOptions(mounting=run.mounting, latitude_rad=run.latitude, gravity=run.gravity, horizon_s=horizon_s)
+    return check_consistency(run.imu, run.imu_time, run.dvl_v, run.dvl_time, run.attitude,
+                             f"run {run.run} ({run.correction})", options)
 
 
 def check_gt_track(run):
@@ -70,9 +72,10 @@ def check_gt_track(run):
     gt = run.gt
     inside = (gt.time >= run.imu_time[0]) & (gt.time <= run.imu_time[-1])
     v_b = attitude_rotation(gt.attitude).inv().apply(gt.v_ned)
-    return check_consistency(run.imu, run.imu_time, v_b[inside], gt.time[inside], gt.attitude[inside], run.gravity,
-                             f"run {run.run} GT ({run.correction})", mounting=DvlMounting(0.0, run.gt_lever_arm_m),
-                             latitude_rad=run.latitude)
+    options = CheckOptions(mounting=DvlMounting(0.0, run.gt_lever_arm_m), latitude_rad=run.latitude,
+                           gravity=run.gravity)
+    return check_consistency(run.imu, run.imu_time, v_b[inside], gt.time[inside], gt.attitude[inside],
+                             f"run {run.run} GT ({run.correction})", options)
 
 
 def yaw_rate_lag(run, span=(-np.inf, np.inf)) -> dict:
@@ -212,7 +215,8 @@ def simulator() -> dict:
     out = {}
     for name, kw in cases.items():
         r = check_consistency(kw.get("imu", imu), traj.t, kw.get("dvl", dvl_v), traj.t[::100], kw.get("att", att),
-                              9.81, name, mounting=kw.get("mounting", DvlMounting(45.0)), latitude_rad=np.deg2rad(32.8))
+                              name, CheckOptions(mounting=kw.get("mounting", DvlMounting(45.0)),
+                                                 latitude_rad=np.deg2rad(32.8), gravity=9.81))
         out[name] = {**summary(r), "messages": [text for _, text in failed_checks(r)]}
     return out
 

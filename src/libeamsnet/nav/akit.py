@@ -14,8 +14,8 @@ import numpy as np
 
 from ..errors import DataError
 from ..sources import AKIT_DVL_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, read_csv_columns
-from .frames import AKIT_FIRST_UPLOAD, DvlMounting, FrameCorrection, GyroPath, apply_correction, \
-    attitude_rotation, bridge, earth_turn, euler
+from .frames import AKIT_FIRST_UPLOAD, DvlMounting, FrameCorrection, apply_correction
+from .rotations import GyroPath, attitude_rotation, bridge, earth_turn, euler
 
 AKIT_GT_COLUMNS = ("Longitude [rad]", "Latitude [rad]", "Altitude [m]", "V North [m/s]", "V East [m/s]",
                    "V Down [m/s]", "Roll [rad]", "Pitch [rad]", "Yaw [rad]")

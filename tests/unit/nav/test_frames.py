@@ -1,5 +1,6 @@
-"""nav.frames / nav.akit: explicit corrections, the consistency checks on real A-KIT runs and on the
-simulator, planted faults, and the A-KIT loader's column layouts and errors (docs/frames.md)."""
+"""nav.frames / rotations / consistency / verdicts / akit: explicit corrections, the consistency checks
+on real A-KIT runs and on the simulator, planted faults, and the A-KIT loader's column layouts and errors
+(docs/frames.md)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,10 @@ import pytest
 from libeamsnet.errors import DataError
 from libeamsnet.nav.akit import load_akit_run
 from libeamsnet.motion import dcm
-from libeamsnet.nav.frames import AKIT_FIRST_UPLOAD, NONE, DvlMounting, GyroPath, apply_correction, \
-    attitude_rotation, bridge, check_consistency, euler, require_consistent, rz
+from libeamsnet.nav.consistency import CheckOptions, check_consistency
+from libeamsnet.nav.frames import AKIT_FIRST_UPLOAD, NONE, DvlMounting, apply_correction
+from libeamsnet.nav.rotations import GyroPath, attitude_rotation, bridge, euler, rz
+from libeamsnet.nav.verdicts import require_consistent
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
 
 AKIT = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "akit" / "Data"
@@ -22,8 +25,8 @@ needs_akit = pytest.mark.skipif(not (AKIT / "Trajectory1").is_dir(),
 
 
 def check(run, where="run"):
-    return check_consistency(run.imu, run.imu_time, run.dvl_v, run.dvl_time, run.attitude, run.gravity, where,
-                             mounting=run.mounting, latitude_rad=run.latitude)
+    return check_consistency(run.imu, run.imu_time, run.dvl_v, run.dvl_time, run.attitude, where,
+                             CheckOptions(mounting=run.mounting, latitude_rad=run.latitude, gravity=run.gravity))
 
 
 def failure(report) -> DataError:
@@ -41,8 +44,8 @@ def sim():
 
 def check_sim(sim, imu=None, att=None, dvl=None, mounting=DvlMounting(45.0)):
     return check_consistency(sim["imu"] if imu is None else imu, sim["t"], sim["dvl"] if dvl is None else dvl,
-                             sim["dvl_t"], sim["att"] if att is None else att, 9.81, "sim", mounting=mounting,
-                             latitude_rad=np.deg2rad(32.8))
+                             sim["dvl_t"], sim["att"] if att is None else att, "sim",
+                             CheckOptions(mounting=mounting, latitude_rad=np.deg2rad(32.8), gravity=9.81))
 
 
 # ---------------------------------------------------------------- pure parts
