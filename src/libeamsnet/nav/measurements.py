@@ -1,0 +1,142 @@
+"""Measurement models of the filter: per-beam scalar DVL updates and the attitude channel (numba).
+
+Error state x = [phi (3), dv (3), dba (3), dbg (3)] with true = estimate (+) error:
+    C_nb = (I + [phi x]) C_nb_hat,  v_n = v_hat + dv,  b_a = ba_hat + dba,  b_g = bg_hat + dbg
+(+ dw_h (2), the horizontal frame-rate error, in the leveling mode only; no measurement sees it
+directly, so its Jacobian columns are 0 here).
+Beam i:  y_i = a_i . (C_bn v_n + w_b x l) + b + n,  a_i = (1 + s) R b_i  (a row of A = (1 + s) H R^T),
+    dy_i / dx = a_i [C_bn [v x],  C_bn,  0,  [l x]]     (w_b = gyro - b_g - C_bn w_ie).
+Attitude channel: (roll, pitch, yaw) = Euler(C_nb) + n, d euler / d phi = M^-1 (rows below).
+Each update is scalar and sequential; the error estimate x accumulates over one ping and is fed back
+into the nominal state (``inject``) once the ping is done.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .strapdown import State, euler_from_dcm, mm, rotate_left
+
+# Columns of the per-ping output row written by the kernel (ekf.py unpacks them).
+V, COV, INNOV, NIS, BA, BG, EUL, GATED = 0, 3, 12, 16, 20, 23, 26, 29
+OUT_WIDTH = 33
+
+
+@numba.njit(cache=True)
+def dvl_velocity(st: State, omega: np.ndarray, lever: np.ndarray) -> None:
+    """st.vb <- C_bn v + omega x l (the velocity at the DVL, body axes), st.J <- its Jacobian (3, 12)."""
+    C, v = st.C, st.v
+    wxl = (omega[1] * lever[2] - omega[2] * lever[1], omega[2] * lever[0] - omega[0] * lever[2],
+           omega[0] * lever[1] - omega[1] * lever[0])
+    for i in range(3):
+        st.vb[i] = C[0, i] * v[0] + C[1, i] * v[1] + C[2, i] * v[2] + wxl[i]
+        # row i of C_bn [v x], [v x] = [[0, -v2, v1], [v2, 0, -v0], [-v1, v0, 0]]
+        st.J[i, 0] = C[1, i] * v[2] - C[2, i] * v[1]
+        st.J[i, 1] = C[2, i] * v[0] - C[0, i] * v[2]
+        st.J[i, 2] = C[0, i] * v[1] - C[1, i] * v[0]
+        for j in range(3):
+            st.J[i, 3 + j] = C[j, i]
+            st.J[i, 6 + j] = 0.0
+    # d(w x l)/d(dbg) = [l x] (w = w_hat - dbg)
+    st.J[0, 9], st.J[0, 10], st.J[0, 11] = 0.0, -lever[2], lever[1]
+    st.J[1, 9], st.J[1, 10], st.J[1, 11] = lever[2], 0.0, -lever[0]
+    st.J[2, 9], st.J[2, 10], st.J[2, 11] = -lever[1], lever[0], 0.0
+    st.J[:, 12:] = 0.0
+
+
+@numba.njit(cache=True)
+def scalar_update(st: State, resid: float, r: float, gate: float) -> tuple:
+    """One scalar Kalman update with the row st.h; ``resid`` = measured - predicted at the nominal
+    state. Returns (innovation, its variance S, applied). With gate > 0 an update whose NIS exceeds
+    it is skipped (the innovation is still reported)."""
+    n = st.x.shape[0]
+    nu, s = resid, r
+    for i in range(n):
+        nu -= st.h[i] * st.x[i]
+        acc = 0.0
+        for j in range(n):
+            acc += st.P[i, j] * st.h[j]
+        st.ph[i] = acc
+        s += st.h[i] * acc
+    if gate > 0.0 and nu * nu / s > gate:
+        return nu, s, False
+    for i in range(n):
+        st.x[i] += st.ph[i] * (nu / s)
+        for j in range(n):
+            st.P[i, j] -= st.ph[i] * st.ph[j] / s
+    return nu, s, True
+
+
+@numba.njit(cache=True)
+def wrap(a: float) -> float:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@numba.njit(cache=True)
+def attitude_rows(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """M^-1 (3, 3): d (roll, pitch, yaw) / d phi. phi = M [d roll, d pitch, d yaw] with M's columns
+    the nav-frame axes of the three rotations: [cy cp, sy cp, -sp], [-sy, cy, 0], [0, 0, 1]."""
+    cy, sy, cp, tp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.tan(pitch)
+    return np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * tp, sy * tp, 1.0]])
+
+
+@numba.njit(cache=True)
+def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
+    """Three scalar updates from a measured (roll, pitch, yaw) [rad] with variances ``var``."""
+    roll, pitch, yaw = euler_from_dcm(st.C)
+    rows = attitude_rows(roll, pitch, yaw)
+    hat = (roll, pitch, yaw)
+    for k in range(3):
+        st.h[:] = 0.0
+        st.h[0:3] = rows[k]
+        scalar_update(st, wrap(meas[k] - hat[k]), var[k], 0.0)
+
+
+@numba.njit(cache=True)
+def beam_updates(st: State, beams: np.ndarray, A: np.ndarray, err: np.ndarray, out: np.ndarray) -> int:
+    """Scalar updates of the present (finite) beams of one ping; st.vb / st.J must be current.
+    err = [beam bias, beam noise variance, gate]. Writes innovation, NIS and gated flags to ``out``."""
+    n = 0
+    for i in range(4):
+        y = beams[i]
+        if np.isnan(y):
+            continue
+        st.h[:] = A[i, 0] * st.J[0] + A[i, 1] * st.J[1] + A[i, 2] * st.J[2]
+        y_hat = A[i, 0] * st.vb[0] + A[i, 1] * st.vb[1] + A[i, 2] * st.vb[2] + err[0]
+        nu, s, applied = scalar_update(st, y - y_hat, err[1], err[2])
+        out[INNOV + i] = nu
+        out[NIS + i] = nu * nu / s
+        out[GATED + i] = 0.0 if applied else 1.0
+        n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def inject(st: State) -> None:
+    """Feed the error estimate back into the nominal state and zero it (reset Jacobian taken as I)."""
+    rotate_left(st, st.x[0:3])
+    st.v[:] += st.x[3:6]
+    st.ba[:] += st.x[6:9]
+    st.bg[:] += st.x[9:12]
+    if st.x.shape[0] > 12:  # the horizontal frame rate estimated in the leveling mode
+        st.w[0:2] += st.x[12:14]
+    st.x[:] = 0.0
+
+
+@numba.njit(cache=True)
+def record(st: State, Rt: np.ndarray, out: np.ndarray) -> None:
+    """Posterior outputs of one ping (st.vb / st.J current, x = 0): DVL-frame velocity and covariance,
+    biases, Euler angles."""
+    n = st.x.shape[0]
+    Jd, JP, cov = np.empty((3, n)), np.empty((3, n)), np.empty((3, 3))
+    mm(Rt, st.J, Jd)
+    mm(Jd, st.P, JP)
+    mm(JP, Jd.T, cov)
+    for i in range(3):
+        out[V + i] = Rt[i, 0] * st.vb[0] + Rt[i, 1] * st.vb[1] + Rt[i, 2] * st.vb[2]
+        for j in range(3):
+            out[COV + 3 * i + j] = cov[i, j]
+    out[BA:BA + 3] = st.ba
+    out[BG:BG + 3] = st.bg
+    out[EUL], out[EUL + 1], out[EUL + 2] = euler_from_dcm(st.C)

@@ -1,0 +1,289 @@
+"""The INS/DVL error-state Kalman filter (libeamsnet.nav.ekf) on short simulated missions.
+
+The first call compiles the numba kernels (tens of seconds on a 2-core machine; cached on disk
+afterwards). Numbers quoted in the comments come from `pytest tests/unit/nav/test_ekf.py -s`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from libeamsnet.errormodel import SynthesizeConfig, beam_matrix
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.nav import measurements, strapdown
+from libeamsnet.nav.config import FilterConfig, with_error_model
+from libeamsnet.nav.ekf import run_filter
+from libeamsnet.simulator import mounting_matrix
+
+from .conftest import make_beams, mission, speed_error, ls4
+
+FORWARD = np.array([1.0, -1.0, 0.0]) / np.sqrt(2)  # body x in the DVL frame (mounting yaw 45 deg)
+LATERAL = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)  # body y
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def run(m, beams=None, attitude="channel", **cfg):
+    att = m.attitude if isinstance(attitude, str) else attitude
+    return run_filter(m.imu, m.t, m.dvl_time, m.beams if beams is None else beams, att, m.cfg(**cfg))
+
+
+def with_outages(beams: np.ndarray, lost: list[int], windows: list[tuple[int, int]]) -> np.ndarray:
+    b = np.array(beams)
+    for a, e in windows:
+        b[a:e, lost] = np.nan
+    return b
+
+
+def rms(x, axis=0):
+    return np.sqrt(np.mean(np.square(x), axis=axis))
+
+
+# ---------------------------------------------------------------- accuracy
+
+
+@pytest.mark.parametrize("lever", [(0.0, 0.0, 0.0), (0.6, -0.2, 0.3)])
+def test_noise_free_mission_matches_truth(lever):
+    """No IMU noise/bias/vibration, beams sigma 1e-4: the posterior equals the truth to < 1 cm/s after
+    5 s (measured: < 1 mm/s), and the 1-s INS prediction matches every beam (|innovation| < 2 mm/s),
+    so the strapdown, the frames, the scale-factor/bias removal and the lever arm are all right."""
+    m = mission(300, clean=True, sigma=1e-4, att_scale=0.01, lever=lever)
+    r = run(m)
+    err = np.abs(r.v_dvl[0, 5:] - m.dvl[5:])
+    print(f"lever {lever}: max |v - truth| {err.max(axis=0)} m/s, max |innovation| "
+          f"{np.nanmax(np.abs(r.innovation[0, 5:])):.2e} m/s")
+    assert err.max() < 0.01
+    assert np.nanmax(np.abs(r.innovation[0, 5:])) < 2e-3
+    assert r.attitude_source == "channel" and r.notes == []
+
+
+def test_ping_between_imu_samples(clean):
+    """Pings 5 ms after an IMU sample (the beams from the interpolated truth): the partial increment
+    before the ping is applied, so the accuracy stays < 1 cm/s."""
+    k = np.arange(len(clean.dvl_time) - 1) * 100
+    v_b = 0.5 * (clean.v_b[k] + clean.v_b[k + 1])  # linear interpolation to t + 0.005 s
+    dvl = v_b @ mounting_matrix(45.0)
+    beams = make_beams(dvl, 1e-4, 3)
+    r = run_filter(clean.imu, clean.t, clean.dvl_time[:-1] + 0.005, beams, clean.attitude[:-1], clean.cfg())
+    assert np.abs(r.v_dvl[0, 5:] - dvl[5:]).max() < 0.01
+
+
+def test_injected_acc_bias_is_estimated():
+    """A 0.05 m/s^2 x-accelerometer bias (5 sigma of the prior) on the noise-free IMU, sigma = 0.042
+    beams and the default attitude noise: within 0.002 m/s^2 on every axis from 200 s on (measured
+    3e-5 at 200 s, 4e-4 at 300 s on x)."""
+    m = mission(300, clean=True)
+    imu = np.array(m.imu)
+    imu[:, 0] += 0.05
+    r = run_filter(imu, m.t, m.dvl_time, m.beams, m.attitude, m.cfg())
+    est = r.acc_bias[0, 200:]
+    print(f"acc bias estimate at 200 s {est[0]}, at the end {est[-1]} (true [0.05, 0, 0])")
+    assert np.abs(est - [0.05, 0.0, 0.0]).max() < 0.002
+
+
+def test_beams_1_3_observe_all_but_forward(noisy):
+    """Beams 1 and 3 alone leave one direction unobserved: from H and R^T it is the body forward axis
+    (x - y)/sqrt(2) in the DVL frame. Losing beams 2 and 4 for 300 s, the filter's sigma grows along
+    that direction only (x3.6 measured; turns and pitching still feed it some forward information, so
+    the error grows x2), lateral (seen by beams 1 and 3 alone anyway) stays at the full-beam accuracy
+    (sigma +11 %: less forward knowledge leaks into it through turns),
+    vertical loses half of its beams (LS sigma x sqrt 2) and stays within 1.4x in sigma."""
+    H, R = beam_matrix(20.0), mounting_matrix(45.0)
+    null = np.linalg.svd(H[[0, 2]])[2][-1]  # the DVL-frame direction beams 1 and 3 do not see
+    assert abs(abs(null @ FORWARD) - 1) < 1e-12 and np.allclose(R.T @ [1, 0, 0], FORWARD)
+    r = run(noisy, np.stack([noisy.beams, with_outages(noisy.beams, [1, 3], [(120, 420)])]))
+    err = r.v_dvl - noisy.dvl
+    out = slice(150, 420)
+    axes = (("fwd", FORWARD), ("lat", LATERAL), ("up", UP))
+    e = {d: rms(err[:, out] @ u, axis=1) for d, u in axes}
+    sd = {d: np.sqrt(np.einsum("i,snij,j->sn", u, r.v_dvl_cov[:, out], u)).mean(axis=1) for d, u in axes}
+    print("rms error [full, 1+3 only]:", {k: v.round(4) for k, v in e.items()},
+          "mean sigma:", {k: v.round(4) for k, v in sd.items()})
+    assert sd["fwd"][1] > 3 * sd["fwd"][0] and e["fwd"][1] > 1.5 * e["fwd"][0]
+    assert sd["lat"][1] < 1.2 * sd["lat"][0] and e["lat"][1] < 1.1 * e["lat"][0]
+    assert sd["up"][1] < 1.4 * sd["up"][0] and e["up"][1] < 2.0 * e["up"][0]
+
+
+def test_noisy_full_beams_beat_ls4_and_nis_is_consistent(noisy):
+    """Default simulator IMU, all beams: speed RMSE <= LS-4 on the same pings (measured ~0.02 vs 0.08
+    m/s) and mean NIS of each beam in [0.5, 2] (measured ~1)."""
+    r = run(noisy)
+    ekf = rms(speed_error(r.v_dvl[0, 10:], noisy.dvl[10:]))
+    ls = rms(speed_error(ls4(noisy.beams[10:]), noisy.dvl[10:]))
+    nis = np.nanmean(r.nis[0, 1:], axis=0)
+    print(f"speed RMSE filter {ekf:.4f}, LS-4 {ls:.4f} m/s; mean NIS per beam {nis.round(3)}")
+    assert ekf <= ls
+    assert np.all((nis > 0.5) & (nis < 2.0))
+    assert np.isnan(r.nis[0, 0]).all()  # the init ping's beams gave the state: no update with them
+
+
+def test_outages_after_120_s_of_full_beams(noisy):
+    """30-s outages after 120 s of full beams (three per mission): beams 2+4 lost -> speed error at the
+    outage end < 0.10 m/s; all beams lost -> <= 0.15 m/s (measured 0.018 / 0.039 / 0.060 and
+    0.017 / 0.026 / 0.058 m/s)."""
+    windows = [(120, 150), (270, 300), (420, 450)]
+    beams = np.stack([with_outages(noisy.beams, [1, 3], windows), with_outages(noisy.beams, [0, 1, 2, 3], windows)])
+    r = run(noisy, beams)
+    ends = [e - 1 for _, e in windows]
+    err = np.abs(speed_error(r.v_dvl[:, ends], noisy.dvl[ends]))
+    print(f"speed error at the outage ends: beams 2+4 lost {err[0].round(4)}, all lost {err[1].round(4)} m/s")
+    assert err[0].max() < 0.10 and err[1].max() <= 0.15
+    assert (r.n_beams[0, ends] == 2).all() and (r.n_beams[1, ends] == 0).all()
+    assert np.isnan(r.nis[1, ends]).all() and np.isfinite(r.v_dvl[1, ends]).all()
+
+
+def test_leveling_fallback(noisy):
+    """No attitude channel: roll/pitch leveled, heading held, flagged; with the horizontal Earth rate
+    estimated the filter stays consistent (measured 0.028 m/s, NIS 0.99-1.03; without those two
+    states: 0.080 m/s, NIS up to 1.65). use_attitude=false is the same fallback."""
+    r = run(noisy, attitude=None)
+    off = run(noisy, use_attitude=False)
+    np.testing.assert_array_equal(off.v_dvl, r.v_dvl)
+    assert off.attitude_source == "leveling" and any("use_attitude is false" in n for n in off.notes)
+    assert r.attitude_source == "leveling" and any("no attitude channel" in n for n in r.notes)
+    ekf = rms(speed_error(r.v_dvl[0, 10:], noisy.dvl[10:]))
+    nis = np.nanmean(r.nis[0, 1:], axis=0)
+    print(f"leveling: speed RMSE {ekf:.4f} m/s, mean NIS {nis.round(3)}")
+    assert ekf < 0.04 and np.all((nis > 0.5) & (nis < 1.5))
+
+
+def test_nan_attitude_rows_skip_the_update(noisy):
+    att = np.array(noisy.attitude)
+    att[100:200] = np.nan
+    r = run(noisy, attitude=att)
+    assert r.attitude_source == "channel"
+    assert any("100 of 600 pings have a NaN attitude row" in n for n in r.notes)
+    assert rms(speed_error(r.v_dvl[0, 10:], noisy.dvl[10:])) < 0.03
+
+
+def test_gating_rejects_an_outlier(noisy):
+    beams = np.array(noisy.beams)
+    beams[300, 0] += 1.0  # 24 sigma
+    plain, gated = run(noisy, beams), run(noisy, beams, gate_nis=16.0)
+    assert gated.gated[0, 300, 0] and gated.gated[0].sum() <= 3
+    assert not plain.gated.any()
+    assert abs(gated.v_dvl[0, 300] - noisy.dvl[300]).max() < abs(plain.v_dvl[0, 300] - noisy.dvl[300]).max()
+
+
+def test_batched_scenarios_equal_single_runs(short):
+    rng = np.random.default_rng(5)
+    beams = np.stack([short.beams, with_outages(short.beams, [1, 3], [(50, 80)]),
+                      np.where(rng.random(short.beams.shape) < 0.3, np.nan, short.beams)])
+    batch = run(short, beams)
+    for s in range(3):
+        one = run(short, beams[s])
+        for f in ("v_dvl", "v_dvl_cov", "nis", "innovation", "acc_bias", "gyro_bias", "euler", "n_beams"):
+            np.testing.assert_array_equal(getattr(batch, f)[s], getattr(one, f)[0], err_msg=f)
+    assert batch.v_dvl.shape == (3, 200, 3) and batch.nis.shape == (3, 200, 4)
+
+
+def test_late_initialisation_gives_nan_before(short):
+    beams = np.array(short.beams)
+    beams[:10, :2] = np.nan  # 2 beams only: no least-squares velocity
+    r = run(short, beams)
+    assert r.init_ping[0] == 10 and np.isnan(r.v_dvl[0, :10]).all() and np.isfinite(r.v_dvl[0, 10:]).all()
+    assert any("ping 10" in n for n in r.notes)
+
+
+# ---------------------------------------------------------------- Jacobians
+
+
+def _state(rng):
+    C = np.zeros((3, 3))
+    strapdown.dcm_from_rotvec(rng.normal(0, 0.7, 3), C)
+    st = strapdown.new_state(C, rng.normal(0, 1.5, 3), np.eye(12), np.zeros(3))
+    st.bg[:] = rng.normal(0, 1e-3, 3)
+    return st
+
+
+def _perturbed(st, dx):
+    """The nominal state with the error dx fed back (the filter's own error convention)."""
+    st2 = strapdown.new_state(st.C, st.v, st.P, st.w)
+    st2.bg[:] = st.bg
+    st2.x[:] = dx
+    measurements.inject(st2)
+    return st2
+
+
+def test_dvl_velocity_jacobian_matches_finite_differences():
+    """d(C_bn v + w x l)/d[phi, dv, dbg] as the beam updates use it, against perturbing the state."""
+    rng = np.random.default_rng(0)
+    st, lever, gyro = _state(rng), np.array([0.6, -0.2, 0.3]), rng.normal(0, 0.2, 3)
+    measurements.dvl_velocity(st, gyro - st.bg, lever)
+    J, eps = st.J.copy(), 1e-6
+    for k in range(12):
+        dx = np.zeros(12)
+        dx[k] = eps
+        st2 = _perturbed(st, dx)
+        measurements.dvl_velocity(st2, gyro - st2.bg, lever)
+        np.testing.assert_allclose((st2.vb - st.vb) / eps, J[:, k], atol=1e-5, err_msg=f"state {k}")
+
+
+def test_attitude_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(1)
+    st = _state(rng)
+    e0 = np.array(strapdown.euler_from_dcm(st.C))
+    rows = measurements.attitude_rows(*e0)
+    for k in range(3):
+        dx = np.zeros(12)
+        dx[k] = 1e-6
+        e1 = np.array(strapdown.euler_from_dcm(_perturbed(st, dx).C))
+        np.testing.assert_allclose((e1 - e0) / 1e-6, rows[:, k], atol=1e-4, err_msg=f"phi {k}")
+
+
+# ---------------------------------------------------------------- input checks and config
+
+
+def test_nan_and_inf_imu_are_errors_naming_the_sample(short):
+    for bad in (np.nan, np.inf):
+        imu = np.array(short.imu)
+        imu[1234, 4] = bad
+        with pytest.raises(DataError, match=r"imu: non-finite reading .* at index 1234 \(t = 12.34 s\)"):
+            run_filter(imu, short.t, short.dvl_time, short.beams, short.attitude)
+
+
+def test_imu_gaps(short):
+    keep = np.ones(len(short.t), bool)
+    keep[5001:5004] = False  # a 0.04 s gap: propagated over the true dt, noted
+    r = run_filter(short.imu[keep], short.t[keep], short.dvl_time, short.beams, short.attitude, short.cfg())
+    assert any("1 gap(s)" in n for n in r.notes)
+    assert np.abs(r.v_dvl - run(short).v_dvl).max() < 0.005
+    keep[5001:5030] = False  # 0.3 s > max_imu_gap_s
+    with pytest.raises(DataError, match=r"imu_time: gap of 0.3 s after t = 50.0 s"):
+        run_filter(short.imu[keep], short.t[keep], short.dvl_time, short.beams, short.attitude, short.cfg())
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(imu=lambda m: m.imu[:, :5]), r"imu: expected shape \(n, 6\)"),
+    (dict(imu_time=lambda m: m.t[:-1]), r"imu_time: expected shape \(20000,\)"),
+    (dict(beams=lambda m: m.beams[:, :3]), r"beams: expected shape \(N, 4\) or \(S, N, 4\)"),
+    (dict(beams=lambda m: m.beams[:-1]), r"beams: expected shape"),
+    (dict(attitude=lambda m: m.attitude[:, :2]), r"attitude: expected shape \(200, 3\)"),
+    (dict(imu_time=lambda m: m.t[::-1]), r"imu_time: not strictly increasing at index 1"),
+    (dict(dvl_time=lambda m: m.dvl_time[[0, 2, 1] + list(range(3, 200))]), r"dvl_time: not strictly increasing"),
+    (dict(dvl_time=lambda m: m.dvl_time + 1.0), r"dvl_time: ping 199 at t = 200.0 s lies outside the IMU span"),
+    (dict(imu_time=lambda m: m.t * 2), r"imu_time: median step 0.02 s, expected 0.01 s"),
+    (dict(beams=lambda m: np.where(np.arange(200)[:, None] == 7, np.inf, m.beams)),
+     r"beams: infinite value in scenario 0, ping 7, beam 1"),
+    (dict(attitude=lambda m: np.where(np.arange(200)[:, None] == 3, -np.inf, m.attitude)),
+     r"attitude: infinite value at ping 3"),
+])
+def test_bad_inputs_are_data_errors(short, change, match):
+    args = dict(imu=short.imu, imu_time=short.t, dvl_time=short.dvl_time, beams=short.beams, attitude=short.attitude)
+    args.update({k: f(short) for k, f in change.items()})
+    with pytest.raises(DataError, match="nav.ekf.run_filter: " + match):
+        run_filter(args["imu"], args["imu_time"], args["dvl_time"], args["beams"], args["attitude"])
+
+
+def test_config_checks_and_error_model():
+    FilterConfig().check()
+    with pytest.raises(ConfigError, match="ekf: attitude_std_deg: expected 3 values"):
+        run_filter(np.zeros((10, 6)), np.arange(10) / 100, [0.0], np.zeros((1, 4)), None,
+                   FilterConfig(attitude_std_deg=[0.1, 0.1]))
+    for bad in (dict(beam_noise_std=0.0), dict(tilt_deg=95.0), dict(max_imu_gap_s=0.005), dict(gate_nis=0.5)):
+        with pytest.raises(ConfigError):
+            dataclasses.replace(FilterConfig(), **bad).check()
+    cfg = with_error_model(FilterConfig(), SynthesizeConfig(preset="beamsnet-code", tilt_deg=25.0))
+    assert (cfg.beam_noise_std, cfg.beam_bias, cfg.tilt_deg) == (0.042**2, 0.001, 25.0)
