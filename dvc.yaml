@@ -44,56 +44,56 @@ stages:
       - metrics/window_summary.json:
           cache: false
 
-  train:
-    foreach: ${patterns}
-    do:
-      cmd: python pipelines/train.py --pattern ${item} --windows data/windows --out models/${item}
-      deps:
-        - pipelines/train.py
-        - src/libeamsnet/cli/train.py
-        - src/libeamsnet/models
-        - src/libeamsnet/data/datamodule.py
-        - src/libeamsnet/data/windows.py
-        - data/windows
-      params:
-        - model
-        - train
-        - window.length
-        - tracking.enabled
-      outs:
-        - models/${item}/mlflow_run.json
-        - models/${item}/model.ckpt
-        - models/${item}/last.ckpt:
-            persist: true    # kept for `train.resume: true` after an interrupted run
-      metrics:
-        - models/${item}/train_metrics.json:
-            cache: false
+  train:                     # every pattern's network in one run (a stack: docs/training.md)
+    cmd: python pipelines/train.py --windows data/windows --out models --metrics metrics/train.json
+    deps:
+      - pipelines/train.py
+      - src/libeamsnet/cli/train.py
+      - src/libeamsnet/models
+      - src/libeamsnet/data/datamodule.py
+      - src/libeamsnet/data/windows.py
+      - data/windows
+    params:
+      - patterns
+      - model
+      - train
+      - window.length
+      - tracking.enabled
+    outs:
+      - models:
+          persist: true        # models/stack/last.ckpt for `train.resume: true` after an interrupted run
+    metrics:
+      - metrics/train.json:
+          cache: false
 
-  evaluate:
-    foreach: ${patterns}
-    do:
-      cmd: python pipelines/evaluate.py --pattern ${item} --windows data/windows --model models/${item}/model.ckpt --out metrics/eval/${item}
-      deps:
-        - pipelines/evaluate.py
-        - src/libeamsnet/cli/evaluate.py
-        - src/libeamsnet/evaluation/evaluate.py
-        - src/libeamsnet/models/inference.py
-        - src/libeamsnet/physics
-        - data/windows
-        - models/${item}/model.ckpt
-        - models/${item}/mlflow_run.json
-      params:
-        - synthesize
-        - evaluate
-        - tracking.enabled
-      outs:
-        - metrics/eval/${item}/estimates.npz
-      metrics:
-        - metrics/eval/${item}/metrics.json:
-            cache: false
-      plots:
-        - metrics/eval/${item}/speed.csv:
-            cache: false
+  evaluate:                  # every pattern in one process (docs/training.md); logs + registers in MLflow
+    cmd: python pipelines/evaluate.py --windows data/windows --models models --out metrics/eval --plots metrics/plots/speed --estimates data/eval
+    deps:
+      - pipelines/evaluate.py
+      - src/libeamsnet/cli/evaluate.py
+      - src/libeamsnet/evaluation/evaluate.py
+      - src/libeamsnet/evaluation/linear.py
+      - src/libeamsnet/models/inference.py
+      - src/libeamsnet/physics
+      - data/windows
+      - models
+    params:
+      - patterns
+      - synthesize
+      - evaluate
+      - tracking.enabled
+    outs:
+      - data/eval
+    metrics:
+      - metrics/eval:
+          cache: false
+    plots:
+      - metrics/plots/speed:   # one plot per pattern (only the patterns of this run: the folder is rewritten)
+          cache: false
+          template: by_method
+          x: sample
+          y: speed
+          y_label: speed [m/s]
 
   summarize:
     cmd: python pipelines/summarize.py --params params.yaml --metrics metrics/eval --out metrics/summary
@@ -131,9 +131,43 @@ stages:
       - patterns
       - download.source
       - tracking
+      - promote
     metrics:
       - metrics/promotion.json:
           cache: false
+
+  outage:                    # contiguous outages: the INS/DVL filter and the references (docs/ekf.md)
+    cmd: python pipelines/outage.py --raw data/raw --beams data/beams --windows data/windows --models models --out metrics/outage
+    deps:
+      - pipelines/outage.py
+      - src/libeamsnet/cli/outage.py
+      - src/libeamsnet/evaluation/outage.py
+      - src/libeamsnet/evaluation/outage_run.py
+      - src/libeamsnet/nav
+      - data/raw
+      - data/beams
+      - data/windows
+      - models
+    params:
+      - outage
+      - ekf
+      - synthesize
+      - window
+    metrics:
+      - metrics/outage/summary.json:
+          cache: false
+      - metrics/outage/health.json:
+          cache: false
+    plots:
+      - metrics/outage/curves:   # per pattern: RMS speed error against the time since the outage began
+          cache: false
+          template: by_method
+          x: seconds
+          y: rms_speed_error
+          y_label: RMS speed error [m/s]
+      - metrics/outage/envelope.csv:
+          cache: false
+          x: seconds
 
 plots:
   - test VAF per variant:
@@ -146,53 +180,3 @@ plots:
       x: test_rmse_pct
       y:
         metrics/summary_bars.csv: variant
-  - test speed missing-1-2:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-2/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-1-3:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-3/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-1-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-4/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-2-3:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-2-3/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-2-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-2-4/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-3-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-1-2-3:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-2-3/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-1-2-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-2-4/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-1-3-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-1-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]
-  - test speed missing-2-3-4:
-      template: linear
-      x: sample
-      y:
-        metrics/eval/missing-2-3-4/speed.csv: [reference, libeamsnet, mmse, ls4]

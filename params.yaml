@@ -26,9 +26,11 @@ download:
     val_fraction: 0.25       # validation = the last quarter of TrainAndValidation (as the reference code)
   akit:                      # github.com/ansfl/A-KIT: 13 trajectories of 400 s, one mission each
     base_url: https://raw.githubusercontent.com/ansfl/A-KIT/main
-    train: [1, 2, 3, 4, 5, 6, 7, 8]
-    val: [9]
-    test: [10, 11, 12, 13]
+    train: [1, 2, 3, 4, 5, 6]  # runs 1-9: their frame and clock correction is measured (docs/frames.md)
+    val: [7]
+    test: [8, 9]
+    correction: akit-first-upload  # signs, clocks and lever arm of this upload (data/frames.py PRESETS)
+    dvl_mounting_yaw_deg: 45.0 # beams synthesized in the Snapir DVL frame (as the BeamsNet data): 2/4 aft/fore
 
 simulator:                   # the embedded 6-DOF AUV simulator (docs/simulator.md); used by source: simulated
   seed: 0
@@ -98,7 +100,7 @@ simulator:                   # the embedded 6-DOF AUV simulator (docs/simulator.
     ref_speed_mps: 2.0
     mission_spread: 0.3
   ahrs:                      # the attitude channel (roll, pitch, heading at the DVL pings)
-    roll_pitch_noise_deg: 0.1
+    roll_pitch_noise_deg: 0.05
     yaw_noise_deg: 0.5
 
 synthesize:                  # the DVL error model y = H(v(1+s)) + b + n (paper eq. 4)
@@ -115,21 +117,16 @@ window:
   rate_hz: 100.0
   max_jitter: 0.05
 
-model:                       # LiBeamsNet (paper values; docs/deviations.md)
-  conv_filters: 6            # one Conv1d shared by the accelerometer and gyroscope heads
-  kernel_size: 2
-  conv_activation: tanh
-  hidden: [512, 256, 64]     # fully connected widths after flatten+concat (1188 inputs)
-  activation: relu
-  dropout: 0.2               # nn.Dropout: off at inference (the reference code's F.dropout is not)
-  normalize: false           # standardise inputs with training-split statistics (paper: no)
+# The network and its training come from train.recipe (models/config.py RECIPES, docs/training.md):
+#   default  chosen on the validation split: normalised inputs, a statistics branch, the beams fed to the
+#            MLP too, a linear skip path started at the ridge fit, AdamW with a cosine schedule, early stopping
+#   paper    the LiBeamsNet paper exactly: 50 epochs, batch 32, lr 0.01, RMSprop, no normalisation, the
+#            paper's network (dvc exp run -S train.recipe=paper)
+# A key written here overrides the recipe's value, e.g. model.hidden: [512, 256, 64] or train.lr: 0.005.
+model: {}
 
-train:                       # paper: 50 epochs, batch 32, lr 0.01, RMSprop
-  epochs: 50
-  batch_size: 32
-  lr: 0.01
-  optimizer: rmsprop         # rmsprop | adam | adamw | sgd
-  weight_decay: 0.0
+train:
+  recipe: default            # default | paper
   target: measured           # missing beams as the DVL measures them | reference (error-free beams)
   seed: 0
   accelerator: cpu           # cpu | gpu | auto ... (Lightning); devices/strategy for several GPUs
@@ -137,11 +134,11 @@ train:                       # paper: 50 epochs, batch 32, lr 0.01, RMSprop
   strategy: auto
   precision: 32-true
   num_threads: 0             # torch.set_num_threads; 0 = torch's default
-  resume: false              # continue from models/<pattern>/last.ckpt (or pipelines/train.py --resume)
+  resume: false              # continue from models/stack/last.ckpt (or libeamsnet train --resume)
   progress_bar: true
   val_every: 1
-  # Speed knobs (docs/training.md); none changes the mathematics of the paper's training.
-  compile_optimizer: true    # RMSprop update as one torch.compile'd kernel (eager fallback)
+  # Speed knobs (docs/training.md); none changes the mathematics.
+  compile_optimizer: true    # RMSprop update as one torch.compile'd kernel (eager fallback; not with a schedule)
   steps_per_batch: 8         # optimizer steps per Lightning batch (fewer per-step overheads); 1 = textbook
   fast_dropout: true         # dropout mask from torch.rand (same distribution as bernoulli_)
   malloc_tuning: true        # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
@@ -158,6 +155,31 @@ evaluate:
   batch_size: 4096           # model inference batch; does not change the numbers
   plot_split: test           # split written to speed.csv / estimates.npz (must be in splits)
   mmse_error_model: true     # MMSE subtracts the known bias b and uses (1+s)H from the synthesize section
+
+ekf:                             # the INS/DVL error-state filter (docs/ekf.md); the vehicle (mounting, lever arm,
+                                 # latitude, gravity) comes from data/raw/meta.json, the beam error model from synthesize
+  acc_noise_std: 0.003           # m/s^2 per 100 Hz sample
+  gyro_noise_std: 1.0e-4         # rad/s per sample
+  acc_bias_std: 0.01             # m/s^2, initial 1 sigma
+  gyro_bias_std: 2.0e-5          # rad/s, initial 1 sigma
+  acc_bias_walk: 1.0e-5          # m/s^2/sqrt(s)
+  gyro_bias_walk: 1.0e-7         # rad/s/sqrt(s)
+  use_attitude: true             # fuse the attitude channel (AHRS) at the pings
+  attitude_std_deg: [0.05, 0.05, 0.5]
+  cov_step_s: 0.1                # covariance propagation step (the strapdown runs at 100 Hz)
+  gate_nis: 0.0                  # chi-square gate per beam (0: off)
+
+outage:                          # contiguous beam outages (docs/ekf.md, "Outage benchmark")
+  seed: 3
+  durations_s: [5, 10, 30, 60, 120]
+  lead_s: 60.0                   # full DVL before each outage
+  gap_s: 30.0                    # plus a random 0..gap_s between outages
+  splits: [val, test]
+  curve_step_s: 1.0
+
+promote:                         # the registry's champion rules (docs/mlflow.md)
+  guard: true                    # never promote a version worse than MMSE in test RMSE, or worse than the
+  max_rmse_increase: 0.05        #   champion's test RMSE by more than this fraction (VAF ignores offsets)
 
 optuna:                          # hyperparameter studies: libeamsnet tune (docs/hpo.md)
   patterns: [missing-2-4]        # --pattern overrides; one study per pattern

@@ -31,6 +31,9 @@ SECTIONS: dict[str, str] = {
     "evaluate": "libeamsnet.evaluation.evaluate:EvaluateConfig",
     "tracking": "libeamsnet.mlops.store:TrackingConfig",
     "optuna": "libeamsnet.hpo.config:OptunaConfig",
+    "promote": "libeamsnet.mlops.registry:PromoteConfig",
+    "ekf": "libeamsnet.nav.config:FilterConfig",
+    "outage": "libeamsnet.evaluation.outage:OutageConfig",
 }
 TOP_LEVEL_KEYS = {"patterns"}
 

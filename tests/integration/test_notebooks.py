@@ -46,7 +46,7 @@ def tiny_pipeline(tmp_path_factory, template_db):
     from libeamsnet.evaluation.evaluate import evaluate
     from libeamsnet.patterns import get_pattern
     from libeamsnet.models.checkpoint import load_model
-    from libeamsnet.models.config import load_model_config
+    from libeamsnet.models.config import load_model_config, load_train_config
     from libeamsnet.models.training import train
 
     repo = tmp_path_factory.mktemp("nb") / "repo"
@@ -66,7 +66,7 @@ def tiny_pipeline(tmp_path_factory, template_db):
         stage("download", "--params", "params.yaml", "--set", "download.progress=false")
         stage("synthesize", "--params", "params.yaml")
         stage("window", "--params", "params.yaml")
-        model_cfg, train_cfg = load_model_config("params.yaml"), load_section("train", "params.yaml")
+        model_cfg, train_cfg = load_model_config("params.yaml"), load_train_config("params.yaml")
         synth_cfg, eval_cfg = load_section("synthesize", "params.yaml"), load_section("evaluate", "params.yaml")
         for p in PATTERNS:
             with publish.training_run(p, "params.yaml") as tr:

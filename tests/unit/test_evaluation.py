@@ -162,18 +162,20 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
 
     with open(out / "speed.csv") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["sample", "time", "mission", "reference", "libeamsnet", "mmse", "ls4", "imu_ablation"]
-    assert len(rows) == SIZES["test"]
+    assert list(rows[0]) == ["sample", "time", "mission", "method", "speed"]  # long: one plot line per method
+    methods = ["reference", "libeamsnet", "linear", "mmse", "ls4", "imu_ablation"]
+    assert [r["method"] for r in rows[::SIZES["test"]]] == methods and len(rows) == SIZES["test"] * len(methods)
     test = load_npz(windows / "test.npz")
-    np.testing.assert_allclose([float(r["reference"]) for r in rows], np.linalg.norm(test["v"], axis=1), atol=1e-5)
-    assert [float(r["time"]) for r in rows] == pytest.approx(test["time"].tolist())
+    ref = rows[:SIZES["test"]]
+    np.testing.assert_allclose([float(r["speed"]) for r in ref], np.linalg.norm(test["v"], axis=1), atol=1e-5)
+    assert [float(r["time"]) for r in ref] == pytest.approx(test["time"].tolist())
 
     est = load_npz(out / "estimates.npz")
     assert str(est["split"]) == "test"
     for k in ("v_model", "v_ls4", "v_mmse", "v_imu_ablation", "v_ref"):
         assert est[k].shape == (SIZES["test"], 3)
     assert est["missing_model"].shape == (SIZES["test"], 2)
-    np.testing.assert_allclose(est["speed_model"], [float(r["libeamsnet"]) for r in rows], atol=1e-5)
+    np.testing.assert_allclose(est["speed_model"], [float(r["speed"]) for r in rows if r["method"] == "libeamsnet"], atol=1e-5)
 
 
 def test_model_method_is_ls_on_measured_plus_regressed_beams(windows, tmp_path):
@@ -332,7 +334,7 @@ def test_summary_table(windows, tmp_path):
     assert {p.name for p in paths.values()} == {"summary.csv", "summary.md", "summary_bars.csv", "summary_bars.png"}
     with open(paths["csv"]) as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 4 * 2  # patterns x methods x splits
+    assert len(rows) == 2 * 5 * 2  # patterns x methods x splits
     assert list(rows[0]) == ["pattern", "method", "split", "n", "rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf"]
     m24 = json.loads((root / "missing-2-4" / "metrics.json").read_text())
     r = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "MMSE" and r["split"] == "val")
@@ -343,7 +345,7 @@ def test_summary_table(windows, tmp_path):
     assert "| Pattern | Method | RMSE [m/s] | RMSE % | MAE [m/s] | MAE % | R² | VAF % |" in md
     t = m24["test"]["model"]
     assert f"| missing-2-4 | LiBeamsNet | {t['rmse']:.4f} | {t['rmse_pct']:.2f} |" in md
-    assert md.count("\n| missing-") == 8  # test split only
+    assert md.count("\n| missing-") == 10  # test split only
 
     with open(paths["bars"]) as f:
         bars = list(csv.DictReader(f))
@@ -383,23 +385,26 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"synthesize": {"tilt_deg": 20.0}, "evaluate": {"splits": ["val", "test"]},
                                       "tracking": {"enabled": False}}))
-    ckpt = tmp_path / "model.ckpt"
+    ckpt = tmp_path / "models" / "missing-2-4" / "model.ckpt"
+    ckpt.parent.mkdir(parents=True)
     ckpt.write_bytes(b"x")
     main = command_main("evaluate")
     out = tmp_path / "m"
-    argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--model", str(ckpt),
-            "--out", str(out), "--set", "evaluate.batch_size=7"]
+    argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--models",
+            str(tmp_path / "models"), "--out", str(out), "--plots", str(tmp_path / "plots"), "--estimates",
+            str(tmp_path / "est"), "--set", "evaluate.batch_size=7"]
     assert cli_run(main, argv) == 0
     assert seen["args"] == (ckpt, "missing-2-4")
-    assert json.loads((out / "metrics.json").read_text())["pattern"] == "missing-2-4"
+    assert json.loads((out / "missing-2-4" / "metrics.json").read_text())["pattern"] == "missing-2-4"
+    assert (tmp_path / "plots" / "missing-2-4.csv").is_file() and (tmp_path / "est" / "missing-2-4.npz").is_file()
     assert load_section("evaluate", params, ["evaluate.batch_size=7"]).batch_size == 7
 
     capsys.readouterr()
     bad = argv[:]
-    bad[bad.index(str(ckpt))] = str(tmp_path / "absent.ckpt")
+    bad[bad.index(str(tmp_path / "models"))] = str(tmp_path / "absent")
     assert cli_run(main, bad) == 2
     err = capsys.readouterr().err.strip()
-    assert "absent.ckpt" in err and "does not exist" in err and "\n" not in err
+    assert "absent/missing-2-4/model.ckpt" in err and "does not exist" in err and "\n" not in err
     assert cli_run(main, argv + ["--set", "evaluate.plot_split=train"]) == 2
     assert "plot_split" in capsys.readouterr().err
 
@@ -411,7 +416,51 @@ def test_summarize_script(windows, tmp_path, capsys):
     assert (root / "summary.csv").is_file() and not (root / "summary_bars.png").exists()
     files = [str(root / "missing-2-4" / "metrics.json")]
     assert cli_run(main, ["--metrics", *files, "--out", str(tmp_path / "one" / "s"), "--no-png"]) == 0
-    assert len((tmp_path / "one" / "s.md").read_text().splitlines()) == 4 + 4
+    assert len((tmp_path / "one" / "s.md").read_text().splitlines()) == 4 + 5
     capsys.readouterr()
     assert cli_run(main, ["--metrics", str(tmp_path / "empty"), "--out", str(tmp_path / "x")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ the linear reference
+def test_imu_features_by_hand():
+    from libeamsnet.evaluation.linear import imu_features
+
+    acc = np.zeros((1, 3, 8))
+    acc[0, 0] = [0, 0, 2, 2, 4, 4, 6, 6]  # mean 3, sub-window means 0, 2, 4, 6 (n_sub = 4)
+    gyro = np.ones((1, 3, 8))
+    f = imu_features(acc, gyro, n_sub=4)
+    assert f.shape == (1, 12 + 24)
+    assert f[0, 0] == 3.0 and f[0, 3] == 1.0  # means: acc x, gyro x
+    assert f[0, 6] == pytest.approx(np.std([0, 0, 2, 2, 4, 4, 6, 6])) and f[0, 9] == 0.0  # stds
+    np.testing.assert_allclose(f[0, 12:16], [-3, -1, 1, 3])  # acc x sub-window means minus the mean
+
+
+def test_ridge_reference_against_a_hand_computed_least_squares():
+    """With a target that is exactly linear in the features, the ridge (alpha -> 0) recovers it, and
+    its coefficients equal ordinary least squares on the standardised features computed by hand."""
+    from libeamsnet.evaluation.linear import design, fit_ridge_reference, ridge
+
+    rng = np.random.default_rng(0)
+    p = get_pattern("missing-2-4")
+
+    def split(n):
+        d = {"acc": rng.normal(0, 1, (n, 3, 100)), "gyro": rng.normal(0, 0.1, (n, 3, 100)),
+             "beams_meas": rng.normal(0, 1, (n, 4))}
+        x = design(p, d)
+        d["beams_meas"][:, p.missing_idx] = x[:, :2] @ [[0.5, -0.2], [0.1, 0.3]] + 0.7 * x[:, 2:3] + 0.05
+        d["v"] = d["beams_meas"] @ np.linalg.pinv(beam_matrix(20.0)).T  # the truth: LS on the true beams
+        return d
+
+    train, val = split(400), split(100)
+    ref = fit_ridge_reference(p, train, val, beam_matrix(20.0), alphas=(1e-9, 1.0))
+    assert ref.alpha == 1e-9  # the exact (unregularised) fit wins on the validation split
+    np.testing.assert_allclose(ref.predict_missing(val), val["beams_meas"][:, p.missing_idx], atol=1e-6)
+    # the sub-window deviations of a channel sum to 0 (collinear features): compare the fits, not coefficients
+    x = (design(p, train) - ref.mu) / ref.sd
+    y = train["beams_meas"][:, p.missing_idx]
+    design_1 = np.column_stack([x, np.ones(len(x))])
+    by_hand = design_1 @ np.linalg.lstsq(design_1, y, rcond=None)[0]
+    coef, intercept = ridge(x, y, 1e-12)
+    np.testing.assert_allclose(x @ coef + intercept, by_hand, atol=1e-6)
+    np.testing.assert_allclose(by_hand, y, atol=1e-6)

@@ -188,7 +188,7 @@ def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
 def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windows, store, monkeypatch):
     from mlflow import MlflowClient
 
-    from libeamsnet.models.lit_module import TrainingDiverged
+    from libeamsnet.models.lit_stack import TrainingDiverged
 
     fail_train_on_call(monkeypatch, {2: TrainingDiverged("training loss became nan in epoch 1")})
     cfg = optuna_cfg(tmp_path, trials=4, plots=True)

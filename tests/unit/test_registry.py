@@ -124,7 +124,7 @@ def test_registration_tags_and_refusal_of_another_pattern(reg):
     t, model_uri = reg
     mv = add(reg, "missing-1-2", 93.25, run="run-a")
     assert mv.name == "libeamsnet-missing-1-2"
-    assert {k: mv.tags[k] for k in registry.VERSION_TAGS} == {
+    assert {k: mv.tags[k] for k in registry.VERSION_TAGS if k in mv.tags} == {
         "test_vaf": "93.25", "data_source": "simulated", "run_id": "run-a", "pattern": "missing-1-2", "split": "test"}
     assert t.client.get_registered_model("libeamsnet-missing-1-2").tags["pattern"] == "missing-1-2"
     # the same run again: no second version
@@ -270,3 +270,49 @@ def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_p
     again = json.loads((tmp_path / "promotion.json").read_text())
     assert again["patterns"][p]["action"] == "unchanged" and again["parents_finished"] == []
     assert (REPO / "pipelines" / "promote.py").is_file()
+
+
+# -------------------------------------------------------------------------------- the promotion guard
+@pytest.fixture
+def guard_reg(store):
+    """A store of its own (the guard tests promote patterns the module's shared store already uses)."""
+    t = runs.Tracker.open(st.TrackingConfig(), uri=store)
+    _, info = log_into_new_run(t, tiny_model("missing-2-4"), "missing-2-4")
+    return t, info.model_uri
+
+
+def test_guard_refuses_a_higher_vaf_with_a_worse_rmse(guard_reg):
+    """Today's missing-2-4 case: the retrained model has test VAF 26 % against -96 %, but RMSE 1.144 m/s
+    against the champion's 0.900 (MMSE 1.197): VAF ignores the offset; the guard keeps the champion."""
+    reg = guard_reg
+    t, _ = reg
+    p = "missing-2-4"
+    old = add(reg, p, {"test_vaf": -96.3, "test_rmse": 0.900, "test_mmse_rmse": 1.197})
+    registry.promote([p], "simulated", t.client)
+    new = add(reg, p, {"test_vaf": 26.1, "test_rmse": 1.144, "test_mmse_rmse": 1.197})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(old.version) and row.action == "kept, newest blocked"
+    assert "more than 5 % worse than champion" in row.blocked[str(new.version)]
+    tags = t.client.get_model_version(registry.model_name(p), new.version).tags
+    assert tags[registry.BLOCKED_TAG].startswith("test RMSE 1.1440 m/s is more than 5 % worse")
+    assert aliases(reg, p)["challenger"] == new.version
+    # without the guard, the VAF rule alone would have promoted it
+    (row,) = registry.promote([p], "simulated", t.client, cfg=registry.PromoteConfig(guard=False))
+    assert row.champion_version == str(new.version)
+
+
+def test_guard_never_makes_a_version_worse_than_mmse_champion(guard_reg):
+    reg = guard_reg
+    t, _ = reg
+    p = "missing-1-2-4"
+    v = add(reg, p, {"test_vaf": 50.0, "test_rmse": 0.8, "test_mmse_rmse": 0.7})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.action == "blocked" and row.champion_version is None and "worse than the MMSE" in row.blocked[str(v.version)]
+    assert "champion" not in aliases(reg, p)
+    good = add(reg, p, {"test_vaf": 10.0, "test_rmse": 0.65, "test_mmse_rmse": 0.7})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(good.version) and row.action == "first champion"
+    # within 5 % of the champion's RMSE and a better VAF: promoted
+    close = add(reg, p, {"test_vaf": 20.0, "test_rmse": 0.68, "test_mmse_rmse": 0.7})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(close.version) and row.action == "promoted"

@@ -24,6 +24,8 @@ FILES = {
     "Test/IMU_in_test.npy": ((3, 6000, 2), np.float64),
     "Test/V_test.npy": ((3, 60), np.float64),
     "Test/mission_ids_test.npy": ((60,), np.int64),
+    "TrainAndValidation/attitude.npy": ((3, 120), np.float64),
+    "Test/attitude_test.npy": ((3, 60), np.float64),
 }
 # everything that is not the vehicle's motion: sensor errors, disturbances, waves, currents, cues
 QUIET_DAY = dict(sea_state_hs_m=0.0, current_mps=0.0, surface_current_mps=0.0)
@@ -228,3 +230,19 @@ def test_defaults_pass_check_and_use_loader_types():
         if isinstance(v, list):
             assert all(type(x) in (int, float) for x in v), name
     assert "days.test.seconds" in names and "vibration.acc_rms" in names
+
+
+def test_attitude_channel_is_the_true_attitude_plus_ahrs_noise():
+    from libeamsnet.simulator.missions import attitude_channel
+
+    cfg = cfg_of({"ahrs": {"roll_pitch_noise_deg": 0.2, "yaw_noise_deg": 1.0}})
+    traj, _, _, dvl = simulate_mission(cfg, "test", 0, 600)
+    att = attitude_channel(traj, cfg, "test", 0)
+    err = np.rad2deg(att - traj.euler[::100])
+    assert att.shape == dvl.shape == (600, 3)
+    np.testing.assert_allclose(err.std(axis=0), [0.2, 0.2, 1.0], rtol=0.15)
+    # its own random stream: the IMU and the DVL of the mission do not move with the AHRS noise
+    quiet = cfg_of({"ahrs": {"roll_pitch_noise_deg": 0.0, "yaw_noise_deg": 0.0}})
+    t2, acc2, _, dvl2 = simulate_mission(quiet, "test", 0, 600)
+    np.testing.assert_array_equal(dvl2, dvl)
+    np.testing.assert_array_equal(attitude_channel(t2, quiet, "test", 0), traj.euler[::100])

@@ -27,6 +27,8 @@ from helpers.paths import REPO
 from helpers.paths import SHARED_DATA as SHARED
 IMU_HEADER = "Time [s],ACC X [m/s^2],ACC Y [m/s^2],ACC Z [m/s^2],GYRO X [rad/s],GYRO Y [rad/s],GYRO Z [rad/s]"
 DVL_HEADER = "Time [s],DVL X [m/s],DVL Y [m/s],DVL Z [m/s]"
+GT_HEADER = ("Time [s],Longitude [rad],Latitude [rad],Altitude [m],V North [m/s],V East [m/s],V Down [m/s],"
+             "Roll [rad],Pitch [rad],Yaw [rad]")
 
 # The block proposed for params.yaml; test_yaml_block_gives_the_defaults keeps it in step with the code.
 YAML_BLOCK = """
@@ -41,9 +43,11 @@ download:
     val_fraction: 0.25       # validation = the last quarter of TrainAndValidation (as the reference code)
   akit:                      # github.com/ansfl/A-KIT: 13 trajectories of 400 s, one mission each
     base_url: https://raw.githubusercontent.com/ansfl/A-KIT/main
-    train: [1, 2, 3, 4, 5, 6, 7, 8]
-    val: [9]
-    test: [10, 11, 12, 13]
+    train: [1, 2, 3, 4, 5, 6]
+    val: [7]
+    test: [8, 9]
+    correction: akit-first-upload
+    dvl_mounting_yaw_deg: 45.0
 """
 
 
@@ -77,15 +81,15 @@ def write_beamsnet(folder: Path, n_tv=10, n_test=6, missions=False, seed=0) -> d
 def test_yaml_block_gives_the_defaults():
     built = config.build(DownloadConfig, yaml.safe_load(YAML_BLOCK)["download"], "params.yaml [download]")
     assert built == DownloadConfig()
-    assert DownloadConfig().akit == AkitConfig(train=[1, 2, 3, 4, 5, 6, 7, 8], val=[9], test=[10, 11, 12, 13])
+    assert DownloadConfig().akit == AkitConfig(train=[1, 2, 3, 4, 5, 6], val=[7], test=[8, 9])
     assert DownloadConfig().beamsnet == BeamsnetConfig("https://raw.githubusercontent.com/ansfl/BeamsNet/main", 0.25)
 
 
 def test_repo_params_download_section_loads():
-    sets = ["download.source=akit", "download.akit.val=[13]", "download.akit.test=[9,10,11,12]"]
+    sets = ["download.source=akit", "download.akit.val=[9]", "download.akit.test=[7, 8]"]
     cfg = config.load_section("download", REPO / "params.yaml", sets)
-    assert cfg.source == "akit" and cfg.akit.val == [13] and isinstance(cfg.beamsnet, BeamsnetConfig)
-    with pytest.raises(ConfigError, match=r"\[download\]: akit.test: trajectory 13 is also in val"):
+    assert cfg.source == "akit" and cfg.akit.val == [9] and isinstance(cfg.beamsnet, BeamsnetConfig)
+    with pytest.raises(ConfigError, match=r"\[download\]: akit.test: trajectory 9 is also in val"):
         config.load_section("download", REPO / "params.yaml", sets[:2])
 
 
@@ -317,29 +321,41 @@ def _rows(path: Path) -> list[list[float]]:
 
 
 def test_akit_source_over_http_with_real_runs(tmp_path, shared_akit):
+    """The pipeline's A-KIT splits: the measured frame and clock correction applied (docs/frames.md),
+    the DVL velocity in the 45-deg DVL frame, the GT attitude as the attitude channel."""
     cfg = _cfg(tmp_path, source="akit")
     cfg.akit.train, cfg.akit.val, cfg.akit.test = [1, 2], [9], [8]
     with serve(shared_akit) as srv:
         cfg.akit.base_url = srv.url
         splits = load_source(cfg)
-    assert len(srv.requests) == 8 and all(r.status == 200 for r in srv.requests)
+    assert len(srv.requests) == 12 and all(r.status == 200 for r in srv.requests)  # IMU, DVL and GT of 4 runs
     for split, ids in (("train", [1, 2]), ("val", [9]), ("test", [8])):
         s = splits[split]
-        assert s.missions() == ids
+        assert s.missions() == ids and s.dvl_attitude is not None
         for n in ids:
-            imu = _rows(shared_akit / f"Data/Trajectory{n}/IMU_trajectory{n}.csv")
-            dvl = _rows(shared_akit / f"Data/Trajectory{n}/DVL_trajectory{n}.csv")
-            assert (s.imu_mission == n).sum() == len(imu) and (s.dvl_mission == n).sum() == len(dvl)
-            first_imu, first_dvl = np.argmax(s.imu_mission == n), np.argmax(s.dvl_mission == n)
-            assert list(s.imu[first_imu + 1]) == imu[1][1:] and s.imu_time[first_imu + 1] == imu[1][0]
-            assert list(s.dvl_v[first_dvl + 1]) == dvl[1][1:] and s.dvl_time[first_dvl + 1] == dvl[1][0]
-    assert splits["val"].dvl_time[1] == pytest.approx(1.0025062656641603, abs=0)  # times as in the file
+            imu = np.array(_rows(shared_akit / f"Data/Trajectory{n}/IMU_trajectory{n}.csv"))
+            dvl = np.array(_rows(shared_akit / f"Data/Trajectory{n}/DVL_trajectory{n}.csv"))
+            sel_i, sel_d = s.imu_mission == n, s.dvl_mission == n
+            assert sel_i.sum() == len(imu) and 395 <= sel_d.sum() <= len(dvl)  # pings outside the GT span dropped
+            np.testing.assert_allclose(s.imu[sel_i][:, [0, 2, 3, 5]], imu[:, [1, 3, 4, 6]])  # as in the file
+            np.testing.assert_allclose(s.imu[sel_i][:, [1, 4]], -imu[:, [2, 5]])  # acc-y, gyro-y flipped
+            assert s.imu_time[sel_i][1] == pytest.approx(0.01)  # the IMU clock: i / 100 s, not the file's column
+            t = s.dvl_time[sel_d]
+            assert t[0] == pytest.approx(1.030) and np.allclose(np.diff(t), 1.0)  # DVL k at k + 1.030 s
+            speed_file = np.linalg.norm(dvl[:, 1:], axis=1)
+            assert np.median(np.linalg.norm(s.dvl_v[sel_d], axis=1)) == pytest.approx(np.median(speed_file), rel=0.01)
+            fwd = (s.dvl_v[sel_d][:, 0] - s.dvl_v[sel_d][:, 1]) / np.sqrt(2)  # body forward in the 45-deg DVL frame
+            assert 1.4 < np.median(fwd) < 2.4
 
 
-def _write_run(folder: Path, n_imu=300, n_dvl=3, imu_header=IMU_HEADER, dvl_header=DVL_HEADER, order=None):
-    """A tiny A-KIT run; ``order`` permutes the columns of both files."""
+def _write_run(folder: Path, n_imu=3000, n_dvl=30, imu_header=IMU_HEADER, dvl_header=DVL_HEADER, order=None):
+    """A small A-KIT run (IMU, DVL and GT files; the GT in the first upload's layout: latitude in the
+    Longitude column); ``order`` permutes the columns of the IMU and DVL files."""
     rng = np.random.default_rng(1)
     folder.mkdir(parents=True, exist_ok=True)
+    gt = np.column_stack([np.arange(n_dvl) * 1.0025, np.full(n_dvl, np.deg2rad(32.8)), np.full(n_dvl, np.deg2rad(35.0)),
+                          rng.normal(size=(n_dvl, 4)), rng.normal(0, 0.01, (n_dvl, 3))])
+    (folder / "GT_trajectory1.csv").write_text(GT_HEADER + "\n" + "\n".join(",".join(repr(float(x)) for x in r) for r in gt) + "\n")
     paths = []
     for name, header, n, dt in (("IMU", imu_header, n_imu, 0.01), ("DVL", dvl_header, n_dvl, 1.0025)):
         cols = header.split(",")
@@ -396,13 +412,13 @@ def test_missing_akit_csv_is_named(tmp_path):
 
 def test_akit_source_names_the_bad_downloaded_file(tmp_path):
     for n in (1, 2, 3):
-        paths = _write_run(tmp_path / "www" / "Data" / f"Trajectory{n}")
-        for p in paths:
+        _write_run(tmp_path / "www" / "Data" / f"Trajectory{n}")
+        for p in (tmp_path / "www" / "Data" / f"Trajectory{n}").iterdir():
             p.rename(p.with_name(p.name.replace("trajectory1", f"trajectory{n}")))
     bad = tmp_path / "www/Data/Trajectory3/DVL_trajectory3.csv"
     bad.write_text(bad.read_text().replace("DVL X [m/s]", "DVL North [m/s]"))
     cfg = _cfg(tmp_path, source="akit")
-    cfg.akit.train, cfg.akit.val, cfg.akit.test = [1], [2], [3]
+    cfg.akit.train, cfg.akit.val, cfg.akit.test, cfg.akit.correction = [1], [2], [3], "none"
     with serve(tmp_path / "www") as srv, pytest.raises(DataError) as e:
         cfg.akit.base_url = srv.url
         load_source(cfg)
@@ -428,6 +444,7 @@ def test_base_url_may_be_a_local_folder(tmp_path):
             p.rename(p.with_name(p.name.replace("trajectory1", f"trajectory{n}")))
     cfg = _cfg(tmp_path, source="akit")
     cfg.akit.base_url, cfg.akit.train, cfg.akit.val, cfg.akit.test = str(tmp_path / "mirror"), [1], [2], [3]
+    cfg.akit.correction = "none"  # a synthetic run: no measured clock offsets
     splits = load_source(cfg)
-    assert splits["test"].missions() == [3] and len(splits["train"].imu) == 300
+    assert splits["test"].missions() == [3] and len(splits["train"].imu) == 3000
     assert (tmp_path / "cache/akit/Data/Trajectory3/DVL_trajectory3.csv").is_file()

@@ -13,11 +13,13 @@ import pytest
 import yaml
 
 from libeamsnet.mlops import publish
+from libeamsnet.models.config import ModelConfig, TrainConfig
 from libeamsnet.mlops import runs
 from libeamsnet.mlops import store as st
 from libeamsnet.errors import ConfigError
 from libeamsnet.mlops.store import TrackingConfig, TrackingError
 
+from helpers.data import write_windows
 from helpers.httpserver import free_port
 from helpers.mlflow_store import fake_metrics, tiny_model
 
@@ -105,7 +107,7 @@ def test_unreachable_server_fails_fast_naming_the_uri(tmp_path, monkeypatch, cle
     ran = []
     t0 = time.monotonic()
     with pytest.raises(TrackingError, match=uri):
-        with publish.training_run("missing-2-4", "params.yaml"):
+        with publish.training_runs(["missing-2-4"], ModelConfig(), TrainConfig(), "params.yaml"):
             ran.append(True)
     assert not ran and time.monotonic() - t0 < 15
     assert not (repo / "models" / "missing-2-4" / "mlflow_run.json").exists()
@@ -174,80 +176,46 @@ def test_data_hash_prefers_dvc_lock(tmp_path, monkeypatch):
 
 
 # ----------------------------------------------------------------------- the train/evaluate flow
-class _Tiny:
-    """A LightningModule that logs train_loss / val_loss per epoch, as training.py does."""
-
-    @staticmethod
-    def build():
-        import lightning.pytorch as pl
-        import torch
-
-        class Tiny(pl.LightningModule):
-            def __init__(self):
-                super().__init__()
-                self.lin = torch.nn.Linear(2, 1)
-
-            def training_step(self, batch, _):
-                x, y = batch
-                loss = torch.nn.functional.mse_loss(self.lin(x), y)
-                self.log("train_loss", loss, on_step=False, on_epoch=True)
-                return loss
-
-            def validation_step(self, batch, _):
-                x, y = batch
-                self.log("val_loss", torch.nn.functional.mse_loss(self.lin(x), y), on_epoch=True)
-
-            def configure_optimizers(self):
-                return torch.optim.SGD(self.parameters(), lr=0.1)
-
-        return Tiny()
-
-
-def _loader():
-    import torch
-
-    x = torch.randn(16, 2)
-    return torch.utils.data.DataLoader(torch.utils.data.TensorDataset(x, x.sum(1, keepdim=True)), batch_size=8)
-
-
-def test_training_run_logs_params_losses_and_writes_the_run_record(store, tmp_path, monkeypatch):
-    import lightning.pytorch as pl
+def test_training_runs_log_params_epochs_and_write_the_run_records(store, tmp_path, monkeypatch):
     from mlflow import MlflowClient
 
+    from libeamsnet.models.training import TrainOutputs, train_patterns
+
     repo = make_repo(tmp_path / "repo")
+    write_windows(repo / "data" / "windows")
     monkeypatch.chdir(repo)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
-    with publish.training_run("missing-2-4", "params.yaml", overrides=["train.seed=3"]) as tr:
-        assert tr.logger.__class__.__name__ == "RetryingMLFlowLogger"
-        trainer = pl.Trainer(max_epochs=2, logger=tr.logger, enable_checkpointing=False, enable_progress_bar=False,
-                             enable_model_summary=False, accelerator="cpu", devices=1, default_root_dir=tmp_path)
-        trainer.fit(_Tiny.build(), _loader(), _loader())
-        tr.log_result({"best_val_loss": 0.5, "val_loss": 0.7, "pattern": "missing-2-4"})
+    patterns = ["missing-2-4", "missing-1-2-3"]
+    model_cfg, train_cfg = ModelConfig(hidden=[16, 8], conv_filters=2), TrainConfig(epochs=2, seed=3, progress_bar=False,
+                                                                                    compile_optimizer=False)
+    out = TrainOutputs.in_root(repo / "models", patterns)
+    with publish.training_runs(patterns, model_cfg, train_cfg, "params.yaml", out=out.model_dirs) as tr:
+        metrics = train_patterns(patterns, model_cfg, train_cfg, "data/windows", out, callbacks=tr.callbacks)
+        tr.log_results(metrics)
     rec = runs.RunRecord.read(repo / "models" / "missing-2-4" / "mlflow_run.json")
     assert rec.enabled and rec.tracking_uri == store and rec.pattern == "missing-2-4" and rec.data_source == "simulated"
     c = MlflowClient(store)
     run = c.get_run(rec.run_id)
-    assert run.info.status == "FINISHED" and run.data.tags["mlflow.parentRunId"] == rec.parent_run_id
-    assert run.data.params["train.seed"] == "3" and run.data.params["synthesize.tilt_deg"] == "20.0"
-    steps = [m.step for m in c.get_metric_history(rec.run_id, "val_loss")]
-    assert len(steps) == 2 and steps == sorted(set(steps))  # one per epoch (step = global step)
-    assert len(c.get_metric_history(rec.run_id, "train_loss")) == 2
-    assert len(c.get_metric_history(rec.run_id, "val_loss")) == 2  # log_result did not add a point
-    assert run.data.metrics["best_val_loss"] == 0.5
+    assert run.info.status == "RUNNING" and run.data.tags["mlflow.parentRunId"] == rec.parent_run_id
+    # the resolved configs that shaped the run, not every section of params.yaml
+    assert run.data.params["train.seed"] == "3" and run.data.params["model.hidden"] == "[16, 8]"
+    assert run.data.params["synthesize.tilt_deg"] == "20.0" and "tracking.enabled" not in run.data.params
+    for key in ("val_loss", "train_loss", "lr", "grad_norm", "dead_fraction_layer1"):
+        assert [m.step for m in c.get_metric_history(rec.run_id, key)] == [1, 2], key  # step = epoch
+    assert run.data.metrics["best_val_loss"] == pytest.approx(metrics["missing-2-4"]["best_val_loss"])
+    assert run.data.tags["dead_units"] in ("true", "false")
+    other = runs.RunRecord.read(repo / "models" / "missing-1-2-3" / "mlflow_run.json")
+    assert other.parent_run_id == rec.parent_run_id and other.run_id != rec.run_id
     parent = c.get_run(rec.parent_run_id)
     assert parent.data.tags[runs.TAG_ROLE] == "pipeline" and parent.info.status == "RUNNING"
     assert parent.data.tags[runs.TAG_DATA_HASH].startswith("sha256:")
     assert parent.data.tags[runs.TAG_DATA_SOURCE] == "simulated"
 
-    # the next variant of the same pipeline (another process in DVC) joins the same parent
-    with publish.training_run("missing-1-3", "params.yaml", overrides=["train.seed=3"]) as tr2:
-        pass
-    assert tr2.record.parent_run_id == rec.parent_run_id
-    # a failing training marks its run FAILED and writes no record
+    # a failing training marks its runs FAILED and writes no record
     with pytest.raises(RuntimeError):
-        with publish.training_run("missing-1-2", "params.yaml", overrides=["train.seed=3"]) as tr3:
+        with publish.training_runs(["missing-1-2"], model_cfg, train_cfg, "params.yaml") as tr3:
             raise RuntimeError("diverged")
-    assert c.get_run(tr3.record.run_id).info.status == "FAILED"
+    assert c.get_run(tr3.records["missing-1-2"].run_id).info.status == "FAILED"
     assert not (repo / "models" / "missing-1-2" / "mlflow_run.json").exists()
 
     # the evaluate stage logs into the same run, registers the model once
@@ -273,8 +241,9 @@ def test_disabled_tracking_writes_a_disabled_record(tmp_path, monkeypatch, clean
     repo = make_repo(tmp_path / "repo")
     monkeypatch.chdir(repo)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{free_port()}")  # never contacted
-    with publish.training_run("missing-2-4", "params.yaml", cfg=TrackingConfig(enabled=False)) as tr:
-        assert tr.logger is False
+    (repo / "params.yaml").write_text(yaml.safe_dump({"tracking": {"enabled": False}}))
+    with publish.training_runs(["missing-2-4"], ModelConfig(), TrainConfig(), "params.yaml") as tr:
+        assert tr.callbacks == [] and tr.tracker is None
     rec = json.loads((repo / "models" / "missing-2-4" / "mlflow_run.json").read_text())
     assert rec["enabled"] is False and rec["run_id"] is None
     assert not (repo / "mlruns").exists()

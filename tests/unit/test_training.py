@@ -64,15 +64,17 @@ def no_fit(monkeypatch):
 
 @pytest.mark.parametrize("name", PATTERN_NAMES)
 def test_output_shape_per_pattern(name):
-    from libeamsnet.models.lit_module import LiBeamsNetModule
-
     p = get_pattern(name)
-    module = LiBeamsNetModule(name, vars(ModelConfig()))
     acc, gyro = torch.randn(5, 3, 100), torch.randn(5, 3, 100)
     beams = torch.randn(5, len(p.available))
-    assert module(acc, gyro, beams).shape == (5, len(p.missing))
     assert LiBeamsNet(ModelConfig(), p).eval()(acc, gyro, beams).shape == (5, len(p.missing))
+    for cfg_ in (ModelConfig(stats=True, skip=True, init="torch"), ModelConfig(skip=True)):
+        assert LiBeamsNet(cfg_, p).eval()(acc, gyro, beams).shape == (5, len(p.missing))
     assert len(ALL_PATTERNS) == 10
+
+
+def stack_history(path, pattern=PATTERN) -> list[dict]:
+    return torch.load(path, weights_only=True)["libeamsnet_stack"]["history"][pattern]
 
 
 # --- training outputs -----------------------------------------------------------------------------
@@ -86,8 +88,10 @@ def test_train_writes_checkpoints_and_metrics(windows, tmp_path):
     assert metrics["pattern"] == PATTERN and metrics["n_train"] == 200 and metrics["n_val"] == 60
     assert metrics["epochs_run"] == 3 and metrics["samples_per_s"] > 0
     assert np.isfinite(metrics["best_val_loss"]) and np.isfinite(metrics["train_loss"])
-    hist = torch.load(out / "last.ckpt", weights_only=True)["libeamsnet_history"]
+    hist = stack_history(out / "last.ckpt")
+    assert hist == torch.load(out / "model.ckpt", weights_only=True)["libeamsnet_history"]
     assert hist[-1]["val_loss"] < hist[0]["val_loss"]  # it learns something
+    assert {"lr", "grad_norm", "dead_fraction"} <= set(hist[-1]) and len(hist[-1]["dead_fraction"]) == 2
     assert metrics["best_val_loss"] == min(h["val_loss"] for h in hist)
     # model.ckpt holds the best epoch's weights: its validation loss is best_val_loss
     from libeamsnet.data.datamodule import load_window_tensors as load_windows
@@ -113,9 +117,9 @@ def test_resume_continues_from_last_checkpoint(windows, tmp_path):
     assert first["epochs_run"] == 2
     resumed = train(PATTERN, SMALL_MODEL, cfg(epochs=4, resume=True), windows, out)
     assert resumed["resumed_from_epoch"] == 2 and resumed["epochs_this_run"] == 2 and resumed["epochs_run"] == 4
-    hist = torch.load(out / "last.ckpt", weights_only=True)
-    assert [h["epoch"] for h in hist["libeamsnet_history"]] == [1, 2, 3, 4]
-    assert hist["epoch"] == 3  # Lightning's 0-based counter of the last finished epoch
+    ckpt = torch.load(out / "last.ckpt", weights_only=True)
+    assert [h["epoch"] for h in ckpt["libeamsnet_stack"]["history"][PATTERN]] == [1, 2, 3, 4]
+    assert ckpt["epoch"] == 3  # Lightning's 0-based counter of the last finished epoch
     # ... and it is the same run as an uninterrupted one (shuffling and dropout depend on seed+epoch)
     straight = tmp_path / "straight"
     train(PATTERN, SMALL_MODEL, cfg(epochs=4), windows, straight)
@@ -145,7 +149,7 @@ def test_other_optimizers_and_sparse_validation(tmp_path):
         m = train(PATTERN, SMALL_MODEL, cfg(epochs=1, optimizer=name), d, tmp_path / name)
         assert np.isfinite(m["best_val_loss"]), name
     m = train(PATTERN, SMALL_MODEL, cfg(epochs=3, val_every=2), d, tmp_path / "val2")
-    hist = torch.load(tmp_path / "val2" / "last.ckpt", weights_only=True)["libeamsnet_history"]
+    hist = stack_history(tmp_path / "val2" / "last.ckpt")
     assert [h["val_loss"] is not None for h in hist] == [False, True, False]
     assert m["best_epoch"] == 2 and m["epochs_run"] == 3
 
@@ -172,7 +176,7 @@ def test_load_model_rejects_other_pattern_and_bad_files(windows, tmp_path, one_e
     with pytest.raises(DataError, match="does not exist"):
         load_model(tmp_path / "nope.ckpt")
     # resuming into a folder that holds another pattern's run is refused before training
-    with pytest.raises(DataError, match="missing-1-3"):
+    with pytest.raises(ConfigError, match="patterns: \\['missing-2-4'\\] in the checkpoint, \\['missing-1-3'\\] now"):
         train("missing-1-3", SMALL_MODEL, cfg(resume=True), windows, out)
 
 
@@ -286,13 +290,9 @@ def test_fast_rmsprop_flushes_subnormal_running_averages(compiled):
     assert torch.allclose(w_fast, w_ref, rtol=1e-6, atol=1e-7)  # same parameters
 
 
-def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path, monkeypatch):
-    """The plain per-step path (raw optimizer) still advances Lightning's global_step once per
-    minibatch, which ModelCheckpoint and the loggers rely on."""
-    from lightning.pytorch.core.optimizer import LightningOptimizer
-
-    # one CPU device at 32-true: the plain path is taken, Lightning's wrapper step never runs
-    monkeypatch.setattr(LightningOptimizer, "step", lambda *a, **k: pytest.fail("LightningOptimizer.step called"))
+def test_every_minibatch_is_one_optimizer_step_for_lightning(windows, tmp_path):
+    """Each minibatch of a chunk is one step of Lightning's public LightningOptimizer.step: global_step
+    counts them, which ModelCheckpoint and the loggers rely on."""
     out = tmp_path / "steps"
     train(PATTERN, SMALL_MODEL, cfg(epochs=2, steps_per_batch=3), windows, out)
     ckpt = torch.load(out / "last.ckpt", weights_only=True)
@@ -320,14 +320,18 @@ def test_pipeline_cli(windows, tmp_path, capsys):
     params = tmp_path / "params.yaml"
     params.write_text("model:\n  hidden: [32, 16]\ntrain:\n  epochs: 3\n  progress_bar: false\n"
                       "  compile_optimizer: false\ntracking:\n  enabled: false\n")
-    out = tmp_path / "models" / PATTERN
+    out = tmp_path / "models"
 
     def run(*argv):  # the script's __main__: errors -> one line on stderr, exit code 2
         return cli_run(command_main("train"), list(argv))
 
-    rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.epochs=1",
-             "--windows", str(windows), "--out", str(out))
-    assert rc == 0 and json.loads((out / "train_metrics.json").read_text())["epochs_run"] == 1
+    rc = run("--pattern", PATTERN, "--pattern", "missing-1-2-3", "--params", str(params), "--set", "train.epochs=1",
+             "--windows", str(windows), "--out", str(out), "--metrics", str(tmp_path / "train.json"))
+    metrics = json.loads((tmp_path / "train.json").read_text())
+    assert rc == 0 and set(metrics) == {PATTERN, "missing-1-2-3"} and metrics[PATTERN]["epochs_run"] == 1
+    assert all(isinstance(v, (int, float)) for m in metrics.values() for v in m.values())  # DVC metrics: numbers
+    assert (out / PATTERN / "model.ckpt").is_file() and (out / "stack" / "last.ckpt").is_file()
+    assert json.loads((out / PATTERN / "mlflow_run.json").read_text())["enabled"] is False
     capsys.readouterr()
     rc = run("--pattern", "missing-9", "--params", str(params), "--windows", str(windows), "--out", str(out))
     err = capsys.readouterr().err.strip()

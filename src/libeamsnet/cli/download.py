@@ -9,7 +9,7 @@ from .common import base_parser
 from ..config import load_section
 from ..io import write_json
 from ..data.rawdata import SPLITS, save_split
-from ..data.sources import load_source
+from ..data.sources import load_source, vehicle
 
 
 def main(argv=None):
@@ -20,7 +20,7 @@ def main(argv=None):
     sim = load_section("simulator", a.params, a.overrides) if cfg.source == "simulated" else None
     splits = load_source(cfg, sim)
     out = Path(a.out)
-    meta = {"source": cfg.source, "splits": {}}
+    meta = {"source": cfg.source, "vehicle": vehicle(cfg, sim), "splits": {}}
     for name in SPLITS:
         save_split(out / f"{name}.npz", splits[name])
         s = splits[name]

@@ -1,45 +1,60 @@
-"""DVC stage `evaluate@<pattern>`: score one LiBeamsNet variant against LS-4, MMSE and an IMU ablation.
+"""DVC stage `evaluate`: score every pattern's network against LS-4, MMSE, the IMU ablation and the
+linear reference, in one process, and log each into its MLflow run (registering the model).
 
-Writes <out>/metrics.json (DVC metrics), <out>/speed.csv (DVC plots, x=sample) and <out>/estimates.npz.
-Usage: libeamsnet evaluate --pattern missing-2-4 [--params params.yaml] [--set k=v]
-       [--windows data/windows] [--model models/<pattern>/model.ckpt] [--out metrics/<pattern>]
+Per pattern: <out>/<pattern>/metrics.json (DVC metrics), <plots>/<pattern>.csv (DVC plots: sample,
+method, speed; one line per method) and <estimates>/<pattern>.npz (per-sample estimates).
+Usage: libeamsnet evaluate [--pattern missing-2-4 ...] [--params params.yaml] [--set k=v]
+       [--windows data/windows] [--models models] [--out metrics/eval] [--plots metrics/plots/speed]
+       [--estimates data/eval]
 """
 
 from pathlib import Path
 
-from .common import base_parser
-from ..config import load_section
+from ..config import load_section, read_params
 from ..errors import DataError
 from ..patterns import get_pattern
+from .common import base_parser
+from .train import selected_patterns
+
+
+def _report(name: str, res: dict, split: str) -> None:
+    r = res[split]
+    fmt = lambda x, d: "n/a" if x is None else f"{x:.{d}f}"
+    for m in ("model", "ls4", "mmse", "imu_ablation", "linear"):
+        print(f"{name} {split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s ({fmt(r[m]['rmse_pct'], 2)} %), "
+              f"VAF {fmt(r[m]['vaf'], 2)} %")
+    print(f"{name} {split} IMU ablation gap (ablation RMSE / model RMSE): {fmt(r['imu_ablation_gap'], 3)}")
 
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", required=True, help="missing-beam pattern, e.g. missing-2-4")
+    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
     p.add_argument("--windows", default="data/windows", help="folder with {train,val,test}.npz")
-    p.add_argument("--model", default=None, help="checkpoint (default models/<pattern>/model.ckpt)")
-    p.add_argument("--out", default=None, help="output folder (default metrics/<pattern>)")
+    p.add_argument("--models", default="models", help="folder with <pattern>/model.ckpt and mlflow_run.json")
+    p.add_argument("--out", default="metrics/eval", help="metrics: <out>/<pattern>/metrics.json")
+    p.add_argument("--plots", default="metrics/plots/speed", help="speed plots: <plots>/<pattern>.csv")
+    p.add_argument("--estimates", default="data/eval", help="per-sample estimates: <estimates>/<pattern>.npz")
     a = p.parse_args(argv)
-    pattern = get_pattern(a.pattern)
+    names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
     synth_cfg = load_section("synthesize", a.params, a.overrides)
     eval_cfg = load_section("evaluate", a.params, a.overrides)
-    model_path = Path(a.model or f"models/{pattern.name}/model.ckpt")
-    out = Path(a.out or f"metrics/{pattern.name}")
-    if not model_path.is_file():
-        raise DataError(model_path, "file", f"does not exist (train it first: dvc repro train@{pattern.name})")
+    for name in names:
+        if not (Path(a.models) / name / "model.ckpt").is_file():
+            raise DataError(Path(a.models) / name / "model.ckpt", "file", "does not exist (train it first: dvc repro train)")
 
-    from ..evaluation.evaluate import evaluate
+    from ..evaluation.evaluate import EvalOutputs, evaluate
+    from ..mlops import publish  # log into the train stage's MLflow run, register the model version
     from ..models.checkpoint import load_model  # lazy: torch only once the inputs are known to exist
 
-    model = load_model(model_path, expected_pattern=pattern.name)
-    res = evaluate(pattern, model, a.windows, synth_cfg, out, eval_cfg)
-    from ..mlops import publish  # log into the train stage's MLflow run, register the model version
-
-    publish.log_evaluation_stage(model_path.parent / publish.RUN_FILE, res, [out], model, a.params, a.overrides)
-    r = res[eval_cfg.plot_split]
-    fmt = lambda x, d: "n/a" if x is None else f"{x:.{d}f}"
-    for m in ("model", "ls4", "mmse", "imu_ablation"):
-        print(f"{pattern.name} {eval_cfg.plot_split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s "
-              f"({fmt(r[m]['rmse_pct'], 2)} %), VAF {fmt(r[m]['vaf'], 2)} %")
-    return res
-
+    results = {}
+    for name in names:
+        model_path = Path(a.models) / name / "model.ckpt"
+        model = load_model(model_path, expected_pattern=name)
+        outs = EvalOutputs(metrics=Path(a.out) / name / "metrics.json", plot=Path(a.plots) / f"{name}.csv",
+                           estimates=Path(a.estimates) / f"{name}.npz")
+        res = evaluate(get_pattern(name), model, a.windows, synth_cfg, outs, eval_cfg)
+        publish.log_evaluation_stage(model_path.parent / publish.RUN_FILE, res, [outs.metrics, outs.plot], model,
+                                     a.params, a.overrides)
+        _report(name, res, eval_cfg.plot_split)
+        results[name] = res
+    return results

@@ -28,9 +28,11 @@ def main(argv=None):
     patterns = [get_pattern(n).name for n in (params.get("patterns") or PATTERN_NAMES)]
     source = str((params.get("download") or {}).get("source", "simulated"))
 
+    from ..config import load_section
     from ..mlops.promotion import promote_stage  # lazy: mlflow only once the params are known to be valid
     from ..mlops.store import load_config
 
-    summary = promote_stage(load_config(params), patterns, source, Path(a.models), a.split)
+    guard = load_section("promote", a.params, a.overrides)
+    summary = promote_stage(load_config(params), patterns, source, Path(a.models), a.split, guard)
     write_json(a.out, summary)
     return summary

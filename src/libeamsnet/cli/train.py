@@ -1,42 +1,75 @@
-"""DVC stage `train@<pattern>`: train LiBeamsNet for one missing-beam pattern.
+"""DVC stage `train`: train the networks of every pattern in params.yaml at once (one stack).
 
-Reads the `model`, `train` and `tracking` sections of params.yaml, trains on <windows>/{train,val}.npz
-and writes <out>/model.ckpt (best validation loss), <out>/last.ckpt, <out>/train_metrics.json and
-<out>/mlflow_run.json (the MLflow child run this model belongs to). `--resume` continues from
-<out>/last.ckpt (same as --set train.resume=true).
-Usage: libeamsnet train --pattern missing-2-4 [--params params.yaml] [--set train.epochs=1 ...]
-       [--windows data/windows] [--out models/missing-2-4] [--resume]
+Reads the `patterns`, `model`, `train` (its `recipe` first: docs/training.md), `window` and `tracking`
+sections, trains on <windows>/{train,val}.npz and writes, per pattern, <out>/<pattern>/model.ckpt (best
+validation loss) and <out>/<pattern>/mlflow_run.json (its MLflow child run), plus <out>/stack/last.ckpt
+(for `--resume`) and <metrics> (the per-pattern train metrics, DVC metrics). `--pattern` (repeatable)
+trains those patterns instead of params.yaml's.
+Usage: libeamsnet train [--pattern missing-2-4 ...] [--params params.yaml] [--set train.epochs=1 ...]
+       [--windows data/windows] [--out models] [--metrics metrics/train.json] [--resume]
 """
 
 import json
 from pathlib import Path
 
+from ..config import read_params
+from ..errors import ConfigError
+from ..io import write_json
+from ..models.config import load_model_config, load_train_config
+from ..patterns import PATTERN_NAMES, get_pattern
 from .common import base_parser
-from ..config import load_section
-from ..models.config import load_model_config
-from ..patterns import get_pattern
+
+
+def selected_patterns(params: dict, given: list[str] | None, where: str) -> list[str]:
+    """--pattern values, else params.yaml's ``patterns`` (a non-empty list of pattern names)."""
+    names = given if given else params.get("patterns", list(PATTERN_NAMES))
+    if not isinstance(names, list) or not names:
+        raise ConfigError(where, "patterns", f"expected a non-empty list of patterns (e.g. [missing-2-4]), got {names!r}")
+    out = [get_pattern(str(n)).name for n in names]
+    if len(set(out)) != len(out):
+        raise ConfigError(where, "patterns", f"lists a pattern twice: {out}")
+    return out
+
+
+def numbers_only(d: dict) -> dict:
+    """DVC metrics hold numbers: booleans as 0/1, text and missing values left out."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, bool):
+            out[k] = int(v)
+        elif isinstance(v, (int, float)):
+            out[k] = v
+    return out
 
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", required=True, help="e.g. missing-2-4 (the beams that are missing)")
+    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
     p.add_argument("--windows", default="data/windows", help="folder with train.npz, val.npz, norm.json")
-    p.add_argument("--out", help="output folder (default models/<pattern>)")
-    p.add_argument("--resume", action="store_true", help="continue from <out>/last.ckpt if present")
+    p.add_argument("--out", default="models", help="output folder: <out>/<pattern>/ and <out>/stack/")
+    p.add_argument("--metrics", default=None, help="write the per-pattern train metrics (JSON) here")
+    p.add_argument("--resume", action="store_true", help="continue from <out>/stack/last.ckpt if present")
     a = p.parse_args(argv)
-    pattern = get_pattern(a.pattern)
     overrides = a.overrides + (["train.resume=true"] if a.resume else [])
+    patterns = selected_patterns(read_params(a.params, overrides), a.pattern, f"{a.params}")
     model_cfg = load_model_config(a.params, overrides)
-    train_cfg = load_section("train", a.params, overrides)
-    out = Path(a.out or f"models/{pattern.name}")
+    train_cfg = load_train_config(a.params, overrides)
+    print(f"train: {len(patterns)} pattern(s), recipe {train_cfg.recipe}: {', '.join(patterns)}")
 
     from ..mlops import publish  # mlflow, torch, Lightning: only once the config is valid
-    from ..models.training import train
+    from ..models.training import TrainOutputs, train_patterns
 
+    out = TrainOutputs.in_root(a.out, patterns)
+    if not train_cfg.resume:  # the folder is the stage's: no network of an earlier pattern list may linger in it
+        import shutil
+
+        for name in (*PATTERN_NAMES, "stack"):
+            shutil.rmtree(Path(a.out) / name, ignore_errors=True)
     # The tracking store is checked (a dead server fails here, before any training step).
-    with publish.training_run(pattern.name, a.params, overrides, out_dir=out, windows_dir=a.windows) as tr:
-        metrics = train(pattern, model_cfg, train_cfg, a.windows, out, logger=tr.logger)
-        tr.log_result(metrics)
+    with publish.training_runs(patterns, model_cfg, train_cfg, a.params, overrides, out.model_dirs, a.windows) as runs:
+        metrics = train_patterns(patterns, model_cfg, train_cfg, a.windows, out, callbacks=runs.callbacks)
+        runs.log_results(metrics)
+    if a.metrics:
+        write_json(a.metrics, {p: numbers_only(m) for p, m in metrics.items()})
     print(json.dumps(metrics))
     return metrics
-

@@ -53,7 +53,7 @@ def main(argv=None):
     from ..config import build, load_section, read_params
     from ..hpo.config import OptunaConfig, load_config
     from ..mlops.store import load_config as tracking_config
-    from ..models.config import load_model_config
+    from ..models.config import load_model_config, load_train_config
     from ..patterns import get_pattern
 
     raw = read_params(a.params, a.overrides)
@@ -64,7 +64,7 @@ def main(argv=None):
     if given:  # through the loader again: the same checks and messages as params.yaml values
         cfg = build(OptunaConfig, {**dataclasses.asdict(cfg), **given}, "command line [optuna]")
     model_cfg = load_model_config(a.params, a.overrides)
-    train_cfg = load_section("train", a.params, a.overrides)
+    train_cfg = load_train_config(a.params, a.overrides)
     synth_cfg = load_section("synthesize", a.params, a.overrides)
     track_cfg = tracking_config(raw)
     patterns = [get_pattern(name) for name in cfg.patterns]

@@ -79,14 +79,16 @@ def _identity(batch):
 
 
 class WindowDataModule(LightningDataModule):
-    """Inputs (acc, gyro, available measured beams) and target (missing beams) of one pattern.
+    """Inputs (acc, gyro, available measured beams) and target (missing beams) of one pattern; with
+    ``pattern=None`` all four measured beams and all four targets (the stacked trainer picks each
+    network's columns itself).
 
     ``target``: "measured" -> the missing beams of ``beams_meas`` (what the DVL would have reported),
     "reference" -> of the error-free ``beams_ref``. The available beams fed to the network are always
     the measured ones.
     """
 
-    def __init__(self, windows_dir: str | Path, pattern: Pattern, batch_size: int, target: str = "measured",
+    def __init__(self, windows_dir: str | Path, pattern: Pattern | None, batch_size: int, target: str = "measured",
                  seed: int = 0, *, window: int = 100, val_batch_size: int = 1024, steps_per_batch: int = 1):
         super().__init__()
         if target not in TARGETS:
@@ -100,10 +102,10 @@ class WindowDataModule(LightningDataModule):
         """Load (once) and return one split as (acc, gyro, beams_available, beams_missing)."""
         if name not in self.splits:
             arrays = load_window_tensors(self.windows_dir / f"{name}.npz", self.window)
-            avail, missing = self.pattern.available_idx, self.pattern.missing_idx
-            # Column selection once here, contiguous, instead of on every batch.
-            beams_in = arrays["beams_meas"][:, avail].contiguous()
-            target = arrays[TARGETS[self.target]][:, missing].contiguous()
+            beams_in, target = arrays["beams_meas"], arrays[TARGETS[self.target]]
+            if self.pattern is not None:  # column selection once here, contiguous, not on every batch
+                beams_in = beams_in[:, self.pattern.available_idx].contiguous()
+                target = target[:, self.pattern.missing_idx].contiguous()
             self.splits[name] = TensorBatches(arrays["acc"], arrays["gyro"], beams_in, target)
         return self.splits[name]
 

@@ -3,6 +3,8 @@
 A split is a set of missions. For each one: IMU samples (accelerometer [m/s^2] and gyroscope [rad/s],
 body frame, 100 Hz) with time stamps, and reference DVL velocities [m/s] (DVL frame, ~1 Hz) with time
 stamps. Arrays of all missions of the split are concatenated; ``*_mission`` tells them apart.
+Optionally the attitude channel a vehicle has (an AHRS or its INS: roll, pitch, yaw [rad] at the DVL
+samples, ``dvl_attitude``), which the INS/DVL filter fuses; the windows do not use it.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class RawSplit:
     dvl_v: np.ndarray  # (N, 3) float64 reference DVL velocity, DVL frame
     dvl_time: np.ndarray  # (N,) float64 seconds, same clock as imu_time
     dvl_mission: np.ndarray  # (N,) int64
+    dvl_attitude: np.ndarray | None = None  # (N, 3) roll, pitch, yaw [rad] at the DVL times, or absent
 
     def validate(self, where: str = "<memory>") -> "RawSplit":
         """Shapes, dtypes, finiteness, monotonic time within each mission. Raises DataError."""
@@ -39,6 +42,8 @@ class RawSplit:
             ("dvl_time", self.dvl_time, (n,)),
             ("dvl_mission", self.dvl_mission, (n,)),
         ]
+        if self.dvl_attitude is not None:
+            checks.append(("dvl_attitude", self.dvl_attitude, (n, 3)))
         for name, arr, shape in checks:
             if not isinstance(arr, np.ndarray) or arr.shape != shape:
                 raise DataError(where, name, f"expected shape {shape}, got {getattr(arr, 'shape', type(arr))}")
@@ -61,19 +66,19 @@ class RawSplit:
 
 def save_split(path: str | Path, split: RawSplit) -> None:
     split.validate(str(path))
-    save_npz(path, **{k: getattr(split, k) for k in RawSplit.__dataclass_fields__})
+    save_npz(path, **{k: getattr(split, k) for k in RawSplit.__dataclass_fields__ if getattr(split, k) is not None})
 
 
 def load_split(path: str | Path) -> RawSplit:
     z = load_npz(path, {"imu": 2, "imu_time": 1, "imu_mission": 1, "dvl_v": 2, "dvl_time": 1, "dvl_mission": 1})
-    split = RawSplit(**{k: z[k] for k in RawSplit.__dataclass_fields__})
+    split = RawSplit(**{k: z[k] for k in RawSplit.__dataclass_fields__ if k in z})
     return split.validate(str(path))
 
 
 def from_beamsnet_arrays(imu_in: np.ndarray, v: np.ndarray, mission: int | np.ndarray = 0, t0: float = 0.0,
-                         where: str = "<memory>") -> RawSplit:
+                         where: str = "<memory>", attitude: np.ndarray | None = None) -> RawSplit:
     """BeamsNet on-disk arrays -> RawSplit. ``imu_in`` is (3, N*100, 2) (axis, sample, sensor 0=acc
-    1=gyro), ``v`` is (3, N). DVL sample n gets time t0+n and IMU sample k time t0+k/100, so the
+    1=gyro), ``v`` is (3, N), ``attitude`` (3, N) if the folder has one. DVL sample n gets time t0+n and IMU sample k time t0+k/100, so the
     paper's pairing (n <-> IMU 100n..100n+99) is the ``forward`` window rule of windowing.py."""
     if imu_in.ndim != 3 or imu_in.shape[0] != 3 or imu_in.shape[2] != 2:
         raise DataError(where, "IMU_in", f"expected shape (3, N*100, 2), got {imu_in.shape}")
@@ -92,4 +97,5 @@ def from_beamsnet_arrays(imu_in: np.ndarray, v: np.ndarray, mission: int | np.nd
         dvl_v=v.T.astype(np.float64),
         dvl_time=t0 + np.arange(n, dtype=np.float64),
         dvl_mission=mis,
+        dvl_attitude=None if attitude is None else np.asarray(attitude, dtype=np.float64).T.copy(),
     )

@@ -21,7 +21,9 @@ import numpy as np
 
 from ..config import require
 from ..io import load_npy, read_csv_columns
+from .akit import AKIT_DVL_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, load_akit_run
 from .download import fetch
+from .frames import PRESETS
 from ..errors import ConfigError, DataError
 from .rawdata import SPLITS, RawSplit, from_beamsnet_arrays
 
@@ -36,10 +38,6 @@ BEAMSNET_FILES: dict[str, str | None] = {
     "dataset/Test/IMU_in_test.npy": None,
     "dataset/Test/V_test.npy": "ee517105d2a2856d5c5ee062c979d7a11e2fe929ae776bb341c8bf1ebe1014f7",
 }
-AKIT_IMU_COLUMNS = ("ACC X [m/s^2]", "ACC Y [m/s^2]", "ACC Z [m/s^2]",
-                    "GYRO X [rad/s]", "GYRO Y [rad/s]", "GYRO Z [rad/s]")
-AKIT_DVL_COLUMNS = ("DVL X [m/s]", "DVL Y [m/s]", "DVL Z [m/s]")
-TIME_COLUMN = "Time [s]"
 BEAMSNET_TEST_MISSION = 1  # TrainAndValidation is mission 0 (its nine runs are not delimited)
 
 
@@ -56,12 +54,16 @@ class BeamsnetConfig:
 @dataclass
 class AkitConfig:
     base_url: str = "https://raw.githubusercontent.com/ansfl/A-KIT/main"
-    train: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6, 7, 8])
-    val: list[int] = field(default_factory=lambda: [9])
-    test: list[int] = field(default_factory=lambda: [10, 11, 12, 13])
+    # runs 1-9: the ones whose frame and clock correction is measured (docs/frames.md)
+    train: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6])
+    val: list[int] = field(default_factory=lambda: [7])
+    test: list[int] = field(default_factory=lambda: [8, 9])
+    correction: str = "akit-first-upload"  # data.frames.PRESETS: signs, clocks, lever arm of this upload
+    dvl_mounting_yaw_deg: float = 45.0  # the DVL frame the beams are synthesized in (as the BeamsNet data)
 
     def check(self) -> None:
         require(bool(self.base_url.strip()), "base_url", "must not be empty")
+        require(self.correction in PRESETS, "correction", f"must be one of {sorted(PRESETS)}, got {self.correction!r}")
         seen: dict[int, str] = {}
         for split in SPLITS:
             ids = getattr(self, split)
@@ -112,7 +114,9 @@ def _fetch(cfg: DownloadConfig, source: str, rel: str, **kw) -> Path:
 # ---------------------------------------------------------------- file readers
 
 def concat_splits(parts: list[RawSplit]) -> RawSplit:
-    return RawSplit(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in RawSplit.__dataclass_fields__})
+    """Missions one after another; the attitude channel only if every part has one."""
+    fields = [k for k in RawSplit.__dataclass_fields__ if all(getattr(p, k) is not None for p in parts)]
+    return RawSplit(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in fields})
 
 
 # ---------------------------------------------------------------- BeamsNet layout (beamsnet, simulated)
@@ -166,13 +170,23 @@ def load_beamsnet_dir(folder: str | Path, imu_name: str, v_name: str, missions_n
     return imu, v, mis
 
 
+def load_attitude(path: Path, n: int) -> np.ndarray | None:
+    """The attitude channel of a BeamsNet-layout folder (3, N) [rad], None if the folder has none."""
+    if not path.is_file():
+        return None
+    att = load_npy(path, "attitude", ndim=2)
+    if att.shape != (3, n):
+        raise DataError(path, "attitude", f"expected shape (3, {n}) (roll, pitch, yaw per DVL sample), got {att.shape}")
+    return att
+
+
 def n_validation(n: int, fraction: float) -> int:
     """Samples in the validation tail: ceil(n * fraction), i.e. len(x[-n // 4:]) for a quarter."""
     return math.ceil(round(n * fraction, 9))  # round: 0.1 * 30 must not become 4 through float error
 
 
 def paper_split(imu_in: np.ndarray, v: np.ndarray, mission: np.ndarray, val_fraction: float,
-                where: str = "<memory>") -> tuple[RawSplit, RawSplit]:
+                where: str = "<memory>", attitude: np.ndarray | None = None) -> tuple[RawSplit, RawSplit]:
     """TrainAndValidation -> (train, val): val = the last ``n_validation`` DVL samples and their 100x IMU
     samples; its times continue those of train (t0 = number of training samples)."""
     n = v.shape[1]
@@ -181,18 +195,20 @@ def paper_split(imu_in: np.ndarray, v: np.ndarray, mission: np.ndarray, val_frac
     if n_train < 1:
         raise DataError(where, "V", f"{n} DVL samples are too few to split off a validation fraction {val_fraction}")
     k = 100 * n_train
-    train = from_beamsnet_arrays(imu_in[:, :k], v[:, :n_train], mission[:n_train], 0.0, where)
-    val = from_beamsnet_arrays(imu_in[:, k:], v[:, n_train:], mission[n_train:], float(n_train), where)
+    att = (None, None) if attitude is None else (attitude[:, :n_train], attitude[:, n_train:])
+    train = from_beamsnet_arrays(imu_in[:, :k], v[:, :n_train], mission[:n_train], 0.0, where, att[0])
+    val = from_beamsnet_arrays(imu_in[:, k:], v[:, n_train:], mission[n_train:], float(n_train), where, att[1])
     return train, val
 
 
 def _beamsnet_splits(root: Path, val_fraction: float, missions: bool) -> dict[str, RawSplit]:
     tv, te = root / "TrainAndValidation", root / "Test"
     imu, v, mis = load_beamsnet_dir(tv, "IMU_in.npy", "V.npy", "mission_ids.npy" if missions else None)
-    train, val = paper_split(imu, v, mis, val_fraction, str(tv))
+    train, val = paper_split(imu, v, mis, val_fraction, str(tv), load_attitude(tv / "attitude.npy", v.shape[1]))
     imu, v, mis = load_beamsnet_dir(te, "IMU_in_test.npy", "V_test.npy",
                                     "mission_ids_test.npy" if missions else None, mission=BEAMSNET_TEST_MISSION)
-    return {"train": train, "val": val, "test": from_beamsnet_arrays(imu, v, mis, 0.0, str(te))}
+    att = load_attitude(te / "attitude_test.npy", v.shape[1])
+    return {"train": train, "val": val, "test": from_beamsnet_arrays(imu, v, mis, 0.0, str(te), att)}
 
 
 def load_beamsnet(cfg: DownloadConfig) -> dict[str, RawSplit]:
@@ -212,7 +228,8 @@ def load_simulated(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSpli
 # ---------------------------------------------------------------- A-KIT
 
 def read_akit_run(imu_csv: str | Path, dvl_csv: str | Path, mission: int) -> RawSplit:
-    """One A-KIT trajectory (the two CSV files) -> RawSplit; columns matched by name, times as in the file."""
+    """One A-KIT trajectory's IMU and DVL files as they are (file times, file signs): no GT needed.
+    The pipeline uses ``akit_split`` (the measured frame and clock correction, docs/frames.md)."""
     imu = read_csv_columns(imu_csv, (TIME_COLUMN, *AKIT_IMU_COLUMNS), increasing=TIME_COLUMN)
     dvl = read_csv_columns(dvl_csv, (TIME_COLUMN, *AKIT_DVL_COLUMNS), increasing=TIME_COLUMN)
     return RawSplit(
@@ -221,14 +238,43 @@ def read_akit_run(imu_csv: str | Path, dvl_csv: str | Path, mission: int) -> Raw
     ).validate(f"{imu_csv} + {dvl_csv}")
 
 
+def akit_split(data_dir: Path, run: int, cfg: AkitConfig) -> RawSplit:
+    """One A-KIT run with the frame and clock correction ``cfg.correction`` (data.frames): corrected
+    IMU signs and clocks, the DVL velocity rotated into the DVL frame (``cfg.dvl_mounting_yaw_deg``:
+    the Snapir DVL's x-y axes are 45 deg from the body, as in the BeamsNet data, so beams 2 and 4 are
+    the aft/fore pair) and the GT attitude as the attitude channel at the DVL pings."""
+    r = load_akit_run(data_dir, run, PRESETS[cfg.correction])
+    c, s_ = np.cos(np.deg2rad(cfg.dvl_mounting_yaw_deg)), np.sin(np.deg2rad(cfg.dvl_mounting_yaw_deg))
+    body_to_dvl = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # columns: DVL axes in the body
+    return RawSplit(imu=r.imu, imu_time=r.imu_time, imu_mission=np.full(len(r.imu), run, dtype=np.int64),
+                    dvl_v=r.dvl_v @ body_to_dvl, dvl_time=r.dvl_time,
+                    dvl_mission=np.full(len(r.dvl_v), run, dtype=np.int64),
+                    dvl_attitude=r.attitude).validate(f"A-KIT run {run} ({cfg.correction})")
+
+
 def load_akit(cfg: DownloadConfig) -> dict[str, RawSplit]:
-    files: dict[int, tuple[Path, Path]] = {}
     for split in SPLITS:  # download everything first: network problems surface before parsing
         for n in getattr(cfg.akit, split):
-            files[n] = tuple(_fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv")
-                             for kind in ("IMU", "DVL"))
-    return {split: concat_splits([read_akit_run(*files[n], mission=n) for n in getattr(cfg.akit, split)])
+            for kind in ("IMU", "DVL", "GT"):
+                _fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv")
+    data_dir = Path(cfg.cache_dir) / "akit" / "Data"
+    return {split: concat_splits([akit_split(data_dir, n, cfg.akit) for n in getattr(cfg.akit, split)])
             for split in SPLITS}
+
+
+def vehicle(cfg: DownloadConfig, simulator_cfg=None) -> dict:
+    """What an INS/DVL filter must know of the vehicle the data come from (data/raw/meta.json)."""
+    if cfg.source == "akit":
+        c = PRESETS[cfg.akit.correction]
+        return {"dvl_mounting_yaw_deg": cfg.akit.dvl_mounting_yaw_deg, "dvl_lever_arm_m": list(c.dvl_lever_arm_m),
+                "latitude_deg": 32.8, "gravity_mps2": 9.795, "earth_rate": True}
+    if cfg.source == "simulated" and simulator_cfg is not None:
+        sim = simulator_cfg
+        return {"dvl_mounting_yaw_deg": sim.dvl.mounting_yaw_deg, "dvl_lever_arm_m": list(sim.dvl.lever_arm_m),
+                "latitude_deg": sim.earth.latitude_deg, "gravity_mps2": sim.earth.gravity_mps2,
+                "earth_rate": sim.earth.earth_rate}
+    return {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "latitude_deg": 32.8,
+            "gravity_mps2": 9.81, "earth_rate": True}
 
 
 # ---------------------------------------------------------------- entry point

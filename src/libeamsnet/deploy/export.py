@@ -109,13 +109,24 @@ class LiBeamsNetExport(nn.Module):
         return self.out(torch.cat([self.fc(z), beams], 1))
 
 
+def paper_layout(cfg) -> bool:
+    """True for the paper's network (no statistics branch, skip path, fused beams or pooling): the one
+    ``LiBeamsNetExport`` folds; other layouts are traced as they are."""
+    return not (cfg.stats or cfg.skip or cfg.fuse_beams or cfg.pool > 1)
+
+
 def script_module(serving, optimize: bool = False) -> torch.jit.ScriptModule:
-    """``LiBeamsNetExport`` scripted and frozen (weights and buffers become constants);
-    ``optimize``: also ``torch.jit.optimize_for_inference`` (oneDNN-specific rewrites: faster
-    batches on x86, less portable)."""
+    """A frozen TorchScript module (weights and buffers become constants): ``LiBeamsNetExport``
+    scripted for the paper's layout, the serving module traced for the others (their options are
+    fixed per model, so tracing records the one path). ``optimize``: also
+    ``torch.jit.optimize_for_inference`` (oneDNN-specific rewrites: faster batches on x86, less portable)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript deprecation notices
-        m = torch.jit.freeze(torch.jit.script(LiBeamsNetExport(serving).eval()))
+        if paper_layout(serving.model.cfg):
+            m = torch.jit.freeze(torch.jit.script(LiBeamsNetExport(serving).eval()))
+        else:
+            example = torch.zeros(2, serving.n_inputs)
+            m = torch.jit.freeze(torch.jit.trace(serving.eval(), example, check_trace=False))
         if optimize:
             m = torch.jit.optimize_for_inference(m)
     return m

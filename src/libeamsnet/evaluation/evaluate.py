@@ -1,24 +1,30 @@
-"""Evaluate one LiBeamsNet variant against three references, on the same samples of each split.
+"""Evaluate one LiBeamsNet variant against four references, on the same samples of each split.
 
 Methods (keys of the metrics JSON), all scored with ``metrics.speed_metrics`` against the window's
 reference velocity ``v``:
 
 * ``model``        LiBeamsNet: the measured available beams + the regressed missing beams -> LS on all
-                   four beams (H = errormodel.beam_matrix(synthesize.tilt_deg)).
+                   four beams (H = physics.beams.beam_matrix(synthesize.tilt_deg)).
 * ``ls4``          LS on all four *measured* beams: what a healthy DVL gives (the floor).
 * ``mmse``         Gaussian-prior MMSE from the available beams only (prior: mean/covariance of the
                    train split's ``v``; see baselines.py for the bias / scale-factor handling).
 * ``imu_ablation`` the same model with its IMU input replaced by the training-set mean windows
                    (mean over the train split of ``acc`` and of ``gyro``, (3, window) each): how much
-                   the IMU contributes.
+                   the IMU contributes. ``imu_ablation_gap`` = its RMSE / the model's (> 1: the
+                   network uses the IMU).
+* ``linear``       ridge regression of the missing beams on the available beams and per-window IMU
+                   statistics, fitted on the train split, its strength chosen on the val split
+                   (``linear.py``; ``linear_alpha`` is the chosen strength): what a linear learner gets.
 
 Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/missing-2-4/``):
 
 * ``metrics.json``   metrics, {"pattern", "available", "missing", "plot_split", "mmse_error_model",
-                     "<split>": {"model"|"ls4"|"mmse"|"imu_ablation": {rmse, mae, rmse_pct, mae_pct,
-                     r2, vaf, n}, "missing_beam_rmse": {method: m/s}}} (DVC metrics)
-* ``speed.csv``      speed over the ``plot_split`` (test): columns sample, time, mission, reference,
-                     libeamsnet, mmse, ls4, imu_ablation [m/s] (DVC plots: x=sample)
+                     "<split>": {"model"|"ls4"|"mmse"|"imu_ablation"|"linear": {rmse, mae, rmse_pct,
+                     mae_pct, r2, vaf, n}, "missing_beam_rmse": {method: m/s}, "imu_ablation_gap",
+                     "linear_alpha"}} (DVC metrics)
+* ``speed.csv``      speed over the ``plot_split`` (test), long format: sample, time, mission, method
+                     (reference, libeamsnet, linear, mmse, ls4, imu_ablation), speed [m/s]
+                     (DVC plots: x=sample, y=speed, one line per method: .dvc/plots/by_method.json)
 * ``estimates.npz``  per-sample estimates of the ``plot_split`` (velocities, speeds, regressed beams)
 """
 
@@ -35,12 +41,13 @@ from ..data.rawdata import SPLITS
 from ..data.windows import load_windows
 from ..io import save_npz, write_json, write_text
 from ..models.inference import check_model, imu_mean_windows, model_velocity, predict_missing
+from .linear import RidgeReference, fit_ridge_reference
 from ..patterns import Pattern
 from ..physics.baselines import fit_gaussian_prior, ls_velocity, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix
 from ..physics.metrics import speed_metrics
 
-METHODS = ("model", "ls4", "mmse", "imu_ablation")
+METHODS = ("model", "ls4", "mmse", "imu_ablation", "linear")
 
 
 @dataclass
@@ -75,19 +82,37 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
 
 
-def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, mmse, imu_mean,
+@dataclass
+class References:
+    """What the references need from the training (and validation) split, fitted once per pattern."""
+
+    mmse: object  # physics.baselines.MMSEEstimator
+    imu_mean: tuple[np.ndarray, np.ndarray]  # training-set mean acc and gyro windows
+    linear: RidgeReference
+
+    @classmethod
+    def fit(cls, pattern: Pattern, train: dict, val: dict, H: np.ndarray, synth_cfg: SynthesizeConfig,
+            use_error_model: bool) -> "References":
+        mmse = mmse_from_config(fit_gaussian_prior(train["v"]), synth_cfg, pattern.available_idx,
+                                use_error_model=use_error_model)
+        return cls(mmse, imu_mean_windows(train), fit_ridge_reference(pattern, train, val, H))
+
+
+def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, refs: References,
                    batch_size: int) -> tuple[dict, dict[str, np.ndarray]]:
     """Metrics and per-sample estimates of one (validated) split."""
     avail, miss = pattern.available_idx, pattern.missing_idx
     beams_meas = d["beams_meas"].astype(np.float64)
     beams_avail = d["beams_meas"][:, avail]
     pred = predict_missing(model, d["acc"], d["gyro"], beams_avail, batch_size)
-    pred_abl = predict_missing(model, imu_mean[0], imu_mean[1], beams_avail, batch_size)
+    pred_abl = predict_missing(model, refs.imu_mean[0], refs.imu_mean[1], beams_avail, batch_size)
+    pred_lin = refs.linear.predict_missing(d)
     est = {
         "model": model_velocity(H, pattern, beams_meas, pred),
         "ls4": ls_velocity(H, beams_meas, [0, 1, 2, 3]),
-        "mmse": mmse.predict(beams_meas),
+        "mmse": refs.mmse.predict(beams_meas),
         "imu_ablation": model_velocity(H, pattern, beams_meas, pred_abl),
+        "linear": model_velocity(H, pattern, beams_meas, pred_lin),
     }
     v = d["v"].astype(np.float64)
     out: dict = {m: speed_metrics(v, est[m]) for m in METHODS}
@@ -98,19 +123,27 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
         "ls4": _rmse(est["ls4"] @ H_miss.T, ref_miss),
         "mmse": _rmse(est["mmse"] @ H_miss.T, ref_miss),
         "imu_ablation": _rmse(pred_abl, ref_miss),
+        "linear": _rmse(pred_lin, ref_miss),
     }
+    # how much the network takes from the IMU: > 1 when replacing its IMU input by the mean window hurts
+    out["imu_ablation_gap"] = out["imu_ablation"]["rmse"] / out["model"]["rmse"] if out["model"]["rmse"] > 0 else None
+    out["linear_alpha"] = refs.linear.alpha
     est["missing_model"], est["missing_imu_ablation"] = pred, pred_abl
     return out, est
 
 
+PLOT_COLUMNS = {"reference": None, "libeamsnet": "model", "linear": "linear", "mmse": "mmse", "ls4": "ls4",
+                "imu_ablation": "imu_ablation"}  # plot name -> method (None: the reference speed)
+
+
 def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
+    """Long format for one DVC plot per pattern: sample, time, mission, method, speed [m/s]."""
     speed = lambda a: np.linalg.norm(np.asarray(a, np.float64), axis=1)
-    cols = {"reference": speed(d["v"]), "libeamsnet": speed(est["model"]), "mmse": speed(est["mmse"]),
-            "ls4": speed(est["ls4"]), "imu_ablation": speed(est["imu_ablation"])}
-    lines = ["sample,time,mission," + ",".join(cols)]
-    for i in range(len(d["v"])):
-        vals = ",".join(f"{cols[c][i]:.6f}" for c in cols)
-        lines.append(f"{i},{float(d['time'][i]):.6f},{int(d['mission'][i])},{vals}")
+    lines = ["sample,time,mission,method,speed"]
+    for label, method in PLOT_COLUMNS.items():
+        values = speed(d["v"] if method is None else est[method])
+        lines += [f"{i},{float(d['time'][i]):.6f},{int(d['mission'][i])},{label},{values[i]:.6f}"
+                  for i in range(len(values))]
     return "\n".join(lines) + "\n"
 
 
@@ -126,20 +159,19 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     eval_cfg.check()
     window = check_model(model, pattern)
     windows_dir = Path(windows_dir)
-    train = load_windows(windows_dir / "train.npz", window, ("acc", "gyro", "v"))
+    train = load_windows(windows_dir / "train.npz", window, ("acc", "gyro", "v", "beams_meas"))
     data = {s: load_windows(windows_dir / f"{s}.npz", window) for s in eval_cfg.splits}
+    val = data["val"] if "val" in data else load_windows(windows_dir / "val.npz", window, ("acc", "gyro", "v", "beams_meas"))
 
     H = beam_matrix(synth_cfg.tilt_deg)
-    mmse = mmse_from_config(fit_gaussian_prior(train["v"]), synth_cfg, pattern.available_idx,
-                            use_error_model=eval_cfg.mmse_error_model)
-    imu_mean = imu_mean_windows(train)
+    refs = References.fit(pattern, train, val, H, synth_cfg, eval_cfg.mmse_error_model)
     del train
 
     result: dict = {"pattern": pattern.name, "available": list(pattern.available), "missing": list(pattern.missing),
                     "plot_split": eval_cfg.plot_split, "mmse_error_model": eval_cfg.mmse_error_model}
     plot_est = None
     for s in eval_cfg.splits:
-        result[s], est = evaluate_split(pattern, model, data[s], H, mmse, imu_mean, eval_cfg.batch_size)
+        result[s], est = evaluate_split(pattern, model, data[s], H, refs, eval_cfg.batch_size)
         if s == eval_cfg.plot_split:
             plot_est = est
 
@@ -147,16 +179,13 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
         paths = out if isinstance(out, EvalOutputs) else EvalOutputs.in_dir(out)
         d = data[eval_cfg.plot_split]
         speed = lambda a: np.linalg.norm(np.asarray(a, np.float64), axis=1)
+        per_method = {f"v_{m}": plot_est[m] for m in METHODS} | {f"speed_{m}": speed(plot_est[m]) for m in METHODS}
         save_npz(paths.estimates, split=np.array(eval_cfg.plot_split), pattern=np.array(pattern.name),
                  available=np.array(pattern.available, dtype=np.int64),
                  missing=np.array(pattern.missing, dtype=np.int64),
-                 time=d["time"], mission=d["mission"], v_ref=d["v"].astype(np.float64),
-                 v_model=plot_est["model"], v_ls4=plot_est["ls4"], v_mmse=plot_est["mmse"],
-                 v_imu_ablation=plot_est["imu_ablation"],
-                 speed_ref=speed(d["v"]), speed_model=speed(plot_est["model"]), speed_ls4=speed(plot_est["ls4"]),
-                 speed_mmse=speed(plot_est["mmse"]), speed_imu_ablation=speed(plot_est["imu_ablation"]),
+                 time=d["time"], mission=d["mission"], v_ref=d["v"].astype(np.float64), speed_ref=speed(d["v"]),
                  missing_model=plot_est["missing_model"], missing_imu_ablation=plot_est["missing_imu_ablation"],
-                 beams_ref=d["beams_ref"], beams_meas=d["beams_meas"])
+                 beams_ref=d["beams_ref"], beams_meas=d["beams_meas"], **per_method)
         write_text(paths.plot, _plot_csv(d, plot_est))
         write_json(paths.metrics, result)  # last: metrics.json present => the others are too
     return result

@@ -29,6 +29,7 @@ METHOD_LABELS = {
     "ls4": ("LS 4 beams", "LS-4"),
     "mmse": ("MMSE", "MMSE"),
     "imu_ablation": ("IMU ablation", "IMU-ablation"),
+    "linear": ("Linear (ridge)", "Linear"),
 }
 METRIC_COLUMNS = ("rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf")
 MD_HEADERS = ("RMSE [m/s]", "RMSE %", "MAE [m/s]", "MAE %", "R²", "VAF %")

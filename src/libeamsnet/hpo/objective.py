@@ -71,9 +71,10 @@ def objective_value(metrics: dict, objective: str) -> float:
     return float(value)
 
 
-def val_metric_callback(val: ValData, objective: str):
+def val_metric_callback(val: ValData, objective: str, log_epoch=None):
     """A Lightning callback logging ``val_vaf`` and ``val_rmse`` after every validation epoch, in time
-    for callbacks that read ``trainer.callback_metrics`` in ``on_validation_end`` (the pruner)."""
+    for callbacks that read ``trainer.callback_metrics`` in ``on_validation_end`` (the pruner);
+    ``log_epoch(metrics, epoch)`` also records them (the trial's MLflow run, step = epoch)."""
     from lightning.pytorch.callbacks import Callback
 
     class ValSpeedMetric(Callback):
@@ -90,6 +91,9 @@ def val_metric_callback(val: ValData, objective: str):
                 if v is not None:
                     pl_module.log(name, float(v), on_step=False, on_epoch=True)
             self.history.append({"epoch": trainer.current_epoch + 1, objective: value})
+            if log_epoch is not None:
+                log_epoch({k: float(m[k.removeprefix("val_")]) for k in OBJECTIVES if m.get(k.removeprefix("val_")) is not None},
+                          trainer.current_epoch + 1)
 
     return ValSpeedMetric()
 
@@ -116,34 +120,33 @@ class TrialRunner:
         sample = suggest(trial, self.cfg.space)
         m_cfg, t_cfg = apply_sample(sample, self.model_cfg, self.train_cfg, epochs=self.cfg.epochs,
                                     progress_bar=False, resume=False, compile_optimizer=self.cfg.compile_optimizer)
-        run_id = logger = None
+        run_id, loggers = None, []
         if self.tracking is not None:
             run_id = self.tracking.start_trial(trial.number, self.pattern.name, sample, m_cfg, t_cfg, self.worker.label)
             trial.set_user_attr("mlflow_run_id", run_id)
-            logger = self.tracking.lightning_logger(run_id)
+            loggers = self.tracking.epoch_loggers(run_id, self.pattern.name)
         out = Path(tempfile.mkdtemp(prefix=f"trial-{trial.number}-", dir=self.trial_dir))
         outcome = {"state": "FAIL", "result": {}, "final": {}, "error": None}
         try:
-            return self._train_and_score(trial, m_cfg, t_cfg, out, logger, outcome)
+            return self._train_and_score(trial, m_cfg, t_cfg, out, loggers, outcome)
         finally:
             shutil.rmtree(out, ignore_errors=True)
             self._end(run_id, outcome)
 
-    def _train_and_score(self, trial, m_cfg, t_cfg, out: Path, logger, outcome: dict) -> float:
+    def _train_and_score(self, trial, m_cfg, t_cfg, out: Path, loggers: list, outcome: dict) -> float:
         import optuna
         from optuna_integration import PyTorchLightningPruningCallback
 
         from ..models.checkpoint import load_model
-        from ..models.lit_module import TrainingDiverged
+        from ..models.lit_stack import TrainingDiverged
         from ..models.training import train
 
-        metric_cb = val_metric_callback(self.val, self.cfg.objective)
+        metric_cb = val_metric_callback(self.val, self.cfg.objective, loggers[1] if loggers else None)
         # order matters: the metric callback writes callback_metrics, the pruner reads them
-        callbacks = [metric_cb, PyTorchLightningPruningCallback(trial, monitor=self.cfg.objective)]
+        callbacks = [metric_cb, PyTorchLightningPruningCallback(trial, monitor=self.cfg.objective), *loggers[:1]]
         try:
             try:
-                outcome["result"] = train(self.pattern, m_cfg, t_cfg, self.windows_dir, out, callbacks=callbacks,
-                                          logger=logger or False)
+                outcome["result"] = train(self.pattern, m_cfg, t_cfg, self.windows_dir, out, callbacks=callbacks)
             except SystemExit as e:  # Lightning exits on Ctrl+C: let Optuna mark the trial FAIL and stop
                 raise KeyboardInterrupt(f"training stopped (exit {e.code})") from e
             outcome["final"] = val_speed_metrics(load_model(out / "model.ckpt", self.pattern.name), self.val)

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from ..config import flatten
-from ..mlops.runs import PARENT_TAG, TAG_ROLE, RunRecord, Tracker, lightning_logger
+from ..mlops.runs import PARENT_TAG, TAG_ROLE, Tracker
 from ..mlops.store import with_retry
 
 TAG_STUDY_KEY = "libeamsnet.optuna.study_key"
@@ -90,9 +90,13 @@ class StudyTracking:
         self.log_params(run.info.run_id, params)
         return run.info.run_id
 
-    def lightning_logger(self, run_id: str):
-        return lightning_logger(RunRecord(enabled=True, run_id=run_id, tracking_uri=self.uri,
-                                          experiment=self.tracker.experiment))
+    def epoch_loggers(self, run_id: str, pattern: str) -> list:
+        """[a Lightning callback logging the trial network's epochs (losses, lr, grad norm, dead units),
+        a function logging extra per-epoch metrics]: both into the trial's run with step = epoch."""
+        from ..mlops.publish import epoch_logger
+
+        return [epoch_logger(self.tracker, {pattern: run_id}),
+                lambda metrics, epoch: self.tracker.log_metrics(run_id, metrics, step=epoch)]
 
     def end_trial(self, run_id: str | None, state: str, metrics: dict[str, Any] | None = None,
                   error: str | None = None) -> None:

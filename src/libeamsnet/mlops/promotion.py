@@ -46,7 +46,7 @@ def close_parents(tracker: Tracker, records: list[RunRecord], table: str, summar
 
 
 def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, models_dir: Path,
-                  split: str = "test") -> dict:
+                  split: str = "test", guard: registry.PromoteConfig | None = None) -> dict:
     """Promote, print the table, close the parents; -> the summary written to metrics/promotion.json."""
     summary = {"enabled": cfg.enabled, "data_source": data_source, "split": split, "patterns": {}}
     if not cfg.enabled:
@@ -55,13 +55,15 @@ def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, mo
     records = _records(models_dir, patterns)
     uri = next((r.tracking_uri for r in records if r.tracking_uri), None)
     tracker = Tracker.open(cfg, uri=uri)
-    rows = registry.promote(patterns, data_source, tracker.client, split=split)
+    rows = registry.promote(patterns, data_source, tracker.client, split=split, cfg=guard)
     table = registry.format_table(rows)
     print(f"promote: data source {data_source!r}, split {split}\n{table}")
     for r in rows:
         d = r.as_dict()
         for k in ("champion_version", "candidate_version", "previous_champion"):
             d[k] = int(d[k]) if d[k] is not None else None
+        for v, reason in r.blocked.items():
+            print(f"promote: {r.pattern} v{v} not eligible: {reason}")
         summary["patterns"][r.pattern] = d
     summary["parents_finished"] = close_parents(tracker, records, table, summary)
     return summary

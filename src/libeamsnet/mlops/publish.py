@@ -1,10 +1,11 @@
 """The pipeline's stages in MLflow: the child run around training, the evaluation logged into it.
 
-* ``train@<pattern>`` (``training_run``) checks the store (a dead server fails before any training
-  step), finds or creates the parent run of this pipeline, creates the child run (params = the
-  sections that shape the run), hands Lightning an ``MLFlowLogger`` attached to it (per-epoch
-  ``train_loss`` / ``val_loss``) and writes ``models/<pattern>/mlflow_run.json`` - a DVC output, so a
-  cached stage is not logged again and ``evaluate@<pattern>`` knows its run.
+* ``train`` (``training_runs``) checks the store (a dead server fails before any training step),
+  finds or creates the parent run of this pipeline, creates one child run per pattern (params = what
+  shapes the run), logs each network's epochs into its run (``train_loss``, ``val_loss``, ``lr``,
+  ``grad_norm``, ``dead_fraction_layer<i>``; step = epoch) and writes
+  ``models/<pattern>/mlflow_run.json`` - a DVC output, so a cached stage is not logged again and
+  ``evaluate@<pattern>`` knows its run.
 * ``evaluate@<pattern>`` (``log_evaluation_stage``) logs the metrics (``test_vaf``, ``test_rmse_pct``,
   ``val_r2``, references as ``test_ls4_vaf``, ``test_mmse_rmse``, ...), the evaluation files, the
   model (``flavor``) and registers it as a version of ``libeamsnet-<pattern>`` (``registry``).
@@ -17,17 +18,19 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from ..config import flatten, read_params
 from ..errors import DataError
 from . import flavor, registry
-from .runs import RUN_FILE, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, lightning_logger, pipeline_tags
+from .runs import RUN_FILE, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
+from ..uris import redact
 from .store import TrackingConfig, TrackingError, load_config, store_lock, with_retry
 
-METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_"}
+METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_"}
+SCALARS = ("imu_ablation_gap", "linear_alpha")  # per split, beside the method blocks
 PER_EPOCH = ("train_loss", "val_loss", "epoch")  # logged every epoch by Lightning's MLFlowLogger
 
 
@@ -47,6 +50,10 @@ def evaluation_metrics(result: dict, splits: Iterable[str] = ("train", "val", "t
         for method, value in (block.get("missing_beam_rmse") or {}).items():
             if method in METHOD_PREFIX and isinstance(value, (int, float)) and math.isfinite(value):
                 out[f"{split}_{METHOD_PREFIX[method]}missing_beam_rmse"] = float(value)
+        for name in SCALARS:
+            value = block.get(name)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+                out[f"{split}_{name}"] = float(value)
     return out
 
 
@@ -60,7 +67,7 @@ class ModelSource:
     tilt_deg: float = 20.0
 
 
-def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, vaf: float | None) -> tuple[str, str]:
+def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, scores: dict) -> tuple[str, str]:
     """Log ``model`` into ``run_id`` and register it as a version of ``libeamsnet-<pattern>``; a version
     already registered from this run (for that source and split) is reused. -> (version, model URI)."""
     name = registry.model_name(src.pattern)
@@ -73,7 +80,7 @@ def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, vaf: 
     with store_lock(tracker.uri), tracker.active_run(run_id):
         info = with_retry(flavor.log_model, sv, run_id=run_id,
                           metadata={"data_source": src.data_source, "run_id": run_id})
-        mv = registry.register_version(run_id, info.model_uri, src.pattern, vaf, src.data_source, src.split,
+        mv = registry.register_version(run_id, info.model_uri, src.pattern, scores, src.data_source, src.split,
                                        client=tracker.client)
     return mv.version, info.model_uri
 
@@ -84,74 +91,126 @@ def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iter
     and registered as a version of ``libeamsnet-<pattern>``); the run ends FINISHED.
     Returns {run_id, metrics, model_uri, registered_model, version, <split>_vaf}."""
     flat = evaluation_metrics(metrics)
-    vaf = (((metrics.get(src.split) or {}).get("model") or {}).get("vaf"))
+    block = metrics.get(src.split) or {}
+    vaf = (block.get("model") or {}).get("vaf")
+    scores = {"test_vaf": vaf, "test_rmse": (block.get("model") or {}).get("rmse"),
+              "test_mmse_rmse": (block.get("mmse") or {}).get("rmse")}
     with_retry(tracker.client.get_run, run_id)  # raises if the run is not in this store
     tracker.log_metrics(run_id, flat)
     tracker.log_artifacts(run_id, artifacts)
     tracker.write(tracker.client.set_tag, run_id, "libeamsnet.evaluated", "true")
-    version, uri = register_model(tracker, run_id, model, src, vaf)
+    version, uri = register_model(tracker, run_id, model, src, scores)
     tracker.finish_run(run_id, "FINISHED")
     return {"run_id": run_id, "metrics": flat, "registered_model": registry.model_name(src.pattern),
             "version": version, "model_uri": uri, f"{src.split}_vaf": vaf}
 
 
+def shaping_params(params: dict, model_cfg, train_cfg) -> dict[str, Any]:
+    """The params that shape a training run, as logged on its child run: the resolved model and train
+    configs (recipe applied), the data's window and error-model sections, the data source and the
+    patterns. The other sections (tracking, optuna, evaluate, ...) do not change the model."""
+    from dataclasses import asdict
+
+    keep = {"model": asdict(model_cfg), "train": asdict(train_cfg), "window": params.get("window") or {},
+            "synthesize": params.get("synthesize") or {},
+            "download.source": (params.get("download") or {}).get("source", "simulated")}
+    return {k: redact(str(v)) if isinstance(v, str) else v for k, v in flatten(keep).items()}
+
+
+def epoch_metrics(record: dict) -> dict[str, float]:
+    """One epoch's history entry (lit_stack) -> MLflow metrics (finite numbers only)."""
+    out = {}
+    for key in ("train_loss", "val_loss", "lr", "grad_norm"):
+        v = record.get(key)
+        if isinstance(v, (int, float)) and math.isfinite(float(v)):
+            out[key] = float(v)
+    for i, frac in enumerate(record.get("dead_fraction") or []):
+        out[f"dead_fraction_layer{i + 1}"] = float(frac)
+    return out
+
+
+def epoch_logger(tracker: Tracker, runs: dict[str, str]):
+    """A Lightning callback that logs every network's epoch (``pl_module.history``) into its own child
+    run, with step = the epoch (1-based), after validation."""
+    from lightning.pytorch.callbacks import Callback
+
+    class EpochMetrics(Callback):
+        def on_train_epoch_end(self, trainer, pl_module) -> None:
+            for pattern, run_id in runs.items():
+                hist = pl_module.history.get(pattern) or []
+                if hist:
+                    tracker.log_metrics(run_id, epoch_metrics(hist[-1]), step=int(hist[-1]["epoch"]))
+
+    return EpochMetrics()
+
+
 @dataclass
-class TrainingRun:
-    """What ``training_run`` yields: pass ``logger`` to ``train(..., logger=...)``."""
+class TrainingRuns:
+    """What ``training_runs`` yields: ``callbacks`` for ``train_patterns(..., callbacks=...)``."""
 
-    record: RunRecord
-    logger: Any = False
+    records: dict[str, RunRecord]
     tracker: Tracker | None = None
+    callbacks: list = field(default_factory=list)
 
-    def log_result(self, result: dict | None) -> None:
-        """Numeric scalars of train()'s result dict as metrics of the run (best_val_loss, best_epoch,
-        samples_per_s, ...). ``train_loss`` / ``val_loss`` / ``epoch`` are left out: the logger already
-        holds their per-epoch history."""
-        if self.tracker is None or not result:
-            return
-        nums = {str(k): float(v) for k, v in flatten(result).items()
-                if k not in PER_EPOCH and isinstance(v, (int, float)) and not isinstance(v, bool)
-                and math.isfinite(float(v))}
-        if nums:
-            self.tracker.log_metrics(self.record.run_id, nums)
+    def log_results(self, results: dict[str, dict]) -> None:
+        """Numeric scalars of train_patterns' result per pattern as metrics of its run; a network whose
+        last hidden layer is entirely dead gets the tag ``dead_units=true`` (and a warning line)."""
+        for pattern, result in results.items():
+            nums = {str(k): float(v) for k, v in flatten(result).items()
+                    if k not in PER_EPOCH and isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(float(v))}
+            dead = (result.get("dead_fraction_last_layer") or 0.0) >= 1.0
+            if dead:
+                print(f"warning: {pattern}: every unit of the last hidden layer is dead (zero on every validation "
+                      "sample): the network is a linear map of its inputs (docs/training.md)")
+            rec = self.records[pattern]
+            if self.tracker is not None and rec.run_id:
+                if nums:
+                    self.tracker.log_metrics(rec.run_id, nums)
+                self.tracker.write(self.tracker.client.set_tag, rec.run_id, "dead_units", str(dead).lower())
 
 
 @contextlib.contextmanager
-def training_run(pattern: str, params_path: str | os.PathLike = "params.yaml", overrides: list[str] | None = None,
-                 out_dir: str | os.PathLike | None = None, windows_dir: str | os.PathLike = "data/windows",
-                 cfg: TrackingConfig | None = None) -> Iterator[TrainingRun]:
-    """Around the training of one variant (stage ``train@<pattern>``).
-
-    Before training: checks the store (fast error if a server is down), gets/creates the parent run,
-    creates the child run and logs the params. After a successful block: writes
-    ``<out_dir>/mlflow_run.json`` (also when tracking is disabled: ``{"enabled": false}``, so that
-    the DVC output always exists). On an exception the child run is marked FAILED."""
+def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | os.PathLike = "params.yaml",
+                  overrides: list[str] | None = None, out: dict[str, Path] | None = None,
+                  windows_dir: str | os.PathLike = "data/windows") -> Iterator[TrainingRuns]:
+    """Around one training of ``patterns`` (the ``train`` stage): checks the store (a server that is
+    down fails here, before any training step), finds or creates the pipeline's parent run and one
+    child run per pattern (params: ``shaping_params``). After a successful block each pattern's
+    ``<out[pattern]>/mlflow_run.json`` is written (also with tracking disabled: ``{"enabled": false}``,
+    so that the DVC output always exists). On an exception every child run is marked FAILED (KILLED
+    for an interrupt)."""
     params = read_params(params_path, overrides)
-    cfg = cfg or load_config(params)
-    out_dir = Path(out_dir) if out_dir is not None else Path("models") / pattern
+    cfg = load_config(params)
+    out = out or {p: Path("models") / p for p in patterns}
     if not cfg.enabled:
-        handle = TrainingRun(RunRecord(enabled=False, pattern=pattern))
+        handle = TrainingRuns({p: RunRecord(enabled=False, pattern=p) for p in patterns})
         yield handle
-        handle.record.write(out_dir / RUN_FILE)
+        for p, rec in handle.records.items():
+            rec.write(Path(out[p]) / RUN_FILE)
         return
     tracker = Tracker.open(cfg)
-    data = data_hash(windows_dir)
-    tags = pipeline_tags(params, data)
-    key = tags[TAG_KEY]
-    parent = tracker.get_or_create_parent(key, tags)
-    child = tracker.start_child_run(pattern, parent, flatten(params))
-    record = RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=tracker.uri,
-                       experiment_id=tracker.experiment_id, experiment=tracker.experiment, pattern=pattern,
-                       pipeline_key=key, data_source=tags[TAG_DATA_SOURCE])
-    handle = TrainingRun(record, lightning_logger(record), tracker)
-    print(f"mlflow: run {child} (parent {parent}) in {tracker.uri}")
+    tags = pipeline_tags(params, data_hash(windows_dir))
+    parent = tracker.get_or_create_parent(tags[TAG_KEY], tags)
+    flat = shaping_params(params, model_cfg, train_cfg)
+    records = {}
+    for p in patterns:
+        child = tracker.start_child_run(p, parent, flat)
+        records[p] = RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=tracker.uri,
+                               experiment_id=tracker.experiment_id, experiment=tracker.experiment, pattern=p,
+                               pipeline_key=tags[TAG_KEY], data_source=tags[TAG_DATA_SOURCE])
+    print(f"mlflow: parent run {parent}, {len(records)} child runs in {redact(tracker.uri)}")
+    handle = TrainingRuns(records, tracker, [epoch_logger(tracker, {p: r.run_id for p, r in records.items()})])
     try:
         yield handle
     except BaseException as e:
-        with contextlib.suppress(Exception):
-            tracker.finish_run(child, "KILLED" if isinstance(e, KeyboardInterrupt) else "FAILED")
+        status = "KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED"
+        for rec in records.values():
+            with contextlib.suppress(Exception):
+                tracker.finish_run(rec.run_id, status)
         raise
-    record.write(out_dir / RUN_FILE)
+    for p, rec in records.items():
+        rec.write(Path(out[p]) / RUN_FILE)
 
 
 def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],

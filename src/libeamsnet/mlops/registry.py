@@ -17,6 +17,11 @@
   - ``challenger`` / ``challenger-<source>``: the newest version of that source when it did not beat
     the champion (left where it was when the newest version became champion).
   - Versions whose VAF is missing/NaN rank below every number.
+  - The guard (``PromoteConfig``): a version whose test speed RMSE is worse than the MMSE reference's on
+    the same split, or worse than the incumbent champion's RMSE by more than ``max_rmse_increase``
+    (5 %), is not eligible, whatever its VAF; it gets the tag ``promotion_blocked`` with the reason.
+    VAF ignores a constant offset, so without the guard a biased model with a higher VAF could win.
+    Versions registered without RMSE tags (older ones) are judged by VAF only.
 
   Nothing is deleted (versions, tags or aliases); an alias that already points at the right version
   is not set again, so running promote twice changes nothing.
@@ -25,15 +30,29 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Iterable
 
+from ..config import require
 from ..errors import LibeamsnetError
 
 PREFIX = "libeamsnet-"
 CHAMPION = "champion"
 CHALLENGER = "challenger"
-VERSION_TAGS = ("test_vaf", "data_source", "run_id", "pattern", "split")
+VERSION_TAGS = ("test_vaf", "test_rmse", "test_mmse_rmse", "data_source", "run_id", "pattern", "split")
+BLOCKED_TAG = "promotion_blocked"
+
+
+@dataclass
+class PromoteConfig:
+    """params.yaml section ``promote`` (the guard of the module docstring)."""
+
+    guard: bool = True
+    max_rmse_increase: float = 0.05  # a new champion's test RMSE may exceed the incumbent's by this fraction
+
+    def check(self) -> None:
+        require(math.isfinite(self.max_rmse_increase) and self.max_rmse_increase >= 0, "max_rmse_increase",
+                f"must be a fraction >= 0, got {self.max_rmse_increase}")
 
 
 class RegistryError(LibeamsnetError):
@@ -114,11 +133,12 @@ def _vaf_tag(test_vaf) -> str:
     return "nan" if test_vaf is None or not math.isfinite(float(test_vaf)) else repr(float(test_vaf))
 
 
-def register_version(run_id: str, model_uri: str, pattern: str, test_vaf: float | None, data_source: str,
+def register_version(run_id: str, model_uri: str, pattern: str, scores: dict | float | None, data_source: str,
                      split: str = "test", *, client=None, name: str | None = None):
     """Register ``model_uri`` (e.g. ModelInfo.model_uri ``models:/m-...``) as a new version of
-    ``libeamsnet-<pattern>`` -> the ModelVersion (``.version``). A version already registered from
-    ``run_id`` for this source and split is returned instead of adding another."""
+    ``libeamsnet-<pattern>`` -> the ModelVersion (``.version``). ``scores``: {"test_vaf", "test_rmse",
+    "test_mmse_rmse"} (a bare number is the VAF), tagged on the version for the promotion rules. A
+    version already registered from ``run_id`` for this source and split is returned instead."""
     import mlflow
 
     from .store import store_lock, with_retry
@@ -126,8 +146,10 @@ def register_version(run_id: str, model_uri: str, pattern: str, test_vaf: float 
     client = _client(client)
     name = name or model_name(pattern)
     uri = client.tracking_uri
-    tags = {"test_vaf": _vaf_tag(test_vaf), "data_source": data_source, "run_id": run_id, "pattern": pattern,
-            "split": split}
+    scores = scores if isinstance(scores, dict) else {"test_vaf": scores}
+    tags = {k: _vaf_tag(scores.get(k)) for k in ("test_vaf", "test_rmse", "test_mmse_rmse") if k in scores}
+    tags.update({"test_vaf": _vaf_tag(scores.get("test_vaf")), "data_source": data_source, "run_id": run_id,
+                 "pattern": pattern, "split": split})
     with store_lock(uri):
         with_retry(ensure_registered_model, client, name, pattern)
         existing = find_version(client, name, run_id, data_source, split)
@@ -153,7 +175,8 @@ class PromotionRow:
     candidate_version: str | None
     candidate_vaf: float | None
     previous_champion: str | None
-    action: str  # first champion | promoted | kept | unchanged | no versions
+    action: str  # first champion | promoted | kept | kept, newest blocked | unchanged | blocked | no versions
+    blocked: dict[str, str] = field(default_factory=dict)  # version -> why it may not be champion
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -186,7 +209,53 @@ def _set_alias(client, name: str, alias: str, version: str) -> bool:
     return True
 
 
-def promote_pattern(client, pattern: str, data_source: str, split: str = "test") -> PromotionRow:
+def _tag(v, key: str) -> float | None:
+    try:
+        x = float(v.tags.get(key, "nan"))
+    except ValueError:
+        return None
+    return x if math.isfinite(x) else None
+
+
+def blocked_reason(v, incumbent, cfg: PromoteConfig) -> str | None:
+    """Why version ``v`` may not become champion (None: it may). ``incumbent``: the champion's version."""
+    if not cfg.guard:
+        return None
+    rmse, mmse = _tag(v, "test_rmse"), _tag(v, "test_mmse_rmse")
+    if rmse is not None and mmse is not None and rmse > mmse:
+        return f"test RMSE {rmse:.4f} m/s is worse than the MMSE reference's {mmse:.4f} m/s"
+    if incumbent is not None and str(incumbent.version) != str(v.version):
+        inc = _tag(incumbent, "test_rmse")
+        if rmse is not None and inc is not None and rmse > inc * (1 + cfg.max_rmse_increase):
+            return (f"test RMSE {rmse:.4f} m/s is more than {100 * cfg.max_rmse_increase:g} % worse than champion "
+                    f"v{incumbent.version}'s {inc:.4f} m/s")
+    return None
+
+
+def _mark_blocked(client, name: str, v, reason: str) -> bool:
+    from .store import with_retry
+
+    if v.tags.get(BLOCKED_TAG) == reason:
+        return False
+    with_retry(client.set_model_version_tag, name, str(v.version), BLOCKED_TAG, reason)
+    return True
+
+
+def _choose(mine: list, incumbent, cfg: PromoteConfig) -> tuple[object | None, dict[str, str]]:
+    """(the champion among ``mine``, {version: reason} of the blocked ones)."""
+    blocked = {str(v.version): r for v in mine if (r := blocked_reason(v, incumbent, cfg))}
+    eligible = [v for v in mine if str(v.version) not in blocked]
+    if not eligible:
+        return None, blocked
+    best_vaf = max(_vaf(v) for v in eligible)
+    tied = [v for v in eligible if _vaf(v) == best_vaf]
+    keep = incumbent is not None and any(str(v.version) == str(incumbent.version) for v in tied)
+    return (incumbent if keep else tied[0]), blocked
+
+
+def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
+                    cfg: PromoteConfig | None = None) -> PromotionRow:
+    cfg = cfg or PromoteConfig()
     name = model_name(pattern)
     mine = [v for v in versions(client, name)
             if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split]
@@ -197,12 +266,14 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test")
     incumbent = _alias_version(client, name, champ_alias)
     incumbent = incumbent if incumbent in by_version else None
     newest = mine[-1]
-    best_vaf = max(_vaf(v) for v in mine)
-    tied = [v for v in mine if _vaf(v) == best_vaf]
-    champion = by_version[incumbent] if incumbent is not None and _vaf(by_version[incumbent]) == best_vaf else tied[0]
-    champ_v, newest_v = str(champion.version), str(newest.version)
-
-    changed = _set_alias(client, name, champ_alias, champ_v)
+    champion, blocked = _choose(mine, by_version.get(incumbent), cfg)
+    changed = any([_mark_blocked(client, name, by_version[v], r) for v, r in blocked.items()])
+    newest_v = str(newest.version)
+    if champion is None:  # every version is blocked: no alias moves
+        return PromotionRow(pattern, name, data_source, incumbent, None, newest_v, _fmt(_vaf(newest)), incumbent,
+                            "blocked", blocked)
+    champ_v = str(champion.version)
+    changed |= _set_alias(client, name, champ_alias, champ_v)
     changed |= _set_alias(client, name, CHAMPION, champ_v)
     if newest_v != champ_v:
         changed |= _set_alias(client, name, chall_alias, newest_v)
@@ -212,19 +283,23 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test")
     elif champ_v != incumbent:
         action = "promoted"
     else:
-        action = "kept" if changed else "unchanged"
-    fmt = lambda x: None if x == -math.inf else x
-    return PromotionRow(pattern, name, data_source, champ_v, fmt(_vaf(champion)), newest_v,
-                        fmt(_vaf(newest)), incumbent, action)
+        action = ("kept, newest blocked" if newest_v in blocked else "kept") if changed else "unchanged"
+    return PromotionRow(pattern, name, data_source, champ_v, _fmt(_vaf(champion)), newest_v,
+                        _fmt(_vaf(newest)), incumbent, action, blocked)
 
 
-def promote(patterns: Iterable[str], data_source: str, client=None, split: str = "test") -> list[PromotionRow]:
+def _fmt(x: float) -> float | None:
+    return None if x == -math.inf else x
+
+
+def promote(patterns: Iterable[str], data_source: str, client=None, split: str = "test",
+            cfg: PromoteConfig | None = None) -> list[PromotionRow]:
     """Move the aliases of every pattern's registered model (see the module docstring)."""
     from .store import store_lock
 
     client = _client(client)
     with store_lock(client.tracking_uri):
-        return [promote_pattern(client, p, data_source, split) for p in patterns]
+        return [promote_pattern(client, p, data_source, split, cfg) for p in patterns]
 
 
 def format_table(rows: list[PromotionRow]) -> str:

@@ -271,39 +271,3 @@ class Tracker:
                 yield
         finally:
             mlflow.set_tracking_uri(previous)
-
-
-# --------------------------------------------------------------------------- Lightning logger
-_logger_cls = None
-
-
-def _retrying_logger_class():
-    global _logger_cls
-    if _logger_cls is None:
-        from lightning.pytorch.loggers import MLFlowLogger
-
-        class RetryingMLFlowLogger(MLFlowLogger):
-            """MLFlowLogger whose writes take the store lock and retry on "database is locked".
-            ``log_hyperparams`` is a no-op: the flattened params.yaml is already logged on the run
-            (Lightning's hparams would collide with those keys)."""
-
-            def log_hyperparams(self, params, *args, **kwargs) -> None:
-                return None
-
-            def log_metrics(self, metrics, step=None) -> None:
-                write(self._tracking_uri, super().log_metrics, metrics, step)
-
-            def finalize(self, status: str = "success") -> None:
-                write(self._tracking_uri, super().finalize, status)
-
-        _logger_cls = RetryingMLFlowLogger
-    return _logger_cls
-
-
-def lightning_logger(record: RunRecord):
-    """A Lightning ``MLFlowLogger`` writing into the existing run ``record.run_id`` (per-epoch
-    ``train_loss`` / ``val_loss`` from the LightningModule's ``self.log``); False if disabled."""
-    if not record.enabled or not record.run_id:
-        return False
-    return _retrying_logger_class()(experiment_name=record.experiment or "libeamsnet",
-                                    tracking_uri=record.tracking_uri, run_id=record.run_id)

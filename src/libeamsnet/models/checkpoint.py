@@ -16,19 +16,47 @@ from ..patterns import PATTERN_NAMES, get_pattern
 from .config import ModelConfig
 
 
+def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
+    """A stack checkpoint (``lit_stack.StackModule``, e.g. last.ckpt) -> the single-network form of one of
+    its patterns (the only one, or ``pattern``): hparams pattern/model, state_dict ``model.<name>``."""
+    from .stack import group_patterns
+
+    hp = ckpt["hyper_parameters"]
+    names = list(hp["patterns"])
+    if pattern is None and len(names) != 1:
+        raise DataError(path, "patterns", f"a checkpoint of {len(names)} networks ({names}): name the pattern to load")
+    pattern = pattern or names[0]
+    if pattern not in names:
+        raise DataError(path, "pattern", f"checkpoint is for pattern(s) {names}, expected {pattern}")
+    groups = group_patterns([get_pattern(n) for n in names])
+    i, k = next((i, g.index(get_pattern(pattern))) for i, g in enumerate(groups) if get_pattern(pattern) in g)
+    state = {}
+    for key, t in ckpt["state_dict"].items():
+        for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.buf__"):
+            if key.startswith(prefix):
+                state["model." + key[len(prefix):].replace("__", ".")] = t[k]
+    history = ((ckpt.get("libeamsnet_stack") or {}).get("history") or {}).get(pattern, [])
+    return {"hyper_parameters": {"pattern": pattern, "model": hp["model"], "train": hp.get("train")},
+            "state_dict": state, "libeamsnet_history": history}
+
+
 def read_checkpoint(path: str | Path, expected_pattern: str | None = None) -> dict:
-    """A checkpoint written by ``train()`` as a dict (CPU tensors); DataError if missing, unreadable,
-    not ours, or of another pattern than ``expected_pattern``."""
+    """A checkpoint written by training (one network's model.ckpt, or a stack's last.ckpt: then the
+    network of ``expected_pattern``) as a single-network dict (CPU tensors); DataError if missing,
+    unreadable, not ours, or of another pattern than ``expected_pattern``."""
     import torch
 
     path = Path(path)
     if not path.is_file():
-        raise DataError(path, "file", "does not exist (train the model first: libeamsnet train --pattern ... or dvc repro)")
+        raise DataError(path, "file", "does not exist (train the model first: libeamsnet train or dvc repro)")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, pickle error, not a torch file ...
         raise DataError(path, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
     hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if isinstance(hp, dict) and "patterns" in hp and "model" in hp and "state_dict" in ckpt:
+        ckpt, hp = _stack_to_single(ckpt, path, expected_pattern), None
+        hp = ckpt["hyper_parameters"]
     if not isinstance(hp, dict) or "pattern" not in hp or "model" not in hp or "state_dict" not in ckpt:
         raise DataError(path, "hyper_parameters", "not a LiBeamsNet checkpoint (no pattern/model config/state_dict)")
     if expected_pattern is not None and hp["pattern"] != expected_pattern:

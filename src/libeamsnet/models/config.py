@@ -1,4 +1,10 @@
-"""params.yaml sections ``model`` and ``train`` (torch-free: loading params never imports torch)."""
+"""params.yaml sections ``model`` and ``train`` (torch-free: loading params never imports torch).
+
+``train.recipe`` selects a preset of model and training values (``RECIPES``): ``paper`` is the
+LiBeamsNet paper's recipe (the dataclass defaults below, unchanged), ``default`` the project's, chosen
+by measurement on the validation split (docs/training.md). A key written in params.yaml (or set with
+``-S`` / ``--set``) overrides the recipe's value; ``load_model_config`` / ``load_train_config`` apply it.
+"""
 
 from __future__ import annotations
 
@@ -14,13 +20,23 @@ ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu", "hpu")
 PRECISIONS = ("32-true", "64-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "32", "64", "16", "bf16")
 
 
+SCHEDULERS = ("none", "cosine", "onecycle")
+INITS = ("kaiming_uniform", "torch")
+
+
 @dataclass
 class TrainConfig:
+    recipe: str = "paper"  # paper | default: the preset under the values of params.yaml (RECIPES)
     epochs: int = 50
     batch_size: int = 32
     lr: float = 0.01
     optimizer: str = "rmsprop"  # rmsprop | adam | adamw | sgd
     weight_decay: float = 0.0
+    scheduler: str = "none"  # none | cosine | onecycle (per optimizer step, models/schedule.py)
+    warmup_epochs: float = 0.0  # cosine: linear warm-up over this many epochs
+    grad_clip: float = 0.0  # max gradient norm per network (0 = off)
+    patience: int = 0  # early stopping: epochs without a better val loss (0 = off; the best weights are kept)
+    skip_init: str = "default"  # default | ridge: the skip path starts as the ridge fit, the head at 0 (ridge_init.py)
     target: str = "measured"  # missing beams as measured (beams_meas) | "reference" (beams_ref)
     seed: int = 0
     accelerator: str = "cpu"
@@ -43,7 +59,14 @@ class TrainConfig:
         require(self.epochs >= 1, "epochs", f"must be >= 1, got {self.epochs}")
         require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
         require(math.isfinite(self.lr) and self.lr > 0, "lr", f"must be a positive number, got {self.lr}")
+        require(self.recipe in RECIPES, "recipe", f"must be one of {list(RECIPES)}, got {self.recipe!r}")
         require(self.optimizer in OPTIMIZERS, "optimizer", f"must be one of {list(OPTIMIZERS)}, got {self.optimizer!r}")
+        require(self.scheduler in SCHEDULERS, "scheduler", f"must be one of {list(SCHEDULERS)}, got {self.scheduler!r}")
+        require(math.isfinite(self.warmup_epochs) and 0 <= self.warmup_epochs < self.epochs, "warmup_epochs",
+                f"must be in [0, epochs), got {self.warmup_epochs}")
+        require(math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}")
+        require(self.patience >= 0, "patience", f"must be >= 0 (0 = no early stopping), got {self.patience}")
+        require(self.skip_init in ("default", "ridge"), "skip_init", f"must be default or ridge, got {self.skip_init!r}")
         require(math.isfinite(self.weight_decay) and self.weight_decay >= 0, "weight_decay",
                 f"must be >= 0, got {self.weight_decay}")
         require(self.target in TARGETS, "target", f"must be one of {list(TARGETS)}, got {self.target!r}")
@@ -58,9 +81,6 @@ class TrainConfig:
         require(self.progress_refresh >= 1, "progress_refresh", f"must be >= 1, got {self.progress_refresh}")
 
 
-
-
-
 @dataclass
 class ModelConfig:
     conv_filters: int = 6
@@ -71,8 +91,16 @@ class ModelConfig:
     dropout: float = 0.2
     window: int = 100
     normalize: bool = False  # standardise IMU and beam inputs with training-split statistics
+    init: str = "kaiming_uniform"  # kaiming_uniform (the reference code, every layer) | torch (PyTorch's defaults)
+    stats: bool = False  # a branch of per-window IMU statistics (mean, std, sub-window means) into the FC input
+    skip: bool = False  # a linear path from the available beams (and the statistics) straight to the output
+    fuse_beams: bool = False  # the available beams also enter the first FC layer (the paper: only the head)
+    pool: int = 1  # average-pool the conv output over this many time steps before the FC layers (1: none)
 
     def check(self) -> None:
+        require(self.init in INITS, "init", f"must be one of {list(INITS)}, got {self.init!r}")
+        require(1 <= self.pool <= self.window - self.kernel_size + 1, "pool",
+                f"must be in 1..{self.window - self.kernel_size + 1} (the conv output length), got {self.pool}")
         require(self.conv_filters >= 1, "conv_filters", f"must be >= 1, got {self.conv_filters}")
         require(1 <= self.kernel_size <= self.window, "kernel_size", f"must be in 1..window, got {self.kernel_size}")
         require(self.conv_activation in ACTIVATIONS, "conv_activation", f"must be one of {list(ACTIVATIONS)}")
@@ -82,21 +110,53 @@ class ModelConfig:
         require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout}")
 
 
-def load_model_config(path="params.yaml", overrides: list[str] | None = None) -> ModelConfig:
-    """The ``model`` section with ``window`` taken from ``window.length`` (the windows the network is
-    trained on): params.yaml has no ``model.window`` of its own."""
-    import dataclasses
+# train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the
+# dataclass defaults are the paper's. "default" is chosen on the validation split (docs/training.md).
+RECIPES: dict[str, dict[str, dict]] = {
+    "paper": {"model": {}, "train": {}},
+    "default": {
+        "model": {"normalize": True, "init": "torch", "stats": True, "skip": True, "fuse_beams": True, "pool": 10,
+                  "activation": "relu", "hidden": [256, 128], "dropout": 0.1},
+        "train": {"optimizer": "adamw", "lr": 2.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
+                  "scheduler": "cosine", "warmup_epochs": 1.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge"},
+    },
+}
 
-    from ..config import load_section, read_params
+
+def _section(raw: dict, name: str, path) -> dict:
+    from ..errors import ConfigError
+
+    data = raw.get(name) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} [{name}]", name, f"expected a mapping, got {data!r}")
+    return dict(data)
+
+
+def _recipe(raw: dict, path) -> str:
+    from ..config import build
+
+    train = _section(raw, "train", path)
+    return build(TrainConfig, {"recipe": train.get("recipe", "paper")}, f"{path} [train]").recipe
+
+
+def load_train_config(path="params.yaml", overrides: list[str] | None = None) -> TrainConfig:
+    """The ``train`` section on top of its recipe's values."""
+    from ..config import build, read_params
+
+    raw = read_params(path, overrides)
+    recipe = _recipe(raw, path)
+    return build(TrainConfig, {**RECIPES[recipe]["train"], **_section(raw, "train", path)}, f"{path} [train]")
+
+
+def load_model_config(path="params.yaml", overrides: list[str] | None = None) -> ModelConfig:
+    """The ``model`` section on top of the recipe's values, with ``window`` taken from ``window.length``
+    (the windows the network is trained on): params.yaml has no ``model.window`` of its own."""
+    from ..config import build, load_section, read_params
     from ..errors import ConfigError
 
     raw = read_params(path, overrides)
-    if "window" in (raw.get("model") or {}):
+    model = _section(raw, "model", path)
+    if "window" in model:
         raise ConfigError(f"{path} [model]", "window", "is derived from window.length; set window.length instead")
-    cfg = dataclasses.replace(load_section("model", path, overrides),
-                              window=load_section("window", path, overrides).length)
-    try:
-        cfg.check()
-    except ConfigError as e:
-        raise ConfigError(f"{path} [model]", e.field, e.problem) from None
-    return cfg
+    data = {**RECIPES[_recipe(raw, path)]["model"], **model, "window": load_section("window", path, overrides).length}
+    return build(ModelConfig, data, f"{path} [model]")

@@ -7,6 +7,15 @@ gyro (B,3,100) -> the same Conv1d (shared weights) ---------/        -> concat a
 
 Optional input normalisation (off by default, as in the paper) is stored in buffers, so a saved model
 carries it and the forward pass always takes physical units.
+
+Options beyond the paper (all off in its recipe, which then builds exactly the network above):
+``stats`` adds ``window_stats`` (per IMU channel: mean, std and N_SUB sub-window means of the window)
+to the FC input; ``fuse_beams`` feeds the available beams into the first FC layer too (in the paper
+they meet the IMU features only in the linear head, so the network cannot form a product such as
+speed x yaw rate, the sideslip of a turn); ``pool`` averages the conv output over that many time
+steps; ``skip`` adds a linear path from [available beams, statistics] straight to the output, so the
+MLP learns a correction on top of a linear regression; ``init: torch`` keeps PyTorch's default
+initialisation instead of the reference code's kaiming_uniform on every layer.
 """
 
 from __future__ import annotations
@@ -18,6 +27,19 @@ from ..patterns import Pattern
 from .config import ModelConfig
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU, "elu": nn.ELU}
+N_SUB = 4  # sub-windows of the statistics branch
+N_STATS = 6 * (2 + N_SUB)
+
+
+def window_stats(acc: torch.Tensor, gyro: torch.Tensor, n_sub: int = N_SUB) -> torch.Tensor:
+    """(B, 3, W) acc and gyro -> (B, 6 (2 + n_sub)): per channel the mean, the std and the means of
+    ``n_sub`` equal sub-windows minus the mean (the trend within the window)."""
+    x = torch.cat([acc, gyro], dim=1)  # (B, 6, W)
+    mean = x.mean(dim=2)
+    std = x.std(dim=2, unbiased=False)
+    w = x.shape[2] - x.shape[2] % n_sub
+    sub = x[:, :, :w].reshape(x.shape[0], 6, n_sub, w // n_sub).mean(dim=3) - mean[:, :, None]
+    return torch.cat([mean, std, sub.flatten(1)], dim=1)
 
 
 class LiBeamsNet(nn.Module):
@@ -27,7 +49,8 @@ class LiBeamsNet(nn.Module):
         n_avail, n_missing = len(pattern.available), len(pattern.missing)
         self.conv = nn.Conv1d(3, cfg.conv_filters, cfg.kernel_size)
         self.conv_act = ACTIVATIONS[cfg.conv_activation]()
-        flat = 2 * cfg.conv_filters * (cfg.window - cfg.kernel_size + 1)  # 2 * 6 * 99 = 1188
+        steps = (cfg.window - cfg.kernel_size + 1) // cfg.pool
+        flat = 2 * cfg.conv_filters * steps + (N_STATS if cfg.stats else 0) + (n_avail if cfg.fuse_beams else 0)  # 1188
         layers: list[nn.Module] = [nn.Flatten(), nn.Dropout(cfg.dropout)]
         width = flat
         for h in cfg.hidden:
@@ -35,6 +58,7 @@ class LiBeamsNet(nn.Module):
             width = h
         self.fc = nn.Sequential(*layers)
         self.head = nn.Linear(width + n_avail, n_missing)
+        self.skip = nn.Linear(n_avail + (N_STATS if cfg.stats else 0), n_missing) if cfg.skip else None
         # Normalisation buffers: identity unless set_normalization() is called.
         self.register_buffer("acc_mean", torch.zeros(1, 3, 1))
         self.register_buffer("acc_std", torch.ones(1, 3, 1))
@@ -42,9 +66,10 @@ class LiBeamsNet(nn.Module):
         self.register_buffer("gyro_std", torch.ones(1, 3, 1))
         self.register_buffer("beams_mean", torch.zeros(1, n_avail))
         self.register_buffer("beams_std", torch.ones(1, n_avail))
-        for m in self.modules():  # as the BeamsNet reference code
-            if isinstance(m, (nn.Conv1d, nn.Linear)):
-                nn.init.kaiming_uniform_(m.weight)
+        if cfg.init == "kaiming_uniform":
+            for m in self.modules():  # as the BeamsNet reference code
+                if isinstance(m, (nn.Conv1d, nn.Linear)):
+                    nn.init.kaiming_uniform_(m.weight)
 
     def set_normalization(self, norm: dict) -> None:
         """``norm`` as in data/windows/norm.json (training split only)."""
@@ -67,6 +92,16 @@ class LiBeamsNet(nn.Module):
             beams = (beams - self.beams_mean) / self.beams_std
         # One conv for both sensors: run it once on the stacked batch (same weights, one kernel call).
         z = self.conv_act(self.conv(torch.cat([acc, gyro], dim=0)))
+        if self.cfg.pool > 1:
+            z = nn.functional.avg_pool1d(z, self.cfg.pool)
         b = acc.shape[0]
-        z = torch.cat([z[:b].flatten(1), z[b:].flatten(1)], dim=1)
-        return self.head(torch.cat([self.fc(z), beams], dim=1))
+        feats = [z[:b].flatten(1), z[b:].flatten(1)]
+        if self.cfg.stats:
+            stats = window_stats(acc, gyro)
+            feats.append(stats)
+        if self.cfg.fuse_beams:
+            feats.append(beams)
+        out = self.head(torch.cat([self.fc(torch.cat(feats, dim=1)), beams], dim=1))
+        if self.skip is not None:
+            out = out + self.skip(torch.cat([beams, stats], dim=1) if self.cfg.stats else beams)
+        return out

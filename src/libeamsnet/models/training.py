@@ -1,9 +1,15 @@
-"""Training one pattern's network: ``train()`` (the configs are in models/config.py).
+"""Training any set of patterns' networks in one run: ``train_patterns()``; one pattern: ``train()``.
 
-``train()`` writes to ``out_dir``:
-  model.ckpt          best validation loss (Lightning checkpoint; hparams hold pattern + model config)
-  last.ckpt           the latest epoch, for ``resume`` after an interrupted run
-  train_metrics.json  see ``train()``
+Both train with ``lit_stack.StackModule`` (one shared minibatch stream, per-network losses, optimizer
+states, early stopping and best weights). They write, per pattern, into its folder:
+
+  model.ckpt          the best-validation weights, a checkpoint ``checkpoint.load_model`` reads
+                      (hparams: pattern, model config; the per-epoch history)
+  train_metrics.json  ``train()`` only; ``train_patterns`` returns the same numbers per pattern
+
+and into ``state_dir``: ``last.ckpt``, the whole stack after the latest epoch (optimizer state
+included), for ``train.resume`` after an interrupted run. A resume whose training-relevant settings
+differ from the checkpoint's is refused (``check_resume``).
 
 torch and Lightning are imported inside the functions, so that reading the config does not import
 them (libeamsnet.config loads sections lazily for the same reason).
@@ -13,16 +19,31 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..io import write_json
+from ..io import atomic_path, write_json
 from ..patterns import Pattern, get_pattern
-from .checkpoint import atomic_checkpoint_io, read_checkpoint, read_norm
+from .checkpoint import atomic_checkpoint_io, read_norm
 from .config import ModelConfig, TrainConfig
 
-OUTPUTS = ("model.ckpt", "last.ckpt", "train_metrics.json")
+# TrainConfig fields that do not change what is computed: a resume may change them
+NOT_TRAINING_RELEVANT = ("epochs", "resume", "accelerator", "devices", "strategy", "num_threads", "progress_bar",
+                         "compile_optimizer", "malloc_tuning", "val_batch_size", "progress_refresh", "steps_per_batch")
+
+
+@dataclass
+class TrainOutputs:
+    """Where a run writes: one folder per pattern, and the folder of the stack's last.ckpt."""
+
+    model_dirs: dict[str, Path]
+    state_dir: Path
+
+    @classmethod
+    def in_root(cls, root: str | Path, patterns: list[str]) -> "TrainOutputs":
+        root = Path(root)
+        return cls({p: root / p for p in patterns}, root / "stack")
 
 
 def tune_malloc() -> bool:
@@ -50,40 +71,56 @@ def _check(cfg, section: str) -> None:
         raise ConfigError(f"[{section}]", e.field, e.problem) from None
 
 
-def _resume_from(out_dir: Path, train_cfg: TrainConfig, pattern: Pattern) -> str | None:
+def relevant(train: dict) -> dict:
+    return {k: v for k, v in train.items() if k not in NOT_TRAINING_RELEVANT}
+
+
+def check_resume(last: Path, patterns: list[str], model: dict, train: dict) -> None:
+    """A resume continues the run that wrote ``last`` only if it trains the same patterns with the same
+    model and the same training settings (epochs and the speed knobs may change)."""
+    import torch
+
+    from ..errors import DataError
+
+    try:
+        hp = torch.load(last, map_location="cpu", weights_only=True).get("hyper_parameters", {})
+    except Exception as e:  # noqa: BLE001 - truncated, not a checkpoint ...
+        raise DataError(last, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
+    was = {"patterns": hp.get("patterns"), "model": hp.get("model"), "train": relevant(hp.get("train") or {})}
+    now = {"patterns": list(patterns), "model": model, "train": relevant(train)}
+    diff = [f"{sec}.{k}: {was[sec].get(k)!r} in the checkpoint, {now[sec].get(k)!r} now"
+            for sec in ("model", "train") for k in sorted(set(was[sec] or {}) | set(now[sec]))
+            if (was[sec] or {}).get(k) != now[sec].get(k)]
+    if was["patterns"] != now["patterns"]:
+        diff.insert(0, f"patterns: {was['patterns']} in the checkpoint, {now['patterns']} now")
+    if diff:
+        raise ConfigError(f"{last} (train.resume)", "settings", "the checkpoint was trained with other settings, "
+                          f"so resuming would not train what you asked for: {'; '.join(diff[:6])}. "
+                          "Start afresh with --set train.resume=false (or delete the checkpoint)")
+
+
+def _resume_from(out: TrainOutputs, patterns: list[str], module_hp: dict, train_cfg: TrainConfig) -> str | None:
     """last.ckpt to resume from, or None for a fresh run (whose stale outputs are removed first:
     nothing of an earlier run may survive next to the new ones)."""
-    last = out_dir / "last.ckpt"
+    last = out.state_dir / "last.ckpt"
     if train_cfg.resume and last.is_file():
-        read_checkpoint(last, pattern.name)
+        check_resume(last, patterns, module_hp["model"], module_hp["train"])
         return str(last)
-    for name in OUTPUTS:
-        (out_dir / name).unlink(missing_ok=True)
+    last.unlink(missing_ok=True)
+    for d in out.model_dirs.values():
+        for name in ("model.ckpt", "train_metrics.json", "last.ckpt"):
+            (d / name).unlink(missing_ok=True)
     return None
 
 
-def _module(pattern: Pattern, model_cfg: ModelConfig, train_cfg: TrainConfig, norm: dict | None):
-    from .lit_module import LiBeamsNetModule
-
-    module = LiBeamsNetModule(pattern.name, asdict(model_cfg), optimizer=train_cfg.optimizer, lr=train_cfg.lr,
-                              weight_decay=train_cfg.weight_decay, batch_size=train_cfg.batch_size, seed=train_cfg.seed,
-                              compile_optimizer=train_cfg.compile_optimizer, fast_dropout=train_cfg.fast_dropout)
-    if model_cfg.normalize:
-        module.model.set_normalization(norm)
-    return module
-
-
-def _trainer(train_cfg: TrainConfig, out_dir: Path, callbacks, logger):
+def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
     import lightning.pytorch as pl
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 
-    # model.ckpt: best val_loss (saved when validation improves); last.ckpt: every epoch's end, after
-    # validation, so that resume never repeats a finished epoch (also with val_every > 1).
-    best_ckpt = ModelCheckpoint(dirpath=out_dir, filename="model", monitor="val_loss", mode="min", save_top_k=1,
-                                enable_version_counter=False, auto_insert_metric_name=False)
-    last_ckpt = ModelCheckpoint(dirpath=out_dir, filename="last", monitor=None, save_top_k=1,
+    # last.ckpt at every epoch's end, after validation, so that resume never repeats a finished epoch
+    last_ckpt = ModelCheckpoint(dirpath=state_dir, filename="last", monitor=None, save_top_k=1,
                                 save_on_train_epoch_end=True, enable_version_counter=False)
-    cbs = [best_ckpt, last_ckpt, *callbacks]
+    cbs = [last_ckpt, *callbacks]
     if train_cfg.progress_bar:
         cbs.append(TQDMProgressBar(refresh_rate=train_cfg.progress_refresh))
     try:
@@ -91,7 +128,7 @@ def _trainer(train_cfg: TrainConfig, out_dir: Path, callbacks, logger):
             max_epochs=train_cfg.epochs, accelerator=train_cfg.accelerator, devices=train_cfg.devices,
             strategy=train_cfg.strategy, precision=train_cfg.precision, logger=logger, callbacks=cbs,
             enable_progress_bar=train_cfg.progress_bar, enable_model_summary=False, num_sanity_val_steps=0,
-            check_val_every_n_epoch=train_cfg.val_every, default_root_dir=out_dir,
+            check_val_every_n_epoch=train_cfg.val_every, default_root_dir=state_dir, log_every_n_steps=1,
             plugins=[atomic_checkpoint_io()],
         )
     except Exception as e:  # Lightning's MisconfigurationException/ValueError: a bad accelerator/strategy/precision
@@ -107,63 +144,134 @@ def _fit(trainer, module, dm, ckpt_path: str | None) -> None:
         trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
 
 
-def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool) -> dict:
-    """train_metrics.json's numbers from the per-epoch history (``start``: first epoch of this run)."""
+def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool, stopped: int | None = None) -> dict:
+    """The train metrics of one pattern from its per-epoch history (``start``: first epoch of this run).
+    With early stopping the run of this network ended at ``stopped`` (its later epochs do not count)."""
+    if stopped is not None:
+        hist = [h for h in hist if h["epoch"] <= stopped]
     new = hist[start:]
     with_val = [h for h in hist if h.get("val_loss") is not None]
     best = min(with_val, key=lambda h: h["val_loss"]) if with_val else None
+    last_dead = next((h["dead_fraction"] for h in reversed(hist) if h.get("dead_fraction")), [])
     return {
-        "pattern": pattern,
         "best_val_loss": best["val_loss"] if best else None,
         "best_epoch": best["epoch"] if best else None,
         "epochs_run": len(hist),
         "epochs_this_run": len(new),
         "resumed_from_epoch": start if resumed else None,
+        "early_stopped": stopped is not None,
         "train_loss": hist[-1]["train_loss"] if hist else None,
         "val_loss": with_val[-1]["val_loss"] if with_val else None,
+        "dead_fraction_last_layer": last_dead[-1] if last_dead else None,
     }
 
 
-def train(pattern: Pattern | str, model_cfg: ModelConfig, train_cfg: TrainConfig, windows_dir: str | Path,
-          out_dir: str | Path, *, callbacks=(), logger=False, norm: dict | None = None) -> dict:
-    """Train one pattern's network; returns (and writes to out_dir/train_metrics.json):
-    pattern, best_val_loss, best_epoch (1-based; the weights in model.ckpt), epochs_run (total, incl.
-    before a resume), epochs_this_run, resumed_from_epoch, train_loss / val_loss (last epoch),
-    samples_per_s (training steps only, this run), wall_time_s (this call), n_train, n_val.
-    """
+def save_model_checkpoint(path: Path, pattern: str, module, state: dict) -> None:
+    """One pattern's weights as a checkpoint ``checkpoint.read_checkpoint`` / ``load_model`` reads."""
+    import torch
+
+    hp = {"pattern": pattern, "model": dict(module.hparams["model"]), "train": dict(module.hparams["train"])}
+    ckpt = {"hyper_parameters": hp, "state_dict": {f"model.{k}": v for k, v in state.items()},
+            "libeamsnet_history": list(module.history[pattern])}
+    with atomic_path(path, suffix=".ckpt") as tmp:
+        torch.save(ckpt, tmp)
+
+
+def _ridge_start(module, dm, model_cfg: ModelConfig) -> None:
+    """Every network starts as the ridge fit of its skip path (models/ridge_init.py)."""
+    from .ridge_init import ridge_init
+
+    if not model_cfg.skip:
+        raise ConfigError("[train]", "skip_init", "ridge needs model.skip: true (the path it initialises)")
+    nets = {p: module.net(p) for p in module.where}
+    ridge_init(nets, dm)
+    for p, net in nets.items():
+        i, k = module.where[p]
+        module.stacks[i].load_state_of(k, net.state_dict())
+
+
+def _epoch_zero(module, dm) -> None:
+    """The starting weights compete for the best epoch (as epoch 0): with a ridge start the network
+    can never end worse on the validation split than the linear fit it started from."""
+    import torch
+
+    acc, gyro, beams4, target4 = dm.split("val").tensors
+    with torch.no_grad():
+        for p, (i, k) in module.where.items():
+            pat = module.groups[i][k]
+            net = module.net(p)
+            pred = torch.cat([net(acc[j:j + 4096], gyro[j:j + 4096], beams4[j:j + 4096][:, pat.available_idx])
+                              for j in range(0, len(acc), 4096)])
+            val = float((pred - target4[:, pat.missing_idx]).double().square().mean())
+            module.best[p] = {"epoch": 0, "val_loss": val, "state": module.stacks[i].state_of(k)}
+
+
+def _write_models(module, out: TrainOutputs) -> None:
+    for p, d in out.model_dirs.items():
+        best = module.best.get(p)
+        i, k = module.where[p]
+        save_model_checkpoint(d / "model.ckpt", p, module, best["state"] if best else module.stacks[i].state_of(k))
+
+
+def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_cfg: TrainConfig,
+                   windows_dir: str | Path, out: TrainOutputs, *, callbacks=(), logger=False) -> dict[str, dict]:
+    """Train the networks of ``patterns`` in one stack (see the module docstring); -> {pattern: metrics}:
+    best_val_loss, best_epoch (1-based; the weights in model.ckpt), epochs_run, epochs_this_run,
+    resumed_from_epoch, early_stopped, train_loss / val_loss (last epoch), dead_fraction_last_layer,
+    samples_per_s (training samples per second, per network, this run), wall_time_s, n_train, n_val."""
     import lightning.pytorch as pl
     import torch
 
     from ..data.datamodule import WindowDataModule
+    from .lit_stack import StackModule
 
     t_start = time.perf_counter()
-    pattern = get_pattern(pattern) if isinstance(pattern, str) else pattern
+    names = [get_pattern(p).name if isinstance(p, str) else p.name for p in patterns]
     _check(model_cfg, "model")  # dataclasses built in code never went through the loader's check
     _check(train_cfg, "train")
-    windows_dir, out_dir = Path(windows_dir), Path(out_dir)
-
+    windows_dir = Path(windows_dir)
     # Everything that can be wrong with the inputs fails here, before the Trainer exists.
-    dm = WindowDataModule(windows_dir, pattern, train_cfg.batch_size, train_cfg.target, train_cfg.seed,
+    dm = WindowDataModule(windows_dir, None, train_cfg.batch_size, train_cfg.target, train_cfg.seed,
                           window=model_cfg.window, val_batch_size=train_cfg.val_batch_size,
                           steps_per_batch=train_cfg.steps_per_batch)
     dm.setup("fit")
-    if model_cfg.normalize and norm is None:
-        norm = read_norm(windows_dir)
-    ckpt_path = _resume_from(out_dir, train_cfg, pattern)
-
+    norm = read_norm(windows_dir) if model_cfg.normalize else None
+    hp = {"patterns": names, "model": asdict(model_cfg), "train": asdict(train_cfg), "norm": norm}
+    ckpt_path = _resume_from(out, names, hp, train_cfg)
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
     if train_cfg.malloc_tuning:
         tune_malloc()
     pl.seed_everything(train_cfg.seed, workers=True, verbose=False)
-    module = _module(pattern, model_cfg, train_cfg, norm)
-    _fit(_trainer(train_cfg, out_dir, callbacks, logger), module, dm, ckpt_path)
+    module = StackModule(**hp)
+    if train_cfg.skip_init == "ridge" and ckpt_path is None:
+        _ridge_start(module, dm, model_cfg)
+        _epoch_zero(module, dm)
+    _fit(_trainer(train_cfg, out.state_dir, callbacks, logger), module, dm, ckpt_path)
+    _write_models(module, out)
+    first = next(iter(module.history.values()))
+    start = len(first) if module.history_start is None else module.history_start  # None: nothing left to run
+    train_time = sum(h["train_time_s"] for h in first[start:])
+    speed = round(dm.n_train * (len(first) - start) / train_time, 1) if train_time > 0 else None
+    wall = round(time.perf_counter() - t_start, 3)
+    out = {}
+    for p in names:
+        m = summarize_history(p, module.history[p], start, ckpt_path is not None, module.stopped.get(p))
+        if p in module.best:  # the weights model.ckpt holds (epoch 0: the ridge start, see _epoch_zero)
+            m.update(best_val_loss=module.best[p]["val_loss"], best_epoch=module.best[p]["epoch"])
+        out[p] = {"pattern": p, **m, "samples_per_s": speed, "wall_time_s": wall, "n_train": dm.n_train,
+                  "n_val": dm.n_val}
+    return out
 
-    hist = module.history
-    start = len(hist) if module.history_start is None else module.history_start  # None: nothing left to run
-    metrics = summarize_history(pattern.name, hist, start, ckpt_path is not None)
-    train_time = sum(h["train_time_s"] for h in hist[start:])
-    metrics.update(samples_per_s=round(dm.n_train * (len(hist) - start) / train_time, 1) if train_time > 0 else None,
-                   wall_time_s=round(time.perf_counter() - t_start, 3), n_train=dm.n_train, n_val=dm.n_val)
+
+def train(pattern: Pattern | str, model_cfg: ModelConfig, train_cfg: TrainConfig, windows_dir: str | Path,
+          out_dir: str | Path, *, callbacks=(), logger=False) -> dict:
+    """Train one pattern's network into ``out_dir`` (model.ckpt, last.ckpt, train_metrics.json); returns
+    the metrics of ``train_patterns``."""
+    name = get_pattern(pattern).name if isinstance(pattern, str) else pattern.name
+    out_dir = Path(out_dir)
+    metrics = train_patterns([name], model_cfg, train_cfg, windows_dir, TrainOutputs({name: out_dir}, out_dir),
+                             callbacks=callbacks, logger=logger)[name]
     write_json(out_dir / "train_metrics.json", metrics)
     return metrics
+

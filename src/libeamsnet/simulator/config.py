@@ -189,7 +189,7 @@ class AhrsConfig:
     """The attitude channel a vehicle has (an AHRS or the INS's own attitude output), at the DVL pings:
     the true roll, pitch, yaw plus white noise of these standard deviations (AHRS grade)."""
 
-    roll_pitch_noise_deg: float = 0.1
+    roll_pitch_noise_deg: float = 0.05
     yaw_noise_deg: float = 0.5
 
     def check(self) -> None:

@@ -3,10 +3,13 @@
     out_dir/TrainAndValidation/IMU_in.npy      float64 (3, N*100, 2)  axis x,y,z; sensor 0 acc, 1 gyro
     out_dir/TrainAndValidation/V.npy           float64 (3, N)         DVL-frame velocity, 1 Hz
     out_dir/TrainAndValidation/mission_ids.npy int64 (N,)
-    out_dir/Test/IMU_in_test.npy, V_test.npy, mission_ids_test.npy   likewise ("another day")
+    out_dir/TrainAndValidation/attitude.npy    float64 (3, N)         the attitude channel: roll, pitch, yaw [rad]
+    out_dir/Test/IMU_in_test.npy, V_test.npy, mission_ids_test.npy, attitude_test.npy   likewise ("another day")
 
 DVL sample n is taken at t = n s and pairs with IMU samples 100n..100n+99 (t = n .. n+0.99 s). V is the
 true velocity over ground in the DVL frame; beam errors are added later by the ``synthesize`` stage.
+The attitude channel is the true attitude at the DVL samples plus white AHRS noise (``ahrs`` group),
+drawn from a stream of its own, so it changes none of the other files.
 """
 
 from __future__ import annotations
@@ -44,13 +47,23 @@ def simulate_mission(cfg: SimulatorConfig, part: str, index: int, seconds: int, 
     return traj, acc, gyro, dvl_velocity(traj, cfg)
 
 
+def attitude_channel(traj, cfg: SimulatorConfig, part: str, index: int) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw at the DVL samples (IMU samples 0, 100, ...) plus AHRS noise [rad]; the
+    noise has its own random stream (seed, part, mission, 1), so no other draw moves."""
+    rng = np.random.default_rng([cfg.seed, 1 if part == "test" else 0, index, 1])
+    euler = traj.euler[::100]
+    std = np.deg2rad([cfg.ahrs.roll_pitch_noise_deg, cfg.ahrs.roll_pitch_noise_deg, cfg.ahrs.yaw_noise_deg])
+    return euler + rng.standard_normal(euler.shape) * std
+
+
 def simulate_part(cfg: SimulatorConfig, part: str, first_id: int = 0):
-    """All missions of one part -> (IMU_in (3, N*100, 2), V (3, N), mission ids (N,), summary)."""
+    """All missions of one part -> (IMU_in (3, N*100, 2), V (3, N), mission ids (N,), attitude (3, N), summary)."""
     total = cfg.day(part).seconds
     secs = mission_seconds(total, cfg.day(part).missions)
     imu_in = np.empty((3, 100 * total, 2))
     v = np.empty((3, total))
     ids = np.empty(total, dtype=np.int64)
+    att = np.empty((3, total))
     fwd = []
     n0 = 0
     # the BeamsNet day has its slow manoeuvring in the later missions (validation quarter: 1.15 m/s)
@@ -61,12 +74,13 @@ def simulate_part(cfg: SimulatorConfig, part: str, first_id: int = 0):
         imu_in[:, 100 * n0:100 * (n0 + s), 1] = gyro.T
         v[:, n0:n0 + s] = dvl.T
         ids[n0:n0 + s] = first_id + i
+        att[:, n0:n0 + s] = attitude_channel(traj, cfg, part, i).T
         fwd.append(traj.v_b[::100, 0])
         n0 += s
     speed = np.linalg.norm(v, axis=0)
     summary = {"seconds": total, "missions": len(secs), "mean_speed_mps": round(float(speed.mean()), 4),
                "mean_forward_mps": round(float(np.concatenate(fwd).mean()), 4)}
-    return imu_in, v, ids, summary
+    return imu_in, v, ids, att, summary
 
 
 def simulate(cfg: SimulatorConfig, out_dir: str | Path) -> dict:
@@ -74,13 +88,15 @@ def simulate(cfg: SimulatorConfig, out_dir: str | Path) -> dict:
     cfg.check()
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    imu, v, ids, tv = simulate_part(cfg, "train_val", 0)
+    imu, v, ids, att, tv = simulate_part(cfg, "train_val", 0)
     save_npy(out_dir / "TrainAndValidation" / "IMU_in.npy", imu)
     save_npy(out_dir / "TrainAndValidation" / "V.npy", v)
     save_npy(out_dir / "TrainAndValidation" / "mission_ids.npy", ids)
+    save_npy(out_dir / "TrainAndValidation" / "attitude.npy", att)
     del imu
-    imu, v, ids, te = simulate_part(cfg, "test", tv["missions"])
+    imu, v, ids, att, te = simulate_part(cfg, "test", tv["missions"])
     save_npy(out_dir / "Test" / "IMU_in_test.npy", imu)
     save_npy(out_dir / "Test" / "V_test.npy", v)
     save_npy(out_dir / "Test" / "mission_ids_test.npy", ids)
+    save_npy(out_dir / "Test" / "attitude_test.npy", att)
     return {"train_val": tv, "test": te, "elapsed_s": round(time.perf_counter() - t0, 2)}

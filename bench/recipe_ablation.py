@@ -1,0 +1,127 @@
+"""The training recipe, chosen on the validation split: every variant trains the ten patterns at once
+(one stack) and is scored on the val split only; the test split is never read.
+
+Per pattern and variant: validation speed RMSE of the network (after LS), of the ``linear`` ridge
+reference and of MMSE, the IMU-ablation gap (ablation RMSE / model RMSE) and the dead fraction of the
+last hidden layer. The variants are the default recipe (``models.config.RECIPES["default"]``) with one
+choice changed at a time, plus the paper recipe.
+
+Usage: python bench/recipe_ablation.py [--windows data/windows] [--variants default,paper,...]
+       [--epochs N] [--out bench/results/recipe_ablation.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from libeamsnet.data.windows import load_windows
+from libeamsnet.evaluation.evaluate import References
+from libeamsnet.io import write_json
+from libeamsnet.models.checkpoint import load_model
+from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig
+from libeamsnet.models.inference import imu_mean_windows, model_velocity, predict_missing
+from libeamsnet.models.training import TrainOutputs, train_patterns
+from libeamsnet.patterns import PATTERN_NAMES, get_pattern
+from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+from libeamsnet.physics.metrics import speed_metrics
+
+# name -> (model changes, train changes) on top of the default recipe
+VARIANTS = {
+    "default": ({}, {}),
+    "paper": None,  # the paper recipe as is
+    "no-normalize": ({"normalize": False}, {}),
+    "kaiming-init": ({"init": "kaiming_uniform"}, {}),
+    "no-stats": ({"stats": False}, {}),
+    "no-skip": ({"skip": False}, {}),
+    "no-fuse": ({"fuse_beams": False}, {}),
+    "no-pool": ({"pool": 1}, {}),
+    "paper-widths": ({"hidden": [512, 256, 64]}, {}),
+    "no-dropout": ({"dropout": 0.0}, {}),
+    "dropout-0.3": ({"dropout": 0.3}, {}),
+    "gelu": ({"activation": "gelu"}, {}),
+    "no-ridge-start": ({}, {"skip_init": "default"}),
+    "rmsprop": ({}, {"optimizer": "rmsprop", "lr": 1e-3}),
+    "constant-lr": ({}, {"scheduler": "none"}),
+    "no-clip": ({}, {"grad_clip": 0.0}),
+    "no-early-stop": ({}, {"patience": 0}),
+    "batch-32": ({}, {"batch_size": 32}),
+    "reference-target": ({}, {"target": "reference"}),
+    "lr-5e-3": ({}, {"lr": 5e-3}),
+    "lr-1e-3": ({}, {"lr": 1e-3}),
+}
+
+
+def configs(name: str, epochs: int | None) -> tuple[ModelConfig, TrainConfig]:
+    speed = {"progress_bar": False}
+    if VARIANTS[name] is None:
+        m, t = ModelConfig(), TrainConfig(**speed)
+    else:
+        dm, dt = VARIANTS[name]
+        m = ModelConfig(**{**RECIPES["default"]["model"], **dm})
+        t = TrainConfig(**{**RECIPES["default"]["train"], "recipe": "default", **dt, **speed})
+    if epochs:
+        t = dataclasses.replace(t, epochs=epochs, warmup_epochs=min(t.warmup_epochs, epochs - 1))
+    return m, t
+
+
+def score(windows: Path, folder: Path, patterns: list[str]) -> dict:
+    """Validation metrics of the trained networks and the references."""
+    H = beam_matrix(SynthesizeConfig().tilt_deg)
+    keys = ("acc", "gyro", "v", "beams_meas", "beams_ref")
+    train, val = load_windows(windows / "train.npz", 100, keys), load_windows(windows / "val.npz", 100, keys)
+    v = val["v"].astype(np.float64)
+    beams = val["beams_meas"].astype(np.float64)
+    out = {}
+    for name in patterns:
+        p = get_pattern(name)
+        refs = References.fit(p, train, val, H, SynthesizeConfig(), True)
+        model = load_model(folder / name / "model.ckpt", name)
+        pred = predict_missing(model, val["acc"], val["gyro"], val["beams_meas"][:, p.available_idx])
+        abl = predict_missing(model, *imu_mean_windows(train), val["beams_meas"][:, p.available_idx])
+        rmse = speed_metrics(v, model_velocity(H, p, beams, pred))["rmse"]
+        out[name] = {"rmse": rmse,
+                     "ablation_rmse": speed_metrics(v, model_velocity(H, p, beams, abl))["rmse"],
+                     "linear_rmse": speed_metrics(v, refs.linear.velocity(val, H))["rmse"],
+                     "mmse_rmse": speed_metrics(v, refs.mmse.predict(beams))["rmse"]}
+        out[name]["ablation_gap"] = out[name]["ablation_rmse"] / rmse
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", default="data/windows")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (a quick look)")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "recipe_ablation.json"))
+    a = ap.parse_args()
+    windows = Path(a.windows)
+    results = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {"variants": {}}
+    for name in a.variants.split(","):
+        m, t = configs(name, a.epochs)
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            tm = train_patterns(list(PATTERN_NAMES), m, t, windows, TrainOutputs.in_root(tmp, list(PATTERN_NAMES)))
+            seconds = time.perf_counter() - t0
+            val = score(windows, Path(tmp), list(PATTERN_NAMES))
+        for p in val:
+            val[p].update(dead_last=tm[p]["dead_fraction_last_layer"], best_epoch=tm[p]["best_epoch"],
+                          epochs_run=tm[p]["epochs_run"])
+        results["variants"][name] = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t),
+                                     "seconds": round(seconds, 1), "val": val}
+        ratio = np.mean([val[p]["rmse"] / val[p]["linear_rmse"] for p in val])
+        print(f"{name:18s} {seconds:6.0f} s  mean val RMSE / linear {ratio:.3f}  " +
+              " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val), flush=True)
+        results["command"] = "python bench/recipe_ablation.py " + " ".join(
+            f"--{k} {v}" for k, v in (("windows", a.windows), ("epochs", a.epochs)) if v)
+        write_json(a.out, results)
+
+
+if __name__ == "__main__":
+    main()

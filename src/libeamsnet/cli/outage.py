@@ -1,0 +1,107 @@
+"""DVC stage `outage`: contiguous beam outages in the val and test splits, the INS/DVL filter and the
+references on them (docs/ekf.md, "Outage benchmark").
+
+Reads data/raw (IMU, DVL times, attitude channel, meta.json's vehicle), data/beams (measured beams),
+data/windows/train.npz (the MMSE prior), models/<pattern>/model.ckpt (the memoryless networks) and the
+`outage`, `ekf`, `synthesize`, `window` sections. Writes <out>/summary.json ({split: {estimator:
+{pattern: {duration_s: {rmse, vaf, drift_m, n}}}}}; the test split also as the top level, the shape
+docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/curves/<pattern>.csv
+(RMS speed error against the time since the outage began, every estimator) and <out>/envelope.csv.
+Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] [--raw data/raw]
+       [--beams data/beams] [--windows data/windows] [--models models] [--out metrics/outage]
+"""
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from ..config import load_section, read_params
+from ..errors import ConfigError
+from ..data.rawdata import load_split
+from ..io import load_npz, write_json, write_text
+from ..patterns import PATTERN_NAMES, get_pattern
+from .common import base_parser
+
+VEHICLE = ("dvl_mounting_yaw_deg", "dvl_lever_arm_m", "latitude_deg", "gravity_mps2", "earth_rate")
+FROM_DATA = (*VEHICLE, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt_deg")
+
+
+def _context(a, windows: Path, models_dir: Path, vehicle: dict):
+    from ..data.windows import load_windows
+    from ..evaluation.outage_run import Context
+    from ..models.checkpoint import load_model
+    from ..nav.config import with_error_model
+    from ..physics.baselines import fit_gaussian_prior, mmse_from_config
+    from ..physics.beams import beam_matrix
+    from ..simulator.sensors import mounting_matrix
+
+    synth = load_section("synthesize", a.params, a.overrides)
+    given = set((read_params(a.params, a.overrides).get("ekf") or {})) & set(FROM_DATA)
+    if given:
+        raise ConfigError(f"{a.params} [ekf]", sorted(given)[0], "comes from the data (data/raw/meta.json's vehicle, "
+                          "the synthesize section's error model); set it there, not in ekf")
+    fcfg = with_error_model(load_section("ekf", a.params, a.overrides), synth)
+    fcfg = dataclasses.replace(fcfg, **{k: vehicle[k] for k in VEHICLE})
+    prior = fit_gaussian_prior(load_windows(windows / "train.npz", 100, ("v",))["v"])
+    mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
+    models = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
+              if (models_dir / p / "model.ckpt").is_file()}
+    return Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
+                   models, load_section("window", a.params, a.overrides))
+
+
+def _curves_csv(curves: dict) -> dict[str, str]:
+    """One CSV per pattern, long format: seconds since the outage began, method (the estimator), the RMS
+    speed error there."""
+    out = {}
+    for pattern, by_est in curves.items():
+        lines = ["seconds,method,rms_speed_error"]
+        for est, (seconds, rms) in by_est.items():
+            lines += [f"{t:g},{est},{r:.6f}" for t, r in zip(seconds, rms)]
+        out[pattern] = "\n".join(lines) + "\n"
+    return out
+
+
+def main(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("windows", "data/windows"),
+                          ("models", "models"), ("out", "metrics/outage")):
+        p.add_argument(f"--{name}", default=default)
+    a = p.parse_args(argv)
+    cfg = load_section("outage", a.params, a.overrides)
+    meta = json.loads((Path(a.raw) / "meta.json").read_text())
+    from ..evaluation.outage_run import run_split
+
+    ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
+    out, t0 = Path(a.out), time.perf_counter()
+    summary, health = {}, {}
+    for split in cfg.splits:
+        raw = load_split(Path(a.raw) / f"{split}.npz")
+        beams = load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"]
+        res = run_split(raw, beams, cfg, ctx)
+        summary[split], health[split] = res.summary, res.health
+        if split == "test" or len(cfg.splits) == 1:
+            for pattern, text in _curves_csv(res.curves).items():
+                write_text(out / "curves" / f"{pattern}.csv", text)
+            e = res.envelope
+            if e:
+                rows = [f"{s:g}," + ",".join(f"{x:.6f}" for x in (*err, *sig))
+                        for s, err, sig in zip(e["seconds"], e["error"], e["three_sigma"])]
+                write_text(out / "envelope.csv", "seconds,error_x,error_y,error_z,three_sigma_x,three_sigma_y,"
+                                                 "three_sigma_z\n" + "\n".join(rows) + "\n")
+        print(f"outage: {split}: {len(raw.missions())} mission(s), filter NIS per beam "
+              + ", ".join(f"{res.health[f'nis_beam_{b}']:.2f}" for b in range(1, 5)))
+    top = summary.get("test") or summary[cfg.splits[0]]
+    write_json(out / "summary.json", {**top, "splits": summary, "seconds": round(time.perf_counter() - t0, 2)})
+    write_json(out / "health.json", health)
+    _print_table(top)
+    return summary
+
+
+def _print_table(top: dict) -> None:
+    for pattern in ("missing-2-4", "missing-1-2-3-4"):
+        for est, by_p in top.items():
+            cells = by_p.get(pattern, {})
+            line = "  ".join(f"{d}s {c['rmse']:.3f}" for d, c in cells.items() if "rmse" in c)
+            print(f"{pattern:16s} {est:10s} speed RMSE [m/s]: {line}")

@@ -1,0 +1,96 @@
+"""The ``linear`` reference: ridge regression of the missing beams on the available beams and a few
+per-window IMU statistics, then least squares on all four beams.
+
+It answers "what does a linear learner get from the same inputs?", so that a network is judged against
+more than the model-free MMSE. Features of one sample (``imu_features``; 6 IMU channels, acc x, y, z and
+gyro x, y, z):
+
+* the available measured beams (k values),
+* per channel: the mean and the standard deviation over the 1-s window (12),
+* per channel: the means of ``n_sub`` equal sub-windows minus the window mean (6 ``n_sub``): the trend
+  within the second (accelerating, turning in or out).
+
+Fitted on the training split only (features standardised with the training statistics; intercept not
+penalised); the ridge strength ``alpha`` is the one of ``ALPHAS`` with the lowest validation speed RMSE
+after LS. The test split never influences the fit or the choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..patterns import Pattern
+from ..physics.beams import least_squares
+from ..physics.metrics import speed_metrics
+
+ALPHAS = tuple(float(a) for a in np.logspace(-3, 4, 15))  # relative to the number of training samples
+N_SUB = 4
+
+
+def imu_features(acc: np.ndarray, gyro: np.ndarray, n_sub: int = N_SUB) -> np.ndarray:
+    """(N, 3, W) acc and gyro windows -> (N, 12 + 6 n_sub) float64 statistics (see the module docstring)."""
+    imu = np.concatenate([np.asarray(acc, np.float64), np.asarray(gyro, np.float64)], axis=1)  # (N, 6, W)
+    mean = imu.mean(axis=2)
+    std = imu.std(axis=2)
+    w = imu.shape[2] - imu.shape[2] % n_sub  # equal sub-windows (the last samples of an odd length are left out)
+    sub = imu[:, :, :w].reshape(len(imu), 6, n_sub, w // n_sub).mean(axis=3) - mean[:, :, None]
+    return np.concatenate([mean, std, sub.reshape(len(imu), -1)], axis=1)
+
+
+def design(pattern: Pattern, d: dict, n_sub: int = N_SUB) -> np.ndarray:
+    """The features of every sample of a window split ``d`` (acc, gyro, beams_meas)."""
+    beams = np.asarray(d["beams_meas"], np.float64)[:, pattern.available_idx]
+    return np.concatenate([beams, imu_features(d["acc"], d["gyro"], n_sub)], axis=1)
+
+
+@dataclass(frozen=True)
+class RidgeReference:
+    """missing = ((x - mu) / sd) @ coef + intercept, for x = ``design(pattern, d)``."""
+
+    pattern: Pattern
+    mu: np.ndarray
+    sd: np.ndarray
+    coef: np.ndarray  # (n_features, n_missing)
+    intercept: np.ndarray  # (n_missing,)
+    alpha: float
+    n_sub: int = N_SUB
+
+    def predict_missing(self, d: dict) -> np.ndarray:
+        x = (design(self.pattern, d, self.n_sub) - self.mu) / self.sd
+        return x @ self.coef + self.intercept
+
+    def velocity(self, d: dict, H: np.ndarray) -> np.ndarray:
+        full = np.array(d["beams_meas"], dtype=np.float64, copy=True)
+        full[:, self.pattern.missing_idx] = self.predict_missing(d)
+        return least_squares(H, full)
+
+
+def ridge(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge on standardised ``x`` with an unpenalised intercept: (coef, intercept); ``alpha`` is
+    scaled by the number of samples (so one grid fits every split size)."""
+    xm, ym = x.mean(axis=0), y.mean(axis=0)
+    xc, yc = x - xm, y - ym
+    gram = xc.T @ xc + alpha * len(x) * np.eye(x.shape[1])
+    coef = np.linalg.solve(gram, xc.T @ yc)
+    return coef, ym - xm @ coef
+
+
+def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray, target: str = "beams_meas",
+                        alphas=ALPHAS) -> RidgeReference:
+    """Fit on ``train`` for every alpha; keep the one with the lowest validation speed RMSE after LS."""
+    x = design(pattern, train)
+    mu, sd = x.mean(axis=0), x.std(axis=0)
+    sd = np.where(sd > 1e-12, sd, 1.0)  # a constant feature (e.g. a noise-free channel) carries nothing
+    xs = (x - mu) / sd
+    y = np.asarray(train[target], np.float64)[:, pattern.missing_idx]
+    v_val = np.asarray(val["v"], np.float64)
+    best = None
+    for alpha in alphas:
+        coef, b = ridge(xs, y, alpha)
+        ref = RidgeReference(pattern, mu, sd, coef, b, float(alpha))
+        rmse = speed_metrics(v_val, ref.velocity(val, H))["rmse"]
+        if best is None or rmse < best[0]:
+            best = (rmse, ref)
+    return best[1]

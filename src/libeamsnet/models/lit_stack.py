@@ -1,0 +1,255 @@
+"""The LightningModule that trains any set of patterns' networks at once (``stack.StackedNets``).
+
+One shared, seeded minibatch stream (``data.datamodule.WindowDataModule(pattern=None)`` yields all four
+beams); per network: its loss, its optimizer state (the optimizers are elementwise), its gradient
+clipping, its early stopping and its best-validation weights. A network trained here equals the same
+network trained alone (one pattern; same seed and batch order) to float tolerance
+(``tests/unit/test_stack.py``), so one module serves the pipeline (ten patterns) and an Optuna trial
+(one). Manual optimization: a Lightning batch may hold several minibatches (one optimizer step each,
+``steps_per_batch``), so Lightning's per-batch cost is paid once per chunk; the optimizer is stepped
+through Lightning's public ``LightningOptimizer.step``.
+
+Per network and epoch it records (``history[pattern]``): train/val loss, learning rate, the mean
+gradient norm, and the fraction of dead units of each ReLU layer (zero on every sample of the first
+validation batch) - what tells whether a network learns (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+import torch.nn.functional as F
+from lightning.pytorch import LightningModule
+from torch import nn
+
+from ..errors import LibeamsnetError
+from ..patterns import get_pattern
+from .components.dropout import use_fast_dropout
+from .components.optimizers import build_optimizer
+from .config import ModelConfig
+from .net import LiBeamsNet
+from .schedule import lr_factor
+from .stack import StackedNets, clip_per_network, group_patterns
+
+
+class TrainingDiverged(LibeamsnetError, FloatingPointError):
+    """The epoch's training loss is NaN/inf (usually a too-large learning rate)."""
+
+
+def make_net(cfg: ModelConfig, pattern, seed: int, norm: dict | None, fast_dropout: bool) -> LiBeamsNet:
+    """One network with the initial weights a solo run with ``seed`` would draw."""
+    torch.manual_seed(seed)
+    net = LiBeamsNet(cfg, pattern)
+    if cfg.normalize:
+        net.set_normalization(norm)
+    if fast_dropout:
+        use_fast_dropout(net)
+    return net
+
+
+class StackModule(LightningModule):
+    """hparams: ``patterns`` (names), ``model`` (ModelConfig fields), ``train`` (TrainConfig fields),
+    ``norm`` (window statistics when the model normalises). Saved in every checkpoint."""
+
+    def __init__(self, patterns: list[str], model: dict, train: dict, norm: dict | None = None):
+        super().__init__()
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        self.cfg, self.tc = ModelConfig(**model), dict(train)
+        pats = [get_pattern(p) for p in patterns]
+        self.groups = group_patterns(pats)
+        self.stacks = nn.ModuleList([
+            StackedNets([make_net(self.cfg, p, self.tc["seed"], norm, self.tc["fast_dropout"]) for p in g])
+            for g in self.groups])
+        for i, g in enumerate(self.groups):
+            self.register_buffer(f"avail_{i}", torch.tensor([p.available_idx for p in g]), persistent=False)
+            self.register_buffer(f"missing_{i}", torch.tensor([p.missing_idx for p in g]), persistent=False)
+        self.where = {p.name: (i, k) for i, g in enumerate(self.groups) for k, p in enumerate(g)}
+        self.history: dict[str, list[dict]] = {p: [] for p in patterns}
+        self.best: dict[str, dict] = {}  # pattern -> {"epoch", "val_loss", "state"}
+        self.stopped: dict[str, int] = {}  # pattern -> the epoch its early stopping ended it
+        self.bad_epochs: dict[str, int] = {p: 0 for p in patterns}
+        self.history_start: int | None = None
+        self._val_batch = None
+        self._reset_epoch()
+
+    # ------------------------------------------------------------------------------ networks
+    def net(self, pattern: str) -> LiBeamsNet:
+        """Network ``pattern`` as a plain, eval-mode LiBeamsNet with its current weights."""
+        i, k = self.where[pattern]
+        with torch.device("meta"):  # no weight initialisation (and no draw from the random stream)
+            net = LiBeamsNet(self.cfg, get_pattern(pattern))
+        net.load_state_dict(self.stacks[i].state_of(k), assign=True)
+        return net.eval()
+
+    @property
+    def model(self) -> LiBeamsNet:
+        """The one network of a single-pattern module (what per-trial callbacks score)."""
+        if len(self.where) != 1:
+            raise AttributeError("StackModule.model exists for one pattern only; use net(pattern)")
+        return self.net(next(iter(self.where)))
+
+    def forward_group(self, i: int, acc, gyro, beams4):
+        """(K, B, m) outputs of group ``i`` and the (K, B, k) inputs it took."""
+        inp = beams4[:, getattr(self, f"avail_{i}")].permute(1, 0, 2)
+        return self.stacks[i](acc, gyro, inp)
+
+    def targets(self, i: int, target4):
+        return target4[:, getattr(self, f"missing_{i}")].permute(1, 0, 2)
+
+    # ------------------------------------------------------------------------------ optimization
+    def configure_optimizers(self):
+        tc = self.tc
+        compile_ok = tc["compile_optimizer"] and tc["scheduler"] == "none"  # a compiled step bakes the lr in
+        return build_optimizer(tc["optimizer"], self.parameters(), tc["lr"], tc["weight_decay"], compile_ok)
+
+    def _set_lr(self, opt) -> float:
+        steps = max(1, self.trainer.estimated_stepping_batches) * self.tc["steps_per_batch"]
+        factor = lr_factor(self.tc["scheduler"], self._step, steps, self.tc["warmup_epochs"] / max(self.tc["epochs"], 1))
+        lr = self.tc["lr"] * factor
+        for g in opt.param_groups:
+            g["lr"] = lr
+        return lr
+
+    def training_step(self, batch, batch_idx):
+        acc, gyro, beams4, target4 = batch
+        lopt = self.optimizers()
+        bs = self.tc["batch_size"]
+        for s in range(0, target4.shape[0], bs):
+            sl = slice(s, s + bs)
+            losses = self._minibatch_losses(acc[sl], gyro[sl], beams4[sl], target4[sl])
+            lopt.zero_grad()
+            self.manual_backward(torch.cat(losses).sum())
+            norms = [clip_per_network(list(st.parameters()), self.tc["grad_clip"]) for st in self.stacks]
+            self._lr = self._set_lr(lopt)
+            lopt.step()
+            self._step += 1
+            n = target4[sl].shape[0]
+            self._sums.append((torch.cat(losses).detach(), n, torch.cat(norms).detach()))
+
+    def _minibatch_losses(self, acc, gyro, beams4, target4) -> list[torch.Tensor]:
+        """Per network MSE (K,) of each group. Every group sees the dropout mask a solo run would
+        draw: the random state is rewound before each group."""
+        state = torch.get_rng_state()
+        out = []
+        for i in range(len(self.stacks)):
+            torch.set_rng_state(state)
+            pred = self.forward_group(i, acc, gyro, beams4)
+            out.append(F.mse_loss(pred, self.targets(i, target4), reduction="none").mean(dim=(1, 2)))
+        return out
+
+    # ------------------------------------------------------------------------------ epochs
+    def _reset_epoch(self) -> None:
+        self._sums: list[tuple[torch.Tensor, int, torch.Tensor]] = []
+        self._val_sse: list[torch.Tensor] = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups]
+        self._val_n = 0
+        self._lr = float("nan")
+
+    def on_train_start(self) -> None:
+        self.history_start = len(next(iter(self.history.values())))
+        self._step = self.global_step  # optimizer steps so far (manual optimization counts each step)
+
+    def on_train_epoch_start(self) -> None:
+        # Dropout masks from a generator state that depends only on (seed, epoch), like the shuffling:
+        # a run resumed from last.ckpt then continues exactly as the uninterrupted run would have.
+        torch.manual_seed(self.tc["seed"] * 1_000_003 + self.current_epoch + 1)
+        for st in self.stacks:
+            st.set_train_mode(True)
+        self._reset_epoch()
+        self._epoch_t0, self._train_time = time.perf_counter(), None
+
+    def _train_means(self) -> tuple[list[float], list[float]]:
+        """Per network (patterns order of self.where): sample-weighted mean loss and mean grad norm."""
+        if not self._sums:
+            nan = [float("nan")] * len(self.where)
+            return nan, nan
+        losses = torch.stack([l for l, _, _ in self._sums]).double()
+        counts = torch.tensor([n for _, n, _ in self._sums], dtype=torch.float64)
+        norms = torch.stack([g for _, _, g in self._sums]).double()
+        return ((losses * counts[:, None]).sum(0) / counts.sum()).tolist(), norms.mean(0).tolist()
+
+    def on_validation_epoch_start(self) -> None:
+        if self.trainer.training and getattr(self, "_train_time", 0) is None:
+            self._train_time = time.perf_counter() - self._epoch_t0  # training steps only
+        for st in self.stacks:
+            st.set_train_mode(False)
+        self._val_sse = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups]
+        self._val_n = 0
+
+    def validation_step(self, batch, batch_idx):
+        acc, gyro, beams4, target4 = batch
+        if batch_idx == 0:
+            self._val_batch = (acc, gyro, beams4)
+        for i in range(len(self.stacks)):
+            err = self.forward_group(i, acc, gyro, beams4) - self.targets(i, target4)
+            self._val_sse[i] += err.double().square().sum(dim=(1, 2))
+        self._val_n += target4.shape[0]
+
+    def _val_losses(self) -> dict[str, float]:
+        out = {}
+        for p, (i, k) in self.where.items():
+            m = len(self.groups[i][k].missing)
+            out[p] = float(self._val_sse[i][k] / max(self._val_n * m, 1))
+        return out
+
+    def on_validation_epoch_end(self) -> None:
+        if self.trainer.sanity_checking or self.trainer.state.fn != "fit":
+            return
+        val = self._val_losses()
+        if len(val) == 1:
+            self.log("val_loss", next(iter(val.values())), on_step=False, on_epoch=True)
+        self._record(val)
+
+    def on_train_epoch_end(self) -> None:
+        first = next(iter(self.history.values()))
+        if not first or first[-1]["epoch"] != self.current_epoch + 1:
+            self._record(None)  # an epoch without validation (val_every > 1)
+        for st in self.stacks:
+            st.set_train_mode(True)
+
+    def _record(self, val: dict[str, float] | None) -> None:
+        from .health import dead_fractions
+
+        if self._train_time is None:
+            self._train_time = time.perf_counter() - self._epoch_t0
+        losses, norms = self._train_means()
+        epoch = self.current_epoch + 1
+        for j, p in enumerate(self.where):
+            if not math.isfinite(losses[j]) and p not in self.stopped:
+                raise TrainingDiverged(f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)")
+            rec = {"epoch": epoch, "train_loss": losses[j], "val_loss": None if val is None else val[p],
+                   "train_time_s": round(self._train_time, 4), "lr": self._lr, "grad_norm": norms[j]}
+            if val is not None and self._val_batch is not None:
+                rec["dead_fraction"] = dead_fractions(self.net(p), *self._val_batch, get_pattern(p))
+                self._early_stopping(p, epoch, val[p])
+            self.history[p].append(rec)
+        if self.stopped and len(self.stopped) == len(self.where):
+            self.trainer.should_stop = True
+
+    def _early_stopping(self, p: str, epoch: int, val_loss: float) -> None:
+        """Best-validation weights per network; a network whose val loss has not improved for
+        ``patience`` epochs is stopped (its best is final; the others go on)."""
+        if p in self.stopped:
+            return
+        best = self.best.get(p)
+        if best is None or val_loss < best["val_loss"]:
+            i, k = self.where[p]
+            self.best[p] = {"epoch": epoch, "val_loss": val_loss, "state": self.stacks[i].state_of(k)}
+            self.bad_epochs[p] = 0
+        else:
+            self.bad_epochs[p] += 1
+            if self.tc["patience"] and self.bad_epochs[p] >= self.tc["patience"]:
+                self.stopped[p] = epoch
+
+    # ------------------------------------------------------------------------------ checkpoints
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["libeamsnet_stack"] = {"history": self.history, "best": self.best, "stopped": self.stopped,
+                                          "bad_epochs": self.bad_epochs}
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        state = checkpoint.get("libeamsnet_stack", {})
+        self.history = state.get("history", self.history)
+        self.best, self.stopped = state.get("best", {}), state.get("stopped", {})
+        self.bad_epochs = state.get("bad_epochs", self.bad_epochs)

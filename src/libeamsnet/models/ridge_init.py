@@ -1,0 +1,65 @@
+"""Start every network at the ridge regression of its linear path (``train.skip_init: ridge``).
+
+With ``model.skip`` the network is ``head(MLP(features)) + skip([beams, statistics])``. Fitted in
+closed form on the training windows (the strength chosen on the validation windows), the skip path
+alone is the ``linear`` reference of the evaluation, on the same normalised inputs the network sees;
+the head starts at zero, so the untrained network *is* that regression and training only adds what
+the MLP finds on top of it (early stopping keeps the epoch where that helps the validation loss).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+ALPHAS = tuple(float(a) for a in np.logspace(-4, 2, 13))
+
+
+@torch.no_grad()
+def skip_inputs(net, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
+    """What the network's skip path takes: [normalised beams, statistics of the normalised IMU]."""
+    from .net import window_stats
+
+    if net.cfg.normalize:
+        acc, gyro = (acc - net.acc_mean) / net.acc_std, (gyro - net.gyro_mean) / net.gyro_std
+        beams = (beams - net.beams_mean) / net.beams_std
+    return torch.cat([beams, window_stats(acc, gyro)], dim=1) if net.cfg.stats else beams
+
+
+def _solve(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    xm, ym = x.mean(0), y.mean(0)
+    xc = x - xm
+    coef = np.linalg.solve(xc.T @ xc + alpha * len(x) * np.eye(x.shape[1]), xc.T @ (y - ym))
+    return coef, ym - xm @ coef
+
+
+def fit_skip(net, train: tuple, val: tuple) -> float:
+    """Set ``net.skip`` to the ridge fit of the targets on its inputs (train), alpha by validation MSE;
+    zero the head. ``train``/``val``: (acc, gyro, beams_available, targets) tensors. -> the alpha."""
+    xs = [skip_inputs(net, *split[:3]).double().numpy() for split in (train, val)]
+    ys = [split[3].double().numpy() for split in (train, val)]
+    best = None
+    for alpha in ALPHAS:
+        coef, b = _solve(xs[0], ys[0], alpha)
+        mse = float(np.mean((xs[1] @ coef + b - ys[1]) ** 2))
+        if best is None or mse < best[0]:
+            best = (mse, alpha, coef, b)
+    _, alpha, coef, b = best
+    with torch.no_grad():
+        net.skip.weight.copy_(torch.as_tensor(coef.T, dtype=net.skip.weight.dtype))
+        net.skip.bias.copy_(torch.as_tensor(b, dtype=net.skip.bias.dtype))
+        net.head.weight.zero_()
+        net.head.bias.zero_()
+    return alpha
+
+
+def ridge_init(nets: dict, dm) -> dict[str, float]:
+    """``fit_skip`` for every pattern's network (``nets``: pattern -> LiBeamsNet) from the datamodule's
+    train and val splits (all four beams: each network takes its own columns). -> pattern -> alpha."""
+    tr, va = dm.split("train").tensors, dm.split("val").tensors
+    out = {}
+    for name, net in nets.items():
+        p = net.pattern
+        pick = lambda t: (t[0], t[1], t[2][:, p.available_idx], t[3][:, p.missing_idx])
+        out[name] = fit_skip(net, pick(tr), pick(va))
+    return out

@@ -1,0 +1,114 @@
+"""Several networks of one architecture trained as one: stacked parameters, one vectorised forward.
+
+The ten patterns' networks share the input windows and the layers; they differ only in which beams
+go in and which come out. ``StackedNets`` holds the parameters of K networks of the same shape as
+tensors with a leading K dimension (``torch.func.stack_module_state``) and runs them with
+``torch.func.vmap(functional_call)``: every kernel does K networks' work for one launch. The shared
+IMU windows are not copied (vmap's ``in_dims=None``); the beams are per network (K, B, k).
+
+Why the numbers equal K separate trainings (``tests/unit/test_stack.py``):
+
+* each network is built after re-seeding, so its initial weights are those of a solo run;
+* ``randomness="same"``: a dropout layer draws one mask for the batch, as a solo run draws it;
+* the optimizers are elementwise (RMSprop, Adam, AdamW, SGD), so one over the stacked tensors is K
+  independent optimizers; weight decay too. Gradient clipping is per network (``clip_per_network``).
+
+Networks of different shapes (the pairs have 2 inputs and 2 outputs, the three-missing patterns 1 and 3)
+go in different stacks (``group_patterns``).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+from torch.func import functional_call, stack_module_state, vmap
+
+from ..patterns import Pattern
+
+
+def group_patterns(patterns: list[Pattern]) -> list[list[Pattern]]:
+    """Patterns whose networks have the same shape (number of available / missing beams), in order."""
+    groups: dict[tuple[int, int], list[Pattern]] = {}
+    for p in patterns:
+        groups.setdefault((len(p.available), len(p.missing)), []).append(p)
+    return list(groups.values())
+
+
+def _key(name: str) -> str:  # ParameterDict keys may not contain "."
+    return name.replace(".", "__")
+
+
+class StackedNets(nn.Module):
+    """K networks (same architecture) as one module. ``forward(acc, gyro, beams)`` with shared
+    ``acc``, ``gyro`` (B, 3, W) and per-network ``beams`` (K, B, k) -> (K, B, m)."""
+
+    def __init__(self, nets: list[nn.Module]):
+        super().__init__()
+        if not nets:
+            raise ValueError("StackedNets needs at least one network")
+        params, buffers = stack_module_state(nets)
+        self.names = list(params)
+        self.buffer_names = list(buffers)
+        self.stacked = nn.ParameterDict({_key(n): nn.Parameter(params[n]) for n in self.names})
+        for n in self.buffer_names:
+            self.register_buffer(f"buf__{_key(n)}", buffers[n].clone())
+        # the architecture without weights: functional_call supplies them
+        self._base = [copy.deepcopy(nets[0]).to("meta")]  # a list: not registered as a submodule
+        self.k = len(nets)
+
+    @property
+    def base(self) -> nn.Module:
+        return self._base[0]
+
+    def parameter_views(self) -> dict[str, torch.Tensor]:
+        return {n: self.stacked[_key(n)] for n in self.names}
+
+    def buffer_views(self) -> dict[str, torch.Tensor]:
+        return {n: getattr(self, f"buf__{_key(n)}") for n in self.buffer_names}
+
+    def forward(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
+        base = self.base
+
+        def one(params, buffers, b):
+            return functional_call(base, (params, buffers), (acc, gyro, b))
+
+        return vmap(one, in_dims=(0, 0, 0), randomness="same")(self.parameter_views(), self.buffer_views(), beams)
+
+    def state_of(self, k: int) -> dict[str, torch.Tensor]:
+        """The state_dict of network ``k`` (as the solo network's ``state_dict()``), detached copies."""
+        out = {n: t[k].detach().clone() for n, t in self.parameter_views().items()}
+        out.update({n: t[k].detach().clone() for n, t in self.buffer_views().items()})
+        return out
+
+    def load_state_of(self, k: int, state: dict[str, torch.Tensor]) -> None:
+        with torch.no_grad():
+            for n, t in self.parameter_views().items():
+                t[k].copy_(state[n])
+            for n, t in self.buffer_views().items():
+                t[k].copy_(state[n])
+
+    def set_train_mode(self, training: bool) -> None:
+        """Dropout follows this (the meta base module carries the mode into functional_call)."""
+        self.train(training)
+        self.base.train(training)
+
+
+@torch.no_grad()
+def clip_per_network(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_`` applied to each network of a stack separately (the norm over
+    all of network k's gradients); returns the K norms before clipping."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.zeros(0)
+    k = grads[0].shape[0]
+    norms = torch.zeros(k, dtype=torch.float64, device=grads[0].device)
+    for g in grads:
+        norms += g.reshape(k, -1).double().square().sum(dim=1)
+    norms = norms.sqrt()
+    if max_norm > 0:
+        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0).to(grads[0].dtype)
+        for g in grads:
+            g.mul_(scale.view(k, *([1] * (g.ndim - 1))))
+    return norms

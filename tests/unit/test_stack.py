@@ -1,0 +1,157 @@
+"""Several patterns' networks trained as one stack equal each network trained alone; recipes; health."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from libeamsnet.errors import ConfigError
+from libeamsnet.models.checkpoint import load_model
+from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig, load_model_config, load_train_config
+from libeamsnet.models.health import dead_fractions, last_layer_dead
+from libeamsnet.models.net import LiBeamsNet
+from libeamsnet.models.schedule import lr_factor
+from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns
+from libeamsnet.models.training import TrainOutputs, train, train_patterns
+from libeamsnet.patterns import get_pattern
+
+from helpers.data import write_windows
+
+PATTERNS = ["missing-2-4", "missing-1-3", "missing-1-2-3"]  # two pairs (one stack) + a three-missing (another)
+SMALL = ModelConfig(hidden=[32, 16], conv_filters=2)
+TINY_DEFAULT = dataclasses.replace(SMALL, normalize=True, init="torch", stats=True, skip=True, dropout=0.1)
+
+
+def fast(**kw) -> TrainConfig:
+    return TrainConfig(**{"epochs": 3, "progress_bar": False, "compile_optimizer": False, "lr": 1e-3, **kw})
+
+
+@pytest.fixture(scope="module")
+def windows(tmp_path_factory):
+    return write_windows(tmp_path_factory.mktemp("w"))
+
+
+def val_predictions(model_ckpt, pattern: str, windows) -> np.ndarray:
+    z = np.load(windows / "val.npz")
+    p = get_pattern(pattern)
+    with torch.no_grad():
+        return load_model(model_ckpt, pattern)(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
+                                               torch.from_numpy(z["beams_meas"][:, p.available_idx])).numpy()
+
+
+@pytest.mark.parametrize("model_cfg, train_cfg", [
+    (SMALL, fast()),  # the paper's recipe, narrow
+    (TINY_DEFAULT, fast(optimizer="adamw", weight_decay=1e-4, scheduler="cosine", warmup_epochs=1.0, grad_clip=0.5,
+                        batch_size=64)),  # the default recipe's mechanics
+], ids=["paper", "default"])
+def test_a_network_trained_in_the_stack_equals_it_trained_alone(windows, tmp_path, model_cfg, train_cfg):
+    together = train_patterns(PATTERNS, model_cfg, train_cfg, windows, TrainOutputs.in_root(tmp_path / "stack", PATTERNS))
+    for p in PATTERNS:
+        alone = train(p, model_cfg, train_cfg, windows, tmp_path / f"alone-{p}")
+        assert together[p]["best_epoch"] == alone["best_epoch"]
+        assert together[p]["best_val_loss"] == pytest.approx(alone["best_val_loss"], rel=1e-4)
+        np.testing.assert_allclose(val_predictions(tmp_path / "stack" / p / "model.ckpt", p, windows),
+                                   val_predictions(tmp_path / f"alone-{p}" / "model.ckpt", p, windows),
+                                   rtol=1e-4, atol=1e-5)
+
+
+def test_networks_of_other_shapes_go_to_other_stacks_and_keep_their_order():
+    groups = group_patterns([get_pattern(p) for p in ["missing-1-2-3", "missing-2-4", "missing-1-3", "missing-2-3-4"]])
+    assert [[p.name for p in g] for g in groups] == [["missing-1-2-3", "missing-2-3-4"], ["missing-2-4", "missing-1-3"]]
+
+
+def test_stacked_forward_is_each_networks_forward():
+    nets = []
+    for seed, p in enumerate(["missing-2-4", "missing-1-3"]):
+        torch.manual_seed(seed)
+        nets.append(LiBeamsNet(TINY_DEFAULT, get_pattern(p)).eval())
+    stack = StackedNets(nets)
+    stack.set_train_mode(False)
+    acc, gyro, beams = torch.randn(7, 3, 100), torch.randn(7, 3, 100), torch.randn(2, 7, 2)
+    out = stack(acc, gyro, beams)
+    for k, net in enumerate(nets):
+        torch.testing.assert_close(out[k], net(acc, gyro, beams[k]), rtol=1e-5, atol=1e-6)
+        assert set(stack.state_of(k)) == set(net.state_dict())
+
+
+def test_gradient_clipping_is_per_network():
+    torch.manual_seed(0)
+    grads = [torch.randn(3, 5, 4), torch.randn(3, 4)]
+    params = [torch.nn.Parameter(torch.zeros_like(g)) for g in grads]
+    for p, g in zip(params, grads):
+        p.grad = g.clone()
+    norms = clip_per_network(params, max_norm=1.0)
+    for k in range(3):
+        solo = [torch.nn.Parameter(torch.zeros_like(g[k])) for g in grads]
+        for p, g in zip(solo, grads):
+            p.grad = g[k].clone()
+        want = torch.nn.utils.clip_grad_norm_(solo, 1.0)
+        assert float(norms[k]) == pytest.approx(float(want), rel=1e-6)
+        for p, s in zip(params, solo):
+            torch.testing.assert_close(p.grad[k], s.grad, rtol=1e-5, atol=1e-7)
+
+
+def test_early_stopping_ends_one_network_and_keeps_its_best_weights(windows, tmp_path):
+    res = train_patterns(PATTERNS[:2], SMALL, fast(epochs=6, lr=0.05, optimizer="sgd", patience=1), windows,
+                         TrainOutputs.in_root(tmp_path, PATTERNS[:2]))
+    for p in PATTERNS[:2]:
+        m = res[p]
+        assert m["best_epoch"] <= m["epochs_run"] <= 6
+        if m["early_stopped"]:
+            assert m["epochs_run"] == m["best_epoch"] + 1  # patience 1: one epoch without improvement
+
+
+def test_dead_units_of_a_constructed_network():
+    net = LiBeamsNet(ModelConfig(hidden=[8, 4], conv_filters=2), get_pattern("missing-2-4")).eval()
+    with torch.no_grad():
+        first, last = net.fc[2], net.fc[4]  # Flatten, Dropout, Linear, ReLU, Linear, ReLU
+        first.bias[:3] = -1e6  # three of eight units can never fire
+        last.weight.zero_()
+        last.bias.fill_(-1.0)  # the whole last hidden layer is dead
+    acc, gyro, beams4 = torch.randn(64, 3, 100), torch.randn(64, 3, 100), torch.randn(64, 4)
+    fractions = dead_fractions(net, acc, gyro, beams4, get_pattern("missing-2-4"))
+    assert fractions[1] == 1.0 and last_layer_dead(fractions)
+    assert 3 / 8 <= fractions[0] < 1.0  # at least the three forced units
+    assert not last_layer_dead([0.0, 0.5])
+
+
+def test_recipe_presets_and_explicit_values(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"train": {"recipe": "paper"}}))
+    paper_t, paper_m = load_train_config(params), load_model_config(params)
+    assert (paper_t.optimizer, paper_t.lr, paper_t.batch_size, paper_t.epochs) == ("rmsprop", 0.01, 32, 50)
+    assert paper_m == ModelConfig()  # the paper's network exactly (dataclass defaults)
+    params.write_text(yaml.safe_dump({"train": {"recipe": "default", "lr": 0.0123}, "model": {"dropout": 0.3}}))
+    t, m = load_train_config(params), load_model_config(params)
+    assert t.lr == 0.0123 and m.dropout == 0.3  # params.yaml wins over the recipe
+    for key, value in RECIPES["default"]["train"].items():
+        if key != "lr":
+            assert getattr(t, key) == value, key
+    assert m.stats == RECIPES["default"]["model"]["stats"] and m.window == 100
+    params.write_text(yaml.safe_dump({"train": {"recipe": "fancy"}}))
+    with pytest.raises(ConfigError, match=r"\[train\]: recipe: must be one of \['paper', 'default'\]"):
+        load_train_config(params)
+
+
+def test_cosine_schedule_with_warm_up():
+    assert lr_factor("none", 5, 10) == 1.0
+    assert lr_factor("cosine", 0, 100) == pytest.approx(1.0)
+    assert lr_factor("cosine", 50, 100) == pytest.approx(0.5)
+    assert lr_factor("cosine", 100, 100) == pytest.approx(0.0, abs=1e-12)
+    assert lr_factor("cosine", 4, 100, warmup=0.1) == pytest.approx(0.5)  # (4 + 1) / 10
+    assert lr_factor("onecycle", 30, 100) == pytest.approx(1.0)
+
+
+def test_a_resume_with_other_training_settings_is_refused(windows, tmp_path):
+    out = tmp_path / "run"
+    train(PATTERNS[0], SMALL, fast(epochs=1), windows, out)
+    with pytest.raises(ConfigError, match=r"train.lr: 0.001 in the checkpoint, 0.005 now.*train.resume=false"):
+        train(PATTERNS[0], SMALL, fast(epochs=2, lr=5e-3, resume=True), windows, out)
+    with pytest.raises(ConfigError, match="train.optimizer: 'rmsprop' in the checkpoint, 'adam' now"):
+        train(PATTERNS[0], SMALL, fast(epochs=2, optimizer="adam", resume=True), windows, out)
+    more = train(PATTERNS[0], SMALL, fast(epochs=2, resume=True), windows, out)  # more epochs: allowed
+    assert more["resumed_from_epoch"] == 1 and more["epochs_run"] == 2
