@@ -1,4 +1,4 @@
-# The libeamsnet pipeline: download -> synthesize -> window -> train@<pattern> -> evaluate@<pattern>.
+# The libeamsnet pipeline: download -> synthesize -> window -> train -> evaluate -> summarize/promote, and outage.
 # Every stage reads its section of params.yaml; `dvc repro` reruns only what changed.
 stages:
   download:
@@ -126,7 +126,7 @@ stages:
       - src/libeamsnet/cli/promote.py
       - src/libeamsnet/mlops/promotion.py
       - src/libeamsnet/mlops/registry.py
-      - metrics/eval          # after every evaluate@<pattern>
+      - metrics/eval          # after evaluate
     params:
       - patterns
       - download.source

@@ -16,8 +16,9 @@ from .paths import REPO
 # Small enough for seconds-long pipeline runs, big enough for every split to have windows.
 TINY = {
     "simulator": {"days": {"train": {"seconds": 240}, "test": {"seconds": 60}}},
-    "train": {"epochs": 1, "progress_bar": False},
+    "train": {"epochs": 1, "warmup_epochs": 0, "progress_bar": False},
     "patterns": ["missing-2-4", "missing-1-2-3"],
+    "outage": {"durations_s": [5, 10], "lead_s": 10.0, "gap_s": 5.0},
     "tracking": {"enabled": False},  # the MLflow tests turn it on with their own store
 }
 
@@ -43,6 +44,7 @@ def make_pipeline_repo(dest: Path, params: dict) -> Path:
     (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=dest, check=True, env=dvc_env())
     subprocess.run([sys.executable, "-m", "dvc", "config", "core.analytics", "false"], cwd=dest, check=True, env=dvc_env())
+    shutil.copytree(REPO / ".dvc/plots", dest / ".dvc/plots", dirs_exist_ok=True)  # the custom plot templates
     return dest
 
 

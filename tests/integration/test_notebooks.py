@@ -1,9 +1,8 @@
 """The notebooks run top to bottom on a tiny pipeline output, and are committed without outputs.
 
 The tiny output is made with the project's own stages and functions, in tmp_path: the download,
-synthesize and window stages (pipelines/*.py), then for two patterns train (1 epoch, with the MLflow
-run as in dvc.yaml's train stage), evaluate + log + register (as the evaluate stage), and promote
-(pipelines/promote.py) into a temp sqlite store.
+synthesize, window, train (two patterns, 1 epoch, with their MLflow runs), evaluate (log + register)
+and promote stages, as dvc.yaml runs them, into a temp sqlite store.
 """
 
 from __future__ import annotations
@@ -41,14 +40,6 @@ def tiny_pipeline(tmp_path_factory, template_db):
         pytest.importorskip(mod, reason="the notebook tests need nbformat, nbclient, ipykernel")
     import mlflow
 
-    from libeamsnet.mlops import publish
-    from libeamsnet.config import load_section
-    from libeamsnet.evaluation.evaluate import evaluate
-    from libeamsnet.patterns import get_pattern
-    from libeamsnet.models.checkpoint import load_model
-    from libeamsnet.models.config import load_model_config, load_train_config
-    from libeamsnet.models.training import train
-
     repo = tmp_path_factory.mktemp("nb") / "repo"
     repo.mkdir()
     shutil.copy(REPO / "dvc.yaml", repo / "dvc.yaml")
@@ -66,15 +57,9 @@ def tiny_pipeline(tmp_path_factory, template_db):
         stage("download", "--params", "params.yaml", "--set", "download.progress=false")
         stage("synthesize", "--params", "params.yaml")
         stage("window", "--params", "params.yaml")
-        model_cfg, train_cfg = load_model_config("params.yaml"), load_train_config("params.yaml")
-        synth_cfg, eval_cfg = load_section("synthesize", "params.yaml"), load_section("evaluate", "params.yaml")
-        for p in PATTERNS:
-            with publish.training_run(p, "params.yaml") as tr:
-                tr.log_result(train(p, model_cfg, train_cfg, "data/windows", f"models/{p}", logger=tr.logger))
-            model = load_model(f"models/{p}/model.ckpt", expected_pattern=p)
-            res = evaluate(get_pattern(p), model, "data/windows", synth_cfg, f"metrics/eval/{p}", eval_cfg)
-            publish.log_evaluation_stage(f"models/{p}/mlflow_run.json", res, [f"metrics/eval/{p}"], model, "params.yaml")
-        stage("promote", "--params", "params.yaml")
+        stage("train", "--params", "params.yaml", "--metrics", "metrics/train.json")
+        stage("evaluate", "--params", "params.yaml")
+        stage("promote", "--params", "params.yaml", "--set", "promote.guard=false")  # 1-epoch models
     finally:
         os.chdir(old_cwd)
         if old_env is None:

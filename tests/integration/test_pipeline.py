@@ -64,21 +64,24 @@ def test_bad_params_fail_with_file_and_field_and_leave_outputs(tmp_path):
     assert not (repo / "data/raw/train.npz").exists()
 
 
-def expected_akit_windows(run_dir, n):
-    """Independent count from the CSV rows: a DVL row has a window when 100 IMU rows exist from the
-    first IMU row at or after its time (the forward rule), with no gap."""
-    imu_t = np.loadtxt(run_dir / f"IMU_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0)
-    dvl_t = np.loadtxt(run_dir / f"DVL_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0)
-    count = 0
-    for t in dvl_t:
-        first = next((k for k, ti in enumerate(imu_t) if ti >= t - 1e-6), None)
-        if first is not None and first + 100 <= len(imu_t) and imu_t[first + 99] - imu_t[first] < 1.0:
-            count += 1
-    return count, len(dvl_t)
+def expected_akit_windows(run_dir, n, correction):
+    """Independent count from the CSV rows, on the correction's clock (IMU row i at i / rate, DVL row k at
+    k / rate + offset, GT likewise): DVL rows inside the GT and IMU records are kept, and a kept row has a
+    window when 100 IMU rows exist from the first IMU row at or after its time (the forward rule)."""
+    rows = {kind: len(np.loadtxt(run_dir / f"{kind}_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0))
+            for kind in ("IMU", "DVL", "GT")}
+    imu_t = np.arange(rows["IMU"]) / correction.imu_rate_hz
+    dvl_t = correction.dvl_time_offset_s + np.arange(rows["DVL"]) / correction.dvl_rate_hz
+    gt_t = dict(correction.gt_time_offsets_s)[n] + np.arange(rows["GT"]) / correction.gt_rate_hz
+    kept = dvl_t[(dvl_t >= max(gt_t[0], imu_t[0])) & (dvl_t <= min(gt_t[-1], imu_t[-1]))]
+    count = sum(1 for t in kept if np.searchsorted(imu_t, t - 1e-6) + 100 <= len(imu_t))
+    return count, len(kept)
 
 
 def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_data):
     from helpers.httpserver import serve
+
+    from libeamsnet.data.frames import AKIT_FIRST_UPLOAD
 
     akit = shared_data / "akit"
     train, val, test = [1, 2, 3, 4, 5, 6, 7], [9], [8]
@@ -89,7 +92,7 @@ def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_
         dvc(repo, "repro", *FRONT)
     summary = json.loads((repo / "metrics/window_summary.json").read_text())
     for split, runs in (("train", train), ("val", val), ("test", test)):
-        exp = [expected_akit_windows(akit / f"Data/Trajectory{n}", n) for n in runs]
+        exp = [expected_akit_windows(akit / f"Data/Trajectory{n}", n, AKIT_FIRST_UPLOAD) for n in runs]
         assert summary[split]["count"] == sum(c for c, _ in exp)
         assert summary[split]["dropped"] == sum(rows - c for c, rows in exp)
         assert summary[split]["missions"] == runs
@@ -101,24 +104,33 @@ def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_
 
 @pytest.mark.slow
 def test_tiny_full_pipeline_two_variants(tmp_path):
-    """download -> ... -> train@<p> -> evaluate@<p> -> summarize on a tiny dataset, 1 epoch, 2 variants."""
+    """download -> ... -> train -> evaluate -> summarize/promote, outage on a tiny dataset, 1 epoch, 2 patterns."""
     repo = make_pipeline_repo(tmp_path / "full", tiny_params_dict())
     r = dvc(repo, "repro")
+    for stage in ("train", "evaluate", "summarize", "promote", "outage"):
+        assert f"Running stage '{stage}'" in r.stdout
+    train = json.loads((repo / "metrics/train.json").read_text())
+    assert sorted(train) == ["missing-1-2-3", "missing-2-4"]  # only the configured patterns run
     for p in ("missing-2-4", "missing-1-2-3"):
-        assert f"Running stage 'train@{p}'" in r.stdout and f"Running stage 'evaluate@{p}'" in r.stdout
         m = json.loads((repo / f"metrics/eval/{p}/metrics.json").read_text())
         for split in ("val", "test"):
-            assert set(m[split]) >= {"model", "ls4", "mmse", "imu_ablation"}
+            assert set(m[split]) >= {"model", "ls4", "mmse", "linear", "imu_ablation"}
             assert np.isfinite(m[split]["model"]["rmse"]) and m[split]["ls4"]["rmse"] < 0.1
-        tm = json.loads((repo / f"models/{p}/train_metrics.json").read_text())
-        assert tm["pattern"] == p and tm["epochs_run"] == 1
-    assert "train@missing-1-2'" not in r.stdout  # only the configured patterns run
+        assert train[p]["epochs_run"] == 1 and train[p]["n_train"] > 0
+        assert all(isinstance(v, (int, float)) for v in train[p].values())  # DVC metrics: numbers only
+        assert (repo / f"models/{p}/model.ckpt").exists()
+        speed = (repo / f"metrics/plots/speed/{p}.csv").read_text().splitlines()
+        assert speed[0] == "sample,time,mission,method,speed"  # long format: one line per method
+        assert {line.split(",")[3] for line in speed[1:]} >= {"reference", "libeamsnet", "mmse", "linear"}
     table = (repo / "metrics/summary.md").read_text()
     assert "missing-2-4" in table and "missing-1-2-3" in table and "MMSE" in table
+    outage = json.loads((repo / "metrics/outage/summary.json").read_text())
+    assert set(outage) >= {"ekf", "ins", "hold", "mmse", "libeamsnet"}
+    assert set(outage["ekf"]) >= {"missing-2-4", "missing-1-2-3"}
     shown = dvc(repo, "metrics", "show")
     assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout
     plots = dvc(repo, "plots", "show", "--json")
-    assert "summary_bars.csv" in plots.stdout
+    assert "summary_bars.csv" in plots.stdout and "missing-2-4.csv" in plots.stdout
     again = dvc(repo, "repro")
     ran = [line for line in again.stdout.splitlines() if line.startswith("Running stage")]
     assert ran == ["Running stage 'promote':"]  # only promote, whose effect is outside DVC's outputs

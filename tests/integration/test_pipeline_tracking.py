@@ -17,7 +17,9 @@ def test_tracked_pipeline_parent_children_registry(tmp_path):
 
     uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
     (tmp_path / "store").mkdir()
-    params = tiny_params_dict({"tracking": {"enabled": True, "uri": uri, "experiment": "tiny"}})
+    # guard off: 1-epoch networks may lose to MMSE (the guard has its own tests in unit/test_registry.py)
+    params = tiny_params_dict({"tracking": {"enabled": True, "uri": uri, "experiment": "tiny"},
+                               "promote": {"guard": False}})
     repo = make_pipeline_repo(tmp_path / "repo", params)
     dvc(repo, "repro")
 
@@ -42,7 +44,7 @@ def test_tracked_pipeline_parent_children_registry(tmp_path):
 
     # cached: nothing runs, nothing is logged twice
     again = dvc(repo, "repro")
-    assert "Running stage 'train@" not in again.stdout
+    assert [ln for ln in again.stdout.splitlines() if ln.startswith("Running stage")] == ["Running stage 'promote':"]
     assert len(client.search_runs([exp.experiment_id])) == len(runs)
 
     # a changed setting: new parent, new versions; the champion follows the promotion rules

@@ -63,7 +63,8 @@ class TrainConfig:
         require(self.optimizer in OPTIMIZERS, "optimizer", f"must be one of {list(OPTIMIZERS)}, got {self.optimizer!r}")
         require(self.scheduler in SCHEDULERS, "scheduler", f"must be one of {list(SCHEDULERS)}, got {self.scheduler!r}")
         require(math.isfinite(self.warmup_epochs) and 0 <= self.warmup_epochs < self.epochs, "warmup_epochs",
-                f"must be in [0, epochs), got {self.warmup_epochs}")
+                f"must be in [0, epochs={self.epochs}), got {self.warmup_epochs} (recipe {self.recipe!r} may set it: "
+                "train.warmup_epochs: 0 for a shorter run)")
         require(math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}")
         require(self.patience >= 0, "patience", f"must be >= 0 (0 = no early stopping), got {self.patience}")
         require(self.skip_init in ("default", "ridge"), "skip_init", f"must be default or ridge, got {self.skip_init!r}")
