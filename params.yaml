@@ -2,7 +2,7 @@
 # that uses it (see libeamsnet.config.SECTIONS); unknown keys are rejected.
 # Override one value for a run: dvc exp run -S synthesize.noise_std=0.02, or --set on a libeamsnet command.
 
-# The missing-beam patterns to train and evaluate (dvc.yaml expands train@<pattern>, evaluate@<pattern>).
+# The missing-beam patterns to train and evaluate (the train and evaluate stages take them all at once).
 patterns:
   - missing-1-2
   - missing-1-3

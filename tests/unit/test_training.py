@@ -331,6 +331,12 @@ def test_pipeline_cli(windows, tmp_path, capsys):
     assert rc == 0 and set(metrics) == {PATTERN, "missing-1-2-3"} and metrics[PATTERN]["epochs_run"] == 1
     assert all(isinstance(v, (int, float)) for m in metrics.values() for v in m.values())  # DVC metrics: numbers
     assert (out / PATTERN / "model.ckpt").is_file() and (out / "stack" / "last.ckpt").is_file()
+    from libeamsnet.models.checkpoint import read_checkpoint  # the stack's last.ckpt, one network out of it
+    for p in (PATTERN, "missing-1-2-3"):  # 1 epoch, no ridge start: best == last
+        solo, stacked = read_checkpoint(out / p / "model.ckpt", p), read_checkpoint(out / "stack" / "last.ckpt", p)
+        assert stacked["state_dict"].keys() == solo["state_dict"].keys()
+        for k, t in solo["state_dict"].items():
+            assert torch.equal(stacked["state_dict"][k], t), k
     assert json.loads((out / PATTERN / "mlflow_run.json").read_text())["enabled"] is False
     capsys.readouterr()
     rc = run("--pattern", "missing-9", "--params", str(params), "--windows", str(windows), "--out", str(out))

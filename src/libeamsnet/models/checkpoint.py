@@ -32,9 +32,10 @@ def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
     i, k = next((i, g.index(get_pattern(pattern))) for i, g in enumerate(groups) if get_pattern(pattern) in g)
     state = {}
     for key, t in ckpt["state_dict"].items():
-        for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.buf__"):
-            if key.startswith(prefix):
-                state["model." + key[len(prefix):].replace("__", ".")] = t[k]
+        for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.stacked_t.", f"stacks.{i}.buf__"):
+            if key.startswith(prefix):  # stacked_t: linear weights stored (K, in, out) (models.stack)
+                w = t[k].T.contiguous() if prefix.endswith("stacked_t.") else t[k]
+                state["model." + key[len(prefix):].replace("__", ".")] = w
     history = ((ckpt.get("libeamsnet_stack") or {}).get("history") or {}).get(pattern, [])
     return {"hyper_parameters": {"pattern": pattern, "model": hp["model"], "train": hp.get("train")},
             "state_dict": state, "libeamsnet_history": history}

@@ -51,7 +51,14 @@ class StackedNets(nn.Module):
         params, buffers = stack_module_state(nets)
         self.names = list(params)
         self.buffer_names = list(buffers)
-        self.stacked = nn.ParameterDict({_key(n): nn.Parameter(params[n]) for n in self.names})
+        # Linear weights are kept as (K, in, out): vmap runs a linear layer as bmm(x, W^T), and with W
+        # stored (K, out, in) the backward pass wrote dW through a transposing copy of the whole weight
+        # (a third of the paper network's step time). parameter_views() hands functional_call W^T views.
+        self.transposed = {n for n in self.names if n.endswith("weight") and params[n].ndim == 3}
+        self.stacked = nn.ParameterDict({_key(n): nn.Parameter(params[n]) for n in self.names
+                                         if n not in self.transposed})
+        self.stacked_t = nn.ParameterDict({_key(n): nn.Parameter(params[n].transpose(1, 2).contiguous())
+                                           for n in self.names if n in self.transposed})
         for n in self.buffer_names:
             self.register_buffer(f"buf__{_key(n)}", buffers[n].clone())
         # the architecture without weights: functional_call supplies them
@@ -63,7 +70,9 @@ class StackedNets(nn.Module):
         return self._base[0]
 
     def parameter_views(self) -> dict[str, torch.Tensor]:
-        return {n: self.stacked[_key(n)] for n in self.names}
+        """name -> (K, *solo shape): views of the stored tensors (writable: load_state_of copies into them)."""
+        return {n: self.stacked_t[_key(n)].transpose(1, 2) if n in self.transposed else self.stacked[_key(n)]
+                for n in self.names}
 
     def buffer_views(self) -> dict[str, torch.Tensor]:
         return {n: getattr(self, f"buf__{_key(n)}") for n in self.buffer_names}
@@ -78,7 +87,7 @@ class StackedNets(nn.Module):
 
     def state_of(self, k: int) -> dict[str, torch.Tensor]:
         """The state_dict of network ``k`` (as the solo network's ``state_dict()``), detached copies."""
-        out = {n: t[k].detach().clone() for n, t in self.parameter_views().items()}
+        out = {n: t[k].detach().clone(memory_format=torch.contiguous_format) for n, t in self.parameter_views().items()}
         out.update({n: t[k].detach().clone() for n, t in self.buffer_views().items()})
         return out
 
