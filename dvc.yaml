@@ -144,6 +144,7 @@ stages:
       - src/libeamsnet/evaluation/outage.py
       - src/libeamsnet/evaluation/outage_run.py
       - src/libeamsnet/nav
+      - src/libeamsnet/mlops/outage_runs.py
       - data/raw
       - data/beams
       - data/windows
@@ -153,7 +154,8 @@ stages:
       - ekf
       - synthesize
       - window
-    metrics:
+      - tracking
+    metrics:                 # every output is uncached: DVC's run cache never skips the MLflow logging
       - metrics/outage/summary.json:
           cache: false
       - metrics/outage/health.json:

@@ -211,4 +211,8 @@ optuna:                          # hyperparameter studies: libeamsnet tune (docs
     conv_filters: [4, 6, 8, 12]                           # model.conv_filters
     hidden: [[256, 512, 1024], [128, 256], [32, 64, 128]] # model.hidden: width choices per layer
     optimizer: [rmsprop, adam, adamw]                     # train.optimizer (rmsprop | adam | adamw | sgd)
-    normalize: null                                       # model.normalize, e.g. [false, true] (paper: false)
+    normalize: [true, false]                              # model.normalize (paper: false)
+    stats: [true, false]                                  # model.stats: the per-window IMU statistics branch
+    skip: [true, false]                                   # model.skip: the linear skip path (false: no ridge start)
+    pool: [1, 5, 10]                                      # model.pool
+    scheduler: [none, cosine]                             # train.scheduler

@@ -133,6 +133,10 @@ def repro(recipe: str) -> dict:
         if r.returncode != 0:
             sys.exit(f"dvc repro ({recipe}) failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
         train = json.loads((repo / "metrics/train.json").read_text())
+        keep = ROOT / "bench/results" / f"pipeline_{recipe}"  # the run's tables, for docs/training.md
+        keep.mkdir(parents=True, exist_ok=True)
+        for f in ("summary.md", "summary.csv", "train.json", "promotion.json", "outage/summary.json"):
+            shutil.copy(repo / "metrics" / f, keep / f.replace("/", "_"))
         stages = [ln.split("'")[1] for ln in r.stdout.splitlines() if ln.startswith("Running stage")]
     first = next(iter(train.values()))
     return {"repro_seconds": round(seconds, 1), "stages": stages, "n_train": first["n_train"],

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import re
 import types
 import typing
@@ -74,6 +75,8 @@ def _convert(value: Any, tp: Any, where: str, field: str) -> Any:
             value = float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(where, field, f"expected a number, got {value!r}")
+        if not math.isfinite(float(value)):  # .nan / .inf would flow silently into every number after
+            raise ConfigError(where, field, f"expected a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -131,8 +134,11 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
     for text in overrides or []:
         keys, value = parse_override(text)
         node = raw
-        for k in keys[:-1]:
+        for i, k in enumerate(keys[:-1]):
             node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{path} (--set {text})", ".".join(keys[:i + 1]),
+                                  f"is a value ({node!r}), not a section: it has no key {keys[i + 1]!r}")
         node[keys[-1]] = value
     unknown = sorted(set(raw) - set(SECTIONS) - TOP_LEVEL_KEYS)
     if unknown:

@@ -6,7 +6,11 @@ support and can inject faults, counted over all GET requests in arrival order:
 - ``fail_first=K``: answer the first K requests with ``fail_status`` (503 by default),
 - ``cut_first=K``: send only ``cut_after`` bytes of the next K bodies, then close the connection,
 - ``delay_first=K``: sleep ``delay_s`` before answering the next K requests (to trigger timeouts),
-- ``ignore_range=True``: always answer 200 with the whole file.
+- ``ignore_range=True``: always answer 200 with the whole file,
+- ``html_first=K``: answer the first K requests 200 with an HTML page (a login or error page).
+
+Files carry a strong ``ETag`` (``etag(path)``) and a Range request with a non-matching ``If-Range``
+gets the whole file (200), as RFC 9110 says.
 
 Every request is logged (path, Range header, status, body bytes sent) in ``server.requests``.
 """
@@ -41,6 +45,7 @@ class Faults:
     delay_first: int = 0
     delay_s: float = 0.0
     ignore_range: bool = False
+    html_first: int = 0
 
 
 @dataclass
@@ -82,13 +87,17 @@ def _handler(server: Server):
                 time.sleep(f.delay_s)
             if n < f.fail_first:
                 return self._reply(req, f.fail_status, b"injected failure\n")
+            if n < f.html_first:
+                return self._reply(req, 200, b"<!DOCTYPE html><html><body>Please log in</body></html>\n",
+                                   {"Content-Type": "text/html; charset=utf-8"})
             path = (server.root / rel).resolve()
             if server.root not in path.parents or not path.is_file():
                 return self._reply(req, 404, b"not found\n")
             data = path.read_bytes()
-            start, status, headers = 0, 200, {}
+            start, status, headers = 0, 200, {"ETag": etag(path)}
             m = re.fullmatch(r"bytes=(\d+)-(\d*)", req.range or "")
-            if m and not f.ignore_range:
+            if_range = self.headers.get("If-Range")
+            if m and not f.ignore_range and if_range in (None, etag(path)):
                 start = int(m.group(1))
                 end = int(m.group(2)) + 1 if m.group(2) else len(data)
                 if start >= len(data):
@@ -101,9 +110,10 @@ def _handler(server: Server):
         def _reply(self, req, status, body, headers=None, cut=None):
             req.status = status
             self.send_response(status)
+            headers = dict(headers or {})
             self.send_header("Content-Length", str(len(body)))
-            self.send_header("Content-Type", "application/octet-stream")
-            for k, v in (headers or {}).items():
+            self.send_header("Content-Type", headers.pop("Content-Type", "application/octet-stream"))
+            for k, v in headers.items():
                 self.send_header(k, v)
             self.end_headers()
             try:
@@ -114,6 +124,13 @@ def _handler(server: Server):
                 pass
 
     return Handler
+
+
+def etag(path: Path) -> str:
+    """The strong validator the server sends for ``path`` (changes with its content)."""
+    import hashlib
+
+    return '"' + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16] + '"'
 
 
 class _Quiet(ThreadingHTTPServer):

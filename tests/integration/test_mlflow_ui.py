@@ -39,6 +39,7 @@ def ui_store(tmp_path_factory, template_db):
             parents.append(parent)
             for pattern, vafs in PATTERNS.items():
                 child = t.start_child_run(pattern, parent, {"seed": i, "train.epochs": 1})
+                t.log_dataset(child, "data/windows", f"sha256:{i:064d}")
                 t.log_metrics(child, {"val_loss": 0.1 / (i + 1)})
                 res = publish.log_evaluation(t, child, fake_metrics(pattern, vafs[i]), [], tiny_model(pattern, seed=i),
                                              publish.ModelSource(pattern, "simulated"))
@@ -127,3 +128,14 @@ def test_ui_pages_show_registered_models_and_champion(server, tmp_path):
     assert "champion" in dom and "test_vaf" in dom and "data_source" in dom
     assert detail_shot.is_file() and detail_shot.stat().st_size > 20_000
     print(f"screenshots: {shot} {detail_shot}")
+
+
+def test_experiment_page_opens_on_the_training_runs_with_their_dataset(server, ui_store, tmp_path):
+    exp = api(server, "experiments/get-by-name?experiment_name=libeamsnet")["experiment"]
+    assert {t["key"]: t["value"] for t in exp["tags"]}["mlflow.experimentKind"] == "custom_model_development"
+    dom = render(f"{server}/#/experiments/{ui_store['experiment_id']}", tmp_path / "p3", tmp_path / "experiment.png")
+    assert "Send your first trace" not in dom  # not the GenAI onboarding page
+    assert "pipeline-0" in dom or "pipeline-1" in dom or "missing-2-4" in dom  # the runs table
+    assert "windows" in dom  # the Dataset column: the windows logged as the runs' input
+    mv = api(server, f"registered-models/alias?name={registry.model_name('missing-2-4')}&alias=champion")["model_version"]
+    assert "LiBeamsNet" in mv["description"] and "MMSE" in mv["description"]

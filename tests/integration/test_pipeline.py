@@ -134,3 +134,15 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     again = dvc(repo, "repro")
     ran = [line for line in again.stdout.splitlines() if line.startswith("Running stage")]
     assert ran == ["Running stage 'promote':"]  # only promote, whose effect is outside DVC's outputs
+
+    # another pattern list: the speed plots are those of the new list only, each once, with its y label
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    params["patterns"] = ["missing-1-3", "missing-3-4", "missing-2-3-4"]
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    dvc(repo, "repro")
+    shown = json.loads(dvc(repo, "plots", "show", "--json").stdout)
+    speed = [k for k in shown if "plots/speed" in k]
+    assert sorted(speed) == sorted(f"metrics/plots/speed/{p}.csv" for p in params["patterns"]), sorted(shown)
+    assert sorted(p.name for p in (repo / "metrics/plots/speed").iterdir()) == sorted(f"{p}.csv" for p in params["patterns"])
+    spec = json.dumps(shown[speed[0]])
+    assert "speed [m/s]" in spec

@@ -58,3 +58,32 @@ def test_small_float_as_dvc_writes_it(tmp_path):
     assert cfg.bias == 1e-05 and cfg.noise_std == 0.042
     with pytest.raises(ConfigError, match="expected a number"):
         load_section("synthesize", write(tmp_path, "synthesize:\n  bias: small\n"))
+
+
+@pytest.mark.parametrize("value", [".nan", ".inf", "-.inf", "1e300"])
+def test_non_finite_or_absurd_error_model_is_refused(tmp_path, value):
+    p = tmp_path / "params.yaml"
+    p.write_text("synthesize:\n  bias: 0.0\n")
+    with pytest.raises(ConfigError) as e:
+        load_section("synthesize", p, [f"synthesize.bias={value}"])
+    assert e.value.field == "bias" and "synthesize" in str(e.value)
+
+
+def test_override_below_a_value_is_a_clear_error(tmp_path):
+    p = tmp_path / "params.yaml"
+    p.write_text("synthesize:\n  seed: 1\n")
+    with pytest.raises(ConfigError, match=r"synthesize.seed: is a value \(1\), not a section"):
+        read_params(p, ["synthesize.seed.x=1"])
+
+
+@pytest.mark.parametrize("patterns", ["null", "[]", "missing-2-4", "[missing-2-4, missing-2-4]", "[missing-9]"])
+def test_bad_pattern_lists_fail_in_every_stage_that_reads_them(tmp_path, patterns, capsys):
+    from libeamsnet.cli import command_main
+    from libeamsnet.cli.common import run
+
+    p = tmp_path / "params.yaml"
+    p.write_text(f"patterns: {patterns}\ntracking:\n  enabled: false\n")
+    for command in ("train", "evaluate", "promote"):
+        assert run(command_main(command), ["--params", str(p)]) == 2, command
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "pattern" in err, (command, err)

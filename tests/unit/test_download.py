@@ -8,7 +8,7 @@ import urllib.error
 
 import numpy as np
 import pytest
-from helpers.httpserver import free_port, serve
+from helpers.httpserver import etag, free_port, serve
 
 from libeamsnet.data import download
 from libeamsnet.data.download import fetch
@@ -60,10 +60,17 @@ def test_skips_when_dest_is_already_valid_and_replaces_a_corrupt_copy(blob, tmp_
         assert len(srv.requests) == 2 and dest.read_bytes() == data
 
 
+def interrupted(tmp_path, first_bytes: bytes, validator: str | None):
+    """What an interrupted download leaves: the .part and the server's validator of it."""
+    (tmp_path / "blob.bin.part").write_bytes(first_bytes)
+    if validator is not None:
+        (tmp_path / "blob.bin.part.validator").write_text(validator)
+
+
 def test_resumes_a_partial_with_a_range_request(blob, tmp_path):
     root, data = blob
     dest = tmp_path / "blob.bin"
-    (tmp_path / "blob.bin.part").write_bytes(data[:50_000])
+    interrupted(tmp_path, data[:50_000], etag(root / "blob.bin"))
     with serve(root) as srv:
         _get(srv, dest, expected_size=SIZE)
     (req,) = srv.requests
@@ -71,10 +78,43 @@ def test_resumes_a_partial_with_a_range_request(blob, tmp_path):
     assert dest.read_bytes() == data and _leftovers(dest) == ["blob.bin"]
 
 
+def test_a_partial_of_a_file_changed_since_is_not_spliced(blob, tmp_path):
+    root, data = blob
+    dest = tmp_path / "blob.bin"
+    old = bytes(reversed(data))  # the remote file was another version when the download broke off
+    interrupted(tmp_path, old[:50_000], etag(root / "blob.bin") + "-old")
+    with serve(root) as srv:
+        _get(srv, dest, expected_size=SIZE)
+    (req,) = srv.requests
+    assert req.range == "bytes=50000-" and req.status == 200  # If-Range did not match: the whole file
+    assert dest.read_bytes() == data and _leftovers(dest) == ["blob.bin"]
+
+
+def test_a_partial_without_validator_or_hash_starts_over(blob, tmp_path):
+    root, data = blob
+    dest = tmp_path / "blob.bin"
+    interrupted(tmp_path, b"\0" * 50_000, None)  # e.g. left by an older libeamsnet
+    with serve(root) as srv:
+        _get(srv, dest)
+    assert [(r.range, r.status) for r in srv.requests] == [(None, 200)]
+    assert dest.read_bytes() == data
+
+
+def test_an_html_page_is_never_cached_and_the_next_run_asks_again(blob, tmp_path):
+    root, data = blob
+    dest = tmp_path / "blob.bin"
+    with serve(root, html_first=1) as srv:
+        with pytest.raises(DownloadError, match="HTML page"):
+            _get(srv, dest, retries=0)
+        assert _leftovers(dest) == []
+        _get(srv, dest)  # a clean rerun against a good server: it is asked again
+    assert [r.status for r in srv.requests] == [200, 200] and dest.read_bytes() == data
+
+
 def test_restarts_from_zero_when_the_server_ignores_range(blob, tmp_path):
     root, data = blob
     dest = tmp_path / "blob.bin"
-    (tmp_path / "blob.bin.part").write_bytes(b"\0" * 50_000)  # appending to this would corrupt the file
+    interrupted(tmp_path, b"\0" * 50_000, etag(root / "blob.bin"))  # appending to this would corrupt the file
     with serve(root, ignore_range=True) as srv:
         _get(srv, dest)
     (req,) = srv.requests
@@ -95,7 +135,7 @@ def test_cut_connection_is_retried_and_resumed(blob, tmp_path):
 def test_complete_partial_answered_416_is_finished_without_refetching(blob, tmp_path):
     root, data = blob
     dest = tmp_path / "blob.bin"
-    (tmp_path / "blob.bin.part").write_bytes(data)
+    interrupted(tmp_path, data, etag(root / "blob.bin"))
     with serve(root) as srv:
         _get(srv, dest)
     assert [r.status for r in srv.requests] == [416]

@@ -134,7 +134,21 @@ def test_null_keeps_the_params_value_and_params_file_section_loads(tmp_path):
     assert "train.lr" not in sample and sample["train.optimizer"] == "adam" and sample["model.normalize"] is True
     m, t = space.apply_sample(sample, ModelConfig(), config.load_section("train", p), epochs=3)
     assert t.lr == 0.004 and t.optimizer == "adam" and t.epochs == 3 and m.normalize is True
-    assert hcfg.SearchSpace().normalize is None  # not tuned by default (the paper does not normalise)
+
+
+
+def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
+    sp = hcfg.SearchSpace()
+    assert sp.normalize == [True, False] and sp.stats == [True, False] and sp.skip == [True, False]
+    assert sp.pool == [1, 5, 10] and sp.scheduler == ["none", "cosine"]
+    fixed = {"train.lr": 1e-3, "train.weight_decay": 1e-5, "model.dropout": 0.1, "train.batch_size": 64,
+             "model.conv_filters": 6, "train.optimizer": "adamw", "model.normalize": True, "model.stats": True,
+             "model.skip": False, "model.pool": 10, "train.scheduler": "cosine",
+             "model.hidden.0": 256, "model.hidden.1": 128, "model.hidden.2": 64}
+    sample = space.suggest(optuna.trial.FixedTrial(fixed), sp)
+    assert sample["train.skip_init"] == "default" and sample["model.pool"] == 10
+    m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge"), epochs=3)
+    assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats
 
 
 # --- bad inputs fail before any training ------------------------------------------------------------

@@ -272,6 +272,24 @@ def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_p
     assert (REPO / "pipelines" / "promote.py").is_file()
 
 
+def test_a_failing_promotion_still_closes_the_parent_run(reg, tmp_path, monkeypatch):
+    from libeamsnet.mlops import promotion
+
+    t, _ = reg
+    parent = t.get_or_create_parent("failing-key", {"data_source": "simulated"})
+    child = t.start_child_run("missing-1-2", parent, {})
+    runs.RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=t.uri, experiment_id=t.experiment_id,
+                   experiment=t.experiment, pattern="missing-1-2").write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
+
+    def broken(*a, **k):
+        raise RuntimeError("registry down")
+
+    monkeypatch.setattr(registry, "promote", broken)
+    with pytest.raises(RuntimeError, match="registry down"):
+        promotion.promote_stage(st.TrackingConfig(uri=t.uri), ["missing-1-2"], "simulated", tmp_path / "models")
+    assert t.client.get_run(parent).info.status == "FAILED"  # not left RUNNING
+
+
 # -------------------------------------------------------------------------------- the promotion guard
 @pytest.fixture
 def guard_reg(store):

@@ -155,3 +155,30 @@ def test_a_resume_with_other_training_settings_is_refused(windows, tmp_path):
         train(PATTERNS[0], SMALL, fast(epochs=2, optimizer="adam", resume=True), windows, out)
     more = train(PATTERNS[0], SMALL, fast(epochs=2, resume=True), windows, out)  # more epochs: allowed
     assert more["resumed_from_epoch"] == 1 and more["epochs_run"] == 2
+
+
+def test_trainer_test_and_predict_work_on_the_stack(windows, tmp_path):
+    """Lightning's own test/predict loops run on the module (public hooks only), in eval mode."""
+    import lightning.pytorch as pl
+
+    from libeamsnet.data.datamodule import WindowDataModule
+    from libeamsnet.models.lit_stack import StackModule
+
+    cfg = dataclasses.replace(TINY_DEFAULT, dropout=0.5)  # eval mode must switch dropout off
+    from libeamsnet.models.checkpoint import read_norm
+
+    module = StackModule(PATTERNS, dataclasses.asdict(cfg), dataclasses.asdict(fast()), norm=read_norm(windows))
+    dm = WindowDataModule(windows, None, 32, window=100, val_batch_size=1000)
+    trainer = pl.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
+    (scores,) = trainer.test(module, dm, verbose=False)
+    z = np.load(windows / "test.npz")
+    for p in PATTERNS:
+        pat = get_pattern(p)
+        net = module.net(p)
+        with torch.no_grad():
+            want = net(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
+                       torch.from_numpy(z["beams_meas"][:, pat.available_idx])).numpy()
+        mse = float(np.mean((want - z["beams_meas"][:, pat.missing_idx]) ** 2))
+        assert scores[f"test_loss/{p}"] == pytest.approx(mse, rel=1e-5)
+        (batch,) = trainer.predict(module, dm)
+        assert np.allclose(batch[p].numpy(), want, atol=1e-6)  # twice the same: no dropout in predict

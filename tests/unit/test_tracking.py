@@ -113,6 +113,74 @@ def test_unreachable_server_fails_fast_naming_the_uri(tmp_path, monkeypatch, cle
     assert not (repo / "models" / "missing-2-4" / "mlflow_run.json").exists()
 
 
+def test_plain_postgresql_uri_has_its_driver_installed():
+    """SQLAlchemy 2.1 resolves postgresql:// to psycopg 3: the documented URI must find its driver
+    (creating the engine imports it; nothing connects)."""
+    import sqlalchemy
+
+    engine = sqlalchemy.create_engine("postgresql://user:pw@127.0.0.1:1/mlflow")
+    assert engine.dialect.driver in ("psycopg", "psycopg2")
+    engine.dispose()
+
+
+def test_missing_database_driver_is_said_as_such_and_masks_the_password(monkeypatch):
+    import sqlalchemy
+
+    def no_driver(url, **kw):
+        raise ModuleNotFoundError("No module named 'psycopg'", name="psycopg")
+
+    monkeypatch.setattr(sqlalchemy, "create_engine", no_driver)
+    with pytest.raises(TrackingError) as e:
+        st.check_reachable("postgresql://alice:s3cret@db.example:5432/mlflow")
+    msg = str(e.value)
+    assert "driver 'psycopg' is not installed" in msg and "not reachable" not in msg
+    assert "s3cret" not in msg and "alice" in msg
+
+
+def test_a_password_in_a_server_uri_is_never_printed(clean_env):
+    uri = f"http://alice:PLANTED-pw@127.0.0.1:{free_port()}"
+    with pytest.raises(TrackingError) as e:
+        st.check_reachable(uri)
+    assert "PLANTED" not in str(e.value) and "alice:***@127.0.0.1" in str(e.value)
+
+
+def test_planted_passwords_reach_no_param_tag_description_or_line(store, tmp_path, monkeypatch, capsys):
+    """Passwords in every URI-valued setting of params.yaml: none in the runs, the registry or the output."""
+    from mlflow import MlflowClient
+
+    from libeamsnet.models.training import TrainOutputs, train_patterns
+
+    secret = "PLANTED-pw-123"
+    params = {"download": {"source": "simulated", "akit": {"base_url": f"https://bob:{secret}@mirror.example/akit"}},
+              "optuna": {"storage": f"postgresql://hpo:{secret}@db.example/optuna"},
+              "tracking": {"enabled": True, "uri": ""}, "synthesize": {"tilt_deg": 20.0}}
+    repo = make_repo(tmp_path / "repo", params)
+    write_windows(repo / "data" / "windows")
+    monkeypatch.chdir(repo)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
+    model_cfg, train_cfg = ModelConfig(hidden=[16, 8], conv_filters=2), TrainConfig(epochs=1, progress_bar=False,
+                                                                                    compile_optimizer=False)
+    out = TrainOutputs.in_root(repo / "models", ["missing-2-4"])
+    with publish.training_runs(["missing-2-4"], model_cfg, train_cfg, "params.yaml", out=out.model_dirs) as tr:
+        tr.log_results(train_patterns(["missing-2-4"], model_cfg, train_cfg, "data/windows", out, callbacks=tr.callbacks))
+    publish.log_evaluation_stage(repo / "models" / "missing-2-4" / "mlflow_run.json",
+                                 fake_metrics("missing-2-4", 96.0), [], tiny_model(), "params.yaml")
+    c = MlflowClient(store)
+    seen = [capsys.readouterr()]
+    for r in c.search_runs([e.experiment_id for e in c.search_experiments()]):
+        seen += [r.data.params, r.data.tags, r.info.run_name]
+    for mv in c.search_model_versions("name = 'libeamsnet-missing-2-4'"):
+        seen += [mv.tags, mv.description, mv.source]
+    assert len(seen) >= 5 and secret not in repr(seen)
+
+
+def test_unwritable_artifacts_folder_fails_up_front(tmp_path):
+    (tmp_path / "mlruns").mkdir()
+    (tmp_path / "mlruns" / "artifacts").write_text("not a folder")
+    with pytest.raises(TrackingError, match="artifacts folder .* is not a writable folder"):
+        st.check_reachable(f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}")
+
+
 def test_unwritable_sqlite_folder_is_a_clear_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
@@ -231,6 +299,11 @@ def test_training_runs_log_params_epochs_and_write_the_run_records(store, tmp_pa
     assert {a.path for a in c.list_artifacts(rec.run_id, "evaluation")} == {"evaluation/metrics.json", "evaluation/speed.csv"}
     mv = c.get_model_version("libeamsnet-missing-2-4", res["version"])
     assert mv.tags["run_id"] == rec.run_id and mv.tags["test_vaf"] == "96.0" and mv.tags["data_source"] == "simulated"
+    assert "| LiBeamsNet | 0.0500 | 96.00 |" in mv.description and "| MMSE | 0.2000 | 80.00 |" in mv.description
+    # the UI opens the experiment on its runs, whose Dataset column shows the windows
+    assert c.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
+    (ds,) = run.inputs.dataset_inputs
+    assert ds.dataset.name == "windows" and parent.data.tags[runs.TAG_DATA_HASH].removeprefix("sha256:").startswith(ds.dataset.digest)
     again = publish.log_evaluation_stage(repo / "models" / "missing-2-4" / "mlflow_run.json",
                                           fake_metrics("missing-2-4", 96.0), [], tiny_model(), "params.yaml")
     assert again["version"] == res["version"]

@@ -13,8 +13,7 @@ from pathlib import Path
 from ..config import load_section, read_params
 from ..errors import DataError
 from ..patterns import get_pattern
-from .common import base_parser
-from .train import selected_patterns
+from .common import base_parser, selected_patterns
 
 
 def _report(name: str, res: dict, split: str) -> None:

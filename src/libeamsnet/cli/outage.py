@@ -96,11 +96,15 @@ def main(argv=None):
     write_json(out / "summary.json", {**top, "splits": summary, "seconds": round(time.perf_counter() - t0, 2)})
     write_json(out / "health.json", health)
     _print_table(top)
+    from ..mlops.outage_runs import log_outage
+
+    log_outage(top, health.get("test") or next(iter(health.values())), [out / "curves", out / "envelope.csv"],
+               a.params, a.overrides, a.windows)
     return summary
 
 
 def _print_table(top: dict) -> None:
-    for pattern in ("missing-2-4", "missing-1-2-3-4"):
+    for pattern in ("none", "missing-2-4", "missing-1-2-3-4"):
         for est, by_p in top.items():
             cells = by_p.get(pattern, {})
             line = "  ".join(f"{d}s {c['rmse']:.3f}" for d, c in cells.items() if "rmse" in c)

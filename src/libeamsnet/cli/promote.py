@@ -14,8 +14,7 @@ from pathlib import Path
 
 from ..config import read_params
 from ..io import write_json
-from ..patterns import PATTERN_NAMES, get_pattern
-from .common import base_parser
+from .common import base_parser, selected_patterns
 
 
 def main(argv=None):
@@ -25,7 +24,7 @@ def main(argv=None):
     p.add_argument("--split", default="test", help="the split whose VAF ranks the versions (default test)")
     a = p.parse_args(argv)
     params = read_params(a.params, a.overrides)
-    patterns = [get_pattern(n).name for n in (params.get("patterns") or PATTERN_NAMES)]
+    patterns = selected_patterns(params, None, str(a.params))  # [] or null is an error, not "all ten"
     source = str((params.get("download") or {}).get("source", "simulated"))
 
     from ..config import load_section

@@ -13,22 +13,10 @@ import json
 from pathlib import Path
 
 from ..config import read_params
-from ..errors import ConfigError
 from ..io import write_json
 from ..models.config import load_model_config, load_train_config
-from ..patterns import PATTERN_NAMES, get_pattern
-from .common import base_parser
-
-
-def selected_patterns(params: dict, given: list[str] | None, where: str) -> list[str]:
-    """--pattern values, else params.yaml's ``patterns`` (a non-empty list of pattern names)."""
-    names = given if given else params.get("patterns", list(PATTERN_NAMES))
-    if not isinstance(names, list) or not names:
-        raise ConfigError(where, "patterns", f"expected a non-empty list of patterns (e.g. [missing-2-4]), got {names!r}")
-    out = [get_pattern(str(n)).name for n in names]
-    if len(set(out)) != len(out):
-        raise ConfigError(where, "patterns", f"lists a pattern twice: {out}")
-    return out
+from ..patterns import PATTERN_NAMES
+from .common import base_parser, selected_patterns
 
 
 def numbers_only(d: dict) -> dict:

@@ -140,3 +140,6 @@ class WindowDataModule(LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return self._loader("test", self.val_batch_size, shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:  # the test split, in order
+        return self._loader("test", self.val_batch_size, shuffle=False)

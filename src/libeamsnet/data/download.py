@@ -3,7 +3,9 @@
 Only the stdlib (urllib) is used, so the ``download`` stage adds no dependency. The file is streamed
 to ``<dest>.part``; ``dest`` itself appears only once the whole file is there and verified, so an
 interrupted or corrupt download never looks like a cached one. A ``.part`` left by a lost connection
-is resumed with an HTTP Range request on the next attempt (or the next run).
+is resumed with an HTTP Range request on the next attempt (or the next run), conditioned on the file
+not having changed meanwhile (If-Range with the validator kept in ``<dest>.part.validator``).
+An HTML page answered with 200 (a login or error page) is refused before anything is cached.
 """
 
 from __future__ import annotations
@@ -77,15 +79,38 @@ def _content_range(value: str | None) -> tuple[int | None, int | None]:
         return None, None
 
 
-def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, progress: bool) -> None:
-    """One request: append to (or restart) ``part``. Returns when the server sent the whole body."""
+def _validator_path(part: Path) -> Path:
+    return part.with_name(part.name + ".validator")
+
+
+def _resume_headers(part: Path, expected_size: int | None, sha256: str | None) -> dict[str, str]:
+    """Range (+ If-Range) to continue ``part``, or {} after deleting it. A partial is continued only
+    when the server's validator (ETag / Last-Modified) of its first bytes was kept - the server then
+    sends the whole file anew if it has changed since (If-Range) - or when the final sha256 check will
+    catch a mix of two versions; otherwise appending could splice two versions into one cached file."""
     have = part.stat().st_size if part.is_file() else 0
-    if expected_size is not None and have > expected_size:  # stale partial of another file version
-        part.unlink()
-        have = 0
-    headers = {"User-Agent": USER_AGENT, "Accept-Encoding": "identity"}
-    if have:
-        headers["Range"] = f"bytes={have}-"
+    validator = _validator_path(part).read_text().strip() if _validator_path(part).is_file() else ""
+    if have and (expected_size is None or have <= expected_size) and (validator or sha256):
+        return {"Range": f"bytes={have}-", **({"If-Range": validator} if validator else {})}
+    part.unlink(missing_ok=True)
+    _validator_path(part).unlink(missing_ok=True)
+    return {}
+
+
+def _check_not_a_page(url: str, resp) -> None:
+    """A 200 with an HTML page (a login, error or proxy page) is not the file: never cache it."""
+    ctype = (resp.headers.get("Content-Type") or "").lower()
+    if "text/html" in ctype and not urllib.parse.urlsplit(url).path.lower().endswith((".html", ".htm")):
+        raise DownloadError(f"{url}: the server sent an HTML page (Content-Type {ctype!r}), not the file: a "
+                            "login, error or proxy page? Nothing was cached; check the base_url")
+
+
+def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, progress: bool,
+             sha256: str | None = None) -> None:
+    """One request: append to (or restart) ``part``. Returns when the server sent the whole body."""
+    headers = {"User-Agent": USER_AGENT, "Accept-Encoding": "identity",
+               **_resume_headers(part, expected_size, sha256)}
+    have = part.stat().st_size if "Range" in headers else 0
     try:
         resp = _open(url, headers, timeout)
     except urllib.error.HTTPError as e:
@@ -115,20 +140,28 @@ def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, pr
 
     with resp:
         status = resp.status or 200  # file:// responses have no status
+        _check_not_a_page(url, resp)
         if have and status == 206:
             start, total = _content_range(resp.headers.get("Content-Range"))
             if start != have:
                 part.unlink()
                 raise _Transient(f"server resumed at byte {start}, not {have}; restarting from zero", reached=True)
             mode = "ab"
-        else:  # 200: the server ignored the Range header (or there was none): start over cleanly
+        else:  # 200: no Range sent, the server ignored it, or the file changed (If-Range): start over
             mode, have = "wb", 0
         length = resp.headers.get("Content-Length")
         length = int(length) if length and length.isdigit() else None
         total = have + length if length is not None else expected_size
         if expected_size is not None and total != expected_size:
             part.unlink(missing_ok=True)
+            _validator_path(part).unlink(missing_ok=True)
             raise DownloadError(f"{url}: size mismatch: expected {expected_size} bytes, the server sends {total}")
+        if mode == "wb":  # a fresh start: keep what guards a later resume of these bytes
+            validator = resp.headers.get("ETag") or resp.headers.get("Last-Modified")
+            if validator and not validator.startswith("W/"):  # a weak ETag cannot guard a byte range
+                _validator_path(part).write_text(validator)
+            else:
+                _validator_path(part).unlink(missing_ok=True)
         got = 0
         with open(part, mode) as f, tqdm(total=total, initial=have, unit="B", unit_scale=True, unit_divisor=1024,
                                          desc=part.name[:-5], disable=not progress, leave=False) as bar:
@@ -191,7 +224,7 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
         if attempt:
             time.sleep(min(backoff * 2 ** (attempt - 1), MAX_BACKOFF_S))
         try:
-            _attempt(url, part, expected_size, timeout, progress)
+            _attempt(url, part, expected_size, timeout, progress, sha256)
             break
         except _Transient as e:
             reached, last = reached or e.reached, str(e)
@@ -206,6 +239,7 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
         if not reached:
             msg += ". " + offline_message(url, last, base_url_key)
         raise DownloadError(msg)
+    _validator_path(part).unlink(missing_ok=True)
     problem = _check_file(part, expected_size, sha256, verify)
     if problem is not None:
         part.unlink()

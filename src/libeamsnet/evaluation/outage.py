@@ -17,7 +17,8 @@ Estimators at the outage pings (velocity in the DVL frame; truth: the raw split'
 
 Per estimator, pattern and duration: speed ``rmse`` and ``vaf`` pooled over the outage pings, ``n``
 pings, and ``drift_m``: the norm of the velocity error integrated over each outage (rotated to NED
-with the attitude channel), at its end, averaged over the outages.
+with the attitude channel), at its end, averaged over the outages. Pattern ``none``, duration ``all``:
+the filter with all four beams on every ping of the split, beside LS-4 (no drift: nothing is lost).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from ..physics.metrics import speed_metrics
 from ..physics.rotations import attitude_rotation
 
 TOTAL_LOSS = "missing-1-2-3-4"
+NO_OUTAGE = "none"  # summary key: all four beams throughout (ekf and ls4 only, duration key "all")
 OUTAGE_PATTERNS = (*PATTERN_NAMES, TOTAL_LOSS)
 ESTIMATORS = ("ekf", "ins", "hold", "mmse", "libeamsnet", "ls4")
 
@@ -125,8 +127,10 @@ def cell_metrics(v_true: np.ndarray, v_est: np.ndarray, att, mounting, time, gro
     if ok.sum() < 2:
         return {"n": int(ok.sum())}
     m = speed_metrics(v_true[ok], v_est[ok])
-    return {"rmse": m["rmse"], "vaf": m["vaf"], "n": m["n"],
-            "drift_m": drift(v_est - v_true, att, mounting, time, groups) if ok.all() else None}
+    out = {"rmse": m["rmse"], "vaf": m["vaf"], "n": m["n"]}
+    if ok.all() and groups:  # DVC metrics hold numbers: no drift key where it is undefined
+        out["drift_m"] = drift(v_est - v_true, att, mounting, time, groups)
+    return out
 
 
 def curve(err_speed: np.ndarray, seconds: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ from ..models.inference import model_velocity, predict_missing
 from ..nav.ekf import run_filter
 from ..patterns import PATTERN_NAMES, get_pattern
 from ..physics.beams import least_squares
-from .outage import (OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked,
+from .outage import (NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked,
                      place_outages, split_arrays)
 
 
@@ -113,6 +113,9 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context)
             since = t - np.concatenate([np.full(len(o), arrays["time"][o[0]]) for o in outages[d]])
             speed_err = {k: np.linalg.norm(ve, axis=1) - np.linalg.norm(truth, axis=1) for k, ve in est.items()}
             curves[p] = {k: curve(e[np.isfinite(e)], since[np.isfinite(e)], cfg.curve_step_s) for k, e in speed_err.items()}
+    for name, ve in (("ekf", v[index[(None, None)]]), ("ls4", least_squares(ctx.H, beams))):
+        # all four beams, no outage: the filter against the LS-4 floor on every ping of the split
+        summary.setdefault(name, {})[NO_OUTAGE] = {"all": cell_metrics(arrays["v"], ve, None, None, None, [])}
     health = _health(v, std, nis, index, outages, arrays["v"], cfg)
     envelope = _envelope(v, std, index, outages, arrays, longest)
     return SplitResult(summary, curves, health, envelope)

@@ -51,7 +51,12 @@ class SearchSpace:
     # model.hidden: one list of candidate widths per hidden layer (the number of layers is len(hidden))
     hidden: list[list[int]] | None = field(default_factory=lambda: [[256, 512, 1024], [128, 256], [32, 64, 128]])
     optimizer: list[str] | None = field(default_factory=lambda: ["rmsprop", "adam", "adamw"])  # train.optimizer
-    normalize: list[bool] | None = None  # model.normalize, e.g. [false, true]; null: as params.yaml (paper: false)
+    # the default recipe's knobs (docs/training.md); null: as params.yaml / the recipe
+    normalize: list[bool] | None = field(default_factory=lambda: [True, False])  # model.normalize (paper: false)
+    stats: list[bool] | None = field(default_factory=lambda: [True, False])  # model.stats: per-window IMU statistics
+    skip: list[bool] | None = field(default_factory=lambda: [True, False])  # model.skip (false: train.skip_init default)
+    pool: list[int] | None = field(default_factory=lambda: [1, 5, 10])  # model.pool
+    scheduler: list[str] | None = field(default_factory=lambda: ["none", "cosine"])  # train.scheduler
 
     def check(self) -> None:
         for name in ("lr", "weight_decay", "dropout"):
@@ -68,12 +73,12 @@ class SearchSpace:
         if self.dropout is not None:
             require(0.0 <= self.dropout.low and self.dropout.high < 1.0, "dropout",
                     f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]")
-        for name in ("batch_size", "conv_filters", "optimizer", "normalize"):
+        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler"):
             choices = getattr(self, name)
             if choices is not None:
                 require(len(choices) >= 1, name, "empty list of choices (use null to keep the params.yaml value)")
                 require(len(set(choices)) == len(choices), name, f"has duplicates: {choices}")
-        for name in ("batch_size", "conv_filters"):
+        for name in ("batch_size", "conv_filters", "pool"):
             choices = getattr(self, name)
             if choices is not None:
                 require(all(c >= 1 for c in choices), name, f"every choice must be >= 1, got {choices}")

@@ -29,9 +29,13 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
         if r is not None:
             out[key] = float(trial.suggest_float(key, r.low, r.high, log=r.log))
     for key, choices in (("train.batch_size", space.batch_size), ("model.conv_filters", space.conv_filters),
-                         ("train.optimizer", space.optimizer), ("model.normalize", space.normalize)):
+                         ("train.optimizer", space.optimizer), ("model.normalize", space.normalize),
+                         ("model.stats", space.stats), ("model.skip", space.skip), ("model.pool", space.pool),
+                         ("train.scheduler", space.scheduler)):
         if choices is not None:
             out[key] = trial.suggest_categorical(key, list(choices))
+    if out.get("model.skip") is False:
+        out["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
     if space.hidden is not None:
         out["model.hidden"] = [int(trial.suggest_categorical(f"model.hidden.{i}", list(c)))
                                for i, c in enumerate(space.hidden)]

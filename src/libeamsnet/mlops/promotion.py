@@ -3,6 +3,7 @@ parent runs (the promotion table as their artifact). The alias rules are in ``re
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from pathlib import Path
 
@@ -55,7 +56,13 @@ def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, mo
     records = _records(models_dir, patterns)
     uri = next((r.tracking_uri for r in records if r.tracking_uri), None)
     tracker = Tracker.open(cfg, uri=uri)
-    rows = registry.promote(patterns, data_source, tracker.client, split=split, cfg=guard)
+    try:
+        rows = registry.promote(patterns, data_source, tracker.client, split=split, cfg=guard)
+    except BaseException:  # the pipeline's parent runs must not stay RUNNING whatever happens
+        for pid in sorted({r.parent_run_id for r in records if r.parent_run_id}):
+            with contextlib.suppress(Exception):
+                tracker.finish_run(pid, "FAILED", only_if_running=True)
+        raise
     table = registry.format_table(rows)
     print(f"promote: data source {data_source!r}, split {split}\n{table}")
     for r in rows:

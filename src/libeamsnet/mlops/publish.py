@@ -25,7 +25,7 @@ from typing import Any, Iterable, Iterator
 from ..config import flatten, read_params
 from ..errors import DataError
 from . import flavor, registry
-from .runs import RUN_FILE, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
+from .runs import RUN_FILE, TAG_DATA_HASH, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
 from ..uris import redact
 from .store import TrackingConfig, TrackingError, load_config, store_lock, with_retry
 
@@ -85,6 +85,19 @@ def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, score
     return mv.version, info.model_uri
 
 
+def version_description(src: ModelSource, block: dict) -> str:
+    """A registered version's description: its test speed metrics beside the references'."""
+    rows = []
+    for key, label in (("model", "LiBeamsNet"), ("linear", "linear (ridge)"), ("mmse", "MMSE"),
+                       ("imu_ablation", "IMU ablation"), ("ls4", "LS, 4 beams (floor)")):
+        r = block.get(key) or {}
+        if r.get("rmse") is not None:
+            rows.append(f"| {label} | {r['rmse']:.4f} | {r.get('vaf', float('nan')):.2f} |")
+    head = (f"{src.pattern}, trained on {src.data_source} data; {src.split} split, speed after LS "
+            f"({block.get('model', {}).get('n', '?')} samples):\n\n| method | RMSE [m/s] | VAF [%] |\n|---|---:|---:|")
+    return "\n".join([head, *rows])
+
+
 def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iterable[str | os.PathLike], model,
                    src: ModelSource) -> dict:
     """Log one variant's evaluation into its (child) run: metrics, artifacts, the model (logged
@@ -100,6 +113,8 @@ def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iter
     tracker.log_artifacts(run_id, artifacts)
     tracker.write(tracker.client.set_tag, run_id, "libeamsnet.evaluated", "true")
     version, uri = register_model(tracker, run_id, model, src, scores)
+    tracker.write(tracker.client.update_model_version, registry.model_name(src.pattern), version,
+                  description=version_description(src, block))
     tracker.finish_run(run_id, "FINISHED")
     return {"run_id": run_id, "metrics": flat, "registered_model": registry.model_name(src.pattern),
             "version": version, "model_uri": uri, f"{src.split}_vaf": vaf}
@@ -196,6 +211,7 @@ def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | 
     records = {}
     for p in patterns:
         child = tracker.start_child_run(p, parent, flat)
+        tracker.log_dataset(child, windows_dir, tags[TAG_DATA_HASH])
         records[p] = RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=tracker.uri,
                                experiment_id=tracker.experiment_id, experiment=tracker.experiment, pattern=p,
                                pipeline_key=tags[TAG_KEY], data_source=tags[TAG_DATA_SOURCE])

@@ -35,6 +35,9 @@ TAG_PARAMS_HASH = "libeamsnet.params_hash"
 TAG_GIT_COMMIT = "libeamsnet.git_commit"
 TAG_GIT_DIRTY = "libeamsnet.git_dirty"
 PARENT_TAG = "mlflow.parentRunId"
+# MLflow 3's UI opens an experiment without a kind as a GenAI project ("Send your first trace"); this
+# value (the one its bundle checks) makes it open on the training runs.
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 KEY_EXCLUDED = ("patterns", "tracking")  # params sections that do not change what a pipeline computes
 
 
@@ -168,7 +171,8 @@ class Tracker:
             exp = c.get_experiment_by_name(self.experiment)
             if exp is None:
                 try:
-                    return c.create_experiment(self.experiment, artifact_location=artifact_location(self.uri))
+                    return c.create_experiment(self.experiment, artifact_location=artifact_location(self.uri),
+                                               tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
                 except MlflowException as e:  # created meanwhile (a server, without our lock)
                     exp = c.get_experiment_by_name(self.experiment)
                     if exp is None:
@@ -177,9 +181,20 @@ class Tracker:
                 raise TrackingError(f"{self.uri}: experiment {self.experiment!r} is deleted; restore it "
                                     f"(mlflow experiments restore --experiment-id {exp.experiment_id}) or "
                                     "set tracking.experiment to another name")
+            if exp.tags.get(EXPERIMENT_KIND_TAG) is None:  # made by an older libeamsnet: tag it once
+                c.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
             return exp.experiment_id
 
         return self.write(get_or_create)
+
+    def log_dataset(self, run_id: str, windows_dir: str | os.PathLike, digest: str, context: str = "training") -> None:
+        """The windows as the run's MLflow dataset input (the UI's Dataset column and lineage)."""
+        from mlflow.entities import Dataset, DatasetInput, InputTag
+
+        ds = Dataset(name=Path(windows_dir).name or "windows", digest=digest.removeprefix("sha256:")[:36],
+                     source_type="local", source=json.dumps({"uri": str(Path(windows_dir))}))
+        self.write(self.client.log_inputs, run_id,
+                   datasets=[DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])])
 
     # ------------------------------------------------------------------------------ runs
     def find_runs(self, flt: str, experiment_id: str | None = None) -> list:

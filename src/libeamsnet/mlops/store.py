@@ -234,6 +234,9 @@ def _check_sqlite(uri: str) -> None:
         raise TrackingError(f"tracking store {uri}: cannot create {db.parent} ({e}); {HINT}") from None
     if not os.access(db.parent, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):
         raise TrackingError(f"tracking store {uri}: {db} is not writable; {HINT}")
+    artifacts = db.parent / "artifacts"  # where artifact_location() puts them: fail before training, not after
+    if artifacts.exists() and not (artifacts.is_dir() and os.access(artifacts, os.W_OK | os.X_OK)):
+        raise TrackingError(f"tracking store {uri}: the artifacts folder {artifacts} is not a writable folder; {HINT}")
 
 
 def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
@@ -245,6 +248,8 @@ def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
         _check_sqlite(uri)
     elif kind in DB_SCHEMES:
         problem = database_unreachable(uri, timeout_s)
+        if problem and problem.startswith("the database driver"):  # not the server's fault: say so
+            raise TrackingError(f"tracking database {redact(uri)} cannot be used: {problem}")
         if problem:
             raise TrackingError(f"tracking database {redact(uri)} is not reachable ({problem}); {HINT}")
     else:

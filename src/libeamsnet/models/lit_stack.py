@@ -103,6 +103,9 @@ class StackModule(LightningModule):
     def configure_optimizers(self):
         tc = self.tc
         compile_ok = tc["compile_optimizer"] and tc["scheduler"] == "none"  # a compiled step bakes the lr in
+        if compile_ok and tc["optimizer"] == "rmsprop":
+            print("train: the first optimizer step compiles the fused RMSprop kernel (torch.compile: a few seconds "
+                  "with a warm cache, 10-20 s the first time on a machine)", flush=True)
         return build_optimizer(tc["optimizer"], self.parameters(), tc["lr"], tc["weight_decay"], compile_ok)
 
     def _set_lr(self, opt) -> float:
@@ -242,6 +245,38 @@ class StackModule(LightningModule):
             self.bad_epochs[p] += 1
             if self.tc["patience"] and self.bad_epochs[p] >= self.tc["patience"]:
                 self.stopped[p] = epoch
+
+    # ------------------------------------------------------------------------------ test / predict
+    # trainer.test(module, dm) logs test_loss (one pattern) or test_loss/<pattern>; trainer.predict(module,
+    # dm) returns, per batch, {pattern: (B, n_missing) predicted missing beams}.
+    def on_test_epoch_start(self) -> None:
+        for st in self.stacks:
+            st.set_train_mode(False)  # the meta base module carries the mode: Lightning's eval() does not reach it
+        self._test_sse, self._test_n = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups], 0
+
+    def on_predict_epoch_start(self) -> None:
+        for st in self.stacks:
+            st.set_train_mode(False)
+
+    def test_step(self, batch, batch_idx):
+        acc, gyro, beams4, target4 = batch
+        for i in range(len(self.stacks)):
+            err = self.forward_group(i, acc, gyro, beams4) - self.targets(i, target4)
+            self._test_sse[i] += err.double().square().sum(dim=(1, 2)).cpu()
+        self._test_n += target4.shape[0]
+
+    def on_test_epoch_end(self) -> None:
+        for p, (i, k) in self.where.items():
+            loss = float(self._test_sse[i][k] / max(self._test_n * len(self.groups[i][k].missing), 1))
+            self.log("test_loss" if len(self.where) == 1 else f"test_loss/{p}", loss)
+
+    def predict_step(self, batch, batch_idx):
+        acc, gyro, beams4 = batch[:3]
+        out = {}
+        for i in range(len(self.stacks)):
+            pred = self.forward_group(i, acc, gyro, beams4)
+            out.update({p.name: pred[k] for k, p in enumerate(self.groups[i])})
+        return out
 
     # ------------------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:

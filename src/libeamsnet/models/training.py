@@ -17,6 +17,8 @@ them (libeamsnet.config loads sections lazily for the same reason).
 
 from __future__ import annotations
 
+import logging
+import sys
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -113,6 +115,23 @@ def _resume_from(out: TrainOutputs, patterns: list[str], module_hp: dict, train_
     return None
 
 
+def epoch_lines():
+    """One line per epoch (mean losses over the networks, how many have stopped early, seconds)."""
+    import lightning.pytorch as pl
+
+    class _EpochLines(pl.Callback):
+        def on_train_epoch_end(self, trainer, module):
+            recs = [h[-1] for h in module.history.values() if h]
+            if not recs:
+                return
+            mean = lambda k: sum(r[k] for r in recs if r.get(k) is not None) / max(1, sum(r.get(k) is not None for r in recs))
+            print(f"epoch {recs[0]['epoch']}/{trainer.max_epochs}: train_loss {mean('train_loss'):.5f}, "
+                  f"val_loss {mean('val_loss'):.5f} (mean of {len(recs)}), {len(module.stopped)} stopped early, "
+                  f"{recs[0]['train_time_s']:.1f} s of steps", flush=True)
+
+    return _EpochLines()
+
+
 def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
     import lightning.pytorch as pl
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
@@ -121,13 +140,18 @@ def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
     last_ckpt = ModelCheckpoint(dirpath=state_dir, filename="last", monitor=None, save_top_k=1,
                                 save_on_train_epoch_end=True, enable_version_counter=False)
     cbs = [last_ckpt, *callbacks]
-    if train_cfg.progress_bar:
-        cbs.append(TQDMProgressBar(refresh_rate=train_cfg.progress_refresh))
+    # A bar on a terminal; in a log (CI, `dvc repro > log`) its redraws would bury everything else there,
+    # so a log gets one line per epoch instead.
+    bar = train_cfg.progress_bar and sys.stderr.isatty()
+    if train_cfg.progress_bar:  # progress_bar: false (Optuna trials, tests): neither
+        cbs.append(TQDMProgressBar(refresh_rate=train_cfg.progress_refresh) if bar else epoch_lines())
+    # Lightning's start-up notes (GPU/TPU availability, tips for other products) say nothing about this run
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
     try:
         return pl.Trainer(
             max_epochs=train_cfg.epochs, accelerator=train_cfg.accelerator, devices=train_cfg.devices,
             strategy=train_cfg.strategy, precision=train_cfg.precision, logger=logger, callbacks=cbs,
-            enable_progress_bar=train_cfg.progress_bar, enable_model_summary=False, num_sanity_val_steps=0,
+            enable_progress_bar=bar, enable_model_summary=False, num_sanity_val_steps=0,
             check_val_every_n_epoch=train_cfg.val_every, default_root_dir=state_dir, log_every_n_steps=1,
             plugins=[atomic_checkpoint_io()],
         )

@@ -40,6 +40,8 @@ class SynthesizeConfig:
         require(self.preset in ("none", *PRESETS), "preset", f"must be one of {['none', *PRESETS]}, got {self.preset!r}")
         require(self.noise_std >= 0.0, "noise_std", f"must be >= 0 m/s, got {self.noise_std}")
         require(-0.5 < self.scale_factor < 0.5, "scale_factor", f"must be a fraction in (-0.5, 0.5), got {self.scale_factor}")
+        require(abs(self.bias) < 1.0, "bias", f"must be a beam bias in (-1, 1) m/s, got {self.bias}")
+        require(self.noise_std < 1.0, "noise_std", f"must be < 1 m/s (a DVL beam's noise), got {self.noise_std}")
 
     def values(self) -> dict[str, float]:
         """The error-model values in force: the preset's, or the explicit ones for ``none``."""

@@ -1,0 +1,92 @@
+"""The outage benchmark's pieces: placement, masking, the hold reference, drift and the curves."""
+
+import numpy as np
+import pytest
+
+from libeamsnet.errors import ConfigError
+from libeamsnet.evaluation.outage import (OutageConfig, cell_metrics, curve, drift, hold_velocity, masked,
+                                          missing_of, place_outages)
+from libeamsnet.physics.beams import beam_matrix
+
+
+def two_missions(seconds=400):
+    t = np.r_[np.arange(seconds, dtype=float), np.arange(seconds, dtype=float)]
+    return t, np.r_[np.zeros(seconds, int), np.ones(seconds, int)]
+
+
+def test_outages_have_their_lead_stay_in_their_mission_and_are_seeded():
+    t, mission = two_missions()
+    cfg = OutageConfig(lead_s=60.0, gap_s=30.0, seed=3)
+    outs = place_outages(t, mission, 30.0, cfg)
+    assert len(outs) >= 4
+    for o in outs:
+        assert len(o) == 30 and len(np.unique(mission[o])) == 1  # never across a mission boundary
+        assert np.all(np.diff(t[o]) == 1.0)  # contiguous
+    by_mission = {m: [o for o in outs if mission[o[0]] == m] for m in (0, 1)}
+    for m, os_ in by_mission.items():
+        first = np.flatnonzero(mission == m)[0]
+        assert t[os_[0][0]] - t[first] >= 60.0  # a full-DVL lead before the first outage
+        for a, b in zip(os_, os_[1:]):
+            assert t[b[0]] - t[a[-1]] > 60.0  # and before every later one
+    again = place_outages(t, mission, 30.0, cfg)
+    assert all(np.array_equal(a, b) for a, b in zip(outs, again))
+    other = place_outages(t, mission, 30.0, OutageConfig(lead_s=60.0, gap_s=30.0, seed=4))
+    assert not all(np.array_equal(a, b) for a, b in zip(outs, other))
+
+
+def test_an_outage_longer_than_the_mission_is_not_placed():
+    t, mission = two_missions(100)
+    assert place_outages(t, mission, 60.0, OutageConfig(lead_s=60.0, gap_s=0.0)) == []
+
+
+def test_masked_hides_the_patterns_beams_in_outages_only():
+    beams = np.arange(40, dtype=float).reshape(10, 4)
+    out = masked(beams, [np.array([2, 3]), np.array([7])], "missing-2-4")
+    assert missing_of("missing-1-2-3-4") == [0, 1, 2, 3]
+    assert np.isnan(out[[2, 3, 7]][:, [1, 3]]).all() and np.isfinite(out[[2, 3, 7]][:, [0, 2]]).all()
+    keep = [0, 1, 4, 5, 6, 8, 9]
+    assert np.array_equal(out[keep], beams[keep]) and np.isfinite(beams).all()  # the input is not changed
+
+
+def test_hold_is_the_last_full_fix_before_each_outage():
+    H = beam_matrix(20.0)
+    v = np.array([[1.0, 0.1, 0.0], [1.5, 0.0, 0.2], [2.0, -0.1, 0.0], [0.5, 0.0, 0.0]])
+    beams = v[[0, 0, 1, 1, 2, 3]] @ H.T
+    held = hold_velocity(beams, H, [np.array([2, 3]), np.array([5])])
+    assert np.allclose(held, v[[0, 0, 2]])
+
+
+def test_drift_integrates_the_ned_error_of_each_outage():
+    # level, heading north, identity mounting: a constant 0.1 m/s forward error for 10 s -> 1 m; the
+    # second outage has a 0.2 m/s starboard error for 5 s -> 1 m: mean 1 m.
+    att = np.zeros((15, 3))
+    err = np.r_[np.tile([0.1, 0.0, 0.0], (10, 1)), np.tile([0.0, 0.2, 0.0], (5, 1))]
+    t = np.r_[np.arange(10.0), 100 + np.arange(5.0)]
+    assert drift(err, att, np.eye(3), t, [slice(0, 10), slice(10, 15)]) == pytest.approx(1.0)
+    # heading east: the forward error points east, its norm is the same
+    att[:, 2] = np.pi / 2
+    assert drift(err, att, np.eye(3), t, [slice(0, 10)]) == pytest.approx(1.0)
+
+
+def test_cell_metrics_counts_finite_estimates_and_leaves_undefined_drift_out():
+    truth = np.tile([1.0, 0.0, 0.0], (6, 1))
+    est = truth + [0.1, 0.0, 0.0]
+    est[5] = np.nan  # a network without its IMU window
+    m = cell_metrics(truth, est, np.zeros((6, 3)), np.eye(3), np.arange(6.0), [slice(0, 6)])
+    assert m["n"] == 5 and m["rmse"] == pytest.approx(0.1) and "drift_m" not in m
+    full = cell_metrics(truth, truth + [0.1, 0, 0], np.zeros((6, 3)), np.eye(3), np.arange(6.0), [slice(0, 6)])
+    assert full["drift_m"] == pytest.approx(0.6)
+    assert cell_metrics(truth, np.full_like(truth, np.nan), None, None, None, []) == {"n": 0}
+
+
+def test_curve_is_the_rms_per_bin():
+    centers, rms = curve(np.array([3.0, 4.0, 1.0, 1.0]), np.array([0.2, 0.7, 1.1, 1.9]), 1.0)
+    assert np.allclose(centers, [0.5, 1.5]) and np.allclose(rms, [np.sqrt(12.5), 1.0])
+
+
+@pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"])])
+def test_bad_outage_config_names_the_field(field, value):
+    from libeamsnet.config import build
+
+    with pytest.raises(ConfigError, match=field):
+        build(OutageConfig, {field: value}, "params.yaml [outage]")
