@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -36,6 +37,7 @@ def ui_store(tmp_path_factory, template_db):
         parents, children = [], {}
         for i in range(2):
             parent = t.get_or_create_parent(f"pipeline-{i}", {runs.TAG_DATA_SOURCE: "simulated"})
+            t.log_dataset(parent, "data/windows", f"sha256:{i:064d}")  # as publish.training_runs does
             parents.append(parent)
             for pattern, vafs in PATTERNS.items():
                 child = t.start_child_run(pattern, parent, {"seed": i, "train.epochs": 1})
@@ -130,12 +132,15 @@ def test_ui_pages_show_registered_models_and_champion(server, tmp_path):
     print(f"screenshots: {shot} {detail_shot}")
 
 
-def test_experiment_page_opens_on_the_training_runs_with_their_dataset(server, ui_store, tmp_path):
+def test_experiment_runs_page_shows_the_training_runs_with_their_dataset(server, ui_store, tmp_path):
+    """The experiment is tagged as model development (the kind MLflow 3's UI reads to choose between its
+    GenAI and model-training layouts); its runs page lists the pipelines with the windows as dataset."""
     exp = api(server, "experiments/get-by-name?experiment_name=libeamsnet")["experiment"]
     assert {t["key"]: t["value"] for t in exp["tags"]}["mlflow.experimentKind"] == "custom_model_development"
-    dom = render(f"{server}/#/experiments/{ui_store['experiment_id']}", tmp_path / "p3", tmp_path / "experiment.png")
-    assert "Send your first trace" not in dom  # not the GenAI onboarding page
-    assert "pipeline-0" in dom or "pipeline-1" in dom or "missing-2-4" in dom  # the runs table
-    assert "windows" in dom  # the Dataset column: the windows logged as the runs' input
+    dom = render(f"{server}/#/experiments/{ui_store['experiment_id']}/runs", tmp_path / "p3", tmp_path / "runs.png")
+    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", re.sub(r"<style.*?</style>", " ", dom, flags=re.S)))
+    assert "Send your first trace" not in text and "Training runs" in text
+    assert "pipeline-simulated-pipeline" in text  # the parent runs (children are nested under them)
+    assert "Dataset" in text and "windows" in text  # the Dataset column, filled
     mv = api(server, f"registered-models/alias?name={registry.model_name('missing-2-4')}&alias=champion")["model_version"]
     assert "LiBeamsNet" in mv["description"] and "MMSE" in mv["description"]

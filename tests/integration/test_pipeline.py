@@ -140,7 +140,7 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     params["patterns"] = ["missing-1-3", "missing-3-4", "missing-2-3-4"]
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     dvc(repo, "repro")
-    shown = json.loads(dvc(repo, "plots", "show", "--json").stdout)
+    shown = json.loads(dvc(repo, "plots", "show", "--json").stdout)["data"]
     speed = [k for k in shown if "plots/speed" in k]
     assert sorted(speed) == sorted(f"metrics/plots/speed/{p}.csv" for p in params["patterns"]), sorted(shown)
     assert sorted(p.name for p in (repo / "metrics/plots/speed").iterdir()) == sorted(f"{p}.csv" for p in params["patterns"])

@@ -207,6 +207,7 @@ def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | 
     tracker = Tracker.open(cfg)
     tags = pipeline_tags(params, data_hash(windows_dir))
     parent = tracker.get_or_create_parent(tags[TAG_KEY], tags)
+    tracker.log_dataset(parent, windows_dir, tags[TAG_DATA_HASH])  # the UI's runs table shows the parents first
     flat = shaping_params(params, model_cfg, train_cfg)
     records = {}
     for p in patterns:
