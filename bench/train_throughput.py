@@ -119,7 +119,7 @@ def worker_lightning(windows: Path, epochs: int, overrides: list[str]) -> dict:
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         metrics = train(PATTERN, ModelConfig(), cfg, windows, out, callbacks=[clock])
-        hist = torch.load(Path(out) / "last.ckpt", weights_only=True)["libeamsnet_history"]
+        hist = torch.load(Path(out) / "model.ckpt", weights_only=True)["libeamsnet_history"]
     epoch_s = [b - a for a, b in zip([t0] + clock.ends[:-1], clock.ends)]
     return {"n_train": metrics["n_train"], "train_s": [h["train_time_s"] for h in hist], "epoch_s": epoch_s,
             "train_cpu_s": clock.cpu,
