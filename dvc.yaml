@@ -132,7 +132,7 @@ stages:
       - download.source
       - tracking
       - promote
-    metrics:
+    outs:                    # not metrics: it holds the actions and data source as text
       - metrics/promotion.json:
           cache: false
 

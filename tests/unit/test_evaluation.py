@@ -150,8 +150,13 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
     out = tmp_path / "metrics" / "missing-2-4"
     res = evaluate(get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), out, EvaluateConfig())
     on_disk = json.loads((out / "metrics.json").read_text())
-    assert on_disk == json.loads(json.dumps(res))
-    assert on_disk["pattern"] == "missing-2-4" and on_disk["available"] == [1, 3] and on_disk["missing"] == [2, 4]
+    assert res["pattern"] == "missing-2-4" and res["available"] == [1, 3] and res["missing"] == [2, 4]
+    assert on_disk["test"] == json.loads(json.dumps(res["test"])) and on_disk["mmse_error_model"] == 1
+
+    def numbers(d):  # DVC metrics: numbers and mappings of numbers only
+        return all(numbers(v) if isinstance(v, dict) else isinstance(v, (int, float)) for v in d.values())
+
+    assert numbers(on_disk) and "pattern" not in on_disk
     for split in ("val", "test"):
         assert set(METHODS) <= set(on_disk[split])
         for m in METHODS:
@@ -361,6 +366,9 @@ def test_summary_rejects_bad_metrics(tmp_path):
     (tmp_path / "a" / "metrics.json").write_text('{"pattern": "missing-2-4"}')
     with pytest.raises(DataError, match="test"):
         load_metrics(tmp_path)
+    (tmp_path / "a" / "metrics.json").write_text('{"test": {}}')  # the pattern is the folder's name
+    with pytest.raises(DataError, match="folder 'a' is not a pattern"):
+        load_metrics(tmp_path)
     (tmp_path / "a" / "metrics.json").write_text("{not json")
     with pytest.raises(DataError, match="JSON"):
         load_metrics(tmp_path)
@@ -395,7 +403,7 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
             str(tmp_path / "est"), "--set", "evaluate.batch_size=7"]
     assert cli_run(main, argv) == 0
     assert seen["args"] == (ckpt, "missing-2-4")
-    assert json.loads((out / "missing-2-4" / "metrics.json").read_text())["pattern"] == "missing-2-4"
+    assert "test" in json.loads((out / "missing-2-4" / "metrics.json").read_text())
     assert (tmp_path / "plots" / "missing-2-4.csv").is_file() and (tmp_path / "est" / "missing-2-4.npz").is_file()
     assert load_section("evaluate", params, ["evaluate.batch_size=7"]).batch_size == 7
 

@@ -6,6 +6,7 @@ checks the compiled kernel, so that the whole file runs in well under a minute o
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -345,3 +346,15 @@ def test_pipeline_cli(windows, tmp_path, capsys):
     rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.lr=0", "--windows", str(windows),
              "--out", str(out))
     assert rc == 2 and "lr: must be a positive number" in capsys.readouterr().err
+
+
+def test_a_log_gets_one_line_per_epoch_and_no_bar_or_lightning_notes(windows, tmp_path, capfd, caplog):
+    """Not a terminal (CI, `dvc repro > log`): no progress-bar redraws, no GPU/TPU lines or tips."""
+    if importlib.util.find_spec("pytorch_lightning"):  # installed beside lightning by MLflow/Optuna extras:
+        importlib.import_module("pytorch_lightning")  # its import renames Lightning's shared rank-zero logger
+    train(PATTERN, SMALL_MODEL, cfg(epochs=2, progress_bar=True), windows, tmp_path / "o")
+    fd = capfd.readouterr()
+    text = fd.out + fd.err + caplog.text
+    assert [ln.split(":")[0] for ln in text.splitlines() if ln.startswith("epoch ")] == ["epoch 1/2", "epoch 2/2"]
+    assert "\r" not in text and "it/s" not in text
+    assert "GPU available" not in text and "Tip" not in text

@@ -18,7 +18,8 @@ reference velocity ``v``:
 
 Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/missing-2-4/``):
 
-* ``metrics.json``   metrics, {"pattern", "available", "missing", "plot_split", "mmse_error_model",
+* ``metrics.json``   metrics, numbers only (the returned dict also has "pattern", "available",
+                    "missing", "plot_split"), {"mmse_error_model",
                      "<split>": {"model"|"ls4"|"mmse"|"imu_ablation"|"linear": {rmse, mae, rmse_pct,
                      mae_pct, r2, vaf, n}, "missing_beam_rmse": {method: m/s}, "imu_ablation_gap",
                      "linear_alpha"}} (DVC metrics)
@@ -147,6 +148,20 @@ def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def numbers_only(d: dict) -> dict:
+    """What DVC metrics may hold: numbers (booleans as 0/1) and mappings of them. The pattern is the
+    folder's name; its beams follow from it (patterns.get_pattern)."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out[k] = numbers_only(v)
+        elif isinstance(v, bool):
+            out[k] = int(v)
+        elif isinstance(v, (int, float)):
+            out[k] = v
+    return out
+
+
 def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg: SynthesizeConfig,
              out: str | os.PathLike | EvalOutputs | None, eval_cfg: EvaluateConfig | None = None) -> dict:
     """Evaluate ``model`` (a LiBeamsNet of ``pattern``) on ``eval_cfg.splits`` of ``windows_dir``.
@@ -187,5 +202,5 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
                  missing_model=plot_est["missing_model"], missing_imu_ablation=plot_est["missing_imu_ablation"],
                  beams_ref=d["beams_ref"], beams_meas=d["beams_meas"], **per_method)
         write_text(paths.plot, _plot_csv(d, plot_est))
-        write_json(paths.metrics, result)  # last: metrics.json present => the others are too
+        write_json(paths.metrics, numbers_only(result))  # last: metrics.json present => the others are too
     return result

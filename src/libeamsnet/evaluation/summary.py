@@ -60,8 +60,11 @@ def load_metrics(paths) -> list[dict]:
             m = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise DataError(p, "file", f"is not valid JSON ({e})") from e
-        if not isinstance(m, dict) or not isinstance(m.get("pattern"), str):
-            raise DataError(p, "pattern", "missing: not a metrics file of evaluation.py")
+        if not isinstance(m, dict):
+            raise DataError(p, "file", "is not a metrics mapping of evaluation.py")
+        m["pattern"] = m.get("pattern") if isinstance(m.get("pattern"), str) else p.parent.name
+        if m["pattern"] not in PATTERN_NAMES:  # metrics/eval/<pattern>/metrics.json
+            raise DataError(p, "pattern", f"the folder {p.parent.name!r} is not a pattern (expected one of {PATTERN_NAMES})")
         if "test" not in m or not isinstance(m["test"], dict):
             raise DataError(p, "test", "missing: the summary needs the test split")
         for split in ("val", "test"):

@@ -145,8 +145,13 @@ def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
     bar = train_cfg.progress_bar and sys.stderr.isatty()
     if train_cfg.progress_bar:  # progress_bar: false (Optuna trials, tests): neither
         cbs.append(TQDMProgressBar(refresh_rate=train_cfg.progress_refresh) if bar else epoch_lines())
-    # Lightning's start-up notes (GPU/TPU availability, tips for other products) say nothing about this run
-    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
+    # Lightning's start-up notes (GPU/TPU availability, tips for other products) say nothing about this run.
+    # They go to lightning_utilities' shared `rank_zero.log`, renamed by whichever of lightning.pytorch or
+    # pytorch_lightning (imported by some MLflow/Optuna code) was imported last: quieten that logger itself.
+    from lightning_utilities.core import rank_zero as _rank_zero
+
+    for log in (_rank_zero.log, logging.getLogger("lightning.pytorch.utilities.rank_zero")):
+        log.setLevel(logging.WARNING)
     try:
         return pl.Trainer(
             max_epochs=train_cfg.epochs, accelerator=train_cfg.accelerator, devices=train_cfg.devices,
