@@ -67,7 +67,7 @@ stages:
           cache: false
 
   evaluate:                  # every pattern in one process (docs/training.md); logs + registers in MLflow
-    cmd: python pipelines/evaluate.py --windows data/windows --models models --out metrics/eval --plots metrics/plots/speed --estimates data/eval
+    cmd: python pipelines/evaluate.py --windows data/windows --models models --out metrics/eval --plots metrics/plots/speed --estimates data/eval --headline metrics/eval_test.json
     deps:
       - pipelines/evaluate.py
       - src/libeamsnet/cli/evaluate.py
@@ -84,8 +84,10 @@ stages:
       - tracking.enabled
     outs:
       - data/eval
+      - metrics/eval:          # every number per pattern (summarize reads them): too many for `dvc exp show`
+          cache: false
     metrics:
-      - metrics/eval:
+      - metrics/eval_test.json:   # per pattern: test speed RMSE, VAF, the references' RMSE
           cache: false
     plots:
       - metrics/plots/speed:   # one plot per pattern (only the patterns of this run: the folder is rewritten)
@@ -155,8 +157,11 @@ stages:
       - synthesize
       - window
       - tracking
-    metrics:                 # every output is uncached: DVC's run cache never skips the MLflow logging
-      - metrics/outage/summary.json:
+    outs:                    # every output is uncached: DVC's run cache never skips the MLflow logging
+      - metrics/outage/summary.json:   # every estimator, pattern, duration and split
+          cache: false
+    metrics:
+      - metrics/outage/headline.json:
           cache: false
       - metrics/outage/health.json:
           cache: false

@@ -133,7 +133,7 @@ def test_ui_pages_show_registered_models_and_champion(server, tmp_path):
 
 
 def test_experiment_runs_page_shows_the_training_runs_with_their_dataset(server, ui_store, tmp_path):
-    """The experiment is tagged as model development (the kind MLflow 3's UI reads to choose between its
+    """The experiment is tagged as model development (the kind MLflow 3 used to read to choose between its
     GenAI and model-training layouts); its runs page lists the pipelines with the windows as dataset."""
     exp = api(server, "experiments/get-by-name?experiment_name=libeamsnet")["experiment"]
     assert {t["key"]: t["value"] for t in exp["tags"]}["mlflow.experimentKind"] == "custom_model_development"
@@ -142,5 +142,11 @@ def test_experiment_runs_page_shows_the_training_runs_with_their_dataset(server,
     assert "Send your first trace" not in text and "Training runs" in text
     assert "pipeline-simulated-pipeline" in text  # the parent runs (children are nested under them)
     assert "Dataset" in text and "windows" in text  # the Dataset column, filled
+    # MLflow 3.18's UI ignores the kind tag and lays every experiment out by its workflow type (GenAI unless
+    # the URL or the browser's stored choice says otherwise): the link the docs give says machine learning.
+    dom = render(f"{server}/#/experiments/{ui_store['experiment_id']}?workflowType=machine_learning",
+                 tmp_path / "p4", tmp_path / "experiment.png")
+    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", re.sub(r"<style.*?</style>", " ", dom, flags=re.S)))
+    assert "Send your first trace" not in text and "pipeline-simulated-pipeline" in text and "windows" in text
     mv = api(server, f"registered-models/alias?name={registry.model_name('missing-2-4')}&alias=champion")["model_version"]
     assert "LiBeamsNet" in mv["description"] and "MMSE" in mv["description"]

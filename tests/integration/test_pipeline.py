@@ -128,7 +128,16 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     assert set(outage) >= {"ekf", "ins", "hold", "mmse", "libeamsnet"}
     assert set(outage["ekf"]) >= {"missing-2-4", "missing-1-2-3"}
     shown = dvc(repo, "metrics", "show")
-    assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout
+    assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout and "s_rmse" in shown.stdout
+    shown = json.loads(dvc(repo, "metrics", "show", "--json").stdout)[""]["data"]  # also `dvc exp show`'s columns
+
+    def leaves(d):
+        return sum(leaves(v) for v in d.values()) if isinstance(d, dict) else 1
+
+    columns = {f: leaves(v["data"]) for f, v in shown.items()}
+    assert set(columns) == {"metrics/window_summary.json", "metrics/train.json", "metrics/eval_test.json",
+                            "metrics/outage/headline.json", "metrics/outage/health.json"}, columns
+    assert sum(columns.values()) < 400, columns  # the full tables (~4,700 numbers) stay plain outputs
     plots = dvc(repo, "plots", "show", "--json")
     assert "summary_bars.csv" in plots.stdout and "missing-2-4.csv" in plots.stdout
     again = dvc(repo, "repro")

@@ -400,10 +400,14 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     out = tmp_path / "m"
     argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--models",
             str(tmp_path / "models"), "--out", str(out), "--plots", str(tmp_path / "plots"), "--estimates",
-            str(tmp_path / "est"), "--set", "evaluate.batch_size=7"]
+            str(tmp_path / "est"), "--set", "evaluate.batch_size=7", "--headline", str(tmp_path / "head.json")]
     assert cli_run(main, argv) == 0
     assert seen["args"] == (ckpt, "missing-2-4")
-    assert "test" in json.loads((out / "missing-2-4" / "metrics.json").read_text())
+    full = json.loads((out / "missing-2-4" / "metrics.json").read_text())
+    shown = json.loads((tmp_path / "head.json").read_text())["missing-2-4"]  # what `dvc metrics show` lists
+    assert shown["rmse"] == full["test"]["model"]["rmse"] and shown["mmse_rmse"] == full["test"]["mmse"]["rmse"]
+    assert set(shown) == {"rmse", "vaf", "ls4_rmse", "mmse_rmse", "linear_rmse", "imu_ablation_rmse",
+                          "imu_ablation_gap"}
     assert (tmp_path / "plots" / "missing-2-4.csv").is_file() and (tmp_path / "est" / "missing-2-4.npz").is_file()
     assert load_section("evaluate", params, ["evaluate.batch_size=7"]).batch_size == 7
 

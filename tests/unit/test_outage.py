@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from libeamsnet.errors import ConfigError
-from libeamsnet.evaluation.outage import (OutageConfig, cell_metrics, curve, drift, hold_velocity, masked,
+from libeamsnet.evaluation.outage import (OutageConfig, cell_metrics, curve, drift, headline, hold_velocity, masked,
                                           missing_of, place_outages)
 from libeamsnet.physics.beams import beam_matrix
 
@@ -90,3 +90,14 @@ def test_bad_outage_config_names_the_field(field, value):
 
     with pytest.raises(ConfigError, match=field):
         build(OutageConfig, {field: value}, "params.yaml [outage]")
+
+
+def test_headline_keeps_the_filter_per_duration_and_the_others_at_the_longest():
+    cell = lambda r: {"rmse": r, "vaf": 90.0, "n": 3, "drift_m": 1.0}
+    summary = {"ekf": {"missing-2-4": {"5": cell(0.1), "30": cell(0.2), "120": cell(0.3)}},
+               "mmse": {"missing-2-4": {"5": cell(1.0), "30": cell(1.1), "120": cell(1.2)}},
+               "ins": {"missing-2-4": {"30": cell(0.5), "120": {"rmse": None, "n": 0}}, "none": {"all": cell(0.4)}},
+               "splits": {"test": {}}, "seconds": 3.0}
+    assert headline(summary) == {"ekf": {"missing-2-4": {"5s_rmse": 0.1, "30s_rmse": 0.2, "120s_rmse": 0.3}},
+                                 "mmse": {"missing-2-4": {"120s_rmse": 1.2}},
+                                 "ins": {"missing-2-4": {}, "none": {"all_rmse": 0.4}}}

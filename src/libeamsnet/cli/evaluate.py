@@ -1,17 +1,19 @@
 """DVC stage `evaluate`: score every pattern's network against LS-4, MMSE, the IMU ablation and the
 linear reference, in one process, and log each into its MLflow run (registering the model).
 
-Per pattern: <out>/<pattern>/metrics.json (DVC metrics), <plots>/<pattern>.csv (DVC plots: sample,
-method, speed; one line per method) and <estimates>/<pattern>.npz (per-sample estimates).
+Per pattern: <out>/<pattern>/metrics.json (every number), <plots>/<pattern>.csv (DVC plots: sample,
+method, speed; one line per method) and <estimates>/<pattern>.npz (per-sample estimates); for all of
+them <headline> ({pattern: test speed RMSE/VAF and the references' RMSE}: the DVC metrics).
 Usage: libeamsnet evaluate [--pattern missing-2-4 ...] [--params params.yaml] [--set k=v]
        [--windows data/windows] [--models models] [--out metrics/eval] [--plots metrics/plots/speed]
-       [--estimates data/eval]
+       [--estimates data/eval] [--headline metrics/eval_test.json]
 """
 
 from pathlib import Path
 
 from ..config import load_section, read_params
 from ..errors import DataError
+from ..io import write_json
 from ..patterns import get_pattern
 from .common import base_parser, selected_patterns
 
@@ -33,6 +35,7 @@ def main(argv=None):
     p.add_argument("--out", default="metrics/eval", help="metrics: <out>/<pattern>/metrics.json")
     p.add_argument("--plots", default="metrics/plots/speed", help="speed plots: <plots>/<pattern>.csv")
     p.add_argument("--estimates", default="data/eval", help="per-sample estimates: <estimates>/<pattern>.npz")
+    p.add_argument("--headline", default=None, help="the few numbers per pattern for `dvc metrics show` (JSON)")
     a = p.parse_args(argv)
     names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
     synth_cfg = load_section("synthesize", a.params, a.overrides)
@@ -56,4 +59,9 @@ def main(argv=None):
                                      a.params, a.overrides)
         _report(name, res, eval_cfg.plot_split)
         results[name] = res
+    if a.headline:
+        from ..evaluation.evaluate import headline
+
+        split = "test" if "test" in eval_cfg.splits else eval_cfg.splits[-1]
+        write_json(a.headline, {name: headline(res, split) for name, res in results.items()})
     return results

@@ -6,7 +6,9 @@ data/windows/train.npz (the MMSE prior), models/<pattern>/model.ckpt (the memory
 `outage`, `ekf`, `synthesize`, `window` sections. Writes <out>/summary.json ({split: {estimator:
 {pattern: {duration_s: {rmse, vaf, drift_m, n}}}}}; the test split also as the top level, the shape
 docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/curves/<pattern>.csv
-(RMS speed error against the time since the outage began, every estimator) and <out>/envelope.csv.
+(RMS speed error against the time since the outage began, every estimator), <out>/envelope.csv and
+<out>/headline.json (the test split's speed RMSE: the filter's per duration, the others' at the
+longest; the stage's DVC metrics with health.json).
 Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] [--raw data/raw]
        [--beams data/beams] [--windows data/windows] [--models models] [--out metrics/outage]
 """
@@ -19,6 +21,7 @@ from pathlib import Path
 from ..config import load_section, read_params
 from ..errors import ConfigError
 from ..data.rawdata import load_split
+from ..evaluation.outage import headline
 from ..io import load_npz, write_json, write_text
 from ..patterns import PATTERN_NAMES, get_pattern
 from .common import base_parser
@@ -95,6 +98,7 @@ def main(argv=None):
     top = summary.get("test") or summary[cfg.splits[0]]
     write_json(out / "summary.json", {**top, "splits": summary, "seconds": round(time.perf_counter() - t0, 2)})
     write_json(out / "health.json", health)
+    write_json(out / "headline.json", headline(top))
     _print_table(top)
     from ..mlops.outage_runs import log_outage
 

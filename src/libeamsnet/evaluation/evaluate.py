@@ -22,7 +22,7 @@ Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/m
                     "missing", "plot_split"), {"mmse_error_model",
                      "<split>": {"model"|"ls4"|"mmse"|"imu_ablation"|"linear": {rmse, mae, rmse_pct,
                      mae_pct, r2, vaf, n}, "missing_beam_rmse": {method: m/s}, "imu_ablation_gap",
-                     "linear_alpha"}} (DVC metrics)
+                     "linear_alpha"}} (a plain output; `headline` picks what DVC lists)
 * ``speed.csv``      speed over the ``plot_split`` (test), long format: sample, time, mission, method
                      (reference, libeamsnet, linear, mmse, ls4, imu_ablation), speed [m/s]
                      (DVC plots: x=sample, y=speed, one line per method: .dvc/plots/by_method.json)
@@ -160,6 +160,16 @@ def numbers_only(d: dict) -> dict:
         elif isinstance(v, (int, float)):
             out[k] = v
     return out
+
+
+def headline(result: dict, split: str = "test") -> dict:
+    """The few numbers of one pattern that `dvc metrics show` / `dvc exp show` list (the full table stays in
+    metrics.json, a plain output): the network's speed RMSE and VAF beside the references' RMSE."""
+    r = result[split]
+    out = {"rmse": r["model"]["rmse"], "vaf": r["model"]["vaf"]}
+    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "imu_ablation")})
+    out["imu_ablation_gap"] = r["imu_ablation_gap"]
+    return numbers_only(out)
 
 
 def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg: SynthesizeConfig,

@@ -149,3 +149,22 @@ def split_arrays(raw: RawSplit) -> dict:
         raise DataError("data/raw", "dvl_attitude", "the outage benchmark needs the attitude channel of the "
                                                     "data source (the simulator and A-KIT provide one)")
     return {"time": raw.dvl_time, "mission": raw.dvl_mission, "v": raw.dvl_v, "attitude": raw.dvl_attitude}
+
+
+def _seconds(duration: str) -> float:
+    return float(duration) if duration.replace(".", "", 1).isdigit() else math.inf  # "all": no outage
+
+
+def headline(summary: dict) -> dict:
+    """The few outage numbers `dvc metrics show` / `dvc exp show` list (summary.json, a plain output, has
+    them all): the filter's speed RMSE at every duration, every other estimator's at the longest."""
+    out = {}
+    for est, per_pattern in summary.items():
+        if not isinstance(per_pattern, dict) or est == "splits":
+            continue
+        out[est] = {}
+        for pattern, cells in per_pattern.items():
+            durations = sorted(cells, key=_seconds) if est == "ekf" else [max(cells, key=_seconds)]
+            out[est][pattern] = {f"{d}{'s' * math.isfinite(_seconds(d))}_rmse": cells[d]["rmse"] for d in durations
+                                 if cells[d].get("rmse") is not None}
+    return out
