@@ -182,3 +182,11 @@ def test_trainer_test_and_predict_work_on_the_stack(windows, tmp_path):
         assert scores[f"test_loss/{p}"] == pytest.approx(mse, rel=1e-5)
         (batch,) = trainer.predict(module, dm)
         assert np.allclose(batch[p].numpy(), want, atol=1e-6)  # twice the same: no dropout in predict
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_optimizer_compile_is_announced_only_when_it_happens(windows, tmp_path, capsys, compiled):
+    """The first step's torch.compile takes 10-20 s on a fresh machine: a log says why the first epoch waits."""
+    train("missing-2-4", SMALL, fast(epochs=1, compile_optimizer=compiled, optimizer="rmsprop"), windows, tmp_path)
+    said = "compiles the fused RMSprop kernel" in capsys.readouterr().out
+    assert said == compiled
