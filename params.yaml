@@ -176,6 +176,8 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
   gap_s: 30.0                    # plus a random 0..gap_s between outages
   splits: [val, test]
   curve_step_s: 1.0
+  hybrid_scales: [1, 10, 100, 1000, 10000]   # pseudo-measurement variance / validation MSE, chosen per
+                                             #   pattern on the validation outages (or none of them)
 
 promote:                         # the registry's champion rules (docs/mlflow.md)
   guard: true                    # never promote a version worse than MMSE in test RMSE, or worse than the

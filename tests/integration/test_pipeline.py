@@ -127,6 +127,14 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     outage = json.loads((repo / "metrics/outage/summary.json").read_text())
     assert set(outage) >= {"ekf", "ins", "hold", "mmse", "libeamsnet"}
     assert set(outage["ekf"]) >= {"missing-2-4", "missing-1-2-3"}
+    # the hybrid: the trained patterns only, its variance scale chosen on the validation outages
+    assert set(outage["hybrid"]) == set(outage["hybrid_calibration"]) == {"missing-2-4", "missing-1-2-3"}
+    for cal in outage["hybrid_calibration"].values():
+        assert set(cal["rmse"]) == {"None", "1.0", "10.0", "100.0", "1000.0", "10000.0"}
+        assert cal["rmse"][str(cal["scale"])] == min(cal["rmse"].values())
+    for p, cal in outage["hybrid_calibration"].items():  # no pseudo-measurement chosen: the plain filter
+        if cal["scale"] is None:
+            assert outage["hybrid"][p] == outage["ekf"][p]
     shown = dvc(repo, "metrics", "show")
     assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout and "s_rmse" in shown.stdout
     shown = json.loads(dvc(repo, "metrics", "show", "--json").stdout)[""]["data"]  # also `dvc exp show`'s columns

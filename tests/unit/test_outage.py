@@ -84,7 +84,8 @@ def test_curve_is_the_rms_per_bin():
     assert np.allclose(centers, [0.5, 1.5]) and np.allclose(rms, [np.sqrt(12.5), 1.0])
 
 
-@pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"])])
+@pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"]),
+                                         ("hybrid_scales", [10.0, 0.0])])
 def test_bad_outage_config_names_the_field(field, value):
     from libeamsnet.config import build
 

@@ -18,6 +18,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..config import load_section, read_params
 from ..errors import ConfigError
 from ..data.rawdata import load_split
@@ -32,7 +34,7 @@ FROM_DATA = (*VEHICLE, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt
 
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     from ..data.windows import load_windows
-    from ..evaluation.outage_run import Context
+    from ..evaluation.outage_run import Context, pseudo_variance
     from ..models.checkpoint import load_model
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
@@ -50,8 +52,14 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
     models = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
               if (models_dir / p / "model.ckpt").is_file()}
+    window = load_section("window", a.params, a.overrides)
+    val = load_windows(windows / "val.npz", window.length, ("acc", "gyro", "beams_meas")) if models else {}
+    pseudo = {p: pseudo_variance(net, p, val) for p, net in models.items()}  # the hybrid's calibration
+    if pseudo:
+        print("outage: hybrid pseudo-measurement 1-sigma (validation RMSE of the regressed beams) [m/s]: "
+              + ", ".join(f"{p} {np.sqrt(v).round(3).tolist()}" for p, v in pseudo.items()))
     return Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
-                   models, load_section("window", a.params, a.overrides))
+                   models, window, pseudo)
 
 
 def _curves_csv(curves: dict) -> dict[str, str]:
@@ -79,6 +87,7 @@ def main(argv=None):
     ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
+    calibration = _calibrate(a, cfg, ctx)
     for split in cfg.splits:
         raw = load_split(Path(a.raw) / f"{split}.npz")
         beams = load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"]
@@ -96,7 +105,8 @@ def main(argv=None):
         print(f"outage: {split}: {len(raw.missions())} mission(s), filter NIS per beam "
               + ", ".join(f"{res.health[f'nis_beam_{b}']:.2f}" for b in range(1, 5)))
     top = summary.get("test") or summary[cfg.splits[0]]
-    write_json(out / "summary.json", {**top, "splits": summary, "seconds": round(time.perf_counter() - t0, 2)})
+    write_json(out / "summary.json", {**top, "splits": summary, "hybrid_calibration": calibration,
+                                      "seconds": round(time.perf_counter() - t0, 2)})
     write_json(out / "health.json", health)
     write_json(out / "headline.json", headline(top))
     _print_table(top)
@@ -105,6 +115,21 @@ def main(argv=None):
     log_outage(top, health.get("test") or next(iter(health.values())), [out / "curves", out / "envelope.csv"],
                a.params, a.overrides, a.windows)
     return summary
+
+
+def _calibrate(a, cfg, ctx) -> dict:
+    """The hybrid's variance scale per pattern, on the validation split (ctx.hybrid_scale)."""
+    from ..evaluation.outage_run import calibrate_hybrid
+
+    if not ctx.pseudo_var:
+        return {}
+    raw = load_split(Path(a.raw) / "val.npz")
+    beams = load_npz(Path(a.beams) / "val.npz", {"beams_meas": 2})["beams_meas"]
+    cal = calibrate_hybrid(raw, beams, cfg, ctx)
+    ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
+    print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement): "
+          + ", ".join(f"{p} {'none' if s is None else f'{s:g}'}" for p, s in ctx.hybrid_scale.items()))
+    return cal
 
 
 def _print_table(top: dict) -> None:

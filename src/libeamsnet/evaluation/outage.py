@@ -51,6 +51,9 @@ class OutageConfig:
     gap_s: float = 30.0  # plus a random 0..gap_s, so outages do not fall on a grid
     splits: list[str] = field(default_factory=lambda: ["val", "test"])
     curve_step_s: float = 1.0  # the error-vs-time curves' bins
+    # the hybrid's pseudo-measurement variance = scale x the regressed beam's validation MSE, the scale
+    # chosen per pattern on the validation outages (or none: the plain filter), see docs/ekf.md
+    hybrid_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 100.0, 1000.0, 10000.0])
 
     def check(self) -> None:
         require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",
@@ -60,6 +63,8 @@ class OutageConfig:
         require(set(self.splits) <= {"train", "val", "test"} and self.splits, "splits",
                 f"each must be train, val or test, got {self.splits}")
         require(self.curve_step_s > 0, "curve_step_s", f"must be > 0 s, got {self.curve_step_s}")
+        require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
+                f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
 
 
 def place_outages(time: np.ndarray, mission: np.ndarray, duration: float, cfg: OutageConfig) -> list[np.ndarray]:

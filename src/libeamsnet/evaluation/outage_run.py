@@ -3,7 +3,7 @@ every estimator at the outage pings, the metrics, the error-vs-time curves and t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,27 +27,32 @@ class Context:
     mmse: dict  # pattern -> physics.baselines.MMSEEstimator
     models: dict  # pattern -> LiBeamsNet (patterns without a trained network are left out)
     window: WindowConfig
+    pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) validation MSE of its regressed beams
+    hybrid_scale: dict = field(default_factory=dict)  # pattern -> variance scale (calibrate_hybrid); None: off
 
 
-def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(v (S, N, 3), 1-sigma (S, N, 3), NIS (S, N, 4)) of the scenarios' beams (S, N, 4), mission by mission."""
+def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray | None = None):
+    """(v (S, N, 3), 1-sigma (S, N, 3), NIS (S, N, 4)) of the scenarios' beams (S, N, 4) (``beam_var``: the
+    variances of the pseudo-measurements among them, NaN elsewhere), mission by mission."""
     shape = beams.shape[:2]
     v, std, nis = np.full(shape + (3,), np.nan), np.full(shape + (3,), np.nan), np.full(shape + (4,), np.nan)
+    var = np.full(beams.shape, np.nan) if beam_var is None else beam_var
     for m in raw.missions():
         imu_sel, dvl_sel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
         res = run_filter(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl_sel], beams[:, dvl_sel],
-                         raw.dvl_attitude[dvl_sel], ctx.filter_cfg)
+                         raw.dvl_attitude[dvl_sel], ctx.filter_cfg, beam_var=var[:, dvl_sel])
         v[:, dvl_sel], std[:, dvl_sel], nis[:, dvl_sel] = res.v_dvl, res.v_dvl_std, res.nis
     return v, std, nis
 
 
-def network_velocity(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: str, ctx: Context) -> np.ndarray:
-    """The pattern's network at ``pings`` (its 1-s IMU window by the training alignment); NaN without one."""
-    out = np.full((len(pings), 3), np.nan)
+def network_beams(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: str, ctx: Context) -> np.ndarray:
+    """The missing beams (len(pings), n_missing) regressed by the pattern's network at ``pings`` (its 1-s
+    IMU window by the training alignment); NaN without a network or a full window."""
+    p = get_pattern(pattern)
+    out = np.full((len(pings), len(p.missing_idx)), np.nan)
     net = ctx.models.get(pattern)
     if net is None:
         return out
-    p = get_pattern(pattern)
     for m in np.unique(raw.dvl_mission[pings]):
         imu_idx = np.flatnonzero(raw.imu_mission == m)
         dvl_idx = np.flatnonzero(raw.dvl_mission == m)
@@ -57,8 +62,63 @@ def network_velocity(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, patter
         ok = valid[local]
         acc, gyro = gather_windows(raw.imu[imu_idx], starts[local[ok]], ctx.window.length)
         meas = beams[pings[rows[ok]]]
-        pred = predict_missing(net, acc, gyro, meas[:, p.available_idx].astype(np.float32))
-        out[rows[ok]] = model_velocity(ctx.H, p, meas, pred)
+        out[rows[ok]] = predict_missing(net, acc, gyro, meas[:, p.available_idx].astype(np.float32))
+    return out
+
+
+def network_velocity(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: str, ctx: Context) -> np.ndarray:
+    """LS on the measured + regressed beams at ``pings`` (memoryless LiBeamsNet); NaN where no estimate."""
+    pred = network_beams(raw, beams, pings, pattern, ctx)
+    out = model_velocity(ctx.H, get_pattern(pattern), beams[pings], np.nan_to_num(pred))
+    out[~np.isfinite(pred).all(axis=1)] = np.nan
+    return out
+
+
+def pseudo_variance(net, pattern: str, val: dict) -> np.ndarray:
+    """(n_missing,) mean squared error of the network's regressed beams against the measured ones on the
+    validation windows: the hybrid's pseudo-measurement variance (a poor regression is trusted little)."""
+    p = get_pattern(pattern)
+    pred = predict_missing(net, val["acc"], val["gyro"], val["beams_meas"][:, p.available_idx])
+    return np.mean((pred - val["beams_meas"][:, p.missing_idx]) ** 2, axis=0)
+
+
+def hybrid_scenario(raw, beams, outages, pattern, ctx, scale: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(beams, beam_var) of the hybrid: the filter's outage scenario with each missing beam regressed by
+    the pattern's network as a pseudo-measurement of variance ``scale`` x its validation MSE (``None``:
+    no pseudo-measurement, the plain filter)."""
+    p = get_pattern(pattern)
+    b, var = masked(beams, outages, pattern), np.full(beams.shape, np.nan)
+    if scale is None:
+        return b, var
+    pings = np.concatenate(outages)
+    pred = network_beams(raw, beams, pings, pattern, ctx)
+    b[np.ix_(pings, p.missing_idx)] = pred
+    var[np.ix_(pings, p.missing_idx)] = np.broadcast_to(scale * ctx.pseudo_var[pattern], pred.shape)
+    return b, var
+
+
+def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> dict:
+    """{pattern: {"scale": s | None, "rmse": {str(s): m/s}}}: per pattern, the variance scale of
+    ``cfg.hybrid_scales`` (or none) with the lowest speed RMSE over the validation split's outages of the
+    longest duration. The network's errors are correlated from ping to ping, so its MSE as white noise
+    would let the filter average them away and trust a biased regression (docs/ekf.md)."""
+    d = max(cfg.durations_s)
+    outages = place_outages(raw.dvl_time, raw.dvl_mission, d, cfg)
+    names = [p for p in PATTERN_NAMES if p in ctx.models and p in ctx.pseudo_var]
+    if not outages or not names:
+        return {}
+    keys = [(p, s) for p in names for s in [None, *cfg.hybrid_scales]]
+    cells = [hybrid_scenario(raw, beams, outages, p, ctx, s) for p, s in keys]
+    v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
+    pings = np.concatenate(outages)
+    truth = np.linalg.norm(split_arrays(raw)["v"][pings], axis=1)
+    out: dict = {}
+    for (p, s), ve in zip(keys, v):
+        err = np.linalg.norm(ve[pings], axis=1) - truth
+        out.setdefault(p, {"rmse": {}})["rmse"][str(s)] = float(np.sqrt(np.nanmean(err**2)))
+    for p, r in out.items():
+        best = min(r["rmse"], key=r["rmse"].get)
+        r["scale"] = None if best == "None" else float(best)
     return out
 
 
@@ -88,11 +148,21 @@ def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
     return cells, outages
 
 
+def _hybrid_cells(raw, beams, outages, ctx) -> tuple[list, list]:
+    """[(pattern, duration)] and [(beams, beam_var)] of the hybrid scenarios: patterns with a network."""
+    keys = [(p, d) for d, o in outages.items() for p in PATTERN_NAMES if o and p in ctx.hybrid_scale]
+    return keys, [hybrid_scenario(raw, beams, outages[d], p, ctx, ctx.hybrid_scale[p]) for p, d in keys]
+
+
 def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> SplitResult:
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    v, std, nis = run_ekf(raw, np.stack([c[2] for c in cells]), ctx)
+    hyb_keys, hyb = _hybrid_cells(raw, beams, outages, ctx)
+    plain = np.full(beams.shape, np.nan)  # no pseudo-measurement in the filter's own scenarios
+    all_beams = np.stack([c[2] for c in cells] + [h[0] for h in hyb])
+    v, std, nis = run_ekf(raw, all_beams, ctx, np.stack([plain] * len(cells) + [h[1] for h in hyb]))
     index = {(p, d): i for i, (p, d, _) in enumerate(cells)}
+    hybrid = {k: len(cells) + i for i, k in enumerate(hyb_keys)}
     summary: dict = {}
     curves: dict = {}
     longest = max(d for d in cfg.durations_s if outages[d]) if any(outages.values()) else None
@@ -105,6 +175,8 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context)
             groups.append(slice(start, start + len(o)))
             start += len(o)
         est = estimates(raw, beams, outages[d], v[i], v[index[(TOTAL_LOSS, d)]], p, ctx)
+        if (p, d) in hybrid:
+            est["hybrid"] = v[hybrid[(p, d)]][pings]
         truth, att, t = arrays["v"][pings], arrays["attitude"][pings], arrays["time"][pings]
         for name, ve in est.items():
             summary.setdefault(name, {}).setdefault(p, {})[str(int(d) if float(d).is_integer() else d)] = \

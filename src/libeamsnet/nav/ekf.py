@@ -2,7 +2,9 @@
 
 ``run_filter(imu, imu_time, dvl_time, beams, attitude, cfg)`` runs one mission: one IMU stream
 (100 Hz), the pings' attitude channel (or none: leveling fallback) and S scenarios of beams
-(S, N, 4) (NaN = absent beam) that share them; each scenario has its own state and covariance. The
+(S, N, 4) (NaN = absent beam) that share them; each scenario has its own state and covariance. A
+beam may also be a pseudo-measurement (a regressed beam, the hybrid estimator): ``beam_var`` gives its
+variance (NaN = a measured beam with the configured noise). The
 state is [attitude error, NED velocity error, acc bias, gyro bias] (12); the nominal state is
 propagated with every IMU sample, and each present beam is one scalar update at its ping.
 """
@@ -99,7 +101,7 @@ def _initial_state(inp: Inputs, cfg: FilterConfig, m: kernel.Model, s: int, p: i
     azimuth, prior 1 sigma = its magnitude."""
     C, P_phi = _initial_attitude(inp, cfg, p)
     y = inp.beams[s, p]
-    use = np.isfinite(y)
+    use = np.isfinite(y) & np.isnan(inp.beam_var[s, p])
     A = m.A[use]
     v_dvl_b = np.linalg.lstsq(A, y[use] - cfg.beam_bias, rcond=None)[0]  # at the DVL, body axes
     cov_b = cfg.beam_noise_std**2 * np.linalg.inv(A.T @ A)
@@ -119,12 +121,13 @@ def _initial_state(inp: Inputs, cfg: FilterConfig, m: kernel.Model, s: int, p: i
 
 
 def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[str]) -> kernel.Init:
-    """Each scenario starts at its first ping with >= 3 beams (and a finite attitude row, if any)."""
+    """Each scenario starts at its first ping with >= 3 measured beams (and a finite attitude row, if any):
+    pseudo-measurements never initialise a state, they only update one."""
     S = inp.beams.shape[0]
     n = n_states(inp, cfg)
     init = kernel.Init(np.full(S, -1, dtype=np.int64), np.zeros((S, 3, 3)), np.zeros((S, 3)),
                        np.zeros((S, n, n)))
-    ok = np.isfinite(inp.beams).sum(axis=2) >= 3
+    ok = (np.isfinite(inp.beams) & np.isnan(inp.beam_var)).sum(axis=2) >= 3
     if inp.attitude is not None:
         ok &= np.isfinite(inp.attitude).all(axis=1)[None]
     late, never = [], []
@@ -166,12 +169,14 @@ def _checked(cfg: FilterConfig | None) -> FilterConfig:
     return cfg
 
 
-def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig | None = None) -> FilterResult:
+def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig | None = None,
+               beam_var=None) -> FilterResult:
     """imu (M, 6) [acc m/s^2, gyro rad/s] body; imu_time (M,) s; dvl_time (N,) s on the same clock;
     beams (N, 4) or (S, N, 4) m/s, NaN = absent; attitude (N, 3) roll/pitch/yaw [rad] at the pings or
-    None (leveling fallback). One mission per call."""
+    None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
+    pseudo-measurement, NaN for a measured one. One mission per call."""
     cfg = _checked(cfg)
-    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg)
+    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var)
     notes = inp.notes
     if inp.attitude is not None and not cfg.use_attitude:
         notes.append("attitude: cfg.use_attitude is false: the attitude channel is ignored")
@@ -191,5 +196,5 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
     stream = kernel.Stream(increments(inp.imu, inp.imu_time), inp.ping_k, inp.ping_a, att, att_ok)
     out = np.full(inp.beams.shape[:2] + (OUT_WIDTH,), np.nan)
     out[..., GATED:GATED + 4] = 0.0
-    kernel.run_all(stream, m, inp.beams, init, out)
+    kernel.run_all(stream, m, inp.beams, inp.beam_var, init, out)
     return _unpack(out, inp, init, source, notes)

@@ -27,6 +27,7 @@ class Inputs:
     ping_k: np.ndarray  # (N,) IMU sample at or before each ping
     ping_a: np.ndarray  # (N,) fraction of the increment ping_k -> ping_k + 1 before the ping
     notes: list[str] = field(default_factory=list)
+    beam_var: np.ndarray | None = None  # (S, N, 4): NaN = a measured beam, else a pseudo-measurement's variance
 
 
 def _float_array(name: str, x, shape: tuple) -> np.ndarray:
@@ -87,6 +88,22 @@ def _beams(beams, n: int) -> np.ndarray:
     return np.array(b, dtype=np.float64, order="C")  # a writeable copy: numba types read-only arrays apart
 
 
+def _beam_var(beam_var, beams: np.ndarray) -> np.ndarray:
+    """The variances of pseudo-measurements (regressed beams): NaN where a beam is measured."""
+    if beam_var is None:
+        return np.full(beams.shape, np.nan)
+    v = np.asarray(beam_var, dtype=np.float64)
+    v = v[None] if v.ndim == 2 else v
+    if v.shape != beams.shape:
+        raise DataError(WHERE, "beam_var", f"expected the beams' shape {beams.shape[-2:]} or {beams.shape}, got {v.shape}")
+    bad = np.argwhere(~np.isnan(v) & ~(np.isfinite(v) & (v > 0)))
+    if bad.size:
+        s, p, i = bad[0]
+        raise DataError(WHERE, "beam_var", f"scenario {s}, ping {p}, beam {i + 1}: {v[s, p, i]} (expected a positive "
+                        "variance in m^2/s^2, or NaN for a measured beam)")
+    return np.array(v, order="C")
+
+
 def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     a = _float_array("attitude", attitude, (n, 3))
     inf = np.argwhere(np.isinf(a))
@@ -102,7 +119,7 @@ def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     return a
 
 
-def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig) -> Inputs:
+def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None) -> Inputs:
     notes: list[str] = []
     imu = np.ascontiguousarray(_float_array("imu", imu, (None, 6)))
     imu_time = _float_array("imu_time", imu_time, (len(imu),))
@@ -125,4 +142,4 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig) ->
     nxt = np.minimum(k + 1, len(imu_time) - 1)
     span = imu_time[nxt] - imu_time[k]
     a = np.where(nxt > k, (dvl_time - imu_time[k]) / np.where(span > 0, span, 1.0), 0.0)
-    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes)
+    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, _beam_var(beam_var, b))

@@ -88,14 +88,15 @@ def body_rate(st: State, stream: Stream, m: Model, p: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, p: int, out: np.ndarray) -> None:
+def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, p: int,
+                out: np.ndarray) -> None:
     """Everything that happens at ping p: propagate P, attitude update, beam updates, feed back, record."""
     cov_propagate(st, m)
     if stream.att_ok[p]:
         attitude_update(st, stream.att[p], m.att_var)
     omega = body_rate(st, stream, m, p)
     dvl_velocity(st, omega, m.lever)
-    beam_updates(st, beams, m.A, m.err, out)
+    beam_updates(st, beams, var, m.A, m.err, out)
     inject(st)
     orthonormalize(st)
     st.P[:] = 0.5 * (st.P + st.P.T)
@@ -104,8 +105,10 @@ def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, p: int, 
 
 
 @numba.njit(cache=True)
-def run_one(stream: Stream, m: Model, beams: np.ndarray, init: Init, s: int, out: np.ndarray) -> None:
-    """Scenario s from its initialisation ping to the last ping; ``out`` (N, OUT_WIDTH) is its rows."""
+def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: Init, s: int,
+            out: np.ndarray) -> None:
+    """Scenario s from its initialisation ping to the last ping; beams / var (N, 4) and ``out``
+    (N, OUT_WIDTH) are its rows."""
     p = init.ping[s]
     st = new_state(init.C[s], init.v[s], init.P[s], m.w_ie)
     dvl_velocity(st, body_rate(st, stream, m, p), m.lever)
@@ -118,7 +121,7 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, init: Init, s: int, out
             if stream.ping_a[p] > frac:
                 step(st, stream.inc[j], stream.ping_a[p] - frac, m.g_n)
                 frac = stream.ping_a[p]
-            ping_update(st, stream, m, beams[p], p, out[p])
+            ping_update(st, stream, m, beams[p], var[p], p, out[p])
             p += 1
         if frac < 1.0:
             step(st, stream.inc[j], 1.0 - frac, m.g_n)
@@ -126,13 +129,14 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, init: Init, s: int, out
         if st.acc[0] >= m.cov_step * (1.0 - 1e-9):
             cov_propagate(st, m)
     while p < n_pings:  # pings on the last IMU sample
-        ping_update(st, stream, m, beams[p], p, out[p])
+        ping_update(st, stream, m, beams[p], var[p], p, out[p])
         p += 1
 
 
 @numba.njit(cache=True, parallel=True)
-def run_all(stream: Stream, m: Model, beams: np.ndarray, init: Init, out: np.ndarray) -> None:
-    """beams (S, N, 4), out (S, N, OUT_WIDTH) pre-filled with NaN (and 0 for the gated flags)."""
+def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: Init, out: np.ndarray) -> None:
+    """beams, var (S, N, 4) (var NaN: a measured beam), out (S, N, OUT_WIDTH) pre-filled with NaN (and 0
+    for the gated flags)."""
     for s in numba.prange(beams.shape[0]):
         if init.ping[s] >= 0:
-            run_one(stream, m, beams[s], init, s, out[s])
+            run_one(stream, m, beams[s], var[s], init, s, out[s])

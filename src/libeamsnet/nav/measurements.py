@@ -94,17 +94,21 @@ def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def beam_updates(st: State, beams: np.ndarray, A: np.ndarray, err: np.ndarray, out: np.ndarray) -> int:
+def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, err: np.ndarray,
+                 out: np.ndarray) -> int:
     """Scalar updates of the present (finite) beams of one ping; st.vb / st.J must be current.
-    err = [beam bias, beam noise variance, gate]. Writes innovation, NIS and gated flags to ``out``."""
+    err = [beam bias, beam noise variance, gate]; var (4,): NaN for a measured beam (variance err[1]),
+    else the variance of a pseudo-measurement (a regressed beam, which holds the bias like a measured
+    one). Writes innovation, NIS and gated flags to ``out``."""
     n = 0
     for i in range(4):
         y = beams[i]
         if np.isnan(y):
             continue
+        r = err[1] if np.isnan(var[i]) else var[i]
         st.h[:] = A[i, 0] * st.J[0] + A[i, 1] * st.J[1] + A[i, 2] * st.J[2]
         y_hat = A[i, 0] * st.vb[0] + A[i, 1] * st.vb[1] + A[i, 2] * st.vb[2] + err[0]
-        nu, s, applied = scalar_update(st, y - y_hat, err[1], err[2])
+        nu, s, applied = scalar_update(st, y - y_hat, r, err[2])
         out[INNOV + i] = nu
         out[NIS + i] = nu * nu / s
         out[GATED + i] = 0.0 if applied else 1.0

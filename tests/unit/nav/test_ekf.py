@@ -287,3 +287,60 @@ def test_config_checks_and_error_model():
             dataclasses.replace(FilterConfig(), **bad).check()
     cfg = with_error_model(FilterConfig(), SynthesizeConfig(preset="beamsnet-code", tilt_deg=25.0))
     assert (cfg.beam_noise_std, cfg.beam_bias, cfg.tilt_deg) == (0.042**2, 0.001, 25.0)
+
+
+# ---------------------------------------------------------------- pseudo-measurements (hybrid)
+
+
+def pseudo(beams: np.ndarray, lost: list[int], windows: list[tuple[int, int]], values, var: float):
+    """(beams, beam_var): the ``lost`` beams inside ``windows`` replaced by ``values`` of variance ``var``."""
+    b, v = np.array(beams), np.full(beams.shape, np.nan)
+    for a, e in windows:
+        b[a:e, lost] = values[a:e][:, lost]
+        v[a:e, lost] = var
+    return b, v
+
+
+def test_a_perfect_pseudo_measurement_equals_the_all_beam_filter(short):
+    """A regressed beam equal to the measured one, trusted as much: the same filter, bit for bit."""
+    windows = [(50, 80), (120, 160)]
+    b, var = pseudo(short.beams, [1, 3], windows, short.beams, short.sigma**2)
+    hybrid, full = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var), run(short)
+    for f in ("v_dvl", "v_dvl_cov", "nis", "innovation"):
+        np.testing.assert_array_equal(getattr(hybrid, f), getattr(full, f), err_msg=f)
+
+
+def test_a_pseudo_measurement_of_huge_variance_is_the_filter_without_it(short):
+    windows = [(50, 80), (120, 160)]
+    without = run(short, with_outages(short.beams, [1, 3], windows))
+    wrong = short.beams + 0.5  # 0.5 m/s off: it must not matter at variance 1e12
+    b, var = pseudo(short.beams, [1, 3], windows, wrong, 1e12)
+    hybrid = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var)
+    np.testing.assert_allclose(hybrid.v_dvl, without.v_dvl, atol=1e-7)
+    np.testing.assert_allclose(hybrid.v_dvl_std, without.v_dvl_std, rtol=1e-6)
+    assert np.isfinite(hybrid.nis[0, 50:80, 1]).all() and np.isnan(without.nis[0, 50:80, 1]).all()
+
+
+def test_a_useful_pseudo_measurement_narrows_the_outage_error(noisy):
+    """Regressed beams 2 and 4 with a 0.1 m/s error, told so: the 30-s outage ends closer to the truth
+    than the filter without them, and its 1-sigma shrinks."""
+    windows = [(120, 150), (270, 300), (420, 450)]
+    regressed = make_beams(noisy.dvl, 0.1, seed=11)
+    b, var = pseudo(noisy.beams, [1, 3], windows, regressed, 0.1**2 + noisy.sigma**2)
+    hybrid = run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var)
+    without = run(noisy, with_outages(noisy.beams, [1, 3], windows))
+    inside = np.concatenate([np.arange(a, e) for a, e in windows])
+    err = [rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside])) for r in (hybrid, without)]
+    print(f"outage speed RMSE with the pseudo-measurements {err[0]:.4f}, without {err[1]:.4f} m/s")
+    assert err[0] < err[1]
+    assert (hybrid.v_dvl_std[0, inside] <= without.v_dvl_std[0, inside] + 1e-12).all()
+
+
+def test_pseudo_measurements_never_initialise_and_bad_variances_are_named(short):
+    b, var = pseudo(short.beams, [0, 1], [(0, 20)], short.beams, short.sigma**2)
+    r = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var)
+    assert r.init_ping[0] == 20 and np.isnan(r.v_dvl[0, :20]).all()  # two measured beams until ping 20
+    for bad, match in ((np.zeros((3, 4)), "beam_var: expected the beams' shape"),
+                       (np.where(np.isnan(var), np.nan, -1.0), "beam_var: scenario 0, ping 0, beam 1: -1.0")):
+        with pytest.raises(DataError, match=match):
+            run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=bad)
