@@ -138,8 +138,27 @@ stages:
       - metrics/promotion.json:
           cache: false
 
+  train_history:             # the history networks: missing beams from the past (docs/ekf.md "History")
+    cmd: python pipelines/train_history.py --raw data/raw --beams data/beams --out history_models --metrics metrics/history_train.json
+    deps:
+      - pipelines/train_history.py
+      - src/libeamsnet/cli/train_history.py
+      - src/libeamsnet/models/history.py
+      - src/libeamsnet/models/dead_reckoning.py
+      - data/raw
+      - data/beams
+    params:
+      - patterns
+      - history
+      - synthesize.tilt_deg
+    outs:
+      - history_models
+    metrics:
+      - metrics/history_train.json:
+          cache: false
+
   outage:                    # contiguous outages: the INS/DVL filter and the references (docs/ekf.md)
-    cmd: python pipelines/outage.py --raw data/raw --beams data/beams --windows data/windows --models models --out metrics/outage
+    cmd: python pipelines/outage.py --raw data/raw --beams data/beams --windows data/windows --models models --history history_models --out metrics/outage
     deps:
       - pipelines/outage.py
       - src/libeamsnet/cli/outage.py
@@ -151,6 +170,7 @@ stages:
       - data/beams
       - data/windows
       - models
+      - history_models
     params:
       - outage
       - ekf

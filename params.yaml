@@ -179,6 +179,17 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
   hybrid_scales: [1, 10, 100, 1000, 10000]   # pseudo-measurement variance / validation MSE, chosen per
                                              #   pattern on the validation outages (or none of them)
 
+history:                         # the history networks (stage train_history, docs/ekf.md "History")
+  lead_s: 60.0                   # dead reckoning: a line through the last 60 s of full fixes (u = v_n - IMU integral)
+  max_outage_s: 120.0            # training outages: 1..120 s after a fix
+  fix_every: 2
+  per_fix: 8
+  hidden: [64, 64]
+  epochs: 30
+  batch_size: 512
+  lr: 0.002
+  seed: 0
+
 promote:                         # the registry's champion rules (docs/mlflow.md)
   guard: true                    # never promote a version worse than MMSE in test RMSE, or worse than the
   max_rmse_increase: 0.05        #   champion's test RMSE by more than this fraction (VAF ignores offsets)

@@ -35,6 +35,7 @@ SECTIONS: dict[str, str] = {
     "promote": "libeamsnet.mlops.registry:PromoteConfig",
     "ekf": "libeamsnet.nav.config:FilterConfig",
     "outage": "libeamsnet.evaluation.outage:OutageConfig",
+    "history": "libeamsnet.models.history:HistoryConfig",
 }
 TOP_LEVEL_KEYS = {"patterns"}
 

@@ -107,7 +107,7 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     """download -> ... -> train -> evaluate -> summarize/promote, outage on a tiny dataset, 1 epoch, 2 patterns."""
     repo = make_pipeline_repo(tmp_path / "full", tiny_params_dict())
     r = dvc(repo, "repro")
-    for stage in ("train", "evaluate", "summarize", "promote", "outage"):
+    for stage in ("train", "evaluate", "summarize", "promote", "train_history", "outage"):
         assert f"Running stage '{stage}'" in r.stdout
     train = json.loads((repo / "metrics/train.json").read_text())
     assert sorted(train) == ["missing-1-2-3", "missing-2-4"]  # only the configured patterns run
@@ -127,6 +127,10 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     outage = json.loads((repo / "metrics/outage/summary.json").read_text())
     assert set(outage) >= {"ekf", "ins", "hold", "mmse", "libeamsnet"}
     assert set(outage["ekf"]) >= {"missing-2-4", "missing-1-2-3"}
+    # the history networks of the trained patterns (train_history), beside the filter
+    assert set(outage["history"]) == {"missing-2-4", "missing-1-2-3"}
+    hist = json.loads((repo / "metrics/history_train.json").read_text())
+    assert all(h["val_loss"] <= h["val_loss_dead_reckoning"] and h["n_train"] > 0 for h in hist.values())
     # the hybrid: the trained patterns only, its variance scale chosen on the validation outages
     assert set(outage["hybrid"]) == set(outage["hybrid_calibration"]) == {"missing-2-4", "missing-1-2-3"}
     for cal in outage["hybrid_calibration"].values():
@@ -144,7 +148,8 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
 
     columns = {f: leaves(v["data"]) for f, v in shown.items()}
     assert set(columns) == {"metrics/window_summary.json", "metrics/train.json", "metrics/eval_test.json",
-                            "metrics/outage/headline.json", "metrics/outage/health.json"}, columns
+                            "metrics/history_train.json", "metrics/outage/headline.json",
+                            "metrics/outage/health.json"}, columns
     assert sum(columns.values()) < 400, columns  # the full tables (~4,700 numbers) stay plain outputs
     plots = dvc(repo, "plots", "show", "--json")
     assert "summary_bars.csv" in plots.stdout and "missing-2-4.csv" in plots.stdout

@@ -22,6 +22,7 @@ COMMANDS = {
     "evaluate": "score one pattern's model against LS-4, MMSE, the IMU ablation (DVC stage evaluate@<pattern>)",
     "summarize": "one table of every pattern's metrics (DVC stage)",
     "promote": "move the registry's champion/challenger aliases (DVC stage)",
+    "train_history": "the history networks (regress missing beams from the past): -> history_models (DVC stage)",
     "outage": "contiguous beam outages: the INS/DVL filter and the references on them (DVC stage)",
     "predict": "velocity for every DVL sample of a recording, whatever beams it lost",
     "export": "a pattern's champion as TorchScript + JSON for a vehicle computer",

@@ -2,7 +2,8 @@
 references on them (docs/ekf.md, "Outage benchmark").
 
 Reads data/raw (IMU, DVL times, attitude channel, meta.json's vehicle), data/beams (measured beams),
-data/windows/train.npz (the MMSE prior), models/<pattern>/model.ckpt (the memoryless networks) and the
+data/windows/train.npz (the MMSE prior), models/<pattern>/model.ckpt (the memoryless networks),
+history_models/<pattern>.pt (the history networks, estimator `history`, where present) and the
 `outage`, `ekf`, `synthesize`, `window` sections. Writes <out>/summary.json ({split: {estimator:
 {pattern: {duration_s: {rmse, vaf, drift_m, n}}}}}; the test split also as the top level, the shape
 docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/curves/<pattern>.csv
@@ -10,7 +11,8 @@ docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/cu
 <out>/headline.json (the test split's speed RMSE: the filter's per duration, the others' at the
 longest; the stage's DVC metrics with health.json).
 Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] [--raw data/raw]
-       [--beams data/beams] [--windows data/windows] [--models models] [--out metrics/outage]
+       [--beams data/beams] [--windows data/windows] [--models models] [--history history_models]
+       [--out metrics/outage]
 """
 
 import dataclasses
@@ -58,8 +60,12 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     if pseudo:
         print("outage: hybrid pseudo-measurement 1-sigma (validation RMSE of the regressed beams) [m/s]: "
               + ", ".join(f"{p} {np.sqrt(v).round(3).tolist()}" for p, v in pseudo.items()))
+    from ..models.history import geometry, load_history
+
+    hist_dir = Path(a.history)
+    history = {p: load_history(hist_dir / f"{p}.pt", p) for p in PATTERN_NAMES if (hist_dir / f"{p}.pt").is_file()}
     return Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
-                   models, window, pseudo)
+                   models, window, pseudo, history=history, geometry=geometry(vehicle, synth.tilt_deg))
 
 
 def _curves_csv(curves: dict) -> dict[str, str]:
@@ -77,7 +83,7 @@ def _curves_csv(curves: dict) -> dict[str, str]:
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("windows", "data/windows"),
-                          ("models", "models"), ("out", "metrics/outage")):
+                          ("models", "models"), ("history", "history_models"), ("out", "metrics/outage")):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)

@@ -29,6 +29,8 @@ class Context:
     window: WindowConfig
     pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) validation MSE of its regressed beams
     hybrid_scale: dict = field(default_factory=dict)  # pattern -> variance scale (calibrate_hybrid); None: off
+    history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig) of train_history
+    geometry: object = None  # models.history.Geometry (the history networks' dead reckoning)
 
 
 def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray | None = None):
@@ -122,6 +124,19 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     return out
 
 
+def history_velocity(raw, beams, outages, pattern, ctx) -> np.ndarray:
+    """LS on the measured + history-regressed beams at the outage pings (fix: the ping before each)."""
+    from ..models.history import features, predict_history
+
+    net, cfg = ctx.history[pattern]
+    p = get_pattern(pattern)
+    pings = np.concatenate(outages)
+    fix = np.concatenate([np.full(len(o), o[0] - 1) for o in outages])
+    dr, since = features(raw, beams, fix, pings, ctx.geometry, cfg)
+    pred = predict_history(net, beams[pings][:, p.available_idx], dr, since, pattern, cfg)
+    return model_velocity(ctx.H, p, beams[pings], pred)
+
+
 def estimates(raw, beams, outages, v_ekf, v_ins, pattern, ctx) -> dict[str, np.ndarray]:
     pings = np.concatenate(outages)
     est = {"ekf": v_ekf[pings], "ins": v_ins[pings], "hold": hold_velocity(beams, ctx.H, outages),
@@ -129,6 +144,8 @@ def estimates(raw, beams, outages, v_ekf, v_ins, pattern, ctx) -> dict[str, np.n
     if pattern in PATTERN_NAMES:
         est["mmse"] = ctx.mmse[pattern].predict(beams[pings])
         est["libeamsnet"] = network_velocity(raw, beams, pings, pattern, ctx)
+    if pattern in ctx.history:
+        est["history"] = history_velocity(raw, beams, outages, pattern, ctx)
     return est
 
 

@@ -1,0 +1,54 @@
+"""DVC stage `train_history`: per pattern, the history network (models/history.py) trained on outages
+drawn from the training split and validated on those of the validation split.
+
+Reads data/raw/{train,val}.npz and meta.json (vehicle), data/beams/{train,val}.npz and the `history`,
+`synthesize` (tilt) and `patterns` sections. Writes <out>/<pattern>.pt and <metrics> ({pattern:
+{val_loss, val_loss_dead_reckoning, best_over_dead_reckoning, n_train, n_val, seconds}}, DVC metrics).
+Usage: libeamsnet train_history [--pattern missing-2-4 ...] [--params params.yaml] [--set k=v]
+       [--raw data/raw] [--beams data/beams] [--out history_models] [--metrics metrics/history_train.json]
+"""
+
+import json
+import time
+from pathlib import Path
+
+from ..config import load_section, read_params
+from ..data.rawdata import load_split
+from ..errors import DataError
+from ..io import load_npz, write_json
+from .common import base_parser, selected_patterns
+
+
+def _split(a, name: str):
+    raw = load_split(Path(a.raw) / f"{name}.npz")
+    if raw.dvl_attitude is None:
+        raise DataError(Path(a.raw) / f"{name}.npz", "dvl_attitude", "the history network needs the attitude channel")
+    return raw, load_npz(Path(a.beams) / f"{name}.npz", {"beams_meas": 2})["beams_meas"]
+
+
+def main(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
+    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("out", "history_models"),
+                          ("metrics", "metrics/history_train.json")):
+        p.add_argument(f"--{name}", default=default)
+    a = p.parse_args(argv)
+    names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
+    cfg = load_section("history", a.params, a.overrides)
+    tilt = load_section("synthesize", a.params, a.overrides).tilt_deg
+    meta = json.loads((Path(a.raw) / "meta.json").read_text())
+    from ..models.history import fit_history, geometry, save_history  # lazy: torch once the inputs are known
+
+    geo = geometry(meta["vehicle"], tilt)
+    train, val = _split(a, "train"), _split(a, "val")
+    metrics = {}
+    for name in names:
+        t0 = time.perf_counter()
+        net, info = fit_history(name, train, val, geo, cfg)
+        save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
+        info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
+        metrics[name] = {**info, "seconds": round(time.perf_counter() - t0, 2)}
+        print(f"train_history {name}: validation MSE {info['val_loss']:.5f} (dead reckoning alone "
+              f"{info['val_loss_dead_reckoning']:.5f}), {info['n_train']} training samples", flush=True)
+    write_json(a.metrics, metrics)
+    return metrics

@@ -1,0 +1,228 @@
+"""`history`: a network that regresses the missing beams during an outage from what came before it.
+
+Inputs per outage ping k (fix ping k0: the last ping with four beams before the outage): the
+available beams measured at k, the beams that dead reckoning from the fixes before k0 with the IMU
+since then gives at k (models/dead_reckoning.py: the last full DVL velocities and the IMU since the last fix),
+and the time since k0. Output: the missing beams = the dead-reckoned ones + an MLP's correction (its
+last layer starts at zero, so an untrained network is pure dead reckoning). Trained with Lightning
+on outages drawn from the training split (fix every ``fix_every`` pings, ``per_fix`` random
+durations up to the longest outage), validated on the same draw from the validation split.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..config import require
+from ..data.rawdata import RawSplit
+from .dead_reckoning import dead_reckoned_beams, mission_history
+from ..patterns import get_pattern
+
+
+@dataclass
+class HistoryConfig:
+    """params.yaml section ``history`` (stage train_history)."""
+
+    lead_s: float = 60.0  # the dead reckoning's line is fitted over this much history before the fix
+    max_outage_s: float = 120.0  # training durations: uniform 1..this
+    fix_every: int = 2  # a training fix ping every this many pings
+    per_fix: int = 8  # durations drawn per fix ping
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    epochs: int = 30
+    batch_size: int = 512
+    lr: float = 2e-3
+    seed: int = 0
+
+    def check(self) -> None:
+        require(self.lead_s > 0 and self.max_outage_s > 1, "lead_s", f"lead_s must be > 0 and max_outage_s > 1 s, "
+                                                                    f"got {self.lead_s}, {self.max_outage_s}")
+        require(self.fix_every >= 1 and self.per_fix >= 1, "fix_every", f"fix_every and per_fix must be >= 1, got "
+                                                                        f"{self.fix_every}, {self.per_fix}")
+        require(all(h >= 1 for h in self.hidden), "hidden", f"must be layer widths >= 1, got {self.hidden}")
+        require(self.epochs >= 0 and self.batch_size >= 1 and self.lr > 0, "epochs",
+                f"epochs >= 0, batch_size >= 1 and lr > 0 expected, got {self.epochs}, {self.batch_size}, {self.lr}")
+
+
+@dataclass
+class Geometry:
+    H: np.ndarray  # (4, 3) beam matrix
+    R: np.ndarray  # (3, 3) DVL axes in the body
+    lever: np.ndarray  # (3,) m
+    gravity: float
+
+
+def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarray, geo: Geometry,
+             cfg: HistoryConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(dead-reckoned beams (Q, 4), seconds since the fix (Q,)) for split-wide ping indices ``fix`` and
+    ``query`` (same mission per pair, fix < query)."""
+    dr, since = np.full((len(query), 4), np.nan), raw.dvl_time[query] - raw.dvl_time[fix]
+    for m in np.unique(raw.dvl_mission[query]):
+        isel, dsel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
+        mh = mission_history(raw.imu[isel], raw.imu_time[isel], raw.dvl_time[dsel], beams[dsel],
+                             raw.dvl_attitude[dsel], geo.H, geo.R, geo.lever, geo.gravity)
+        rows = np.flatnonzero(raw.dvl_mission[query] == m)
+        dr[rows] = dead_reckoned_beams(mh, np.searchsorted(dsel, fix[rows]), np.searchsorted(dsel, query[rows]),
+                                       cfg.lead_s, geo.H, geo.R, geo.lever)
+    return dr, since
+
+
+def draw_outages(raw: RawSplit, beams: np.ndarray, cfg: HistoryConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(fix, query) ping pairs: fixes with four beams and ``lead_s`` of mission before them, queries
+    1..max_outage_s later in the same mission (seeded)."""
+    rng = np.random.default_rng(cfg.seed)
+    t, mission = raw.dvl_time, raw.dvl_mission
+    start = {m: t[mission == m].min() for m in np.unique(mission)}
+    full = np.isfinite(beams).all(axis=1)
+    ok = full & (t - np.array([start[m] for m in mission]) >= cfg.lead_s)
+    fixes = np.flatnonzero(ok)[::cfg.fix_every]
+    fix = np.repeat(fixes, cfg.per_fix)
+    query = np.searchsorted(t, t[fix] + rng.uniform(1.0, cfg.max_outage_s, len(fix)))
+    keep = (query < len(t)) & (mission[np.minimum(query, len(t) - 1)] == mission[fix])
+    return fix[keep], query[keep]
+
+
+def inputs(avail: np.ndarray, dr: np.ndarray, since: np.ndarray, max_s: float, available: list[int]) -> np.ndarray:
+    """[available beams, dead-reckoned beams (4), the available beams' innovation against the dead
+    reckoning (how far it has drifted where the DVL still sees), since / max_s, log(1 + since)]."""
+    innov = avail - dr[:, available]
+    return np.concatenate([avail, dr, innov, (since / max_s)[:, None], np.log1p(since)[:, None]],
+                          axis=1).astype(np.float32)
+
+
+class HistoryNet(nn.Module):
+    """missing beams = dead-reckoned missing beams + since / max_s x MLP(standardised inputs)."""
+
+    def __init__(self, n_avail: int, missing: list[int], hidden=(64, 64)):
+        super().__init__()
+        n_in = 2 * n_avail + 4 + 2
+        self.register_buffer("mean", torch.zeros(n_in))
+        self.register_buffer("std", torch.ones(n_in))
+        self.missing = list(missing)
+        layers, width = [], n_in
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        last = nn.Linear(width, len(missing))
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+        self.mlp = nn.Sequential(*layers, last)
+        self.n_avail = n_avail
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dr_missing = x[:, self.n_avail:self.n_avail + 4][:, self.missing]
+        grown = x[:, 2 * self.n_avail + 4:2 * self.n_avail + 5]  # since / max_s: dead reckoning drifts with time,
+        return dr_missing + grown * self.mlp((x - self.mean) / self.std)  # so does the room for a correction
+
+
+def dataset(raw: RawSplit, beams: np.ndarray, pattern: str, geo: Geometry, cfg: HistoryConfig):
+    """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of the outages drawn from a split."""
+    p = get_pattern(pattern)
+    fix, query = draw_outages(raw, beams, cfg)
+    dr, since = features(raw, beams, fix, query, geo, cfg)
+    x = inputs(beams[query][:, p.available_idx], dr, since, cfg.max_outage_s, p.available_idx)
+    y = beams[query][:, p.missing_idx].astype(np.float32)
+    ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+    return x[ok], y[ok]
+
+
+def _lit(net: HistoryNet, cfg: HistoryConfig):
+    import lightning.pytorch as pl
+
+    class LitHistory(pl.LightningModule):
+        def __init__(self):
+            super().__init__()
+            self.net, self.best, self.best_loss = net, None, float("inf")
+
+        def training_step(self, batch, _):
+            x, y = batch
+            return nn.functional.mse_loss(self.net(x), y)
+
+        def validation_step(self, batch, _):
+            x, y = batch
+            self.log("val_loss", nn.functional.mse_loss(self.net(x), y), prog_bar=False, reduce_fx="mean")
+
+        def on_validation_epoch_end(self):
+            loss = float(self.trainer.callback_metrics["val_loss"])
+            if loss < self.best_loss:  # keep the best epoch's weights (the initial state competes too)
+                self.best_loss, self.best = loss, {k: v.clone() for k, v in self.net.state_dict().items()}
+
+        def configure_optimizers(self):
+            return torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=1e-4)
+
+    return LitHistory()
+
+
+def fit_history(pattern: str, train: tuple, val: tuple, geo: Geometry, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
+    """Train the pattern's history network on outages of ``train`` = (raw, beams), keep the epoch with
+    the lowest validation loss on outages of ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
+    "n_train", "n_val"})."""
+    import lightning.pytorch as pl
+    from torch.utils.data import DataLoader, TensorDataset
+
+    p = get_pattern(pattern)
+    xt, yt = dataset(*train, pattern, geo, cfg)
+    xv, yv = dataset(*val, pattern, geo, cfg)
+    torch.manual_seed(cfg.seed)
+    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden)
+    net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
+    net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
+    lit = _lit(net, cfg)
+    loader = lambda x, y, shuffle: DataLoader(TensorDataset(torch.from_numpy(x), torch.from_numpy(y)),
+                                              batch_size=cfg.batch_size, shuffle=shuffle)
+    trainer = pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                         enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
+    val_loader = loader(xv, yv, False)
+    trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
+    dead_reckoning = lit.best_loss
+    trainer.fit(lit, loader(xt, yt, True), val_loader)
+    net.load_state_dict(lit.best)
+    return net.eval(), {"val_loss": lit.best_loss, "val_loss_dead_reckoning": dead_reckoning,
+                        "n_train": len(xt), "n_val": len(xv)}
+
+
+def predict_history(net: HistoryNet, avail: np.ndarray, dr: np.ndarray, since: np.ndarray, pattern: str,
+                    cfg: HistoryConfig) -> np.ndarray:
+    """(Q, n_missing) float64 regressed missing beams."""
+    x = inputs(avail, dr, since, cfg.max_outage_s, get_pattern(pattern).available_idx)
+    with torch.inference_mode():
+        return net(torch.from_numpy(x)).double().numpy()
+
+
+def save_history(path, net: HistoryNet, pattern: str, cfg: HistoryConfig, info: dict) -> None:
+    """One file per pattern (temp file, then rename): weights, the pattern, the config, the fit's numbers."""
+    from dataclasses import asdict
+
+    from ..io import atomic_path
+
+    with atomic_path(path) as tmp:
+        torch.save({"state_dict": net.state_dict(), "pattern": pattern, "config": asdict(cfg), "info": info}, tmp)
+
+
+def load_history(path, pattern: str) -> tuple[HistoryNet, HistoryConfig]:
+    from ..errors import DataError
+
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError) as e:
+        raise DataError(path, "file", f"is not a history model of train_history ({type(e).__name__}: {e})") from None
+    if not isinstance(d, dict) or d.get("pattern") != pattern:
+        raise DataError(path, "pattern", f"expected a history model of {pattern}, got "
+                                         f"{d.get('pattern') if isinstance(d, dict) else type(d).__name__}")
+    cfg = HistoryConfig(**d["config"])
+    p = get_pattern(pattern)
+    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden)
+    net.load_state_dict(d["state_dict"])
+    return net.eval(), cfg
+
+
+def geometry(vehicle: dict, tilt_deg: float) -> Geometry:
+    """From data/raw/meta.json's vehicle and the synthesize section's tilt."""
+    from ..physics.beams import beam_matrix
+    from ..simulator.sensors import mounting_matrix
+
+    return Geometry(beam_matrix(tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]),
+                    np.asarray(vehicle["dvl_lever_arm_m"], dtype=np.float64), float(vehicle["gravity_mps2"]))

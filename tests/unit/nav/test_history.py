@@ -1,0 +1,85 @@
+"""The history estimator: dead reckoning from the last full fixes (models/dead_reckoning.py) and the
+history network on top of it (models/history.py), on the filter tests' simulated missions."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from libeamsnet.data.rawdata import RawSplit
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.models.history import (HistoryConfig, dataset, features, fit_history, geometry, load_history,
+                                       predict_history, save_history)
+from libeamsnet.patterns import get_pattern
+
+from .conftest import mission
+
+VEHICLE = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "gravity_mps2": 9.81}
+GEO = geometry(VEHICLE, 20.0)
+CFG = HistoryConfig(lead_s=30.0, max_outage_s=40.0, fix_every=3, per_fix=4, hidden=[16], epochs=3, batch_size=64)
+
+
+def split(m) -> RawSplit:
+    n, k = len(m.dvl_time), len(m.t)
+    return RawSplit(np.array(m.imu), np.array(m.t), np.zeros(k, dtype=np.int64), np.array(m.dvl), np.array(m.dvl_time),
+                    np.zeros(n, dtype=np.int64), np.array(m.attitude))
+
+
+def test_dead_reckoning_follows_the_truth_with_a_clean_imu(clean):
+    raw = split(clean)
+    fix, query = np.full(40, 100), np.arange(101, 141)
+    dr, since = features(raw, np.array(clean.beams), fix, query, GEO, CFG)
+    true_beams = np.array(clean.beams)[query]  # sigma 1e-4: the measured beams are the truth
+    err = np.abs(dr - true_beams).max()
+    print(f"dead reckoning over 40 s, clean IMU: max beam error {err:.4f} m/s")
+    assert dr.shape == (40, 4) and np.allclose(since, np.arange(1, 41))
+    # measured 0.045 m/s: the attitude channel is linearly interpolated between its 1-Hz pings under
+    # wave motion (the filter propagates it with the gyro instead), Coriolis is left out
+    assert err < 0.06
+
+
+def test_no_look_ahead(short):
+    """Changing the IMU after a ping, and the beams and attitude after it, leaves its features alone."""
+    raw, beams = split(short), np.array(short.beams)
+    fix, query = np.array([80, 80, 80]), np.array([90, 100, 110])
+    dr, _ = features(raw, beams, fix, query, GEO, CFG)
+    later = raw.imu_time > raw.dvl_time[110]
+    changed = dataclasses.replace(raw, imu=np.where(later[:, None], raw.imu + 0.5, raw.imu),
+                                  dvl_attitude=np.where(np.arange(len(beams))[:, None] > 110, 0.3, raw.dvl_attitude))
+    beams2 = beams.copy()
+    beams2[111:] += 1.0
+    beams2[81:110] = np.nan  # the outage itself: nothing after the fix enters the line
+    dr2, _ = features(changed, beams2, fix, query, GEO, CFG)
+    np.testing.assert_array_equal(dr, dr2)
+
+
+def test_an_untrained_network_is_dead_reckoning_and_training_keeps_the_best(short, noisy, tmp_path):
+    p = get_pattern("missing-2-4")
+    train, val = (split(noisy), np.array(noisy.beams)), (split(short), np.array(short.beams))
+    x, y = dataset(*val, p.name, GEO, CFG)
+    assert x.shape[1] == 2 * 2 + 4 + 2 and y.shape == (len(x), 2)
+    net, info = fit_history(p.name, train, val, GEO, CFG)
+    assert info["val_loss"] <= info["val_loss_dead_reckoning"] and info["n_train"] > 100
+    untrained = dataclasses.replace(CFG, epochs=0)
+    net0, info0 = fit_history(p.name, train, val, GEO, untrained)
+    raw, beams = val
+    fix, query = np.full(20, 60), np.arange(61, 81)
+    dr, since = features(raw, beams, fix, query, GEO, CFG)
+    np.testing.assert_allclose(predict_history(net0, beams[query][:, p.available_idx], dr, since, p.name, CFG),
+                               dr[:, p.missing_idx], rtol=1e-6, atol=1e-6)
+    save_history(tmp_path / "h.pt", net, p.name, CFG, info)
+    back, cfg = load_history(tmp_path / "h.pt", p.name)
+    a = predict_history(net, beams[query][:, p.available_idx], dr, since, p.name, CFG)
+    assert cfg == CFG and np.array_equal(a, predict_history(back, beams[query][:, p.available_idx], dr, since, p.name, cfg))
+    with pytest.raises(DataError, match="expected a history model of missing-1-3"):
+        load_history(tmp_path / "h.pt", "missing-1-3")
+
+
+@pytest.mark.parametrize("field,value", [("lead_s", 0.0), ("hidden", [0]), ("per_fix", 0), ("lr", 0.0)])
+def test_bad_history_config_names_the_field(field, value):
+    from libeamsnet.config import build
+
+    with pytest.raises(ConfigError, match="fix_every" if field == "per_fix" else "epochs" if field == "lr" else field):
+        build(HistoryConfig, {field: value}, "params.yaml [history]")
