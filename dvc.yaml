@@ -145,15 +145,17 @@ stages:
       - src/libeamsnet/cli/train_history.py
       - src/libeamsnet/models/history.py
       - src/libeamsnet/models/dead_reckoning.py
+      - src/libeamsnet/mlops/history_runs.py
       - data/raw
       - data/beams
     params:
       - patterns
       - history
       - synthesize.tilt_deg
+      - tracking
     outs:
       - history_models
-    metrics:
+    metrics:                 # uncached: DVC's run cache never skips the MLflow logging
       - metrics/history_train.json:
           cache: false
 

@@ -102,3 +102,25 @@ def test_headline_keeps_the_filter_per_duration_and_the_others_at_the_longest():
     assert headline(summary) == {"ekf": {"missing-2-4": {"5s_rmse": 0.1, "30s_rmse": 0.2, "120s_rmse": 0.3}},
                                  "mmse": {"missing-2-4": {"120s_rmse": 1.2}},
                                  "ins": {"missing-2-4": {}, "none": {"all_rmse": 0.4}}}
+
+
+def test_outage_runs_in_mlflow(tmp_path, store):
+    """A parent with the filter's health, a child per estimator and pattern with its cell metrics."""
+    import yaml
+    from mlflow import MlflowClient
+
+    from libeamsnet.mlops.outage_runs import log_outage
+
+    cell = {"rmse": 0.02, "vaf": 99.0, "n": 30, "drift_m": 0.5}
+    summary = {"ekf": {"missing-2-4": {"30": cell}, "none": {"all": {"rmse": 0.017, "n": 9}}},
+               "mmse": {"missing-2-4": {"30": {**cell, "rmse": 1.2}}}}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"tracking": {"uri": store, "experiment": "t"}, "outage": {"seed": 3}}))
+    parent = log_outage(summary, {"nis_beam_1": 1.01, "within_3sigma": 0.99}, [], params, windows_dir=tmp_path)
+    client = MlflowClient(store)
+    runs = client.search_runs([client.get_experiment_by_name("t-outage").experiment_id])
+    cells = {(r.data.tags["estimator"], r.data.tags["pattern"]): r.data.metrics for r in runs if r.info.run_id != parent}
+    assert cells == {("ekf", "missing-2-4"): {"30s_rmse": 0.02, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5},
+                     ("ekf", "none"): {"all_rmse": 0.017, "all_n": 9.0},
+                     ("mmse", "missing-2-4"): {"30s_rmse": 1.2, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5}}
+    assert client.get_run(parent).data.metrics["nis_beam_1"] == 1.01

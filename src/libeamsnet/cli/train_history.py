@@ -3,7 +3,8 @@ drawn from the training split and validated on those of the validation split.
 
 Reads data/raw/{train,val}.npz and meta.json (vehicle), data/beams/{train,val}.npz and the `history`,
 `synthesize` (tilt) and `patterns` sections. Writes <out>/<pattern>.pt and <metrics> ({pattern:
-{val_loss, val_loss_dead_reckoning, best_over_dead_reckoning, n_train, n_val, seconds}}, DVC metrics).
+{val_loss, val_loss_dead_reckoning, best_over_dead_reckoning, best_epoch, n_train, n_val, seconds}}, DVC
+metrics) and logs experiment `<tracking.experiment>-history` in MLflow (mlops/history_runs.py).
 Usage: libeamsnet train_history [--pattern missing-2-4 ...] [--params params.yaml] [--set k=v]
        [--raw data/raw] [--beams data/beams] [--out history_models] [--metrics metrics/history_train.json]
 """
@@ -41,14 +42,18 @@ def main(argv=None):
 
     geo = geometry(meta["vehicle"], tilt)
     train, val = _split(a, "train"), _split(a, "val")
-    metrics = {}
+    metrics, fits = {}, {}
     for name in names:
         t0 = time.perf_counter()
         net, info = fit_history(name, train, val, geo, cfg)
         save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
-        metrics[name] = {**info, "seconds": round(time.perf_counter() - t0, 2)}
+        fits[name] = info
+        metrics[name] = {k: v for k, v in info.items() if k != "curve"} | {"seconds": round(time.perf_counter() - t0, 2)}
         print(f"train_history {name}: validation MSE {info['val_loss']:.5f} (dead reckoning alone "
               f"{info['val_loss_dead_reckoning']:.5f}), {info['n_train']} training samples", flush=True)
     write_json(a.metrics, metrics)
+    from ..mlops.history_runs import log_history
+
+    log_history(fits, a.out, a.params, a.overrides, a.beams)
     return metrics

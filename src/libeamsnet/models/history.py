@@ -136,10 +136,13 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
         def __init__(self):
             super().__init__()
             self.net, self.best, self.best_loss = net, None, float("inf")
+            self.curve, self._train = [], []  # per epoch (step = epoch: 0 = before training) for MLflow
 
         def training_step(self, batch, _):
             x, y = batch
-            return nn.functional.mse_loss(self.net(x), y)
+            loss = nn.functional.mse_loss(self.net(x), y)
+            self._train.append((float(loss.detach()) * len(x), len(x)))
+            return loss
 
         def validation_step(self, batch, _):
             x, y = batch
@@ -147,6 +150,11 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
 
         def on_validation_epoch_end(self):
             loss = float(self.trainer.callback_metrics["val_loss"])
+            row = {"epoch": self.current_epoch + 1 if self._train else 0, "val_loss": loss}
+            if self._train:  # the epoch's mean training loss over its samples
+                row["train_loss"] = sum(a for a, _ in self._train) / sum(n for _, n in self._train)
+            self.curve.append(row)
+            self._train = []
             if loss < self.best_loss:  # keep the best epoch's weights (the initial state competes too)
                 self.best_loss, self.best = loss, {k: v.clone() for k, v in self.net.state_dict().items()}
 
@@ -159,7 +167,8 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
 def fit_history(pattern: str, train: tuple, val: tuple, geo: Geometry, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
     """Train the pattern's history network on outages of ``train`` = (raw, beams), keep the epoch with
     the lowest validation loss on outages of ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
-    "n_train", "n_val"})."""
+    "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
+    training, no train_loss)."""
     import lightning.pytorch as pl
     from torch.utils.data import DataLoader, TensorDataset
 
@@ -181,7 +190,8 @@ def fit_history(pattern: str, train: tuple, val: tuple, geo: Geometry, cfg: Hist
     trainer.fit(lit, loader(xt, yt, True), val_loader)
     net.load_state_dict(lit.best)
     return net.eval(), {"val_loss": lit.best_loss, "val_loss_dead_reckoning": dead_reckoning,
-                        "n_train": len(xt), "n_val": len(xv)}
+                        "best_epoch": min(lit.curve, key=lambda r: r["val_loss"])["epoch"],
+                        "n_train": len(xt), "n_val": len(xv), "curve": lit.curve}
 
 
 def predict_history(net: HistoryNet, avail: np.ndarray, dr: np.ndarray, since: np.ndarray, pattern: str,

@@ -83,3 +83,30 @@ def test_bad_history_config_names_the_field(field, value):
 
     with pytest.raises(ConfigError, match="fix_every" if field == "per_fix" else "epochs" if field == "lr" else field):
         build(HistoryConfig, {field: value}, "params.yaml [history]")
+
+
+def test_history_runs_in_mlflow(noisy, short, tmp_path, store):
+    """One parent per stage run, a child per pattern: the params, per-epoch losses (step = epoch, 0 =
+    dead reckoning) and the model file."""
+    import yaml
+    from mlflow import MlflowClient
+
+    from libeamsnet.mlops.history_runs import log_history
+
+    cfg = dataclasses.replace(CFG, epochs=2)
+    net, info = fit_history("missing-1-3", (split(noisy), np.array(noisy.beams)), (split(short), np.array(short.beams)),
+                            GEO, cfg)
+    save_history(tmp_path / "h" / "missing-1-3.pt", net, "missing-1-3", cfg, info)
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"tracking": {"uri": store, "experiment": "t"}, "history": {"epochs": 2}}))
+    parent = log_history({"missing-1-3": info}, tmp_path / "h", params, data_dir=tmp_path / "h")
+    client = MlflowClient(store)
+    exp = client.get_experiment_by_name("t-history")
+    runs = client.search_runs([exp.experiment_id])
+    child = next(r for r in runs if r.info.run_id != parent)
+    assert child.data.tags["mlflow.parentRunId"] == parent and child.data.params["history.epochs"] == "2"
+    val = client.get_metric_history(child.info.run_id, "val_loss")
+    assert [m.step for m in val] == [0, 1, 2] and len(client.get_metric_history(child.info.run_id, "train_loss")) == 2
+    assert child.data.metrics["best_val_loss"] == pytest.approx(min(m.value for m in val))
+    assert [a.path for a in client.list_artifacts(child.info.run_id, "model")] == ["model/missing-1-3.pt"]
+    assert all(r.info.status == "FINISHED" for r in runs)
