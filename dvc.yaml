@@ -146,6 +146,7 @@ stages:
       - src/libeamsnet/models/history.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/mlops/history_runs.py
+      - src/libeamsnet/mlops/side_runs.py
       - data/raw
       - data/beams
     params:
@@ -168,6 +169,7 @@ stages:
       - src/libeamsnet/evaluation/outage_run.py
       - src/libeamsnet/nav
       - src/libeamsnet/mlops/outage_runs.py
+      - src/libeamsnet/mlops/side_runs.py
       - data/raw
       - data/beams
       - data/windows

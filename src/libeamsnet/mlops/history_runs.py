@@ -10,8 +10,8 @@ from pathlib import Path
 
 from ..config import flatten, read_params
 from ..uris import redact
-from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE, Tracker, data_hash, pipeline_tags
-from .store import load_config
+from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE
+from .side_runs import open_parent
 
 
 def log_history(fits: dict, model_dir: str | os.PathLike, params_path: str | os.PathLike = "params.yaml",
@@ -20,14 +20,10 @@ def log_history(fits: dict, model_dir: str | os.PathLike, params_path: str | os.
     from mlflow.entities import Metric, Param
 
     params = read_params(params_path, overrides)
-    cfg = load_config(params)
-    if not cfg.enabled:
-        print("mlflow: tracking disabled (tracking.enabled: false); history runs not logged")
+    opened = open_parent(params, "history", data_dir)
+    if opened is None:
         return None
-    tracker = Tracker.open(cfg.__class__(enabled=True, uri=cfg.uri, experiment=f"{cfg.experiment}-history"))
-    tags = pipeline_tags(params, data_hash(data_dir))
-    parent = tracker.write(tracker.client.create_run, tracker.experiment_id,
-                           tags={**tags, TAG_ROLE: "history"}, run_name=f"history-{tags[TAG_KEY][:8]}").info.run_id
+    tracker, parent, tags = opened
     flat = [Param(k, str(v)[:6000]) for k, v in flatten({"history": params.get("history") or {}}).items()]
     try:
         for pattern, info in fits.items():

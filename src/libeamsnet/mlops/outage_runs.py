@@ -15,8 +15,8 @@ from typing import Iterable
 
 from ..config import flatten, read_params
 from ..uris import redact
-from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE, Tracker, data_hash, pipeline_tags
-from .store import load_config
+from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE
+from .side_runs import open_parent
 
 TAG_ESTIMATOR = "estimator"
 
@@ -35,14 +35,10 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
     from mlflow.entities import Param
 
     params = read_params(params_path, overrides)
-    cfg = load_config(params)
-    if not cfg.enabled:
-        print("mlflow: tracking disabled (tracking.enabled: false); outage runs not logged")
+    opened = open_parent(params, "outage", windows_dir)
+    if opened is None:
         return None
-    tracker = Tracker.open(cfg.__class__(enabled=True, uri=cfg.uri, experiment=f"{cfg.experiment}-outage"))
-    tags = pipeline_tags(params, data_hash(windows_dir))
-    parent = tracker.write(tracker.client.create_run, tracker.experiment_id,
-                           tags={**tags, TAG_ROLE: "outage"}, run_name=f"outage-{tags[TAG_KEY][:8]}").info.run_id
+    tracker, parent, tags = opened
     try:
         flat = [Param(k, str(v)[:6000]) for k, v in
                 flatten({"outage": params.get("outage") or {}, "ekf": params.get("ekf") or {}}).items()]
