@@ -10,39 +10,30 @@ from pathlib import Path
 
 from ..config import flatten, read_params
 from ..uris import redact
-from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE
-from .side_runs import open_parent
+from .side_runs import side_runs
 
 
 def log_history(fits: dict, model_dir: str | os.PathLike, params_path: str | os.PathLike = "params.yaml",
                 overrides: list[str] | None = None, data_dir: str | os.PathLike = "data/beams") -> str | None:
     """``fits`` = {pattern: fit_history's info}; returns the parent run id (None when tracking is off)."""
-    from mlflow.entities import Metric, Param
+    from mlflow.entities import Metric
 
     params = read_params(params_path, overrides)
-    opened = open_parent(params, "history", data_dir)
-    if opened is None:
-        return None
-    tracker, parent, tags = opened
-    flat = [Param(k, str(v)[:6000]) for k, v in flatten({"history": params.get("history") or {}}).items()]
-    try:
+    flat = flatten({"history": params.get("history") or {}})
+    with side_runs(params, "history", data_dir) as side:
+        if side is None:
+            return None
+        t = side.tracker
         for pattern, info in fits.items():
-            run = tracker.write(tracker.client.create_run, tracker.experiment_id, run_name=f"history {pattern}",
-                                tags={PARENT_TAG: parent, TAG_ROLE: "history-model", TAG_PATTERN: pattern,
-                                      TAG_KEY: tags[TAG_KEY]}).info.run_id
-            tracker.write(tracker.client.log_batch, run, params=flat[:100])
+            run = side.child(f"history {pattern}", "history-model", pattern, flat)
             curve = [Metric(k, float(row[k]), 0, int(row["epoch"])) for row in info["curve"]
                      for k in ("train_loss", "val_loss") if k in row]
             for i in range(0, len(curve), 1000):  # MLflow's batch limit
-                tracker.write(tracker.client.log_batch, run, metrics=curve[i:i + 1000])
-            tracker.log_metrics(run, {f"best_{k}" if k == "val_loss" else k: float(v) for k, v in info.items()
-                                      if isinstance(v, (int, float))})
-            tracker.log_artifacts(run, [Path(model_dir) / f"{pattern}.pt"], "model")
-            tracker.finish_run(run)
-    except BaseException:
-        tracker.finish_run(parent, "FAILED")
-        raise
-    tracker.finish_run(parent)
-    print(f"mlflow: history run {parent} with {len(fits)} child runs in {redact(tracker.uri)}, "
-          f"experiment {tracker.experiment}")
-    return parent
+                t.write(t.client.log_batch, run, metrics=curve[i:i + 1000])
+            t.log_metrics(run, {f"best_{k}" if k == "val_loss" else k: float(v) for k, v in info.items()
+                                if isinstance(v, (int, float))})
+            t.log_artifacts(run, [Path(model_dir) / f"{pattern}.pt"], "model")
+            t.finish_run(run)
+    print(f"mlflow: history run {side.parent} with {len(fits)} child runs in {redact(t.uri)}, "
+          f"experiment {t.experiment}")
+    return side.parent

@@ -15,8 +15,7 @@ from typing import Iterable
 
 from ..config import flatten, read_params
 from ..uris import redact
-from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE
-from .side_runs import open_parent
+from .side_runs import side_runs
 
 TAG_ESTIMATOR = "estimator"
 
@@ -32,35 +31,23 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
                windows_dir: str | os.PathLike = "data/windows") -> str | None:
     """Log the test summary ``{estimator: {pattern: {duration: metrics}}}``; returns the parent run id
     (None when tracking is off)."""
-    from mlflow.entities import Param
-
     params = read_params(params_path, overrides)
-    opened = open_parent(params, "outage", windows_dir)
-    if opened is None:
-        return None
-    tracker, parent, tags = opened
-    try:
-        flat = [Param(k, str(v)[:6000]) for k, v in
-                flatten({"outage": params.get("outage") or {}, "ekf": params.get("ekf") or {}}).items()]
-        tracker.log_metrics(parent, {k: float(v) for k, v in health.items() if isinstance(v, (int, float))})
-        tracker.log_artifacts(parent, [Path(a) for a in artifacts], "outage")
-        n = 0
+    flat = flatten({"outage": params.get("outage") or {}, "ekf": params.get("ekf") or {}})
+    n = 0
+    with side_runs(params, "outage", windows_dir) as side:
+        if side is None:
+            return None
+        t = side.tracker
+        t.log_metrics(side.parent, {k: float(v) for k, v in health.items() if isinstance(v, (int, float))})
+        t.log_artifacts(side.parent, [Path(a) for a in artifacts], "outage")
         for estimator, by_pattern in summary.items():
             for pattern, by_duration in by_pattern.items():
-                run = tracker.write(tracker.client.create_run, tracker.experiment_id, run_name=f"{estimator} {pattern}",
-                                    tags={PARENT_TAG: parent, TAG_ROLE: "outage-cell", TAG_ESTIMATOR: estimator,
-                                          TAG_PATTERN: pattern, TAG_KEY: tags[TAG_KEY]}).info.run_id
+                run = side.child(f"{estimator} {pattern}", "outage-cell", pattern, flat, {TAG_ESTIMATOR: estimator})
                 metrics = cell_metrics(by_duration)
                 if metrics:
-                    tracker.log_metrics(run, metrics)
-                for i in range(0, len(flat), 100):  # MLflow's batch limit
-                    tracker.write(tracker.client.log_batch, run, params=flat[i:i + 100])
-                tracker.finish_run(run)
+                    t.log_metrics(run, metrics)
+                t.finish_run(run)
                 n += 1
-    except BaseException:
-        tracker.finish_run(parent, "FAILED")
-        raise
-    tracker.finish_run(parent)
-    print(f"mlflow: outage run {parent} with {n} child runs (estimator x pattern) in {redact(tracker.uri)}, "
-          f"experiment {tracker.experiment}")
-    return parent
+    print(f"mlflow: outage run {side.parent} with {n} child runs (estimator x pattern) in {redact(t.uri)}, "
+          f"experiment {t.experiment}")
+    return side.parent

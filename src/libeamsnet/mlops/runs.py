@@ -235,18 +235,22 @@ class Tracker:
     def start_child_run(self, pattern: str, parent_id: str, params_flat: dict[str, Any],
                         tags: dict[str, str] | None = None) -> str:
         """A child run of ``parent_id`` for one variant, with the params logged; returns its id."""
-        from mlflow.entities import Param
-
         parent = with_retry(self.client.get_run, parent_id)
         inherited = {k: v for k, v in parent.data.tags.items()
                      if k.startswith("libeamsnet.") and k != TAG_ROLE or k in (TAG_DATA_SOURCE, "mlflow.source.git.commit")}
         run_tags = {**inherited, **(tags or {}), PARENT_TAG: parent_id, TAG_ROLE: "variant", TAG_PATTERN: pattern}
         run = self.write(self.client.create_run, self.experiment_id, tags=run_tags, run_name=pattern)
         run_id = run.info.run_id
-        params = [Param(str(k)[:250], str(v)[:6000]) for k, v in {**params_flat, "pattern": pattern}.items()]
+        self.log_params(run_id, {**params_flat, "pattern": pattern})
+        return run_id
+
+    def log_params(self, run_id: str, params_flat: dict[str, Any]) -> None:
+        """Flat params (keys cut to 250, values to 6000 characters: MLflow's limits), in batches of 100."""
+        from mlflow.entities import Param
+
+        params = [Param(str(k)[:250], str(v)[:6000]) for k, v in params_flat.items()]
         for i in range(0, len(params), 100):
             self.write(self.client.log_batch, run_id, params=params[i:i + 100])
-        return run_id
 
     def finish_run(self, run_id: str, status: str = "FINISHED", only_if_running: bool = False) -> bool:
         if only_if_running and with_retry(self.client.get_run, run_id).info.status != "RUNNING":
