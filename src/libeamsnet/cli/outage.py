@@ -16,6 +16,7 @@ Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] 
 """
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -93,10 +94,15 @@ def main(argv=None):
     ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
-    calibration = _calibrate(a, cfg, ctx)
+
+    @functools.cache
+    def split_data(split: str):  # val serves the hybrid's calibration and its own benchmark: read once
+        return (load_split(Path(a.raw) / f"{split}.npz"),
+                load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"])
+
+    calibration = _calibrate(split_data, cfg, ctx)
     for split in cfg.splits:
-        raw = load_split(Path(a.raw) / f"{split}.npz")
-        beams = load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"]
+        raw, beams = split_data(split)
         res = run_split(raw, beams, cfg, ctx)
         summary[split], health[split] = res.summary, res.health
         if split == "test" or len(cfg.splits) == 1:
@@ -123,15 +129,13 @@ def main(argv=None):
     return summary
 
 
-def _calibrate(a, cfg, ctx) -> dict:
+def _calibrate(split_data, cfg, ctx) -> dict:
     """The hybrid's variance scale per pattern, on the validation split (ctx.hybrid_scale)."""
     from ..evaluation.outage_run import calibrate_hybrid
 
     if not ctx.pseudo_var:
         return {}
-    raw = load_split(Path(a.raw) / "val.npz")
-    beams = load_npz(Path(a.beams) / "val.npz", {"beams_meas": 2})["beams_meas"]
-    cal = calibrate_hybrid(raw, beams, cfg, ctx)
+    cal = calibrate_hybrid(*split_data("val"), cfg, ctx)
     ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
     print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement): "
           + ", ".join(f"{p} {'none' if s is None else f'{s:g}'}" for p, s in ctx.hybrid_scale.items()))

@@ -38,14 +38,14 @@ def main(argv=None):
     cfg = load_section("history", a.params, a.overrides)
     tilt = load_section("synthesize", a.params, a.overrides).tilt_deg
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    from ..models.history import fit_history, geometry, save_history  # lazy: torch once the inputs are known
+    from ..models.history import draw, fit_history, geometry, save_history  # lazy: torch once the inputs are known
 
     geo = geometry(meta["vehicle"], tilt)
-    train, val = _split(a, "train"), _split(a, "val")
+    train, val = (draw(*_split(a, name), geo, cfg) for name in ("train", "val"))  # shared by every pattern
     metrics, fits = {}, {}
     for name in names:
         t0 = time.perf_counter()
-        net, info = fit_history(name, train, val, geo, cfg)
+        net, info = fit_history(name, train, val, cfg)
         save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
         fits[name] = info

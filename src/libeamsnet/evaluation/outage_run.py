@@ -68,10 +68,10 @@ def network_beams(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: 
     return out
 
 
-def network_velocity(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: str, ctx: Context) -> np.ndarray:
-    """LS on the measured + regressed beams at ``pings`` (memoryless LiBeamsNet); NaN where no estimate."""
-    pred = network_beams(raw, beams, pings, pattern, ctx)
-    out = model_velocity(ctx.H, get_pattern(pattern), beams[pings], np.nan_to_num(pred))
+def network_velocity(H: np.ndarray, pattern: str, meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """LS on the measured beams ``meas`` completed with the regressed ``pred`` (network_beams: memoryless
+    LiBeamsNet); NaN where no estimate."""
+    out = model_velocity(H, get_pattern(pattern), meas, np.nan_to_num(pred))
     out[~np.isfinite(pred).all(axis=1)] = np.nan
     return out
 
@@ -84,19 +84,22 @@ def pseudo_variance(net, pattern: str, val: dict) -> np.ndarray:
     return np.mean((pred - val["beams_meas"][:, p.missing_idx]) ** 2, axis=0)
 
 
-def hybrid_scenario(raw, beams, outages, pattern, ctx, scale: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """(beams, beam_var) of the hybrid: the filter's outage scenario with each missing beam regressed by
-    the pattern's network as a pseudo-measurement of variance ``scale`` x its validation MSE (``None``:
-    no pseudo-measurement, the plain filter)."""
+def hybrid_scenario(beams, outages, pattern, pred, pseudo_var) -> tuple[np.ndarray, np.ndarray]:
+    """(beams, beam_var) of the hybrid: the filter's outage scenario with each missing beam replaced by
+    its regressed value ``pred`` (network_beams at the outage pings) as a pseudo-measurement of variance
+    ``pseudo_var`` (n_missing,) (``None``: no pseudo-measurement, the plain filter)."""
     p = get_pattern(pattern)
     b, var = masked(beams, outages, pattern), np.full(beams.shape, np.nan)
-    if scale is None:
+    if pseudo_var is None:
         return b, var
     pings = np.concatenate(outages)
-    pred = network_beams(raw, beams, pings, pattern, ctx)
     b[np.ix_(pings, p.missing_idx)] = pred
-    var[np.ix_(pings, p.missing_idx)] = np.broadcast_to(scale * ctx.pseudo_var[pattern], pred.shape)
+    var[np.ix_(pings, p.missing_idx)] = np.broadcast_to(pseudo_var, pred.shape)
     return b, var
+
+
+def _pseudo_var(ctx: Context, pattern: str, scale: float | None):
+    return None if scale is None else scale * ctx.pseudo_var[pattern]
 
 
 def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> dict:
@@ -109,10 +112,11 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     names = [p for p in PATTERN_NAMES if p in ctx.models and p in ctx.pseudo_var]
     if not outages or not names:
         return {}
-    keys = [(p, s) for p in names for s in [None, *cfg.hybrid_scales]]
-    cells = [hybrid_scenario(raw, beams, outages, p, ctx, s) for p, s in keys]
-    v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
     pings = np.concatenate(outages)
+    pred = {p: network_beams(raw, beams, pings, p, ctx) for p in names}  # once per pattern, for every scale
+    keys = [(p, s) for p in names for s in [None, *cfg.hybrid_scales]]
+    cells = [hybrid_scenario(beams, outages, p, pred[p], _pseudo_var(ctx, p, s)) for p, s in keys]
+    v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
     truth = np.linalg.norm(split_arrays(raw)["v"][pings], axis=1)
     out: dict = {}
     for (p, s), ve in zip(keys, v):
@@ -124,28 +128,52 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     return out
 
 
-def history_velocity(raw, beams, outages, pattern, ctx) -> np.ndarray:
-    """LS on the measured + history-regressed beams at the outage pings (fix: the ping before each)."""
-    from ..models.history import features, predict_history
+def dead_reckoned(raw, beams, outages, lead_s: float, ctx) -> tuple[np.ndarray, np.ndarray]:
+    """(dead-reckoned beams, seconds since the fix) at the outage pings, the fix being the ping before
+    each outage: the history networks' inputs, the same for every pattern."""
+    from ..models.history import features
+
+    pings = np.concatenate(outages)
+    fix = np.concatenate([np.full(len(o), o[0] - 1) for o in outages])
+    return features(raw, beams, fix, pings, ctx.geometry, lead_s)
+
+
+def history_velocity(meas, pattern, ctx, reckoned) -> np.ndarray:
+    """LS on the measured beams ``meas`` at the outage pings + the history network's missing beams."""
+    from ..models.history import predict_history
 
     net, cfg = ctx.history[pattern]
     p = get_pattern(pattern)
-    pings = np.concatenate(outages)
-    fix = np.concatenate([np.full(len(o), o[0] - 1) for o in outages])
-    dr, since = features(raw, beams, fix, pings, ctx.geometry, cfg)
-    pred = predict_history(net, beams[pings][:, p.available_idx], dr, since, pattern, cfg)
-    return model_velocity(ctx.H, p, beams[pings], pred)
+    pred = predict_history(net, meas[:, p.available_idx], *reckoned, pattern, cfg)
+    return model_velocity(ctx.H, p, meas, pred)
 
 
-def estimates(raw, beams, outages, v_ekf, v_ins, pattern, ctx) -> dict[str, np.ndarray]:
+@dataclass
+class Learned:
+    """What the learned estimators need at one duration's outage pings, computed once per split."""
+
+    regressed: dict  # pattern -> network_beams (the memoryless networks; the hybrid's pseudo-measurements)
+    reckoned: dict  # lead_s -> dead_reckoned (the history networks)
+
+
+def learned_inputs(raw, beams, outages, ctx) -> Learned:
     pings = np.concatenate(outages)
+    leads = {cfg.lead_s for _, cfg in ctx.history.values()}
+    return Learned({p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models},
+                   {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads})
+
+
+def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> dict[str, np.ndarray]:
+    pings = np.concatenate(outages)
+    meas = beams[pings]
     est = {"ekf": v_ekf[pings], "ins": v_ins[pings], "hold": hold_velocity(beams, ctx.H, outages),
-           "ls4": least_squares(ctx.H, beams[pings])}
+           "ls4": least_squares(ctx.H, meas)}
     if pattern in PATTERN_NAMES:
-        est["mmse"] = ctx.mmse[pattern].predict(beams[pings])
-        est["libeamsnet"] = network_velocity(raw, beams, pings, pattern, ctx)
+        est["mmse"] = ctx.mmse[pattern].predict(meas)
+        pred = learned.regressed.get(pattern)
+        est["libeamsnet"] = np.full((len(pings), 3), np.nan) if pred is None else network_velocity(ctx.H, pattern, meas, pred)
     if pattern in ctx.history:
-        est["history"] = history_velocity(raw, beams, outages, pattern, ctx)
+        est["history"] = history_velocity(meas, pattern, ctx, learned.reckoned[ctx.history[pattern][1].lead_s])
     return est
 
 
@@ -165,16 +193,18 @@ def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
     return cells, outages
 
 
-def _hybrid_cells(raw, beams, outages, ctx) -> tuple[list, list]:
+def _hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
     """[(pattern, duration)] and [(beams, beam_var)] of the hybrid scenarios: patterns with a network."""
     keys = [(p, d) for d, o in outages.items() for p in PATTERN_NAMES if o and p in ctx.hybrid_scale]
-    return keys, [hybrid_scenario(raw, beams, outages[d], p, ctx, ctx.hybrid_scale[p]) for p, d in keys]
+    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].regressed[p], _pseudo_var(ctx, p, ctx.hybrid_scale[p]))
+                  for p, d in keys]
 
 
 def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> SplitResult:
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    hyb_keys, hyb = _hybrid_cells(raw, beams, outages, ctx)
+    learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
+    hyb_keys, hyb = _hybrid_cells(beams, outages, ctx, learned)
     plain = np.full(beams.shape, np.nan)  # no pseudo-measurement in the filter's own scenarios
     all_beams = np.stack([c[2] for c in cells] + [h[0] for h in hyb])
     v, std, nis = run_ekf(raw, all_beams, ctx, np.stack([plain] * len(cells) + [h[1] for h in hyb]))
@@ -191,7 +221,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context)
         for o in outages[d]:
             groups.append(slice(start, start + len(o)))
             start += len(o)
-        est = estimates(raw, beams, outages[d], v[i], v[index[(TOTAL_LOSS, d)]], p, ctx)
+        est = estimates(beams, outages[d], v[i], v[index[(TOTAL_LOSS, d)]], p, ctx, learned[d])
         if (p, d) in hybrid:
             est["hybrid"] = v[hybrid[(p, d)]][pings]
         truth, att, t = arrays["v"][pings], arrays["attitude"][pings], arrays["time"][pings]

@@ -56,7 +56,7 @@ class Geometry:
 
 
 def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarray, geo: Geometry,
-             cfg: HistoryConfig) -> tuple[np.ndarray, np.ndarray]:
+             lead_s: float) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams (Q, 4), seconds since the fix (Q,)) for split-wide ping indices ``fix`` and
     ``query`` (same mission per pair, fix < query)."""
     dr, since = np.full((len(query), 4), np.nan), raw.dvl_time[query] - raw.dvl_time[fix]
@@ -66,7 +66,7 @@ def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarra
                              raw.dvl_attitude[dsel], geo.H, geo.R, geo.lever, geo.gravity)
         rows = np.flatnonzero(raw.dvl_mission[query] == m)
         dr[rows] = dead_reckoned_beams(mh, np.searchsorted(dsel, fix[rows]), np.searchsorted(dsel, query[rows]),
-                                       cfg.lead_s, geo.H, geo.R, geo.lever)
+                                       lead_s, geo.H, geo.R, geo.lever)
     return dr, since
 
 
@@ -118,13 +118,26 @@ class HistoryNet(nn.Module):
         return dr_missing + grown * self.mlp((x - self.mean) / self.std)  # so does the room for a correction
 
 
-def dataset(raw: RawSplit, beams: np.ndarray, pattern: str, geo: Geometry, cfg: HistoryConfig):
-    """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of the outages drawn from a split."""
-    p = get_pattern(pattern)
+@dataclass
+class Draw:
+    """The outages drawn from one split and what every pattern's dataset takes from them."""
+
+    beams: np.ndarray  # (Q, 4) measured beams at the query pings
+    dr: np.ndarray  # (Q, 4) dead-reckoned beams there
+    since: np.ndarray  # (Q,) seconds since the fix
+
+
+def draw(raw: RawSplit, beams: np.ndarray, geo: Geometry, cfg: HistoryConfig) -> Draw:
+    """Outages of one split (draw_outages) with their dead reckoning: the same for every pattern."""
     fix, query = draw_outages(raw, beams, cfg)
-    dr, since = features(raw, beams, fix, query, geo, cfg)
-    x = inputs(beams[query][:, p.available_idx], dr, since, cfg.max_outage_s, p.available_idx)
-    y = beams[query][:, p.missing_idx].astype(np.float32)
+    return Draw(beams[query], *features(raw, beams, fix, query, geo, cfg.lead_s))
+
+
+def dataset(d: Draw, pattern: str, cfg: HistoryConfig):
+    """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of one pattern from a draw."""
+    p = get_pattern(pattern)
+    x = inputs(d.beams[:, p.available_idx], d.dr, d.since, cfg.max_outage_s, p.available_idx)
+    y = d.beams[:, p.missing_idx].astype(np.float32)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
     return x[ok], y[ok]
 
@@ -164,17 +177,17 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
     return LitHistory()
 
 
-def fit_history(pattern: str, train: tuple, val: tuple, geo: Geometry, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
-    """Train the pattern's history network on outages of ``train`` = (raw, beams), keep the epoch with
-    the lowest validation loss on outages of ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
+def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
+    """Train the pattern's history network on the training split's outages ``train`` (draw), keep the
+    epoch with the lowest validation loss on the validation split's ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
     "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
     training, no train_loss)."""
     import lightning.pytorch as pl
     from torch.utils.data import DataLoader, TensorDataset
 
     p = get_pattern(pattern)
-    xt, yt = dataset(*train, pattern, geo, cfg)
-    xv, yv = dataset(*val, pattern, geo, cfg)
+    xt, yt = dataset(train, pattern, cfg)
+    xv, yv = dataset(val, pattern, cfg)
     torch.manual_seed(cfg.seed)
     net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden)
     net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))

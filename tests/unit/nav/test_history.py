@@ -10,7 +10,7 @@ import pytest
 
 from libeamsnet.data.rawdata import RawSplit
 from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.models.history import (HistoryConfig, dataset, features, fit_history, geometry, load_history,
+from libeamsnet.models.history import (HistoryConfig, dataset, draw, features, fit_history, geometry, load_history,
                                        predict_history, save_history)
 from libeamsnet.patterns import get_pattern
 
@@ -30,7 +30,7 @@ def split(m) -> RawSplit:
 def test_dead_reckoning_follows_the_truth_with_a_clean_imu(clean):
     raw = split(clean)
     fix, query = np.full(40, 100), np.arange(101, 141)
-    dr, since = features(raw, np.array(clean.beams), fix, query, GEO, CFG)
+    dr, since = features(raw, np.array(clean.beams), fix, query, GEO, CFG.lead_s)
     true_beams = np.array(clean.beams)[query]  # sigma 1e-4: the measured beams are the truth
     err = np.abs(dr - true_beams).max()
     print(f"dead reckoning over 40 s, clean IMU: max beam error {err:.4f} m/s")
@@ -44,29 +44,29 @@ def test_no_look_ahead(short):
     """Changing the IMU after a ping, and the beams and attitude after it, leaves its features alone."""
     raw, beams = split(short), np.array(short.beams)
     fix, query = np.array([80, 80, 80]), np.array([90, 100, 110])
-    dr, _ = features(raw, beams, fix, query, GEO, CFG)
+    dr, _ = features(raw, beams, fix, query, GEO, CFG.lead_s)
     later = raw.imu_time > raw.dvl_time[110]
     changed = dataclasses.replace(raw, imu=np.where(later[:, None], raw.imu + 0.5, raw.imu),
                                   dvl_attitude=np.where(np.arange(len(beams))[:, None] > 110, 0.3, raw.dvl_attitude))
     beams2 = beams.copy()
     beams2[111:] += 1.0
     beams2[81:110] = np.nan  # the outage itself: nothing after the fix enters the line
-    dr2, _ = features(changed, beams2, fix, query, GEO, CFG)
+    dr2, _ = features(changed, beams2, fix, query, GEO, CFG.lead_s)
     np.testing.assert_array_equal(dr, dr2)
 
 
 def test_an_untrained_network_is_dead_reckoning_and_training_keeps_the_best(short, noisy, tmp_path):
     p = get_pattern("missing-2-4")
-    train, val = (split(noisy), np.array(noisy.beams)), (split(short), np.array(short.beams))
-    x, y = dataset(*val, p.name, GEO, CFG)
+    train, val = draw(split(noisy), np.array(noisy.beams), GEO, CFG), draw(split(short), np.array(short.beams), GEO, CFG)
+    x, y = dataset(val, p.name, CFG)
     assert x.shape[1] == 2 * 2 + 4 + 2 and y.shape == (len(x), 2)
-    net, info = fit_history(p.name, train, val, GEO, CFG)
+    net, info = fit_history(p.name, train, val, CFG)
     assert info["val_loss"] <= info["val_loss_dead_reckoning"] and info["n_train"] > 100
     untrained = dataclasses.replace(CFG, epochs=0)
-    net0, info0 = fit_history(p.name, train, val, GEO, untrained)
-    raw, beams = val
+    net0, info0 = fit_history(p.name, train, val, untrained)
+    raw, beams = split(short), np.array(short.beams)
     fix, query = np.full(20, 60), np.arange(61, 81)
-    dr, since = features(raw, beams, fix, query, GEO, CFG)
+    dr, since = features(raw, beams, fix, query, GEO, CFG.lead_s)
     np.testing.assert_allclose(predict_history(net0, beams[query][:, p.available_idx], dr, since, p.name, CFG),
                                dr[:, p.missing_idx], rtol=1e-6, atol=1e-6)
     save_history(tmp_path / "h.pt", net, p.name, CFG, info)
@@ -94,8 +94,8 @@ def test_history_runs_in_mlflow(noisy, short, tmp_path, store):
     from libeamsnet.mlops.history_runs import log_history
 
     cfg = dataclasses.replace(CFG, epochs=2)
-    net, info = fit_history("missing-1-3", (split(noisy), np.array(noisy.beams)), (split(short), np.array(short.beams)),
-                            GEO, cfg)
+    net, info = fit_history("missing-1-3", draw(split(noisy), np.array(noisy.beams), GEO, cfg),
+                            draw(split(short), np.array(short.beams), GEO, cfg), cfg)
     save_history(tmp_path / "h" / "missing-1-3.pt", net, "missing-1-3", cfg, info)
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"tracking": {"uri": store, "experiment": "t"}, "history": {"epochs": 2}}))
