@@ -160,16 +160,21 @@ stages:
       - metrics/history_train.json:
           cache: false
 
-  outage:                    # contiguous outages: the INS/DVL filter and the references (docs/ekf.md)
+  outage:                    # contiguous outages: the filter, hybrid, history, auto and the references (docs/ekf.md);
+                             # registers + promotes libeamsnet-ekf, -hybrid, -history-<pattern> (docs/mlflow.md)
     cmd: python pipelines/outage.py --raw data/raw --beams data/beams --windows data/windows --models models --history history_models --out metrics/outage
     deps:
       - pipelines/outage.py
       - src/libeamsnet/cli/outage.py
       - src/libeamsnet/evaluation/outage.py
       - src/libeamsnet/evaluation/outage_run.py
+      - src/libeamsnet/evaluation/auto.py
       - src/libeamsnet/nav
       - src/libeamsnet/mlops/outage_runs.py
       - src/libeamsnet/mlops/side_runs.py
+      - src/libeamsnet/mlops/segment_flavor.py
+      - src/libeamsnet/mlops/segment_registry.py
+      - src/libeamsnet/mlops/registry.py
       - data/raw
       - data/beams
       - data/windows
@@ -181,8 +186,12 @@ stages:
       - synthesize
       - window
       - tracking
+      - promote
+      - download.source
     outs:                    # every output is uncached: DVC's run cache never skips the MLflow logging
       - metrics/outage/summary.json:   # every estimator, pattern, duration and split
+          cache: false
+      - metrics/outage/auto_rule.json: # predict --method auto: which method per pattern and time since the outage began
           cache: false
     metrics:
       - metrics/outage/headline.json:

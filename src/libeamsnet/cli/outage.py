@@ -89,6 +89,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
+    from ..evaluation.auto import derive_rule
     from ..evaluation.outage_run import run_split
 
     ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
@@ -101,9 +102,14 @@ def main(argv=None):
                 load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"])
 
     calibration = _calibrate(split_data, cfg, ctx)
+    val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
+    rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
+                       f"({max(cfg.durations_s):g} s), RMS speed error per interval")
+    rule.save(out / "auto_rule.json")
+    print(rule.explain())
     for split in cfg.splits:
         raw, beams = split_data(split)
-        res = run_split(raw, beams, cfg, ctx)
+        res = val if split == "val" else run_split(raw, beams, cfg, ctx, rule)
         summary[split], health[split] = res.summary, res.health
         if split == "test" or len(cfg.splits) == 1:
             for pattern, text in _curves_csv(res.curves).items():
@@ -124,8 +130,9 @@ def main(argv=None):
     _print_table(top)
     from ..mlops.outage_runs import log_outage
 
-    log_outage(top, health.get("test") or next(iter(health.values())), [out / "curves", out / "envelope.csv"],
-               a.params, a.overrides, a.windows)
+    log_outage(top, health.get("test") or next(iter(health.values())),
+               [out / "curves", out / "envelope.csv", out / "auto_rule.json"], a.params, a.overrides, a.windows,
+               ctx=ctx, guard=load_section("promote", a.params, a.overrides))
     return summary
 
 

@@ -4,7 +4,11 @@ Per DVL sample: >= 3 beams -> least squares on them (path ls4 / ls3); 1-2 beams 
 champion of that pattern regresses the missing beams, then least squares on all four (path model);
 0 beams -> NaN (path none, flag no_beams). Bad samples are flagged, never given a silent number.
 See docs/usage.md for the input formats and the output columns.
-Usage: libeamsnet predict --input rec.npz --out pred.csv
+--method (default libeamsnet, the above) ekf | hybrid | history | ls | auto: the methods over the whole
+recording (deploy/stateful.py; their models from the registry's segment models); auto picks per ping the
+method that the outage benchmark's rule (metrics/outage/auto_rule.json, --rule) names for its pattern and
+time since the outage began. --explain prints that rule (alone, without --input).
+Usage: libeamsnet predict --input rec.npz --out pred.csv [--method auto] [--explain]
        libeamsnet predict --input imu.csv --dvl dvl.csv --out pred.npz [--fallback mmse] [--alias champion]
        [--alignment forward|causal] [--prior data/windows/train.npz] [--tracking-uri sqlite:///...]
 """
@@ -17,9 +21,13 @@ from ..config import load_section, read_params
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--input", required=True, help="recording: .npz, or the IMU .csv (with --dvl)")
+    p.add_argument("--input", default=None, help="recording: .npz, or the IMU .csv (with --dvl)")
+    p.add_argument("--method", default="libeamsnet", choices=["auto", "ls", "libeamsnet", "ekf", "hybrid", "history"],
+                   help="estimator (default libeamsnet: LS with >= 3 beams, the pattern's champion below)")
+    p.add_argument("--rule", default=None, help="the auto rule (default <repo>/metrics/outage/auto_rule.json)")
+    p.add_argument("--explain", action="store_true", help="print the auto rule (which method when)")
     p.add_argument("--dvl", default=None, help="the DVL beams .csv (time, beam_1..beam_4) of a CSV recording")
-    p.add_argument("--out", required=True, help="output .csv or .npz (one row per DVL sample)")
+    p.add_argument("--out", default=None, help="output .csv or .npz (one row per DVL sample)")
     p.add_argument("--alias", default="champion", help="registry alias to use (default champion; e.g. champion-akit)")
     p.add_argument("--fallback", default="error", choices=["error", "mmse"],
                    help="a 1-2 beam pattern without a model: error (default) or the MMSE baseline (path mmse)")
@@ -30,6 +38,14 @@ def main(argv=None):
     p.add_argument("--tracking-uri", default=None,
                    help="MLflow store (default: $MLFLOW_TRACKING_URI, else tracking.uri, else <repo>/mlruns/mlflow.db)")
     a = p.parse_args(argv)
+    if a.explain:
+        from ..deploy.predict import load_auto_rule
+
+        print(load_auto_rule(a.rule).explain())
+        if a.input is None:
+            return None
+    if a.input is None or a.out is None:
+        p.error("--input and --out are required (unless --explain alone)")
 
     params = Path(a.params)
     overrides = list(a.overrides) + ([f"window.alignment={a.alignment}"] if a.alignment else [])
@@ -50,9 +66,9 @@ def main(argv=None):
 
     uri = a.tracking_uri or resolve_uri(load_config(raw) if raw else None)
     opts = PredictOptions(tracking_uri=uri, alias=a.alias, fallback=a.fallback, prior=a.prior, synth=synth,
-                          window=window, use_error_model=evaluate.mmse_error_model)
+                          window=window, use_error_model=evaluate.mmse_error_model, method=a.method, rule=a.rule)
     pred = predict_file(a.input, a.out, dvl_path=a.dvl, opts=opts)
-    print(f"predict: {a.input} -> {a.out} (alignment {window.alignment}, tilt {synth.tilt_deg} deg)")
+    print(f"predict: {a.input} -> {a.out} (method {a.method}, alignment {window.alignment}, tilt {synth.tilt_deg} deg)")
     print(pred.summary())
     return pred
 

@@ -72,6 +72,7 @@ __all__ = ["FLAGS", "OUTPUT_COLUMNS", "PATHS", "ChampionModels", "PredictError",
 FALLBACKS = ("error", "mmse")
 MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
 DEFAULT_PRIOR = Path("data") / "windows" / "train.npz"
+DEFAULT_RULE = Path("metrics") / "outage" / "auto_rule.json"
 
 
 @dataclass
@@ -93,6 +94,8 @@ class PredictOptions:
     window: WindowConfig = field(default_factory=WindowConfig)
     use_error_model: bool = True
     batch_size: int = 4096
+    method: str = "libeamsnet"  # or one of stateful.SEGMENT_METHODS (ls, ekf, hybrid, history, auto)
+    rule: object = None  # --method auto: a nav.rule.Rule or its file (default metrics/outage/auto_rule.json)
 
 
 def load_prior(path: str | os.PathLike):
@@ -249,6 +252,8 @@ def predict_recording(rec: Recording, models=None, opts: PredictOptions | None =
 
     ``models``: a ``ChampionModels`` / ``StaticModels`` (default: the registry's, see ``PredictOptions``)."""
     opts = opts or PredictOptions()
+    if opts.method != "libeamsnet":
+        return _predict_segment(rec, models, opts)
     if opts.fallback not in FALLBACKS:
         raise PredictError(f"fallback must be one of {list(FALLBACKS)}, got {opts.fallback!r}")
     opts.window.check()
@@ -267,6 +272,38 @@ def predict_recording(rec: Recording, models=None, opts: PredictOptions | None =
                       velocity=w.velocity, beams=w.used, model_version=w.version, model_uri=w.uri, flag=w.flag,
                       alignment=opts.window.alignment, tilt_deg=float(opts.synth.tilt_deg), models=info,
                       notes=w.notes)
+
+
+def load_auto_rule(rule):
+    """The ``auto`` rule: a Rule, a path, or None (the repository's metrics/outage/auto_rule.json)."""
+    from ..nav.rule import Rule, load_rule
+
+    if isinstance(rule, Rule):
+        return rule
+    if rule is None:
+        from ..mlops.store import repo_root
+
+        rule = repo_root() / DEFAULT_RULE
+    return load_rule(rule)
+
+
+def _predict_segment(rec: Recording, models, opts: PredictOptions) -> Prediction:
+    """The methods over the whole recording (deploy/stateful.py)."""
+    from .stateful import SEGMENT_METHODS, SegmentModels, predict_segment
+
+    if opts.method not in SEGMENT_METHODS:
+        raise PredictError(f"method must be one of {['libeamsnet', *SEGMENT_METHODS]}, got {opts.method!r}")
+    opts.window.check()
+    rec.validate(opts.window.rate_hz, opts.window.max_jitter)
+    rule = load_auto_rule(opts.rule) if opts.method == "auto" else None
+    if opts.method == "ls":
+        seg_models = None
+    else:
+        store = ChampionModels(opts.tracking_uri, opts.alias)  # the store's checks (exists, reachable)
+        seg_models = SegmentModels(store.uri, opts.alias)
+        if models is None and rule is not None and "libeamsnet" in rule.methods():
+            models = store
+    return predict_segment(rec, opts.method, seg_models, opts.synth.tilt_deg, rule, models, opts.window)
 
 
 def predict_file(input_path, out_path=None, dvl_path=None, models=None, opts: PredictOptions | None = None) -> Prediction:

@@ -12,8 +12,8 @@ import numpy as np
 from ..errors import DataError
 from ..io import atomic_path
 
-PATHS = ("ls4", "ls3", "model", "mmse", "none")
-FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_champion")
+PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "none")
+FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_champion", "no_estimate")
 OUTPUT_COLUMNS = ("sample", "time", "n_beams", "pattern", "path", "vx", "vy", "vz", "speed",
                   "beam_1", "beam_2", "beam_3", "beam_4", "model_version", "model_uri", "flag")
 
@@ -56,7 +56,8 @@ class Prediction:
         return pd.DataFrame(self.columns())
 
     def counts(self) -> dict[str, dict[str, int]]:
-        paths = {p: int((self.path == p).sum()) for p in PATHS}
+        paths = {p: int((self.path == p).sum()) for p in PATHS
+                 if p not in ("ekf", "hybrid", "history") or (self.path == p).any()}  # the filter paths when used
         flags = {f: int((self.flag == f).sum()) for f in FLAGS if (self.flag == f).any()}
         return {"path": paths, "flag": flags}
 

@@ -3,7 +3,8 @@
 IMU samples at 100 Hz (acc x, y, z [m/s^2], gyro x, y, z [rad/s], body frame) with time stamps, and DVL
 samples with four measured beam velocities [m/s] each, a missing beam being NaN, with time stamps on
 the same clock (docs/usage.md has the file formats). Optionally an attitude channel (roll, pitch, yaw
-[rad] at the DVL samples) for the INS/DVL filter.
+[rad] at the DVL samples: npz key ``attitude`` (N, 3), or DVL CSV columns ``roll, pitch, yaw``) for
+the INS/DVL filter and the history networks.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ..io import atomic_path, load_npz, read_csv_columns, save_npz
 
 IMU_COLUMNS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
 BEAM_COLUMNS = ("beam_1", "beam_2", "beam_3", "beam_4")
+ATTITUDE_COLUMNS = ("roll", "pitch", "yaw")
 
 
 @dataclass
@@ -31,6 +33,7 @@ class Recording:
     beams: np.ndarray
     dvl_time: np.ndarray
     source: str = "<memory>"
+    attitude: np.ndarray | None = None  # (N, 3) roll, pitch, yaw [rad] at the DVL samples; NaN row = none
 
     def validate(self, rate_hz: float = 100.0, max_jitter: float = 0.05) -> "Recording":
         """Structural checks (DataError naming the source and the field); per-sample problems (NaN
@@ -55,6 +58,14 @@ class Recording:
             raise DataError(where, "beams", "is empty (no DVL sample)")
         if len(imu) == 0:
             raise DataError(where, "imu", "is empty (no IMU sample)")
+        if self.attitude is not None:
+            att = np.asarray(self.attitude, dtype=np.float64)
+            if att.shape != (len(beams), 3):
+                raise DataError(where, "attitude", f"expected shape ({len(beams)}, 3) = roll, pitch, yaw [rad] per DVL "
+                                                   f"sample, got {att.shape}")
+            if np.isinf(att).any():
+                raise DataError(where, "attitude", "holds inf (NaN marks a DVL sample without attitude)")
+            self.attitude = None if np.isnan(att).all() else att
         for name, t in (("imu_time", imu_t), ("dvl_time", dvl_t)):
             if not np.isfinite(t).all():
                 raise DataError(where, name, f"holds NaN/inf (first at index {int(np.argmax(~np.isfinite(t)))})")
@@ -90,15 +101,27 @@ def read_recording(path: str | os.PathLike, dvl_path: str | os.PathLike | None =
         if missing:
             raise DataError(path, missing[0], f"missing array (the file has {sorted(z)}; a recording needs imu "
                                               "(M, 6), imu_time (M,), beams (N, 4), dvl_time (N,))")
-        return Recording(z["imu"], z["imu_time"], z["beams"], z["dvl_time"], str(path)).validate()
+        return Recording(z["imu"], z["imu_time"], z["beams"], z["dvl_time"], str(path), z.get("attitude")).validate()
     if path.suffix.lower() == ".csv":
         if dvl_path is None:
             raise DataError(path, "dvl", "a CSV recording is two files: the IMU CSV and the DVL (beams) CSV "
                                          "(libeamsnet predict --input imu.csv --dvl dvl.csv)")
         imu = read_csv_columns(path, ("time", *IMU_COLUMNS), allow_nan=True)
-        dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS), allow_nan=True)
-        return Recording(imu[:, 1:], imu[:, 0], dvl[:, 1:], dvl[:, 0], f"{path} + {dvl_path}").validate()
+        with_att = _has_columns(Path(dvl_path), ATTITUDE_COLUMNS)
+        dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * with_att]), allow_nan=True)
+        return Recording(imu[:, 1:], imu[:, 0], dvl[:, 1:5], dvl[:, 0], f"{path} + {dvl_path}",
+                         dvl[:, 5:8] if with_att else None).validate()
     raise DataError(path, "file", "expected a .npz recording or an IMU .csv with a DVL .csv (docs/usage.md)")
+
+
+def _has_columns(path: Path, columns: tuple[str, ...]) -> bool:
+    import csv
+
+    if not path.is_file():
+        return False
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        header = [c.strip() for c in next(csv.reader([f.readline()]), [])]
+    return all(c in header for c in columns)
 
 
 def write_recording_csv(rec: Recording, imu_path: str | os.PathLike, dvl_path: str | os.PathLike) -> None:
@@ -106,15 +129,18 @@ def write_recording_csv(rec: Recording, imu_path: str | os.PathLike, dvl_path: s
     import pandas as pd
 
     imu = pd.DataFrame(np.column_stack([rec.imu_time, rec.imu]), columns=["time", *IMU_COLUMNS])
-    dvl = pd.DataFrame(np.column_stack([rec.dvl_time, rec.beams]), columns=["time", *BEAM_COLUMNS])
+    att = [] if rec.attitude is None else [rec.attitude]
+    dvl = pd.DataFrame(np.column_stack([rec.dvl_time, rec.beams, *att]),
+                       columns=["time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * len(att)]])
     for frame, p in ((imu, imu_path), (dvl, dvl_path)):
         with atomic_path(p, suffix=".csv") as tmp:
             frame.to_csv(tmp, index=False, float_format="%.9g")
 
 
 def save_recording(rec: Recording, path: str | os.PathLike) -> None:
+    att = {} if rec.attitude is None else {"attitude": np.asarray(rec.attitude, np.float64)}
     save_npz(path, imu=np.asarray(rec.imu, np.float64), imu_time=np.asarray(rec.imu_time, np.float64),
-             beams=np.asarray(rec.beams, np.float64), dvl_time=np.asarray(rec.dvl_time, np.float64))
+             beams=np.asarray(rec.beams, np.float64), dvl_time=np.asarray(rec.dvl_time, np.float64), **att)
 
 
 def recording_from_split(raw, beams_meas: np.ndarray, mission: int | None = None) -> Recording:
@@ -124,5 +150,6 @@ def recording_from_split(raw, beams_meas: np.ndarray, mission: int | None = None
     imu_sel, dvl_sel = raw.imu_mission == mission, raw.dvl_mission == mission
     if not dvl_sel.any():
         raise DataError("<split>", "mission", f"mission {mission} not in the split (has {raw.missions()})")
+    att = None if raw.dvl_attitude is None else raw.dvl_attitude[dvl_sel]
     return Recording(raw.imu[imu_sel], raw.imu_time[imu_sel], np.asarray(beams_meas, np.float64)[dvl_sel],
-                     raw.dvl_time[dvl_sel], f"mission {mission}").validate()
+                     raw.dvl_time[dvl_sel], f"mission {mission}", att).validate()

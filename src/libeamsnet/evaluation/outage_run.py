@@ -200,7 +200,11 @@ def _hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
                   for p, d in keys]
 
 
-def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> SplitResult:
+def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context, rule=None) -> SplitResult:
+    """Every estimator on the split's outages; ``rule`` (nav.rule.Rule, chosen on another split): the
+    ``auto`` estimator too."""
+    from .auto import auto_velocity
+
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
     learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
@@ -225,14 +229,19 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context)
         if (p, d) in hybrid:
             est["hybrid"] = v[hybrid[(p, d)]][pings]
         truth, att, t = arrays["v"][pings], arrays["attitude"][pings], arrays["time"][pings]
+        since = t - np.concatenate([np.full(len(o), arrays["time"][o[0]]) for o in outages[d]])
+        if rule is not None:
+            est["auto"] = auto_velocity(rule, p, since, est)
         for name, ve in est.items():
             summary.setdefault(name, {}).setdefault(p, {})[str(int(d) if float(d).is_integer() else d)] = \
                 cell_metrics(truth, ve, att, ctx.mounting, t, groups)
         if d == longest:
-            since = t - np.concatenate([np.full(len(o), arrays["time"][o[0]]) for o in outages[d]])
             speed_err = {k: np.linalg.norm(ve, axis=1) - np.linalg.norm(truth, axis=1) for k, ve in est.items()}
             curves[p] = {k: curve(e[np.isfinite(e)], since[np.isfinite(e)], cfg.curve_step_s) for k, e in speed_err.items()}
-    for name, ve in (("ekf", v[index[(None, None)]]), ("ls4", least_squares(ctx.H, beams))):
+    full = {"ekf": v[index[(None, None)]], "ls4": least_squares(ctx.H, beams)}
+    if rule is not None:
+        full["auto"] = full["ls4" if rule.method_at("missing-none", 0.0) == "ls" else "ekf"]
+    for name, ve in full.items():
         # all four beams, no outage: the filter against the LS-4 floor on every ping of the split
         summary.setdefault(name, {})[NO_OUTAGE] = {"all": cell_metrics(arrays["v"], ve, None, None, None, [])}
     health = _health(v, std, nis, index, outages, arrays["v"], cfg)

@@ -4,7 +4,9 @@ pattern, whose metrics are ``<duration>s_rmse``, ``<duration>s_vaf``, ``<duratio
 ``<duration>s_n`` (``all_rmse`` ... for pattern ``none``: all four beams, no outage).
 
 A separate experiment: the pipeline's experiment holds one child run per trained variant, which the
-registry and the promotion read; the outage runs are not models.
+promote stage reads. The segment models (``libeamsnet-ekf``, ``libeamsnet-hybrid``,
+``libeamsnet-history-<pattern>``) are logged in child runs of this experiment (role ``segment-model``),
+registered and promoted here, scored on the test outages (segment_registry.py).
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ def cell_metrics(by_duration: dict) -> dict[str, float]:
 
 def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLike],
                params_path: str | os.PathLike = "params.yaml", overrides: list[str] | None = None,
-               windows_dir: str | os.PathLike = "data/windows") -> str | None:
-    """Log the test summary ``{estimator: {pattern: {duration: metrics}}}``; returns the parent run id
-    (None when tracking is off)."""
+               windows_dir: str | os.PathLike = "data/windows", ctx=None, guard=None) -> str | None:
+    """Log the test summary ``{estimator: {pattern: {duration: metrics}}}``; with ``ctx`` (the stage's
+    evaluation.outage_run.Context) also register and promote its segment models (segment_registry.py)
+    with ``guard`` (registry.PromoteConfig). Returns the parent run id (None when tracking is off)."""
     params = read_params(params_path, overrides)
     flat = flatten({"outage": params.get("outage") or {}, "ekf": params.get("ekf") or {}})
     n = 0
@@ -48,6 +51,11 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
                     t.log_metrics(run, metrics)
                 t.finish_run(run)
                 n += 1
+        if ctx is not None:
+            from .segment_registry import register_and_promote
+
+            source = str((params.get("download") or {}).get("source", "simulated"))
+            register_and_promote(side, ctx, summary, source, guard, flat)
     print(f"mlflow: outage run {side.parent} with {n} child runs (estimator x pattern) in {redact(t.uri)}, "
           f"experiment {t.experiment}")
     return side.parent

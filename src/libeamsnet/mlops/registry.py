@@ -81,7 +81,7 @@ def _not_found(e) -> bool:
     return getattr(e, "error_code", "") == "RESOURCE_DOES_NOT_EXIST" or "not found" in str(e).lower()
 
 
-def ensure_registered_model(client, name: str, pattern: str):
+def ensure_registered_model(client, name: str, pattern: str, description: str | None = None):
     """The registered model ``name`` for ``pattern``, created (with its ``pattern`` tag) if absent;
     RegistryError if it exists for another pattern."""
     from mlflow.exceptions import MlflowException
@@ -94,8 +94,9 @@ def ensure_registered_model(client, name: str, pattern: str):
         try:
             rm = client.create_registered_model(
                 name, tags={"pattern": pattern, "libeamsnet": "true"},
-                description=f"LiBeamsNet for DVL pattern {pattern}: regresses the missing beams from the "
-                            "available beams and 1 s of IMU; aliases champion / challenger (docs/mlflow.md)")
+                description=description or f"LiBeamsNet for DVL pattern {pattern}: regresses the missing beams "
+                                           "from the available beams and 1 s of IMU; aliases champion / challenger "
+                                           "(docs/mlflow.md)")
         except MlflowException:
             rm = client.get_registered_model(name)  # created meanwhile by another process
     have = rm.tags.get("pattern")

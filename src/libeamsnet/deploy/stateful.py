@@ -1,0 +1,147 @@
+"""``predict --method {ls,ekf,hybrid,history,auto}``: the methods that run over the whole recording
+(nav/segment.py), with their models from the registry (the segment models of mlops/segment_flavor.py).
+
+* ``ekf``      ``libeamsnet-ekf@<alias>``: the filter and its configuration.
+* ``hybrid``   ``libeamsnet-hybrid@<alias>``: the filter, the networks and their calibrated variances.
+* ``history``  ``libeamsnet-history-<pattern>@<alias>`` for each pattern the recording has.
+* ``auto``     per ping, the method that the rule (nav/rule.py, metrics/outage/auto_rule.json) names for
+               its pattern and the time since its outage began; ``libeamsnet`` rows use the LiBeamsNet
+               champions (``libeamsnet-<pattern>``), as ``--method libeamsnet``.
+
+``path`` is the method that made the row (``ls4`` / ``ls3`` for least squares); a row without an estimate
+(the filter before its first ping with >= 3 beams, a history ping with no full fix before it or without
+an attitude channel, a pattern without a model) is NaN with flag ``no_estimate``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..nav.rule import Rule
+from ..nav.segment import Learned, Segment, labels, outage_clock, run_method
+from ..patterns import PATTERN_NAMES
+from ..physics.beams import beam_matrix
+from .champions import PredictError
+from .prediction import Prediction
+
+SEGMENT_METHODS = ("ls", "ekf", "hybrid", "history", "auto")
+
+
+class SegmentModels:
+    """The segment models under ``alias`` in the registry at ``tracking_uri``, each loaded once."""
+
+    def __init__(self, tracking_uri: str, alias: str = "champion"):
+        from mlflow import MlflowClient
+
+        self.uri, self.alias = tracking_uri, alias
+        self.client = MlflowClient(tracking_uri, registry_uri=tracking_uri)
+        self._cache: dict = {}
+
+    def get(self, key: str):
+        """(bundle, version) of ``libeamsnet-<key>@alias`` or (None, None)."""
+        if key not in self._cache:
+            self._cache[key] = self._load(key)
+        return self._cache[key]
+
+    def _load(self, key: str):
+        import mlflow.artifacts
+        from mlflow.exceptions import MlflowException
+
+        from ..mlops.registry import model_name
+        from ..mlops.segment_flavor import bundle_from_uri
+
+        name = model_name(key)
+        try:
+            mv = self.client.get_model_version_by_alias(name, self.alias)
+        except MlflowException:
+            return None, None
+        source = self.client.get_model_version_download_uri(name, mv.version)
+        return bundle_from_uri(source, self.uri), f"models:/{name}/{mv.version}"
+
+
+def _segment(rec) -> Segment:
+    return Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams, rec.attitude)
+
+
+def _need(method: str, key: str, models: SegmentModels, tilt: float):
+    bundle, uri = models.get(key)
+    if bundle is None:
+        raise PredictError(f"--method {method} needs the registry model libeamsnet-{key} under alias "
+                           f"'{models.alias}' in {models.uri}: run the outage stage (dvc repro) with tracking on")
+    if abs(bundle.tilt_deg - tilt) > 1e-9:
+        raise PredictError(f"{uri} assumes beam tilt {bundle.tilt_deg} deg, the recording's geometry is {tilt} deg")
+    return bundle, uri
+
+
+def _history(seg: Segment, models: SegmentModels, tilt: float):
+    """(Learned with every pattern's history network found, {pattern: uri})."""
+    learned, uris = Learned(beam_matrix(tilt)), {}
+    for p in sorted(set(labels(seg.beams)) & set(PATTERN_NAMES), key=PATTERN_NAMES.index):
+        bundle, uri = models.get(f"history-{p}")
+        if bundle is not None:
+            learned.history.update(bundle.learned.history)
+            learned.geometry, uris[p] = bundle.learned.geometry, uri
+    return learned, uris
+
+
+def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: float, champions=None):
+    """(v (N, 3), uri per ping) of one method over the recording."""
+    n = len(seg.dvl_time)
+    uri = np.full(n, "", dtype="<U128")
+    if method == "ls":
+        return run_method("ls", seg, None, Learned(beam_matrix(tilt))), uri
+    if method in ("ekf", "hybrid"):
+        bundle, u = _need(method, method, models, tilt)
+        v = bundle.run(seg)
+        uri[:] = u
+        return v, uri
+    if method == "history":
+        learned, uris = _history(seg, models, tilt)
+        v = run_method("history", seg, None, learned)
+        lab = labels(seg.beams)
+        for p, u in uris.items():
+            uri[lab == p] = u
+        return v, uri
+    if method == "libeamsnet":
+        learned = Learned(beam_matrix(tilt))
+        for p in sorted(set(labels(seg.beams)) & set(PATTERN_NAMES)):
+            lm = champions.get(p) if champions is not None else None
+            if lm is not None:
+                learned.networks[p] = lm.serving.model
+                uri[labels(seg.beams) == p] = lm.uri
+        return run_method("libeamsnet", seg, None, learned), uri
+    raise PredictError(f"method must be one of {list(SEGMENT_METHODS) + ['libeamsnet']}, got {method!r}")
+
+
+def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None,
+                    champions=None, window=None) -> Prediction:
+    """One row per DVL sample of ``rec`` (a validated deploy.recording.Recording) by ``method``."""
+    seg = _segment(rec)
+    lab = labels(seg.beams)
+    n_beams = np.isfinite(seg.beams).sum(axis=1)
+    if method == "auto":
+        if rule is None:
+            raise PredictError("--method auto needs the rule (metrics/outage/auto_rule.json; --rule)")
+        since, _ = outage_clock(seg.beams, seg.dvl_time)
+        chosen = rule.choose(lab, since)
+    else:
+        chosen = np.full(len(lab), method, dtype="<U10")
+    v, uri = np.full((len(lab), 3), np.nan), np.full(len(lab), "", dtype="<U128")
+    for m in np.unique(chosen):
+        rows = chosen == m
+        vm, um = method_velocity(str(m), seg, models, tilt, champions)
+        v[rows], uri[rows] = vm[rows], um[rows]
+    memoryless = np.isin(chosen, ["ls", "libeamsnet", "history"])
+    path = np.where(chosen == "libeamsnet", "model", chosen).astype("<U10")
+    path[memoryless & (n_beams >= 3)] = np.where(n_beams[memoryless & (n_beams >= 3)] == 4, "ls4", "ls3")
+    flag = np.full(len(lab), "", dtype="<U21")
+    none = ~np.isfinite(v).all(axis=1)
+    flag[none] = np.where(n_beams[none] == 0, "no_beams", "no_estimate")
+    path[none] = "none"
+    version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
+    notes = [] if method != "auto" else [rule.explain()]
+    return Prediction(time=seg.dvl_time.copy(), n_beams=n_beams.astype(np.int64), pattern=lab, path=path, velocity=v,
+                      beams=np.where(np.isfinite(seg.beams), seg.beams, np.nan), model_version=version,
+                      model_uri=uri, flag=flag, alignment=getattr(window, "alignment", "forward"),
+                      tilt_deg=float(tilt), notes=notes,
+                      models={u.split("/")[1]: {"uri": u, "alias": models.alias} for u in sorted(set(uri) - {""})})

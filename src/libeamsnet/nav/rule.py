@@ -1,0 +1,93 @@
+"""The ``auto`` method's rule: per pattern and time since the outage began, the method to use.
+
+The outage stage writes it (metrics/outage/auto_rule.json, chosen on the validation split's outages:
+evaluation/auto.py); ``predict --method auto`` reads it and ``predict --explain`` prints it. A pattern
+maps to intervals of seconds since the outage began, each with its method::
+
+    {"rule": {"missing-2-4": [{"until_s": 30.0, "method": "history", "rmse": {...}},
+                              {"until_s": null, "method": "ekf", "rmse": {...}}], ...},
+     "default": "ekf", "chosen_on": "..."}
+
+``until_s`` null = no upper end. A pattern the rule does not name (a single missing beam, or a pattern
+the benchmark did not cover) uses ``default``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from ..io import write_json
+from .segment import METHODS
+
+
+@dataclass
+class Rule:
+    table: dict = field(default_factory=dict)  # pattern -> [{"until_s": float | None, "method": str, ...}]
+    default: str = "ekf"
+    chosen_on: str = ""
+
+    def method_at(self, pattern: str, since: float) -> str:
+        for step in self.table.get(pattern, []):
+            if step["until_s"] is None or since < step["until_s"]:
+                return step["method"]
+        return self.default
+
+    def choose(self, labels: np.ndarray, since: np.ndarray) -> np.ndarray:
+        """Per ping the method for its pattern (``labels``) and seconds since its outage began."""
+        return np.array([self.method_at(p, float(s)) for p, s in zip(labels, since)], dtype="<U10")
+
+    def methods(self) -> set[str]:
+        return {s["method"] for steps in self.table.values() for s in steps} | {self.default}
+
+    def to_dict(self) -> dict:
+        return {"rule": self.table, "default": self.default, "chosen_on": self.chosen_on}
+
+    def save(self, path: str | os.PathLike) -> None:
+        write_json(path, self.to_dict())
+
+    def explain(self) -> str:
+        lines = [f"auto rule ({self.chosen_on or 'source not recorded'}); other patterns: {self.default}"]
+        for pattern, steps in self.table.items():
+            lo, parts = 0.0, []
+            for s in steps:
+                hi = "inf" if s["until_s"] is None else f"{s['until_s']:g}"
+                rmse = s.get("rmse", {}).get(s["method"])
+                parts.append(f"[{lo:g}, {hi}) s {s['method']}" + ("" if rmse is None else f" ({rmse:.3f} m/s)"))
+                lo = math.inf if s["until_s"] is None else s["until_s"]
+            lines.append(f"  {pattern:16s} " + ", ".join(parts))
+        return "\n".join(lines)
+
+
+def load_rule(path: str | os.PathLike) -> Rule:
+    """The rule file; DataError naming the file and the field when it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "file", "no auto rule there: the outage stage writes metrics/outage/auto_rule.json "
+                                      "(dvc repro), or give one with --rule")
+    try:
+        d = json.loads(path.read_text())
+    except ValueError as e:
+        raise DataError(path, "file", f"not JSON ({e})") from None
+    if not isinstance(d, dict) or not isinstance(d.get("rule"), dict):
+        raise DataError(path, "rule", "expected an object {pattern: [{until_s, method}, ...]}")
+    default = d.get("default", "ekf")
+    if default not in METHODS:
+        raise DataError(path, "default", f"expected one of {list(METHODS)}, got {default!r}")
+    for pattern, steps in d["rule"].items():
+        if not isinstance(steps, list) or not steps:
+            raise DataError(path, f"rule.{pattern}", "expected a non-empty list of {until_s, method}")
+        for s in steps:
+            if not isinstance(s, dict) or s.get("method") not in METHODS:
+                raise DataError(path, f"rule.{pattern}.method", f"expected one of {list(METHODS)}, got "
+                                                                f"{s.get('method') if isinstance(s, dict) else s!r}")
+            u = s.get("until_s")
+            if u is not None and not (isinstance(u, (int, float)) and u > 0):
+                raise DataError(path, f"rule.{pattern}.until_s", f"expected seconds > 0 or null, got {u!r}")
+    return Rule(d["rule"], default, str(d.get("chosen_on", "")))

@@ -1,0 +1,133 @@
+"""The methods over a whole recording (nav/segment.py), the auto rule (nav/rule.py, evaluation/auto.py)
+and the segment bundles (mlops/segment_flavor.py), on the filter tests' simulated missions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from libeamsnet.errors import DataError
+from libeamsnet.evaluation.auto import auto_velocity, derive_rule, intervals
+from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
+from libeamsnet.mlops.segment_flavor import (frame_segment, load_bundle, make_bundle, save_bundle, segment_frame)
+from libeamsnet.nav.ekf import run_filter
+from libeamsnet.nav.rule import Rule, load_rule
+from libeamsnet.nav.segment import Learned, Segment, labels, outage_clock, run_method
+from libeamsnet.patterns import get_pattern
+from libeamsnet.physics.beams import beam_matrix, least_squares
+
+H = beam_matrix(20.0)
+GEO = geometry({"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "gravity_mps2": 9.81}, 20.0)
+
+
+def segment(m, lost=(1, 3), window=(80, 120)) -> Segment:
+    beams = np.array(m.beams)
+    beams[window[0]:window[1], list(lost)] = np.nan
+    return Segment(np.array(m.imu), np.array(m.t), np.array(m.dvl_time), beams, np.array(m.attitude))
+
+
+def untrained_history(pattern: str):
+    p = get_pattern(pattern)
+    return HistoryNet(len(p.available_idx), p.missing_idx, [8]).eval(), HistoryConfig(lead_s=30.0, hidden=[8])
+
+
+def test_outage_clock_counts_from_the_first_lost_ping():
+    b = np.ones((8, 4))
+    b[2:5, 1] = np.nan  # outage at pings 2..4
+    b[6:, :] = np.nan  # total loss from ping 6
+    since, fix = outage_clock(b, np.arange(8) * 2.0)
+    np.testing.assert_array_equal(since, [0, 0, 0, 2, 4, 0, 0, 2])
+    np.testing.assert_array_equal(fix, [-1, -1, 1, 1, 1, -1, 5, 5])
+    assert list(labels(b[[0, 2, 6]])) == ["missing-none", "missing-2", "missing-1-2-3-4"]
+
+
+def test_ls_ekf_and_hybrid_over_a_recording(short):
+    seg = segment(short)
+    cfg = short.cfg()
+    v_ls = run_method("ls", seg, cfg, Learned(H))
+    full = np.isfinite(seg.beams).all(axis=1)
+    np.testing.assert_allclose(v_ls[full], least_squares(H, seg.beams[full]))
+    assert np.isnan(v_ls[~full]).all()  # two beams: LS gives nothing
+    v_ekf = run_method("ekf", seg, cfg, Learned(H))
+    ref = run_filter(seg.imu, seg.imu_time, seg.dvl_time, seg.beams, seg.attitude, cfg).v_dvl[0]
+    np.testing.assert_array_equal(v_ekf, ref)
+    # no network: the hybrid has no pseudo-measurement and is the filter, bit for bit
+    np.testing.assert_array_equal(run_method("hybrid", seg, cfg, Learned(H)), ref)
+
+
+def test_the_filter_and_history_do_not_look_ahead(short):
+    """Changing everything after ping k (IMU, beams, attitude) leaves the velocities up to k alone."""
+    seg = segment(short)
+    learned = Learned(H, history={"missing-2-4": untrained_history("missing-2-4")}, geometry=GEO)
+    k = 100
+    later = seg.imu_time > seg.dvl_time[k]
+    changed = Segment(np.where(later[:, None], seg.imu + 0.3, seg.imu), seg.imu_time, seg.dvl_time,
+                      np.where(np.arange(len(seg.beams))[:, None] > k, seg.beams + 1.0, seg.beams), seg.attitude.copy())
+    changed.attitude[k + 1:] += 0.2
+    for method in ("ekf", "history"):
+        a, b = run_method(method, seg, short.cfg(), learned), run_method(method, changed, short.cfg(), learned)
+        np.testing.assert_array_equal(a[:k + 1], b[:k + 1], err_msg=method)
+        assert not np.allclose(a[k + 1:], b[k + 1:])
+
+
+def test_history_needs_a_fix_and_an_attitude_channel(short):
+    seg = segment(short, window=(0, 40))  # the recording starts inside the outage: no fix before it
+    learned = Learned(H, history={"missing-2-4": untrained_history("missing-2-4")}, geometry=GEO)
+    v = run_method("history", seg, None, learned)
+    assert np.isnan(v[:40]).all() and np.isfinite(v[40:]).all()
+    seg2 = segment(short)
+    seg2.attitude = None
+    v2 = run_method("history", seg2, None, learned)
+    assert np.isnan(v2[80:120]).all() and np.isfinite(v2[:80]).all()
+
+
+def test_bundle_round_trip_and_the_long_frame(short, tmp_path):
+    from helpers.mlflow_store import tiny_model
+
+    seg = segment(short)
+    net = tiny_model("missing-2-4")
+    b = make_bundle("hybrid", 20.0, short.cfg(), networks={"missing-2-4": net}, pseudo_var={"missing-2-4": [0.01, 0.02]},
+                    history={"missing-2-4": untrained_history("missing-2-4")}, geometry=GEO)
+    back = load_bundle(save_bundle(tmp_path / "b", b))
+    np.testing.assert_array_equal(back.run(seg), b.run(seg))
+    assert not np.array_equal(b.run(seg), run_method("ekf", seg, short.cfg(), Learned(H)))  # the pseudo beams count
+    frame = segment_frame(seg).sample(frac=1.0, random_state=0)  # rows in any order
+    again = frame_segment(frame)
+    np.testing.assert_array_equal(again.beams, seg.beams)
+    np.testing.assert_array_equal(again.imu, seg.imu)
+    np.testing.assert_array_equal(again.attitude, seg.attitude)
+    with pytest.raises(DataError, match="beam_3"):
+        frame_segment(frame.drop(columns=["beam_3"]))
+    with pytest.raises(DataError, match="kind"):
+        frame_segment(frame.assign(kind="gps"))
+
+
+def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
+    sec = np.arange(0.5, 120, 1.0)
+    curves = {"missing-2-4": {"ekf": (sec, 0.01 + sec / 1000), "history": (sec, np.where(sec < 30, 0.005, 0.5)),
+                              "libeamsnet": (sec, np.full_like(sec, 0.2))}}
+    summary = {"ekf": {"none": {"all": {"rmse": 0.017}}}, "ls4": {"none": {"all": {"rmse": 0.08}}}}
+    rule = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test")
+    assert intervals([5, 10, 30, 60, 120])[-1] == (60.0, None)
+    assert [s["method"] for s in rule.table["missing-2-4"]] == ["history", "history", "history", "ekf", "ekf"]
+    assert rule.method_at("missing-none", 0.0) == "ekf" and rule.method_at("missing-3", 4.0) == "ekf"
+    est = {"ekf": np.zeros((3, 3)), "history": np.ones((3, 3))}
+    np.testing.assert_array_equal(auto_velocity(rule, "missing-2-4", np.array([1.0, 29.0, 31.0]), est)[:, 0], [1, 1, 0])
+    rule.save(tmp_path / "rule.json")
+    back = load_rule(tmp_path / "rule.json")
+    assert back.table == rule.table and "[30, 60) s ekf" in back.explain()
+    bad = json.loads((tmp_path / "rule.json").read_text())
+    bad["rule"]["missing-2-4"][0]["method"] = "magic"
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(DataError, match="rule.missing-2-4.method"):
+        load_rule(tmp_path / "bad.json")
+    with pytest.raises(DataError, match="no auto rule"):
+        load_rule(tmp_path / "absent.json")
+
+
+def test_unknown_method_is_named(short):
+    with pytest.raises(DataError, match="magic"):
+        run_method("magic", segment(short), None, Learned(H))
+    assert isinstance(Rule().choose(np.array(["missing-2-4"]), np.array([3.0]))[0], str)

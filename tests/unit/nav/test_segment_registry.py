@@ -1,0 +1,100 @@
+"""The segment models through the registry: logged, registered, promoted by test VAF with the guard,
+loaded by ``models:/...@champion`` and used by ``predict --method`` (deploy/stateful.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from libeamsnet.deploy import predict
+from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
+from libeamsnet.mlops import registry
+from libeamsnet.mlops.segment_flavor import make_bundle, segment_frame
+from libeamsnet.mlops.segment_registry import register, scores
+from libeamsnet.nav.rule import Rule
+from libeamsnet.nav.segment import Segment
+from libeamsnet.patterns import get_pattern
+
+GEO = geometry({"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "gravity_mps2": 9.81}, 20.0)
+CELL = lambda rmse, vaf: {"120": {"rmse": rmse, "vaf": vaf, "n": 100}}
+
+
+def summary(ekf_rmse=0.05, ekf_vaf=99.0, hist_rmse=0.1, hist_vaf=90.0, mmse_rmse=1.0) -> dict:
+    return {"ekf": {"missing-2-4": CELL(ekf_rmse, ekf_vaf), "missing-1-3": CELL(ekf_rmse, ekf_vaf)},
+            "history": {"missing-2-4": CELL(hist_rmse, hist_vaf)},
+            "mmse": {"missing-2-4": CELL(mmse_rmse, 0.0), "missing-1-3": CELL(mmse_rmse, 0.0)}}
+
+
+def recording(m, lost=(1, 3), window=(80, 120)) -> predict.Recording:
+    beams = np.array(m.beams)
+    beams[window[0]:window[1], list(lost)] = np.nan
+    return predict.Recording(np.array(m.imu), np.array(m.t), beams, np.array(m.dvl_time), "sim",
+                             np.array(m.attitude)).validate()
+
+
+@pytest.fixture
+def side(store):
+    from libeamsnet.mlops.runs import Tracker
+    from libeamsnet.mlops.side_runs import SideRuns
+    from libeamsnet.mlops.store import TrackingConfig
+
+    t = Tracker.open(TrackingConfig(experiment="seg-test"), uri=store)
+    parent = t.write(t.client.create_run, t.experiment_id, run_name="parent").info.run_id
+    return SideRuns(t, parent, "key")
+
+
+def history_net():
+    p = get_pattern("missing-2-4")
+    return HistoryNet(len(p.available_idx), p.missing_idx, [8]).eval(), HistoryConfig(lead_s=30.0, hidden=[8])
+
+
+def test_scores_pool_the_patterns_at_the_longest_outage():
+    s = summary()
+    assert scores("ekf", s) == {"test_vaf": 99.0, "test_rmse": 0.05, "test_mmse_rmse": 1.0}
+    assert scores("history-missing-2-4", s)["test_rmse"] == 0.1
+    assert scores("history-missing-1-3", s)["test_vaf"] is None  # no cell: nothing to promote on
+
+
+def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
+    import mlflow.pyfunc
+
+    src = "simulated"
+    v1 = register(side, "ekf", make_bundle("ekf", 20.0, short.cfg()), summary(), src, {})
+    hist = make_bundle("history", 20.0, None, history={"missing-2-4": history_net()}, geometry=GEO)
+    register(side, "history-missing-2-4", hist, summary(), src, {})
+    rows = registry.promote(["ekf", "history-missing-2-4"], src, side.tracker.client)
+    assert [r.action for r in rows] == ["first champion", "first champion"] and v1 == "1"
+    # a newer filter whose RMSE is 20 % worse is blocked although its VAF is higher
+    register(side, "ekf", make_bundle("ekf", 20.0, short.cfg()), summary(ekf_rmse=0.06, ekf_vaf=99.5), src, {})
+    row = registry.promote(["ekf"], src, side.tracker.client)[0]
+    assert row.champion_version == "1" and "more than 5 % worse" in row.blocked["2"]
+
+    rec = recording(short)
+    seg = Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams, rec.attitude)
+    direct = make_bundle("ekf", 20.0, short.cfg()).run(seg)
+    loaded = mlflow.pyfunc.load_model("models:/libeamsnet-ekf@champion")
+    out = loaded.predict(segment_frame(seg))
+    np.testing.assert_allclose(out[["vx", "vy", "vz"]].to_numpy(), direct, rtol=0, atol=1e-12)
+    assert list(out["method"].unique()) == ["ekf"]
+
+    pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="ekf"))
+    np.testing.assert_allclose(pred.velocity, direct, atol=1e-12)
+    assert set(pred.path) == {"ekf"} and pred.model_uri[0] == "models:/libeamsnet-ekf/1"
+
+    # auto: history for the first 20 s of a missing-2-4 outage, then the filter
+    rule = Rule({"missing-2-4": [{"until_s": 20.0, "method": "history"}, {"until_s": None, "method": "ekf"}]})
+    auto = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="auto", rule=rule))
+    hist_v = hist.run(seg)
+    np.testing.assert_allclose(auto.velocity[80:100], hist_v[80:100], atol=1e-12)
+    np.testing.assert_allclose(auto.velocity[100:120], direct[100:120], atol=1e-12)
+    assert list(auto.path[[0, 80, 100]]) == ["ekf", "history", "ekf"]
+    assert auto.model_uri[80] == "models:/libeamsnet-history-missing-2-4/1"
+    assert "history" in auto.summary() and "[0, 20) s history" in auto.summary()
+
+
+def test_a_missing_segment_model_is_a_clear_error(short, store):
+    rec = recording(short)
+    with pytest.raises(predict.PredictError, match="libeamsnet-hybrid under alias 'champion'"):
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="hybrid"))
+    ls = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="ls"))
+    assert set(ls.path[80:120]) == {"none"} and set(ls.flag[80:120]) == {"no_estimate"} and set(ls.path[:80]) == {"ls4"}
