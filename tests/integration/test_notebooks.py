@@ -60,6 +60,7 @@ def tiny_pipeline(tmp_path_factory, template_db):
         stage("train", "--params", "params.yaml", "--metrics", "metrics/train.json")
         stage("evaluate", "--params", "params.yaml")
         stage("promote", "--params", "params.yaml", "--set", "promote.guard=false")  # 1-epoch models
+        stage("outage", "--params", "params.yaml", "--set", "tracking.enabled=false")  # the error-vs-time curves
     finally:
         os.chdir(old_cwd)
         if old_env is None:
@@ -110,8 +111,10 @@ def test_notebooks_run_top_to_bottom_on_a_tiny_pipeline(tiny_pipeline, tmp_path)
         assert "A-KIT data not found" in t and "BeamsNet data not found" in t
 
     results = execute("02-results.ipynb", env, tmp_path)
-    assert images(results) == 4
+    assert images(results) == 5
     t = text(results)
+    curves = re.search(r"outage curves of missing-2-4: (.*)", t)
+    assert curves and {"ekf", "libeamsnet", "mmse", "auto"} <= set(curves.group(1).split(", "))
     assert "2 patterns with a 'champion' model" in t and "missing-1-2-3" in t
     assert "missing-2-4 v1 on" in t
     assert re.search(r"DVL samples: ls4 0, ls3 0, model [1-9]", t)  # the predict summary: the model path ran

@@ -9,7 +9,10 @@ history_models/<pattern>.pt (the history networks, estimator `history`, where pr
 docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/curves/<pattern>.csv
 (RMS speed error against the time since the outage began, every estimator), <out>/envelope.csv and
 <out>/headline.json (the test split's speed RMSE: the filter's per duration, the others' at the
-longest; the stage's DVC metrics with health.json).
+longest; the stage's DVC metrics with health.json) and <out>/auto_rule.json (the `auto` estimator's
+rule, chosen on the validation outages: evaluation/auto.py; `auto` is scored on the test split). With
+tracking on, the segment models libeamsnet-ekf, -hybrid and -history-<pattern> are registered and
+promoted (mlops/segment_registry.py).
 Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] [--raw data/raw]
        [--beams data/beams] [--windows data/windows] [--models models] [--history history_models]
        [--out metrics/outage]
