@@ -139,7 +139,7 @@ stages:
           cache: false
 
   train_history:             # the history networks: missing beams from the past (docs/ekf.md "History")
-    cmd: python pipelines/train_history.py --raw data/raw --beams data/beams --out history_models --metrics metrics/history_train.json
+    cmd: python pipelines/train_history.py --raw data/raw --beams data/beams --models models --out history_models --metrics metrics/history_train.json
     deps:
       - pipelines/train_history.py
       - src/libeamsnet/cli/train_history.py
@@ -149,10 +149,12 @@ stages:
       - src/libeamsnet/mlops/side_runs.py
       - data/raw
       - data/beams
+      - models                 # history.memoryless: the memoryless networks' regression is an input
     params:
       - patterns
       - history
       - synthesize.tilt_deg
+      - window
       - tracking
     outs:
       - history_models

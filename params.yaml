@@ -189,6 +189,7 @@ history:                         # the history networks (stage train_history, do
   batch_size: 512
   lr: 0.002
   seed: 0
+  memoryless: false              # true: the LiBeamsNet regression at the ping before as an input (docs/ekf.md: worse)
 
 promote:                         # the registry's champion rules (docs/mlflow.md)
   guard: true                    # never promote a version worse than MMSE in test RMSE, or worse than the

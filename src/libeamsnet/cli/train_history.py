@@ -1,12 +1,13 @@
 """DVC stage `train_history`: per pattern, the history network (models/history.py) trained on outages
 drawn from the training split and validated on those of the validation split.
 
-Reads data/raw/{train,val}.npz and meta.json (vehicle), data/beams/{train,val}.npz and the `history`,
-`synthesize` (tilt) and `patterns` sections. Writes <out>/<pattern>.pt and <metrics> ({pattern:
+Reads data/raw/{train,val}.npz and meta.json (vehicle), data/beams/{train,val}.npz, with
+`history.memoryless` models/<pattern>/model.ckpt (the memoryless networks, an input), and the `history`,
+`synthesize` (tilt), `window` and `patterns` sections. Writes <out>/<pattern>.pt and <metrics> ({pattern:
 {val_loss, val_loss_dead_reckoning, best_over_dead_reckoning, best_epoch, n_train, n_val, seconds}}, DVC
 metrics) and logs experiment `<tracking.experiment>-history` in MLflow (mlops/history_runs.py).
 Usage: libeamsnet train_history [--pattern missing-2-4 ...] [--params params.yaml] [--set k=v]
-       [--raw data/raw] [--beams data/beams] [--out history_models] [--metrics metrics/history_train.json]
+       [--raw data/raw] [--beams data/beams] [--models models] [--out history_models] [--metrics metrics/history_train.json]
 """
 
 import json
@@ -27,10 +28,21 @@ def _split(a, name: str):
     return raw, load_npz(Path(a.beams) / f"{name}.npz", {"beams_meas": 2})["beams_meas"]
 
 
+def _memoryless_nets(models: Path, names: list[str]) -> dict:
+    """The patterns' LiBeamsNet models (history.memoryless: their regression is an input)."""
+    from ..models.checkpoint import load_model
+
+    missing = [n for n in names if not (models / n / "model.ckpt").is_file()]
+    if missing:
+        raise DataError(models / missing[0] / "model.ckpt", "file", "missing: history.memoryless needs the pattern's "
+                        "trained LiBeamsNet (stage train), or set history.memoryless: false")
+    return {n: load_model(models / n / "model.ckpt", n) for n in names}
+
+
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
-    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("out", "history_models"),
+    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("models", "models"), ("out", "history_models"),
                           ("metrics", "metrics/history_train.json")):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args(argv)
@@ -41,11 +53,13 @@ def main(argv=None):
     from ..models.history import draw, fit_history, geometry, save_history  # lazy: torch once the inputs are known
 
     geo = geometry(meta["vehicle"], tilt)
-    train, val = (draw(*_split(a, name), geo, cfg) for name in ("train", "val"))  # shared by every pattern
+    window = load_section("window", a.params, a.overrides)
+    nets = _memoryless_nets(Path(a.models), names) if cfg.memoryless else {}
+    train, val = (draw(*_split(a, name), geo, cfg, window) for name in ("train", "val"))  # shared by every pattern
     metrics, fits = {}, {}
     for name in names:
         t0 = time.perf_counter()
-        net, info = fit_history(name, train, val, cfg)
+        net, info = fit_history(name, train, val, cfg, nets.get(name))
         save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
         fits[name] = info

@@ -80,6 +80,7 @@ def _history(seg: Segment, models: SegmentModels, tilt: float):
         bundle, uri = models.get(f"history-{p}")
         if bundle is not None:
             learned.history.update(bundle.learned.history)
+            learned.networks.update(bundle.learned.networks)  # history.memoryless: its input network
             learned.geometry, uris[p] = bundle.learned.geometry, uri
     return learned, uris
 

@@ -138,13 +138,14 @@ def dead_reckoned(raw, beams, outages, lead_s: float, ctx) -> tuple[np.ndarray, 
     return features(raw, beams, fix, pings, ctx.geometry, lead_s)
 
 
-def history_velocity(meas, pattern, ctx, reckoned) -> np.ndarray:
-    """LS on the measured beams ``meas`` at the outage pings + the history network's missing beams."""
+def history_velocity(meas, pattern, ctx, reckoned, previous=None) -> np.ndarray:
+    """LS on the measured beams ``meas`` at the outage pings + the history network's missing beams
+    (``previous``: the memoryless network's beams at the ping before each, for history.memoryless)."""
     from ..models.history import predict_history
 
     net, cfg = ctx.history[pattern]
     p = get_pattern(pattern)
-    pred = predict_history(net, meas[:, p.available_idx], *reckoned, pattern, cfg)
+    pred = predict_history(net, meas[:, p.available_idx], *reckoned, pattern, cfg, previous)
     return model_velocity(ctx.H, p, meas, pred)
 
 
@@ -154,13 +155,16 @@ class Learned:
 
     regressed: dict  # pattern -> network_beams (the memoryless networks; the hybrid's pseudo-measurements)
     reckoned: dict  # lead_s -> dead_reckoned (the history networks)
+    previous: dict = field(default_factory=dict)  # pattern -> network_beams at the ping before (history.memoryless)
 
 
 def learned_inputs(raw, beams, outages, ctx) -> Learned:
     pings = np.concatenate(outages)
     leads = {cfg.lead_s for _, cfg in ctx.history.values()}
+    previous = {p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items()
+                if cfg.memoryless}  # the available beams there are measured (the fix, or the outage's own)
     return Learned({p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models},
-                   {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads})
+                   {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads}, previous)
 
 
 def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> dict[str, np.ndarray]:
@@ -173,7 +177,8 @@ def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> d
         pred = learned.regressed.get(pattern)
         est["libeamsnet"] = np.full((len(pings), 3), np.nan) if pred is None else network_velocity(ctx.H, pattern, meas, pred)
     if pattern in ctx.history:
-        est["history"] = history_velocity(meas, pattern, ctx, learned.reckoned[ctx.history[pattern][1].lead_s])
+        est["history"] = history_velocity(meas, pattern, ctx, learned.reckoned[ctx.history[pattern][1].lead_s],
+                                          learned.previous.get(pattern))
     return est
 
 

@@ -37,7 +37,8 @@ def bundles(ctx) -> dict[str, Bundle]:
     if ctx.models:
         out["hybrid"] = make_bundle("hybrid", tilt, ctx.filter_cfg, ctx.window, {p: ctx.models[p] for p in var}, var)
     for p, h in ctx.history.items():
-        out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, history={p: h}, geometry=ctx.geometry)
+        nets = {p: ctx.models[p]} if h[1].memoryless and p in ctx.models else {}  # its input: the memoryless network
+        out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry)
     return out
 
 

@@ -3,8 +3,11 @@
 Inputs per outage ping k (fix ping k0: the last ping with four beams before the outage): the
 available beams measured at k, the beams that dead reckoning from the fixes before k0 with the IMU
 since then gives at k (models/dead_reckoning.py: the last full DVL velocities and the IMU since the last fix),
-and the time since k0. Output: the missing beams = the dead-reckoned ones + an MLP's correction (its
-last layer starts at zero, so an untrained network is pure dead reckoning). Trained with Lightning
+and the time since k0; with ``memoryless: true`` also the pattern's memoryless LiBeamsNet regression
+of the missing beams at the ping before k (its forward IMU window ends at t_k: nothing after the ping
+enters), so that the network can lean on it when dead reckoning has drifted. Output: the missing beams
+= the dead-reckoned ones + an MLP's correction (its last layer starts at zero, so an untrained network
+is pure dead reckoning). Trained with Lightning
 on outages drawn from the training split (fix every ``fix_every`` pings, ``per_fix`` random
 durations up to the longest outage), validated on the same draw from the validation split.
 """
@@ -36,6 +39,7 @@ class HistoryConfig:
     batch_size: int = 512
     lr: float = 2e-3
     seed: int = 0
+    memoryless: bool = False  # the LiBeamsNet regression at the previous ping as an input (models/<pattern>)
 
     def check(self) -> None:
         require(self.lead_s > 0 and self.max_outage_s > 1, "lead_s", f"lead_s must be > 0 and max_outage_s > 1 s, "
@@ -85,20 +89,48 @@ def draw_outages(raw: RawSplit, beams: np.ndarray, cfg: HistoryConfig) -> tuple[
     return fix[keep], query[keep]
 
 
-def inputs(avail: np.ndarray, dr: np.ndarray, since: np.ndarray, max_s: float, available: list[int]) -> np.ndarray:
+def inputs(avail: np.ndarray, dr: np.ndarray, since: np.ndarray, max_s: float, available: list[int],
+           lb: np.ndarray | None = None) -> np.ndarray:
     """[available beams, dead-reckoned beams (4), the available beams' innovation against the dead
-    reckoning (how far it has drifted where the DVL still sees), since / max_s, log(1 + since)]."""
+    reckoning (how far it has drifted where the DVL still sees), since / max_s, log(1 + since)] and,
+    with ``lb`` (the memoryless regression of the missing beams; NaN rows = none, taken as the dead
+    reckoning), [lb, lb - dead-reckoned missing beams]."""
     innov = avail - dr[:, available]
-    return np.concatenate([avail, dr, innov, (since / max_s)[:, None], np.log1p(since)[:, None]],
-                          axis=1).astype(np.float32)
+    cols = [avail, dr, innov, (since / max_s)[:, None], np.log1p(since)[:, None]]
+    if lb is not None:
+        dr_miss = dr[:, [i for i in range(4) if i not in available]]
+        lb = np.where(np.isfinite(lb), lb, dr_miss)
+        cols += [lb, lb - dr_miss]
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def previous_ping_windows(raw: RawSplit, query: np.ndarray, window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(acc, gyro (Q, 3, W) float32, valid (Q,)): the IMU window (data.windowing rules, ``window`` a
+    WindowConfig) of the ping before each query ping, in the same mission; invalid rows are zeros."""
+    from ..data.windowing import gather_windows, window_starts
+
+    W = window.length
+    acc, gyro = np.zeros((len(query), 3, W), np.float32), np.zeros((len(query), 3, W), np.float32)
+    valid = np.zeros(len(query), dtype=bool)
+    prev = np.asarray(query) - 1
+    for m in np.unique(raw.dvl_mission[query]):
+        isel, dsel = np.flatnonzero(raw.imu_mission == m), np.flatnonzero(raw.dvl_mission == m)
+        rows = np.flatnonzero((raw.dvl_mission[query] == m) & (raw.dvl_mission[np.maximum(prev, 0)] == m) & (prev >= 0))
+        starts, ok = window_starts(raw.imu_time[isel], raw.dvl_time[dsel], window)
+        local = np.searchsorted(dsel, prev[rows])
+        good = rows[ok[local]]
+        if len(good):
+            acc[good], gyro[good] = gather_windows(raw.imu[isel], starts[np.searchsorted(dsel, prev[good])], W)
+            valid[good] = True
+    return acc, gyro, valid
 
 
 class HistoryNet(nn.Module):
     """missing beams = dead-reckoned missing beams + since / max_s x MLP(standardised inputs)."""
 
-    def __init__(self, n_avail: int, missing: list[int], hidden=(64, 64)):
+    def __init__(self, n_avail: int, missing: list[int], hidden=(64, 64), memoryless: bool = False):
         super().__init__()
-        n_in = 2 * n_avail + 4 + 2
+        n_in = 2 * n_avail + 4 + 2 + 2 * len(missing) * bool(memoryless)
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("std", torch.ones(n_in))
         self.missing = list(missing)
@@ -125,18 +157,48 @@ class Draw:
     beams: np.ndarray  # (Q, 4) measured beams at the query pings
     dr: np.ndarray  # (Q, 4) dead-reckoned beams there
     since: np.ndarray  # (Q,) seconds since the fix
+    prev_beams: np.ndarray | None = None  # (Q, 4) measured beams at the ping before (cfg.memoryless)
+    prev_windows: tuple | None = None  # previous_ping_windows there (cfg.memoryless)
 
 
-def draw(raw: RawSplit, beams: np.ndarray, geo: Geometry, cfg: HistoryConfig) -> Draw:
-    """Outages of one split (draw_outages) with their dead reckoning: the same for every pattern."""
+def draw(raw: RawSplit, beams: np.ndarray, geo: Geometry, cfg: HistoryConfig, window=None) -> Draw:
+    """Outages of one split (draw_outages) with their dead reckoning: the same for every pattern; with
+    ``cfg.memoryless`` (``window``: the WindowConfig the networks were trained with) also what the
+    memoryless network needs at the ping before each query."""
     fix, query = draw_outages(raw, beams, cfg)
-    return Draw(beams[query], *features(raw, beams, fix, query, geo, cfg.lead_s))
+    d = Draw(beams[query], *features(raw, beams, fix, query, geo, cfg.lead_s))
+    if cfg.memoryless:
+        from ..data.windowing import WindowConfig
+
+        d.prev_beams = beams[query - 1]
+        d.prev_windows = previous_ping_windows(raw, query, window or WindowConfig())
+    return d
 
 
-def dataset(d: Draw, pattern: str, cfg: HistoryConfig):
-    """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of one pattern from a draw."""
+def memoryless_beams(net, avail_prev: np.ndarray, windows: tuple) -> np.ndarray:
+    """(Q, n_missing) the LiBeamsNet ``net``'s missing beams from the previous ping's available beams
+    and IMU window; NaN where there is no valid window (or no network)."""
+    from .inference import predict_missing
+
+    acc, gyro, valid = windows
+    out = np.full((len(avail_prev), len(net.pattern.missing) if net is not None else 0), np.nan)
+    if net is not None and valid.any():
+        out[valid] = predict_missing(net, acc[valid], gyro[valid], avail_prev[valid].astype(np.float32))
+    return out
+
+
+def dataset(d: Draw, pattern: str, cfg: HistoryConfig, net=None):
+    """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of one pattern from a draw (``net``:
+    the pattern's LiBeamsNet, with ``cfg.memoryless``)."""
     p = get_pattern(pattern)
-    x = inputs(d.beams[:, p.available_idx], d.dr, d.since, cfg.max_outage_s, p.available_idx)
+    lb = None
+    if cfg.memoryless:
+        if net is None:
+            from ..errors import ConfigError
+
+            raise ConfigError("history", "memoryless", f"is true but there is no LiBeamsNet model of {pattern}")
+        lb = memoryless_beams(net, d.prev_beams[:, p.available_idx], d.prev_windows)
+    x = inputs(d.beams[:, p.available_idx], d.dr, d.since, cfg.max_outage_s, p.available_idx, lb)
     y = d.beams[:, p.missing_idx].astype(np.float32)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
     return x[ok], y[ok]
@@ -177,7 +239,7 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
     return LitHistory()
 
 
-def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
+def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig, net_lb=None) -> tuple[HistoryNet, dict]:
     """Train the pattern's history network on the training split's outages ``train`` (draw), keep the
     epoch with the lowest validation loss on the validation split's ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
     "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
@@ -186,10 +248,10 @@ def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig) -> tup
     from torch.utils.data import DataLoader, TensorDataset
 
     p = get_pattern(pattern)
-    xt, yt = dataset(train, pattern, cfg)
-    xv, yv = dataset(val, pattern, cfg)
+    xt, yt = dataset(train, pattern, cfg, net_lb)
+    xv, yv = dataset(val, pattern, cfg, net_lb)
     torch.manual_seed(cfg.seed)
-    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden)
+    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
     net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
     net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
     lit = _lit(net, cfg)
@@ -208,9 +270,11 @@ def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig) -> tup
 
 
 def predict_history(net: HistoryNet, avail: np.ndarray, dr: np.ndarray, since: np.ndarray, pattern: str,
-                    cfg: HistoryConfig) -> np.ndarray:
-    """(Q, n_missing) float64 regressed missing beams."""
-    x = inputs(avail, dr, since, cfg.max_outage_s, get_pattern(pattern).available_idx)
+                    cfg: HistoryConfig, lb: np.ndarray | None = None) -> np.ndarray:
+    """(Q, n_missing) float64 regressed missing beams (``lb``: memoryless_beams, with cfg.memoryless)."""
+    if cfg.memoryless and lb is None:
+        lb = np.full((len(avail), len(get_pattern(pattern).missing)), np.nan)  # none: taken as dead reckoning
+    x = inputs(avail, dr, since, cfg.max_outage_s, get_pattern(pattern).available_idx, lb if cfg.memoryless else None)
     with torch.inference_mode():
         return net(torch.from_numpy(x)).double().numpy()
 
@@ -237,7 +301,7 @@ def load_history(path, pattern: str) -> tuple[HistoryNet, HistoryConfig]:
                                          f"{d.get('pattern') if isinstance(d, dict) else type(d).__name__}")
     cfg = HistoryConfig(**d["config"])
     p = get_pattern(pattern)
-    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden)
+    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
     net.load_state_dict(d["state_dict"])
     return net.eval(), cfg
 

@@ -107,6 +107,7 @@ def network_beams(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray
     if net is None or not len(rows):
         return out
     starts, valid = window_starts(seg.imu_time, seg.dvl_time[rows], learned.window)
+    valid &= np.isfinite(seg.beams[np.ix_(rows, p.available_idx)]).all(axis=1)  # the pattern's beams present
     acc, gyro = gather_windows(seg.imu, starts[valid], learned.window.length)
     ok = np.isfinite(acc).all(axis=(1, 2)) & np.isfinite(gyro).all(axis=(1, 2))
     good = np.flatnonzero(valid)[ok]
@@ -179,7 +180,9 @@ def history_velocity(seg: Segment, learned: Learned) -> np.ndarray:
         dr = dead_reckoned_beams(mh, fix[rows], rows, hcfg.lead_s, g.H, g.R, g.lever)
         since = seg.dvl_time[rows] - seg.dvl_time[fix[rows]]
         avail = seg.beams[np.ix_(rows, get_pattern(pattern).available_idx)]
-        _complete(seg, learned.H, rows, pattern, predict_history(net, avail, dr, since, pattern, hcfg), out)
+        # history.memoryless: the network's beams at the ping before (its IMU window ends at this ping)
+        lb = network_beams(seg, learned, pattern, rows - 1) if hcfg.memoryless else None
+        _complete(seg, learned.H, rows, pattern, predict_history(net, avail, dr, since, pattern, hcfg, lb), out)
     return out
 
 

@@ -110,3 +110,27 @@ def test_history_runs_in_mlflow(noisy, short, tmp_path, store):
     assert child.data.metrics["best_val_loss"] == pytest.approx(min(m.value for m in val))
     assert [a.path for a in client.list_artifacts(child.info.run_id, "model")] == ["model/missing-1-3.pt"]
     assert all(r.info.status == "FINISHED" for r in runs)
+
+
+def test_the_memoryless_input_adds_the_network_of_the_previous_ping(short, noisy):
+    """history.memoryless: the LiBeamsNet regression at the ping before is an input; shapes, the
+    untrained network is still dead reckoning, and a missing model is a named error."""
+    from helpers.mlflow_store import tiny_model
+
+    cfg = dataclasses.replace(CFG, memoryless=True, epochs=1)
+    p = get_pattern("missing-1-2-3")
+    net_lb = tiny_model(p.name)
+    d = draw(split(short), np.array(short.beams), GEO, cfg)
+    assert d.prev_windows[0].shape == (len(d.since), 3, 100) and d.prev_windows[2].mean() > 0.9
+    x, y = dataset(d, p.name, cfg, net_lb)
+    assert x.shape[1] == 2 * 1 + 4 + 2 + 2 * 3 and np.isfinite(x).all()
+    net, info = fit_history(p.name, draw(split(noisy), np.array(noisy.beams), GEO, cfg), d, cfg, net_lb)
+    assert info["val_loss"] <= info["val_loss_dead_reckoning"]
+    untrained, _ = fit_history(p.name, d, d, dataclasses.replace(cfg, epochs=0), net_lb)
+    import torch
+
+    with torch.inference_mode():
+        out = untrained(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(out, x[:, 1:5][:, p.missing_idx], atol=1e-6)  # x: [beam 4, dead reckoning (4), ...]
+    with pytest.raises(ConfigError, match="memoryless"):
+        dataset(d, p.name, cfg, None)

@@ -28,9 +28,16 @@ def segment(m, lost=(1, 3), window=(80, 120)) -> Segment:
     return Segment(np.array(m.imu), np.array(m.t), np.array(m.dvl_time), beams, np.array(m.attitude))
 
 
-def untrained_history(pattern: str):
+def untrained_history(pattern: str, memoryless: bool = False, seed: int | None = None):
+    """A history network (its last layer zero: dead reckoning, unless ``seed`` draws random weights)."""
+    import torch
+
     p = get_pattern(pattern)
-    return HistoryNet(len(p.available_idx), p.missing_idx, [8]).eval(), HistoryConfig(lead_s=30.0, hidden=[8])
+    net = HistoryNet(len(p.available_idx), p.missing_idx, [8], memoryless).eval()
+    if seed is not None:
+        torch.manual_seed(seed)
+        torch.nn.init.normal_(net.mlp[-1].weight, std=0.5)
+    return net, HistoryConfig(lead_s=30.0, hidden=[8], memoryless=memoryless)
 
 
 def test_outage_clock_counts_from_the_first_lost_ping():
@@ -57,10 +64,15 @@ def test_ls_ekf_and_hybrid_over_a_recording(short):
     np.testing.assert_array_equal(run_method("hybrid", seg, cfg, Learned(H)), ref)
 
 
-def test_the_filter_and_history_do_not_look_ahead(short):
-    """Changing everything after ping k (IMU, beams, attitude) leaves the velocities up to k alone."""
+@pytest.mark.parametrize("memoryless", [False, True])
+def test_the_filter_and_history_do_not_look_ahead(short, memoryless):
+    """Changing everything after ping k (IMU, beams, attitude) leaves the velocities up to k alone; with
+    history.memoryless the network's input is the LiBeamsNet of the ping before (its window ends at k)."""
+    from helpers.mlflow_store import tiny_model
+
     seg = segment(short)
-    learned = Learned(H, history={"missing-2-4": untrained_history("missing-2-4")}, geometry=GEO)
+    learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, geometry=GEO,
+                      history={"missing-2-4": untrained_history("missing-2-4", memoryless, seed=1)})
     k = 100
     later = seg.imu_time > seg.dvl_time[k]
     changed = Segment(np.where(later[:, None], seg.imu + 0.3, seg.imu), seg.imu_time, seg.dvl_time,
