@@ -5,11 +5,28 @@ stages:
     cmd: python pipelines/download.py --out data/raw
     deps:
       - pipelines/download.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/download.py
-      - src/libeamsnet/data/sources.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/akit.py
       - src/libeamsnet/data/download.py
+      - src/libeamsnet/data/frames.py
       - src/libeamsnet/data/rawdata.py
-      - src/libeamsnet/simulator
+      - src/libeamsnet/data/sources.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/rotations.py
+      - src/libeamsnet/simulator/__init__.py
+      - src/libeamsnet/simulator/config.py
+      - src/libeamsnet/simulator/missions.py
+      - src/libeamsnet/simulator/motion.py
+      - src/libeamsnet/simulator/sea.py
+      - src/libeamsnet/simulator/sensors.py
     params:
       - download
       - simulator
@@ -20,7 +37,17 @@ stages:
     cmd: python pipelines/synthesize.py --raw data/raw --out data/beams
     deps:
       - pipelines/synthesize.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/synthesize.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
       - data/raw
     params:
@@ -32,8 +59,17 @@ stages:
     cmd: python pipelines/window.py --raw data/raw --beams data/beams --out data/windows --summary metrics/window_summary.json
     deps:
       - pipelines/window.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/window.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/data/windowing.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/patterns.py
       - data/raw
       - data/beams
     params:
@@ -48,10 +84,39 @@ stages:
     cmd: python pipelines/train.py --windows data/windows --out models --metrics metrics/train.json
     deps:
       - pipelines/train.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/train.py
-      - src/libeamsnet/models
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
       - src/libeamsnet/data/datamodule.py
       - src/libeamsnet/data/windows.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
+      - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/publish.py
+      - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/components/__init__.py
+      - src/libeamsnet/models/components/dropout.py
+      - src/libeamsnet/models/components/optimizers.py
+      - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/health.py
+      - src/libeamsnet/models/lit_stack.py
+      - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/ridge_init.py
+      - src/libeamsnet/models/schedule.py
+      - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/training.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/uris.py
       - data/windows
     params:
       - patterns
@@ -70,11 +135,37 @@ stages:
     cmd: python pipelines/evaluate.py --windows data/windows --models models --out metrics/eval --plots metrics/plots/speed --estimates data/eval --headline metrics/eval_test.json
     deps:
       - pipelines/evaluate.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/evaluate.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
+      - src/libeamsnet/data/windows.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/evaluation/__init__.py
       - src/libeamsnet/evaluation/evaluate.py
       - src/libeamsnet/evaluation/linear.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
+      - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/publish.py
+      - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/config.py
       - src/libeamsnet/models/inference.py
-      - src/libeamsnet/physics
+      - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/stack.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/baselines.py
+      - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/metrics.py
+      - src/libeamsnet/uris.py
       - data/windows
       - models
     params:
@@ -101,8 +192,15 @@ stages:
     cmd: python pipelines/summarize.py --params params.yaml --metrics metrics/eval --out metrics/summary
     deps:
       - pipelines/summarize.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
       - src/libeamsnet/cli/summarize.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/evaluation/__init__.py
       - src/libeamsnet/evaluation/summary.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/patterns.py
       - metrics/eval
     params:
       - patterns
@@ -125,9 +223,20 @@ stages:
     always_changed: true     # its effect (the registry's aliases, the parent runs) is outside DVC's outputs
     deps:
       - pipelines/promote.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/promote.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/promotion.py
       - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/uris.py
       - metrics/eval          # after evaluate
     params:
       - patterns
@@ -142,11 +251,39 @@ stages:
     cmd: python pipelines/train_history.py --raw data/raw --beams data/beams --models models --out history_models --metrics metrics/history_train.json
     deps:
       - pipelines/train_history.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/train_history.py
-      - src/libeamsnet/models/history.py
-      - src/libeamsnet/models/dead_reckoning.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
+      - src/libeamsnet/data/windowing.py
+      - src/libeamsnet/data/windows.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/history_runs.py
+      - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/side_runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/dead_reckoning.py
+      - src/libeamsnet/models/history.py
+      - src/libeamsnet/models/inference.py
+      - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/stack.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/simulator/__init__.py
+      - src/libeamsnet/simulator/config.py
+      - src/libeamsnet/simulator/motion.py
+      - src/libeamsnet/simulator/sea.py
+      - src/libeamsnet/simulator/sensors.py
+      - src/libeamsnet/uris.py
       - data/raw
       - data/beams
       - models                 # history.memoryless: the memoryless networks' regression is an input
@@ -167,16 +304,59 @@ stages:
     cmd: python pipelines/outage.py --raw data/raw --beams data/beams --windows data/windows --models models --history history_models --out metrics/outage
     deps:
       - pipelines/outage.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/outage.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
+      - src/libeamsnet/data/windowing.py
+      - src/libeamsnet/data/windows.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/evaluation/__init__.py
+      - src/libeamsnet/evaluation/auto.py
       - src/libeamsnet/evaluation/outage.py
       - src/libeamsnet/evaluation/outage_run.py
-      - src/libeamsnet/evaluation/auto.py
-      - src/libeamsnet/nav
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
+      - src/libeamsnet/mlops/flavor.py
       - src/libeamsnet/mlops/outage_runs.py
-      - src/libeamsnet/mlops/side_runs.py
+      - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/segment_flavor.py
       - src/libeamsnet/mlops/segment_registry.py
-      - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/side_runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/dead_reckoning.py
+      - src/libeamsnet/models/history.py
+      - src/libeamsnet/models/inference.py
+      - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/stack.py
+      - src/libeamsnet/nav/__init__.py
+      - src/libeamsnet/nav/config.py
+      - src/libeamsnet/nav/ekf.py
+      - src/libeamsnet/nav/inputs.py
+      - src/libeamsnet/nav/kernel.py
+      - src/libeamsnet/nav/measurements.py
+      - src/libeamsnet/nav/rule.py
+      - src/libeamsnet/nav/segment.py
+      - src/libeamsnet/nav/strapdown.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/baselines.py
+      - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/metrics.py
+      - src/libeamsnet/physics/rotations.py
+      - src/libeamsnet/simulator/__init__.py
+      - src/libeamsnet/simulator/config.py
+      - src/libeamsnet/simulator/motion.py
+      - src/libeamsnet/simulator/sea.py
+      - src/libeamsnet/simulator/sensors.py
+      - src/libeamsnet/uris.py
       - data/raw
       - data/beams
       - data/windows

@@ -137,3 +137,43 @@ def test_config_modules_do_not_import_torch(module):
     code = f"import sys, {module}; print(sorted(m for m in ('torch', 'lightning', 'mlflow') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]", f"{module} imports {out}"
+
+
+def stage_sources(cli_module: str, edges: dict[str, set[str]]) -> set[str]:
+    """The source files (paths from the repository root) a stage's CLI module imports, transitively."""
+    seen, todo = set(), [cli_module]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += edges.get(m, ())
+    seen |= {".".join(m.split(".")[:i]) for m in seen for i in range(1, len(m.split(".")))}  # parents run too
+    out = set()
+    for m in seen:
+        p = SRC.parent.joinpath(*m.split("."))
+        p = p.with_suffix(".py") if p.with_suffix(".py").is_file() else p / "__init__.py"
+        out.add(p.relative_to(SRC.parents[1]).as_posix())
+    return out
+
+
+def test_every_stage_depends_on_the_code_it_runs_and_only_on_it():
+    """dvc.yaml: each stage lists every source file its CLI module imports (else `dvc repro` keeps stale
+    results after a change there), and no source folder holding files it does not import (else it reruns
+    for nothing: the train stage once retrained all networks when a history module changed)."""
+    import re
+
+    import yaml
+
+    edges = graph()
+    stages = yaml.safe_load((SRC.parents[1] / "dvc.yaml").read_text())["stages"]
+    for name, st in stages.items():
+        cli = re.search(r"pipelines/(\w+)\.py", st["cmd"]).group(1)
+        need = stage_sources(f"libeamsnet.cli.{cli}", edges)
+        deps = [d.rstrip("/") for d in st.get("deps", []) if d.startswith("src/")]
+        covered = lambda f: any(f == d or f.startswith(d + "/") for d in deps)
+        missing = sorted(f for f in need if not covered(f))
+        assert not missing, f"stage {name}: add to its deps {missing}"
+        for d in deps:
+            inside = {p.relative_to(SRC.parents[1]).as_posix() for p in (SRC.parents[1] / d).rglob("*.py")} \
+                if (SRC.parents[1] / d).is_dir() else {d}
+            assert inside <= need, f"stage {name}: dep {d} holds {sorted(inside - need)}, which the stage never imports"
