@@ -54,6 +54,9 @@ class OutageConfig:
     # the hybrid's pseudo-measurement variance = scale x the regressed beam's validation MSE, the scale
     # chosen per pattern on the validation outages (or none: the plain filter), see docs/ekf.md
     hybrid_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 100.0, 1000.0, 10000.0])
+    # > 0: each outage's regressed beams minus the network's mean error over the full pings of this many
+    # seconds before the outage (its bias on the day, measured where all four beams are seen); 0: off
+    hybrid_debias_s: float = 0.0
 
     def check(self) -> None:
         require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",
@@ -63,6 +66,7 @@ class OutageConfig:
         require(set(self.splits) <= {"train", "val", "test"} and self.splits, "splits",
                 f"each must be train, val or test, got {self.splits}")
         require(self.curve_step_s > 0, "curve_step_s", f"must be > 0 s, got {self.curve_step_s}")
+        require(self.hybrid_debias_s >= 0, "hybrid_debias_s", f"must be seconds >= 0, got {self.hybrid_debias_s}")
         require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
                 f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
 

@@ -84,6 +84,28 @@ def pseudo_variance(net, pattern: str, val: dict) -> np.ndarray:
     return np.mean((pred - val["beams_meas"][:, p.missing_idx]) ** 2, axis=0)
 
 
+def debiased(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, pred: np.ndarray, ctx: Context,
+             seconds: float) -> np.ndarray:
+    """``pred`` (network_beams at the concatenated outage pings) minus, per outage, the network's mean
+    error on the missing beams over the full pings of the ``seconds`` before it (causal: measured
+    before the outage began); an outage without such pings keeps its prediction."""
+    if seconds <= 0 or pred is None:
+        return pred
+    miss = get_pattern(pattern).missing_idx
+    t, full = raw.dvl_time, np.isfinite(beams).all(axis=1)
+    out, start = pred.copy(), 0
+    for o in outages:
+        m = raw.dvl_mission[o[0]]
+        lead = np.flatnonzero((raw.dvl_mission == m) & full & (t >= t[o[0]] - seconds) & (t < t[o[0]]))
+        if len(lead):
+            err = network_beams(raw, beams, lead, pattern, ctx) - beams[np.ix_(lead, miss)]
+            ok = np.isfinite(err).all(axis=1)
+            if ok.any():
+                out[start:start + len(o)] -= err[ok].mean(axis=0)
+        start += len(o)
+    return out
+
+
 def hybrid_scenario(beams, outages, pattern, pred, pseudo_var) -> tuple[np.ndarray, np.ndarray]:
     """(beams, beam_var) of the hybrid: the filter's outage scenario with each missing beam replaced by
     its regressed value ``pred`` (network_beams at the outage pings) as a pseudo-measurement of variance
@@ -113,7 +135,8 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     if not outages or not names:
         return {}
     pings = np.concatenate(outages)
-    pred = {p: network_beams(raw, beams, pings, p, ctx) for p in names}  # once per pattern, for every scale
+    pred = {p: debiased(raw, beams, outages, p, network_beams(raw, beams, pings, p, ctx), ctx, cfg.hybrid_debias_s)
+            for p in names}  # once per pattern, for every scale
     keys = [(p, s) for p in names for s in [None, *cfg.hybrid_scales]]
     cells = [hybrid_scenario(beams, outages, p, pred[p], _pseudo_var(ctx, p, s)) for p, s in keys]
     v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
@@ -153,18 +176,20 @@ def history_velocity(meas, pattern, ctx, reckoned, previous=None) -> np.ndarray:
 class Learned:
     """What the learned estimators need at one duration's outage pings, computed once per split."""
 
-    regressed: dict  # pattern -> network_beams (the memoryless networks; the hybrid's pseudo-measurements)
+    regressed: dict  # pattern -> network_beams (the memoryless networks)
     reckoned: dict  # lead_s -> dead_reckoned (the history networks)
     previous: dict = field(default_factory=dict)  # pattern -> network_beams at the ping before (history.memoryless)
+    pseudo: dict = field(default_factory=dict)  # pattern -> the hybrid's pseudo-measurements (debiased when asked)
 
 
-def learned_inputs(raw, beams, outages, ctx) -> Learned:
+def learned_inputs(raw, beams, outages, ctx, debias_s: float = 0.0) -> Learned:
     pings = np.concatenate(outages)
     leads = {cfg.lead_s for _, cfg in ctx.history.values()}
     previous = {p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items()
                 if cfg.memoryless}  # the available beams there are measured (the fix, or the outage's own)
-    return Learned({p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models},
-                   {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads}, previous)
+    regressed = {p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models}
+    pseudo = {p: debiased(raw, beams, outages, p, r, ctx, debias_s) for p, r in regressed.items()}
+    return Learned(regressed, {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads}, previous, pseudo)
 
 
 def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> dict[str, np.ndarray]:
@@ -201,7 +226,7 @@ def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
 def _hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
     """[(pattern, duration)] and [(beams, beam_var)] of the hybrid scenarios: patterns with a network."""
     keys = [(p, d) for d, o in outages.items() for p in PATTERN_NAMES if o and p in ctx.hybrid_scale]
-    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].regressed[p], _pseudo_var(ctx, p, ctx.hybrid_scale[p]))
+    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].pseudo[p], _pseudo_var(ctx, p, ctx.hybrid_scale[p]))
                   for p, d in keys]
 
 
@@ -212,7 +237,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
 
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
+    learned = {d: learned_inputs(raw, beams, o, ctx, cfg.hybrid_debias_s) for d, o in outages.items() if o}
     hyb_keys, hyb = _hybrid_cells(beams, outages, ctx, learned)
     plain = np.full(beams.shape, np.nan)  # no pseudo-measurement in the filter's own scenarios
     all_beams = np.stack([c[2] for c in cells] + [h[0] for h in hyb])

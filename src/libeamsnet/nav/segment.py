@@ -58,6 +58,7 @@ class Learned:
     pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) m^2/s^2: the hybrid's variances
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig)
     geometry: Geometry | None = None  # the history networks' dead reckoning (vehicle + tilt)
+    debias_s: float = 0.0  # hybrid: minus the network's mean error over the full pings this long before each outage
 
 
 def labels(beams: np.ndarray) -> np.ndarray:
@@ -151,11 +152,32 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarra
         if not len(rows) or pattern not in learned.pseudo_var:
             continue
         miss = get_pattern(pattern).missing_idx
-        pred = network_beams(seg, learned, pattern, rows)
+        pred = _debiased(seg, learned, pattern, rows, network_beams(seg, learned, pattern, rows))
         ok = np.isfinite(pred).all(axis=1)
         beams[np.ix_(rows[ok], miss)] = pred[ok]
         var[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_var[pattern], float), pred[ok].shape)
     return beams, var
+
+
+def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """``pred`` at pings ``rows`` minus, per outage, the network's mean error on the missing beams over the
+    four-beam pings of the ``learned.debias_s`` seconds before the outage began (causal; as
+    evaluation.outage_run.debiased)."""
+    if learned.debias_s <= 0 or not len(rows):
+        return pred
+    t, full = seg.dvl_time, np.isfinite(seg.beams).all(axis=1)
+    since, _ = outage_clock(seg.beams, t)
+    begin = t[rows] - since[rows]
+    miss = get_pattern(pattern).missing_idx
+    out = pred.copy()
+    for b in np.unique(begin):
+        lead = np.flatnonzero(full & (t >= b - learned.debias_s) & (t < b))
+        if len(lead):
+            err = network_beams(seg, learned, pattern, lead) - seg.beams[np.ix_(lead, miss)]
+            ok = np.isfinite(err).all(axis=1)
+            if ok.any():
+                out[begin == b] -= err[ok].mean(axis=0)
+    return out
 
 
 def hybrid_velocity(seg: Segment, cfg: FilterConfig, learned: Learned) -> np.ndarray:

@@ -143,3 +143,34 @@ def test_unknown_method_is_named(short):
     with pytest.raises(DataError, match="magic"):
         run_method("magic", segment(short), None, Learned(H))
     assert isinstance(Rule().choose(np.array(["missing-2-4"]), np.array([3.0]))[0], str)
+
+
+def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
+    """outage.hybrid_debias_s: each outage's pseudo beams minus the network's mean error on the missing
+    beams over the four-beam pings of the seconds before it (measured there, so causal)."""
+    from helpers.mlflow_store import tiny_model
+    from libeamsnet.nav.segment import hybrid_inputs, network_beams
+
+    seg = segment(short)  # missing-2-4 over pings 80..119
+    learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, pseudo_var={"missing-2-4": [0.01, 0.01]})
+    raw, _ = hybrid_inputs(seg, learned)
+    learned.debias_s = 20.0
+    deb, var = hybrid_inputs(seg, learned)
+    lead = np.arange(60, 80)  # the pings of the 20 s before the outage
+    bias = (network_beams(seg, learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]).mean(axis=0)
+    np.testing.assert_allclose(deb[80:120][:, [1, 3]], raw[80:120][:, [1, 3]] - bias, atol=1e-12)
+    np.testing.assert_array_equal(deb[:80], seg.beams[:80])
+    assert np.isnan(var[:80]).all() and (var[80:120][:, [1, 3]] == 0.01).all()
+    # the benchmark's version (evaluation.outage_run.debiased) gives the same pseudo beams
+    from libeamsnet.data.rawdata import RawSplit
+    from libeamsnet.data.windowing import WindowConfig
+    from libeamsnet.evaluation.outage_run import Context, debiased, network_beams as bench_beams
+
+    n = len(seg.dvl_time)
+    split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
+                     np.zeros(n, dtype=np.int64), seg.attitude)
+    ctx = Context(None, H, np.eye(3), {}, dict(learned.networks), WindowConfig())
+    full_beams, outage = np.array(short.beams), [np.arange(80, 120)]
+    pred = bench_beams(split, full_beams, outage[0], "missing-2-4", ctx)
+    np.testing.assert_allclose(debiased(split, full_beams, outage, "missing-2-4", pred, ctx, 20.0),
+                               deb[80:120][:, [1, 3]], atol=1e-12)
