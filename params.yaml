@@ -178,8 +178,8 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
   curve_step_s: 1.0
   hybrid_scales: [1, 10, 100, 1000, 10000]   # pseudo-measurement variance / validation MSE, chosen per
                                              #   pattern on the validation outages (or none of them)
-  hybrid_debias_s: 0             # > 0: minus the network's mean error over this many s of full pings before
-                                 #   each outage (docs/ekf.md "Hybrid": measured mixed, off)
+  hybrid_debias_s: 0             # > 0: the calibration may debias per pattern: minus the network's mean error
+                                 #   over this many s of full pings before each outage (docs/ekf.md "Hybrid": off)
 
 history:                         # the history networks (stage train_history, docs/ekf.md "History")
   lead_s: 60.0                   # dead reckoning: a line through the last 60 s of full fixes (u = v_n - IMU integral)

@@ -147,8 +147,11 @@ def _calibrate(split_data, cfg, ctx) -> dict:
         return {}
     cal = calibrate_hybrid(*split_data("val"), cfg, ctx)
     ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
-    print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement): "
-          + ", ".join(f"{p} {'none' if s is None else f'{s:g}'}" for p, s in ctx.hybrid_scale.items()))
+    ctx.hybrid_debias = {p: r["debias_s"] for p, r in cal.items()}
+    print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement; "
+          "+debias: outage.hybrid_debias_s): " + ", ".join(
+              f"{p} {'none' if s is None else f'{s:g}'}{'+debias' if ctx.hybrid_debias[p] else ''}"
+              for p, s in ctx.hybrid_scale.items()))
     return cal
 
 

@@ -54,8 +54,8 @@ class OutageConfig:
     # the hybrid's pseudo-measurement variance = scale x the regressed beam's validation MSE, the scale
     # chosen per pattern on the validation outages (or none: the plain filter), see docs/ekf.md
     hybrid_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 100.0, 1000.0, 10000.0])
-    # > 0: each outage's regressed beams minus the network's mean error over the full pings of this many
-    # seconds before the outage (its bias on the day, measured where all four beams are seen); 0: off
+    # > 0: the calibration may also choose, per pattern, to debias: each outage's regressed beams minus the
+    # network's mean error over the full pings of this many seconds before the outage; 0: never
     hybrid_debias_s: float = 0.0
 
     def check(self) -> None:

@@ -29,6 +29,7 @@ class Context:
     window: WindowConfig
     pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) validation MSE of its regressed beams
     hybrid_scale: dict = field(default_factory=dict)  # pattern -> variance scale (calibrate_hybrid); None: off
+    hybrid_debias: dict = field(default_factory=dict)  # pattern -> debias seconds (calibrate_hybrid); 0: off
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig) of train_history
     geometry: object = None  # models.history.Geometry (the history networks' dead reckoning)
 
@@ -125,29 +126,34 @@ def _pseudo_var(ctx: Context, pattern: str, scale: float | None):
 
 
 def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> dict:
-    """{pattern: {"scale": s | None, "rmse": {str(s): m/s}}}: per pattern, the variance scale of
-    ``cfg.hybrid_scales`` (or none) with the lowest speed RMSE over the validation split's outages of the
-    longest duration. The network's errors are correlated from ping to ping, so its MSE as white noise
-    would let the filter average them away and trust a biased regression (docs/ekf.md)."""
+    """{pattern: {"scale": s | None, "debias_s": 0 | cfg.hybrid_debias_s, "rmse": {key: m/s}}}: per
+    pattern, the variance scale of ``cfg.hybrid_scales`` (or none) and, when ``cfg.hybrid_debias_s`` > 0,
+    whether to debias (``debiased``), with the lowest speed RMSE over the validation split's outages of
+    the longest duration (keys ``"10"``, ``"10+debias30"``, ``"None"``). The network's errors are
+    correlated from ping to ping, so its MSE as white noise would let the filter average them away and
+    trust a biased regression (docs/ekf.md)."""
     d = max(cfg.durations_s)
     outages = place_outages(raw.dvl_time, raw.dvl_mission, d, cfg)
     names = [p for p in PATTERN_NAMES if p in ctx.models and p in ctx.pseudo_var]
     if not outages or not names:
         return {}
     pings = np.concatenate(outages)
-    pred = {p: debiased(raw, beams, outages, p, network_beams(raw, beams, pings, p, ctx), ctx, cfg.hybrid_debias_s)
-            for p in names}  # once per pattern, for every scale
-    keys = [(p, s) for p in names for s in [None, *cfg.hybrid_scales]]
-    cells = [hybrid_scenario(beams, outages, p, pred[p], _pseudo_var(ctx, p, s)) for p, s in keys]
+    debias = [0.0] + ([float(cfg.hybrid_debias_s)] if cfg.hybrid_debias_s > 0 else [])
+    raw_pred = {p: network_beams(raw, beams, pings, p, ctx) for p in names}  # once per pattern, for every scale
+    pred = {(p, b): debiased(raw, beams, outages, p, raw_pred[p], ctx, b) for p in names for b in debias}
+    keys = [(p, None, 0.0) for p in names] + [(p, s, b) for p in names for s in cfg.hybrid_scales for b in debias]
+    cells = [hybrid_scenario(beams, outages, p, pred[(p, b)], _pseudo_var(ctx, p, s)) for p, s, b in keys]
     v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
     truth = np.linalg.norm(split_arrays(raw)["v"][pings], axis=1)
     out: dict = {}
-    for (p, s), ve in zip(keys, v):
+    for (p, s, b), ve in zip(keys, v):
         err = np.linalg.norm(ve[pings], axis=1) - truth
-        out.setdefault(p, {"rmse": {}})["rmse"][str(s)] = float(np.sqrt(np.nanmean(err**2)))
+        key = str(s) + (f"+debias{b:g}" if b else "")
+        out.setdefault(p, {"rmse": {}, "_keys": {}})["rmse"][key] = float(np.sqrt(np.nanmean(err**2)))
+        out[p]["_keys"][key] = (s, b)
     for p, r in out.items():
-        best = min(r["rmse"], key=r["rmse"].get)
-        r["scale"] = None if best == "None" else float(best)
+        s, b = r.pop("_keys")[min(r["rmse"], key=r["rmse"].get)]
+        r["scale"], r["debias_s"] = (None if s is None else float(s)), float(b)
     return out
 
 
@@ -182,13 +188,13 @@ class Learned:
     pseudo: dict = field(default_factory=dict)  # pattern -> the hybrid's pseudo-measurements (debiased when asked)
 
 
-def learned_inputs(raw, beams, outages, ctx, debias_s: float = 0.0) -> Learned:
+def learned_inputs(raw, beams, outages, ctx) -> Learned:
     pings = np.concatenate(outages)
     leads = {cfg.lead_s for _, cfg in ctx.history.values()}
     previous = {p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items()
                 if cfg.memoryless}  # the available beams there are measured (the fix, or the outage's own)
     regressed = {p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models}
-    pseudo = {p: debiased(raw, beams, outages, p, r, ctx, debias_s) for p, r in regressed.items()}
+    pseudo = {p: debiased(raw, beams, outages, p, r, ctx, ctx.hybrid_debias.get(p, 0.0)) for p, r in regressed.items()}
     return Learned(regressed, {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads}, previous, pseudo)
 
 
@@ -237,7 +243,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
 
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    learned = {d: learned_inputs(raw, beams, o, ctx, cfg.hybrid_debias_s) for d, o in outages.items() if o}
+    learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
     hyb_keys, hyb = _hybrid_cells(beams, outages, ctx, learned)
     plain = np.full(beams.shape, np.nan)  # no pseudo-measurement in the filter's own scenarios
     all_beams = np.stack([c[2] for c in cells] + [h[0] for h in hyb])

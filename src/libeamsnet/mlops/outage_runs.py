@@ -55,7 +55,7 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
             from .segment_registry import register_and_promote
 
             source = str((params.get("download") or {}).get("source", "simulated"))
-            register_and_promote(side, ctx, summary, source, guard, flat, params)
+            register_and_promote(side, ctx, summary, source, guard, flat)
     print(f"mlflow: outage run {side.parent} with {n} child runs (estimator x pattern) in {redact(t.uri)}, "
           f"experiment {t.experiment}")
     return side.parent

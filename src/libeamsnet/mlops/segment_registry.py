@@ -29,15 +29,14 @@ DESCRIPTIONS = {
 }
 
 
-def bundles(ctx, debias_s: float = 0.0) -> dict[str, Bundle]:
-    """{registry key: bundle} from the outage stage's context (evaluation.outage_run.Context);
-    ``debias_s``: outage.hybrid_debias_s."""
+def bundles(ctx) -> dict[str, Bundle]:
+    """{registry key: bundle} from the outage stage's context (evaluation.outage_run.Context)."""
     tilt = float(ctx.filter_cfg.tilt_deg)
     var = {p: s * ctx.pseudo_var[p] for p, s in ctx.hybrid_scale.items() if s is not None}
     out = {"ekf": make_bundle("ekf", tilt, ctx.filter_cfg, ctx.window)}
     if ctx.models:
         out["hybrid"] = make_bundle("hybrid", tilt, ctx.filter_cfg, ctx.window, {p: ctx.models[p] for p in var}, var,
-                                    debias_s=debias_s)
+                                    debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var})
     for p, h in ctx.history.items():
         nets = {p: ctx.models[p]} if h[1].memoryless and p in ctx.models else {}  # its input: the memoryless network
         out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry)
@@ -77,12 +76,10 @@ def register(side, key: str, bundle: Bundle, summary: dict, data_source: str, pa
     return str(mv.version)
 
 
-def register_and_promote(side, ctx, summary: dict, data_source: str, guard, params_flat: dict,
-                         side_params: dict | None = None) -> list:
+def register_and_promote(side, ctx, summary: dict, data_source: str, guard, params_flat: dict) -> list:
     """Every bundle registered and promoted -> the promotion rows (registry.PromotionRow)."""
     keys = []
-    debias = float(((side_params or {}).get("outage") or {}).get("hybrid_debias_s", 0.0))
-    for key, b in bundles(ctx, debias).items():
+    for key, b in bundles(ctx).items():
         register(side, key, b, summary, data_source, params_flat)
         keys.append(key)
     rows = registry.promote(keys, data_source, side.tracker.client, split="test", cfg=guard)

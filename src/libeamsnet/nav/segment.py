@@ -58,7 +58,8 @@ class Learned:
     pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) m^2/s^2: the hybrid's variances
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig)
     geometry: Geometry | None = None  # the history networks' dead reckoning (vehicle + tilt)
-    debias_s: float = 0.0  # hybrid: minus the network's mean error over the full pings this long before each outage
+    debias: dict = field(default_factory=dict)  # pattern -> s: hybrid minus the network's error over the full pings
+                                                # this long before each outage (outage.hybrid_debias_s)
 
 
 def labels(beams: np.ndarray) -> np.ndarray:
@@ -161,9 +162,10 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarra
 
 def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """``pred`` at pings ``rows`` minus, per outage, the network's mean error on the missing beams over the
-    four-beam pings of the ``learned.debias_s`` seconds before the outage began (causal; as
+    four-beam pings of the ``learned.debias[pattern]`` seconds before the outage began (causal; as
     evaluation.outage_run.debiased)."""
-    if learned.debias_s <= 0 or not len(rows):
+    seconds = float(learned.debias.get(pattern, 0.0))
+    if seconds <= 0 or not len(rows):
         return pred
     t, full = seg.dvl_time, np.isfinite(seg.beams).all(axis=1)
     since, _ = outage_clock(seg.beams, t)
@@ -171,7 +173,7 @@ def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pr
     miss = get_pattern(pattern).missing_idx
     out = pred.copy()
     for b in np.unique(begin):
-        lead = np.flatnonzero(full & (t >= b - learned.debias_s) & (t < b))
+        lead = np.flatnonzero(full & (t >= b - seconds) & (t < b))
         if len(lead):
             err = network_beams(seg, learned, pattern, lead) - seg.beams[np.ix_(lead, miss)]
             ok = np.isfinite(err).all(axis=1)

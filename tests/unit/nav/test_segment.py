@@ -154,7 +154,7 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
     seg = segment(short)  # missing-2-4 over pings 80..119
     learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, pseudo_var={"missing-2-4": [0.01, 0.01]})
     raw, _ = hybrid_inputs(seg, learned)
-    learned.debias_s = 20.0
+    learned.debias = {"missing-2-4": 20.0}
     deb, var = hybrid_inputs(seg, learned)
     lead = np.arange(60, 80)  # the pings of the 20 s before the outage
     bias = (network_beams(seg, learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]).mean(axis=0)
