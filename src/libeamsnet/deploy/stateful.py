@@ -141,6 +141,11 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     path[none] = "none"
     version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
     notes = [] if method != "auto" else [rule.explain()]
+    used = set(np.unique(chosen))
+    if seg.attitude is None and used & {"ekf", "hybrid", "history"}:
+        notes.append("attitude: the recording has no attitude channel (npz key attitude, DVL CSV columns roll, pitch, "
+                     "yaw): the filter levels from the accelerometer and holds the heading"
+                     + ("; history has no estimate (its rows are NaN, flag no_estimate)" if "history" in used else ""))
     return Prediction(time=seg.dvl_time.copy(), n_beams=n_beams.astype(np.int64), pattern=lab, path=path, velocity=v,
                       beams=np.where(np.isfinite(seg.beams), seg.beams, np.nan), model_version=version,
                       model_uri=uri, flag=flag, alignment=getattr(window, "alignment", "forward"),

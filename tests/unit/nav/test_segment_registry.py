@@ -90,6 +90,10 @@ def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     assert list(auto.path[[0, 80, 100]]) == ["ekf", "history", "ekf"]
     assert auto.model_uri[80] == "models:/libeamsnet-history-missing-2-4/1"
     assert "history" in auto.summary() and "[0, 20) s history" in auto.summary()
+    rec.attitude = None  # without the attitude channel: the filter levels, history has nothing, both said
+    blind = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="auto", rule=rule))
+    assert set(blind.flag[80:100]) == {"no_estimate"} and np.isfinite(blind.velocity[100:120]).all()
+    assert "no attitude channel" in blind.summary() and "history has no estimate" in blind.summary()
 
 
 def test_a_missing_segment_model_is_a_clear_error(short, store):
