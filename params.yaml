@@ -215,6 +215,7 @@ optuna:                          # hyperparameter studies: libeamsnet tune (docs
   hyperband_reduction_factor: 3
   heartbeat_s: 30                # RDB storages: a trial without a heartbeat for 2x this is failed
   compile_optimizer: false       # trials: the compiled RMSprop step recompiles for every new lr
+  batch_trials: 1                # > 1: trials that differ only in lr / weight decay trained as one stack (docs/hpo.md)
   best_params_out: "optuna/best-{pattern}.yaml"   # relative paths: to the repository root
   plots_dir: "optuna/plots/{study}"
   plots: true

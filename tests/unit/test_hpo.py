@@ -7,6 +7,7 @@ workers, SIGKILL and PostgreSQL are in tests/test_hpo_postgres.py (slow).
 
 from __future__ import annotations
 
+import dataclasses
 import runpy
 import shlex
 import subprocess
@@ -30,6 +31,7 @@ from libeamsnet.hpo.config import OptunaConfig
 from libeamsnet.models.config import ModelConfig
 from libeamsnet.mlops.store import TrackingConfig
 from libeamsnet.models.config import TrainConfig
+from libeamsnet.patterns import get_pattern
 
 from helpers.paths import REPO
 from helpers.httpserver import free_port
@@ -387,3 +389,40 @@ def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, window
     path.write_text("lr: 0.1\n")
     with pytest.raises(DataError, match="expected a dotted params key"):
         space.read_best_params(path)
+
+
+def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows, store):
+    """optuna.batch_trials: four trials that differ only in lr and weight decay train as one stack; each
+    trial's value equals the trial trained alone with its parameters, and each has its MLflow run."""
+    from mlflow import MlflowClient
+
+    from libeamsnet.models.checkpoint import load_model
+    from libeamsnet.models.training import train
+
+    fixed = {k: None for k in ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats",
+                               "skip", "pool", "scheduler")}
+    cfg = optuna_cfg(tmp_path, trials=4, batch_trials=4, pruner="none",
+                     space={**fixed, "lr": {"low": 1e-3, "high": 5e-3, "log": True},
+                            "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True}})
+    train_cfg = dataclasses.replace(TRAIN, optimizer="adamw")
+    setup = hstudy.StudySetup(MODEL, train_cfg, windows, tracking_cfg=TrackingConfig(uri=store))
+    res = hstudy.run_study(PATTERN, cfg, setup)
+    study = study_of(cfg)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 4 and res.n_complete == 4
+    assert {t.user_attrs["batched"] for t in study.trials} == {4}
+    t = study.trials[2]
+    m_cfg, t_cfg = space.apply_sample(space.sample_from_params(t.params), MODEL, train_cfg, epochs=2, progress_bar=False,
+                                      resume=False, compile_optimizer=False)
+    train(PATTERN, m_cfg, t_cfg, windows, tmp_path / "alone")
+    val = objective.ValData.load(windows, get_pattern(PATTERN), 100, 20.0)
+    alone = objective.objective_value(objective.val_speed_metrics(load_model(tmp_path / "alone" / "model.ckpt", PATTERN),
+                                                                  val), cfg.objective)
+    assert t.value == pytest.approx(alone, rel=1e-4)
+    c = MlflowClient(store)
+    exp = c.get_experiment_by_name("libeamsnet-optuna")
+    trials = [r for r in c.search_runs([exp.experiment_id]) if r.data.tags.get("libeamsnet.role") == "trial"]
+    assert len(trials) == 4 and {r.info.status for r in trials} == {"FINISHED"}
+    for r in trials:  # per-epoch curves of its own network in its own run
+        assert len(c.get_metric_history(r.info.run_id, "train_loss")) == 2
+    with pytest.raises(ConfigError, match="batch_trials"):
+        optuna_cfg(tmp_path, batch_trials=0)

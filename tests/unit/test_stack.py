@@ -190,3 +190,29 @@ def test_the_optimizer_compile_is_announced_only_when_it_happens(windows, tmp_pa
     train("missing-2-4", SMALL, fast(epochs=1, compile_optimizer=compiled, optimizer="rmsprop"), windows, tmp_path)
     said = "compiles the fused RMSprop kernel" in capsys.readouterr().out
     assert said == compiled
+
+
+@pytest.mark.parametrize("optimizer", ["adamw", "adam"])
+def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows, tmp_path, optimizer):
+    """Batched Optuna trials: several networks of one pattern, each with its learning rate and weight
+    decay, in one stack equal each trained alone with those values (default recipe mechanics)."""
+    cfg = fast(optimizer=optimizer, scheduler="cosine", warmup_epochs=1.0, grad_clip=0.5, batch_size=64)
+    members = [{"key": "t0", "pattern": "missing-2-4", "lr": 1e-3, "weight_decay": 1e-4},
+               {"key": "t1", "pattern": "missing-2-4", "lr": 3e-3, "weight_decay": 1e-2},
+               {"key": "t2", "pattern": "missing-1-2-3", "lr": 2e-3, "weight_decay": 0.0}]
+    out = TrainOutputs({m["key"]: tmp_path / "batch" / m["key"] for m in members}, tmp_path / "batch")
+    together = train_patterns([], TINY_DEFAULT, cfg, windows, out, members=members)
+    for m in members:
+        solo_cfg = dataclasses.replace(cfg, lr=m["lr"], weight_decay=m["weight_decay"])
+        alone = train(m["pattern"], TINY_DEFAULT, solo_cfg, windows, tmp_path / f"alone-{m['key']}")
+        assert together[m["key"]]["pattern"] == m["pattern"]
+        assert together[m["key"]]["best_epoch"] == alone["best_epoch"]
+        assert together[m["key"]]["best_val_loss"] == pytest.approx(alone["best_val_loss"], rel=1e-4)
+        np.testing.assert_allclose(val_predictions(tmp_path / "batch" / m["key"] / "model.ckpt", m["pattern"], windows),
+                                   val_predictions(tmp_path / f"alone-{m['key']}" / "model.ckpt", m["pattern"], windows),
+                                   rtol=1e-4, atol=1e-5)
+    ckpt = torch.load(tmp_path / "batch" / "t1" / "model.ckpt", weights_only=False)
+    assert ckpt["hyper_parameters"]["train"]["lr"] == 3e-3 and ckpt["hyper_parameters"]["pattern"] == "missing-2-4"
+    with pytest.raises(ConfigError, match="adam or adamw"):
+        train_patterns([], TINY_DEFAULT, dataclasses.replace(cfg, optimizer="rmsprop"), windows,
+                       TrainOutputs({m["key"]: tmp_path / "r" / m["key"] for m in members}, tmp_path / "r"), members=members)

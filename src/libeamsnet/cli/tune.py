@@ -36,6 +36,8 @@ def main(argv=None):
     p.add_argument("--storage", help="journal:PATH | sqlite:///PATH | postgresql://... (default: optuna.storage)")
     p.add_argument("--seed", type=int, help="sampler seed (default: optuna.sampler_seed)")
     p.add_argument("--epochs", type=int, help="epochs cap of a trial (default: optuna.epochs)")
+    p.add_argument("--batch-trials", type=int, help="trials asked at once; those differing only in lr / weight decay "
+                                                    "train as one stack (default: optuna.batch_trials)")
     p.add_argument("--windows", default="data/windows", help="folder with train.npz, val.npz (norm.json)")
     p.add_argument("--apply", metavar="BEST_YAML",
                    help="print the `dvc exp run` -S flags of a best-parameters file and exit")
@@ -59,7 +61,7 @@ def main(argv=None):
     raw = read_params(a.params, a.overrides)
     cfg = load_config(raw)
     flags = {"patterns": a.patterns, "trials": a.trials, "timeout_s": a.timeout, "study_name": a.study_name,
-             "storage": a.storage, "sampler_seed": a.seed, "epochs": a.epochs}
+             "storage": a.storage, "sampler_seed": a.seed, "epochs": a.epochs, "batch_trials": a.batch_trials}
     given = {k: v for k, v in flags.items() if v is not None}
     if given:  # through the loader again: the same checks and messages as params.yaml values
         cfg = build(OptunaConfig, {**dataclasses.asdict(cfg), **given}, "command line [optuna]")

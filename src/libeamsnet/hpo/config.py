@@ -115,6 +115,8 @@ class OptunaConfig:
     hyperband_reduction_factor: int = 3
     heartbeat_s: int = 30  # RDB storages: trial heartbeat; a trial silent for 2x this is failed
     compile_optimizer: bool = False  # trials: compiled RMSprop step (recompiles for every new lr)
+    batch_trials: int = 1  # > 1: ask this many trials at once and train those that differ only in lr and
+    #                        weight decay (adam/adamw) as one stack (hpo/batch.py; no pruning inside a stack)
     best_params_out: str = "optuna/best-{pattern}.yaml"  # relative paths: to the repository root
     plots_dir: str = "optuna/plots/{study}"
     plots: bool = True
@@ -131,6 +133,7 @@ class OptunaConfig:
             require(p in PATTERN_NAMES, "patterns", f"unknown pattern {p!r} (known: {list(PATTERN_NAMES)})")
         require(len(set(self.patterns)) == len(self.patterns), "patterns", f"has duplicates: {self.patterns}")
         require(self.trials >= 0, "trials", f"must be >= 0, got {self.trials}")
+        require(self.batch_trials >= 1, "batch_trials", f"must be >= 1 (1: one trial at a time), got {self.batch_trials}")
         require(math.isfinite(self.timeout_s) and self.timeout_s >= 0, "timeout_s", f"must be >= 0, got {self.timeout_s}")
         require(self.trials > 0 or self.timeout_s > 0, "trials", "trials: 0 (unbounded) needs a timeout_s > 0")
         require(self.epochs >= 1, "epochs", f"must be >= 1, got {self.epochs}")

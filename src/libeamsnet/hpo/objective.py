@@ -115,11 +115,18 @@ class TrialRunner:
     ran: list[int] = field(default_factory=list)  # trial numbers run by this worker
 
     def __call__(self, trial) -> float:
+        return self.run(trial, suggest(trial, self.cfg.space))
+
+    def configs(self, sample: dict):
+        """(model_cfg, train_cfg) of a trial's sample (the trials' fixed settings applied)."""
+        return apply_sample(sample, self.model_cfg, self.train_cfg, epochs=self.cfg.epochs, progress_bar=False,
+                            resume=False, compile_optimizer=self.cfg.compile_optimizer)
+
+    def run(self, trial, sample: dict) -> float:
+        """Train and score one trial alone (with pruning)."""
         self.ran.append(trial.number)
         trial.set_user_attr("worker", self.worker.as_attr())
-        sample = suggest(trial, self.cfg.space)
-        m_cfg, t_cfg = apply_sample(sample, self.model_cfg, self.train_cfg, epochs=self.cfg.epochs,
-                                    progress_bar=False, resume=False, compile_optimizer=self.cfg.compile_optimizer)
+        m_cfg, t_cfg = self.configs(sample)
         run_id, loggers = None, []
         if self.tracking is not None:
             run_id = self.tracking.start_trial(trial.number, self.pattern.name, sample, m_cfg, t_cfg, self.worker.label)

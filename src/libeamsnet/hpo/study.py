@@ -154,8 +154,13 @@ def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, s
     if runner.trial_dir is not None:
         runner.trial_dir.mkdir(parents=True, exist_ok=True)
     try:
-        study.optimize(runner, n_trials=cfg.trials or None, timeout=cfg.timeout_s or None, catch=(TrialFailed,),
-                       gc_after_trial=True)
+        if cfg.batch_trials > 1:
+            from .batch import optimize_batched
+
+            optimize_batched(study, runner, cfg.trials, cfg.timeout_s, cfg.batch_trials)
+        else:
+            study.optimize(runner, n_trials=cfg.trials or None, timeout=cfg.timeout_s or None, catch=(TrialFailed,),
+                           gc_after_trial=True)
     except KeyboardInterrupt:
         if tracking is not None:
             tracking.kill()

@@ -24,14 +24,14 @@ import torch.nn.functional as F
 from lightning.pytorch import LightningModule
 from torch import nn
 
-from ..errors import LibeamsnetError
+from ..errors import ConfigError, LibeamsnetError
 from ..patterns import get_pattern
 from .components.dropout import use_fast_dropout
 from .components.optimizers import build_optimizer
 from .config import ModelConfig
 from .net import LiBeamsNet
 from .schedule import lr_factor
-from .stack import StackedNets, clip_per_network, group_patterns
+from .stack import StackedNets, clip_per_network
 
 
 class TrainingDiverged(LibeamsnetError, FloatingPointError):
@@ -49,28 +49,49 @@ def make_net(cfg: ModelConfig, pattern, seed: int, norm: dict | None, fast_dropo
     return net
 
 
+def group_members(members: list[dict]) -> list[list[dict]]:
+    """Members whose networks have the same shape, in order (stack.group_patterns for members)."""
+    groups: dict[tuple[int, int], list[dict]] = {}
+    for m in members:
+        p = get_pattern(m["pattern"])
+        groups.setdefault((len(p.available), len(p.missing)), []).append(m)
+    return list(groups.values())
+
+
 class StackModule(LightningModule):
     """hparams: ``patterns`` (names), ``model`` (ModelConfig fields), ``train`` (TrainConfig fields),
-    ``norm`` (window statistics when the model normalises). Saved in every checkpoint."""
+    ``norm`` (window statistics when the model normalises), ``members`` (None: one network per pattern,
+    keyed by its name; else [{"key", "pattern", "lr", "weight_decay"}]: several networks, possibly of one
+    pattern, each with its own learning rate and weight decay - the batched Optuna trials). Saved in
+    every checkpoint."""
 
-    def __init__(self, patterns: list[str], model: dict, train: dict, norm: dict | None = None):
+    def __init__(self, patterns: list[str], model: dict, train: dict, norm: dict | None = None,
+                 members: list[dict] | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.automatic_optimization = False
         self.cfg, self.tc = ModelConfig(**model), dict(train)
-        pats = [get_pattern(p) for p in patterns]
-        self.groups = group_patterns(pats)
+        members = [{"key": p, "pattern": p} for p in patterns] if members is None else members
+        members = [{"lr": self.tc["lr"], "weight_decay": self.tc["weight_decay"], **m} for m in members]
+        self.pattern_of = {m["key"]: get_pattern(m["pattern"]) for m in members}
+        grouped = group_members(members)
+        self.groups = [[self.pattern_of[m["key"]] for m in g] for g in grouped]
         self.stacks = nn.ModuleList([
             StackedNets([make_net(self.cfg, p, self.tc["seed"], norm, self.tc["fast_dropout"]) for p in g])
             for g in self.groups])
         for i, g in enumerate(self.groups):
             self.register_buffer(f"avail_{i}", torch.tensor([p.available_idx for p in g]), persistent=False)
             self.register_buffer(f"missing_{i}", torch.tensor([p.missing_idx for p in g]), persistent=False)
-        self.where = {p.name: (i, k) for i, g in enumerate(self.groups) for k, p in enumerate(g)}
-        self.history: dict[str, list[dict]] = {p: [] for p in patterns}
+        self.where = {m["key"]: (i, k) for i, g in enumerate(grouped) for k, m in enumerate(g)}
+        self.member_hp = {m["key"]: (float(m["lr"]), float(m["weight_decay"])) for m in members}
+        # one learning rate and weight decay for all: the optimizer's own (today's path, bit for bit)
+        self.per_member = len(set(self.member_hp.values())) > 1
+        self._hp_vec = [torch.tensor([self.member_hp[m["key"]] for m in g], dtype=torch.float32) for g in grouped]
+        self.history: dict[str, list[dict]] = {m["key"]: [] for m in members}
         self.best: dict[str, dict] = {}  # pattern -> {"epoch", "val_loss", "state"}
         self.stopped: dict[str, int] = {}  # pattern -> the epoch its early stopping ended it
-        self.bad_epochs: dict[str, int] = {p: 0 for p in patterns}
+        self.diverged: dict[str, int] = {}  # member -> the epoch its loss became NaN/inf (per_member only)
+        self.bad_epochs: dict[str, int] = {m["key"]: 0 for m in members}
         self.history_start: int | None = None
         self._val_batch = None
         self._reset_epoch()
@@ -80,7 +101,7 @@ class StackModule(LightningModule):
         """Network ``pattern`` as a plain, eval-mode LiBeamsNet with its current weights."""
         i, k = self.where[pattern]
         with torch.device("meta"):  # no weight initialisation (and no draw from the random stream)
-            net = LiBeamsNet(self.cfg, get_pattern(pattern))
+            net = LiBeamsNet(self.cfg, self.pattern_of[pattern])
         net.load_state_dict(self.stacks[i].state_of(k), assign=True)
         return net.eval()
 
@@ -106,15 +127,44 @@ class StackModule(LightningModule):
         if compile_ok and tc["optimizer"] == "rmsprop":
             print("train: the first optimizer step compiles the fused RMSprop kernel (torch.compile: a few seconds "
                   "with a warm cache, 10-20 s the first time on a machine)", flush=True)
+        if self.per_member:  # the step at lr 1 without decay, then scaled per network (_member_step)
+            if tc["optimizer"] not in ("adam", "adamw"):
+                raise ConfigError("[train]", "optimizer", f"networks with their own learning rates (batched trials) "
+                                  f"need adam or adamw, got {tc['optimizer']!r}")
+            return build_optimizer(tc["optimizer"], self.parameters(), 1.0, 0.0, False)
         return build_optimizer(tc["optimizer"], self.parameters(), tc["lr"], tc["weight_decay"], compile_ok)
 
     def _set_lr(self, opt) -> float:
         steps = max(1, self.trainer.estimated_stepping_batches) * self.tc["steps_per_batch"]
         factor = lr_factor(self.tc["scheduler"], self._step, steps, self.tc["warmup_epochs"] / max(self.tc["epochs"], 1))
+        self._factor = factor
         lr = self.tc["lr"] * factor
         for g in opt.param_groups:
-            g["lr"] = lr
+            g["lr"] = 1.0 if self.per_member else lr
         return lr
+
+    def _member_step(self, lopt) -> None:
+        """One optimizer step with each network's learning rate and weight decay. Adam's and AdamW's
+        update does not depend on the learning rate, so the step at lr 1 gives it: p = p0 + lr (p1 - p0);
+        AdamW's decoupled decay is p0 (1 - lr wd) before that, Adam's L2 decay enters the gradient."""
+        adamw = self.tc["optimizer"] == "adamw"
+        before = []
+        with torch.no_grad():
+            for st, hp in zip(self.stacks, self._hp_vec):
+                ps = list(st.parameters())
+                before.append([p.detach().clone() for p in ps])
+                if not adamw:
+                    for p in ps:
+                        if p.grad is not None:
+                            p.grad.add_(hp[:, 1].view(-1, *[1] * (p.ndim - 1)).to(p) * p)
+        lopt.step()
+        with torch.no_grad():
+            for st, hp, b0 in zip(self.stacks, self._hp_vec, before):
+                for p, b in zip(st.parameters(), b0):
+                    shape = (-1, *[1] * (p.ndim - 1))
+                    lr = (hp[:, 0] * self._factor).view(shape).to(p)
+                    start = b * (1 - lr * hp[:, 1].view(shape).to(p)) if adamw else b
+                    p.copy_(start + lr * (p - b))
 
     def training_step(self, batch, batch_idx):
         acc, gyro, beams4, target4 = batch
@@ -127,7 +177,10 @@ class StackModule(LightningModule):
             self.manual_backward(torch.cat(losses).sum())
             norms = [clip_per_network(list(st.parameters()), self.tc["grad_clip"]) for st in self.stacks]
             self._lr = self._set_lr(lopt)
-            lopt.step()
+            if self.per_member:
+                self._member_step(lopt)
+            else:
+                lopt.step()
             self._step += 1
             n = target4[sl].shape[0]
             self._sums.append((torch.cat(losses).detach(), n, torch.cat(norms).detach()))
@@ -148,7 +201,7 @@ class StackModule(LightningModule):
         self._sums: list[tuple[torch.Tensor, int, torch.Tensor]] = []
         self._val_sse: list[torch.Tensor] = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups]
         self._val_n = 0
-        self._lr = float("nan")
+        self._lr = self._factor = float("nan")
 
     def on_train_start(self) -> None:
         self.history_start = len(next(iter(self.history.values())))
@@ -221,11 +274,15 @@ class StackModule(LightningModule):
         epoch = self.current_epoch + 1
         for j, p in enumerate(self.where):
             if not math.isfinite(losses[j]) and p not in self.stopped:
-                raise TrainingDiverged(f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)")
+                if not self.per_member:
+                    raise TrainingDiverged(f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)")
+                # a batched trial's network: stopped alone (its NaNs stay in its own slices of the stack)
+                self.diverged[p] = self.stopped[p] = epoch
+            lr = self.member_hp[p][0] * self._factor if self.per_member else self._lr
             rec = {"epoch": epoch, "train_loss": losses[j], "val_loss": None if val is None else val[p],
-                   "train_time_s": round(self._train_time, 4), "lr": self._lr, "grad_norm": norms[j]}
-            if val is not None and self._val_batch is not None:
-                rec["dead_fraction"] = dead_fractions(self.net(p), *self._val_batch, get_pattern(p))
+                   "train_time_s": round(self._train_time, 4), "lr": lr, "grad_norm": norms[j]}
+            if val is not None and self._val_batch is not None and p not in self.diverged:
+                rec["dead_fraction"] = dead_fractions(self.net(p), *self._val_batch, self.pattern_of[p])
                 self._early_stopping(p, epoch, val[p])
             self.history[p].append(rec)
         if self.stopped and len(self.stopped) == len(self.where):
@@ -275,7 +332,7 @@ class StackModule(LightningModule):
         out = {}
         for i in range(len(self.stacks)):
             pred = self.forward_group(i, acc, gyro, beams4)
-            out.update({p.name: pred[k] for k, p in enumerate(self.groups[i])})
+            out.update({key: pred[k] for key, (j, k) in self.where.items() if j == i})
         return out
 
     # ------------------------------------------------------------------------------ checkpoints

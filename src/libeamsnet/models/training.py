@@ -195,13 +195,16 @@ def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool,
     }
 
 
-def save_model_checkpoint(path: Path, pattern: str, module, state: dict) -> None:
-    """One pattern's weights as a checkpoint ``checkpoint.read_checkpoint`` / ``load_model`` reads."""
+def save_model_checkpoint(path: Path, key: str, module, state: dict) -> None:
+    """One network's weights (``key``: its pattern, or its member key) as a checkpoint
+    ``checkpoint.read_checkpoint`` / ``load_model`` reads, with its own learning rate and weight decay."""
     import torch
 
-    hp = {"pattern": pattern, "model": dict(module.hparams["model"]), "train": dict(module.hparams["train"])}
+    lr, wd = module.member_hp[key]
+    hp = {"pattern": module.pattern_of[key].name, "model": dict(module.hparams["model"]),
+          "train": {**dict(module.hparams["train"]), "lr": lr, "weight_decay": wd}}
     ckpt = {"hyper_parameters": hp, "state_dict": {f"model.{k}": v for k, v in state.items()},
-            "libeamsnet_history": list(module.history[pattern])}
+            "libeamsnet_history": list(module.history[key])}
     with atomic_path(path, suffix=".ckpt") as tmp:
         torch.save(ckpt, tmp)
 
@@ -243,8 +246,11 @@ def _write_models(module, out: TrainOutputs) -> None:
 
 
 def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_cfg: TrainConfig,
-                   windows_dir: str | Path, out: TrainOutputs, *, callbacks=(), logger=False) -> dict[str, dict]:
-    """Train the networks of ``patterns`` in one stack (see the module docstring); -> {pattern: metrics}:
+                   windows_dir: str | Path, out: TrainOutputs, *, callbacks=(), logger=False,
+                   members: list[dict] | None = None) -> dict[str, dict]:
+    """Train the networks of ``patterns`` in one stack (see the module docstring); ``members``: instead,
+    several networks keyed by name, each {"key", "pattern", "lr", "weight_decay"} (batched Optuna trials;
+    ``out`` keyed by those names). -> {pattern or key: metrics}:
     best_val_loss, best_epoch (1-based; the weights in model.ckpt), epochs_run, epochs_this_run,
     resumed_from_epoch, early_stopped, train_loss / val_loss (last epoch), dead_fraction_last_layer,
     samples_per_s (training samples per second, per network, this run), wall_time_s, n_train, n_val."""
@@ -256,6 +262,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
 
     t_start = time.perf_counter()
     names = [get_pattern(p).name if isinstance(p, str) else p.name for p in patterns]
+    if members is not None:
+        patterns, names = sorted({m["pattern"] for m in members}), [m["key"] for m in members]
     _check(model_cfg, "model")  # dataclasses built in code never went through the loader's check
     _check(train_cfg, "train")
     windows_dir = Path(windows_dir)
@@ -265,7 +273,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
                           steps_per_batch=train_cfg.steps_per_batch)
     dm.setup("fit")
     norm = read_norm(windows_dir) if model_cfg.normalize else None
-    hp = {"patterns": names, "model": asdict(model_cfg), "train": asdict(train_cfg), "norm": norm}
+    hp = {"patterns": names if members is None else patterns, "model": asdict(model_cfg), "train": asdict(train_cfg),
+          "norm": norm, "members": members}
     ckpt_path = _resume_from(out, names, hp, train_cfg)
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
@@ -288,8 +297,10 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         m = summarize_history(p, module.history[p], start, ckpt_path is not None, module.stopped.get(p))
         if p in module.best:  # the weights model.ckpt holds (epoch 0: the ridge start, see _epoch_zero)
             m.update(best_val_loss=module.best[p]["val_loss"], best_epoch=module.best[p]["epoch"])
-        out[p] = {"pattern": p, **m, "samples_per_s": speed, "wall_time_s": wall, "n_train": dm.n_train,
-                  "n_val": dm.n_val}
+        out[p] = {"pattern": module.pattern_of[p].name, **m, "samples_per_s": speed, "wall_time_s": wall,
+                  "n_train": dm.n_train, "n_val": dm.n_val}
+        if p in module.diverged:  # members only: the others went on
+            out[p]["diverged_epoch"] = module.diverged[p]
     return out
 
 
