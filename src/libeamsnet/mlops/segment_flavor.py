@@ -90,6 +90,20 @@ def save_bundle(path, b: Bundle) -> Path:
     return path
 
 
+def bundle_digest(b: Bundle) -> str:
+    """sha256 of the bundle's files (names and bytes): equal for equal models (the registry reuses a
+    version of the same bundle and scores instead of adding one per stage run)."""
+    import hashlib
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = save_bundle(Path(tmp) / "bundle", b)
+        h = hashlib.sha256()
+        for f in sorted(p for p in d.rglob("*") if p.is_file()):
+            h.update(f.relative_to(d).as_posix().encode() + b"\0")
+            h.update(f.read_bytes())
+        return h.hexdigest()
+
+
 def load_bundle(path) -> Bundle:
     path = Path(path)
     if not (path / BUNDLE_FILE).is_file():

@@ -19,7 +19,7 @@ import numpy as np
 from ..evaluation.outage import _seconds
 from ..patterns import PATTERN_NAMES
 from . import registry
-from .segment_flavor import Bundle, log_segment_model, make_bundle
+from .segment_flavor import Bundle, bundle_digest, log_segment_model, make_bundle
 from .store import store_lock, with_retry
 
 DESCRIPTIONS = {
@@ -60,18 +60,38 @@ def scores(key: str, summary: dict) -> dict:
             "test_mmse_rmse": mean([m["rmse"] for _, m in rows])}
 
 
+DIGEST_TAG = "bundle_sha256"
+
+
+def _same(client, name: str, data_source: str, digest: str, sc: dict):
+    """An existing version of the same bundle with the same scores, or None."""
+    want = {k: registry._vaf_tag(sc.get(k)) for k in ("test_vaf", "test_rmse", "test_mmse_rmse")}
+    for v in registry.versions(client, name):
+        t = v.tags
+        if t.get(DIGEST_TAG) == digest and t.get("data_source") == data_source and all(t.get(k) == x for k, x in want.items()):
+            return v
+    return None
+
+
 def register(side, key: str, bundle: Bundle, summary: dict, data_source: str, params_flat: dict) -> str:
-    """Log the bundle into a child run of the side experiment and register it -> the version."""
+    """Log the bundle into a child run of the side experiment and register it -> the version; a version of
+    the same bundle (``bundle_digest``) with the same scores and data source is reused (a rerun of the
+    stage adds none)."""
     t = side.tracker
     name = registry.model_name(key)
+    sc = scores(key, summary)
+    digest = bundle_digest(bundle)
+    same = _same(t.client, name, data_source, digest, sc)
+    if same is not None:
+        return str(same.version)
     desc = DESCRIPTIONS[key.split("-")[0]].format(p=key.removeprefix("history-"))
     run = side.child(f"model {key}", "segment-model", key, params_flat)
-    sc = scores(key, summary)
     t.log_metrics(run, {k: v for k, v in sc.items() if v is not None})
     t.write(registry.ensure_registered_model, t.client, name, key, desc)
     with store_lock(t.uri), t.active_run(run):
         info = with_retry(log_segment_model, bundle, run_id=run, metadata={"data_source": data_source})
         mv = registry.register_version(run, info.model_uri, key, sc, data_source, "test", client=t.client)
+        t.write(t.client.set_model_version_tag, name, str(mv.version), DIGEST_TAG, digest)
     t.finish_run(run)
     return str(mv.version)
 

@@ -64,6 +64,8 @@ def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     register(side, "history-missing-2-4", hist, summary(), src, {})
     rows = registry.promote(["ekf", "history-missing-2-4"], src, side.tracker.client)
     assert [r.action for r in rows] == ["first champion", "first champion"] and v1 == "1"
+    # the same bundle with the same scores again (a rerun of the stage): no new version
+    assert register(side, "ekf", make_bundle("ekf", 20.0, short.cfg()), summary(), src, {}) == "1"
     # a newer filter whose RMSE is 20 % worse is blocked although its VAF is higher
     register(side, "ekf", make_bundle("ekf", 20.0, short.cfg()), summary(ekf_rmse=0.06, ekf_vaf=99.5), src, {})
     row = registry.promote(["ekf"], src, side.tracker.client)[0]
