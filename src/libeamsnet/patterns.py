@@ -45,3 +45,13 @@ def get_pattern(name: str) -> Pattern:
         if p.name == name:
             return p
     raise ConfigError("pattern", name, f"not one of the ten missing-beam patterns {list(PATTERN_NAMES)}")
+
+
+def labels(beams) -> "np.ndarray":
+    """Per ping of ``beams`` (N, 4), NaN = absent, the name of the beams it lacks: ``missing-none``,
+    ``missing-2``, ``missing-2-4``, ... (the ten patterns' names where they apply)."""
+    import numpy as np
+
+    present = np.isfinite(np.asarray(beams, dtype=np.float64))
+    names = ["missing-" + ("-".join(str(i + 1) for i in range(4) if not row[i]) or "none") for row in present]
+    return np.array(names, dtype="<U16")

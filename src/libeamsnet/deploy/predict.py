@@ -57,11 +57,11 @@ from ..data.windowing import WindowConfig, gather_windows, window_starts
 from ..errors import DataError
 from ..io import load_npz, write_json
 from ..models.inference import predict_missing
-from ..patterns import PATTERN_NAMES, get_pattern
+from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
-from .prediction import FLAGS, OUTPUT_COLUMNS, PATHS, Prediction, pattern_label
+from .prediction import FLAGS, OUTPUT_COLUMNS, PATHS, Prediction
 from .recording import Recording, read_recording, recording_from_split, save_recording, write_recording_csv
 
 # the user-facing names of `from libeamsnet.deploy import predict`
@@ -144,7 +144,7 @@ class _Work:
     def start(cls, rec: Recording, H: np.ndarray) -> "_Work":
         n = len(rec.beams)
         present = ~np.isnan(rec.beams)
-        return cls(rec, H, present, np.array([pattern_label(p) for p in present], dtype="<U16"),
+        return cls(rec, H, present, labels(rec.beams),
                    np.full((n, 3), np.nan), np.full((n, 4), np.nan), np.full(n, "none", dtype="<U5"),
                    np.full(n, "", dtype="<U21"), np.full(n, "", dtype="<U16"), np.full(n, "", dtype="<U128"))
 

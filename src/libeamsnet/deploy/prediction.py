@@ -87,8 +87,3 @@ class Prediction:
         else:
             raise DataError(path, "file", "output must be .csv or .npz")
         return path
-
-
-def pattern_label(present: np.ndarray) -> str:
-    missing = [str(i + 1) for i in range(4) if not present[i]]
-    return "missing-" + ("-".join(missing) if missing else "none")

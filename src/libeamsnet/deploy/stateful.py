@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..nav.rule import Rule
-from ..nav.segment import Learned, Segment, labels, outage_clock, run_method
-from ..patterns import PATTERN_NAMES
+from ..nav.segment import Learned, Segment, outage_clock, run_method
+from ..patterns import PATTERN_NAMES, labels
 from ..physics.beams import beam_matrix
 from .champions import PredictError
 from .prediction import Prediction
@@ -104,12 +104,12 @@ def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: floa
             uri[lab == p] = u
         return v, uri
     if method == "libeamsnet":
-        learned = Learned(beam_matrix(tilt))
-        for p in sorted(set(labels(seg.beams)) & set(PATTERN_NAMES)):
+        learned, lab = Learned(beam_matrix(tilt)), labels(seg.beams)
+        for p in sorted(set(lab) & set(PATTERN_NAMES)):
             lm = champions.get(p) if champions is not None else None
             if lm is not None:
                 learned.networks[p] = lm.serving.model
-                uri[labels(seg.beams) == p] = lm.uri
+                uri[lab == p] = lm.uri
         return run_method("libeamsnet", seg, None, learned), uri
     raise PredictError(f"method must be one of {list(SEGMENT_METHODS) + ['libeamsnet']}, got {method!r}")
 

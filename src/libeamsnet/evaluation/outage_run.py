@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..data.rawdata import RawSplit
-from ..data.windowing import WindowConfig, gather_windows, window_starts
+from ..data.windowing import WindowConfig
 from ..models.inference import model_velocity, predict_missing
 from ..nav.ekf import run_filter
+from ..nav.segment import Learned as SegmentLearned, Segment, network_beams as segment_beams
 from ..patterns import PATTERN_NAMES, get_pattern
 from ..physics.beams import least_squares
 from .outage import (NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked,
@@ -50,22 +51,17 @@ def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray
 
 def network_beams(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: str, ctx: Context) -> np.ndarray:
     """The missing beams (len(pings), n_missing) regressed by the pattern's network at ``pings`` (its 1-s
-    IMU window by the training alignment); NaN without a network or a full window."""
-    p = get_pattern(pattern)
-    out = np.full((len(pings), len(p.missing_idx)), np.nan)
-    net = ctx.models.get(pattern)
-    if net is None:
+    IMU window by the training alignment); NaN without a network or a full window. Mission by mission
+    through nav.segment.network_beams (what predict runs)."""
+    out = np.full((len(pings), len(get_pattern(pattern).missing_idx)), np.nan)
+    if pattern not in ctx.models:
         return out
+    learned = SegmentLearned(ctx.H, ctx.window, {pattern: ctx.models[pattern]})
     for m in np.unique(raw.dvl_mission[pings]):
-        imu_idx = np.flatnonzero(raw.imu_mission == m)
-        dvl_idx = np.flatnonzero(raw.dvl_mission == m)
+        imu_sel, dvl_idx = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
         rows = np.flatnonzero(raw.dvl_mission[pings] == m)
-        starts, valid = window_starts(raw.imu_time[imu_idx], raw.dvl_time[dvl_idx], ctx.window)
-        local = np.searchsorted(dvl_idx, pings[rows])
-        ok = valid[local]
-        acc, gyro = gather_windows(raw.imu[imu_idx], starts[local[ok]], ctx.window.length)
-        meas = beams[pings[rows[ok]]]
-        out[rows[ok]] = predict_missing(net, acc, gyro, meas[:, p.available_idx].astype(np.float32))
+        seg = Segment(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl_idx], beams[dvl_idx])
+        out[rows] = segment_beams(seg, learned, pattern, np.searchsorted(dvl_idx, pings[rows]))
     return out
 
 

@@ -27,7 +27,7 @@ from ..errors import DataError
 from ..models.dead_reckoning import dead_reckoned_beams, mission_history
 from ..models.history import Geometry, predict_history
 from ..models.inference import predict_missing
-from ..patterns import PATTERN_NAMES, get_pattern
+from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.beams import least_squares
 from .config import FilterConfig
 from .ekf import run_filter
@@ -60,13 +60,6 @@ class Learned:
     geometry: Geometry | None = None  # the history networks' dead reckoning (vehicle + tilt)
     debias: dict = field(default_factory=dict)  # pattern -> s: hybrid minus the network's error over the full pings
                                                 # this long before each outage (outage.hybrid_debias_s)
-
-
-def labels(beams: np.ndarray) -> np.ndarray:
-    """Per ping the missing beams' pattern name: ``missing-none``, ``missing-2``, ``missing-2-4``, ..."""
-    present = np.isfinite(beams)
-    names = ["missing-" + ("-".join(str(i + 1) for i in range(4) if not row[i]) or "none") for row in present]
-    return np.array(names, dtype="<U16")
 
 
 def outage_clock(beams: np.ndarray, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,8 +14,8 @@ from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
 from libeamsnet.mlops.segment_flavor import (frame_segment, load_bundle, make_bundle, save_bundle, segment_frame)
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.nav.rule import Rule, load_rule
-from libeamsnet.nav.segment import Learned, Segment, labels, outage_clock, run_method
-from libeamsnet.patterns import get_pattern
+from libeamsnet.nav.segment import Learned, Segment, outage_clock, run_method
+from libeamsnet.patterns import get_pattern, labels
 from libeamsnet.physics.beams import beam_matrix, least_squares
 
 H = beam_matrix(20.0)
