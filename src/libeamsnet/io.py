@@ -184,6 +184,21 @@ def _column_indices(path: Path, header: list[str], columns: tuple[str, ...]) -> 
     return idx
 
 
+def _header(path: Path) -> list[str]:
+    with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a BOM must not rename column 1
+        return next(csv.reader([f.readline()]), [])
+
+
+def csv_has_columns(path: str | os.PathLike, columns: tuple[str, ...]) -> bool:
+    """Whether the CSV's header names each of ``columns`` exactly once, by the rules of
+    ``read_csv_columns`` (case, spaces, ``_`` and units in brackets ignored)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    header = _header(path)
+    return all(sum(_matches(col, h) for h in header) == 1 for col in columns)
+
+
 def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_nan: bool = False,
                      increasing: str | None = None) -> np.ndarray:
     """(rows, len(columns)) float64. Empty cells and ``nan`` are NaN, allowed only with ``allow_nan``;
@@ -193,9 +208,7 @@ def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_na
     path = Path(path)
     if not path.is_file():
         raise errors.DataError(path, "file", "does not exist")
-    with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a BOM must not rename column 1
-        header = next(csv.reader([f.readline()]), [])
-    idx = _column_indices(path, header, columns)
+    idx = _column_indices(path, _header(path), columns)
     try:  # pandas' C parser: ~0.1 s for 40,000 rows
         frame = pd.read_csv(path, usecols=idx, encoding="utf-8-sig", dtype=np.float64,
                             keep_default_na=False, na_values=["", "nan", "NaN"], skip_blank_lines=True)

@@ -311,3 +311,24 @@ def test_cli_in_a_fresh_process_uses_only_the_given_store(champions, tmp_path):
     assert not (tmp_path / "mlflow.db").exists()
     z = np.load(tmp_path / "out.npz")
     assert set(z["path"]) == {"ls4", "ls3", "model", "none"} and (tmp_path / "exp" / "model.pt").is_file()
+
+
+def test_the_attitude_channel_round_trips_through_npz_and_csv(tmp_path):
+    """A recording's attitude (roll, pitch, yaw per DVL sample) is written and read back by both formats;
+    the CSV columns are found by the reader's name rules (units in brackets, case)."""
+    rec, _ = make_recording(n_cycles=1, extra=False)
+    att = np.column_stack([np.linspace(-0.1, 0.1, len(rec.dvl_time)), np.zeros(len(rec.dvl_time)),
+                           np.linspace(0, 3, len(rec.dvl_time))])
+    rec = predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time, attitude=att)
+    predict.save_recording(rec, tmp_path / "rec.npz")
+    np.testing.assert_array_equal(predict.read_recording(tmp_path / "rec.npz").attitude, att)
+    predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
+    np.testing.assert_allclose(predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl.csv").attitude, att,
+                               rtol=1e-8)
+    text = (tmp_path / "dvl.csv").read_text().split("\n", 1)
+    (tmp_path / "dvl2.csv").write_text(text[0].replace("roll", "Roll [rad]").replace("yaw", "YAW") + "\n" + text[1])
+    np.testing.assert_allclose(predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl2.csv").attitude, att,
+                               rtol=1e-8)
+    predict.write_recording_csv(predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time),
+                                tmp_path / "i3.csv", tmp_path / "d3.csv")
+    assert predict.read_recording(tmp_path / "i3.csv", tmp_path / "d3.csv").attitude is None

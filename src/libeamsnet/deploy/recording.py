@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..io import atomic_path, load_npz, read_csv_columns, save_npz
+from ..io import atomic_path, csv_has_columns, load_npz, read_csv_columns, save_npz
 
 IMU_COLUMNS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
 BEAM_COLUMNS = ("beam_1", "beam_2", "beam_3", "beam_4")
@@ -107,21 +107,11 @@ def read_recording(path: str | os.PathLike, dvl_path: str | os.PathLike | None =
             raise DataError(path, "dvl", "a CSV recording is two files: the IMU CSV and the DVL (beams) CSV "
                                          "(libeamsnet predict --input imu.csv --dvl dvl.csv)")
         imu = read_csv_columns(path, ("time", *IMU_COLUMNS), allow_nan=True)
-        with_att = _has_columns(Path(dvl_path), ATTITUDE_COLUMNS)
+        with_att = csv_has_columns(dvl_path, ATTITUDE_COLUMNS)
         dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * with_att]), allow_nan=True)
         return Recording(imu[:, 1:], imu[:, 0], dvl[:, 1:5], dvl[:, 0], f"{path} + {dvl_path}",
                          dvl[:, 5:8] if with_att else None).validate()
     raise DataError(path, "file", "expected a .npz recording or an IMU .csv with a DVL .csv (docs/usage.md)")
-
-
-def _has_columns(path: Path, columns: tuple[str, ...]) -> bool:
-    import csv
-
-    if not path.is_file():
-        return False
-    with open(path, newline="", encoding="utf-8-sig") as f:
-        header = [c.strip() for c in next(csv.reader([f.readline()]), [])]
-    return all(c in header for c in columns)
 
 
 def write_recording_csv(rec: Recording, imu_path: str | os.PathLike, dvl_path: str | os.PathLike) -> None:
