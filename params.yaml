@@ -233,3 +233,4 @@ optuna:                          # hyperparameter studies: libeamsnet tune (docs
     skip: [true, false]                                   # model.skip: the linear skip path (false: no ridge start)
     pool: [1, 5, 10]                                      # model.pool
     scheduler: [none, cosine]                             # train.scheduler
+    norm: [none, layer]                                   # model.norm: LayerNorm before each hidden ReLU

@@ -31,7 +31,7 @@ from libeamsnet.models.config import load_model_config, load_train_config
 
 REPO = Path(__file__).resolve().parents[1]
 FIXED = ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats", "skip", "pool",
-         "scheduler")
+         "scheduler", "norm")
 
 
 def run(batch: int, a, tmp: Path, tag: str) -> dict:

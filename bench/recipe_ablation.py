@@ -4,7 +4,7 @@
 Per pattern and variant: validation speed RMSE of the network (after LS), of the ``linear`` ridge
 reference and of MMSE, the IMU-ablation gap (ablation RMSE / model RMSE) and the dead fraction of the
 last hidden layer. The variants are the default recipe (``models.config.RECIPES["default"]``) with one
-choice changed at a time, plus the paper recipe.
+choice changed at a time (in two rounds, see ``ROUND1``), plus the paper recipe.
 
 Usage: python bench/recipe_ablation.py [--windows data/windows] [--variants default,paper,...]
        [--epochs N] [--out bench/results/recipe_ablation.json]
@@ -32,20 +32,21 @@ from libeamsnet.patterns import PATTERN_NAMES, get_pattern
 from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
 from libeamsnet.physics.metrics import speed_metrics
 
-# name -> (model changes, train changes) on top of the default recipe
-VARIANTS = {
-    "default": ({}, {}),
-    "paper": None,  # the paper recipe as is
+# Round 1: one change at a time to the default recipe of that time, which had dropout 0.1; its best
+# change, no dropout, is today's default. Round 2: one change at a time to today's default.
+ROUND1 = {
+    "dropout-0.1": ({}, {}),  # the round-1 base itself
     "no-normalize": ({"normalize": False}, {}),
     "kaiming-init": ({"init": "kaiming_uniform"}, {}),
     "no-stats": ({"stats": False}, {}),
-    "no-skip": ({"skip": False}, {}),
+    "no-skip": ({"skip": False}, {"skip_init": "default"}),  # no path for the ridge start
     "no-fuse": ({"fuse_beams": False}, {}),
     "no-pool": ({"pool": 1}, {}),
     "paper-widths": ({"hidden": [512, 256, 64]}, {}),
-    "no-dropout": ({"dropout": 0.0}, {}),
+    "no-dropout": ({"dropout": 0.0}, {}),  # = today's default
     "dropout-0.3": ({"dropout": 0.3}, {}),
     "gelu": ({"activation": "gelu"}, {}),
+    "layernorm": ({"norm": "layer"}, {}),
     "no-ridge-start": ({}, {"skip_init": "default"}),
     "rmsprop": ({}, {"optimizer": "rmsprop", "lr": 1e-3}),
     "constant-lr": ({}, {"scheduler": "none"}),
@@ -56,6 +57,15 @@ VARIANTS = {
     "lr-5e-3": ({}, {"lr": 5e-3}),
     "lr-1e-3": ({}, {"lr": 1e-3}),
 }
+ROUND2 = {
+    "default": ({}, {}),
+    "no-dropout+layernorm": ({"norm": "layer"}, {}),
+    "no-dropout+lr-1e-3": ({}, {"lr": 1e-3}),
+    "no-dropout+wd-1e-3": ({}, {"weight_decay": 1e-3}),
+    "no-dropout+wide": ({"hidden": [512, 256]}, {}),
+}
+# name -> (model changes, train changes) on top of the default recipe; None: the paper recipe as is
+VARIANTS = {**{k: ({"dropout": 0.1, **m}, t) for k, (m, t) in ROUND1.items()}, "paper": None, **ROUND2}
 
 
 def configs(name: str, epochs: int | None) -> tuple[ModelConfig, TrainConfig]:

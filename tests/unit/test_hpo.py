@@ -142,15 +142,17 @@ def test_null_keeps_the_params_value_and_params_file_section_loads(tmp_path):
 def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
     sp = hcfg.SearchSpace()
     assert sp.normalize == [True, False] and sp.stats == [True, False] and sp.skip == [True, False]
-    assert sp.pool == [1, 5, 10] and sp.scheduler == ["none", "cosine"]
-    fixed = {"train.lr": 1e-3, "train.weight_decay": 1e-5, "model.dropout": 0.1, "train.batch_size": 64,
+    assert sp.pool == [1, 5, 10] and sp.scheduler == ["none", "cosine"] and sp.norm == ["none", "layer"]
+    fixed = {"model.norm": "layer", "train.lr": 1e-3, "train.weight_decay": 1e-5, "model.dropout": 0.1, "train.batch_size": 64,
              "model.conv_filters": 6, "train.optimizer": "adamw", "model.normalize": True, "model.stats": True,
              "model.skip": False, "model.pool": 10, "train.scheduler": "cosine",
              "model.hidden.0": 256, "model.hidden.1": 128, "model.hidden.2": 64}
     sample = space.suggest(optuna.trial.FixedTrial(fixed), sp)
     assert sample["train.skip_init"] == "default" and sample["model.pool"] == 10
     m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge"), epochs=3)
-    assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats
+    assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats and m.norm == "layer"
+    with pytest.raises(ConfigError, match="norm"):
+        hcfg.SearchSpace(norm=["none", "batch"]).check()
 
 
 # --- bad inputs fail before any training ------------------------------------------------------------
@@ -400,7 +402,7 @@ def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows,
     from libeamsnet.models.training import train
 
     fixed = {k: None for k in ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats",
-                               "skip", "pool", "scheduler")}
+                               "skip", "pool", "scheduler", "norm")}
     cfg = optuna_cfg(tmp_path, trials=4, batch_trials=4, pruner="none",
                      space={**fixed, "lr": {"low": 1e-3, "high": 5e-3, "log": True},
                             "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True}})

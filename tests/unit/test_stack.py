@@ -64,11 +64,16 @@ def test_networks_of_other_shapes_go_to_other_stacks_and_keep_their_order():
     assert [[p.name for p in g] for g in groups] == [["missing-1-2-3", "missing-2-3-4"], ["missing-2-4", "missing-1-3"]]
 
 
-def test_stacked_forward_is_each_networks_forward():
+@pytest.mark.parametrize("cfg", [TINY_DEFAULT, dataclasses.replace(TINY_DEFAULT, norm="layer")], ids=["default", "layernorm"])
+def test_stacked_forward_is_each_networks_forward(cfg):
     nets = []
     for seed, p in enumerate(["missing-2-4", "missing-1-3"]):
         torch.manual_seed(seed)
-        nets.append(LiBeamsNet(TINY_DEFAULT, get_pattern(p)).eval())
+        nets.append(LiBeamsNet(cfg, get_pattern(p)).eval())
+        with torch.no_grad():  # LayerNorm starts as the identity affine map: make it count
+            for m in nets[-1].modules():
+                if isinstance(m, torch.nn.LayerNorm):
+                    m.weight.uniform_(0.5, 1.5), m.bias.uniform_(-0.5, 0.5)
     stack = StackedNets(nets)
     stack.set_train_mode(False)
     acc, gyro, beams = torch.randn(7, 3, 100), torch.randn(7, 3, 100), torch.randn(2, 7, 2)
@@ -117,6 +122,15 @@ def test_dead_units_of_a_constructed_network():
     assert fractions[1] == 1.0 and last_layer_dead(fractions)
     assert 3 / 8 <= fractions[0] < 1.0  # at least the three forced units
     assert not last_layer_dead([0.0, 0.5])
+
+
+def test_layernorm_sits_before_each_hidden_activation_and_is_off_in_the_paper_network():
+    pattern = get_pattern("missing-1-2")
+    kinds = [type(m).__name__ for m in LiBeamsNet(dataclasses.replace(SMALL, norm="layer"), pattern).fc]
+    assert kinds == ["Flatten", "Dropout", "Linear", "LayerNorm", "ReLU", "Linear", "LayerNorm", "ReLU"]
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in LiBeamsNet(ModelConfig(), pattern).modules())
+    with pytest.raises(ConfigError, match="norm"):
+        ModelConfig(norm="batch").check()
 
 
 def test_recipe_presets_and_explicit_values(tmp_path):

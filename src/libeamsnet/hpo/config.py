@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..config import build, read_params, require
 from ..errors import ConfigError
-from ..models.config import OPTIMIZERS
+from ..models.config import NORMS, OPTIMIZERS
 from ..patterns import PATTERN_NAMES
 from ..uris import redact, scheme
 
@@ -57,6 +57,7 @@ class SearchSpace:
     skip: list[bool] | None = field(default_factory=lambda: [True, False])  # model.skip (false: train.skip_init default)
     pool: list[int] | None = field(default_factory=lambda: [1, 5, 10])  # model.pool
     scheduler: list[str] | None = field(default_factory=lambda: ["none", "cosine"])  # train.scheduler
+    norm: list[str] | None = field(default_factory=lambda: ["none", "layer"])  # model.norm (LayerNorm)
 
     def check(self) -> None:
         for name in ("lr", "weight_decay", "dropout"):
@@ -73,7 +74,7 @@ class SearchSpace:
         if self.dropout is not None:
             require(0.0 <= self.dropout.low and self.dropout.high < 1.0, "dropout",
                     f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]")
-        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler"):
+        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler", "norm"):
             choices = getattr(self, name)
             if choices is not None:
                 require(len(choices) >= 1, name, "empty list of choices (use null to keep the params.yaml value)")
@@ -86,6 +87,9 @@ class SearchSpace:
             bad = [o for o in self.optimizer if o not in OPTIMIZERS]
             require(not bad, "optimizer", f"unknown optimizer {bad[0]!r} (known: {list(OPTIMIZERS)})"
                     if bad else "")
+        if self.norm is not None:
+            bad = [n for n in self.norm if n not in NORMS]
+            require(not bad, "norm", f"unknown norm {bad[0]!r} (known: {list(NORMS)})" if bad else "")
         if self.hidden is not None:
             require(len(self.hidden) >= 1, "hidden", "needs at least one hidden layer (a list of width choices each)")
             for i, choices in enumerate(self.hidden):

@@ -31,7 +31,7 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
     for key, choices in (("train.batch_size", space.batch_size), ("model.conv_filters", space.conv_filters),
                          ("train.optimizer", space.optimizer), ("model.normalize", space.normalize),
                          ("model.stats", space.stats), ("model.skip", space.skip), ("model.pool", space.pool),
-                         ("train.scheduler", space.scheduler)):
+                         ("train.scheduler", space.scheduler), ("model.norm", space.norm)):
         if choices is not None:
             out[key] = trial.suggest_categorical(key, list(choices))
     if out.get("model.skip") is False:

@@ -22,6 +22,7 @@ PRECISIONS = ("32-true", "64-true", "16-mixed", "bf16-mixed", "16-true", "bf16-t
 
 SCHEDULERS = ("none", "cosine", "onecycle")
 INITS = ("kaiming_uniform", "torch")
+NORMS = ("none", "layer")
 
 
 @dataclass
@@ -97,8 +98,10 @@ class ModelConfig:
     skip: bool = False  # a linear path from the available beams (and the statistics) straight to the output
     fuse_beams: bool = False  # the available beams also enter the first FC layer (the paper: only the head)
     pool: int = 1  # average-pool the conv output over this many time steps before the FC layers (1: none)
+    norm: str = "none"  # none | layer: LayerNorm between each hidden Linear and its activation
 
     def check(self) -> None:
+        require(self.norm in NORMS, "norm", f"must be one of {list(NORMS)}, got {self.norm!r}")
         require(self.init in INITS, "init", f"must be one of {list(INITS)}, got {self.init!r}")
         require(1 <= self.pool <= self.window - self.kernel_size + 1, "pool",
                 f"must be in 1..{self.window - self.kernel_size + 1} (the conv output length), got {self.pool}")
@@ -117,7 +120,7 @@ RECIPES: dict[str, dict[str, dict]] = {
     "paper": {"model": {}, "train": {}},
     "default": {
         "model": {"normalize": True, "init": "torch", "stats": True, "skip": True, "fuse_beams": True, "pool": 10,
-                  "activation": "relu", "hidden": [256, 128], "dropout": 0.1},
+                  "activation": "relu", "hidden": [256, 128], "dropout": 0.0},
         "train": {"optimizer": "adamw", "lr": 2.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
                   "scheduler": "cosine", "warmup_epochs": 1.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge"},
     },

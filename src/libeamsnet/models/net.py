@@ -15,7 +15,9 @@ they meet the IMU features only in the linear head, so the network cannot form a
 speed x yaw rate, the sideslip of a turn); ``pool`` averages the conv output over that many time
 steps; ``skip`` adds a linear path from [available beams, statistics] straight to the output, so the
 MLP learns a correction on top of a linear regression; ``init: torch`` keeps PyTorch's default
-initialisation instead of the reference code's kaiming_uniform on every layer.
+initialisation instead of the reference code's kaiming_uniform on every layer; ``norm: layer`` puts a
+LayerNorm before each hidden activation (a unit's input is then centred per sample, so a ReLU unit
+rarely stays at 0 for every window).
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ class LiBeamsNet(nn.Module):
         layers: list[nn.Module] = [nn.Flatten(), nn.Dropout(cfg.dropout)]
         width = flat
         for h in cfg.hidden:
-            layers += [nn.Linear(width, h), ACTIVATIONS[cfg.activation]()]
+            layers += [nn.Linear(width, h), *([nn.LayerNorm(h)] if cfg.norm == "layer" else []),
+                       ACTIVATIONS[cfg.activation]()]
             width = h
         self.fc = nn.Sequential(*layers)
         self.head = nn.Linear(width + n_avail, n_missing)
