@@ -58,6 +58,18 @@ def save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
             np.save(f, array, allow_pickle=False)
 
 
+def torch_save(obj, path: str | os.PathLike) -> None:
+    """``torch.save`` atomically, with bytes that depend on ``obj`` only: given a path, torch names the
+    archive's records after the file, here the temp file's random name, so equal models would differ
+    (and a registry that compares file hashes would add a version per save); through an open file it
+    uses a fixed name."""
+    import torch
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+
+
 def write_json(path: str | os.PathLike, obj) -> None:
     with atomic_path(path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from libeamsnet.io import atomic_path, load_npz, save_npz, write_json
+from libeamsnet.io import atomic_path, load_npz, save_npz, torch_save, write_json
 
 
 def test_atomic_outputs_get_the_umask_mode_not_mkstemps_0600(tmp_path):
@@ -28,3 +28,16 @@ def test_a_failed_write_leaves_neither_a_partial_file_nor_a_temp_file(tmp_path):
             raise RuntimeError("killed")
     assert [p.name for p in tmp_path.iterdir()] == ["out.npz"]
     np.testing.assert_array_equal(load_npz(target, {"x": 1})["x"], np.arange(3.0))
+
+
+def test_torch_save_bytes_depend_on_the_object_only(tmp_path):
+    """torch.save given a path names the archive after the (random) temp file: equal models must not
+    give different files (the registry's bundle digest compares bytes)."""
+    import torch
+
+    obj = {"w": torch.arange(6.0).reshape(2, 3), "name": "x"}
+    torch_save(obj, tmp_path / "a.pt")
+    torch_save(obj, tmp_path / "other-name.pt")
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "other-name.pt").read_bytes()
+    assert torch.equal(torch.load(tmp_path / "a.pt", weights_only=True)["w"], obj["w"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt", "other-name.pt"]  # no temp file left

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 
 from ..errors import DataError
-from ..io import atomic_path
+from ..io import torch_save
 from ..patterns import PATTERN_NAMES, get_pattern
 from .config import ModelConfig
 
@@ -103,12 +103,10 @@ def read_norm(windows_dir: str | Path) -> dict:
 def atomic_checkpoint_io():
     """Lightning CheckpointIO that writes to a temp file and renames: a run killed while saving
     keeps the previous last.ckpt intact instead of leaving a truncated one to resume from."""
-    import torch
     from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 
     class AtomicCheckpointIO(TorchCheckpointIO):
         def save_checkpoint(self, checkpoint, path, storage_options=None):
-            with atomic_path(path, suffix=".ckpt") as tmp:
-                torch.save(checkpoint, tmp)
+            torch_save(checkpoint, path)
 
     return AtomicCheckpointIO()

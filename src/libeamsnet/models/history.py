@@ -283,10 +283,9 @@ def save_history(path, net: HistoryNet, pattern: str, cfg: HistoryConfig, info: 
     """One file per pattern (temp file, then rename): weights, the pattern, the config, the fit's numbers."""
     from dataclasses import asdict
 
-    from ..io import atomic_path
+    from ..io import torch_save
 
-    with atomic_path(path) as tmp:
-        torch.save({"state_dict": net.state_dict(), "pattern": pattern, "config": asdict(cfg), "info": info}, tmp)
+    torch_save({"state_dict": net.state_dict(), "pattern": pattern, "config": asdict(cfg), "info": info}, path)
 
 
 def load_history(path, pattern: str) -> tuple[HistoryNet, HistoryConfig]:

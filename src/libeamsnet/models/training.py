@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..io import atomic_path, write_json
+from ..io import torch_save, write_json
 from ..patterns import Pattern, get_pattern
 from .checkpoint import atomic_checkpoint_io, read_norm
 from .config import ModelConfig, TrainConfig
@@ -198,15 +198,12 @@ def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool,
 def save_model_checkpoint(path: Path, key: str, module, state: dict) -> None:
     """One network's weights (``key``: its pattern, or its member key) as a checkpoint
     ``checkpoint.read_checkpoint`` / ``load_model`` reads, with its own learning rate and weight decay."""
-    import torch
-
     lr, wd = module.member_hp[key]
     hp = {"pattern": module.pattern_of[key].name, "model": dict(module.hparams["model"]),
           "train": {**dict(module.hparams["train"]), "lr": lr, "weight_decay": wd}}
     ckpt = {"hyper_parameters": hp, "state_dict": {f"model.{k}": v for k, v in state.items()},
             "libeamsnet_history": list(module.history[key])}
-    with atomic_path(path, suffix=".ckpt") as tmp:
-        torch.save(ckpt, tmp)
+    torch_save(ckpt, path)
 
 
 def _ridge_start(module, dm, model_cfg: ModelConfig) -> None:

@@ -55,6 +55,14 @@ def test_scores_pool_the_patterns_at_the_longest_outage():
     assert scores("history-missing-1-3", s)["test_vaf"] is None  # no cell: nothing to promote on
 
 
+def test_a_bundle_with_a_history_network_has_a_stable_digest():
+    """Two digests of one bundle agree (each saves the history network through its own temp file)."""
+    from libeamsnet.mlops.segment_flavor import bundle_digest
+
+    b = make_bundle("history", 20.0, history={"missing-2-4": history_net()}, geometry=GEO)
+    assert bundle_digest(b) == bundle_digest(b)
+
+
 def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     import mlflow.pyfunc
 
