@@ -32,8 +32,10 @@ from libeamsnet.patterns import PATTERN_NAMES, get_pattern
 from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
 from libeamsnet.physics.metrics import speed_metrics
 
-# Round 1: one change at a time to the default recipe of that time, which had dropout 0.1; its best
-# change, no dropout, is today's default. Round 2: one change at a time to today's default.
+# Round 1: one change at a time to the default recipe of that time (dropout 0.1, lr 2e-3, warm-up 1
+# epoch); its best change was no dropout. Round 2: one change at a time to that (no dropout, lr 2e-3,
+# warm-up 1); "no-dropout+lr-1e-3+warmup-3" tied it on validation RMSE with every last layer under 50 %
+# dead, and is today's default (docs/training.md).
 ROUND1 = {
     "dropout-0.1": ({}, {}),  # the round-1 base itself
     "no-normalize": ({"normalize": False}, {}),
@@ -43,7 +45,7 @@ ROUND1 = {
     "no-fuse": ({"fuse_beams": False}, {}),
     "no-pool": ({"pool": 1}, {}),
     "paper-widths": ({"hidden": [512, 256, 64]}, {}),
-    "no-dropout": ({"dropout": 0.0}, {}),  # = today's default
+    "no-dropout": ({"dropout": 0.0}, {}),  # the base of round 2
     "dropout-0.3": ({"dropout": 0.3}, {}),
     "gelu": ({"activation": "gelu"}, {}),
     "layernorm": ({"norm": "layer"}, {}),
@@ -57,15 +59,19 @@ ROUND1 = {
     "lr-5e-3": ({}, {"lr": 5e-3}),
     "lr-1e-3": ({}, {"lr": 1e-3}),
 }
-ROUND2 = {
-    "default": ({}, {}),
+ROUND2 = {  # the base is round 1's "no-dropout"
     "no-dropout+layernorm": ({"norm": "layer"}, {}),
     "no-dropout+lr-1e-3": ({}, {"lr": 1e-3}),
     "no-dropout+wd-1e-3": ({}, {"weight_decay": 1e-3}),
     "no-dropout+wide": ({"hidden": [512, 256]}, {}),
+    "no-dropout+lr-7e-4": ({}, {"lr": 7e-4}),
+    "no-dropout+lr-1e-3+warmup-3": ({}, {"lr": 1e-3, "warmup_epochs": 3.0}),
 }
 # name -> (model changes, train changes) on top of the default recipe; None: the paper recipe as is
-VARIANTS = {**{k: ({"dropout": 0.1, **m}, t) for k, (m, t) in ROUND1.items()}, "paper": None, **ROUND2}
+BASE1, BASE2 = ({"dropout": 0.1}, {"lr": 2e-3, "warmup_epochs": 1.0}), ({}, {"lr": 2e-3, "warmup_epochs": 1.0})
+VARIANTS = {**{k: ({**BASE1[0], **m}, {**BASE1[1], **t}) for k, (m, t) in ROUND1.items()}, "paper": None,
+            **{k: ({**BASE2[0], **m}, {**BASE2[1], **t}) for k, (m, t) in ROUND2.items()},
+            "default": ({}, {})}
 
 
 def configs(name: str, epochs: int | None) -> tuple[ModelConfig, TrainConfig]:

@@ -121,8 +121,8 @@ RECIPES: dict[str, dict[str, dict]] = {
     "default": {
         "model": {"normalize": True, "init": "torch", "stats": True, "skip": True, "fuse_beams": True, "pool": 10,
                   "activation": "relu", "hidden": [256, 128], "dropout": 0.0},
-        "train": {"optimizer": "adamw", "lr": 2.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
-                  "scheduler": "cosine", "warmup_epochs": 1.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge"},
+        "train": {"optimizer": "adamw", "lr": 1.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
+                  "scheduler": "cosine", "warmup_epochs": 3.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge"},
     },
 }
 
