@@ -83,13 +83,9 @@ class SearchSpace:
             choices = getattr(self, name)
             if choices is not None:
                 require(all(c >= 1 for c in choices), name, f"every choice must be >= 1, got {choices}")
-        if self.optimizer is not None:
-            bad = [o for o in self.optimizer if o not in OPTIMIZERS]
-            require(not bad, "optimizer", f"unknown optimizer {bad[0]!r} (known: {list(OPTIMIZERS)})"
-                    if bad else "")
-        if self.norm is not None:
-            bad = [n for n in self.norm if n not in NORMS]
-            require(not bad, "norm", f"unknown norm {bad[0]!r} (known: {list(NORMS)})" if bad else "")
+        for name, known in (("optimizer", OPTIMIZERS), ("norm", NORMS)):
+            bad = [c for c in getattr(self, name) or [] if c not in known]
+            require(not bad, name, f"unknown {name} {bad[0]!r} (known: {list(known)})" if bad else "")
         if self.hidden is not None:
             require(len(self.hidden) >= 1, "hidden", "needs at least one hidden layer (a list of width choices each)")
             for i, choices in enumerate(self.hidden):
