@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from libeamsnet.data.windowing import norm_stats
-from libeamsnet.io import write_json
+from libeamsnet.io import save_npz, write_json
 
 SPLITS = ("train", "val", "test")
 FRACTIONS = (0.65, 0.175)  # train, val; the rest is test
@@ -45,10 +45,9 @@ def main() -> None:
     cut = np.cumsum(FRACTIONS)
     masks = {"train": draw < cut[0], "val": (draw >= cut[0]) & (draw < cut[1]), "test": draw >= cut[1]}
     out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
     for name, mask in masks.items():
         split = {k: v[mask] for k, v in merged.items()}
-        np.savez(out / f"{name}.npz", **split)
+        save_npz(out / f"{name}.npz", **split)
         speed = np.linalg.norm(split["v"].astype(np.float64), axis=1)
         print(f"{name}: {mask.sum()} windows, mean speed {speed.mean():.3f} m/s")
     write_json(out / "norm.json", norm_stats({k: v[masks["train"]] for k, v in merged.items()}))
