@@ -68,10 +68,9 @@ ROUND2 = {  # the base is round 1's "no-dropout"
     "no-dropout+lr-1e-3+warmup-3": ({}, {"lr": 1e-3, "warmup_epochs": 3.0}),
 }
 # name -> (model changes, train changes) on top of the default recipe; None: the paper recipe as is
-BASE1, BASE2 = ({"dropout": 0.1}, {"lr": 2e-3, "warmup_epochs": 1.0}), ({}, {"lr": 2e-3, "warmup_epochs": 1.0})
-VARIANTS = {**{k: ({**BASE1[0], **m}, {**BASE1[1], **t}) for k, (m, t) in ROUND1.items()}, "paper": None,
-            **{k: ({**BASE2[0], **m}, {**BASE2[1], **t}) for k, (m, t) in ROUND2.items()},
-            "default": ({}, {})}
+EARLIER = {"lr": 2e-3, "warmup_epochs": 1.0}  # the train values both rounds' bases had
+VARIANTS = {**{k: ({"dropout": 0.1, **m}, {**EARLIER, **t}) for k, (m, t) in ROUND1.items()}, "paper": None,
+            **{k: (m, {**EARLIER, **t}) for k, (m, t) in ROUND2.items()}, "default": ({}, {})}
 
 
 def configs(name: str, epochs: int | None) -> tuple[ModelConfig, TrainConfig]:
