@@ -239,13 +239,39 @@ def _lit(net: HistoryNet, cfg: HistoryConfig):
     return LitHistory()
 
 
+class _IndexTensors:
+    """A batch sampler's index lists as tensors (what ``TensorBatches`` takes)."""
+
+    def __init__(self, batches):
+        self.batches = batches
+
+    def __iter__(self):
+        return (torch.as_tensor(b) for b in self.batches)
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+
+def _loader(x: np.ndarray, y: np.ndarray, batch_size: int, shuffle: bool):
+    """Whole batches by one index_select per tensor. The batches (and the random draws that shuffle
+    them) are those of ``DataLoader(TensorDataset(x, y), batch_size, shuffle)``, whose per-sample
+    indexing and collation took most of this stage's time."""
+    from torch.utils.data import BatchSampler, DataLoader, RandomSampler, SequentialSampler
+
+    from ..data.datamodule import TensorBatches, _identity
+
+    ds = TensorBatches(torch.from_numpy(x), torch.from_numpy(y))
+    order = RandomSampler(range(len(ds))) if shuffle else SequentialSampler(range(len(ds)))
+    return DataLoader(ds, sampler=_IndexTensors(BatchSampler(order, batch_size, drop_last=False)),
+                      batch_size=None, collate_fn=_identity)
+
+
 def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig, net_lb=None) -> tuple[HistoryNet, dict]:
     """Train the pattern's history network on the training split's outages ``train`` (draw), keep the
     epoch with the lowest validation loss on the validation split's ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
     "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
     training, no train_loss)."""
     import lightning.pytorch as pl
-    from torch.utils.data import DataLoader, TensorDataset
 
     p = get_pattern(pattern)
     xt, yt = dataset(train, pattern, cfg, net_lb)
@@ -255,8 +281,7 @@ def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig, net_lb
     net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
     net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
     lit = _lit(net, cfg)
-    loader = lambda x, y, shuffle: DataLoader(TensorDataset(torch.from_numpy(x), torch.from_numpy(y)),
-                                              batch_size=cfg.batch_size, shuffle=shuffle)
+    loader = lambda x, y, shuffle: _loader(x, y, cfg.batch_size, shuffle)
     trainer = pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                          enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
     val_loader = loader(xv, yv, False)

@@ -134,3 +134,24 @@ def test_the_memoryless_input_adds_the_network_of_the_previous_ping(short, noisy
     np.testing.assert_allclose(out, x[:, 1:5][:, p.missing_idx], atol=1e-6)  # x: [beam 4, dead reckoning (4), ...]
     with pytest.raises(ConfigError, match="memoryless"):
         dataset(d, p.name, cfg, None)
+
+
+@pytest.mark.parametrize("shuffle", [True, False])
+def test_the_batch_loader_gives_the_batches_of_a_tensor_dataset_loader(shuffle):
+    """Whole-batch indexing (models/history._loader) must not change what the network trains on: the same
+    batches, in the same order, as DataLoader(TensorDataset, shuffle) from the same random state."""
+    import torch
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from libeamsnet.models.history import _loader
+
+    x, y = np.arange(70, dtype=np.float32).reshape(35, 2), np.arange(35, dtype=np.float32)[:, None]
+    torch.manual_seed(5)
+    want = [b for _ in range(2) for b in DataLoader(TensorDataset(torch.from_numpy(x), torch.from_numpy(y)),
+                                                    batch_size=8, shuffle=shuffle)]
+    torch.manual_seed(5)
+    got = [b for _ in range(2) for b in _loader(x, y, 8, shuffle)]
+    assert len(got) == len(want) == 10
+    for (gx, gy), (wx, wy) in zip(got, want):
+        assert torch.equal(gx, wx) and torch.equal(gy, wy)
+    assert shuffle == (not torch.equal(got[0][0], torch.from_numpy(x[:8])))
