@@ -108,6 +108,7 @@ stages:
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/health.py
       - src/libeamsnet/models/lit_stack.py
+      - src/libeamsnet/models/membership.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/ridge_init.py
       - src/libeamsnet/models/schedule.py
@@ -257,6 +258,7 @@ stages:
       - src/libeamsnet/cli/train_history.py
       - src/libeamsnet/config.py
       - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/datamodule.py
       - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/data/windowing.py
       - src/libeamsnet/data/windows.py
@@ -310,6 +312,7 @@ stages:
       - src/libeamsnet/cli/outage.py
       - src/libeamsnet/config.py
       - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/datamodule.py
       - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/data/windowing.py
       - src/libeamsnet/data/windows.py

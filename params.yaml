@@ -144,6 +144,7 @@ train:
   malloc_tuning: true        # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
   val_batch_size: 1024       # validation batch; the val loss is the exact mean whatever the size
   progress_refresh: 5
+  restack: true              # early-stopped networks leave the stack: the rest train without them (one device)
 
 tracking:                    # MLflow (docs/mlflow.md)
   enabled: true

@@ -15,7 +15,7 @@ from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig, load_mod
 from libeamsnet.models.health import dead_fractions, last_layer_dead
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.schedule import lr_factor
-from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns
+from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns, move_optimizer_state
 from libeamsnet.models.training import TrainOutputs, train, train_patterns
 from libeamsnet.patterns import get_pattern
 
@@ -230,3 +230,69 @@ def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows
     with pytest.raises(ConfigError, match="adam or adamw"):
         train_patterns([], TINY_DEFAULT, dataclasses.replace(cfg, optimizer="rmsprop"), windows,
                        TrainOutputs({m["key"]: tmp_path / "r" / m["key"] for m in members}, tmp_path / "r"), members=members)
+
+
+def test_a_stack_keeps_selected_networks_with_their_optimizer_rows():
+    """StackedNets.select + move_optimizer_state: the kept networks compute and step as before."""
+    nets = []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        nets.append(LiBeamsNet(TINY_DEFAULT, get_pattern("missing-2-4")).eval())
+    full, part = StackedNets(nets), StackedNets(nets)
+    acc, gyro, beams = torch.randn(5, 3, 100), torch.randn(5, 3, 100), torch.randn(3, 5, 2)
+    opts = [torch.optim.AdamW(s.parameters(), lr=1e-2) for s in (full, part)]
+    for stack, opt in zip((full, part), opts):  # one step each: the optimizers have state
+        stack.set_train_mode(False)
+        stack(acc, gyro, beams).square().sum().backward()
+        opt.step()
+    move_optimizer_state(opts[1], part.select([0, 2]), [0, 2])
+    assert part.k == 2 and len(opts[1].state) == len(list(part.parameters()))
+    for stack, opt, b in ((full, opts[0], beams), (part, opts[1], beams[[0, 2]])):
+        opt.zero_grad()
+        stack(acc, gyro, b).square().sum().backward()
+        opt.step()
+    for k_part, k_full in ((0, 0), (1, 2)):
+        a, b = part.state_of(k_part), full.state_of(k_full)
+        assert all(torch.allclose(a[n], b[n], rtol=1e-5, atol=1e-7) for n in a)
+    torch.testing.assert_close(part(acc, gyro, beams[[0, 2]]), full(acc, gyro, beams)[[0, 2]], rtol=1e-5, atol=1e-6)
+
+
+RESTACK = ["missing-2-4", "missing-1-3", "missing-1-2", "missing-1-2-3", "missing-2-3-4"]
+
+
+def stopping(**kw) -> TrainConfig:  # networks that stop at different epochs (seen on these windows)
+    return fast(**{"epochs": 10, "optimizer": "adamw", "lr": 0.02, "patience": 1, "batch_size": 64, "grad_clip": 0.5,
+                   **kw})
+
+
+@pytest.mark.parametrize("lr", [0.01, 0.02], ids=["two-stay", "a-stack-empties"])
+def test_networks_that_stopped_leave_the_stack_and_nothing_else_changes(windows, tmp_path, lr):
+    """lr 0.01: one pair network leaves, two stay (their rows must keep their optimizer state); lr 0.02:
+    the three-missing stack empties while a pair network trains on."""
+    cfg = dataclasses.replace(TINY_DEFAULT, dropout=0.0)
+    runs = {r: train_patterns(RESTACK, cfg, stopping(restack=r, lr=lr), windows,
+                              TrainOutputs.in_root(tmp_path / str(r), RESTACK)) for r in (True, False)}
+    ran = sorted({m["epochs_run"] for m in runs[True].values()})
+    assert len(ran) >= 3 and ran[0] < ran[-1]  # networks left at different epochs, in both stacks' groups
+    for p in RESTACK:
+        a, b = runs[True][p], runs[False][p]
+        assert (a["best_epoch"], a["epochs_run"], a["early_stopped"]) == (b["best_epoch"], b["epochs_run"], b["early_stopped"])
+        assert a["best_val_loss"] == pytest.approx(b["best_val_loss"], rel=1e-4)
+        np.testing.assert_allclose(val_predictions(tmp_path / "True" / p / "model.ckpt", p, windows),
+                                   val_predictions(tmp_path / "False" / p / "model.ckpt", p, windows), rtol=1e-4, atol=1e-5)
+        hist = torch.load(tmp_path / "True" / p / "model.ckpt", weights_only=False)["libeamsnet_history"]
+        assert [h["epoch"] for h in hist] == list(range(1, a["epochs_run"] + 1))  # none after it left
+
+
+def test_a_run_resumed_after_networks_left_the_stack_equals_the_uninterrupted_run(windows, tmp_path):
+    cfg = dataclasses.replace(TINY_DEFAULT, dropout=0.0)
+    straight = train_patterns(RESTACK, cfg, stopping(), windows, TrainOutputs.in_root(tmp_path / "s", RESTACK))
+    cut = sorted({m["epochs_run"] for m in straight.values()})[1]  # after the first networks left
+    out = TrainOutputs.in_root(tmp_path / "r", RESTACK)
+    first = train_patterns(RESTACK, cfg, stopping(epochs=cut), windows, out)
+    assert any(m["early_stopped"] for m in first.values()) and not all(m["early_stopped"] for m in first.values())
+    resumed = train_patterns(RESTACK, cfg, stopping(resume=True), windows, out)
+    for p in RESTACK:
+        assert resumed[p]["epochs_run"] == straight[p]["epochs_run"] and resumed[p]["best_epoch"] == straight[p]["best_epoch"]
+        np.testing.assert_allclose(val_predictions(tmp_path / "r" / p / "model.ckpt", p, windows),
+                                   val_predictions(tmp_path / "s" / p / "model.ckpt", p, windows), rtol=1e-4, atol=1e-5)

@@ -150,11 +150,18 @@ def epoch_logger(tracker: Tracker, runs: dict[str, str]):
     from lightning.pytorch.callbacks import Callback
 
     class EpochMetrics(Callback):
+        def __init__(self):
+            self.logged: dict[str, int] = {}  # pattern -> its last epoch logged
+
+        def on_train_start(self, trainer, pl_module) -> None:  # a resumed run's earlier epochs are logged
+            self.logged = {p: int(h[-1]["epoch"]) if h else 0 for p, h in pl_module.history.items()}
+
         def on_train_epoch_end(self, trainer, pl_module) -> None:
-            for pattern, run_id in runs.items():
+            for pattern, run_id in runs.items():  # each epoch once: a network that left its stack has no more
                 hist = pl_module.history.get(pattern) or []
-                if hist:
+                if hist and hist[-1]["epoch"] > self.logged.get(pattern, 0):
                     tracker.log_metrics(run_id, epoch_metrics(hist[-1]), step=int(hist[-1]["epoch"]))
+                    self.logged[pattern] = int(hist[-1]["epoch"])
 
     return EpochMetrics()
 

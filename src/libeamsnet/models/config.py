@@ -55,6 +55,7 @@ class TrainConfig:
     malloc_tuning: bool = True  # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
     val_batch_size: int = 1024  # validation batches (val loss is the exact mean whatever the size)
     progress_refresh: int = 5  # progress bar redraw every n Lightning batches
+    restack: bool = True  # early-stopped networks leave the stack (the others compute alone; one device only)
 
     def check(self) -> None:
         require(self.epochs >= 1, "epochs", f"must be >= 1, got {self.epochs}")

@@ -9,6 +9,9 @@ network trained alone (one pattern; same seed and batch order) to float toleranc
 ``steps_per_batch``), so Lightning's per-batch cost is paid once per chunk; the optimizer is stepped
 through Lightning's public ``LightningOptimizer.step``.
 
+With ``train.restack`` a network that early stopping ended leaves its stack, so the remaining epochs
+compute only the networks still training (``membership.py``).
+
 Per network and epoch it records (``history[pattern]``): train/val loss, learning rate, the mean
 gradient norm, and the fraction of dead units of each ReLU layer (zero on every sample of the first
 validation batch) - what tells whether a network learns (docs/training.md).
@@ -31,6 +34,7 @@ from .components.optimizers import build_optimizer
 from .config import ModelConfig
 from .net import LiBeamsNet
 from .schedule import lr_factor
+from .membership import Membership
 from .stack import StackedNets, clip_per_network
 
 
@@ -58,7 +62,7 @@ def group_members(members: list[dict]) -> list[list[dict]]:
     return list(groups.values())
 
 
-class StackModule(LightningModule):
+class StackModule(Membership, LightningModule):
     """hparams: ``patterns`` (names), ``model`` (ModelConfig fields), ``train`` (TrainConfig fields),
     ``norm`` (window statistics when the model normalises), ``members`` (None: one network per pattern,
     keyed by its name; else [{"key", "pattern", "lr", "weight_decay"}]: several networks, possibly of one
@@ -82,7 +86,10 @@ class StackModule(LightningModule):
         for i, g in enumerate(self.groups):
             self.register_buffer(f"avail_{i}", torch.tensor([p.available_idx for p in g]), persistent=False)
             self.register_buffer(f"missing_{i}", torch.tensor([p.missing_idx for p in g]), persistent=False)
-        self.where = {m["key"]: (i, k) for i, g in enumerate(grouped) for k, m in enumerate(g)}
+        self.keys = [m["key"] for g in grouped for m in g]  # every network, in stack order
+        self.group_of = {m["key"]: i for i, g in enumerate(grouped) for m in g}
+        self.in_stack = [[m["key"] for m in g] for g in grouped]  # whose rows each stack's tensors hold
+        self.frozen: dict[str, dict] = {}  # key -> its weights when it left its stack (train.restack)
         self.member_hp = {m["key"]: (float(m["lr"]), float(m["weight_decay"])) for m in members}
         # one learning rate and weight decay for all: the optimizer's own (today's path, bit for bit)
         self.per_member = len(set(self.member_hp.values())) > 1
@@ -99,18 +106,17 @@ class StackModule(LightningModule):
     # ------------------------------------------------------------------------------ networks
     def net(self, pattern: str) -> LiBeamsNet:
         """Network ``pattern`` as a plain, eval-mode LiBeamsNet with its current weights."""
-        i, k = self.where[pattern]
         with torch.device("meta"):  # no weight initialisation (and no draw from the random stream)
             net = LiBeamsNet(self.cfg, self.pattern_of[pattern])
-        net.load_state_dict(self.stacks[i].state_of(k), assign=True)
+        net.load_state_dict(self.state(pattern), assign=True)
         return net.eval()
 
     @property
     def model(self) -> LiBeamsNet:
         """The one network of a single-pattern module (what per-trial callbacks score)."""
-        if len(self.where) != 1:
+        if len(self.keys) != 1:
             raise AttributeError("StackModule.model exists for one pattern only; use net(pattern)")
-        return self.net(next(iter(self.where)))
+        return self.net(self.keys[0])
 
     def forward_group(self, i: int, acc, gyro, beams4):
         """(K, B, m) outputs of group ``i`` and the (K, B, k) inputs it took."""
@@ -148,9 +154,9 @@ class StackModule(LightningModule):
         update does not depend on the learning rate, so the step at lr 1 gives it: p = p0 + lr (p1 - p0);
         AdamW's decoupled decay is p0 (1 - lr wd) before that, Adam's L2 decay enters the gradient."""
         adamw = self.tc["optimizer"] == "adamw"
-        before = []
+        before, live = [], [(self.stacks[i], self._hp_vec[i]) for i in self.live()]
         with torch.no_grad():
-            for st, hp in zip(self.stacks, self._hp_vec):
+            for st, hp in live:
                 ps = list(st.parameters())
                 before.append([p.detach().clone() for p in ps])
                 if not adamw:
@@ -159,7 +165,7 @@ class StackModule(LightningModule):
                             p.grad.add_(hp[:, 1].view(-1, *[1] * (p.ndim - 1)).to(p) * p)
         lopt.step()
         with torch.no_grad():
-            for st, hp, b0 in zip(self.stacks, self._hp_vec, before):
+            for (st, hp), b0 in zip(live, before):
                 for p, b in zip(st.parameters(), b0):
                     shape = (-1, *[1] * (p.ndim - 1))
                     lr = (hp[:, 0] * self._factor).view(shape).to(p)
@@ -175,7 +181,7 @@ class StackModule(LightningModule):
             losses = self._minibatch_losses(acc[sl], gyro[sl], beams4[sl], target4[sl])
             lopt.zero_grad()
             self.manual_backward(torch.cat(losses).sum())
-            norms = [clip_per_network(list(st.parameters()), self.tc["grad_clip"]) for st in self.stacks]
+            norms = [clip_per_network(list(self.stacks[i].parameters()), self.tc["grad_clip"]) for i in self.live()]
             self._lr = self._set_lr(lopt)
             if self.per_member:
                 self._member_step(lopt)
@@ -190,7 +196,7 @@ class StackModule(LightningModule):
         draw: the random state is rewound before each group."""
         state = torch.get_rng_state()
         out = []
-        for i in range(len(self.stacks)):
+        for i in self.live():
             torch.set_rng_state(state)
             pred = self.forward_group(i, acc, gyro, beams4)
             out.append(F.mse_loss(pred, self.targets(i, target4), reduction="none").mean(dim=(1, 2)))
@@ -199,12 +205,12 @@ class StackModule(LightningModule):
     # ------------------------------------------------------------------------------ epochs
     def _reset_epoch(self) -> None:
         self._sums: list[tuple[torch.Tensor, int, torch.Tensor]] = []
-        self._val_sse: list[torch.Tensor] = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups]
+        self._val_sse: list[torch.Tensor] = [torch.zeros(len(k), dtype=torch.float64) for k in self.in_stack]
         self._val_n = 0
         self._lr = self._factor = float("nan")
 
     def on_train_start(self) -> None:
-        self.history_start = len(next(iter(self.history.values())))
+        self.history_start = max(len(h) for h in self.history.values())  # epochs done (restacked ones stop early)
         self._step = self.global_step  # optimizer steps so far (manual optimization counts each step)
 
     def on_train_epoch_start(self) -> None:
@@ -217,9 +223,9 @@ class StackModule(LightningModule):
         self._epoch_t0, self._train_time = time.perf_counter(), None
 
     def _train_means(self) -> tuple[list[float], list[float]]:
-        """Per network (patterns order of self.where): sample-weighted mean loss and mean grad norm."""
+        """Per network (order of self.computed()): sample-weighted mean loss and mean grad norm."""
         if not self._sums:
-            nan = [float("nan")] * len(self.where)
+            nan = [float("nan")] * len(self.computed())
             return nan, nan
         losses = torch.stack([l for l, _, _ in self._sums]).double()
         counts = torch.tensor([n for _, n, _ in self._sums], dtype=torch.float64)
@@ -231,23 +237,23 @@ class StackModule(LightningModule):
             self._train_time = time.perf_counter() - self._epoch_t0  # training steps only
         for st in self.stacks:
             st.set_train_mode(False)
-        self._val_sse = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups]
+        self._val_sse = [torch.zeros(len(k), dtype=torch.float64) for k in self.in_stack]
         self._val_n = 0
 
     def validation_step(self, batch, batch_idx):
         acc, gyro, beams4, target4 = batch
         if batch_idx == 0:
             self._val_batch = (acc, gyro, beams4)
-        for i in range(len(self.stacks)):
+        for i in self.live():
             err = self.forward_group(i, acc, gyro, beams4) - self.targets(i, target4)
             self._val_sse[i] += err.double().square().sum(dim=(1, 2))
         self._val_n += target4.shape[0]
 
     def _val_losses(self) -> dict[str, float]:
         out = {}
-        for p, (i, k) in self.where.items():
-            m = len(self.groups[i][k].missing)
-            out[p] = float(self._val_sse[i][k] / max(self._val_n * m, 1))
+        for p in self.computed():
+            i, k = self.slot(p)
+            out[p] = float(self._val_sse[i][k] / max(self._val_n * len(self.pattern_of[p].missing), 1))
         return out
 
     def on_validation_epoch_end(self) -> None:
@@ -259,7 +265,7 @@ class StackModule(LightningModule):
         self._record(val)
 
     def on_train_epoch_end(self) -> None:
-        first = next(iter(self.history.values()))
+        first = self.history[self.computed()[0]] if self.live() else [{"epoch": self.current_epoch + 1}]
         if not first or first[-1]["epoch"] != self.current_epoch + 1:
             self._record(None)  # an epoch without validation (val_every > 1)
         for st in self.stacks:
@@ -272,7 +278,7 @@ class StackModule(LightningModule):
             self._train_time = time.perf_counter() - self._epoch_t0
         losses, norms = self._train_means()
         epoch = self.current_epoch + 1
-        for j, p in enumerate(self.where):
+        for j, p in enumerate(self.computed()):
             if not math.isfinite(losses[j]) and p not in self.stopped:
                 if not self.per_member:
                     raise TrainingDiverged(f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)")
@@ -285,8 +291,10 @@ class StackModule(LightningModule):
                 rec["dead_fraction"] = dead_fractions(self.net(p), *self._val_batch, self.pattern_of[p])
                 self._early_stopping(p, epoch, val[p])
             self.history[p].append(rec)
-        if self.stopped and len(self.stopped) == len(self.where):
+        if self.stopped and len(self.stopped) == len(self.keys):
             self.trainer.should_stop = True
+        elif self.stopped:
+            self._leave_stopped()
 
     def _early_stopping(self, p: str, epoch: int, val_loss: float) -> None:
         """Best-validation weights per network; a network whose val loss has not improved for
@@ -295,7 +303,7 @@ class StackModule(LightningModule):
             return
         best = self.best.get(p)
         if best is None or val_loss < best["val_loss"]:
-            i, k = self.where[p]
+            i, k = self.slot(p)
             self.best[p] = {"epoch": epoch, "val_loss": val_loss, "state": self.stacks[i].state_of(k)}
             self.bad_epochs[p] = 0
         else:
@@ -309,39 +317,49 @@ class StackModule(LightningModule):
     def on_test_epoch_start(self) -> None:
         for st in self.stacks:
             st.set_train_mode(False)  # the meta base module carries the mode: Lightning's eval() does not reach it
-        self._test_sse, self._test_n = [torch.zeros(len(g), dtype=torch.float64) for g in self.groups], 0
+        self._test_sse = {k: torch.zeros((), dtype=torch.float64) for k in self.keys}
+        self._test_n = 0
 
     def on_predict_epoch_start(self) -> None:
         for st in self.stacks:
             st.set_train_mode(False)
 
+    def _all_outputs(self, acc, gyro, beams4) -> dict[str, torch.Tensor]:
+        """key -> (B, m) missing beams of every network, those that left their stack included."""
+        out = {}
+        for i in self.live():
+            pred = self.forward_group(i, acc, gyro, beams4)
+            out.update({key: pred[k] for k, key in enumerate(self.in_stack[i]) if key not in self.frozen})
+        for key in self.frozen:
+            out[key] = self.net(key).to(acc.device)(acc, gyro, beams4[:, self.pattern_of[key].available_idx])
+        return out
+
     def test_step(self, batch, batch_idx):
         acc, gyro, beams4, target4 = batch
-        for i in range(len(self.stacks)):
-            err = self.forward_group(i, acc, gyro, beams4) - self.targets(i, target4)
-            self._test_sse[i] += err.double().square().sum(dim=(1, 2)).cpu()
+        for key, pred in self._all_outputs(acc, gyro, beams4).items():
+            err = pred - target4[:, self.pattern_of[key].missing_idx]
+            self._test_sse[key] += err.double().square().sum().cpu()
         self._test_n += target4.shape[0]
 
     def on_test_epoch_end(self) -> None:
-        for p, (i, k) in self.where.items():
-            loss = float(self._test_sse[i][k] / max(self._test_n * len(self.groups[i][k].missing), 1))
-            self.log("test_loss" if len(self.where) == 1 else f"test_loss/{p}", loss)
+        for p in self.keys:
+            loss = float(self._test_sse[p] / max(self._test_n * len(self.pattern_of[p].missing), 1))
+            self.log("test_loss" if len(self.keys) == 1 else f"test_loss/{p}", loss)
 
     def predict_step(self, batch, batch_idx):
         acc, gyro, beams4 = batch[:3]
-        out = {}
-        for i in range(len(self.stacks)):
-            pred = self.forward_group(i, acc, gyro, beams4)
-            out.update({key: pred[k] for key, (j, k) in self.where.items() if j == i})
-        return out
+        return self._all_outputs(acc, gyro, beams4)
 
     # ------------------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["libeamsnet_stack"] = {"history": self.history, "best": self.best, "stopped": self.stopped,
-                                          "bad_epochs": self.bad_epochs}
+                                          "bad_epochs": self.bad_epochs, "in_stack": self.in_stack,
+                                          "frozen": self.frozen}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         state = checkpoint.get("libeamsnet_stack", {})
         self.history = state.get("history", self.history)
         self.best, self.stopped = state.get("best", {}), state.get("stopped", {})
         self.bad_epochs = state.get("bad_epochs", self.bad_epochs)
+        self.frozen = state.get("frozen", {})
+        self.restore_members(state.get("in_stack", self.in_stack))

@@ -98,6 +98,20 @@ class StackedNets(nn.Module):
             for n, t in self.buffer_views().items():
                 t[k].copy_(state[n])
 
+    def select(self, keep: list[int]) -> list[tuple[nn.Parameter, nn.Parameter]]:
+        """Keep only the networks ``keep`` (indices, in order): each stacked tensor is replaced by its
+        rows ``keep``. Returns the (old, new) parameter pairs, for ``move_optimizer_state``."""
+        pairs = []
+        for d in (self.stacked, self.stacked_t):
+            for key, old in list(d.items()):
+                d[key] = nn.Parameter(old.detach().index_select(0, torch.as_tensor(keep, device=old.device)))
+                pairs.append((old, d[key]))
+        for n in self.buffer_names:
+            buf = getattr(self, f"buf__{_key(n)}")
+            setattr(self, f"buf__{_key(n)}", buf.index_select(0, torch.as_tensor(keep, device=buf.device)))
+        self.k = len(keep)
+        return pairs
+
     def set_train_mode(self, training: bool) -> None:
         """Dropout follows this (the meta base module carries the mode into functional_call)."""
         self.train(training)
@@ -121,3 +135,18 @@ def clip_per_network(params: list[torch.Tensor], max_norm: float) -> torch.Tenso
         for g in grads:
             g.mul_(scale.view(k, *([1] * (g.ndim - 1))))
     return norms
+
+
+@torch.no_grad()
+def move_optimizer_state(opt: torch.optim.Optimizer, pairs: list[tuple[nn.Parameter, nn.Parameter]],
+                         keep: list[int]) -> None:
+    """After ``StackedNets.select(keep)``: ``opt`` steps the new parameters, each with the rows ``keep``
+    of the old one's state (the optimizers are elementwise, so those rows are the kept networks' state)."""
+    new_of = {id(old): new for old, new in pairs}
+    for group in opt.param_groups:
+        group["params"] = [new_of.get(id(p), p) for p in group["params"]]
+    for old, new in pairs:
+        state = opt.state.pop(old, None)
+        if state:
+            opt.state[new] = {name: v.index_select(0, torch.as_tensor(keep, device=v.device))
+                              if torch.is_tensor(v) and v.shape == old.shape else v for name, v in state.items()}

@@ -32,7 +32,7 @@ from .config import ModelConfig, TrainConfig
 
 # TrainConfig fields that do not change what is computed: a resume may change them
 NOT_TRAINING_RELEVANT = ("epochs", "resume", "accelerator", "devices", "strategy", "num_threads", "progress_bar",
-                         "compile_optimizer", "malloc_tuning", "val_batch_size", "progress_refresh", "steps_per_batch")
+                         "compile_optimizer", "malloc_tuning", "val_batch_size", "progress_refresh", "steps_per_batch", "restack")
 
 
 @dataclass
@@ -124,6 +124,7 @@ def epoch_lines():
             recs = [h[-1] for h in module.history.values() if h]
             if not recs:
                 return
+            recs = [r for r in recs if r["epoch"] == max(r["epoch"] for r in recs)]  # the networks still training
             mean = lambda k: sum(r[k] for r in recs if r.get(k) is not None) / max(1, sum(r.get(k) is not None for r in recs))
             print(f"epoch {recs[0]['epoch']}/{trainer.max_epochs}: train_loss {mean('train_loss'):.5f}, "
                   f"val_loss {mean('val_loss'):.5f} (mean of {len(recs)}), {len(module.stopped)} stopped early, "
@@ -212,10 +213,10 @@ def _ridge_start(module, dm, model_cfg: ModelConfig) -> None:
 
     if not model_cfg.skip:
         raise ConfigError("[train]", "skip_init", "ridge needs model.skip: true (the path it initialises)")
-    nets = {p: module.net(p) for p in module.where}
+    nets = {p: module.net(p) for p in module.keys}
     ridge_init(nets, dm)
     for p, net in nets.items():
-        i, k = module.where[p]
+        i, k = module.slot(p)
         module.stacks[i].load_state_of(k, net.state_dict())
 
 
@@ -226,20 +227,19 @@ def _epoch_zero(module, dm) -> None:
 
     acc, gyro, beams4, target4 = dm.split("val").tensors
     with torch.no_grad():
-        for p, (i, k) in module.where.items():
-            pat = module.groups[i][k]
+        for p in module.keys:
+            pat = module.pattern_of[p]
             net = module.net(p)
             pred = torch.cat([net(acc[j:j + 4096], gyro[j:j + 4096], beams4[j:j + 4096][:, pat.available_idx])
                               for j in range(0, len(acc), 4096)])
             val = float((pred - target4[:, pat.missing_idx]).double().square().mean())
-            module.best[p] = {"epoch": 0, "val_loss": val, "state": module.stacks[i].state_of(k)}
+            module.best[p] = {"epoch": 0, "val_loss": val, "state": module.state(p)}
 
 
 def _write_models(module, out: TrainOutputs) -> None:
     for p, d in out.model_dirs.items():
         best = module.best.get(p)
-        i, k = module.where[p]
-        save_model_checkpoint(d / "model.ckpt", p, module, best["state"] if best else module.stacks[i].state_of(k))
+        save_model_checkpoint(d / "model.ckpt", p, module, best["state"] if best else module.state(p))
 
 
 def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_cfg: TrainConfig,
@@ -284,7 +284,7 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         _epoch_zero(module, dm)
     _fit(_trainer(train_cfg, out.state_dir, callbacks, logger), module, dm, ckpt_path)
     _write_models(module, out)
-    first = next(iter(module.history.values()))
+    first = max(module.history.values(), key=len)  # the network that trained longest (restack: the others left)
     start = len(first) if module.history_start is None else module.history_start  # None: nothing left to run
     train_time = sum(h["train_time_s"] for h in first[start:])
     speed = round(dm.n_train * (len(first) - start) / train_time, 1) if train_time > 0 else None
