@@ -181,6 +181,8 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
                                              #   pattern on the validation outages (or none of them)
   hybrid_debias_s: 0             # > 0: the calibration may debias per pattern: minus the network's mean error
                                  #   over this many s of full pings before each outage (docs/ekf.md "Hybrid": off)
+  hybrid_error_state: true       # each regressed beam's error also a constant per outage (prior: its validation
+                                 #   MSE), one more filter state per missing beam (docs/ekf.md "Hybrid")
 
 history:                         # the history networks (stage train_history, docs/ekf.md "History")
   lead_s: 60.0                   # dead reckoning: a line through the last 60 s of full fixes (u = v_n - IMU integral)

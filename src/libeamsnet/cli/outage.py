@@ -145,6 +145,7 @@ def _calibrate(split_data, cfg, ctx) -> dict:
 
     if not ctx.pseudo_var:
         return {}
+    ctx.error_state = cfg.hybrid_error_state
     cal = calibrate_hybrid(*split_data("val"), cfg, ctx)
     ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
     ctx.hybrid_debias = {p: r["debias_s"] for p, r in cal.items()}

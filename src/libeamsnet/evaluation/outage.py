@@ -57,6 +57,9 @@ class OutageConfig:
     # > 0: the calibration may also choose, per pattern, to debias: each outage's regressed beams minus the
     # network's mean error over the full pings of this many seconds before the outage; 0: never
     hybrid_debias_s: float = 0.0
+    # true: each regressed beam's error is also a constant per outage (prior variance: its validation MSE),
+    # estimated by the filter as one more state per missing beam (docs/ekf.md "Hybrid"); false: white only.
+    hybrid_error_state: bool = True
 
     def check(self) -> None:
         require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",

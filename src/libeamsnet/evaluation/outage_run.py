@@ -31,20 +31,24 @@ class Context:
     pseudo_var: dict = field(default_factory=dict)  # pattern -> (n_missing,) validation MSE of its regressed beams
     hybrid_scale: dict = field(default_factory=dict)  # pattern -> variance scale (calibrate_hybrid); None: off
     hybrid_debias: dict = field(default_factory=dict)  # pattern -> debias seconds (calibrate_hybrid); 0: off
+    error_state: bool = False  # outage.hybrid_error_state: the regression's error also a constant per outage
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig) of train_history
     geometry: object = None  # models.history.Geometry (the history networks' dead reckoning)
 
 
-def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray | None = None):
+def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray | None = None,
+            bias_var: np.ndarray | None = None):
     """(v (S, N, 3), 1-sigma (S, N, 3), NIS (S, N, 4)) of the scenarios' beams (S, N, 4) (``beam_var``: the
-    variances of the pseudo-measurements among them, NaN elsewhere), mission by mission."""
+    variances of the pseudo-measurements among them, NaN elsewhere; ``bias_var``: the prior variances of
+    their constant errors), mission by mission."""
     shape = beams.shape[:2]
     v, std, nis = np.full(shape + (3,), np.nan), np.full(shape + (3,), np.nan), np.full(shape + (4,), np.nan)
     var = np.full(beams.shape, np.nan) if beam_var is None else beam_var
     for m in raw.missions():
         imu_sel, dvl_sel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
         res = run_filter(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl_sel], beams[:, dvl_sel],
-                         raw.dvl_attitude[dvl_sel], ctx.filter_cfg, beam_var=var[:, dvl_sel])
+                         raw.dvl_attitude[dvl_sel], ctx.filter_cfg, beam_var=var[:, dvl_sel],
+                         bias_var=None if bias_var is None else bias_var[:, dvl_sel])
         v[:, dvl_sel], std[:, dvl_sel], nis[:, dvl_sel] = res.v_dvl, res.v_dvl_std, res.nis
     return v, std, nis
 
@@ -103,22 +107,37 @@ def debiased(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, pred
     return out
 
 
-def hybrid_scenario(beams, outages, pattern, pred, pseudo_var) -> tuple[np.ndarray, np.ndarray]:
-    """(beams, beam_var) of the hybrid: the filter's outage scenario with each missing beam replaced by
-    its regressed value ``pred`` (network_beams at the outage pings) as a pseudo-measurement of variance
-    ``pseudo_var`` (n_missing,) (``None``: no pseudo-measurement, the plain filter)."""
+def hybrid_scenario(beams, outages, pattern, pred, pseudo_var, bias_var=None) -> tuple:
+    """(beams, beam_var, bias_var) of the hybrid: the filter's outage scenario with each missing beam
+    replaced by its regressed value ``pred`` (network_beams at the outage pings) as a pseudo-measurement
+    of variance ``pseudo_var`` (n_missing,) (``None``: no pseudo-measurement, the plain filter) and, with
+    ``bias_var`` (n_missing,), a constant error per outage of that prior variance (NaN elsewhere)."""
     p = get_pattern(pattern)
-    b, var = masked(beams, outages, pattern), np.full(beams.shape, np.nan)
+    b, var, bias = masked(beams, outages, pattern), np.full(beams.shape, np.nan), np.full(beams.shape, np.nan)
     if pseudo_var is None:
-        return b, var
+        return b, var, bias
     pings = np.concatenate(outages)
     b[np.ix_(pings, p.missing_idx)] = pred
     var[np.ix_(pings, p.missing_idx)] = np.broadcast_to(pseudo_var, pred.shape)
-    return b, var
+    if bias_var is not None:
+        bias[np.ix_(pings, p.missing_idx)] = np.broadcast_to(bias_var, pred.shape)
+    return b, var, bias
 
 
 def _pseudo_var(ctx: Context, pattern: str, scale: float | None):
     return None if scale is None else scale * ctx.pseudo_var[pattern]
+
+
+def _bias_var(ctx: Context, pattern: str):
+    """The prior variance of the regression's constant error per outage: its validation MSE (all of it:
+    the error of a regression on a slowly changing motion stays put for many pings)."""
+    return ctx.pseudo_var[pattern] if ctx.error_state else None
+
+
+def _run_hybrid(raw, cells: list, ctx: Context):
+    """run_ekf of hybrid scenarios [(beams, beam_var, bias_var)]."""
+    stack = [np.stack([c[k] for c in cells]) for k in range(3)]
+    return run_ekf(raw, stack[0], ctx, stack[1], stack[2] if ctx.error_state else None)
 
 
 def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context) -> dict:
@@ -138,8 +157,9 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     raw_pred = {p: network_beams(raw, beams, pings, p, ctx) for p in names}  # once per pattern, for every scale
     pred = {(p, b): debiased(raw, beams, outages, p, raw_pred[p], ctx, b) for p in names for b in debias}
     keys = [(p, None, 0.0) for p in names] + [(p, s, b) for p in names for s in cfg.hybrid_scales for b in debias]
-    cells = [hybrid_scenario(beams, outages, p, pred[(p, b)], _pseudo_var(ctx, p, s)) for p, s, b in keys]
-    v, _, _ = run_ekf(raw, np.stack([c[0] for c in cells]), ctx, np.stack([c[1] for c in cells]))
+    cells = [hybrid_scenario(beams, outages, p, pred[(p, b)], _pseudo_var(ctx, p, s), _bias_var(ctx, p))
+             for p, s, b in keys]
+    v, _, _ = _run_hybrid(raw, cells, ctx)
     truth = np.linalg.norm(split_arrays(raw)["v"][pings], axis=1)
     out: dict = {}
     for (p, s, b), ve in zip(keys, v):
@@ -228,8 +248,8 @@ def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
 def _hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
     """[(pattern, duration)] and [(beams, beam_var)] of the hybrid scenarios: patterns with a network."""
     keys = [(p, d) for d, o in outages.items() for p in PATTERN_NAMES if o and p in ctx.hybrid_scale]
-    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].pseudo[p], _pseudo_var(ctx, p, ctx.hybrid_scale[p]))
-                  for p, d in keys]
+    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].pseudo[p], _pseudo_var(ctx, p, ctx.hybrid_scale[p]),
+                                  _bias_var(ctx, p)) for p, d in keys]
 
 
 def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context, rule=None) -> SplitResult:
@@ -241,9 +261,9 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
     cells, outages = _scenarios(raw, beams, cfg)
     learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
     hyb_keys, hyb = _hybrid_cells(beams, outages, ctx, learned)
-    plain = np.full(beams.shape, np.nan)  # no pseudo-measurement in the filter's own scenarios
-    all_beams = np.stack([c[2] for c in cells] + [h[0] for h in hyb])
-    v, std, nis = run_ekf(raw, all_beams, ctx, np.stack([plain] * len(cells) + [h[1] for h in hyb]))
+    v, std, nis = run_ekf(raw, np.stack([c[2] for c in cells]), ctx)
+    if hyb:  # apart: with the error state their filter has 4 more states
+        v, std, nis = (np.concatenate(pair) for pair in zip((v, std, nis), _run_hybrid(raw, hyb, ctx)))
     index = {(p, d): i for i, (p, d, _) in enumerate(cells)}
     hybrid = {k: len(cells) + i for i, k in enumerate(hyb_keys)}
     summary: dict = {}

@@ -56,12 +56,13 @@ class Bundle:
 
 
 def make_bundle(method: str, tilt_deg: float, filter_cfg=None, window=None, networks=None, pseudo_var=None,
-                history=None, geometry=None, debias=None) -> Bundle:
+                history=None, geometry=None, debias=None, pseudo_bias=None) -> Bundle:
     if method not in METHODS:
         raise DataError("<bundle>", "method", f"expected one of {list(METHODS)}, got {method!r}")
     learned = Learned(beam_matrix(tilt_deg), window or WindowConfig(), dict(networks or {}),
                       {p: np.asarray(v, float) for p, v in (pseudo_var or {}).items()}, dict(history or {}), geometry,
-                      {p: float(v) for p, v in (debias or {}).items()})
+                      {p: float(v) for p, v in (debias or {}).items()},
+                      {p: np.asarray(v, float) for p, v in (pseudo_bias or {}).items()})
     return Bundle(method, float(tilt_deg), filter_cfg, learned)
 
 
@@ -84,6 +85,7 @@ def save_bundle(path, b: Bundle) -> Path:
             "pseudo_var": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_var.items()},
             "networks": sorted(b.learned.networks), "history": sorted(b.learned.history),
             "debias": b.learned.debias,
+            "pseudo_bias": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_bias.items()},
             "geometry": None if g is None else {"H": g.H.tolist(), "R": g.R.tolist(), "lever": g.lever.tolist(),
                                                 "gravity": g.gravity}}
     (path / BUNDLE_FILE).write_text(json.dumps(spec, indent=2) + "\n")
@@ -115,7 +117,7 @@ def load_bundle(path) -> Bundle:
     geo = None if g is None else Geometry(np.asarray(g["H"]), np.asarray(g["R"]), np.asarray(g["lever"]), g["gravity"])
     fcfg = None if s["filter_cfg"] is None else FilterConfig(**s["filter_cfg"])
     return make_bundle(s["method"], s["tilt_deg"], fcfg, WindowConfig(**s["window"]), nets, s["pseudo_var"], history, geo,
-                       s.get("debias", {}))
+                       s.get("debias", {}), s.get("pseudo_bias", {}))
 
 
 # ----------------------------------------------------------------------------- the long frame

@@ -36,7 +36,8 @@ def bundles(ctx) -> dict[str, Bundle]:
     out = {"ekf": make_bundle("ekf", tilt, ctx.filter_cfg, ctx.window)}
     if ctx.models:
         out["hybrid"] = make_bundle("hybrid", tilt, ctx.filter_cfg, ctx.window, {p: ctx.models[p] for p in var}, var,
-                                    debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var})
+                                    debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var},
+                                    pseudo_bias={p: ctx.pseudo_var[p] for p in var} if ctx.error_state else None)
     for p, h in ctx.history.items():
         nets = {p: ctx.models[p]} if h[1].memoryless and p in ctx.models else {}  # its input: the memoryless network
         out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry)

@@ -61,7 +61,7 @@ def model(cfg: FilterConfig, leveling: bool) -> kernel.Model:
                         err=np.array([cfg.beam_bias, cfg.beam_noise_std**2, cfg.gate_nis]),
                         att_var=np.deg2rad(np.asarray(cfg.attitude_std_deg, dtype=np.float64)) ** 2,
                         w_ie=w_ie, g_n=np.array([0.0, 0.0, cfg.gravity_mps2]), qd=qd,
-                        cov_step=float(cfg.cov_step_s))
+                        cov_step=float(cfg.cov_step_s), n_nav=14 if leveling and cfg.earth_rate else 12)
 
 
 def euler_to_phi(euler: np.ndarray) -> np.ndarray:
@@ -122,9 +122,10 @@ def _initial_state(inp: Inputs, cfg: FilterConfig, m: kernel.Model, s: int, p: i
 
 def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[str]) -> kernel.Init:
     """Each scenario starts at its first ping with >= 3 measured beams (and a finite attitude row, if any):
-    pseudo-measurements never initialise a state, they only update one."""
+    pseudo-measurements never initialise a state, they only update one. With pseudo-beam errors
+    (``inp.restart``) the state has 4 more, at variance 0 until an outage restarts them."""
     S = inp.beams.shape[0]
-    n = n_states(inp, cfg)
+    n = n_states(inp, cfg) + (4 if inp.restart is not None else 0)
     init = kernel.Init(np.full(S, -1, dtype=np.int64), np.zeros((S, 3, 3)), np.zeros((S, 3)),
                        np.zeros((S, n, n)))
     ok = (np.isfinite(inp.beams) & np.isnan(inp.beam_var)).sum(axis=2) >= 3
@@ -138,7 +139,8 @@ def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[
             continue
         p = int(cand[0])
         init.ping[s] = p
-        init.C[s], init.v[s], init.P[s] = _initial_state(inp, cfg, m, s, p)
+        init.C[s], init.v[s], P = _initial_state(inp, cfg, m, s, p)
+        init.P[s, :len(P), :len(P)] = P
         if p > 0:
             late.append(f"{s}: ping {p}")
     if late:
@@ -170,13 +172,16 @@ def _checked(cfg: FilterConfig | None) -> FilterConfig:
 
 
 def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig | None = None,
-               beam_var=None) -> FilterResult:
+               beam_var=None, bias_var=None) -> FilterResult:
     """imu (M, 6) [acc m/s^2, gyro rad/s] body; imu_time (M,) s; dvl_time (N,) s on the same clock;
     beams (N, 4) or (S, N, 4) m/s, NaN = absent; attitude (N, 3) roll/pitch/yaw [rad] at the pings or
     None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
-    pseudo-measurement, NaN for a measured one. One mission per call."""
+    pseudo-measurement, NaN for a measured one; bias_var like beams or None: at pseudo-measurements, the
+    prior variance of a constant error of that beam's pseudo-measurements over a run of them (an outage),
+    estimated by the filter as 4 more states (docs/ekf.md "Hybrid"); None: white errors only. One
+    mission per call."""
     cfg = _checked(cfg)
-    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var)
+    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var, bias_var)
     notes = inp.notes
     if inp.attitude is not None and not cfg.use_attitude:
         notes.append("attitude: cfg.use_attitude is false: the attitude channel is ignored")
@@ -196,5 +201,6 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
     stream = kernel.Stream(increments(inp.imu, inp.imu_time), inp.ping_k, inp.ping_a, att, att_ok)
     out = np.full(inp.beams.shape[:2] + (OUT_WIDTH,), np.nan)
     out[..., GATED:GATED + 4] = 0.0
-    kernel.run_all(stream, m, inp.beams, inp.beam_var, init, out)
+    restart = np.full(inp.beams.shape, np.nan) if inp.restart is None else inp.restart
+    kernel.run_all(stream, m, inp.beams, inp.beam_var, restart, init, out)
     return _unpack(out, inp, init, source, notes)

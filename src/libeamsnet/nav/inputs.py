@@ -28,6 +28,7 @@ class Inputs:
     ping_a: np.ndarray  # (N,) fraction of the increment ping_k -> ping_k + 1 before the ping
     notes: list[str] = field(default_factory=list)
     beam_var: np.ndarray | None = None  # (S, N, 4): NaN = a measured beam, else a pseudo-measurement's variance
+    restart: np.ndarray | None = None  # (S, N, 4): where a pseudo-beam's constant error restarts, its prior variance
 
 
 def _float_array(name: str, x, shape: tuple) -> np.ndarray:
@@ -104,6 +105,27 @@ def _beam_var(beam_var, beams: np.ndarray) -> np.ndarray:
     return np.array(v, order="C")
 
 
+def pseudo_restarts(beam_var: np.ndarray, bias_var) -> np.ndarray | None:
+    """(S, N, 4): NaN, except at the first ping of each run of pseudo-measurements of a beam (or where
+    its prior changes): the prior variance of their constant error there. None without ``bias_var``."""
+    if bias_var is None:
+        return None
+    b = np.asarray(bias_var, dtype=np.float64)
+    b = b[None] if b.ndim == 2 else b
+    if b.shape != beam_var.shape:
+        raise DataError(WHERE, "bias_var", f"expected the beams' shape {beam_var.shape[-2:]} or {beam_var.shape}, "
+                        f"got {b.shape}")
+    pseudo = np.isfinite(beam_var)
+    bad = np.argwhere((~np.isnan(b) & ~(np.isfinite(b) & (b >= 0))) | (np.isfinite(b) & ~pseudo))
+    if bad.size:
+        s, p, i = bad[0]
+        raise DataError(WHERE, "bias_var", f"scenario {s}, ping {p}, beam {i + 1}: {b[s, p, i]} (expected a variance "
+                        ">= 0 in m^2/s^2 at a pseudo-measurement (finite beam_var), NaN elsewhere)")
+    prev_b = np.concatenate([np.full_like(b[:, :1], np.nan), b[:, :-1]], axis=1)
+    start = np.isfinite(b) & ~(prev_b == b)  # NaN before (no pseudo or no prior) or another prior
+    return np.ascontiguousarray(np.where(start, b, np.nan))
+
+
 def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     a = _float_array("attitude", attitude, (n, 3))
     inf = np.argwhere(np.isinf(a))
@@ -119,7 +141,7 @@ def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     return a
 
 
-def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None) -> Inputs:
+def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None, bias_var=None) -> Inputs:
     notes: list[str] = []
     imu = np.ascontiguousarray(_float_array("imu", imu, (None, 6)))
     imu_time = _float_array("imu_time", imu_time, (len(imu),))
@@ -142,4 +164,5 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, be
     nxt = np.minimum(k + 1, len(imu_time) - 1)
     span = imu_time[nxt] - imu_time[k]
     a = np.where(nxt > k, (dvl_time - imu_time[k]) / np.where(span > 0, span, 1.0), 0.0)
-    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, _beam_var(beam_var, b))
+    var = _beam_var(beam_var, b)
+    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, pseudo_restarts(var, bias_var))

@@ -14,14 +14,15 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from .measurements import attitude_update, beam_updates, dvl_velocity, inject, record
+from .measurements import attitude_update, beam_updates, dvl_velocity, inject, record, restart_pseudo_errors
 from .strapdown import State, mm, new_state, orthonormalize, step
 
 # A (4, 3) = (1 + s) H R^T, Rt = R^T (body -> DVL), lever (3,), err = [beam bias, beam variance, gate],
 # att_var (3,) attitude-channel variances [rad^2], w_ie (3,) the Earth rate compensated at the start
 # (NED; the leveling mode estimates its horizontal part), g_n (3,),
-# qd = [gyro, acc, acc-bias walk, gyro-bias walk] noise densities, cov_step [s].
-Model = namedtuple("Model", "A Rt lever err att_var w_ie g_n qd cov_step")
+# qd = [gyro, acc, acc-bias walk, gyro-bias walk] noise densities, cov_step [s], n_nav: the navigation error
+# states (12, or 14 in the leveling mode); with pseudo-beam errors (bias_var) 4 more follow them.
+Model = namedtuple("Model", "A Rt lever err att_var w_ie g_n qd cov_step n_nav")
 # inc (M - 1, 7) [dt, theta, dv]; ping_k (N,) IMU sample at or before each ping, ping_a (N,) fraction
 # of the next increment before the ping; att (N, 3) [rad]; att_ok (N,) use that attitude row.
 Stream = namedtuple("Stream", "inc ping_k ping_a att att_ok")
@@ -61,7 +62,7 @@ def cov_propagate(st: State, m: Model) -> None:
     Phi[3:6, 0:3] = -X * T - XW * T2
     Phi[3:6, 6:9] = -Cm * T
     Phi[3:6, 9:12] = XC * T2
-    if n > 12:  # phi' = ... - w_h: the columns of -E, E = I[:, :2]
+    if m.n_nav > 12:  # phi' = ... - w_h: the columns of -E, E = I[:, :2]
         Phi[0:3, 12:14] = -W[:, :2] * T2
         Phi[0, 12] -= T
         Phi[1, 13] -= T
@@ -88,16 +89,19 @@ def body_rate(st: State, stream: Stream, m: Model, p: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, p: int,
+def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, p: int,
                 out: np.ndarray) -> None:
-    """Everything that happens at ping p: propagate P, attitude update, beam updates, feed back, record."""
+    """Everything that happens at ping p: propagate P, attitude update, beam updates, feed back, record.
+    ``bias`` (4,): the prior variance that restarts a pseudo-beam's constant error (NaN: no restart)."""
     cov_propagate(st, m)
     if stream.att_ok[p]:
         attitude_update(st, stream.att[p], m.att_var)
+    if st.x.shape[0] > m.n_nav:
+        restart_pseudo_errors(st, bias, m.n_nav)
     omega = body_rate(st, stream, m, p)
     dvl_velocity(st, omega, m.lever)
-    beam_updates(st, beams, var, m.A, m.err, out)
-    inject(st)
+    beam_updates(st, beams, var, m.A, m.err, m.n_nav, out)
+    inject(st, m.n_nav)
     orthonormalize(st)
     st.P[:] = 0.5 * (st.P + st.P.T)
     dvl_velocity(st, body_rate(st, stream, m, p), m.lever)
@@ -105,9 +109,9 @@ def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.
 
 
 @numba.njit(cache=True)
-def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: Init, s: int,
+def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, init: Init, s: int,
             out: np.ndarray) -> None:
-    """Scenario s from its initialisation ping to the last ping; beams / var (N, 4) and ``out``
+    """Scenario s from its initialisation ping to the last ping; beams / var / bias (N, 4) and ``out``
     (N, OUT_WIDTH) are its rows."""
     p = init.ping[s]
     st = new_state(init.C[s], init.v[s], init.P[s], m.w_ie)
@@ -121,7 +125,7 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: 
             if stream.ping_a[p] > frac:
                 step(st, stream.inc[j], stream.ping_a[p] - frac, m.g_n)
                 frac = stream.ping_a[p]
-            ping_update(st, stream, m, beams[p], var[p], p, out[p])
+            ping_update(st, stream, m, beams[p], var[p], bias[p], p, out[p])
             p += 1
         if frac < 1.0:
             step(st, stream.inc[j], 1.0 - frac, m.g_n)
@@ -129,14 +133,15 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: 
         if st.acc[0] >= m.cov_step * (1.0 - 1e-9):
             cov_propagate(st, m)
     while p < n_pings:  # pings on the last IMU sample
-        ping_update(st, stream, m, beams[p], var[p], p, out[p])
+        ping_update(st, stream, m, beams[p], var[p], bias[p], p, out[p])
         p += 1
 
 
 @numba.njit(cache=True, parallel=True)
-def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, init: Init, out: np.ndarray) -> None:
-    """beams, var (S, N, 4) (var NaN: a measured beam), out (S, N, OUT_WIDTH) pre-filled with NaN (and 0
-    for the gated flags)."""
+def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, init: Init,
+            out: np.ndarray) -> None:
+    """beams, var, bias (S, N, 4) (var NaN: a measured beam; bias NaN: no restart of a pseudo-beam error),
+    out (S, N, OUT_WIDTH) pre-filled with NaN (and 0 for the gated flags)."""
     for s in numba.prange(beams.shape[0]):
         if init.ping[s] >= 0:
-            run_one(stream, m, beams[s], var[s], init, s, out[s])
+            run_one(stream, m, beams[s], var[s], bias[s], init, s, out[s])

@@ -94,13 +94,29 @@ def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, err: np.ndarray,
+def restart_pseudo_errors(st: State, bias: np.ndarray, n_nav: int) -> None:
+    """The constant error of beam i's pseudo-measurements restarts (estimate 0, variance bias[i], no
+    correlation) where bias[i] is finite: at the first pseudo ping of an outage (ekf.pseudo_restarts)."""
+    for i in range(4):
+        if not np.isnan(bias[i]):
+            j = n_nav + i
+            st.P[j, :] = 0.0
+            st.P[:, j] = 0.0
+            st.P[j, j] = bias[i]
+            st.x[j] = 0.0
+            st.pb[i] = 0.0
+
+
+@numba.njit(cache=True)
+def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, err: np.ndarray, n_nav: int,
                  out: np.ndarray) -> int:
     """Scalar updates of the present (finite) beams of one ping; st.vb / st.J must be current.
     err = [beam bias, beam noise variance, gate]; var (4,): NaN for a measured beam (variance err[1]),
     else the variance of a pseudo-measurement (a regressed beam, which holds the bias like a measured
-    one). Writes innovation, NIS and gated flags to ``out``."""
+    one, plus its constant error state when the state has them). Writes innovation, NIS and gated flags
+    to ``out``."""
     n = 0
+    augmented = st.x.shape[0] > n_nav
     for i in range(4):
         y = beams[i]
         if np.isnan(y):
@@ -108,6 +124,9 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
         r = err[1] if np.isnan(var[i]) else var[i]
         st.h[:] = A[i, 0] * st.J[0] + A[i, 1] * st.J[1] + A[i, 2] * st.J[2]
         y_hat = A[i, 0] * st.vb[0] + A[i, 1] * st.vb[1] + A[i, 2] * st.vb[2] + err[0]
+        if augmented and not np.isnan(var[i]):  # y = H v + b + e_i + n: the pseudo-beam's own error e_i
+            st.h[n_nav + i] = 1.0
+            y_hat += st.pb[i]
         nu, s, applied = scalar_update(st, y - y_hat, r, err[2])
         out[INNOV + i] = nu
         out[NIS + i] = nu * nu / s
@@ -117,14 +136,16 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
 
 
 @numba.njit(cache=True)
-def inject(st: State) -> None:
+def inject(st: State, n_nav: int) -> None:
     """Feed the error estimate back into the nominal state and zero it (reset Jacobian taken as I)."""
     rotate_left(st, st.x[0:3])
     st.v[:] += st.x[3:6]
     st.ba[:] += st.x[6:9]
     st.bg[:] += st.x[9:12]
-    if st.x.shape[0] > 12:  # the horizontal frame rate estimated in the leveling mode
+    if n_nav > 12:  # the horizontal frame rate estimated in the leveling mode
         st.w[0:2] += st.x[12:14]
+    if st.x.shape[0] > n_nav:  # the pseudo-beams' constant errors
+        st.pb[:] += st.x[n_nav:n_nav + 4]
     st.x[:] = 0.0
 
 

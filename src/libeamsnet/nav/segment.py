@@ -10,7 +10,9 @@ Methods (per ping, by the beams present):
 * ``ekf``         the INS/DVL filter (nav.ekf) fusing every present beam as it comes; NaN before its
                   first ping with >= 3 beams.
 * ``hybrid``      the filter plus, at 1-2-beam pings, each missing beam regressed by the pattern's network
-                  as a pseudo-measurement of the calibrated variance (``Learned.pseudo_var``).
+                  as a pseudo-measurement of the calibrated variance (``Learned.pseudo_var``); with
+                  ``Learned.pseudo_bias`` its error is also a constant per outage of that prior variance,
+                  estimated by the filter (ekf.run_filter's ``bias_var``).
 * ``history``     >= 3 beams: least squares; 1-2 beams: the pattern's history network from the dead
                   reckoning since the last four-beam ping (the fix) and the present beams; NaN without a
                   fix or without an attitude channel.
@@ -60,6 +62,8 @@ class Learned:
     geometry: Geometry | None = None  # the history networks' dead reckoning (vehicle + tilt)
     debias: dict = field(default_factory=dict)  # pattern -> s: hybrid minus the network's error over the full pings
                                                 # this long before each outage (outage.hybrid_debias_s)
+    pseudo_bias: dict = field(default_factory=dict)  # pattern -> (n_missing,) m^2/s^2: prior variance of the
+                                                     # regression's constant error per outage (outage.hybrid_error_state)
 
 
 def outage_clock(beams: np.ndarray, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,15 +135,18 @@ def libeamsnet_velocity(seg: Segment, learned: Learned) -> np.ndarray:
     return out
 
 
-def ekf_velocity(seg: Segment, cfg: FilterConfig, beams=None, beam_var=None) -> np.ndarray:
+def ekf_velocity(seg: Segment, cfg: FilterConfig, beams=None, beam_var=None, bias_var=None) -> np.ndarray:
     beams = seg.beams if beams is None else beams
-    return run_filter(seg.imu, seg.imu_time, seg.dvl_time, beams, seg.attitude, cfg, beam_var=beam_var).v_dvl[0]
+    return run_filter(seg.imu, seg.imu_time, seg.dvl_time, beams, seg.attitude, cfg, beam_var=beam_var,
+                      bias_var=bias_var).v_dvl[0]
 
 
-def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarray]:
-    """(beams, beam_var): the recording's beams with every regressed missing beam of a 1-2-beam ping as a
-    pseudo-measurement (patterns with a network and a variance; the others stay absent)."""
+def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(beams, beam_var, bias_var): the recording's beams with every regressed missing beam of a 1-2-beam
+    ping as a pseudo-measurement (patterns with a network and a variance; the others stay absent), and the
+    prior variances of their constant errors (None without ``learned.pseudo_bias``)."""
     beams, var = seg.beams.copy(), np.full(seg.beams.shape, np.nan)
+    bias = np.full(seg.beams.shape, np.nan) if learned.pseudo_bias else None
     lab, few = labels(seg.beams), _few(seg.beams)
     for pattern in PATTERN_NAMES:
         rows = np.flatnonzero(few & (lab == pattern))
@@ -150,7 +157,10 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarra
         ok = np.isfinite(pred).all(axis=1)
         beams[np.ix_(rows[ok], miss)] = pred[ok]
         var[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_var[pattern], float), pred[ok].shape)
-    return beams, var
+        if bias is not None and pattern in learned.pseudo_bias:
+            bias[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_bias[pattern], float),
+                                                           pred[ok].shape)
+    return beams, var, bias
 
 
 def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:

@@ -203,7 +203,7 @@ def _perturbed(st, dx):
     st2 = strapdown.new_state(st.C, st.v, st.P, st.w)
     st2.bg[:] = st.bg
     st2.x[:] = dx
-    measurements.inject(st2)
+    measurements.inject(st2, 12)
     return st2
 
 
@@ -344,3 +344,54 @@ def test_pseudo_measurements_never_initialise_and_bad_variances_are_named(short)
                        (np.where(np.isnan(var), np.nan, -1.0), "beam_var: scenario 0, ping 0, beam 1: -1.0")):
         with pytest.raises(DataError, match=match):
             run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=bad)
+
+
+# ---------------------------------------------------------------- pseudo-beam error states (bias_var)
+
+
+def test_a_zero_prior_error_state_is_the_plain_hybrid(short):
+    """bias_var 0: the 4 extra states never move, the velocities are the plain hybrid's."""
+    windows = [(50, 80), (120, 160)]
+    b, var = pseudo(short.beams, [1, 3], windows, short.beams + 0.2, 0.05**2)
+    plain = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var)
+    aug = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
+                     bias_var=np.where(np.isfinite(var), 0.0, np.nan))
+    np.testing.assert_allclose(aug.v_dvl, plain.v_dvl, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(aug.v_dvl_cov, plain.v_dvl_cov, rtol=1e-10, atol=1e-15)
+
+
+def test_an_offset_regression_is_absorbed_by_its_error_state(noisy):
+    """Regressed beams 2 and 4 = truth + 0.3 m/s (a network that is off by a constant on this day), trusted
+    to 0.02 m/s: the plain hybrid follows the offset; with a constant error of prior 1 m/s per outage the
+    filter estimates it and keeps the regression's changes, ending near the all-beam filter."""
+    windows = [(120, 180), (270, 330)]
+    b, var = pseudo(noisy.beams, [1, 3], windows, make_beams(noisy.dvl, 0.0, seed=3) + 0.3, 0.02**2)
+    plain = run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var)
+    aug = run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var,
+                     bias_var=np.where(np.isfinite(var), 1.0, np.nan))
+    without, full = run(noisy, with_outages(noisy.beams, [1, 3], windows)), run(noisy)
+    inside = np.concatenate([np.arange(a, e) for a, e in windows])
+    err = {k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
+           for k, r in (("plain", plain), ("error state", aug), ("without", without), ("all beams", full))}
+    print({k: round(v, 4) for k, v in err.items()})
+    assert err["plain"] > 1.5 * err["without"]  # it follows the offset: worse than no pseudo-measurement
+    assert err["error state"] < 1.5 * err["all beams"] and err["error state"] <= err["without"]
+
+
+def test_pseudo_errors_restart_at_each_run_of_pseudo_measurements():
+    from libeamsnet.nav.inputs import pseudo_restarts
+
+    var = np.full((1, 8, 4), np.nan)
+    var[0, 1:4, 0] = var[0, 6:8, 0] = 0.01  # two outages of beam 1
+    bias = np.where(np.isfinite(var), 0.04, np.nan)
+    bias[0, 7, 0] = 0.09  # another network's prior inside the second one
+    r = pseudo_restarts(var, bias)
+    assert np.flatnonzero(np.isfinite(r[0, :, 0])).tolist() == [1, 6, 7] and r[0, 7, 0] == 0.09
+    assert np.isnan(r[0, :, 1:]).all() and pseudo_restarts(var, None) is None
+
+
+def test_a_prior_error_at_a_measured_beam_is_named(short):
+    b, var = pseudo(short.beams, [1], [(50, 60)], short.beams, short.sigma**2)
+    with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0"):
+        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
+                   bias_var=np.full(var.shape, 0.01))

@@ -153,9 +153,10 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
 
     seg = segment(short)  # missing-2-4 over pings 80..119
     learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, pseudo_var={"missing-2-4": [0.01, 0.01]})
-    raw, _ = hybrid_inputs(seg, learned)
+    raw, _, none = hybrid_inputs(seg, learned)
+    assert none is None  # no pseudo_bias: no error states
     learned.debias = {"missing-2-4": 20.0}
-    deb, var = hybrid_inputs(seg, learned)
+    deb, var, _ = hybrid_inputs(seg, learned)
     lead = np.arange(60, 80)  # the pings of the 20 s before the outage
     bias = (network_beams(seg, learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]).mean(axis=0)
     np.testing.assert_allclose(deb[80:120][:, [1, 3]], raw[80:120][:, [1, 3]] - bias, atol=1e-12)
@@ -174,3 +175,19 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
     pred = bench_beams(split, full_beams, outage[0], "missing-2-4", ctx)
     np.testing.assert_allclose(debiased(split, full_beams, outage, "missing-2-4", pred, ctx, 20.0),
                                deb[80:120][:, [1, 3]], atol=1e-12)
+
+
+def test_the_hybrid_error_prior_reaches_the_filter_and_survives_the_bundle(short, tmp_path):
+    """Learned.pseudo_bias: at the outage's pseudo pings (only there) the prior of the regression's constant
+    error; it changes the velocity, and a saved bundle keeps it (what predict and the served model run)."""
+    from helpers.mlflow_store import tiny_model
+    from libeamsnet.nav.segment import hybrid_inputs
+
+    seg, net = segment(short), tiny_model("missing-2-4")  # missing-2-4 over pings 80..119
+    kw = dict(networks={"missing-2-4": net}, pseudo_var={"missing-2-4": [0.01, 0.02]})
+    with_prior = make_bundle("hybrid", 20.0, short.cfg(), pseudo_bias={"missing-2-4": [0.04, 0.09]}, **kw)
+    _, var, bias = hybrid_inputs(seg, with_prior.learned)
+    assert (np.isfinite(bias) == np.isfinite(var)).all() and (bias[80:120][:, [1, 3]] == [0.04, 0.09]).all()
+    back = load_bundle(save_bundle(tmp_path / "b", with_prior))
+    np.testing.assert_array_equal(back.run(seg), with_prior.run(seg))
+    assert not np.allclose(with_prior.run(seg), make_bundle("hybrid", 20.0, short.cfg(), **kw).run(seg), equal_nan=True)
