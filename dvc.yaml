@@ -274,6 +274,7 @@ stages:
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/models/history.py
+      - src/libeamsnet/models/history_stack.py
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py

@@ -50,22 +50,24 @@ def main(argv=None):
     cfg = load_section("history", a.params, a.overrides)
     tilt = load_section("synthesize", a.params, a.overrides).tilt_deg
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    from ..models.history import draw, fit_history, geometry, save_history  # lazy: torch once the inputs are known
+    from ..models.history import draw, geometry, save_history  # lazy: torch once the inputs are known
+    from ..models.history_stack import fit_histories
 
     geo = geometry(meta["vehicle"], tilt)
     window = load_section("window", a.params, a.overrides)
     nets = _memoryless_nets(Path(a.models), names) if cfg.memoryless else {}
     train, val = (draw(*_split(a, name), geo, cfg, window) for name in ("train", "val"))  # shared by every pattern
+    t0 = time.perf_counter()
+    trained = fit_histories(names, train, val, cfg, nets)  # the patterns of one shape as one stack
     metrics, fits = {}, {}
-    for name in names:
-        t0 = time.perf_counter()
-        net, info = fit_history(name, train, val, cfg, nets.get(name))
+    for name, (net, info) in trained.items():
         save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
         fits[name] = info
-        metrics[name] = {k: v for k, v in info.items() if k != "curve"} | {"seconds": round(time.perf_counter() - t0, 2)}
+        metrics[name] = {k: v for k, v in info.items() if k != "curve"}  # seconds: of its (stack's) fit
         print(f"train_history {name}: validation MSE {info['val_loss']:.5f} (dead reckoning alone "
               f"{info['val_loss_dead_reckoning']:.5f}), {info['n_train']} training samples", flush=True)
+    print(f"train_history: {len(names)} networks in {time.perf_counter() - t0:.1f} s", flush=True)
     write_json(a.metrics, metrics)
     from ..mlops.history_runs import log_history
 

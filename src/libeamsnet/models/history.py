@@ -190,6 +190,12 @@ def memoryless_beams(net, avail_prev: np.ndarray, windows: tuple) -> np.ndarray:
 def dataset(d: Draw, pattern: str, cfg: HistoryConfig, net=None):
     """(inputs (Q, n_in) float32, targets (Q, n_missing) float32) of one pattern from a draw (``net``:
     the pattern's LiBeamsNet, with ``cfg.memoryless``)."""
+    x, y, _ = history_dataset(d, pattern, cfg, net)
+    return x, y
+
+
+def history_dataset(d: Draw, pattern: str, cfg: HistoryConfig, net=None):
+    """``dataset`` and the mask of the draw's rows it kept (complete inputs and targets)."""
     p = get_pattern(pattern)
     lb = None
     if cfg.memoryless:
@@ -201,7 +207,7 @@ def dataset(d: Draw, pattern: str, cfg: HistoryConfig, net=None):
     x = inputs(d.beams[:, p.available_idx], d.dr, d.since, cfg.max_outage_s, p.available_idx, lb)
     y = d.beams[:, p.missing_idx].astype(np.float32)
     ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
-    return x[ok], y[ok]
+    return x[ok], y[ok], ok
 
 
 def _lit(net: HistoryNet, cfg: HistoryConfig):

@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 
 from libeamsnet.data.rawdata import RawSplit
 from libeamsnet.errors import ConfigError, DataError
@@ -155,3 +156,31 @@ def test_the_batch_loader_gives_the_batches_of_a_tensor_dataset_loader(shuffle):
     for (gx, gy), (wx, wy) in zip(got, want):
         assert torch.equal(gx, wx) and torch.equal(gy, wy)
     assert shuffle == (not torch.equal(got[0][0], torch.from_numpy(x[:8])))
+
+
+def test_history_networks_trained_as_one_stack_equal_them_trained_alone(short, noisy, monkeypatch):
+    """models/history_stack.fit_histories: patterns of one shape share a minibatch stream and one step;
+    each network ends as fit_history trains it alone (weights, best epoch, curve); a pattern of another
+    shape is fitted alone."""
+    from libeamsnet.models import history_stack
+
+    stacks, real = [], history_stack._fit_stack
+    monkeypatch.setattr(history_stack, "_fit_stack", lambda g, *a: stacks.append(list(g)) or real(g, *a))
+    cfg = dataclasses.replace(CFG, hidden=[16, 8], epochs=4)
+    train, val = draw(split(noisy), np.array(noisy.beams), GEO, cfg), draw(split(short), np.array(short.beams), GEO, cfg)
+    names = ["missing-2-4", "missing-1-3", "missing-1-2", "missing-1-2-3"]
+    together = history_stack.fit_histories(names, train, val, cfg)
+    assert list(together) == names and stacks == [names[:3]]  # the three pairs as one stack
+    for p in names:
+        net, info = fit_history(p, train, val, cfg)
+        got, got_info = together[p]
+        assert got_info["best_epoch"] == info["best_epoch"] and got_info["n_train"] == info["n_train"]
+        assert got_info["val_loss_dead_reckoning"] == pytest.approx(info["val_loss_dead_reckoning"], rel=1e-6)
+        assert [r["epoch"] for r in got_info["curve"]] == [r["epoch"] for r in info["curve"]]
+        for a, b in zip(got_info["curve"], info["curve"]):
+            assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-4)
+        want = net.state_dict()
+        assert set(got.state_dict()) == set(want)
+        for k, v in got.state_dict().items():
+            torch.testing.assert_close(v, want[k], rtol=1e-4, atol=1e-5)
+    assert info["best_epoch"] > 0  # the networks did train (else equal weights would prove nothing)
