@@ -296,3 +296,26 @@ def test_a_run_resumed_after_networks_left_the_stack_equals_the_uninterrupted_ru
         assert resumed[p]["epochs_run"] == straight[p]["epochs_run"] and resumed[p]["best_epoch"] == straight[p]["best_epoch"]
         np.testing.assert_allclose(val_predictions(tmp_path / "r" / p / "model.ckpt", p, windows),
                                    val_predictions(tmp_path / "s" / p / "model.ckpt", p, windows), rtol=1e-4, atol=1e-5)
+
+
+def test_one_network_out_of_a_restacked_last_checkpoint(windows, tmp_path):
+    """read_checkpoint(last.ckpt, pattern) after networks left their stack: a network still in it gets
+    its row (the stack's rows moved), one that left gets its weights of the epoch it left (whose
+    validation loss its history records)."""
+    from libeamsnet.models.checkpoint import read_checkpoint
+
+    cfg = dataclasses.replace(TINY_DEFAULT, dropout=0.0)
+    res = train_patterns(RESTACK, cfg, stopping(lr=0.01), windows, TrainOutputs.in_root(tmp_path, RESTACK))
+    z = np.load(windows / "val.npz")
+    left = [p for p in RESTACK if res[p]["epochs_run"] < max(m["epochs_run"] for m in res.values())]
+    assert left and len(left) < len(RESTACK)
+    for p in RESTACK:
+        ckpt = read_checkpoint(tmp_path / "stack" / "last.ckpt", p)
+        net = LiBeamsNet(cfg, get_pattern(p))
+        net.load_state_dict({k.removeprefix("model."): v for k, v in ckpt["state_dict"].items()})
+        pat = get_pattern(p)
+        with torch.no_grad():
+            pred = net.eval()(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
+                              torch.from_numpy(z["beams_meas"][:, pat.available_idx])).numpy()
+        mse = float(np.mean((pred - z["beams_meas"][:, pat.missing_idx]).astype(np.float64) ** 2))
+        assert mse == pytest.approx(ckpt["libeamsnet_history"][-1]["val_loss"], rel=1e-5), p

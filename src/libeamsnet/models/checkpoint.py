@@ -30,13 +30,19 @@ def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
         raise DataError(path, "pattern", f"checkpoint is for pattern(s) {names}, expected {pattern}")
     groups = group_patterns([get_pattern(n) for n in names])
     i, k = next((i, g.index(get_pattern(pattern))) for i, g in enumerate(groups) if get_pattern(pattern) in g)
+    extra = ckpt.get("libeamsnet_stack") or {}
+    in_stack = extra.get("in_stack")  # train.restack: the rows each stack still holds, and who left
     state = {}
-    for key, t in ckpt["state_dict"].items():
+    if pattern in (extra.get("frozen") or {}):  # it left its stack: its weights when it did
+        state = {"model." + n: v for n, v in extra["frozen"][pattern].items()}
+    elif in_stack is not None:
+        k = in_stack[i].index(pattern)
+    for key, t in ckpt["state_dict"].items() if not state else ():
         for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.stacked_t.", f"stacks.{i}.buf__"):
             if key.startswith(prefix):  # stacked_t: linear weights stored (K, in, out) (models.stack)
                 w = t[k].T.contiguous() if prefix.endswith("stacked_t.") else t[k]
                 state["model." + key[len(prefix):].replace("__", ".")] = w
-    history = ((ckpt.get("libeamsnet_stack") or {}).get("history") or {}).get(pattern, [])
+    history = (extra.get("history") or {}).get(pattern, [])
     return {"hyper_parameters": {"pattern": pattern, "model": hp["model"], "train": hp.get("train")},
             "state_dict": state, "libeamsnet_history": history}
 
