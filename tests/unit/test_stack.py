@@ -227,6 +227,11 @@ def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows
                                    rtol=1e-4, atol=1e-5)
     ckpt = torch.load(tmp_path / "batch" / "t1" / "model.ckpt", weights_only=False)
     assert ckpt["hyper_parameters"]["train"]["lr"] == 3e-3 and ckpt["hyper_parameters"]["pattern"] == "missing-2-4"
+    from libeamsnet.errors import DataError
+    from libeamsnet.models.checkpoint import read_checkpoint
+
+    with pytest.raises(DataError, match="not a network of this stack checkpoint"):  # two trials of one pattern
+        read_checkpoint(tmp_path / "batch" / "last.ckpt", "missing-2-4")
     with pytest.raises(ConfigError, match="adam or adamw"):
         train_patterns([], TINY_DEFAULT, dataclasses.replace(cfg, optimizer="rmsprop"), windows,
                        TrainOutputs({m["key"]: tmp_path / "r" / m["key"] for m in members}, tmp_path / "r"), members=members)

@@ -61,7 +61,8 @@ def main(argv=None):
     trained = fit_histories(names, train, val, cfg, nets)  # the patterns of one shape as one stack
     metrics, fits = {}, {}
     for name, (net, info) in trained.items():
-        save_history(Path(a.out) / f"{name}.pt", net, name, cfg, info)
+        # the file holds no timing: equal weights give equal bytes (DVC then skips the outage stage)
+        save_history(Path(a.out) / f"{name}.pt", net, name, cfg, {k: v for k, v in info.items() if k != "seconds"})
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
         fits[name] = info
         metrics[name] = {k: v for k, v in info.items() if k != "curve"}  # seconds: of its (stack's) fit

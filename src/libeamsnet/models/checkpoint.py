@@ -36,6 +36,9 @@ def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
     if pattern in (extra.get("frozen") or {}):  # it left its stack: its weights when it did
         state = {"model." + n: v for n, v in extra["frozen"][pattern].items()}
     elif in_stack is not None:
+        if pattern not in in_stack[i]:
+            raise DataError(path, "pattern", f"{pattern} is not a network of this stack checkpoint ({in_stack[i]}: "
+                            "a batched-trial checkpoint? load a member's model.ckpt)")
         k = in_stack[i].index(pattern)
     for key, t in ckpt["state_dict"].items() if not state else ():
         for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.stacked_t.", f"stacks.{i}.buf__"):

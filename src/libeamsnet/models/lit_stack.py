@@ -260,7 +260,7 @@ class StackModule(Membership, LightningModule):
         if self.trainer.sanity_checking or self.trainer.state.fn != "fit":
             return
         val = self._val_losses()
-        if len(val) == 1:
+        if len(self.keys) == 1:
             self.log("val_loss", next(iter(val.values())), on_step=False, on_epoch=True)
         self._record(val)
 

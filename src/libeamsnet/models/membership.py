@@ -32,7 +32,7 @@ class Membership:
     def state(self, key: str) -> dict[str, torch.Tensor]:
         """The current weights of network ``key`` (as its solo state_dict), in its stack or frozen."""
         if key in self.frozen:
-            return self.frozen[key]
+            return {n: t.clone() for n, t in self.frozen[key].items()}
         i, k = self.slot(key)
         return self.stacks[i].state_of(k)
 

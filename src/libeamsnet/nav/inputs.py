@@ -105,9 +105,10 @@ def _beam_var(beam_var, beams: np.ndarray) -> np.ndarray:
     return np.array(v, order="C")
 
 
-def pseudo_restarts(beam_var: np.ndarray, bias_var) -> np.ndarray | None:
-    """(S, N, 4): NaN, except at the first ping of each run of pseudo-measurements of a beam (or where
-    its prior changes): the prior variance of their constant error there. None without ``bias_var``."""
+def pseudo_restarts(beams: np.ndarray, beam_var: np.ndarray, bias_var) -> np.ndarray | None:
+    """(S, N, 4): NaN, except at the first ping of each run of a beam's priors (pseudo-measurements, or
+    pings inside an outage where the regression gave none), or where its prior changes: the prior
+    variance of the constant error there. None without ``bias_var``."""
     if bias_var is None:
         return None
     b = np.asarray(bias_var, dtype=np.float64)
@@ -115,12 +116,12 @@ def pseudo_restarts(beam_var: np.ndarray, bias_var) -> np.ndarray | None:
     if b.shape != beam_var.shape:
         raise DataError(WHERE, "bias_var", f"expected the beams' shape {beam_var.shape[-2:]} or {beam_var.shape}, "
                         f"got {b.shape}")
-    pseudo = np.isfinite(beam_var)
-    bad = np.argwhere((~np.isnan(b) & ~(np.isfinite(b) & (b >= 0))) | (np.isfinite(b) & ~pseudo))
+    measured = np.isfinite(beams) & np.isnan(beam_var)
+    bad = np.argwhere((~np.isnan(b) & ~(np.isfinite(b) & (b >= 0))) | (np.isfinite(b) & measured))
     if bad.size:
         s, p, i = bad[0]
         raise DataError(WHERE, "bias_var", f"scenario {s}, ping {p}, beam {i + 1}: {b[s, p, i]} (expected a variance "
-                        ">= 0 in m^2/s^2 at a pseudo-measurement (finite beam_var), NaN elsewhere)")
+                        ">= 0 in m^2/s^2 where the beam is not measured, NaN at a measured beam)")
     prev_b = np.concatenate([np.full_like(b[:, :1], np.nan), b[:, :-1]], axis=1)
     start = np.isfinite(b) & ~(prev_b == b)  # NaN before (no pseudo or no prior) or another prior
     return np.ascontiguousarray(np.where(start, b, np.nan))
@@ -165,4 +166,4 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, be
     span = imu_time[nxt] - imu_time[k]
     a = np.where(nxt > k, (dvl_time - imu_time[k]) / np.where(span > 0, span, 1.0), 0.0)
     var = _beam_var(beam_var, b)
-    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, pseudo_restarts(var, bias_var))
+    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, pseudo_restarts(b, var, bias_var))

@@ -157,9 +157,9 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarra
         ok = np.isfinite(pred).all(axis=1)
         beams[np.ix_(rows[ok], miss)] = pred[ok]
         var[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_var[pattern], float), pred[ok].shape)
-        if bias is not None and pattern in learned.pseudo_bias:
-            bias[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_bias[pattern], float),
-                                                           pred[ok].shape)
+        if bias is not None and pattern in learned.pseudo_bias:  # every outage ping: a ping without a
+            # regression does not begin a new run (as the benchmark's hybrid_scenario)
+            bias[np.ix_(rows, miss)] = np.broadcast_to(np.asarray(learned.pseudo_bias[pattern], float), pred.shape)
     return beams, var, bias
 
 

@@ -381,17 +381,18 @@ def test_an_offset_regression_is_absorbed_by_its_error_state(noisy):
 def test_pseudo_errors_restart_at_each_run_of_pseudo_measurements():
     from libeamsnet.nav.inputs import pseudo_restarts
 
-    var = np.full((1, 8, 4), np.nan)
+    beams, var = np.ones((1, 8, 4)), np.full((1, 8, 4), np.nan)
     var[0, 1:4, 0] = var[0, 6:8, 0] = 0.01  # two outages of beam 1
     bias = np.where(np.isfinite(var), 0.04, np.nan)
+    beams[0, 2, 0], var[0, 2, 0] = np.nan, np.nan  # no regression at ping 2: absent, still inside the outage
     bias[0, 7, 0] = 0.09  # another network's prior inside the second one
-    r = pseudo_restarts(var, bias)
+    r = pseudo_restarts(beams, var, bias)
     assert np.flatnonzero(np.isfinite(r[0, :, 0])).tolist() == [1, 6, 7] and r[0, 7, 0] == 0.09
-    assert np.isnan(r[0, :, 1:]).all() and pseudo_restarts(var, None) is None
+    assert np.isnan(r[0, :, 1:]).all() and pseudo_restarts(beams, var, None) is None
 
 
 def test_a_prior_error_at_a_measured_beam_is_named(short):
     b, var = pseudo(short.beams, [1], [(50, 60)], short.beams, short.sigma**2)
-    with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0"):
+    with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0 in m\^2/s\^2 where the beam is not measured"):
         run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
                    bias_var=np.full(var.shape, 0.01))
