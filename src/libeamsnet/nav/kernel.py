@@ -67,8 +67,16 @@ def cov_propagate(st: State, m: Model) -> None:
         Phi[0, 12] -= T
         Phi[1, 13] -= T
         Phi[3:6, 12:14] = X[:, :2] * T2
-    mm(Phi, st.P, st.Q2)
-    mm(st.Q2, Phi.T, st.P)
+    a = m.n_nav
+    if n > a:  # the pseudo-beam error states are constants: identity rows of Phi, so only the
+        # navigation block is multiplied (the same sums as the full product, without its zero terms)
+        mm(Phi[:a, :a], st.P[:a, :], st.Q2[:a, :])
+        st.Q2[a:, :] = st.P[a:, :]
+        mm(st.Q2[:, :a], Phi[:a, :a].T, st.P[:, :a])
+        st.P[:, a:] = st.Q2[:, a:]
+    else:
+        mm(Phi, st.P, st.Q2)
+        mm(st.Q2, Phi.T, st.P)
     for i in range(3):
         st.P[i, i] += m.qd[0] * T
         st.P[3 + i, 3 + i] += m.qd[1] * T
