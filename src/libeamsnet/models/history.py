@@ -272,32 +272,52 @@ def _loader(x: np.ndarray, y: np.ndarray, batch_size: int, shuffle: bool):
                       batch_size=None, collate_fn=_identity)
 
 
+def new_history_net(pattern: str, xt: np.ndarray, cfg: HistoryConfig) -> HistoryNet:
+    """The untrained network of ``pattern``, its inputs standardised by the training inputs ``xt``. Seeded
+    here, so that a fit alone and a fit in a stack (history_stack.py) start from the same weights and
+    leave the random stream (which shuffles the batches) in the same state."""
+    p = get_pattern(pattern)
+    torch.manual_seed(cfg.seed)
+    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
+    net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
+    net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
+    return net
+
+
+def history_trainer(cfg: HistoryConfig):
+    import lightning.pytorch as pl
+
+    return pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                      enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
+
+
+def fit_info(best_loss: float, dead_reckoning: float, curve: list[dict], n_train: int, n_val: int) -> dict:
+    """What a fit returns beside the network (fit_history's docstring)."""
+    return {"val_loss": best_loss, "val_loss_dead_reckoning": dead_reckoning,
+            "best_epoch": min(curve, key=lambda r: r["val_loss"])["epoch"], "n_train": n_train, "n_val": n_val,
+            "curve": curve}
+
+
 def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig, net_lb=None) -> tuple[HistoryNet, dict]:
     """Train the pattern's history network on the training split's outages ``train`` (draw), keep the
     epoch with the lowest validation loss on the validation split's ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
     "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
     training, no train_loss)."""
-    import lightning.pytorch as pl
+    return fit_prepared(pattern, (*dataset(train, pattern, cfg, net_lb), *dataset(val, pattern, cfg, net_lb)), cfg)
 
-    p = get_pattern(pattern)
-    xt, yt = dataset(train, pattern, cfg, net_lb)
-    xv, yv = dataset(val, pattern, cfg, net_lb)
-    torch.manual_seed(cfg.seed)
-    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
-    net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
-    net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
+
+def fit_prepared(pattern: str, data: tuple, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
+    """``fit_history`` on its datasets ``data`` = (xt, yt, xv, yv) (``dataset`` of the two draws)."""
+    xt, yt, xv, yv = data
+    net = new_history_net(pattern, xt, cfg)
     lit = _lit(net, cfg)
-    loader = lambda x, y, shuffle: _loader(x, y, cfg.batch_size, shuffle)
-    trainer = pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
-    val_loader = loader(xv, yv, False)
+    trainer = history_trainer(cfg)
+    val_loader = _loader(xv, yv, cfg.batch_size, False)
     trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
     dead_reckoning = lit.best_loss
-    trainer.fit(lit, loader(xt, yt, True), val_loader)
+    trainer.fit(lit, _loader(xt, yt, cfg.batch_size, True), val_loader)
     net.load_state_dict(lit.best)
-    return net.eval(), {"val_loss": lit.best_loss, "val_loss_dead_reckoning": dead_reckoning,
-                        "best_epoch": min(lit.curve, key=lambda r: r["val_loss"])["epoch"],
-                        "n_train": len(xt), "n_val": len(xv), "curve": lit.curve}
+    return net.eval(), fit_info(lit.best_loss, dead_reckoning, lit.curve, len(xt), len(xv))
 
 
 def predict_history(net: HistoryNet, avail: np.ndarray, dr: np.ndarray, since: np.ndarray, pattern: str,

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..patterns import get_pattern
-from .history import Draw, HistoryConfig, HistoryNet, _loader, fit_history, history_dataset
+from .history import (Draw, HistoryConfig, HistoryNet, _loader, fit_info, fit_prepared, history_dataset,
+                      history_trainer, new_history_net)
 
 
 class StackedHistory(nn.Module):
@@ -107,21 +107,10 @@ def _lit(stack: StackedHistory, cfg: HistoryConfig):
 
 def _fit_stack(patterns: list[str], data: dict, cfg: HistoryConfig) -> dict:
     """One stack of ``patterns`` (same shape, same rows): {pattern: (net, info)} as fit_history returns."""
-    import lightning.pytorch as pl
-
-    nets = []
-    for p in patterns:  # re-seeded per network: a solo run's initial weights and random stream
-        torch.manual_seed(cfg.seed)
-        pat = get_pattern(p)
-        net = HistoryNet(len(pat.available_idx), pat.missing_idx, cfg.hidden, cfg.memoryless)
-        xt = data[p][0]
-        net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
-        net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
-        nets.append(net)
+    nets = [new_history_net(p, data[p][0], cfg) for p in patterns]  # each seeded: a solo run's weights
     lit = _lit(StackedHistory(nets), cfg)
     stacked = [np.stack([data[p][i] for p in patterns], axis=1) for i in range(4)]  # xt, yt, xv, yv
-    trainer = pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
+    trainer = history_trainer(cfg)
     val_loader = _loader(stacked[2], stacked[3], cfg.batch_size, False)
     trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
     dead_reckoning = list(lit.best_loss)
@@ -129,9 +118,8 @@ def _fit_stack(patterns: list[str], data: dict, cfg: HistoryConfig) -> dict:
     out = {}
     for j, (p, net) in enumerate(zip(patterns, nets)):
         net.load_state_dict(lit.best[j])
-        out[p] = (net.eval(), {"val_loss": lit.best_loss[j], "val_loss_dead_reckoning": dead_reckoning[j],
-                               "best_epoch": min(lit.curves[j], key=lambda r: r["val_loss"])["epoch"],
-                               "n_train": len(data[p][0]), "n_val": len(data[p][2]), "curve": lit.curves[j]})
+        out[p] = (net.eval(), fit_info(lit.best_loss[j], dead_reckoning[j], lit.curves[j], len(data[p][0]),
+                                       len(data[p][2])))
     return out
 
 
@@ -152,7 +140,7 @@ def fit_histories(patterns: list[str], train: Draw, val: Draw, cfg: HistoryConfi
     out = {}
     for g in groups.values():
         t0 = time.perf_counter()
-        fits = {g[0]: fit_history(g[0], train, val, cfg, nets_lb.get(g[0]))} if len(g) == 1 else _fit_stack(g, data, cfg)
+        fits = {g[0]: fit_prepared(g[0], data[g[0]], cfg)} if len(g) == 1 else _fit_stack(g, data, cfg)
         for p, (_, info) in fits.items():
             info["seconds"] = round(time.perf_counter() - t0, 2)
         out.update(fits)
