@@ -89,14 +89,20 @@ def _beams(beams, n: int) -> np.ndarray:
     return np.array(b, dtype=np.float64, order="C")  # a writeable copy: numba types read-only arrays apart
 
 
+def _like_beams(name: str, x, shape: tuple) -> np.ndarray:
+    """``x`` as float64 (S, N, 4) of the beams' ``shape`` ((N, 4) is scenario 0)."""
+    v = np.asarray(x, dtype=np.float64)
+    v = v[None] if v.ndim == 2 else v
+    if v.shape != shape:
+        raise DataError(WHERE, name, f"expected the beams' shape {shape[-2:]} or {shape}, got {v.shape}")
+    return v
+
+
 def _beam_var(beam_var, beams: np.ndarray) -> np.ndarray:
     """The variances of pseudo-measurements (regressed beams): NaN where a beam is measured."""
     if beam_var is None:
         return np.full(beams.shape, np.nan)
-    v = np.asarray(beam_var, dtype=np.float64)
-    v = v[None] if v.ndim == 2 else v
-    if v.shape != beams.shape:
-        raise DataError(WHERE, "beam_var", f"expected the beams' shape {beams.shape[-2:]} or {beams.shape}, got {v.shape}")
+    v = _like_beams("beam_var", beam_var, beams.shape)
     bad = np.argwhere(~np.isnan(v) & ~(np.isfinite(v) & (v > 0)))
     if bad.size:
         s, p, i = bad[0]
@@ -111,11 +117,7 @@ def pseudo_restarts(beams: np.ndarray, beam_var: np.ndarray, bias_var) -> np.nda
     variance of the constant error there. None without ``bias_var``."""
     if bias_var is None:
         return None
-    b = np.asarray(bias_var, dtype=np.float64)
-    b = b[None] if b.ndim == 2 else b
-    if b.shape != beam_var.shape:
-        raise DataError(WHERE, "bias_var", f"expected the beams' shape {beam_var.shape[-2:]} or {beam_var.shape}, "
-                        f"got {b.shape}")
+    b = _like_beams("bias_var", bias_var, beam_var.shape)
     measured = np.isfinite(beams) & np.isnan(beam_var)
     bad = np.argwhere((~np.isnan(b) & ~(np.isfinite(b) & (b >= 0))) | (np.isfinite(b) & measured))
     if bad.size:
