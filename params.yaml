@@ -177,12 +177,16 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
   gap_s: 30.0                    # plus a random 0..gap_s between outages
   splits: [val, test]
   curve_step_s: 1.0
-  hybrid_scales: [1, 10, 100, 1000, 10000]   # pseudo-measurement variance / validation MSE, chosen per
-                                             #   pattern on the validation outages (or none of them)
+  hybrid_scales: [1, 3, 10, 100, 1000, 10000]   # pseudo-measurement variance / validation MSE, chosen per
+                                                #   pattern on the validation outages (or none of them)
+  hybrid_adapt_s: 60.0           # > 0: the variances x (network MSE over this many s of full pings before each
+                                 #   outage / its validation MSE): the regression's error on the day (docs/ekf.md)
   hybrid_debias_s: 0             # > 0: the calibration may debias per pattern: minus the network's mean error
                                  #   over this many s of full pings before each outage (docs/ekf.md "Hybrid": off)
   hybrid_error_state: true       # each regressed beam's error also a constant per outage (prior: its validation
                                  #   MSE), one more filter state per missing beam (docs/ekf.md "Hybrid")
+  hybrid_error_taus_s: []        # correlation times [s] the calibration may pick for that error instead of a
+                                 #   constant (Gauss-Markov; docs/ekf.md "Hybrid": measured, no gain, so none)
 
 history:                         # the history networks (stage train_history, docs/ekf.md "History")
   lead_s: 60.0                   # dead reckoning: a line through the last 60 s of full fixes (u = v_n - IMU integral)

@@ -145,14 +145,16 @@ def _calibrate(split_data, cfg, ctx) -> dict:
 
     if not ctx.pseudo_var:
         return {}
-    ctx.error_state = cfg.hybrid_error_state
+    ctx.error_state, ctx.adapt_s = cfg.hybrid_error_state, float(cfg.hybrid_adapt_s)
     cal = calibrate_hybrid(*split_data("val"), cfg, ctx)
     ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
     ctx.hybrid_debias = {p: r["debias_s"] for p, r in cal.items()}
+    ctx.hybrid_tau = {p: r["tau_s"] for p, r in cal.items()}
     print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement; "
-          "+debias: outage.hybrid_debias_s): " + ", ".join(
-              f"{p} {'none' if s is None else f'{s:g}'}{'+debias' if ctx.hybrid_debias[p] else ''}"
-              for p, s in ctx.hybrid_scale.items()))
+          "tau: the error state's correlation time; +debias: outage.hybrid_debias_s): " + ", ".join(
+              f"{p} {'none' if s is None else f'{s:g}'}"
+              + (f' tau {ctx.hybrid_tau[p]:g}s' if ctx.hybrid_tau[p] is not None and s is not None else '')
+              + ('+debias' if ctx.hybrid_debias[p] else '') for p, s in ctx.hybrid_scale.items()))
     return cal
 
 

@@ -53,13 +53,21 @@ class OutageConfig:
     curve_step_s: float = 1.0  # the error-vs-time curves' bins
     # the hybrid's pseudo-measurement variance = scale x the regressed beam's validation MSE, the scale
     # chosen per pattern on the validation outages (or none: the plain filter), see docs/ekf.md
-    hybrid_scales: list[float] = field(default_factory=lambda: [1.0, 10.0, 100.0, 1000.0, 10000.0])
+    hybrid_scales: list[float] = field(default_factory=lambda: [1.0, 3.0, 10.0, 100.0, 1000.0, 10000.0])
     # > 0: the calibration may also choose, per pattern, to debias: each outage's regressed beams minus the
     # network's mean error over the full pings of this many seconds before the outage; 0: never
     hybrid_debias_s: float = 0.0
+    # > 0: the hybrid's variances (and error-state priors) scaled per outage by the network's mean squared
+    # error over the full pings of this many seconds before it / its validation MSE (causal: the regression's
+    # error on the day, not on the validation days; docs/ekf.md "Hybrid"); 0: the validation MSE throughout
+    hybrid_adapt_s: float = 60.0
     # true: each regressed beam's error is also a constant per outage (prior variance: its validation MSE),
     # estimated by the filter as one more state per missing beam (docs/ekf.md "Hybrid"); false: white only.
     hybrid_error_state: bool = True
+    # the calibration may also make that error a first-order Gauss-Markov process of one of these
+    # correlation times [s] instead of a constant over the outage (chosen per pattern on the validation
+    # outages, with the scale); []: always a constant
+    hybrid_error_taus_s: list[float] = field(default_factory=list)
 
     def check(self) -> None:
         require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",
@@ -70,6 +78,10 @@ class OutageConfig:
                 f"each must be train, val or test, got {self.splits}")
         require(self.curve_step_s > 0, "curve_step_s", f"must be > 0 s, got {self.curve_step_s}")
         require(self.hybrid_debias_s >= 0, "hybrid_debias_s", f"must be seconds >= 0, got {self.hybrid_debias_s}")
+        require(self.hybrid_adapt_s >= 0, "hybrid_adapt_s", f"must be seconds >= 0, got {self.hybrid_adapt_s}")
+        require(all(x > 0 for x in self.hybrid_error_taus_s), "hybrid_error_taus_s",
+                f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
+                f"{self.hybrid_error_taus_s}")
         require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
                 f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
 

@@ -55,14 +55,23 @@ class Bundle:
         return run_method(self.method, seg, self.filter_cfg, self.learned)
 
 
+HYBRID_SECONDS = ("debias", "pseudo_tau", "adapt")  # the hybrid's per-pattern settings in Learned: seconds
+HYBRID_ARRAYS = ("pseudo_bias", "pseudo_mse")  # and per-beam variances
+
+
 def make_bundle(method: str, tilt_deg: float, filter_cfg=None, window=None, networks=None, pseudo_var=None,
-                history=None, geometry=None, debias=None, pseudo_bias=None) -> Bundle:
+                history=None, geometry=None, **hybrid) -> Bundle:
+    """``hybrid``: the hybrid's other per-pattern settings, Learned's fields HYBRID_SECONDS + HYBRID_ARRAYS."""
     if method not in METHODS:
         raise DataError("<bundle>", "method", f"expected one of {list(METHODS)}, got {method!r}")
+    unknown = set(hybrid) - set(HYBRID_SECONDS + HYBRID_ARRAYS)
+    if unknown:
+        raise DataError("<bundle>", sorted(unknown)[0], f"expected one of {list(HYBRID_SECONDS + HYBRID_ARRAYS)}")
+    extra = {k: {p: float(v) for p, v in (hybrid.get(k) or {}).items()} for k in HYBRID_SECONDS}
+    extra |= {k: {p: np.asarray(v, float) for p, v in (hybrid.get(k) or {}).items()} for k in HYBRID_ARRAYS}
     learned = Learned(beam_matrix(tilt_deg), window or WindowConfig(), dict(networks or {}),
                       {p: np.asarray(v, float) for p, v in (pseudo_var or {}).items()}, dict(history or {}), geometry,
-                      {p: float(v) for p, v in (debias or {}).items()},
-                      {p: np.asarray(v, float) for p, v in (pseudo_bias or {}).items()})
+                      **extra)
     return Bundle(method, float(tilt_deg), filter_cfg, learned)
 
 
@@ -84,8 +93,8 @@ def save_bundle(path, b: Bundle) -> Path:
             "window": dataclasses.asdict(b.learned.window),
             "pseudo_var": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_var.items()},
             "networks": sorted(b.learned.networks), "history": sorted(b.learned.history),
-            "debias": b.learned.debias,
-            "pseudo_bias": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_bias.items()},
+            **{k: getattr(b.learned, k) for k in HYBRID_SECONDS},
+            **{k: {p: np.asarray(v, float).tolist() for p, v in getattr(b.learned, k).items()} for k in HYBRID_ARRAYS},
             "geometry": None if g is None else {"H": g.H.tolist(), "R": g.R.tolist(), "lever": g.lever.tolist(),
                                                 "gravity": g.gravity}}
     (path / BUNDLE_FILE).write_text(json.dumps(spec, indent=2) + "\n")
@@ -117,7 +126,7 @@ def load_bundle(path) -> Bundle:
     geo = None if g is None else Geometry(np.asarray(g["H"]), np.asarray(g["R"]), np.asarray(g["lever"]), g["gravity"])
     fcfg = None if s["filter_cfg"] is None else FilterConfig(**s["filter_cfg"])
     return make_bundle(s["method"], s["tilt_deg"], fcfg, WindowConfig(**s["window"]), nets, s["pseudo_var"], history, geo,
-                       s.get("debias", {}), s.get("pseudo_bias", {}))
+                       **{k: s.get(k, {}) for k in HYBRID_SECONDS + HYBRID_ARRAYS})
 
 
 # ----------------------------------------------------------------------------- the long frame

@@ -37,7 +37,11 @@ def bundles(ctx) -> dict[str, Bundle]:
     if ctx.models:
         out["hybrid"] = make_bundle("hybrid", tilt, ctx.filter_cfg, ctx.window, {p: ctx.models[p] for p in var}, var,
                                     debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var},
-                                    pseudo_bias={p: ctx.pseudo_var[p] for p in var} if ctx.error_state else None)
+                                    pseudo_bias={p: ctx.pseudo_var[p] for p in var} if ctx.error_state else None,
+                                    pseudo_tau={p: t for p, t in ctx.hybrid_tau.items()
+                                                if p in var and t is not None and ctx.error_state},
+                                    adapt={p: ctx.adapt_s for p in var} if ctx.adapt_s > 0 else None,
+                                    pseudo_mse={p: ctx.pseudo_var[p] for p in var} if ctx.adapt_s > 0 else None)
     for p, h in ctx.history.items():
         nets = {p: ctx.models[p]} if h[1].memoryless and p in ctx.models else {}  # its input: the memoryless network
         out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry)

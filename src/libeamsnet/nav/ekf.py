@@ -172,16 +172,17 @@ def _checked(cfg: FilterConfig | None) -> FilterConfig:
 
 
 def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig | None = None,
-               beam_var=None, bias_var=None) -> FilterResult:
+               beam_var=None, bias_var=None, bias_tau=None) -> FilterResult:
     """imu (M, 6) [acc m/s^2, gyro rad/s] body; imu_time (M,) s; dvl_time (N,) s on the same clock;
     beams (N, 4) or (S, N, 4) m/s, NaN = absent; attitude (N, 3) roll/pitch/yaw [rad] at the pings or
     None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
     pseudo-measurement, NaN for a measured one; bias_var like beams or None: at pseudo-measurements, the
     prior variance of a constant error of that beam's pseudo-measurements over a run of them (an outage),
-    estimated by the filter as 4 more states (docs/ekf.md "Hybrid"); None: white errors only. One
-    mission per call."""
+    estimated by the filter as 4 more states (docs/ekf.md "Hybrid"); None: white errors only; bias_tau
+    a number or like beams (read where an error restarts) or None: that error's correlation time [s], a
+    first-order Gauss-Markov process (None or inf: a constant over the outage). One mission per call."""
     cfg = _checked(cfg)
-    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var, bias_var)
+    inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var, bias_var, bias_tau)
     notes = inp.notes
     if inp.attitude is not None and not cfg.use_attitude:
         notes.append("attitude: cfg.use_attitude is false: the attitude channel is ignored")
@@ -202,5 +203,6 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
     out = np.full(inp.beams.shape[:2] + (OUT_WIDTH,), np.nan)
     out[..., GATED:GATED + 4] = 0.0
     restart = np.full(inp.beams.shape, np.nan) if inp.restart is None else inp.restart
-    kernel.run_all(stream, m, inp.beams, inp.beam_var, restart, init, out)
+    tau = np.full(inp.beams.shape, np.inf) if inp.restart_tau is None else inp.restart_tau
+    kernel.run_all(stream, m, inp.beams, inp.beam_var, restart, tau, init, out)
     return _unpack(out, inp, init, source, notes)

@@ -28,7 +28,8 @@ class Inputs:
     ping_a: np.ndarray  # (N,) fraction of the increment ping_k -> ping_k + 1 before the ping
     notes: list[str] = field(default_factory=list)
     beam_var: np.ndarray | None = None  # (S, N, 4): NaN = a measured beam, else a pseudo-measurement's variance
-    restart: np.ndarray | None = None  # (S, N, 4): where a pseudo-beam's constant error restarts, its prior variance
+    restart: np.ndarray | None = None  # (S, N, 4): where a pseudo-beam's error restarts, its prior variance
+    restart_tau: np.ndarray | None = None  # (S, N, 4): its correlation time [s] there (inf: a constant)
 
 
 def _float_array(name: str, x, shape: tuple) -> np.ndarray:
@@ -129,6 +130,23 @@ def pseudo_restarts(beams: np.ndarray, beam_var: np.ndarray, bias_var) -> np.nda
     return np.ascontiguousarray(np.where(start, b, np.nan))
 
 
+def restart_taus(bias_tau, restart: np.ndarray | None) -> np.ndarray | None:
+    """(S, N, 4) correlation times of the pseudo-beam errors (``bias_tau``: None = inf, a constant error;
+    a number; or an array like the beams, read where an error restarts). None without restarts."""
+    if restart is None:
+        return None
+    if bias_tau is None:
+        return np.full(restart.shape, np.inf)
+    t = np.asarray(bias_tau, dtype=np.float64)
+    t = np.broadcast_to(t, restart.shape) if t.ndim == 0 else _like_beams("bias_tau", t, restart.shape)
+    bad = np.argwhere(np.isfinite(restart) & ~(t > 0))
+    if bad.size:
+        s, p, i = bad[0]
+        raise DataError(WHERE, "bias_tau", f"scenario {s}, ping {p}, beam {i + 1}: {t[s, p, i]} (expected a correlation "
+                        "time > 0 s, or inf for a constant error, where a pseudo-beam error restarts)")
+    return np.ascontiguousarray(t)
+
+
 def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     a = _float_array("attitude", attitude, (n, 3))
     inf = np.argwhere(np.isinf(a))
@@ -144,7 +162,8 @@ def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
     return a
 
 
-def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None, bias_var=None) -> Inputs:
+def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None, bias_var=None,
+                 bias_tau=None) -> Inputs:
     notes: list[str] = []
     imu = np.ascontiguousarray(_float_array("imu", imu, (None, 6)))
     imu_time = _float_array("imu_time", imu_time, (len(imu),))
@@ -168,4 +187,6 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, be
     span = imu_time[nxt] - imu_time[k]
     a = np.where(nxt > k, (dvl_time - imu_time[k]) / np.where(span > 0, span, 1.0), 0.0)
     var = _beam_var(beam_var, b)
-    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, pseudo_restarts(b, var, bias_var))
+    restart = pseudo_restarts(b, var, bias_var)
+    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, restart,
+                  restart_taus(bias_tau, restart))

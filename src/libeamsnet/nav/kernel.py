@@ -21,7 +21,8 @@ from .strapdown import State, mm, new_state, orthonormalize, step
 # att_var (3,) attitude-channel variances [rad^2], w_ie (3,) the Earth rate compensated at the start
 # (NED; the leveling mode estimates its horizontal part), g_n (3,),
 # qd = [gyro, acc, acc-bias walk, gyro-bias walk] noise densities, cov_step [s], n_nav: the navigation error
-# states (12, or 14 in the leveling mode); with pseudo-beam errors (bias_var) 4 more follow them.
+# states (12, or 14 in the leveling mode); with pseudo-beam errors (bias_var) 4 more follow them
+# (Gauss-Markov, correlation time bias_tau).
 Model = namedtuple("Model", "A Rt lever err att_var w_ie g_n qd cov_step n_nav")
 # inc (M - 1, 7) [dt, theta, dv]; ping_k (N,) IMU sample at or before each ping, ping_a (N,) fraction
 # of the next increment before the ping; att (N, 3) [rad]; att_ok (N,) use that attitude row.
@@ -68,12 +69,17 @@ def cov_propagate(st: State, m: Model) -> None:
         Phi[1, 13] -= T
         Phi[3:6, 12:14] = X[:, :2] * T2
     a = m.n_nav
-    if n > a:  # the pseudo-beam error states are constants: identity rows of Phi, so only the
-        # navigation block is multiplied (the same sums as the full product, without its zero terms)
+    if n > a:  # the pseudo-beam errors are Gauss-Markov: diagonal rows of Phi (decay f_i = exp(-T / tau_i),
+        # 1 for a constant), so only the navigation block is multiplied and the rest scaled
         mm(Phi[:a, :a], st.P[:a, :], st.Q2[:a, :])
-        st.Q2[a:, :] = st.P[a:, :]
+        for i in range(n - a):
+            st.Q2[a + i, :] = st.P[a + i, :] * np.exp(-T / st.ptau[i])
         mm(st.Q2[:, :a], Phi[:a, :a].T, st.P[:, :a])
-        st.P[:, a:] = st.Q2[:, a:]
+        for i in range(n - a):
+            f = np.exp(-T / st.ptau[i])
+            st.P[:, a + i] = st.Q2[:, a + i] * f
+            st.P[a + i, a + i] += st.pq[i] * (1.0 - f * f)  # keeps the stationary variance pq
+            st.pb[i] *= f  # the nominal error decays with it
     else:
         mm(Phi, st.P, st.Q2)
         mm(st.Q2, Phi.T, st.P)
@@ -97,15 +103,16 @@ def body_rate(st: State, stream: Stream, m: Model, p: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, p: int,
-                out: np.ndarray) -> None:
+def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray,
+                tau: np.ndarray, p: int, out: np.ndarray) -> None:
     """Everything that happens at ping p: propagate P, attitude update, beam updates, feed back, record.
-    ``bias`` (4,): the prior variance that restarts a pseudo-beam's constant error (NaN: no restart)."""
+    ``bias`` (4,): the prior variance that restarts a pseudo-beam's error (NaN: no restart), ``tau`` (4,)
+    its correlation time there [s] (inf: constant)."""
     cov_propagate(st, m)
     if stream.att_ok[p]:
         attitude_update(st, stream.att[p], m.att_var)
     if st.x.shape[0] > m.n_nav:
-        restart_pseudo_errors(st, bias, m.n_nav)
+        restart_pseudo_errors(st, bias, tau, m.n_nav)
     omega = body_rate(st, stream, m, p)
     dvl_velocity(st, omega, m.lever)
     beam_updates(st, beams, var, m.A, m.err, m.n_nav, out)
@@ -117,9 +124,9 @@ def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.
 
 
 @numba.njit(cache=True)
-def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, init: Init, s: int,
-            out: np.ndarray) -> None:
-    """Scenario s from its initialisation ping to the last ping; beams / var / bias (N, 4) and ``out``
+def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, tau: np.ndarray,
+            init: Init, s: int, out: np.ndarray) -> None:
+    """Scenario s from its initialisation ping to the last ping; beams / var / bias / tau (N, 4) and ``out``
     (N, OUT_WIDTH) are its rows."""
     p = init.ping[s]
     st = new_state(init.C[s], init.v[s], init.P[s], m.w_ie)
@@ -133,7 +140,7 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: 
             if stream.ping_a[p] > frac:
                 step(st, stream.inc[j], stream.ping_a[p] - frac, m.g_n)
                 frac = stream.ping_a[p]
-            ping_update(st, stream, m, beams[p], var[p], bias[p], p, out[p])
+            ping_update(st, stream, m, beams[p], var[p], bias[p], tau[p], p, out[p])
             p += 1
         if frac < 1.0:
             step(st, stream.inc[j], 1.0 - frac, m.g_n)
@@ -141,15 +148,16 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: 
         if st.acc[0] >= m.cov_step * (1.0 - 1e-9):
             cov_propagate(st, m)
     while p < n_pings:  # pings on the last IMU sample
-        ping_update(st, stream, m, beams[p], var[p], bias[p], p, out[p])
+        ping_update(st, stream, m, beams[p], var[p], bias[p], tau[p], p, out[p])
         p += 1
 
 
 @numba.njit(cache=True, parallel=True)
-def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, init: Init,
-            out: np.ndarray) -> None:
-    """beams, var, bias (S, N, 4) (var NaN: a measured beam; bias NaN: no restart of a pseudo-beam error),
+def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, tau: np.ndarray,
+            init: Init, out: np.ndarray) -> None:
+    """beams, var, bias, tau (S, N, 4) (var NaN: a measured beam; bias NaN: no restart of a pseudo-beam
+    error; tau: its correlation time where it restarts, inf: constant),
     out (S, N, OUT_WIDTH) pre-filled with NaN (and 0 for the gated flags)."""
     for s in numba.prange(beams.shape[0]):
         if init.ping[s] >= 0:
-            run_one(stream, m, beams[s], var[s], bias[s], init, s, out[s])
+            run_one(stream, m, beams[s], var[s], bias[s], tau[s], init, s, out[s])

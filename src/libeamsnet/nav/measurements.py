@@ -94,12 +94,15 @@ def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def restart_pseudo_errors(st: State, bias: np.ndarray, n_nav: int) -> None:
-    """The constant error of beam i's pseudo-measurements restarts (estimate 0, variance bias[i], no
-    correlation) where bias[i] is finite: at the first pseudo ping of an outage (ekf.pseudo_restarts)."""
+def restart_pseudo_errors(st: State, bias: np.ndarray, tau: np.ndarray, n_nav: int) -> None:
+    """The error of beam i's pseudo-measurements restarts (estimate 0, variance bias[i], no correlation,
+    correlation time tau[i]) where bias[i] is finite: at the first pseudo ping of an outage
+    (inputs.pseudo_restarts)."""
     for i in range(4):
         if not np.isnan(bias[i]):
             j = n_nav + i
+            st.pq[i] = bias[i]
+            st.ptau[i] = tau[i]
             st.P[j, :] = 0.0
             st.P[:, j] = 0.0
             st.P[j, j] = bias[i]

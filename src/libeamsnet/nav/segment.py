@@ -11,8 +11,9 @@ Methods (per ping, by the beams present):
                   first ping with >= 3 beams.
 * ``hybrid``      the filter plus, at 1-2-beam pings, each missing beam regressed by the pattern's network
                   as a pseudo-measurement of the calibrated variance (``Learned.pseudo_var``); with
-                  ``Learned.pseudo_bias`` its error is also a constant per outage of that prior variance,
-                  estimated by the filter (ekf.run_filter's ``bias_var``).
+                  ``Learned.pseudo_bias`` its error is also a state per outage of that prior variance
+                  (a constant, or Gauss-Markov of correlation time ``Learned.pseudo_tau``), estimated by
+                  the filter (ekf.run_filter's ``bias_var``, ``bias_tau``).
 * ``history``     >= 3 beams: least squares; 1-2 beams: the pattern's history network from the dead
                   reckoning since the last four-beam ping (the fix) and the present beams; NaN without a
                   fix or without an attitude channel.
@@ -35,6 +36,7 @@ from .config import FilterConfig
 from .ekf import run_filter
 
 METHODS = ("ls", "libeamsnet", "ekf", "hybrid", "history")
+MIN_LEAD_PINGS = 10  # four-beam pings with a regression before an outage for an adapted variance (else: 1)
 FULL = "missing-none"
 
 
@@ -63,7 +65,11 @@ class Learned:
     debias: dict = field(default_factory=dict)  # pattern -> s: hybrid minus the network's error over the full pings
                                                 # this long before each outage (outage.hybrid_debias_s)
     pseudo_bias: dict = field(default_factory=dict)  # pattern -> (n_missing,) m^2/s^2: prior variance of the
-                                                     # regression's constant error per outage (outage.hybrid_error_state)
+                                                     # regression's error per outage (outage.hybrid_error_state)
+    pseudo_tau: dict = field(default_factory=dict)  # pattern -> s: that error's correlation time (absent: a constant)
+    adapt: dict = field(default_factory=dict)  # pattern -> s: variances scaled per outage by the network's MSE over
+                                               # the full pings this long before it / pseudo_mse (outage.hybrid_adapt_s)
+    pseudo_mse: dict = field(default_factory=dict)  # pattern -> (n_missing,): the validation MSE behind the variances
 
 
 def outage_clock(beams: np.ndarray, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,18 +141,20 @@ def libeamsnet_velocity(seg: Segment, learned: Learned) -> np.ndarray:
     return out
 
 
-def ekf_velocity(seg: Segment, cfg: FilterConfig, beams=None, beam_var=None, bias_var=None) -> np.ndarray:
+def ekf_velocity(seg: Segment, cfg: FilterConfig, beams=None, beam_var=None, bias_var=None, bias_tau=None) -> np.ndarray:
     beams = seg.beams if beams is None else beams
     return run_filter(seg.imu, seg.imu_time, seg.dvl_time, beams, seg.attitude, cfg, beam_var=beam_var,
-                      bias_var=bias_var).v_dvl[0]
+                      bias_var=bias_var, bias_tau=bias_tau).v_dvl[0]
 
 
-def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(beams, beam_var, bias_var): the recording's beams with every regressed missing beam of a 1-2-beam
-    ping as a pseudo-measurement (patterns with a network and a variance; the others stay absent), and the
-    prior variances of their constant errors (None without ``learned.pseudo_bias``)."""
+def hybrid_inputs(seg: Segment, learned: Learned) -> tuple:
+    """(beams, beam_var, bias_var, bias_tau): the recording's beams with every regressed missing beam of a
+    1-2-beam ping as a pseudo-measurement (patterns with a network and a variance; the others stay
+    absent), and the prior variances and correlation times of their errors (None without
+    ``learned.pseudo_bias``)."""
     beams, var = seg.beams.copy(), np.full(seg.beams.shape, np.nan)
     bias = np.full(seg.beams.shape, np.nan) if learned.pseudo_bias else None
+    tau = np.full(seg.beams.shape, np.inf) if learned.pseudo_bias else None
     lab, few = labels(seg.beams), _few(seg.beams)
     for pattern in PATTERN_NAMES:
         rows = np.flatnonzero(few & (lab == pattern))
@@ -154,34 +162,60 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple[np.ndarray, np.ndarra
             continue
         miss = get_pattern(pattern).missing_idx
         pred = _debiased(seg, learned, pattern, rows, network_beams(seg, learned, pattern, rows))
+        factor = _adapted(seg, learned, pattern, rows)
         ok = np.isfinite(pred).all(axis=1)
         beams[np.ix_(rows[ok], miss)] = pred[ok]
-        var[np.ix_(rows[ok], miss)] = np.broadcast_to(np.asarray(learned.pseudo_var[pattern], float), pred[ok].shape)
+        var[np.ix_(rows[ok], miss)] = (np.asarray(learned.pseudo_var[pattern], float) * factor)[ok]
         if bias is not None and pattern in learned.pseudo_bias:  # every outage ping: a ping without a
             # regression does not begin a new run (as the benchmark's hybrid_scenario)
-            bias[np.ix_(rows, miss)] = np.broadcast_to(np.asarray(learned.pseudo_bias[pattern], float), pred.shape)
-    return beams, var, bias
+            bias[np.ix_(rows, miss)] = np.asarray(learned.pseudo_bias[pattern], float) * factor
+            tau[np.ix_(rows, miss)] = float(learned.pseudo_tau.get(pattern, np.inf))
+    return beams, var, bias, tau
 
 
-def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:
-    """``pred`` at pings ``rows`` minus, per outage, the network's mean error on the missing beams over the
-    four-beam pings of the ``learned.debias[pattern]`` seconds before the outage began (causal; as
-    evaluation.outage_run.debiased)."""
-    seconds = float(learned.debias.get(pattern, 0.0))
-    if seconds <= 0 or not len(rows):
-        return pred
+def _lead_errors(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, seconds: float) -> tuple:
+    """(begin (len(rows),) each row's outage start time, {begin: (k, n_missing) the network's errors on the
+    missing beams at the four-beam pings of the ``seconds`` before that outage began}) (causal; as
+    evaluation.outage_run.lead_errors)."""
     t, full = seg.dvl_time, np.isfinite(seg.beams).all(axis=1)
     since, _ = outage_clock(seg.beams, t)
     begin = t[rows] - since[rows]
     miss = get_pattern(pattern).missing_idx
-    out = pred.copy()
+    errors = {}
     for b in np.unique(begin):
         lead = np.flatnonzero(full & (t >= b - seconds) & (t < b))
-        if len(lead):
-            err = network_beams(seg, learned, pattern, lead) - seg.beams[np.ix_(lead, miss)]
-            ok = np.isfinite(err).all(axis=1)
-            if ok.any():
-                out[begin == b] -= err[ok].mean(axis=0)
+        err = network_beams(seg, learned, pattern, lead) - seg.beams[np.ix_(lead, miss)]
+        errors[b] = err[np.isfinite(err).all(axis=1)]
+    return begin, errors
+
+
+def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """``pred`` at pings ``rows`` minus, per outage, the network's mean error on the missing beams over the
+    four-beam pings of the ``learned.debias[pattern]`` seconds before the outage began (as
+    evaluation.outage_run.debiased)."""
+    seconds = float(learned.debias.get(pattern, 0.0))
+    if seconds <= 0 or not len(rows):
+        return pred
+    begin, errors = _lead_errors(seg, learned, pattern, rows, seconds)
+    out = pred.copy()
+    for b, err in errors.items():
+        if len(err):
+            out[begin == b] -= err.mean(axis=0)
+    return out
+
+
+def _adapted(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray) -> np.ndarray:
+    """(len(rows), n_missing) factors on the pattern's variances: per outage, the network's MSE over the
+    four-beam pings of the ``learned.adapt[pattern]`` seconds before it began / ``learned.pseudo_mse``
+    (as evaluation.outage_run.adapted; 1 with fewer than MIN_LEAD_PINGS)."""
+    out = np.ones((len(rows), len(get_pattern(pattern).missing_idx)))
+    seconds = float(learned.adapt.get(pattern, 0.0))
+    if seconds <= 0 or not len(rows):
+        return out
+    begin, errors = _lead_errors(seg, learned, pattern, rows, seconds)
+    for b, err in errors.items():
+        if len(err) >= MIN_LEAD_PINGS:
+            out[begin == b] = np.mean(err**2, axis=0) / np.asarray(learned.pseudo_mse[pattern], float)
     return out
 
 

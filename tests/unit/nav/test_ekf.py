@@ -396,3 +396,43 @@ def test_a_prior_error_at_a_measured_beam_is_named(short):
     with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0 in m\^2/s\^2 where the beam is not measured"):
         run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
                    bias_var=np.full(var.shape, 0.01))
+
+
+def gauss_markov(n: int, tau: float, sigma: float, seed: int) -> np.ndarray:
+    """(n, 4) stationary first-order Gauss-Markov errors sampled every 1 s (the pings)."""
+    rng, f = np.random.default_rng(seed), np.exp(-1.0 / tau)
+    e = np.empty((n, 4))
+    e[0] = rng.normal(0.0, sigma, 4)
+    for k in range(1, n):
+        e[k] = f * e[k - 1] + rng.normal(0.0, sigma * np.sqrt(1 - f * f), 4)
+    return e
+
+
+def test_a_gauss_markov_error_state_follows_a_wandering_regression_error(noisy):
+    """Regressed beams 2 and 4 = truth + a Gauss-Markov error (tau 10 s, 0.3 m/s), trusted to 0.02 m/s:
+    a constant error state cannot follow it; the state with its correlation time can (bias_tau), and
+    bias_tau inf is the constant state, bit for bit."""
+    windows = [(120, 180), (270, 330)]
+    values = make_beams(noisy.dvl, 0.0, seed=3) + gauss_markov(len(noisy.dvl), 10.0, 0.3, seed=4)
+    b, var = pseudo(noisy.beams, [1, 3], windows, values, 0.02**2)
+    prior = np.where(np.isfinite(var), 0.3**2, np.nan)
+    fit = {tau: run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var,
+                           bias_var=prior, bias_tau=tau) for tau in (None, np.inf, 10.0)}
+    np.testing.assert_array_equal(fit[np.inf].v_dvl, fit[None].v_dvl)
+    without = run(noisy, with_outages(noisy.beams, [1, 3], windows))
+    inside = np.concatenate([np.arange(a, e) for a, e in windows])
+    err = {k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
+           for k, r in (("constant", fit[None]), ("gauss-markov", fit[10.0]), ("without", without))}
+    print({k: round(v, 4) for k, v in err.items()})
+    assert err["gauss-markov"] < 0.7 * err["constant"] and err["gauss-markov"] <= 1.1 * err["without"]
+
+
+def test_a_bad_correlation_time_is_named(short):
+    b, var = pseudo(short.beams, [1], [(50, 60)], short.beams, short.sigma**2)
+    prior = np.where(np.isfinite(var), 0.01, np.nan)
+    with pytest.raises(DataError, match=r"bias_tau: scenario 0, ping 50, beam 2: 0.0 \(expected a correlation time > 0 s"):
+        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var, bias_var=prior,
+                   bias_tau=0.0)
+    with pytest.raises(DataError, match="bias_tau: expected the beams' shape"):
+        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var, bias_var=prior,
+                   bias_tau=np.ones((3, 4)))

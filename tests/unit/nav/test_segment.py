@@ -153,10 +153,10 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
 
     seg = segment(short)  # missing-2-4 over pings 80..119
     learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, pseudo_var={"missing-2-4": [0.01, 0.01]})
-    raw, _, none = hybrid_inputs(seg, learned)
+    raw, _, none, _ = hybrid_inputs(seg, learned)
     assert none is None  # no pseudo_bias: no error states
     learned.debias = {"missing-2-4": 20.0}
-    deb, var, _ = hybrid_inputs(seg, learned)
+    deb, var, _, _ = hybrid_inputs(seg, learned)
     lead = np.arange(60, 80)  # the pings of the 20 s before the outage
     bias = (network_beams(seg, learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]).mean(axis=0)
     np.testing.assert_allclose(deb[80:120][:, [1, 3]], raw[80:120][:, [1, 3]] - bias, atol=1e-12)
@@ -186,9 +186,45 @@ def test_the_hybrid_error_prior_reaches_the_filter_and_survives_the_bundle(short
     seg, net = segment(short), tiny_model("missing-2-4")  # missing-2-4 over pings 80..119
     kw = dict(networks={"missing-2-4": net}, pseudo_var={"missing-2-4": [0.01, 0.02]})
     with_prior = make_bundle("hybrid", 20.0, short.cfg(), pseudo_bias={"missing-2-4": [0.04, 0.09]}, **kw)
-    _, var, bias = hybrid_inputs(seg, with_prior.learned)
+    _, var, bias, _ = hybrid_inputs(seg, with_prior.learned)
     assert (bias[80:120][:, [1, 3]] == [0.04, 0.09]).all() and np.isnan(bias[:80]).all() and np.isnan(bias[120:]).all()
     assert np.isnan(bias[80:120][:, [0, 2]]).all() and (np.isfinite(var) <= np.isfinite(bias)).all()
     back = load_bundle(save_bundle(tmp_path / "b", with_prior))
     np.testing.assert_array_equal(back.run(seg), with_prior.run(seg))
     assert not np.allclose(with_prior.run(seg), make_bundle("hybrid", 20.0, short.cfg(), **kw).run(seg), equal_nan=True)
+
+
+def test_hybrid_adapt_scales_the_variances_by_the_networks_recent_error(short, tmp_path):
+    """outage.hybrid_adapt_s: per outage, the hybrid's variances and error priors times the network's mean
+    squared error over the four-beam pings of the seconds before it / its validation MSE (1 with fewer
+    than MIN_LEAD_PINGS such pings); the benchmark's factors are the same, and a bundle keeps them."""
+    from helpers.mlflow_store import tiny_model
+    from libeamsnet.nav.segment import MIN_LEAD_PINGS, hybrid_inputs, network_beams
+
+    seg, mse = segment(short), np.array([0.01, 0.02])  # missing-2-4 over pings 80..119
+    b = make_bundle("hybrid", 20.0, short.cfg(), networks={"missing-2-4": tiny_model("missing-2-4")},
+                    pseudo_var={"missing-2-4": 3 * mse}, pseudo_bias={"missing-2-4": mse}, adapt={"missing-2-4": 20.0},
+                    pseudo_mse={"missing-2-4": mse}, pseudo_tau={"missing-2-4": 10.0})
+    _, var, bias, tau = hybrid_inputs(seg, b.learned)
+    lead = np.arange(60, 80)  # the pings of the 20 s before the outage
+    factor = np.mean((network_beams(seg, b.learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]) ** 2, axis=0) / mse
+    assert not np.allclose(factor, 1.0)
+    np.testing.assert_allclose(var[80:120][:, [1, 3]], np.broadcast_to(3 * mse * factor, (40, 2)), rtol=1e-12)
+    np.testing.assert_allclose(bias[80:120][:, [1, 3]], np.broadcast_to(mse * factor, (40, 2)), rtol=1e-12)
+    assert (tau[80:120][:, [1, 3]] == 10.0).all() and np.isinf(tau[:80]).all()
+    back = load_bundle(save_bundle(tmp_path / "b", b))
+    assert back.learned.adapt == {"missing-2-4": 20.0} and back.learned.pseudo_tau == {"missing-2-4": 10.0}
+    np.testing.assert_array_equal(back.run(seg), b.run(seg))
+    b.learned.adapt = {"missing-2-4": MIN_LEAD_PINGS - 1.0}  # too few pings before the outage: the validation MSE
+    assert np.allclose(hybrid_inputs(seg, b.learned)[1][80:120][:, [1, 3]], 3 * mse)
+    # the benchmark's version (evaluation.outage_run.adapted)
+    from libeamsnet.data.rawdata import RawSplit
+    from libeamsnet.data.windowing import WindowConfig
+    from libeamsnet.evaluation.outage_run import Context, adapted
+
+    n = len(seg.dvl_time)
+    split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
+                     np.zeros(n, dtype=np.int64), seg.attitude)
+    ctx = Context(None, H, np.eye(3), {}, dict(b.learned.networks), WindowConfig(), {"missing-2-4": mse})
+    got = adapted(split, np.array(short.beams), [np.arange(80, 120)], "missing-2-4", ctx, 20.0)
+    np.testing.assert_allclose(got, np.broadcast_to(factor, (40, 2)), rtol=1e-10)
