@@ -134,8 +134,8 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     # the hybrid: the trained patterns only, its variance scale chosen on the validation outages
     assert set(outage["hybrid"]) == set(outage["hybrid_calibration"]) == {"missing-2-4", "missing-1-2-3"}
     for cal in outage["hybrid_calibration"].values():
-        assert set(cal["rmse"]) == {"None", "1.0", "10.0", "100.0", "1000.0", "10000.0"}
-        assert cal["rmse"][str(cal["scale"])] == min(cal["rmse"].values())
+        assert set(cal["rmse"]) == {"None", "1.0", "3.0", "10.0", "100.0", "1000.0", "10000.0"}
+        assert cal["rmse"][str(cal["scale"])] == min(cal["rmse"].values()) and cal["tau_s"] is None
     for p, cal in outage["hybrid_calibration"].items():  # no pseudo-measurement chosen: the plain filter
         if cal["scale"] is None:
             assert outage["hybrid"][p] == outage["ekf"][p]

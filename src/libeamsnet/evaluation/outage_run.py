@@ -92,6 +92,8 @@ def pseudo_variance(net, pattern: str, val: dict) -> np.ndarray:
 def lead_errors(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, ctx: Context, seconds: float) -> list:
     """Per outage, the network's errors on the missing beams (k, n_missing) at the full pings of the
     ``seconds`` before it began (causal: measured before the outage), k >= 0 rows with a regression."""
+    if not outages:
+        return []
     miss = get_pattern(pattern).missing_idx
     t, full = raw.dvl_time, np.isfinite(beams).all(axis=1)
     leads = [np.flatnonzero((raw.dvl_mission == raw.dvl_mission[o[0]]) & full & (t >= t[o[0]] - seconds) & (t < t[o[0]]))
