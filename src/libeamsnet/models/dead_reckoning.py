@@ -3,10 +3,11 @@ last full DVL fixes with the IMU since then (the inputs of the `history` network
 
 Per mission, u(j) = v_n(j) - S(t_j) at every ping j with four beams, where v_n is the LS-4 velocity
 rotated to NED with the attitude channel and S(t) = sum (C_nb f_b + g) dt the velocity the IMU
-integrates (C_nb interpolated between the attitude pings). Without IMU errors u is constant; an
-accelerometer bias makes it a line in t. A line fitted to u over the ``lead_s`` before the fix ping k0
-(the last full ping before an outage) extrapolates the velocity to any later ping k:
-v_n(k) = S(t_k) + a + b t_k. Only pings at or before k0 enter the fit, so nothing after the fix
+integrates (C_nb interpolated between the attitude pings). Without IMU errors u is constant; a constant
+accelerometer bias b (body axes) makes it u(t) = a - K(t) b with K(t) = sum C_nb dt, a line in t only
+while the heading holds. Fitted to u over the ``lead_s`` before the fix ping k0 (the last full ping
+before an outage; 6 unknowns a, b), it extrapolates the velocity to any later ping k:
+v_n(k) = S(t_k) + a - K(t_k) b. Only pings at or before k0 enter the fit, so nothing after the fix
 is used but the IMU up to t_k and the attitude channel at the pings up to k (no look-ahead).
 """
 
@@ -26,26 +27,28 @@ class Mission:
 
     time: np.ndarray  # (N,) ping times
     S: np.ndarray  # (N, 3) IMU velocity integral at the pings, NED
+    K: np.ndarray  # (N, 3, 3) sum C_nb dt at the pings: what a body-frame accelerometer bias integrates to
     u: np.ndarray  # (N, 3) v_n - S at full pings, NaN elsewhere
     C_bn: np.ndarray  # (N, 3, 3) NED -> body at the pings
     omega: np.ndarray  # (N, 3) body rate at the pings
 
 
-def _imu_integral(imu, imu_time, ping_time, attitude, g: float) -> np.ndarray:
-    """S at the pings: cumulative (C_nb f_b + g_n) dt with C_nb of the attitude channel linearly
-    interpolated at the IMU samples (yaw unwrapped), up to the last IMU sample at or before each ping."""
+def _imu_integral(imu, imu_time, ping_time, attitude, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """(S, K) at the pings: cumulative (C_nb f_b + g_n) dt and C_nb dt with C_nb of the attitude channel
+    linearly interpolated at the IMU samples (yaw unwrapped), up to the last IMU sample at or before each
+    ping."""
     yaw = np.unwrap(attitude[:, 2])
     ang = [np.interp(imu_time, ping_time, a) for a in (attitude[:, 0], attitude[:, 1], yaw)]
     C = dcm(*ang)
     a_n = np.einsum("mij,mj->mi", C, imu[:, 0:3]) + np.array([0.0, 0.0, g])
     dt = np.diff(imu_time, prepend=imu_time[0])
-    S = np.cumsum(a_n * dt[:, None], axis=0)
-    return S[np.clip(np.searchsorted(imu_time, ping_time, side="right") - 1, 0, len(imu_time) - 1)]  # causal
+    at = np.clip(np.searchsorted(imu_time, ping_time, side="right") - 1, 0, len(imu_time) - 1)  # causal
+    return np.cumsum(a_n * dt[:, None], axis=0)[at], np.cumsum(C * dt[:, None, None], axis=0)[at]
 
 
 def mission_history(imu, imu_time, ping_time, beams, attitude, H, R, lever, g: float) -> Mission:
     """beams (N, 4) measured (NaN = absent); R (3, 3) DVL axes in the body; lever (3,) m."""
-    S = _imu_integral(imu, imu_time, ping_time, attitude, g)
+    S, K = _imu_integral(imu, imu_time, ping_time, attitude, g)
     C_nb = dcm(attitude[:, 0], attitude[:, 1], attitude[:, 2])
     k = np.clip(np.searchsorted(imu_time, ping_time, side="right") - 1, 0, len(imu_time) - 1)
     omega = imu[k, 3:6]
@@ -54,24 +57,23 @@ def mission_history(imu, imu_time, ping_time, beams, attitude, H, R, lever, g: f
     v_b = v_dvl @ R.T - np.cross(omega, lever)  # at the IMU, body axes
     u = np.einsum("nij,nj->ni", C_nb, v_b) - S
     u[~full] = np.nan
-    return Mission(ping_time, S, u, np.transpose(C_nb, (0, 2, 1)), omega)
+    return Mission(ping_time, S, K, u, np.transpose(C_nb, (0, 2, 1)), omega)
 
 
 def extrapolate(m: Mission, fix: np.ndarray, query: np.ndarray, lead_s: float) -> np.ndarray:
-    """(len(query), 3) NED velocity at pings ``query`` from the line fitted to u over the full pings in
-    [t_fix - lead_s, t_fix] (one fix ping per query). Fewer than two such pings: the last u, no slope."""
+    """(len(query), 3) NED velocity at pings ``query`` from u = a - (K - K_fix) b fitted to the full pings
+    in [t_fix - lead_s, t_fix] (one fix ping per query; least squares, 3 equations per ping, a and the
+    body-frame bias b unknown). Fewer than two such pings: the last u, no bias."""
     out = np.empty((len(query), 3))
     for f in np.unique(fix):
         rows = np.flatnonzero(fix == f)
         sel = np.flatnonzero((m.time >= m.time[f] - lead_s) & (m.time <= m.time[f]) & np.isfinite(m.u[:, 0]))
-        t, u = m.time[sel] - m.time[f], m.u[sel]
-        if len(sel) >= 2 and np.ptp(t) > 0:
-            A = np.stack([np.ones_like(t), t], axis=1)
-            coef = np.linalg.lstsq(A, u, rcond=None)[0]  # (2, 3): value at the fix, slope
-        else:
-            coef = np.stack([u[-1] if len(u) else np.zeros(3), np.zeros(3)])
-        dt = m.time[query[rows]] - m.time[f]
-        out[rows] = m.S[query[rows]] + coef[0] + dt[:, None] * coef[1]
+        a, b = (m.u[sel[-1]] if len(sel) else np.zeros(3)), np.zeros(3)
+        if len(sel) >= 2 and np.ptp(m.time[sel]) > 0:
+            A = np.concatenate([np.tile(np.eye(3), (len(sel), 1)), -(m.K[sel] - m.K[f]).reshape(-1, 3)], axis=1)
+            coef = np.linalg.lstsq(A, m.u[sel].reshape(-1), rcond=None)[0]  # (6,): a (value at the fix), b
+            a, b = coef[:3], coef[3:]
+        out[rows] = m.S[query[rows]] + a - (m.K[query[rows]] - m.K[f]) @ b
     return out
 
 

@@ -41,6 +41,20 @@ def test_dead_reckoning_follows_the_truth_with_a_clean_imu(clean):
     assert err < 0.06
 
 
+def test_dead_reckoning_estimates_a_body_frame_accelerometer_bias_through_turns(clean):
+    """A constant accelerometer bias in body axes (what an IMU has) integrates to a - K(t) b in NED, a
+    line only while the heading holds. Fitted as such, the biased IMU dead-reckons as the unbiased one
+    through a 43-degree turn (with a line in NED the two were 0.36 m/s apart here)."""
+    raw = split(clean)
+    biased = dataclasses.replace(raw, imu=raw.imu + np.array([0.03, -0.02, 0.01, 0.0, 0.0, 0.0]))
+    fix, query = np.full(40, 140), np.arange(141, 181)
+    turn = np.ptp(np.rad2deg(np.unwrap(raw.dvl_attitude[140 - int(CFG.lead_s):181, 2])))
+    dr = [features(r, np.array(clean.beams), fix, query, GEO, CFG.lead_s)[0] for r in (raw, biased)]
+    diff = np.abs(dr[1] - dr[0]).max()
+    print(f"heading change {turn:.0f} deg; dead reckoning with - without the bias: max {diff:.5f} m/s")
+    assert turn > 30 and diff < 0.005
+
+
 def test_no_look_ahead(short):
     """Changing the IMU after a ping, and the beams and attitude after it, leaves its features alone."""
     raw, beams = split(short), np.array(short.beams)
