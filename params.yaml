@@ -186,7 +186,9 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
   hybrid_error_state: true       # each regressed beam's error also a constant per outage (prior: its validation
                                  #   MSE), one more filter state per missing beam (docs/ekf.md "Hybrid")
   hybrid_error_taus_s: []        # correlation times [s] the calibration may pick for that error instead of a
-                                 #   constant (Gauss-Markov; docs/ekf.md "Hybrid": measured, no gain, so none)
+                                 #   constant (Gauss-Markov; docs/ekf.md "Hybrid": measured mixed, so none)
+  auto_alpha: 0.05               # auto: a method replaces ekf in an interval only if better over the validation
+                                 #   outages at this level (paired t-test); 1: the lowest RMS wins (docs/ekf.md "Auto")
 
 history:                         # the history networks (stage train_history, docs/ekf.md "History")
   lead_s: 60.0                   # dead reckoning: a line through the last 60 s of full fixes (u = v_n - IMU integral)

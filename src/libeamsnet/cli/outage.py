@@ -107,7 +107,9 @@ def main(argv=None):
     calibration = _calibrate(split_data, cfg, ctx)
     val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
     rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
-                       f"({max(cfg.durations_s):g} s), RMS speed error per interval")
+                       f"({max(cfg.durations_s):g} s), RMS speed error per interval"
+                       + (f"; not ekf only if better at p <= {cfg.auto_alpha:g} (paired t-test over the outages)"
+                          if cfg.auto_alpha < 1 else ""), val.per_outage, cfg.auto_alpha)
     rule.save(out / "auto_rule.json")
     print(rule.explain())
     for split in cfg.splits:

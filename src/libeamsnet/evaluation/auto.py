@@ -4,7 +4,9 @@ the validation split's outages show best (nav/rule.py holds the rule; predict --
 The rule is chosen on the validation split's longest outages (their error-vs-time curves, binned at the
 benchmark's durations: [0, 5), [5, 10), [10, 30), [30, 60), [60, inf) s by default) among the methods
 ``predict`` can run; the test split then scores it like every other estimator, so its numbers are
-out of sample.
+out of sample. A method other than the filter replaces it in an interval only with evidence: lower mean
+squared error over the validation outages in a one-sided paired t-test at level ``alpha``
+(outage.auto_alpha), each outage one pair; a handful of outages cannot show that, so the filter stays.
 """
 
 from __future__ import annotations
@@ -32,13 +34,59 @@ def _rms(values: np.ndarray) -> float:
     return math.sqrt(float(np.mean(values**2))) if len(values) else math.nan
 
 
-def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: str) -> Rule:
-    """``curves`` {pattern: {estimator: (seconds, rms)}} and ``summary`` (for the no-outage pings) of the
-    validation split -> the rule."""
+def per_outage(speed_err: dict, since: np.ndarray, groups: list, durations: list[float]) -> dict:
+    """{estimator: (n_outages, n_intervals)} each outage's mean squared speed error in each interval of
+    ``intervals(durations)`` (NaN: no finite error there); ``groups``: each outage's slice of the pings."""
+    iv = intervals(durations)
+    out = {}
+    for m, e in speed_err.items():
+        a = np.full((len(groups), len(iv)), np.nan)
+        for i, g in enumerate(groups):
+            eg, sg = e[g], since[g]
+            for j, (lo, hi) in enumerate(iv):
+                sel = (sg >= lo) & (sg < (math.inf if hi is None else hi)) & np.isfinite(eg)
+                if sel.any():
+                    a[i, j] = float(np.mean(eg[sel] ** 2))
+        out[m] = a
+    return out
+
+
+def p_better(mse: np.ndarray, ref: np.ndarray) -> tuple[float, int]:
+    """(p, n): one-sided paired t-test that ``mse`` is lower than ``ref`` over the outages where both are
+    finite (p = 1 with fewer than two such outages)."""
+    from scipy import stats
+
+    d = (mse - ref)[np.isfinite(mse) & np.isfinite(ref)]
+    if len(d) < 2:
+        return 1.0, len(d)
+    sd = float(np.std(d, ddof=1))
+    if sd == 0.0:
+        return (0.0 if d.mean() < 0 else 1.0), len(d)
+    return float(stats.t.cdf(d.mean() / (sd / math.sqrt(len(d))), len(d) - 1)), len(d)
+
+
+def _guarded(step: dict, j: int, evidence: dict | None, alpha: float) -> dict:
+    """``step`` with its method back to the filter where the validation outages do not show the chosen
+    one better at level ``alpha`` (``evidence``: per_outage of the pattern)."""
+    m = step["method"]
+    if evidence is None or alpha >= 1.0 or m == "ekf" or m not in evidence or "ekf" not in evidence:
+        return step
+    p, n = p_better(evidence[m][:, j], evidence["ekf"][:, j])
+    step = {**step, "p_vs_ekf": p, "n_outages": n}
+    if p > alpha:
+        step["method"] = "ekf"
+    return step
+
+
+def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: str, evidence: dict | None = None,
+                alpha: float = 1.0) -> Rule:
+    """``curves`` {pattern: {estimator: (seconds, rms)}}, ``summary`` (for the no-outage pings) and
+    ``evidence`` {pattern: per_outage} of the validation split -> the rule (``alpha`` < 1: a method
+    other than ekf needs p <= alpha, _guarded)."""
     table = {}
     for pattern, by_est in curves.items():
         steps = []
-        for lo, hi in intervals(durations):
+        for j, (lo, hi) in enumerate(intervals(durations)):
             scores = {}
             for m in CANDIDATES:
                 if m in by_est:
@@ -47,7 +95,8 @@ def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: 
                     if math.isfinite(s):
                         scores[m] = s
             if scores:
-                steps.append({"until_s": hi, "method": min(scores, key=scores.get), "rmse": scores})
+                step = {"until_s": hi, "method": min(scores, key=scores.get), "rmse": scores}
+                steps.append(_guarded(step, j, (evidence or {}).get(pattern), alpha))
         if steps:
             table[pattern] = steps
     full = {m: summary.get(BENCH_NAME.get(m, m), {}).get("none", {}).get("all", {}).get("rmse") for m in ("ekf", "ls")}

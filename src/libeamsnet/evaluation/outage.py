@@ -68,6 +68,9 @@ class OutageConfig:
     # correlation times [s] instead of a constant over the outage (chosen per pattern on the validation
     # outages, with the scale); []: always a constant
     hybrid_error_taus_s: list[float] = field(default_factory=list)
+    # auto: a method replaces ekf in an interval only if better over the validation outages at this level
+    # (one-sided paired t-test, each outage a pair); 1: the lowest RMS wins whatever the evidence
+    auto_alpha: float = 0.05
 
     def check(self) -> None:
         require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",
@@ -82,6 +85,7 @@ class OutageConfig:
         require(all(x > 0 for x in self.hybrid_error_taus_s), "hybrid_error_taus_s",
                 f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
                 f"{self.hybrid_error_taus_s}")
+        require(0 < self.auto_alpha <= 1, "auto_alpha", f"must be a significance level in (0, 1], got {self.auto_alpha}")
         require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
                 f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
 

@@ -280,6 +280,7 @@ class SplitResult:
     curves: dict  # pattern -> {"seconds": [...], estimator: [...]} (the longest duration)
     health: dict  # filter consistency: mean NIS per beam (all beams), 3-sigma coverage in outages
     envelope: dict  # one outage of the fore/aft pair: error and 3 sigma against time
+    per_outage: dict = field(default_factory=dict)  # pattern -> auto.per_outage (the longest duration)
 
 
 def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
@@ -301,7 +302,7 @@ def _hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
 def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context, rule=None) -> SplitResult:
     """Every estimator on the split's outages; ``rule`` (nav.rule.Rule, chosen on another split): the
     ``auto`` estimator too."""
-    from .auto import auto_velocity
+    from .auto import CANDIDATES, auto_velocity, per_outage
 
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
@@ -314,6 +315,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
     hybrid = {k: len(cells) + i for i, k in enumerate(hyb_keys)}
     summary: dict = {}
     curves: dict = {}
+    evidence: dict = {}
     longest = max(d for d in cfg.durations_s if outages[d]) if any(outages.values()) else None
     for (p, d), i in index.items():
         if p is None:
@@ -336,6 +338,8 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
         if d == longest:
             speed_err = {k: np.linalg.norm(ve, axis=1) - np.linalg.norm(truth, axis=1) for k, ve in est.items()}
             curves[p] = {k: curve(e[np.isfinite(e)], since[np.isfinite(e)], cfg.curve_step_s) for k, e in speed_err.items()}
+            evidence[p] = per_outage({k: e for k, e in speed_err.items() if k in CANDIDATES}, since, groups,
+                                     cfg.durations_s)
     full = {"ekf": v[index[(None, None)]], "ls4": least_squares(ctx.H, beams)}
     if rule is not None:
         full["auto"] = full["ls4" if rule.method_at("missing-none", 0.0) == "ls" else "ekf"]
@@ -344,7 +348,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
         summary.setdefault(name, {})[NO_OUTAGE] = {"all": cell_metrics(arrays["v"], ve, None, None, None, [])}
     health = _health(v, std, nis, index, outages, arrays["v"], cfg)
     envelope = _envelope(v, std, index, outages, arrays, longest)
-    return SplitResult(summary, curves, health, envelope)
+    return SplitResult(summary, curves, health, envelope, evidence)
 
 
 def _health(v, std, nis, index, outages, truth, cfg) -> dict:

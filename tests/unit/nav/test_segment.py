@@ -139,6 +139,37 @@ def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
         load_rule(tmp_path / "absent.json")
 
 
+def test_the_rule_keeps_the_filter_without_evidence_over_the_outages():
+    """outage.auto_alpha: a method replaces ekf in an interval only if it is better over the validation
+    outages in a one-sided paired t-test: history better in every one of 10 outages stays; better on
+    average only through one outage of the ten, it goes back to ekf; alpha 1 keeps the lowest RMS."""
+    from libeamsnet.evaluation.auto import p_better, per_outage
+
+    sec = np.arange(0.5, 120, 1.0)
+    groups = [slice(120 * i, 120 * (i + 1)) for i in range(10)]
+    since = np.tile(sec, 10)
+    ekf = np.full(1200, 0.02)
+    steady = np.full(1200, 0.015)  # better in every outage
+    lucky = np.where(since < 30, np.r_[np.full(120, 0.0), np.full(1080, 0.0205)], 0.03)  # one outage carries it
+    ev = per_outage({"ekf": ekf, "history": np.where(since < 30, steady, 0.03), "libeamsnet": lucky}, since, groups,
+                    [5, 10, 30, 60, 120])
+    assert ev["ekf"].shape == (10, 5) and np.allclose(ev["ekf"], 0.02**2)
+    assert p_better(ev["history"][:, 0], ev["ekf"][:, 0])[0] == 0.0  # no spread: sure
+    p_lucky, n = p_better(ev["libeamsnet"][:, 0], ev["ekf"][:, 0])
+    assert n == 10 and 0.1 < p_lucky < 1.0 and p_better(np.array([1.0]), np.array([2.0])) == (1.0, 1)
+    curves = {"missing-1-2": {"ekf": (sec, np.full_like(sec, 0.02)), "history": (sec, np.where(sec < 30, 0.015, 0.03))},
+              "missing-1-3": {"ekf": (sec, np.full_like(sec, 0.02)),
+                              "libeamsnet": (sec, np.where(sec < 30, np.sqrt(0.9 * 0.0205**2), 0.03))}}
+    summary = {"ekf": {"none": {"all": {"rmse": 0.017}}}}
+    evidence = {"missing-1-2": ev, "missing-1-3": ev}
+    strict = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, alpha=0.05)
+    assert [s["method"] for s in strict.table["missing-1-2"]][:3] == ["history"] * 3
+    assert [s["method"] for s in strict.table["missing-1-3"]][:3] == ["ekf"] * 3
+    assert strict.table["missing-1-3"][0]["p_vs_ekf"] == pytest.approx(p_lucky)
+    loose = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, alpha=1.0)
+    assert [s["method"] for s in loose.table["missing-1-3"]][:3] == ["libeamsnet"] * 3
+
+
 def test_unknown_method_is_named(short):
     with pytest.raises(DataError, match="magic"):
         run_method("magic", segment(short), None, Learned(H))
