@@ -320,7 +320,9 @@ stages:
       - src/libeamsnet/errors.py
       - src/libeamsnet/evaluation/__init__.py
       - src/libeamsnet/evaluation/auto.py
+      - src/libeamsnet/evaluation/hybrid.py
       - src/libeamsnet/evaluation/outage.py
+      - src/libeamsnet/evaluation/outage_context.py
       - src/libeamsnet/evaluation/outage_run.py
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py

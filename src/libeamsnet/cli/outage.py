@@ -40,7 +40,7 @@ FROM_DATA = (*VEHICLE, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt
 
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     from ..data.windows import load_windows
-    from ..evaluation.outage_run import Context, pseudo_variance
+    from ..evaluation.outage_context import Context, pseudo_variance
     from ..models.checkpoint import load_model
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
@@ -143,7 +143,7 @@ def main(argv=None):
 
 def _calibrate(split_data, cfg, ctx) -> dict:
     """The hybrid's variance scale per pattern, on the validation split (ctx.hybrid_scale)."""
-    from ..evaluation.outage_run import calibrate_hybrid
+    from ..evaluation.hybrid import calibrate_hybrid
 
     if not ctx.pseudo_var:
         return {}

@@ -32,7 +32,7 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
                params_path: str | os.PathLike = "params.yaml", overrides: list[str] | None = None,
                windows_dir: str | os.PathLike = "data/windows", ctx=None, guard=None) -> str | None:
     """Log the test summary ``{estimator: {pattern: {duration: metrics}}}``; with ``ctx`` (the stage's
-    evaluation.outage_run.Context) also register and promote its segment models (segment_registry.py)
+    evaluation.outage_context.Context) also register and promote its segment models (segment_registry.py)
     with ``guard`` (registry.PromoteConfig). Returns the parent run id (None when tracking is off)."""
     params = read_params(params_path, overrides)
     flat = flatten({"outage": params.get("outage") or {}, "ekf": params.get("ekf") or {}})

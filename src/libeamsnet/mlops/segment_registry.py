@@ -30,7 +30,7 @@ DESCRIPTIONS = {
 
 
 def bundles(ctx) -> dict[str, Bundle]:
-    """{registry key: bundle} from the outage stage's context (evaluation.outage_run.Context)."""
+    """{registry key: bundle} from the outage stage's context (evaluation.outage_context.Context)."""
     tilt = float(ctx.filter_cfg.tilt_deg)
     var = {p: s * ctx.pseudo_var[p] for p, s in ctx.hybrid_scale.items() if s is not None}
     out = {"ekf": make_bundle("ekf", tilt, ctx.filter_cfg, ctx.window)}

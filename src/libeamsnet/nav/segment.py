@@ -176,7 +176,7 @@ def hybrid_inputs(seg: Segment, learned: Learned) -> tuple:
 def _lead_errors(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, seconds: float) -> tuple:
     """(begin (len(rows),) each row's outage start time, {begin: (k, n_missing) the network's errors on the
     missing beams at the four-beam pings of the ``seconds`` before that outage began}) (causal; as
-    evaluation.outage_run.lead_errors)."""
+    evaluation.hybrid.lead_errors)."""
     t, full = seg.dvl_time, np.isfinite(seg.beams).all(axis=1)
     since, _ = outage_clock(seg.beams, t)
     begin = t[rows] - since[rows]
@@ -192,7 +192,7 @@ def _lead_errors(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray,
 def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """``pred`` at pings ``rows`` minus, per outage, the network's mean error on the missing beams over the
     four-beam pings of the ``learned.debias[pattern]`` seconds before the outage began (as
-    evaluation.outage_run.debiased)."""
+    evaluation.hybrid.debiased)."""
     seconds = float(learned.debias.get(pattern, 0.0))
     if seconds <= 0 or not len(rows):
         return pred
@@ -207,7 +207,7 @@ def _debiased(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray, pr
 def _adapted(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray) -> np.ndarray:
     """(len(rows), n_missing) factors on the pattern's variances: per outage, the network's MSE over the
     four-beam pings of the ``learned.adapt[pattern]`` seconds before it began / ``learned.pseudo_mse``
-    (as evaluation.outage_run.adapted; 1 with fewer than MIN_LEAD_PINGS)."""
+    (as evaluation.hybrid.adapted; 1 with fewer than MIN_LEAD_PINGS)."""
     out = np.ones((len(rows), len(get_pattern(pattern).missing_idx)))
     seconds = float(learned.adapt.get(pattern, 0.0))
     if seconds <= 0 or not len(rows):

@@ -193,10 +193,11 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
     np.testing.assert_allclose(deb[80:120][:, [1, 3]], raw[80:120][:, [1, 3]] - bias, atol=1e-12)
     np.testing.assert_array_equal(deb[:80], seg.beams[:80])
     assert np.isnan(var[:80]).all() and (var[80:120][:, [1, 3]] == 0.01).all()
-    # the benchmark's version (evaluation.outage_run.debiased) gives the same pseudo beams
+    # the benchmark's version (evaluation.hybrid.debiased) gives the same pseudo beams
     from libeamsnet.data.rawdata import RawSplit
     from libeamsnet.data.windowing import WindowConfig
-    from libeamsnet.evaluation.outage_run import Context, debiased, network_beams as bench_beams
+    from libeamsnet.evaluation.hybrid import debiased
+    from libeamsnet.evaluation.outage_context import Context, network_beams as bench_beams
 
     n = len(seg.dvl_time)
     split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
@@ -248,10 +249,11 @@ def test_hybrid_adapt_scales_the_variances_by_the_networks_recent_error(short, t
     np.testing.assert_array_equal(back.run(seg), b.run(seg))
     b.learned.adapt = {"missing-2-4": MIN_LEAD_PINGS - 1.0}  # too few pings before the outage: the validation MSE
     assert np.allclose(hybrid_inputs(seg, b.learned)[1][80:120][:, [1, 3]], 3 * mse)
-    # the benchmark's version (evaluation.outage_run.adapted)
+    # the benchmark's version (evaluation.hybrid.adapted)
     from libeamsnet.data.rawdata import RawSplit
     from libeamsnet.data.windowing import WindowConfig
-    from libeamsnet.evaluation.outage_run import Context, adapted
+    from libeamsnet.evaluation.hybrid import adapted
+    from libeamsnet.evaluation.outage_context import Context
 
     n = len(seg.dvl_time)
     split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
