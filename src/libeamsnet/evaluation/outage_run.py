@@ -16,14 +16,14 @@ from .outage import NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_m
 from .outage_context import Context, network_beams, network_velocity, run_ekf
 
 
-def dead_reckoned(raw, beams, outages, lead_s: float, ctx) -> tuple[np.ndarray, np.ndarray]:
+def dead_reckoned(raw, beams, outages, lead_s: float, ctx, histories: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams, seconds since the fix) at the outage pings, the fix being the ping before
-    each outage: the history networks' inputs, the same for every pattern."""
+    each outage: the history networks' inputs, the same for every pattern (``histories``: see features)."""
     from ..models.history import features
 
     pings = np.concatenate(outages)
     fix = np.concatenate([np.full(len(o), o[0] - 1) for o in outages])
-    return features(raw, beams, fix, pings, ctx.geometry, lead_s)
+    return features(raw, beams, fix, pings, ctx.geometry, lead_s, histories)
 
 
 def history_velocity(meas, pattern, ctx, reckoned, previous=None) -> np.ndarray:
@@ -48,7 +48,7 @@ class Learned:
     factor: dict = field(default_factory=dict)  # pattern -> the hybrid's variance factors (adapted)
 
 
-def learned_inputs(raw, beams, outages, ctx) -> Learned:
+def learned_inputs(raw, beams, outages, ctx, histories: dict | None = None) -> Learned:
     pings = np.concatenate(outages)
     leads = {cfg.lead_s for _, cfg in ctx.history.values()}
     previous = {p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items()
@@ -56,8 +56,8 @@ def learned_inputs(raw, beams, outages, ctx) -> Learned:
     regressed = {p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models}
     pseudo = {p: debiased(raw, beams, outages, p, r, ctx, ctx.hybrid_debias.get(p, 0.0)) for p, r in regressed.items()}
     factor = {p: adapted(raw, beams, outages, p, ctx, ctx.adapt_s) for p in regressed if p in ctx.hybrid_scale}
-    return Learned(regressed, {lead: dead_reckoned(raw, beams, outages, lead, ctx) for lead in leads}, previous, pseudo,
-                   factor)
+    return Learned(regressed, {lead: dead_reckoned(raw, beams, outages, lead, ctx, histories) for lead in leads}, previous,
+                   pseudo, factor)
 
 
 def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> dict[str, np.ndarray]:
@@ -99,7 +99,8 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
 
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    learned = {d: learned_inputs(raw, beams, o, ctx) for d, o in outages.items() if o}
+    histories: dict = {}  # the split's mission histories (dead reckoning), shared by every duration
+    learned = {d: learned_inputs(raw, beams, o, ctx, histories) for d, o in outages.items() if o}
     hyb_keys, hyb = hybrid_cells(beams, outages, ctx, learned)
     v, std, nis = run_ekf(raw, np.stack([c[2] for c in cells]), ctx)
     if hyb:  # apart: with the error state their filter has 4 more states

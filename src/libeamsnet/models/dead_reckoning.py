@@ -3,7 +3,7 @@ last full DVL fixes with the IMU since then (the inputs of the `history` network
 
 Per mission, u(j) = v_n(j) - S(t_j) at every ping j with four beams, where v_n is the LS-4 velocity
 rotated to NED with the attitude channel and S(t) = sum (C_nb f_b + g) dt the velocity the IMU
-integrates (C_nb interpolated between the attitude pings). Without IMU errors u is constant; a constant
+integrates (C_nb between the attitude pings from the gyro, corrected to meet each next ping). Without IMU errors u is constant; a constant
 accelerometer bias b (body axes) makes it u(t) = a - K(t) b with K(t) = sum C_nb dt, a line in t only
 while the heading holds. Fitted to u over the ``lead_s`` before the fix ping k0 (the last full ping
 before an outage; 6 unknowns a, b), it extrapolates the velocity to any later ping k:
@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..physics.beams import least_squares
 from ..simulator.motion import dcm
@@ -33,13 +34,35 @@ class Mission:
     omega: np.ndarray  # (N, 3) body rate at the pings
 
 
+def _attitude_at_samples(imu, imu_time, ping_time, attitude) -> np.ndarray:
+    """(M, 3, 3) C_nb at the IMU samples: from each attitude ping the gyro's rotation, corrected linearly
+    in time to end at the next ping's attitude (the wave motion inside a second, which a linear
+    interpolation of the 1-Hz attitude misses). A sample uses the pings around it only, so S at a ping
+    needs nothing after it."""
+    R_ping = Rotation.from_matrix(dcm(attitude[:, 0], attitude[:, 1], attitude[:, 2]))
+    k = np.clip(np.searchsorted(ping_time, imu_time, side="right") - 1, 0, len(ping_time) - 1)
+    start = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])  # each segment's first sample
+    seg = np.repeat(np.arange(len(start)), np.diff(np.r_[start, len(k)]))
+    offset = np.arange(len(k)) - start[seg]
+    dt = np.diff(imu_time, append=imu_time[-1])
+    quat = R_ping[k[start]].as_quat()[seg]  # offset 0: the segment's ping
+    for o in range(1, offset.max() + 1):  # all segments' o-th samples at once
+        j = np.flatnonzero(offset == o)
+        quat[j] = (Rotation.from_quat(quat[j - 1]) * Rotation.from_rotvec(imu[j - 1, 3:6] * dt[j - 1, None])).as_quat()
+    gyro = Rotation.from_quat(quat)
+    last = np.r_[start[1:] - 1, len(k) - 1]
+    end = gyro[last] * Rotation.from_rotvec(imu[last, 3:6] * dt[last, None])
+    nxt = np.minimum(k[last] + 1, len(ping_time) - 1)
+    delta = (end.inv() * R_ping[nxt]).as_rotvec() * (nxt > k[last])[:, None]  # body-frame miss at the next ping
+    span = np.maximum(ping_time[nxt] - ping_time[k[last]], 1e-9)
+    frac = np.clip((imu_time - ping_time[k]) / span[seg], 0.0, 1.0)
+    return (gyro * Rotation.from_rotvec(delta[seg] * frac[:, None])).as_matrix()
+
+
 def _imu_integral(imu, imu_time, ping_time, attitude, g: float) -> tuple[np.ndarray, np.ndarray]:
-    """(S, K) at the pings: cumulative (C_nb f_b + g_n) dt and C_nb dt with C_nb of the attitude channel
-    linearly interpolated at the IMU samples (yaw unwrapped), up to the last IMU sample at or before each
-    ping."""
-    yaw = np.unwrap(attitude[:, 2])
-    ang = [np.interp(imu_time, ping_time, a) for a in (attitude[:, 0], attitude[:, 1], yaw)]
-    C = dcm(*ang)
+    """(S, K) at the pings: cumulative (C_nb f_b + g_n) dt and C_nb dt with C_nb at the IMU samples
+    (_attitude_at_samples), up to the last IMU sample at or before each ping."""
+    C = _attitude_at_samples(imu, imu_time, ping_time, attitude)
     a_n = np.einsum("mij,mj->mi", C, imu[:, 0:3]) + np.array([0.0, 0.0, g])
     dt = np.diff(imu_time, prepend=imu_time[0])
     at = np.clip(np.searchsorted(imu_time, ping_time, side="right") - 1, 0, len(imu_time) - 1)  # causal

@@ -60,14 +60,18 @@ class Geometry:
 
 
 def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarray, geo: Geometry,
-             lead_s: float) -> tuple[np.ndarray, np.ndarray]:
+             lead_s: float, histories: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams (Q, 4), seconds since the fix (Q,)) for split-wide ping indices ``fix`` and
-    ``query`` (same mission per pair, fix < query)."""
+    ``query`` (same mission per pair, fix < query). ``histories``: mission -> its mission_history, filled
+    as needed (pass one dict for several calls on the same split and beams)."""
     dr, since = np.full((len(query), 4), np.nan), raw.dvl_time[query] - raw.dvl_time[fix]
+    histories = {} if histories is None else histories
     for m in np.unique(raw.dvl_mission[query]):
         isel, dsel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
-        mh = mission_history(raw.imu[isel], raw.imu_time[isel], raw.dvl_time[dsel], beams[dsel],
-                             raw.dvl_attitude[dsel], geo.H, geo.R, geo.lever, geo.gravity)
+        if m not in histories:
+            histories[m] = mission_history(raw.imu[isel], raw.imu_time[isel], raw.dvl_time[dsel], beams[dsel],
+                                           raw.dvl_attitude[dsel], geo.H, geo.R, geo.lever, geo.gravity)
+        mh = histories[m]
         rows = np.flatnonzero(raw.dvl_mission[query] == m)
         dr[rows] = dead_reckoned_beams(mh, np.searchsorted(dsel, fix[rows]), np.searchsorted(dsel, query[rows]),
                                        lead_s, geo.H, geo.R, geo.lever)

@@ -36,9 +36,9 @@ def test_dead_reckoning_follows_the_truth_with_a_clean_imu(clean):
     err = np.abs(dr - true_beams).max()
     print(f"dead reckoning over 40 s, clean IMU: max beam error {err:.4f} m/s")
     assert dr.shape == (40, 4) and np.allclose(since, np.arange(1, 41))
-    # measured 0.045 m/s: the attitude channel is linearly interpolated between its 1-Hz pings under
-    # wave motion (the filter propagates it with the gyro instead), Coriolis is left out
-    assert err < 0.06
+    # measured 0.0055 m/s (Coriolis is left out); 0.045 when the attitude between the 1-Hz pings was a
+    # linear interpolation, which misses the wave motion inside a second that the gyro sees
+    assert err < 0.01
 
 
 def test_dead_reckoning_estimates_a_body_frame_accelerometer_bias_through_turns(clean):
