@@ -17,7 +17,7 @@ import numpy as np
 from libeamsnet.config import load_section
 from libeamsnet.data.rawdata import load_split
 from libeamsnet.io import load_npz, write_json
-from libeamsnet.models.dead_reckoning import extrapolate, mission_history
+from libeamsnet.models.dead_reckoning import dvl_frame, extrapolate, mission_history
 from libeamsnet.models.history import geometry
 
 
@@ -26,10 +26,6 @@ def ned_line(m, f: int, q: int, lead_s: float) -> np.ndarray:
     t = m.time[sel] - m.time[f]
     coef = np.linalg.lstsq(np.stack([np.ones_like(t), t], axis=1), m.u[sel], rcond=None)[0]
     return m.S[q] + coef[0] + (m.time[q] - m.time[f]) * coef[1]
-
-
-def to_dvl(m, geo, q: int, v_n: np.ndarray) -> np.ndarray:
-    return (m.C_bn[q] @ v_n + np.cross(m.omega[q], geo.lever)) @ geo.R  # NED -> body -> DVL axes
 
 
 def main() -> None:
@@ -56,7 +52,7 @@ def main() -> None:
             f, q = fixes[keep], q[keep]
             body = extrapolate(m, f, q, a.lead_s)
             for name, v_n in (("body_bias", body), ("ned_line", np.stack([ned_line(m, i, j, a.lead_s) for i, j in zip(f, q)]))):
-                v = np.stack([to_dvl(m, geo, j, x) for j, x in zip(q, v_n)])
+                v = dvl_frame(m, q, v_n, geo.R, geo.lever)
                 truth = raw.dvl_v[dvl][q]
                 e = errors.setdefault(name, {}).setdefault(f"{h:g}", {"speed": [], "vector": []})
                 e["speed"] += (np.linalg.norm(v, axis=1) - np.linalg.norm(truth, axis=1)).tolist()

@@ -11,8 +11,9 @@ from ..data.rawdata import RawSplit
 from ..models.inference import model_velocity
 from ..patterns import PATTERN_NAMES, get_pattern
 from ..physics.beams import least_squares
-from .hybrid import debiased, adapted, hybrid_cells, run_hybrid
-from .outage import NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked, place_outages, split_arrays
+from .hybrid import adapted, debiased, hybrid_cells, run_hybrid
+from .outage import (NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked,
+                     place_outages, split_arrays)
 from .outage_context import Context, network_beams, network_velocity, run_ekf
 
 

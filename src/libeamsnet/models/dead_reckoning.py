@@ -3,9 +3,9 @@ last full DVL fixes with the IMU since then (the inputs of the `history` network
 
 Per mission, u(j) = v_n(j) - S(t_j) at every ping j with four beams, where v_n is the LS-4 velocity
 rotated to NED with the attitude channel and S(t) = sum (C_nb f_b + g) dt the velocity the IMU
-integrates (C_nb between the attitude pings from the gyro, corrected to meet each next ping). Without IMU errors u is constant; a constant
-accelerometer bias b (body axes) makes it u(t) = a - K(t) b with K(t) = sum C_nb dt, a line in t only
-while the heading holds. Fitted to u over the ``lead_s`` before the fix ping k0 (the last full ping
+integrates (C_nb between the attitude pings from the gyro, corrected to meet each next ping). Without
+IMU errors u is constant; a constant accelerometer bias b (body axes) makes it u(t) = a - K(t) b with
+K(t) = sum C_nb dt, a line in t only while the heading holds. Fitted to u over the ``lead_s`` before the fix ping k0 (the last full ping
 before an outage; 6 unknowns a, b), it extrapolates the velocity to any later ping k:
 v_n(k) = S(t_k) + a - K(t_k) b. Only pings at or before k0 enter the fit, so nothing after the fix
 is used but the IMU up to t_k and the attitude channel at the pings up to k (no look-ahead).
@@ -100,8 +100,14 @@ def extrapolate(m: Mission, fix: np.ndarray, query: np.ndarray, lead_s: float) -
     return out
 
 
+def dvl_frame(m: Mission, query, v_n: np.ndarray, R, lever) -> np.ndarray:
+    """(len(query), 3) the NED velocities ``v_n`` of the IMU at pings ``query`` as the DVL's velocity in
+    its own axes (attitude at the ping, lever-arm term from the body rate)."""
+    v_b = np.einsum("nij,nj->ni", m.C_bn[query], v_n) + np.cross(m.omega[query], lever)
+    return v_b @ R
+
+
 def dead_reckoned_beams(m: Mission, fix, query, lead_s, H, R, lever) -> np.ndarray:
     """(len(query), 4) the beams the dead-reckoned velocity would give at the query pings."""
     v_n = extrapolate(m, np.asarray(fix), np.asarray(query), lead_s)
-    v_b = np.einsum("nij,nj->ni", m.C_bn[query], v_n) + np.cross(m.omega[query], lever)
-    return (v_b @ R) @ H.T
+    return dvl_frame(m, query, v_n, R, lever) @ H.T
