@@ -92,7 +92,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    from ..evaluation.auto import derive_rule
+    from ..evaluation.auto import Guard, derive_rule
     from ..evaluation.outage_run import run_split
 
     ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
@@ -106,10 +106,10 @@ def main(argv=None):
 
     calibration = _calibrate(split_data, cfg, ctx)
     val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
+    guard = Guard.of(cfg)
     rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
-                       f"({max(cfg.durations_s):g} s), RMS speed error per interval"
-                       + (f"; not ekf only if better at p <= {cfg.auto_alpha:g} (paired t-test over the outages)"
-                          if cfg.auto_alpha < 1 else ""), val.per_outage, cfg.auto_alpha)
+                       f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),
+                       val.per_outage, guard)
     rule.save(out / "auto_rule.json")
     print(rule.explain())
     for split in cfg.splits:

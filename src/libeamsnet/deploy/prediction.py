@@ -12,7 +12,8 @@ import numpy as np
 from ..errors import DataError
 from ..io import atomic_path
 
-PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "none")
+PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "ekf+hybrid", "ekf+history", "ekf+libeamsnet",
+         "none")
 FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_champion", "no_estimate")
 OUTPUT_COLUMNS = ("sample", "time", "n_beams", "pattern", "path", "vx", "vy", "vz", "speed",
                   "beam_1", "beam_2", "beam_3", "beam_4", "model_version", "model_uri", "flag")
@@ -57,7 +58,7 @@ class Prediction:
 
     def counts(self) -> dict[str, dict[str, int]]:
         paths = {p: int((self.path == p).sum()) for p in PATHS
-                 if p not in ("ekf", "hybrid", "history") or (self.path == p).any()}  # the filter paths when used
+                 if p in ("ls4", "ls3", "model", "mmse", "none") or (self.path == p).any()}  # others when used
         flags = {f: int((self.flag == f).sum()) for f in FLAGS if (self.flag == f).any()}
         return {"path": paths, "flag": flags}
 

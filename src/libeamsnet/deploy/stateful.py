@@ -8,7 +8,8 @@
                its pattern and the time since its outage began; ``libeamsnet`` rows use the LiBeamsNet
                champions (``libeamsnet-<pattern>``), as ``--method libeamsnet``.
 
-``path`` is the method that made the row (``ls4`` / ``ls3`` for least squares); a row without an estimate
+``path`` is the method that made the row (``ls4`` / ``ls3`` for least squares; ``ekf+hybrid``: the rule's
+hedge, the mean of the two methods' velocities, each method run once over the recording); a row without an estimate
 (the filter before its first ping with >= 3 beams, a history ping with no full fix before it or without
 an attitude channel, a pattern without a model) is NaN with flag ``no_estimate``.
 """
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..nav.rule import Rule
+from ..nav.rule import Rule, split_method
 from ..nav.segment import Learned, Segment, outage_clock, run_method
 from ..patterns import PATTERN_NAMES, labels
 from ..physics.beams import beam_matrix
@@ -128,12 +129,16 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     else:
         chosen = np.full(len(lab), method, dtype="<U10")
     v, uri = np.full((len(lab), 3), np.nan), np.full(len(lab), "", dtype="<U128")
+    runs: dict = {}  # each method once over the recording, also when a blend needs it
     for m in np.unique(chosen):
         rows = chosen == m
-        vm, um = method_velocity(str(m), seg, models, tilt, champions)
-        v[rows], uri[rows] = vm[rows], um[rows]
+        for k in split_method(str(m)):
+            if k not in runs:
+                runs[k] = method_velocity(k, seg, models, tilt, champions)
+        v[rows] = np.mean([runs[k][0][rows] for k in split_method(str(m))], axis=0)
+        uri[rows] = runs[split_method(str(m))[-1]][1][rows]  # a blend's: its learned method's model
     memoryless = np.isin(chosen, ["ls", "libeamsnet", "history"])
-    path = np.where(chosen == "libeamsnet", "model", chosen).astype("<U10")
+    path = np.where(chosen == "libeamsnet", "model", chosen).astype("<U24")
     path[memoryless & (n_beams >= 3)] = np.where(n_beams[memoryless & (n_beams >= 3)] == 4, "ls4", "ls3")
     flag = np.full(len(lab), "", dtype="<U21")
     none = ~np.isfinite(v).all(axis=1)
@@ -141,7 +146,7 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     path[none] = "none"
     version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
     notes = [] if method != "auto" else [rule.explain()]
-    used = set(np.unique(chosen))
+    used = {k for m in np.unique(chosen) for k in split_method(str(m))}
     if seg.attitude is None and used & {"ekf", "hybrid", "history"}:
         notes.append("attitude: the recording has no attitude channel (npz key attitude, DVL CSV columns roll, pitch, "
                      "yaw): the filter levels from the accelerometer and holds the heading"

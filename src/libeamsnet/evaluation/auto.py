@@ -6,16 +6,22 @@ benchmark's durations: [0, 5), [5, 10), [10, 30), [30, 60), [60, inf) s by defau
 ``predict`` can run; the test split then scores it like every other estimator, so its numbers are
 out of sample. A method other than the filter replaces it in an interval only with evidence: lower mean
 squared error over the validation outages in a one-sided paired t-test at level ``alpha``
-(outage.auto_alpha), each outage one pair; a handful of outages cannot show that, so the filter stays.
+(outage.auto_alpha), each outage one pair. With fewer than ``auto_min_outages`` validation outages the
+test is not run and the filter stays (a t-test on one or two pairs rests on nothing but its normality
+assumption). Where the best method on validation is not shown better at that level, ``auto_hedge``
+uses the mean of it and the filter (``"ekf+hybrid"``): the error of a mean is at most the mean of the
+two errors, so when the evidence cannot tell which of the two is better on another day, the hedge
+loses at most half of the gap between them, where either single choice can lose all of it.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..nav.rule import Rule
+from ..nav.rule import BLEND, Rule, split_method
 from ..nav.segment import FULL
 
 CANDIDATES = ("ekf", "hybrid", "history", "libeamsnet")  # ties go to the earlier (the simpler) method
@@ -65,23 +71,45 @@ def p_better(mse: np.ndarray, ref: np.ndarray) -> tuple[float, int]:
     return float(stats.t.cdf(d.mean() / (sd / math.sqrt(len(d))), len(d) - 1)), len(d)
 
 
-def _guarded(step: dict, j: int, evidence: dict | None, alpha: float) -> dict:
-    """``step`` with its method back to the filter where the validation outages do not show the chosen
-    one better at level ``alpha`` (``evidence``: per_outage of the pattern)."""
+@dataclass(frozen=True)
+class Guard:
+    """When a method other than the filter may take an interval (the outage section's auto_* keys)."""
+
+    alpha: float = 1.0  # 1: the lowest RMS wins whatever the evidence
+    min_outages: int = 2  # fewer validation outages: the filter stays
+    hedge: bool = False  # not shown better: the mean of it and the filter, instead of the filter
+
+    @classmethod
+    def of(cls, cfg) -> "Guard":
+        return cls(cfg.auto_alpha, cfg.auto_min_outages, cfg.auto_hedge)
+
+    def describe(self) -> str:
+        if self.alpha >= 1.0:
+            return ""
+        return (f"; not ekf only if better at p <= {self.alpha:g} (paired t-test over >= {self.min_outages} outages)"
+                + (", else the mean of it and ekf" if self.hedge else ""))
+
+
+def _guarded(step: dict, j: int, evidence: dict | None, guard: Guard) -> dict:
+    """``step`` with its method back to the filter (or, hedged, to the mean of both) where the validation
+    outages do not show the chosen one better at level ``guard.alpha`` (``evidence``: per_outage of the
+    pattern); back to the filter without a test where there are fewer than ``guard.min_outages``."""
     m = step["method"]
-    if evidence is None or alpha >= 1.0 or m == "ekf" or m not in evidence or "ekf" not in evidence:
+    if evidence is None or guard.alpha >= 1.0 or m == "ekf" or m not in evidence or "ekf" not in evidence:
         return step
     p, n = p_better(evidence[m][:, j], evidence["ekf"][:, j])
     step = {**step, "p_vs_ekf": p, "n_outages": n}
-    if p > alpha:
+    if n < guard.min_outages:
         step["method"] = "ekf"
+    elif p > guard.alpha:
+        step["method"] = f"ekf{BLEND}{m}" if guard.hedge else "ekf"
     return step
 
 
 def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: str, evidence: dict | None = None,
-                alpha: float = 1.0) -> Rule:
+                guard: Guard = Guard()) -> Rule:
     """``curves`` {pattern: {estimator: (seconds, rms)}}, ``summary`` (for the no-outage pings) and
-    ``evidence`` {pattern: per_outage} of the validation split -> the rule (``alpha`` < 1: a method
+    ``evidence`` {pattern: per_outage} of the validation split -> the rule (``guard.alpha`` < 1: a method
     other than ekf needs p <= alpha, _guarded)."""
     table = {}
     for pattern, by_est in curves.items():
@@ -96,7 +124,7 @@ def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: 
                         scores[m] = s
             if scores:
                 step = {"until_s": hi, "method": min(scores, key=scores.get), "rmse": scores}
-                steps.append(_guarded(step, j, (evidence or {}).get(pattern), alpha))
+                steps.append(_guarded(step, j, (evidence or {}).get(pattern), guard))
         if steps:
             table[pattern] = steps
     full = {m: summary.get(BENCH_NAME.get(m, m), {}).get("none", {}).get("all", {}).get("rmse") for m in ("ekf", "ls")}
@@ -107,11 +135,12 @@ def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: 
 
 
 def auto_velocity(rule: Rule, pattern: str, since: np.ndarray, est: dict) -> np.ndarray:
-    """(len(since), 3): per outage ping the rule's method's estimate (NaN where that method gave none)."""
+    """(len(since), 3): per outage ping the rule's method's estimate, a blend's the mean of its methods'
+    (NaN where a method gave none)."""
     chosen = rule.choose(np.full(len(since), pattern), since)
     out = np.full((len(since), 3), np.nan)
     for m in np.unique(chosen):
-        v = est.get(BENCH_NAME.get(m, m))
-        if v is not None:
-            out[chosen == m] = v[chosen == m]
+        vs = [est.get(BENCH_NAME.get(k, k)) for k in split_method(str(m))]
+        if all(v is not None for v in vs):
+            out[chosen == m] = np.mean([v[chosen == m] for v in vs], axis=0)
     return out

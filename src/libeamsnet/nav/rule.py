@@ -9,7 +9,9 @@ maps to intervals of seconds since the outage began, each with its method::
      "default": "ekf", "chosen_on": "..."}
 
 ``until_s`` null = no upper end. A pattern the rule does not name (a single missing beam, or a pattern
-the benchmark did not cover) uses ``default``.
+the benchmark did not cover) uses ``default``. A method may be a blend ``"ekf+hybrid"``: the mean of the
+two methods' velocities (the hedge of evaluation/auto.py, where the validation outages cannot tell
+them apart).
 """
 
 from __future__ import annotations
@@ -27,6 +29,21 @@ from ..io import write_json
 from .segment import METHODS
 
 
+BLEND = "+"  # "ekf+hybrid": the mean of the two methods' estimates
+
+
+def split_method(method: str) -> list[str]:
+    """The methods a rule entry runs: ["ekf", "hybrid"] for "ekf+hybrid", [method] otherwise."""
+    return method.split(BLEND)
+
+
+def valid_method(method) -> bool:
+    if not isinstance(method, str):
+        return False
+    names = split_method(method)
+    return len(names) <= 2 and len(set(names)) == len(names) and all(m in METHODS for m in names)
+
+
 @dataclass
 class Rule:
     table: dict = field(default_factory=dict)  # pattern -> [{"until_s": float | None, "method": str, ...}]
@@ -41,10 +58,11 @@ class Rule:
 
     def choose(self, labels: np.ndarray, since: np.ndarray) -> np.ndarray:
         """Per ping the method for its pattern (``labels``) and seconds since its outage began."""
-        return np.array([self.method_at(p, float(s)) for p, s in zip(labels, since)], dtype="<U10")
+        return np.array([self.method_at(p, float(s)) for p, s in zip(labels, since)], dtype="<U32")
 
     def methods(self) -> set[str]:
-        return {s["method"] for steps in self.table.values() for s in steps} | {self.default}
+        """The methods the rule runs (a blend's parts)."""
+        return {m for steps in self.table.values() for s in steps for m in split_method(s["method"])} | {self.default}
 
     def to_dict(self) -> dict:
         return {"rule": self.table, "default": self.default, "chosen_on": self.chosen_on}
@@ -58,11 +76,21 @@ class Rule:
             lo, parts = 0.0, []
             for s in steps:
                 hi = "inf" if s["until_s"] is None else f"{s['until_s']:g}"
-                rmse = s.get("rmse", {}).get(s["method"])
-                parts.append(f"[{lo:g}, {hi}) s {s['method']}" + ("" if rmse is None else f" ({rmse:.3f} m/s)"))
+                parts.append(f"[{lo:g}, {hi}) s {s['method']}" + _scores(s))
                 lo = math.inf if s["until_s"] is None else s["until_s"]
             lines.append(f"  {pattern:16s} " + ", ".join(parts))
         return "\n".join(lines)
+
+
+def _scores(step: dict) -> str:
+    """" (0.019 m/s)" for a method, " (ekf 0.029, hybrid 0.027 m/s)" for a blend (their validation RMS)."""
+    rmse = step.get("rmse", {})
+    names = [m for m in split_method(step["method"]) if m in rmse]
+    if not names:
+        return ""
+    if len(names) == 1 and BLEND not in step["method"]:
+        return f" ({rmse[names[0]]:.3f} m/s)"
+    return " (" + ", ".join(f"{m} {rmse[m]:.3f}" for m in names) + " m/s)"
 
 
 def load_rule(path: str | os.PathLike) -> Rule:
@@ -84,8 +112,9 @@ def load_rule(path: str | os.PathLike) -> Rule:
         if not isinstance(steps, list) or not steps:
             raise DataError(path, f"rule.{pattern}", "expected a non-empty list of {until_s, method}")
         for s in steps:
-            if not isinstance(s, dict) or s.get("method") not in METHODS:
-                raise DataError(path, f"rule.{pattern}.method", f"expected one of {list(METHODS)}, got "
+            if not isinstance(s, dict) or not valid_method(s.get("method")):
+                raise DataError(path, f"rule.{pattern}.method", f"expected one of {list(METHODS)} or two of them "
+                                                                f"joined by {BLEND!r} (a blend), got "
                                                                 f"{s.get('method') if isinstance(s, dict) else s!r}")
             u = s.get("until_s")
             if u is not None and not (isinstance(u, (int, float)) and u > 0):

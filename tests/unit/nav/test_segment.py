@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from libeamsnet.errors import DataError
-from libeamsnet.evaluation.auto import auto_velocity, derive_rule, intervals
+from libeamsnet.evaluation.auto import Guard, auto_velocity, derive_rule, intervals
 from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
 from libeamsnet.mlops.segment_flavor import (frame_segment, load_bundle, make_bundle, save_bundle, segment_frame)
 from libeamsnet.nav.ekf import run_filter
@@ -162,12 +162,36 @@ def test_the_rule_keeps_the_filter_without_evidence_over_the_outages():
                               "libeamsnet": (sec, np.where(sec < 30, np.sqrt(0.9 * 0.0205**2), 0.03))}}
     summary = {"ekf": {"none": {"all": {"rmse": 0.017}}}}
     evidence = {"missing-1-2": ev, "missing-1-3": ev}
-    strict = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, alpha=0.05)
+    strict = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, Guard(alpha=0.05))
     assert [s["method"] for s in strict.table["missing-1-2"]][:3] == ["history"] * 3
     assert [s["method"] for s in strict.table["missing-1-3"]][:3] == ["ekf"] * 3
     assert strict.table["missing-1-3"][0]["p_vs_ekf"] == pytest.approx(p_lucky)
-    loose = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, alpha=1.0)
+    loose = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, Guard(alpha=1.0))
     assert [s["method"] for s in loose.table["missing-1-3"]][:3] == ["libeamsnet"] * 3
+    # hedged: not shown better -> the mean of it and the filter; shown better -> itself
+    hedged = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, Guard(0.05, hedge=True))
+    assert [s["method"] for s in hedged.table["missing-1-3"]][:3] == ["ekf+libeamsnet"] * 3
+    assert [s["method"] for s in hedged.table["missing-1-2"]][:3] == ["history"] * 3
+    # ten outages are not enough when eleven are asked: the filter stays, hedge or not, and no test decides
+    few = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, Guard(0.05, 11, True))
+    assert [s["method"] for s in few.table["missing-1-2"]][:3] == ["ekf"] * 3
+    assert [s["method"] for s in few.table["missing-1-3"]][:3] == ["ekf"] * 3
+    assert few.table["missing-1-2"][0]["n_outages"] == 10
+
+
+def test_a_blend_is_the_mean_of_its_methods_and_survives_the_rule_file(tmp_path):
+    rule = Rule({"missing-1-2": [{"until_s": 10.0, "method": "ekf"}, {"until_s": None, "method": "ekf+hybrid"}]})
+    est = {"ekf": np.zeros((2, 3)), "hybrid": np.full((2, 3), 2.0)}
+    np.testing.assert_array_equal(auto_velocity(rule, "missing-1-2", np.array([5.0, 20.0]), est)[:, 0], [0.0, 1.0])
+    assert rule.methods() == {"ekf", "hybrid"}
+    rule.save(tmp_path / "r.json")
+    assert load_rule(tmp_path / "r.json").method_at("missing-1-2", 30.0) == "ekf+hybrid"
+    for bad in ("ekf+magic", "ekf+ekf", "ekf+hybrid+history"):
+        d = rule.to_dict()
+        d["rule"]["missing-1-2"][1]["method"] = bad
+        (tmp_path / "bad.json").write_text(json.dumps(d))
+        with pytest.raises(DataError, match="rule.missing-1-2.method"):
+            load_rule(tmp_path / "bad.json")
 
 
 def test_unknown_method_is_named(short):

@@ -100,6 +100,13 @@ def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     assert list(auto.path[[0, 80, 100]]) == ["ekf", "history", "ekf"]
     assert auto.model_uri[80] == "models:/libeamsnet-history-missing-2-4/1"
     assert "history" in auto.summary() and "[0, 20) s history" in auto.summary()
+    # a hedged rule: the mean of the two methods' velocities, each run once; path and model say so
+    hedge = Rule({"missing-2-4": [{"until_s": 20.0, "method": "ekf"}, {"until_s": None, "method": "ekf+history"}]})
+    mixed = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="auto", rule=hedge))
+    np.testing.assert_allclose(mixed.velocity[100:120], 0.5 * (hist_v + direct)[100:120], atol=1e-12)
+    np.testing.assert_allclose(mixed.velocity[80:100], direct[80:100], atol=1e-12)
+    assert list(mixed.path[[0, 80, 100]]) == ["ekf", "ekf", "ekf+history"]
+    assert mixed.model_uri[100] == "models:/libeamsnet-history-missing-2-4/1" and "ekf+history" in mixed.summary()
     rec.attitude = None  # without the attitude channel: the filter levels, history has nothing, both said
     blind = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="auto", rule=rule))
     assert set(blind.flag[80:100]) == {"no_estimate"} and np.isfinite(blind.velocity[100:120]).all()
