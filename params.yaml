@@ -189,7 +189,8 @@ outage:                          # contiguous beam outages (docs/ekf.md, "Outage
                                  #   constant (Gauss-Markov; docs/ekf.md "Hybrid": measured mixed, so none)
   auto_alpha: 0.05               # auto: a method replaces ekf in an interval only if better over the validation
                                  #   outages at this level (paired t-test); 1: the lowest RMS wins (docs/ekf.md "Auto")
-  auto_min_outages: 5            # ... tested only with at least this many validation outages (fewer: ekf stays)
+  min_outages: 5                 # the hybrid's scale and auto's t-test need >= this many validation outages of the
+                                 #   longest duration; fewer: no pseudo-measurements, auto = ekf (docs/ekf.md)
   auto_hedge: true               # best on validation but not shown better: the mean of it and ekf ("ekf+hybrid")
 
 history:                         # the history networks (stage train_history, docs/ekf.md "History")

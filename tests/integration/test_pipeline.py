@@ -1,12 +1,18 @@
 """End-to-end: `dvc repro` on a throwaway copy of the project with a tiny config."""
 
 import json
+import shlex
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import yaml
 
-from helpers.pipeline import dvc, make_pipeline_repo, tiny_params_dict
+from helpers.paths import REPO
+from helpers.pipeline import dvc, dvc_env, make_pipeline_repo, tiny_params_dict
+
+OUTAGE_ARGS = shlex.split(yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["outage"]["cmd"])[1:]  # no "python"
 
 FRONT = ["download", "synthesize", "window"]
 
@@ -139,6 +145,16 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     for p, cal in outage["hybrid_calibration"].items():  # no pseudo-measurement chosen: the plain filter
         if cal["scale"] is None:
             assert outage["hybrid"][p] == outage["ekf"][p]
+    # fewer validation outages than outage.min_outages: nothing is chosen on them, the hybrid is the filter
+    few = subprocess.run([sys.executable, *OUTAGE_ARGS, "--out", str(tmp_path / "few"), "--set", "outage.min_outages=100"],
+                         cwd=repo, env=dvc_env(), capture_output=True, text=True)
+    assert few.returncode == 0, few.stderr
+    assert "WARNING" in few.stdout and "outage.min_outages = 100: none" in few.stdout
+    few_summary = json.loads((tmp_path / "few/summary.json").read_text())
+    for p, cal in few_summary["hybrid_calibration"].items():
+        assert cal["scale"] is None and len(cal["rmse"]) == 7 and few_summary["hybrid"][p] == few_summary["ekf"][p]
+    rule = json.loads((tmp_path / "few/auto_rule.json").read_text())["rule"]
+    assert {s["method"] for steps in rule.values() for s in steps} <= {"ekf", "ls"}
     shown = dvc(repo, "metrics", "show")
     assert "missing-2-4" in shown.stdout and "vaf" in shown.stdout and "s_rmse" in shown.stdout
     shown = json.loads(dvc(repo, "metrics", "show", "--json").stdout)[""]["data"]  # also `dvc exp show`'s columns

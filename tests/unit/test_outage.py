@@ -87,7 +87,7 @@ def test_curve_is_the_rms_per_bin():
 @pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"]),
                                          ("hybrid_scales", [10.0, 0.0]), ("hybrid_adapt_s", -1.0),
                                          ("hybrid_error_taus_s", [10.0, 0.0]), ("auto_alpha", 0.0),
-                                         ("auto_min_outages", 1)])
+                                         ("min_outages", 1)])
 def test_bad_outage_config_names_the_field(field, value):
     from libeamsnet.config import build
 

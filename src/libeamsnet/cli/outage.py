@@ -157,6 +157,9 @@ def _calibrate(split_data, cfg, ctx) -> dict:
               f"{p} {'none' if s is None else f'{s:g}'}"
               + (f' tau {ctx.hybrid_tau[p]:g}s' if ctx.hybrid_tau[p] is not None and s is not None else '')
               + ('+debias' if ctx.hybrid_debias[p] else '') for p, s in ctx.hybrid_scale.items()))
+    notes = {r["note"] for r in cal.values() if "note" in r}
+    if notes:
+        print(f"outage: WARNING: {notes.pop()} (hybrid = ekf; lower outage.min_outages to calibrate on them)")
     return cal
 
 

@@ -6,7 +6,7 @@ benchmark's durations: [0, 5), [5, 10), [10, 30), [30, 60), [60, inf) s by defau
 ``predict`` can run; the test split then scores it like every other estimator, so its numbers are
 out of sample. A method other than the filter replaces it in an interval only with evidence: lower mean
 squared error over the validation outages in a one-sided paired t-test at level ``alpha``
-(outage.auto_alpha), each outage one pair. With fewer than ``auto_min_outages`` validation outages the
+(outage.auto_alpha), each outage one pair. With fewer than ``min_outages`` validation outages the
 test is not run and the filter stays (a t-test on one or two pairs rests on nothing but its normality
 assumption). Where the best method on validation is not shown better at that level, ``auto_hedge``
 uses the mean of it and the filter (``"ekf+hybrid"``): the error of a mean is at most the mean of the
@@ -81,7 +81,7 @@ class Guard:
 
     @classmethod
     def of(cls, cfg) -> "Guard":
-        return cls(cfg.auto_alpha, cfg.auto_min_outages, cfg.auto_hedge)
+        return cls(cfg.auto_alpha, cfg.min_outages, cfg.auto_hedge)
 
     def describe(self) -> str:
         if self.alpha >= 1.0:

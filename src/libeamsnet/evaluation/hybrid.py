@@ -107,7 +107,8 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     constant (``tau_s`` None) or a correlation time of ``cfg.hybrid_error_taus_s`` and, when
     ``cfg.hybrid_debias_s`` > 0, whether to debias (``debiased``), with the lowest speed RMSE over the
     validation split's outages of the longest duration (keys ``"10"``, ``"10+tau30"``,
-    ``"10+debias30"``, ``"None"``). The network's errors are correlated from ping to ping, so its MSE as
+    ``"10+debias30"``, ``"None"``); none for every pattern with fewer than ``cfg.min_outages`` of them
+    (every candidate's RMSE is still recorded). The network's errors are correlated from ping to ping, so its MSE as
     white noise would let the filter average them away and trust a biased regression (docs/ekf.md)."""
     d = max(cfg.durations_s)
     outages = place_outages(raw.dvl_time, raw.dvl_mission, d, cfg)
@@ -132,10 +133,13 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
         key = str(s) + (f"+tau{t:g}" if np.isfinite(t) else "") + (f"+debias{b:g}" if b else "")
         out.setdefault(p, {"rmse": {}, "_keys": {}})["rmse"][key] = float(np.sqrt(np.nanmean(err**2)))
         out[p]["_keys"][key] = (s, b, t)
+    few = len(outages) < cfg.min_outages  # a choice on so few outages is noise: no pseudo-measurements
     for p, r in out.items():
-        s, b, t = r.pop("_keys")[min(r["rmse"], key=r["rmse"].get)]
+        s, b, t = r.pop("_keys")["None" if few else min(r["rmse"], key=r["rmse"].get)]
         r["scale"], r["debias_s"] = (None if s is None else float(s)), float(b)
         r["tau_s"] = float(t) if np.isfinite(t) else None
+        if few:
+            r["note"] = f"{len(outages)} validation outages < outage.min_outages = {cfg.min_outages}: none"
     return out
 
 

@@ -71,8 +71,9 @@ class OutageConfig:
     # auto: a method replaces ekf in an interval only if better over the validation outages at this level
     # (one-sided paired t-test, each outage a pair); 1: the lowest RMS wins whatever the evidence
     auto_alpha: float = 0.05
-    # ... and only with at least this many validation outages (fewer: the filter stays, no test)
-    auto_min_outages: int = 5
+    # a choice made on the validation outages (the hybrid's scale, auto's method) needs at least this many
+    # of them (of the longest duration); with fewer the filter stays: no pseudo-measurements, auto = ekf
+    min_outages: int = 5
     # true: where the best method on validation is not shown better, the mean of it and ekf (a hedge)
     auto_hedge: bool = True
 
@@ -90,8 +91,8 @@ class OutageConfig:
                 f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
                 f"{self.hybrid_error_taus_s}")
         require(0 < self.auto_alpha <= 1, "auto_alpha", f"must be a significance level in (0, 1], got {self.auto_alpha}")
-        require(isinstance(self.auto_min_outages, int) and self.auto_min_outages >= 2, "auto_min_outages",
-                f"must be an integer >= 2 (a paired t-test needs two pairs), got {self.auto_min_outages!r}")
+        require(isinstance(self.min_outages, int) and self.min_outages >= 2, "min_outages",
+                f"must be an integer >= 2 (a paired t-test needs two pairs), got {self.min_outages!r}")
         require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
                 f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
 
