@@ -169,6 +169,8 @@ ekf:                             # the INS/DVL error-state filter (docs/ekf.md);
   attitude_std_deg: [0.05, 0.05, 0.5]
   cov_step_s: 0.1                # covariance propagation step (the strapdown runs at 100 Hz)
   gate_nis: 0.0                  # chi-square gate per beam (0: off)
+  pseudo_error_frame: both       # the hybrid's pseudo-measurement error states: beam (a constant per beam), ned (one
+                                 #   NED velocity: a current the network cannot see), both (docs/ekf.md "Hybrid")
 
 outage:                          # contiguous beam outages (docs/ekf.md, "Outage benchmark")
   seed: 3

@@ -62,7 +62,8 @@ class OutageConfig:
     # error on the day, not on the validation days; docs/ekf.md "Hybrid"); 0: the validation MSE throughout
     hybrid_adapt_s: float = 60.0
     # true: each regressed beam's error is also a constant per outage (prior variance: its validation MSE),
-    # estimated by the filter as one more state per missing beam (docs/ekf.md "Hybrid"); false: white only.
+    # estimated by the filter as more states (per beam and / or a NED velocity: ekf.pseudo_error_frame;
+    # docs/ekf.md "Hybrid"); false: white only.
     hybrid_error_state: bool = True
     # the calibration may also make that error a first-order Gauss-Markov process of one of these
     # correlation times [s] instead of a constant over the outage (chosen per pattern on the validation

@@ -104,7 +104,7 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
     learned = {d: learned_inputs(raw, beams, o, ctx, histories) for d, o in outages.items() if o}
     hyb_keys, hyb = hybrid_cells(beams, outages, ctx, learned)
     v, std, nis = run_ekf(raw, np.stack([c[2] for c in cells]), ctx)
-    if hyb:  # apart: with the error state their filter has 4 more states
+    if hyb:  # apart: with the error state their filter has more states
         v, std, nis = (np.concatenate(pair) for pair in zip((v, std, nis), run_hybrid(raw, hyb, ctx)))
     index = {(p, d): i for i, (p, d, _) in enumerate(cells)}
     hybrid = {k: len(cells) + i for i, k in enumerate(hyb_keys)}

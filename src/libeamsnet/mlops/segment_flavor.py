@@ -124,7 +124,9 @@ def load_bundle(path) -> Bundle:
     history = {p: load_history(path / "history" / f"{p}.pt", p) for p in s["history"]}
     g = s.get("geometry")
     geo = None if g is None else Geometry(np.asarray(g["H"]), np.asarray(g["R"]), np.asarray(g["lever"]), g["gravity"])
-    fcfg = None if s["filter_cfg"] is None else FilterConfig(**s["filter_cfg"])
+    # bundles saved before ekf.pseudo_error_frame existed had the per-beam error states only
+    fcfg = None if s["filter_cfg"] is None else FilterConfig(**{"pseudo_error_frame": "beam",
+                                                                  **s["filter_cfg"]})
     return make_bundle(s["method"], s["tilt_deg"], fcfg, WindowConfig(**s["window"]), nets, s["pseudo_var"], history, geo,
                        **{k: s.get(k, {}) for k in HYBRID_SECONDS + HYBRID_ARRAYS})
 

@@ -18,6 +18,10 @@ def _vec(*values: float):
     return field(default_factory=lambda: list(values))
 
 
+PSEUDO_FRAMES = ("beam", "ned", "both")  # the kernel's code: the index
+PSEUDO_STATES = {"beam": 4, "ned": 2, "both": 6}  # error states after the navigation states
+
+
 @dataclass
 class FilterConfig:
     # --- IMU (rate sensors at imu_rate_hz; white noise given per sample, as the simulator draws it)
@@ -50,6 +54,10 @@ class FilterConfig:
     # --- numerics and input checks
     cov_step_s: float = 0.1  # covariance propagation step (the nominal state runs at the IMU rate)
     gate_nis: float = 0.0  # chi-square(1) gate on each beam's NIS; 0: off
+    # the pseudo-measurements' error state (hybrid, bias_var): "beam" a constant per beam, "ned" one
+    # horizontal NED velocity shared by the pseudo beams (a current the memoryless network cannot see; in
+    # the beams' frame it turns with the vehicle), "both" (docs/ekf.md "Hybrid")
+    pseudo_error_frame: str = "both"
     max_imu_gap_s: float = 0.1  # a longer gap between IMU samples is a DataError
     imu_rate_tolerance: float = 0.1  # median IMU step within this fraction of 1 / imu_rate_hz
 
@@ -72,6 +80,8 @@ class FilterConfig:
         require(self.gravity_mps2 > 0, "gravity_mps2", f"must be > 0, got {self.gravity_mps2}")
         require(self.leveling_seconds > 0, "leveling_seconds", f"must be > 0 s, got {self.leveling_seconds}")
         require(self.cov_step_s > 0, "cov_step_s", f"must be > 0 s, got {self.cov_step_s}")
+        require(self.pseudo_error_frame in PSEUDO_FRAMES, "pseudo_error_frame",
+                f"must be one of {list(PSEUDO_FRAMES)}, got {self.pseudo_error_frame!r}")
         require(self.gate_nis == 0 or self.gate_nis >= 1, "gate_nis",
                 f"must be 0 (off) or a chi-square threshold >= 1, got {self.gate_nis}")
         require(self.max_imu_gap_s > 1.0 / self.imu_rate_hz, "max_imu_gap_s",

@@ -20,7 +20,7 @@ from ..errors import ConfigError
 from ..simulator.motion import dcm
 from ..simulator.sensors import mounting_matrix
 from . import kernel
-from .config import FilterConfig
+from .config import PSEUDO_FRAMES, PSEUDO_STATES, FilterConfig
 from .inputs import Inputs, check_inputs
 from .measurements import BA, BG, COV, EUL, GATED, INNOV, NIS, OUT_WIDTH, V
 from .strapdown import EARTH_RATE, earth_rate_n, increments, level
@@ -58,7 +58,8 @@ def model(cfg: FilterConfig, leveling: bool) -> kernel.Model:
                    cfg.acc_bias_walk**2, cfg.gyro_bias_walk**2])
     return kernel.Model(A=np.ascontiguousarray(A), Rt=np.ascontiguousarray(R.T),
                         lever=np.asarray(cfg.dvl_lever_arm_m, dtype=np.float64),
-                        err=np.array([cfg.beam_bias, cfg.beam_noise_std**2, cfg.gate_nis]),
+                        err=np.array([cfg.beam_bias, cfg.beam_noise_std**2, cfg.gate_nis,
+                                      float(PSEUDO_FRAMES.index(cfg.pseudo_error_frame))]),
                         att_var=np.deg2rad(np.asarray(cfg.attitude_std_deg, dtype=np.float64)) ** 2,
                         w_ie=w_ie, g_n=np.array([0.0, 0.0, cfg.gravity_mps2]), qd=qd,
                         cov_step=float(cfg.cov_step_s), n_nav=14 if leveling and cfg.earth_rate else 12)
@@ -123,9 +124,9 @@ def _initial_state(inp: Inputs, cfg: FilterConfig, m: kernel.Model, s: int, p: i
 def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[str]) -> kernel.Init:
     """Each scenario starts at its first ping with >= 3 measured beams (and a finite attitude row, if any):
     pseudo-measurements never initialise a state, they only update one. With pseudo-beam errors
-    (``inp.restart``) the state has 4 more, at variance 0 until an outage restarts them."""
+    (``inp.restart``) the state has more (ekf.pseudo_error_frame), at variance 0 until an outage restarts them."""
     S = inp.beams.shape[0]
-    n = n_states(inp, cfg) + (4 if inp.restart is not None else 0)
+    n = n_states(inp, cfg) + (PSEUDO_STATES[cfg.pseudo_error_frame] if inp.restart is not None else 0)
     init = kernel.Init(np.full(S, -1, dtype=np.int64), np.zeros((S, 3, 3)), np.zeros((S, 3)),
                        np.zeros((S, n, n)))
     ok = (np.isfinite(inp.beams) & np.isnan(inp.beam_var)).sum(axis=2) >= 3
@@ -178,7 +179,8 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
     None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
     pseudo-measurement, NaN for a measured one; bias_var like beams or None: at pseudo-measurements, the
     prior variance of a constant error of that beam's pseudo-measurements over a run of them (an outage),
-    estimated by the filter as 4 more states (docs/ekf.md "Hybrid"); None: white errors only; bias_tau
+    estimated by the filter as more states (cfg.pseudo_error_frame: 4 per beam, 2 of a NED velocity shared
+    by the pseudo beams, or both; docs/ekf.md "Hybrid"); None: white errors only; bias_tau
     a number or like beams (read where an error restarts) or None: that error's correlation time [s], a
     first-order Gauss-Markov process (None or inf: a constant over the outage). One mission per call."""
     cfg = _checked(cfg)

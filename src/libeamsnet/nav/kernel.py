@@ -21,8 +21,8 @@ from .strapdown import State, mm, new_state, orthonormalize, step
 # att_var (3,) attitude-channel variances [rad^2], w_ie (3,) the Earth rate compensated at the start
 # (NED; the leveling mode estimates its horizontal part), g_n (3,),
 # qd = [gyro, acc, acc-bias walk, gyro-bias walk] noise densities, cov_step [s], n_nav: the navigation error
-# states (12, or 14 in the leveling mode); with pseudo-beam errors (bias_var) 4 more follow them
-# (Gauss-Markov, correlation time bias_tau).
+# states (12, or 14 in the leveling mode); with pseudo-beam errors (bias_var) 4, 2 or 6 more follow them
+# (per beam, a NED velocity, or both: err[3] = 0, 1, 2; Gauss-Markov, correlation time bias_tau).
 Model = namedtuple("Model", "A Rt lever err att_var w_ie g_n qd cov_step n_nav")
 # inc (M - 1, 7) [dt, theta, dv]; ping_k (N,) IMU sample at or before each ping, ping_a (N,) fraction
 # of the next increment before the ping; att (N, 3) [rad]; att_ok (N,) use that attitude row.
@@ -112,7 +112,7 @@ def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.
     if stream.att_ok[p]:
         attitude_update(st, stream.att[p], m.att_var)
     if st.x.shape[0] > m.n_nav:
-        restart_pseudo_errors(st, bias, tau, m.n_nav)
+        restart_pseudo_errors(st, bias, tau, m.n_nav, m.A, m.err[3])
     omega = body_rate(st, stream, m, p)
     dvl_velocity(st, omega, m.lever)
     beam_updates(st, beams, var, m.A, m.err, m.n_nav, out)

@@ -94,20 +94,45 @@ def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def restart_pseudo_errors(st: State, bias: np.ndarray, tau: np.ndarray, n_nav: int) -> None:
+def ned_offset(frame: float) -> int:
+    """Where the NED pseudo-error states start after n_nav: frame 0 "beam" (4 per-beam states, no NED),
+    1 "ned" (2 NED states only), 2 "both" (4 per-beam states, then the 2 NED)."""
+    return 0 if frame == 1.0 else 4
+
+
+@numba.njit(cache=True)
+def restart_pseudo_errors(st: State, bias: np.ndarray, tau: np.ndarray, n_nav: int, A: np.ndarray,
+                          frame: float) -> None:
     """The error of beam i's pseudo-measurements restarts (estimate 0, variance bias[i], no correlation,
     correlation time tau[i]) where bias[i] is finite: at the first pseudo ping of an outage
-    (inputs.pseudo_restarts)."""
+    (inputs.pseudo_restarts). With ``frame`` ned / both the error also has (or is) one horizontal NED
+    velocity d shared by the pseudo beams (y_i = ... + A_i C^T d: a current the memoryless network cannot
+    see, which turns with the vehicle in the beams' frame), prior variance per axis the mean of
+    bias[i] / |A_i horizontal|^2 (a velocity that alone would explain the beams' MSE)."""
+    prior, n, t = 0.0, 0, np.inf
     for i in range(4):
-        if not np.isnan(bias[i]):
-            j = n_nav + i
-            st.pq[i] = bias[i]
-            st.ptau[i] = tau[i]
-            st.P[j, :] = 0.0
-            st.P[:, j] = 0.0
-            st.P[j, j] = bias[i]
-            st.x[j] = 0.0
-            st.pb[i] = 0.0
+        if np.isnan(bias[i]):
+            continue
+        n += 1
+        t = tau[i]
+        prior += bias[i] / (A[i, 0] ** 2 + A[i, 1] ** 2)
+        if frame != 1.0:
+            _restart_state(st, n_nav + i, i, bias[i], tau[i])
+    if n > 0 and frame != 0.0:
+        o = ned_offset(frame)
+        for k in range(2):
+            _restart_state(st, n_nav + o + k, o + k, prior / n, t)
+
+
+@numba.njit(cache=True)
+def _restart_state(st: State, j: int, k: int, var: float, tau: float) -> None:
+    st.pq[k] = var
+    st.ptau[k] = tau
+    st.P[j, :] = 0.0
+    st.P[:, j] = 0.0
+    st.P[j, j] = var
+    st.x[j] = 0.0
+    st.pb[k] = 0.0
 
 
 @numba.njit(cache=True)
@@ -127,9 +152,15 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
         r = err[1] if np.isnan(var[i]) else var[i]
         st.h[:] = A[i, 0] * st.J[0] + A[i, 1] * st.J[1] + A[i, 2] * st.J[2]
         y_hat = A[i, 0] * st.vb[0] + A[i, 1] * st.vb[1] + A[i, 2] * st.vb[2] + err[0]
-        if augmented and not np.isnan(var[i]):  # y = H v + b + e_i + n: the pseudo-beam's own error e_i
+        if augmented and not np.isnan(var[i]) and err[3] != 1.0:  # y = H v + b + e_i + n: its own error e_i
             st.h[n_nav + i] = 1.0
             y_hat += st.pb[i]
+        if augmented and not np.isnan(var[i]) and err[3] != 0.0:  # + A_i C^T d: the NED error d
+            o = ned_offset(err[3])
+            for k in range(2):
+                g = A[i, 0] * st.C[k, 0] + A[i, 1] * st.C[k, 1] + A[i, 2] * st.C[k, 2]
+                st.h[n_nav + o + k] = g
+                y_hat += g * st.pb[o + k]
         nu, s, applied = scalar_update(st, y - y_hat, r, err[2])
         out[INNOV + i] = nu
         out[NIS + i] = nu * nu / s
@@ -147,8 +178,8 @@ def inject(st: State, n_nav: int) -> None:
     st.bg[:] += st.x[9:12]
     if n_nav > 12:  # the horizontal frame rate estimated in the leveling mode
         st.w[0:2] += st.x[12:14]
-    if st.x.shape[0] > n_nav:  # the pseudo-beams' constant errors
-        st.pb[:] += st.x[n_nav:n_nav + 4]
+    if st.x.shape[0] > n_nav:  # the pseudo-beams' errors
+        st.pb[:st.x.shape[0] - n_nav] += st.x[n_nav:]
     st.x[:] = 0.0
 
 

@@ -22,9 +22,10 @@ EARTH_RATE = 7.292115e-5  # rad/s (WGS84; the simulator uses the same value)
 #   C (3, 3) C_nb, v (3,) NED velocity, ba / bg (3,) bias estimates, w (3,) the nav-frame rate taken out
 #   of the gyros (Earth rate), P (n, n), x (n,) error estimate [attitude, velocity, acc bias, gyro bias
 #   (, horizontal frame-rate error: n = 14, leveling only)], acc (13,) sums over the current covariance
-#   step: [dt, C_nb dt (9), C_nb dv (3)]; pb (4,) the estimated error of each beam's pseudo-measurements
-#   (hybrid with ekf.run_filter(bias_var=...): 4 more error states after the others), a first-order
-#   Gauss-Markov process of stationary variance pq (4,) and correlation time ptau (4,) [s] (inf: a constant),
+#   step: [dt, C_nb dt (9), C_nb dv (3)]; pb (6,) the estimated errors of the pseudo-measurements (hybrid
+#   with ekf.run_filter(bias_var=...): up to 6 more error states after the others, per beam and/or a NED
+#   velocity), first-order Gauss-Markov processes of stationary variance pq (6,) and correlation time
+#   ptau (6,) [s] (inf: a constant),
 #   both set when the error restarts; the rest is scratch space (no allocation in the 100 Hz loop).
 State = namedtuple("State", "C v ba bg w P x acc R tmp th dv h ph J vb Phi Q2 pb pq ptau")
 
@@ -47,8 +48,8 @@ def new_state(C0: np.ndarray, v0: np.ndarray, P0: np.ndarray, w0: np.ndarray) ->
     z3 = np.zeros(3)
     return State(C0.copy(), v0.copy(), z3.copy(), z3.copy(), w0.copy(), P0.copy(), np.zeros(n), np.zeros(13),
                  np.zeros((3, 3)), np.zeros((3, 3)), z3.copy(), z3.copy(), np.zeros(n), np.zeros(n),
-                 np.zeros((3, n)), z3.copy(), np.zeros((n, n)), np.zeros((n, n)), np.zeros(4), np.zeros(4),
-                 np.full(4, np.inf))
+                 np.zeros((3, n)), z3.copy(), np.zeros((n, n)), np.zeros((n, n)), np.zeros(6), np.zeros(6),
+                 np.full(6, np.inf))
 
 
 @numba.njit(cache=True)

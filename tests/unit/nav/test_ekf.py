@@ -15,6 +15,7 @@ from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
 from libeamsnet.errors import ConfigError, DataError
 from libeamsnet.nav import measurements, strapdown
 from libeamsnet.nav.config import FilterConfig, with_error_model
+from libeamsnet.simulator.motion import dcm
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.simulator.sensors import mounting_matrix
 
@@ -282,8 +283,9 @@ def test_config_checks_and_error_model():
     with pytest.raises(ConfigError, match="ekf: attitude_std_deg: expected 3 values"):
         run_filter(np.zeros((10, 6)), np.arange(10) / 100, [0.0], np.zeros((1, 4)), None,
                    FilterConfig(attitude_std_deg=[0.1, 0.1]))
-    for bad in (dict(beam_noise_std=0.0), dict(tilt_deg=95.0), dict(max_imu_gap_s=0.005), dict(gate_nis=0.5)):
-        with pytest.raises(ConfigError):
+    for bad in (dict(beam_noise_std=0.0), dict(tilt_deg=95.0), dict(max_imu_gap_s=0.005), dict(gate_nis=0.5),
+                dict(pseudo_error_frame="sky")):
+        with pytest.raises(ConfigError, match=list(bad)[0]):
             dataclasses.replace(FilterConfig(), **bad).check()
     cfg = with_error_model(FilterConfig(), SynthesizeConfig(preset="beamsnet-code", tilt_deg=25.0))
     assert (cfg.beam_noise_std, cfg.beam_bias, cfg.tilt_deg) == (0.042**2, 0.001, 25.0)
@@ -396,6 +398,29 @@ def test_a_prior_error_at_a_measured_beam_is_named(short):
     with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0 in m\^2/s\^2 where the beam is not measured"):
         run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
                    bias_var=np.full(var.shape, 0.01))
+
+
+def test_a_current_the_network_cannot_see_needs_the_ned_error_state(noisy):
+    """Regressed lateral beams 1 and 3 = truth + a 0.3 m/s north current projected on them (what a
+    memoryless network that cannot see the current gives), through the mission's sharpest 60-s turn:
+    in the beams' frame that error turns with the vehicle, so the per-beam constant state follows it
+    and ends worse than no pseudo-measurement at all; the NED state (alone or with the per-beam ones)
+    ends better than none."""
+    psi = np.unwrap(noisy.euler[::100, 2])
+    a = max(range(60, len(psi) - 70), key=lambda k: abs(psi[k + 60] - psi[k]))
+    inside = np.arange(a, a + 60)
+    assert abs(np.rad2deg(psi[a + 60] - psi[a])) > 45
+    e = noisy.euler[::100]
+    current_dvl = np.einsum("nji,j->ni", dcm(e[:, 0], e[:, 1], e[:, 2]), [0.3, 0.0, 0.0]) @ mounting_matrix(45.0)
+    values = make_beams(noisy.dvl + current_dvl, 0.0, seed=3)
+    b, var = pseudo(noisy.beams, [0, 2], [(a, a + 60)], values, 0.02**2)
+    bias = np.where(np.isfinite(var), 0.01, np.nan)
+    err = {f: rms(speed_error(run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude,
+                                         noisy.cfg(pseudo_error_frame=f), beam_var=var, bias_var=bias).v_dvl[0, inside],
+                              noisy.dvl[inside])) for f in ("beam", "ned", "both")}
+    without = rms(speed_error(run(noisy, with_outages(noisy.beams, [0, 2], [(a, a + 60)])).v_dvl[0, inside],
+                              noisy.dvl[inside]))
+    assert err["beam"] > without > 1.05 * err["ned"] and without > 1.05 * err["both"], (err, without)
 
 
 def gauss_markov(n: int, tau: float, sigma: float, seed: int) -> np.ndarray:

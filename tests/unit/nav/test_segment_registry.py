@@ -63,6 +63,24 @@ def test_a_bundle_with_a_history_network_has_a_stable_digest():
     assert bundle_digest(b) == bundle_digest(b)
 
 
+def test_a_bundle_keeps_its_error_frame_and_an_older_one_reads_as_per_beam(short, tmp_path):
+    """ekf.pseudo_error_frame is saved with the bundle; a bundle saved before the key existed had the
+    per-beam error states only, so it loads as "beam" (not today's default)."""
+    import json
+
+    from libeamsnet.mlops.segment_flavor import BUNDLE_FILE, load_bundle, save_bundle
+
+    b = make_bundle("ekf", 20.0, short.cfg(pseudo_error_frame="ned"))
+    save_bundle(tmp_path / "new", b)
+    assert load_bundle(tmp_path / "new").filter_cfg.pseudo_error_frame == "ned"
+    save_bundle(tmp_path / "old", b)
+    spec = json.loads((tmp_path / "old" / BUNDLE_FILE).read_text())
+    del spec["filter_cfg"]["pseudo_error_frame"]
+    (tmp_path / "old" / BUNDLE_FILE).write_text(json.dumps(spec))
+    assert load_bundle(tmp_path / "old").filter_cfg.pseudo_error_frame == "beam"
+    assert short.cfg().pseudo_error_frame == "both"
+
+
 def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     import mlflow.pyfunc
 
