@@ -5,8 +5,9 @@ speed RMSE after LS (the pipeline's split: runs 1-6 train, 7 validation, 8-9 tes
 Features: ``evaluation.linear.design`` (the available beams, per-channel means and stds, sub-window means)
 or its first 6 + k columns (beams, means, stds). Gradient boosting: sklearn HistGradientBoostingRegressor,
 one per missing beam, settings chosen on validation from three. MLP: sklearn MLPRegressor on the beams,
-means and stds, standardised or quantile-normalised (the stds are heavy-tailed: the 99th percentile is
-~7x the median), settings chosen on validation from three. The references (MMSE, LiBeamsNet) are the
+means and stds, standardised, clipped to the training split's 1 % / 99 % quantiles and standardised
+(winsorised), or quantile-normalised (the stds are heavy-tailed: the 99th percentile is ~7x the median),
+settings chosen on validation from three. The references (MMSE, LiBeamsNet) are the
 README's A-KIT table.
 Usage: python bench/akit_learners.py --windows /work/akit/data/windows [--out bench/results/akit/learners.json]
 """
@@ -56,8 +57,11 @@ def mlp(d, pattern, X, scaling: str) -> list:
     from sklearn.neural_network import MLPRegressor
     from sklearn.preprocessing import QuantileTransformer, StandardScaler
 
-    sc = (StandardScaler() if scaling == "standard" else
-          QuantileTransformer(n_quantiles=200, output_distribution="normal", random_state=0)).fit(X["train"])
+    if scaling == "winsorised":  # clipped to the training split's 1 % / 99 % quantiles, then standardised
+        lo, hi = np.quantile(X["train"], [0.01, 0.99], axis=0)
+        X = {s: np.clip(x, lo, hi) for s, x in X.items()}
+    sc = (QuantileTransformer(n_quantiles=200, output_distribution="normal", random_state=0) if scaling == "quantile"
+          else StandardScaler()).fit(X["train"])
     xs = {s: sc.transform(x) for s, x in X.items()}
     y = d["train"]["beams_meas"][:, pattern.missing_idx]
     out = []
@@ -86,6 +90,7 @@ def main(argv=None) -> None:
              "gbm": best_of(d, p, H, gbm(d, p, full)),
              "gbm_means_stds": best_of(d, p, H, gbm(d, p, {s: x[:, k:] for s, x in short.items()})),
              "mlp_standardised": best_of(d, p, H, mlp(d, p, short, "standard")),
+             "mlp_winsorised": best_of(d, p, H, mlp(d, p, short, "winsorised")),
              "mlp_quantile": best_of(d, p, H, mlp(d, p, short, "quantile"))}
         result["patterns"][name] = r
         print(name, {m: (v if isinstance(v, float) else v["test"]) for m, v in r.items()}, flush=True)
