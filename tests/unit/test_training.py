@@ -74,6 +74,46 @@ def test_output_shape_per_pattern(name):
     assert len(ALL_PATTERNS) == 10
 
 
+def test_stats_clip_clips_and_standardises_the_statistics():
+    """model.stats_clip: the statistics of the training windows, clipped to their [q, 1 - q] quantiles, come
+    out with mean 0 and std 1; a window far outside maps to the clip value; 0 leaves them as computed."""
+    from libeamsnet.models.net import window_stats
+
+    p = get_pattern(PATTERN)
+    g = torch.Generator().manual_seed(0)
+    acc, gyro = torch.randn(200, 3, 100, generator=g), 0.1 * torch.randn(200, 3, 100, generator=g)
+    acc[0] *= 50.0  # one window with a huge spread: an outlier of the acc stds
+    net = LiBeamsNet(ModelConfig(stats=True, skip=True, stats_clip=0.05), p)
+    raw = window_stats(acc, gyro)
+    assert torch.equal(net.scaled_stats(raw), raw)  # identity until fitted
+    net.set_stats_scaling(acc, gyro)
+    z = net.scaled_stats(raw).double()
+    assert torch.allclose(z.mean(0), torch.zeros(z.shape[1], dtype=z.dtype), atol=1e-5)
+    assert torch.allclose(z.std(0, unbiased=False), torch.ones(z.shape[1], dtype=z.dtype), atol=1e-4)
+    far = window_stats(acc[:1] * 100.0, gyro[:1])
+    assert torch.allclose(net.scaled_stats(far)[0, 6:9], net.scaled_stats(raw)[0, 6:9])  # both at the clip
+    assert net.scaled_stats(raw)[0, 6] == z[:, 6].max().float()
+    plain = LiBeamsNet(ModelConfig(stats=True, skip=True), p)
+    assert torch.equal(plain.scaled_stats(raw), raw) and "stats_lo" not in plain.state_dict()
+    with pytest.raises(ConfigError, match="stats_clip"):
+        ModelConfig(stats_clip=0.05).check()  # needs the statistics branch
+
+
+def test_a_network_trained_with_stats_clip_keeps_its_scaling(windows, tmp_path):
+    model = ModelConfig(hidden=[32, 16], normalize=True, stats=True, skip=True, stats_clip=0.05)
+    train(PATTERN, model, cfg(epochs=1, skip_init="ridge"), windows, tmp_path / "m")
+    net = load_model(tmp_path / "m" / "model.ckpt", PATTERN)
+    from libeamsnet.data.datamodule import load_window_tensors as load_windows
+
+    tr = load_windows(windows / "train.npz", 100)
+    ref = LiBeamsNet(model, get_pattern(PATTERN))
+    ref.load_state_dict(net.state_dict())
+    ref.set_stats_scaling(tr["acc"], tr["gyro"])  # refitted on the training split: what training stored
+    for k in ("stats_lo", "stats_hi", "stats_mean", "stats_std"):
+        assert torch.isfinite(getattr(net, k)).all()
+        torch.testing.assert_close(getattr(net, k), getattr(ref, k))
+
+
 def stack_history(path, pattern=PATTERN) -> list[dict]:
     return torch.load(path, weights_only=True)["libeamsnet_stack"]["history"][pattern]
 

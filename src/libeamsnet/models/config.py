@@ -100,6 +100,9 @@ class ModelConfig:
     fuse_beams: bool = False  # the available beams also enter the first FC layer (the paper: only the head)
     pool: int = 1  # average-pool the conv output over this many time steps before the FC layers (1: none)
     norm: str = "none"  # none | layer: LayerNorm between each hidden Linear and its activation
+    # > 0: the statistics branch's features clipped to their [q, 1 - q] quantiles on the training split,
+    # then standardised (the stds are heavy-tailed on real data: docs/training.md); 0: as computed
+    stats_clip: float = 0.0
 
     def check(self) -> None:
         require(self.norm in NORMS, "norm", f"must be one of {list(NORMS)}, got {self.norm!r}")
@@ -113,6 +116,8 @@ class ModelConfig:
         require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden",
                 f"must be a non-empty list of positive widths, got {self.hidden}")
         require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout}")
+        require(0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0), "stats_clip",
+                f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}")
 
 
 # train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the

@@ -69,6 +69,11 @@ class LiBeamsNet(nn.Module):
         self.register_buffer("gyro_std", torch.ones(1, 3, 1))
         self.register_buffer("beams_mean", torch.zeros(1, n_avail))
         self.register_buffer("beams_std", torch.ones(1, n_avail))
+        if cfg.stats and cfg.stats_clip > 0:  # identity until set_stats_scaling()
+            self.register_buffer("stats_lo", torch.full((1, N_STATS), -torch.inf))
+            self.register_buffer("stats_hi", torch.full((1, N_STATS), torch.inf))
+            self.register_buffer("stats_mean", torch.zeros(1, N_STATS))
+            self.register_buffer("stats_std", torch.ones(1, N_STATS))
         if cfg.init == "kaiming_uniform":
             for m in self.modules():  # as the BeamsNet reference code
                 if isinstance(m, (nn.Conv1d, nn.Linear)):
@@ -87,6 +92,27 @@ class LiBeamsNet(nn.Module):
         self.beams_mean.copy_(as_t("beams_mean")[avail].view(1, -1))
         self.beams_std.copy_(as_t("beams_std")[avail].view(1, -1))
 
+    def scaled_stats(self, stats: torch.Tensor) -> torch.Tensor:
+        """The statistics as the network uses them: clipped and standardised with ``stats_clip``."""
+        if not self.cfg.stats_clip:
+            return stats
+        return (torch.clamp(stats, self.stats_lo, self.stats_hi) - self.stats_mean) / self.stats_std
+
+    @torch.no_grad()
+    def set_stats_scaling(self, acc: torch.Tensor, gyro: torch.Tensor) -> None:
+        """Fit ``stats_clip``'s buffers on the training windows (physical units, as forward takes them)."""
+        if self.cfg.normalize:
+            acc, gyro = (acc - self.acc_mean) / self.acc_std, (gyro - self.gyro_mean) / self.gyro_std
+        s = window_stats(acc, gyro).double()
+        q = self.cfg.stats_clip
+        lo, hi = torch.quantile(s, q, dim=0), torch.quantile(s, 1 - q, dim=0)
+        c = torch.minimum(torch.maximum(s, lo), hi)
+        std = c.std(dim=0, unbiased=False)
+        self.stats_lo.copy_(lo.view(1, -1))
+        self.stats_hi.copy_(hi.view(1, -1))
+        self.stats_mean.copy_(c.mean(dim=0).view(1, -1))
+        self.stats_std.copy_(torch.where(std > 1e-12, std, torch.ones_like(std)).view(1, -1))
+
     def forward(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
         """acc, gyro: (B, 3, window); beams: (B, n_available) measured beams -> (B, n_missing)."""
         if self.cfg.normalize:  # otherwise the buffers are 0 and 1: six no-op kernels per step
@@ -100,7 +126,7 @@ class LiBeamsNet(nn.Module):
         b = acc.shape[0]
         feats = [z[:b].flatten(1), z[b:].flatten(1)]
         if self.cfg.stats:
-            stats = window_stats(acc, gyro)
+            stats = self.scaled_stats(window_stats(acc, gyro))
             feats.append(stats)
         if self.cfg.fuse_beams:
             feats.append(beams)

@@ -23,7 +23,7 @@ def skip_inputs(net, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor)
     if net.cfg.normalize:
         acc, gyro = (acc - net.acc_mean) / net.acc_std, (gyro - net.gyro_mean) / net.gyro_std
         beams = (beams - net.beams_mean) / net.beams_std
-    return torch.cat([beams, window_stats(acc, gyro)], dim=1) if net.cfg.stats else beams
+    return torch.cat([beams, net.scaled_stats(window_stats(acc, gyro))], dim=1) if net.cfg.stats else beams
 
 
 def _solve(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:

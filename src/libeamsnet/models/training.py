@@ -207,6 +207,16 @@ def save_model_checkpoint(path: Path, key: str, module, state: dict) -> None:
     torch_save(ckpt, path)
 
 
+def _fit_stats_scaling(module, dm) -> None:
+    """model.stats_clip: every network's statistics scaling from the training windows (net.set_stats_scaling)."""
+    acc, gyro = dm.split("train").tensors[:2]
+    for p in module.keys:
+        net = module.net(p)
+        net.set_stats_scaling(acc, gyro)
+        i, k = module.slot(p)
+        module.stacks[i].load_state_of(k, net.state_dict())
+
+
 def _ridge_start(module, dm, model_cfg: ModelConfig) -> None:
     """Every network starts as the ridge fit of its skip path (models/ridge_init.py)."""
     from .ridge_init import ridge_init
@@ -279,6 +289,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         tune_malloc()
     pl.seed_everything(train_cfg.seed, workers=True, verbose=False)
     module = StackModule(**hp)
+    if model_cfg.stats_clip > 0 and ckpt_path is None:
+        _fit_stats_scaling(module, dm)
     if train_cfg.skip_init == "ridge" and ckpt_path is None:
         _ridge_start(module, dm, model_cfg)
         _epoch_zero(module, dm)
