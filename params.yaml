@@ -248,3 +248,4 @@ optuna:                          # hyperparameter studies: libeamsnet tune (docs
     pool: [1, 5, 10]                                      # model.pool
     scheduler: [none, cosine]                             # train.scheduler
     norm: [none, layer]                                   # model.norm: LayerNorm before each hidden ReLU
+    stats_clip: null                                      # model.stats_clip, e.g. [0.0, 0.01] on real data

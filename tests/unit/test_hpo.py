@@ -153,6 +153,15 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
     assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats and m.norm == "layer"
     with pytest.raises(ConfigError, match="norm"):
         hcfg.SearchSpace(norm=["none", "batch"]).check()
+    # model.stats_clip: not in the default space; when tuned, 0 without the statistics branch
+    assert sp.stats_clip is None and "model.stats_clip" not in sample
+    clip = hcfg.SearchSpace(stats_clip=[0.0, 0.01])
+    with_stats = space.suggest(optuna.trial.FixedTrial({**fixed, "model.stats_clip": 0.01}), clip)
+    assert space.apply_sample(with_stats, ModelConfig(), TrainConfig(), epochs=3)[0].stats_clip == 0.01
+    without = space.suggest(optuna.trial.FixedTrial({**fixed, "model.stats": False, "model.stats_clip": 0.01}), clip)
+    assert without["model.stats_clip"] == 0.0 and not space.apply_sample(without, ModelConfig(), TrainConfig())[0].stats
+    with pytest.raises(ConfigError, match="stats_clip"):
+        hcfg.SearchSpace(stats_clip=[0.0, 0.5]).check()
 
 
 # --- bad inputs fail before any training ------------------------------------------------------------

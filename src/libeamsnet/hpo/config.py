@@ -58,6 +58,9 @@ class SearchSpace:
     pool: list[int] | None = field(default_factory=lambda: [1, 5, 10])  # model.pool
     scheduler: list[str] | None = field(default_factory=lambda: ["none", "cosine"])  # train.scheduler
     norm: list[str] | None = field(default_factory=lambda: ["none", "layer"])  # model.norm (LayerNorm)
+    # model.stats_clip (the statistics clipped to their training quantiles): not tuned by default; e.g.
+    # [0.0, 0.01] on real data (docs/training.md: better on A-KIT, worse on the simulated day shift)
+    stats_clip: list[float] | None = None
 
     def check(self) -> None:
         for name in ("lr", "weight_decay", "dropout"):
@@ -74,7 +77,8 @@ class SearchSpace:
         if self.dropout is not None:
             require(0.0 <= self.dropout.low and self.dropout.high < 1.0, "dropout",
                     f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]")
-        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler", "norm"):
+        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler", "norm",
+                     "stats_clip"):
             choices = getattr(self, name)
             if choices is not None:
                 require(len(choices) >= 1, name, "empty list of choices (use null to keep the params.yaml value)")
@@ -83,6 +87,9 @@ class SearchSpace:
             choices = getattr(self, name)
             if choices is not None:
                 require(all(c >= 1 for c in choices), name, f"every choice must be >= 1, got {choices}")
+        if self.stats_clip is not None:
+            require(all(0.0 <= c < 0.5 for c in self.stats_clip), "stats_clip",
+                    f"every choice must be a quantile in [0, 0.5), got {self.stats_clip}")
         for name, known in (("optimizer", OPTIMIZERS), ("norm", NORMS)):
             bad = [c for c in getattr(self, name) or [] if c not in known]
             require(not bad, name, f"unknown {name} {bad[0]!r} (known: {list(known)})" if bad else "")

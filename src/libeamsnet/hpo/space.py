@@ -31,9 +31,12 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
     for key, choices in (("train.batch_size", space.batch_size), ("model.conv_filters", space.conv_filters),
                          ("train.optimizer", space.optimizer), ("model.normalize", space.normalize),
                          ("model.stats", space.stats), ("model.skip", space.skip), ("model.pool", space.pool),
-                         ("train.scheduler", space.scheduler), ("model.norm", space.norm)):
+                         ("train.scheduler", space.scheduler), ("model.norm", space.norm),
+                         ("model.stats_clip", space.stats_clip)):
         if choices is not None:
             out[key] = trial.suggest_categorical(key, list(choices))
+    if out.get("model.stats") is False and "model.stats_clip" in out:
+        out["model.stats_clip"] = 0.0  # nothing to clip without the statistics branch
     if out.get("model.skip") is False:
         out["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
     if space.hidden is not None:
