@@ -131,12 +131,12 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     v, uri = np.full((len(lab), 3), np.nan), np.full(len(lab), "", dtype="<U128")
     runs: dict = {}  # each method once over the recording, also when a blend needs it
     for m in np.unique(chosen):
-        rows = chosen == m
-        for k in split_method(str(m)):
+        rows, parts = chosen == m, split_method(str(m))
+        for k in parts:
             if k not in runs:
                 runs[k] = method_velocity(k, seg, models, tilt, champions)
-        v[rows] = np.mean([runs[k][0][rows] for k in split_method(str(m))], axis=0)
-        uri[rows] = runs[split_method(str(m))[-1]][1][rows]  # a blend's: its learned method's model
+        v[rows] = np.mean([runs[k][0][rows] for k in parts], axis=0)
+        uri[rows] = runs[parts[-1]][1][rows]  # a blend's: its learned method's model
     memoryless = np.isin(chosen, ["ls", "libeamsnet", "history"])
     path = np.where(chosen == "libeamsnet", "model", chosen).astype("<U24")
     path[memoryless & (n_beams >= 3)] = np.where(n_beams[memoryless & (n_beams >= 3)] == 4, "ls4", "ls3")

@@ -92,6 +92,14 @@ class LiBeamsNet(nn.Module):
         self.beams_mean.copy_(as_t("beams_mean")[avail].view(1, -1))
         self.beams_std.copy_(as_t("beams_std")[avail].view(1, -1))
 
+    def normalized(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor | None = None) -> tuple:
+        """The inputs in the units the layers see: standardised with the training statistics under
+        ``normalize`` (otherwise as given: the buffers are 0 and 1, six no-op kernels per step saved)."""
+        if not self.cfg.normalize:
+            return acc, gyro, beams
+        return ((acc - self.acc_mean) / self.acc_std, (gyro - self.gyro_mean) / self.gyro_std,
+                None if beams is None else (beams - self.beams_mean) / self.beams_std)
+
     def scaled_stats(self, stats: torch.Tensor) -> torch.Tensor:
         """The statistics as the network uses them: clipped and standardised with ``stats_clip``."""
         if not self.cfg.stats_clip:
@@ -101,12 +109,11 @@ class LiBeamsNet(nn.Module):
     @torch.no_grad()
     def set_stats_scaling(self, acc: torch.Tensor, gyro: torch.Tensor) -> None:
         """Fit ``stats_clip``'s buffers on the training windows (physical units, as forward takes them)."""
-        if self.cfg.normalize:
-            acc, gyro = (acc - self.acc_mean) / self.acc_std, (gyro - self.gyro_mean) / self.gyro_std
+        acc, gyro, _ = self.normalized(acc, gyro)
         s = window_stats(acc, gyro).double()
         q = self.cfg.stats_clip
         lo, hi = torch.quantile(s, q, dim=0), torch.quantile(s, 1 - q, dim=0)
-        c = torch.minimum(torch.maximum(s, lo), hi)
+        c = torch.clamp(s, lo, hi)
         std = c.std(dim=0, unbiased=False)
         self.stats_lo.copy_(lo.view(1, -1))
         self.stats_hi.copy_(hi.view(1, -1))
@@ -115,10 +122,7 @@ class LiBeamsNet(nn.Module):
 
     def forward(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
         """acc, gyro: (B, 3, window); beams: (B, n_available) measured beams -> (B, n_missing)."""
-        if self.cfg.normalize:  # otherwise the buffers are 0 and 1: six no-op kernels per step
-            acc = (acc - self.acc_mean) / self.acc_std
-            gyro = (gyro - self.gyro_mean) / self.gyro_std
-            beams = (beams - self.beams_mean) / self.beams_std
+        acc, gyro, beams = self.normalized(acc, gyro, beams)
         # One conv for both sensors: run it once on the stacked batch (same weights, one kernel call).
         z = self.conv_act(self.conv(torch.cat([acc, gyro], dim=0)))
         if self.cfg.pool > 1:

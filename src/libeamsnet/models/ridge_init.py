@@ -20,9 +20,7 @@ def skip_inputs(net, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor)
     """What the network's skip path takes: [normalised beams, statistics of the normalised IMU]."""
     from .net import window_stats
 
-    if net.cfg.normalize:
-        acc, gyro = (acc - net.acc_mean) / net.acc_std, (gyro - net.gyro_mean) / net.gyro_std
-        beams = (beams - net.beams_mean) / net.beams_std
+    acc, gyro, beams = net.normalized(acc, gyro, beams)
     return torch.cat([beams, net.scaled_stats(window_stats(acc, gyro))], dim=1) if net.cfg.stats else beams
 
 
