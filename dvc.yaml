@@ -113,6 +113,7 @@ stages:
       - src/libeamsnet/models/ridge_init.py
       - src/libeamsnet/models/schedule.py
       - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/stack_forward.py
       - src/libeamsnet/models/training.py
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
@@ -156,11 +157,14 @@ stages:
       - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/components/__init__.py
+      - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/stack_forward.py
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/baselines.py
@@ -270,6 +274,8 @@ stages:
       - src/libeamsnet/mlops/side_runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/components/__init__.py
+      - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
@@ -278,6 +284,7 @@ stages:
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/stack_forward.py
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
@@ -335,6 +342,8 @@ stages:
       - src/libeamsnet/mlops/side_runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/components/__init__.py
+      - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
@@ -342,6 +351,7 @@ stages:
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/stack_forward.py
       - src/libeamsnet/nav/__init__.py
       - src/libeamsnet/nav/config.py
       - src/libeamsnet/nav/ekf.py

@@ -15,6 +15,8 @@ from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig, load_mod
 from libeamsnet.models.health import dead_fractions, last_layer_dead
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.schedule import lr_factor
+from libeamsnet.models import stack_forward
+from libeamsnet.models.components.dropout import use_fast_dropout
 from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns, move_optimizer_state
 from libeamsnet.models.training import TrainOutputs, train, train_patterns
 from libeamsnet.patterns import get_pattern
@@ -64,23 +66,78 @@ def test_networks_of_other_shapes_go_to_other_stacks_and_keep_their_order():
     assert [[p.name for p in g] for g in groups] == [["missing-1-2-3", "missing-2-3-4"], ["missing-2-4", "missing-1-3"]]
 
 
-@pytest.mark.parametrize("cfg", [TINY_DEFAULT, dataclasses.replace(TINY_DEFAULT, norm="layer")], ids=["default", "layernorm"])
-def test_stacked_forward_is_each_networks_forward(cfg):
-    nets = []
-    for seed, p in enumerate(["missing-2-4", "missing-1-3"]):
+STACK_CFGS = {
+    "paper": dataclasses.replace(SMALL, dropout=0.2),
+    "default": TINY_DEFAULT,
+    "layernorm": dataclasses.replace(TINY_DEFAULT, norm="layer"),
+    "pool-fuse-clip": dataclasses.replace(TINY_DEFAULT, pool=4, fuse_beams=True, stats_clip=0.1, activation="gelu"),
+}
+
+
+def stacked_pair(cfg, fast_dropout=True, norm=(None, None)):
+    """Two pair networks (other seeds, other patterns) and their stack; LayerNorm made non-trivial."""
+    nets, fit = [], torch.Generator().manual_seed(9)
+    fit_acc, fit_gyro = torch.randn(50, 3, 100, generator=fit), torch.randn(50, 3, 100, generator=fit)
+    for seed, (p, nm) in enumerate(zip(["missing-2-4", "missing-1-3"], norm)):
         torch.manual_seed(seed)
-        nets.append(LiBeamsNet(cfg, get_pattern(p)).eval())
+        net = LiBeamsNet(cfg, get_pattern(p))
+        if nm is not None:
+            net.set_normalization(nm)
+        if cfg.stats_clip:
+            net.set_stats_scaling(fit_acc, fit_gyro)  # the same training windows: shared scaling
+        if fast_dropout:
+            use_fast_dropout(net)
         with torch.no_grad():  # LayerNorm starts as the identity affine map: make it count
-            for m in nets[-1].modules():
+            for m in net.modules():
                 if isinstance(m, torch.nn.LayerNorm):
                     m.weight.uniform_(0.5, 1.5), m.bias.uniform_(-0.5, 0.5)
-    stack = StackedNets(nets)
-    stack.set_train_mode(False)
+        nets.append(net)
+    return nets, StackedNets(nets)
+
+
+def stacked_grad(stack, name, k):
+    t = stack.stacked_t if name in stack.transposed else stack.stacked
+    g = t[name.replace(".", "__")].grad[k]
+    return g.transpose(0, 1) if name in stack.transposed else g
+
+
+@pytest.mark.parametrize("cfg", STACK_CFGS.values(), ids=STACK_CFGS.keys())
+@pytest.mark.parametrize("fast_dropout", [True, False], ids=["fast-dropout", "nn-dropout"])
+def test_stacked_forward_and_gradients_are_each_networks(cfg, fast_dropout):
+    nets, stack = stacked_pair(cfg, fast_dropout)
+    assert stack_forward.applies(stack.base, stack.buffer_views())  # the batched path, not vmap
     acc, gyro, beams = torch.randn(7, 3, 100), torch.randn(7, 3, 100), torch.randn(2, 7, 2)
+    stack.set_train_mode(False)
     out = stack(acc, gyro, beams)
     for k, net in enumerate(nets):
-        torch.testing.assert_close(out[k], net(acc, gyro, beams[k]), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(out[k], net.eval()(acc, gyro, beams[k]), rtol=1e-5, atol=1e-6)
         assert set(stack.state_of(k)) == set(net.state_dict())
+    stack.set_train_mode(True)  # dropout: the stack draws the mask each solo network draws
+    torch.manual_seed(5)
+    stack(acc, gyro, beams).square().sum().backward()
+    for k, net in enumerate(nets):
+        torch.manual_seed(5)
+        net.train()(acc, gyro, beams[k]).square().sum().backward()
+        for name, p in net.named_parameters():
+            torch.testing.assert_close(stacked_grad(stack, name, k), p.grad, rtol=1e-4, atol=1e-5)
+    if cfg.dropout:  # and the mask did drop something: eval and train outputs differ
+        assert not torch.allclose(stack(acc, gyro, beams), out)
+
+
+def test_networks_with_their_own_imu_standardisation_take_the_vmap_path():
+    cfg = dataclasses.replace(TINY_DEFAULT, normalize=True)
+    norm = {"acc_mean": [0.1, 0.2, 9.8], "acc_std": [0.5, 0.4, 0.3], "gyro_mean": [0.0, 0.01, 0.0],
+            "gyro_std": [0.02, 0.03, 0.04], "beams_mean": [1.0, -1.0, 1.0, -1.0], "beams_std": [0.5, 0.5, 0.6, 0.6]}
+    other = {**norm, "acc_std": [1.0, 1.0, 1.0]}
+    nets, stack = stacked_pair(cfg, norm=(norm, other))
+    assert not stack_forward.applies(stack.base, stack.buffer_views())
+    _, shared = stacked_pair(cfg, norm=(norm, norm))
+    assert stack_forward.applies(shared.base, shared.buffer_views())
+    stack.set_train_mode(False)
+    acc, gyro, beams = torch.randn(5, 3, 100), torch.randn(5, 3, 100), torch.randn(2, 5, 2)
+    out = stack(acc, gyro, beams)
+    for k, net in enumerate(nets):
+        torch.testing.assert_close(out[k], net.eval()(acc, gyro, beams[k]), rtol=1e-5, atol=1e-6)
 
 
 def test_gradient_clipping_is_per_network():

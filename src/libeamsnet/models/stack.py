@@ -2,14 +2,15 @@
 
 The ten patterns' networks share the input windows and the layers; they differ only in which beams
 go in and which come out. ``StackedNets`` holds the parameters of K networks of the same shape as
-tensors with a leading K dimension (``torch.func.stack_module_state``) and runs them with
-``torch.func.vmap(functional_call)``: every kernel does K networks' work for one launch. The shared
-IMU windows are not copied (vmap's ``in_dims=None``); the beams are per network (K, B, k).
+tensors with a leading K dimension (``torch.func.stack_module_state``). LiBeamsNet stacks run through
+``stack_forward`` (batched kernels written for that network, its shared inputs computed once); any
+other architecture through ``torch.func.vmap(functional_call)``. Either way every kernel does K
+networks' work for one launch, and the shared IMU windows are not copied; the beams are per network (K, B, k).
 
 Why the numbers equal K separate trainings (``tests/unit/test_stack.py``):
 
 * each network is built after re-seeding, so its initial weights are those of a solo run;
-* ``randomness="same"``: a dropout layer draws one mask for the batch, as a solo run draws it;
+* a dropout layer draws one mask for the batch, as a solo run draws it (vmap: ``randomness="same"``);
 * the optimizers are elementwise (RMSprop, Adam, AdamW, SGD), so one over the stacked tensors is K
   independent optimizers; weight decay too. Gradient clipping is per network (``clip_per_network``).
 
@@ -26,6 +27,7 @@ from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
 from ..patterns import Pattern
+from . import stack_forward
 
 
 def group_patterns(patterns: list[Pattern]) -> list[list[Pattern]]:
@@ -78,6 +80,15 @@ class StackedNets(nn.Module):
         return {n: getattr(self, f"buf__{_key(n)}") for n in self.buffer_names}
 
     def forward(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
+        base, buffers = self.base, self.buffer_views()
+        if stack_forward.applies(base, buffers):  # LiBeamsNet: batched kernels, shared inputs once
+            params = {n: self.stacked[_key(n)] for n in self.names if n not in self.transposed}
+            weights_t = {n: self.stacked_t[_key(n)] for n in self.transposed}
+            return stack_forward.forward(base, params, weights_t, buffers, acc, gyro, beams)
+        return self.forward_vmap(acc, gyro, beams)
+
+    def forward_vmap(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
+        """Any architecture: ``functional_call`` of the weightless base, vectorised over the K networks."""
         base = self.base
 
         def one(params, buffers, b):
@@ -121,19 +132,17 @@ class StackedNets(nn.Module):
 @torch.no_grad()
 def clip_per_network(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
     """``torch.nn.utils.clip_grad_norm_`` applied to each network of a stack separately (the norm over
-    all of network k's gradients); returns the K norms before clipping."""
+    all of network k's gradients, computed as clip_grad_norm_ does: per tensor, then over the tensors);
+    returns the K norms before clipping."""
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.zeros(0)
     k = grads[0].shape[0]
-    norms = torch.zeros(k, dtype=torch.float64, device=grads[0].device)
-    for g in grads:
-        norms += g.reshape(k, -1).double().square().sum(dim=1)
-    norms = norms.sqrt()
+    per_tensor = torch.stack([torch.linalg.vector_norm(g.reshape(k, -1), dim=1) for g in grads])
+    norms = torch.linalg.vector_norm(per_tensor, dim=0)
     if max_norm > 0:
-        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0).to(grads[0].dtype)
-        for g in grads:
-            g.mul_(scale.view(k, *([1] * (g.ndim - 1))))
+        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+        torch._foreach_mul_(grads, [scale.view(k, *([1] * (g.ndim - 1))) for g in grads])
     return norms
 
 
