@@ -104,6 +104,7 @@ stages:
       - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
+      - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/components/optimizers.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/health.py
@@ -277,6 +278,7 @@ stages:
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/models/history.py
@@ -345,6 +347,7 @@ stages:
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/models/history.py

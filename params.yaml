@@ -142,6 +142,7 @@ train:
   steps_per_batch: 8         # optimizer steps per Lightning batch (fewer per-step overheads); 1 = textbook
   fast_dropout: true         # dropout mask from torch.rand (same distribution as bernoulli_)
   malloc_tuning: true        # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
+  flush_denormal: true       # CPU flush-to-zero during fit (subnormal optimizer moments are ~13x slower)
   val_batch_size: 1024       # validation batch; the val loss is the exact mean whatever the size
   progress_refresh: 5
   restack: true              # early-stopped networks leave the stack: the rest train without them (one device)

@@ -381,3 +381,25 @@ def test_one_network_out_of_a_restacked_last_checkpoint(windows, tmp_path):
                               torch.from_numpy(z["beams_meas"][:, pat.available_idx])).numpy()
         mse = float(np.mean((pred - z["beams_meas"][:, pat.missing_idx]).astype(np.float64) ** 2))
         assert mse == pytest.approx(ckpt["libeamsnet_history"][-1]["val_loss"], rel=1e-5), p
+
+
+class _Subnormal(__import__("lightning").pytorch.Callback):
+    """Records what 1e-30 * 1e-10 (a subnormal float32) evaluates to while the network trains."""
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        self.value = float(torch.tensor([1e-30]) * 1e-10)
+
+
+def test_flush_to_zero_holds_during_fit_only_and_changes_no_weight(windows, tmp_path):
+    runs = {}
+    for flush in (True, False):
+        probe = _Subnormal()
+        cfg = fast(epochs=2, flush_denormal=flush, optimizer="adamw")
+        out = tmp_path / str(flush)
+        runs[flush] = train_patterns(PATTERNS[:1], SMALL, cfg, windows, TrainOutputs.in_root(out, PATTERNS[:1]),
+                                     callbacks=[probe])[PATTERNS[0]]
+        assert (probe.value == 0.0) is flush  # flushed while training when asked
+        assert float(torch.tensor([1e-30]) * 1e-10) > 0  # and the process default is back afterwards
+    assert runs[True]["best_val_loss"] == runs[False]["best_val_loss"]
+    np.testing.assert_array_equal(val_predictions(tmp_path / "True" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows),
+                                  val_predictions(tmp_path / "False" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows))

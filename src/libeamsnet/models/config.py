@@ -53,6 +53,7 @@ class TrainConfig:
     steps_per_batch: int = 8  # minibatches (optimizer steps) per Lightning batch; 1 = textbook
     fast_dropout: bool = True  # dropout mask from torch.rand instead of bernoulli_ (same distribution)
     malloc_tuning: bool = True  # glibc: keep freed MB-sized blocks instead of mmap/munmap every step
+    flush_denormal: bool = True  # CPU flush-to-zero while training: Adam's decaying moments of dead units go subnormal
     val_batch_size: int = 1024  # validation batches (val loss is the exact mean whatever the size)
     progress_refresh: int = 5  # progress bar redraw every n Lightning batches
     restack: bool = True  # early-stopped networks leave the stack (the others compute alone; one device only)

@@ -22,8 +22,9 @@ from torch import nn
 
 from ..config import require
 from ..data.rawdata import RawSplit
-from .dead_reckoning import dead_reckoned_beams, mission_history
 from ..patterns import get_pattern
+from .components.numerics import flush_to_zero
+from .dead_reckoning import dead_reckoned_beams, mission_history
 
 
 @dataclass
@@ -319,7 +320,8 @@ def fit_prepared(pattern: str, data: tuple, cfg: HistoryConfig) -> tuple[History
     val_loader = _loader(xv, yv, cfg.batch_size, False)
     trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
     dead_reckoning = lit.best_loss
-    trainer.fit(lit, _loader(xt, yt, cfg.batch_size, True), val_loader)
+    with flush_to_zero():  # AdamW's moments of dead units go subnormal (components/numerics.py)
+        trainer.fit(lit, _loader(xt, yt, cfg.batch_size, True), val_loader)
     net.load_state_dict(lit.best)
     return net.eval(), fit_info(lit.best_loss, dead_reckoning, lit.curve, len(xt), len(xv))
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .components.numerics import flush_to_zero
 from .history import (Draw, HistoryConfig, HistoryNet, _loader, fit_info, fit_prepared, history_dataset,
                       history_trainer, new_history_net)
 
@@ -114,7 +115,8 @@ def _fit_stack(patterns: list[str], data: dict, cfg: HistoryConfig) -> dict:
     val_loader = _loader(stacked[2], stacked[3], cfg.batch_size, False)
     trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
     dead_reckoning = list(lit.best_loss)
-    trainer.fit(lit, _loader(stacked[0], stacked[1], cfg.batch_size, True), val_loader)
+    with flush_to_zero():  # AdamW's moments of dead units go subnormal (components/numerics.py)
+        trainer.fit(lit, _loader(stacked[0], stacked[1], cfg.batch_size, True), val_loader)
     out = {}
     for j, (p, net) in enumerate(zip(patterns, nets)):
         net.load_state_dict(lit.best[j])

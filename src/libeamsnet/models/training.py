@@ -28,11 +28,12 @@ from ..errors import ConfigError
 from ..io import torch_save, write_json
 from ..patterns import Pattern, get_pattern
 from .checkpoint import atomic_checkpoint_io, read_norm
+from .components.numerics import flush_to_zero
 from .config import ModelConfig, TrainConfig
 
 # TrainConfig fields that do not change what is computed: a resume may change them
 NOT_TRAINING_RELEVANT = ("epochs", "resume", "accelerator", "devices", "strategy", "num_threads", "progress_bar",
-                         "compile_optimizer", "malloc_tuning", "val_batch_size", "progress_refresh", "steps_per_batch", "restack")
+                         "compile_optimizer", "malloc_tuning", "flush_denormal", "val_batch_size", "progress_refresh", "steps_per_batch", "restack")
 
 
 @dataclass
@@ -165,7 +166,12 @@ def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
         raise ConfigError("[train]", "accelerator/devices/strategy/precision", str(e).splitlines()[0]) from e
 
 
-def _fit(trainer, module, dm, ckpt_path: str | None) -> None:
+def _fit(trainer, module, dm, ckpt_path: str | None, flush_denormal: bool = False) -> None:
+    with flush_to_zero(flush_denormal):  # subnormal optimizer moments of dead units: components/numerics.py
+        _fit_quietly(trainer, module, dm, ckpt_path)
+
+
+def _fit_quietly(trainer, module, dm, ckpt_path: str | None) -> None:
     with warnings.catch_warnings():
         # In-memory tensors: worker processes would only add IPC; an existing out_dir is expected on resume.
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
@@ -294,7 +300,7 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
     if train_cfg.skip_init == "ridge" and ckpt_path is None:
         _ridge_start(module, dm, model_cfg)
         _epoch_zero(module, dm)
-    _fit(_trainer(train_cfg, out.state_dir, callbacks, logger), module, dm, ckpt_path)
+    _fit(_trainer(train_cfg, out.state_dir, callbacks, logger), module, dm, ckpt_path, train_cfg.flush_denormal)
     _write_models(module, out)
     first = max(module.history.values(), key=len)  # the network that trained longest (restack: the others left)
     start = len(first) if module.history_start is None else module.history_start  # None: nothing left to run

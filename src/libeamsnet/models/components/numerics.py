@@ -1,0 +1,27 @@
+"""CPU flush-to-zero while a network trains.
+
+Adam(W)'s first moment decays by beta1 = 0.9 per step where a gradient is exactly 0 (the weights into
+and out of a dead ReLU unit), so a few epochs in, tens of thousands of its entries are subnormal
+(< 1.2e-38), and 0.9 x the smallest subnormal rounds back to itself: they stay. x86 handles subnormal
+operands in microcode: a fused AdamW step over them is ~13x slower (docs/training.md "Speed"). With
+FTZ/DAZ they count as 0; an update of lr x 1e-38 / sqrt(v) moves no weight representably, and the
+trained networks were bit-identical with and without it in the pipeline (tests check a small run).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+
+@contextmanager
+def flush_to_zero(enabled: bool = True):
+    """Subnormal floats read and written as 0 inside the block (where the CPU supports it); the
+    process default (off) is restored after it."""
+    import torch
+
+    on = enabled and torch.set_flush_denormal(True)
+    try:
+        yield on
+    finally:
+        if on:
+            torch.set_flush_denormal(False)
