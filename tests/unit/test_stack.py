@@ -17,6 +17,7 @@ from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.schedule import lr_factor
 from libeamsnet.models import stack_forward
 from libeamsnet.models.components.dropout import use_fast_dropout
+from libeamsnet.models.components.numerics import flush_subnormal_state
 from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns, move_optimizer_state
 from libeamsnet.models.training import TrainOutputs, train, train_patterns
 from libeamsnet.patterns import get_pattern
@@ -403,3 +404,17 @@ def test_flush_to_zero_holds_during_fit_only_and_changes_no_weight(windows, tmp_
     assert runs[True]["best_val_loss"] == runs[False]["best_val_loss"]
     np.testing.assert_array_equal(val_predictions(tmp_path / "True" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows),
                                   val_predictions(tmp_path / "False" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows))
+
+
+def test_subnormal_optimizer_moments_are_flushed_and_normal_ones_kept():
+    p = torch.nn.Parameter(torch.zeros(4))
+    opt = torch.optim.AdamW([p], lr=1e-3)
+    p.grad = torch.ones(4)
+    opt.step()
+    st = opt.state[p]
+    st["exp_avg"].copy_(torch.tensor([1e-39, -1e-40, 1e-37, -0.5]))  # two subnormal, two normal
+    st["exp_avg_sq"].copy_(torch.tensor([1e-45, 1e-6, 0.0, 2.0]))
+    flush_subnormal_state(opt)
+    assert st["exp_avg"].tolist() == pytest.approx([0.0, 0.0, 1e-37, -0.5], rel=1e-6)
+    assert st["exp_avg_sq"].tolist() == pytest.approx([0.0, 1e-6, 0.0, 2.0], rel=1e-6)
+    assert st["exp_avg"][2] != 0  # the smallest normal numbers stay

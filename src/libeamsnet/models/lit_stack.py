@@ -30,6 +30,7 @@ from torch import nn
 from ..errors import ConfigError, LibeamsnetError
 from ..patterns import get_pattern
 from .components.dropout import use_fast_dropout
+from .components.numerics import flush_subnormal_state
 from .components.optimizers import build_optimizer
 from .config import ModelConfig
 from .net import LiBeamsNet
@@ -190,6 +191,8 @@ class StackModule(Membership, LightningModule):
             self._step += 1
             n = target4[sl].shape[0]
             self._sums.append((torch.cat(losses).detach(), n, torch.cat(norms).detach()))
+        if self.tc.get("flush_denormal"):
+            flush_subnormal_state(lopt.optimizer)  # components/numerics.py: the workers' FTZ flag is not ours
 
     def _minibatch_losses(self, acc, gyro, beams4, target4) -> list[torch.Tensor]:
         """Per network MSE (K,) of each group. Every group sees the dropout mask a solo run would

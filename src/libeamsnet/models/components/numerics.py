@@ -6,6 +6,12 @@ and out of a dead ReLU unit), so a few epochs in, tens of thousands of its entri
 operands in microcode: a fused AdamW step over them is ~13x slower (docs/training.md "Speed"). With
 FTZ/DAZ they count as 0; an update of lr x 1e-38 / sqrt(v) moves no weight representably, and the
 trained networks were bit-identical with and without it in the pipeline (tests check a small run).
+
+The CPU flag is per thread: ``torch.set_flush_denormal`` sets it for the calling thread, and OpenMP
+workers created before (a training process has run parallel ops by then) keep theirs, while the fused
+optimizer step runs on them too. So the moments are also flushed explicitly, once per Lightning batch
+of ``train.steps_per_batch`` steps (``flush_subnormal_state``): an entry is then subnormal for at most
+that many steps instead of for good.
 """
 
 from __future__ import annotations
@@ -25,3 +31,15 @@ def flush_to_zero(enabled: bool = True):
     finally:
         if on:
             torch.set_flush_denormal(False)
+
+
+def flush_subnormal_state(optimizer) -> None:
+    """Set every floating-point state entry of ``optimizer`` (Adam's moments, ...) whose magnitude is
+    below the smallest normal number of its dtype to 0."""
+    import torch
+
+    with torch.no_grad():
+        for state in optimizer.state.values():
+            for v in state.values():
+                if torch.is_tensor(v) and v.is_floating_point() and v.dim() > 0:
+                    v.masked_fill_(v.abs() < torch.finfo(v.dtype).tiny, 0.0)
