@@ -43,7 +43,9 @@ def run(batch: int, a, tmp: Path, tag: str) -> dict:
                                "storage": f"journal:{tmp / f'{tag}.log'}", "study_name": f"bench-{tag}", "plots": False,
                                "best_params_out": str(tmp / f"best-{tag}.yaml"), "space": space}, "bench [optuna]")
     params = REPO / "params.yaml"
-    setup = StudySetup(load_model_config(params, []), load_train_config(params, []), REPO / "data" / "windows",
+    # the default recipe warms up for 3 epochs: none here, so that trials of --epochs 3 are valid
+    setup = StudySetup(load_model_config(params, []), load_train_config(params, ["train.warmup_epochs=0"]),
+                       REPO / "data" / "windows",
                        tilt_deg=load_section("synthesize", params, []).tilt_deg,
                        tracking_cfg=TrackingConfig(enabled=False), trial_dir=tmp / "trials")
     t0 = time.perf_counter()
