@@ -45,6 +45,24 @@ def window_stats(acc: torch.Tensor, gyro: torch.Tensor, n_sub: int = N_SUB) -> t
     return torch.cat([mean, std, sub.flatten(1)], dim=1)
 
 
+def standardised(cfg: ModelConfig, buf: dict, acc: torch.Tensor, gyro: torch.Tensor,
+                 beams: torch.Tensor | None = None) -> tuple:
+    """The inputs in the units the layers see: standardised with the training statistics in ``buf``
+    (acc_mean, ..., beams_std) under ``normalize``, otherwise as given (the buffers are 0 and 1 then:
+    six no-op kernels per step saved). Shared by LiBeamsNet and the stacked forward (stack_forward.py)."""
+    if not cfg.normalize:
+        return acc, gyro, beams
+    return ((acc - buf["acc_mean"]) / buf["acc_std"], (gyro - buf["gyro_mean"]) / buf["gyro_std"],
+            None if beams is None else (beams - buf["beams_mean"]) / buf["beams_std"])
+
+
+def scale_stats(cfg: ModelConfig, buf: dict, stats: torch.Tensor) -> torch.Tensor:
+    """The statistics as the network uses them: clipped and standardised with ``stats_clip``'s buffers."""
+    if not cfg.stats_clip:
+        return stats
+    return (torch.clamp(stats, buf["stats_lo"], buf["stats_hi"]) - buf["stats_mean"]) / buf["stats_std"]
+
+
 class LiBeamsNet(nn.Module):
     def __init__(self, cfg: ModelConfig, pattern: Pattern):
         super().__init__()
@@ -94,18 +112,10 @@ class LiBeamsNet(nn.Module):
         self.beams_std.copy_(as_t("beams_std")[avail].view(1, -1))
 
     def normalized(self, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor | None = None) -> tuple:
-        """The inputs in the units the layers see: standardised with the training statistics under
-        ``normalize`` (otherwise as given: the buffers are 0 and 1, six no-op kernels per step saved)."""
-        if not self.cfg.normalize:
-            return acc, gyro, beams
-        return ((acc - self.acc_mean) / self.acc_std, (gyro - self.gyro_mean) / self.gyro_std,
-                None if beams is None else (beams - self.beams_mean) / self.beams_std)
+        return standardised(self.cfg, self._buffers, acc, gyro, beams)
 
     def scaled_stats(self, stats: torch.Tensor) -> torch.Tensor:
-        """The statistics as the network uses them: clipped and standardised with ``stats_clip``."""
-        if not self.cfg.stats_clip:
-            return stats
-        return (torch.clamp(stats, self.stats_lo, self.stats_hi) - self.stats_mean) / self.stats_std
+        return scale_stats(self.cfg, self._buffers, stats)
 
     @torch.no_grad()
     def set_stats_scaling(self, acc: torch.Tensor, gyro: torch.Tensor) -> None:

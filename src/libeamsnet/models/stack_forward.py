@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .components.dropout import FastDropout
-from .net import LiBeamsNet, window_stats
+from .net import LiBeamsNet, scale_stats, standardised, window_stats
 
 SHARED_BUFFERS = ("acc_mean", "acc_std", "gyro_mean", "gyro_std", "stats_lo", "stats_hi", "stats_mean", "stats_std")
 
@@ -70,16 +70,13 @@ def forward(base: LiBeamsNet, params: dict[str, torch.Tensor], weights_t: dict[s
     (K, B, k) -> (K, B, m). ``params``: name -> (K, *solo shape) for all but the linear weights, which
     ``weights_t`` holds as (K, in, out); ``buffers`` as stacked (``applies`` must hold)."""
     cfg = base.cfg
-    one = {n: buffers[n][0] for n in SHARED_BUFFERS if n in buffers}
-    if cfg.normalize:
-        acc, gyro = (acc - one["acc_mean"]) / one["acc_std"], (gyro - one["gyro_mean"]) / one["gyro_std"]
-        beams = (beams - buffers["beams_mean"]) / buffers["beams_std"]
+    # the shared buffers' first row (all rows agree), the beams' per network: (K, 1, k) against (K, B, k)
+    buf = {**buffers, **{n: buffers[n][0] for n in SHARED_BUFFERS if n in buffers}}
+    acc, gyro, beams = standardised(cfg, buf, acc, gyro, beams)
     k = beams.shape[0]
     feats = [_conv_features(base, params["conv.weight"], params["conv.bias"], acc, gyro)]
     if cfg.stats:
-        stats = window_stats(acc, gyro)
-        if cfg.stats_clip:
-            stats = (torch.clamp(stats, one["stats_lo"], one["stats_hi"]) - one["stats_mean"]) / one["stats_std"]
+        stats = scale_stats(cfg, buf, window_stats(acc, gyro))
         stats = stats.expand(k, *stats.shape)
         feats.append(stats)
     if cfg.fuse_beams:

@@ -167,12 +167,8 @@ def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
 
 
 def _fit(trainer, module, dm, ckpt_path: str | None, flush_denormal: bool = False) -> None:
-    with flush_to_zero(flush_denormal):  # subnormal optimizer moments of dead units: components/numerics.py
-        _fit_quietly(trainer, module, dm, ckpt_path)
-
-
-def _fit_quietly(trainer, module, dm, ckpt_path: str | None) -> None:
-    with warnings.catch_warnings():
+    # flush_to_zero: subnormal optimizer moments of dead units (components/numerics.py)
+    with flush_to_zero(flush_denormal), warnings.catch_warnings():
         # In-memory tensors: worker processes would only add IPC; an existing out_dir is expected on resume.
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
