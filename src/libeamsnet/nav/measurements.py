@@ -50,21 +50,22 @@ def scalar_update(st: State, resid: float, r: float, gate: float) -> tuple:
     """One scalar Kalman update with the row st.h; ``resid`` = measured - predicted at the nominal
     state. Returns (innovation, its variance S, applied). With gate > 0 an update whose NIS exceeds
     it is skipped (the innovation is still reported)."""
-    n = st.x.shape[0]
+    x, h, P, ph = st.x, st.h, st.P, st.ph  # locals: numba re-reads a namedtuple field at every use
+    n = x.shape[0]
     nu, s = resid, r
     for i in range(n):
-        nu -= st.h[i] * st.x[i]
+        nu -= h[i] * x[i]
         acc = 0.0
         for j in range(n):
-            acc += st.P[i, j] * st.h[j]
-        st.ph[i] = acc
-        s += st.h[i] * acc
+            acc += P[i, j] * h[j]
+        ph[i] = acc
+        s += h[i] * acc
     if gate > 0.0 and nu * nu / s > gate:
         return nu, s, False
     for i in range(n):
-        st.x[i] += st.ph[i] * (nu / s)
+        x[i] += ph[i] * (nu / s)
         for j in range(n):
-            st.P[i, j] -= st.ph[i] * st.ph[j] / s
+            P[i, j] -= ph[i] * ph[j] / s
     return nu, s, True
 
 
@@ -87,9 +88,11 @@ def attitude_update(st: State, meas: np.ndarray, var: np.ndarray) -> None:
     roll, pitch, yaw = euler_from_dcm(st.C)
     rows = attitude_rows(roll, pitch, yaw)
     hat = (roll, pitch, yaw)
+    h = st.h
     for k in range(3):
-        st.h[:] = 0.0
-        st.h[0:3] = rows[k]
+        h[:] = 0.0
+        for j in range(3):
+            h[j] = rows[k, j]
         scalar_update(st, wrap(meas[k] - hat[k]), var[k], 0.0)
 
 
@@ -144,14 +147,16 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
     one, plus its constant error state when the state has them). Writes innovation, NIS and gated flags
     to ``out``."""
     n = 0
+    h, J, vb = st.h, st.J, st.vb
     augmented = st.x.shape[0] > n_nav
     for i in range(4):
         y = beams[i]
         if np.isnan(y):
             continue
         r = err[1] if np.isnan(var[i]) else var[i]
-        st.h[:] = A[i, 0] * st.J[0] + A[i, 1] * st.J[1] + A[i, 2] * st.J[2]
-        y_hat = A[i, 0] * st.vb[0] + A[i, 1] * st.vb[1] + A[i, 2] * st.vb[2] + err[0]
+        for k in range(h.shape[0]):
+            h[k] = A[i, 0] * J[0, k] + A[i, 1] * J[1, k] + A[i, 2] * J[2, k]
+        y_hat = A[i, 0] * vb[0] + A[i, 1] * vb[1] + A[i, 2] * vb[2] + err[0]
         if augmented and not np.isnan(var[i]) and err[3] != 1.0:  # y = H v + b + e_i + n: its own error e_i
             st.h[n_nav + i] = 1.0
             y_hat += st.pb[i]
@@ -172,23 +177,26 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
 @numba.njit(cache=True)
 def inject(st: State, n_nav: int) -> None:
     """Feed the error estimate back into the nominal state and zero it (reset Jacobian taken as I)."""
-    rotate_left(st, st.x[0:3])
-    st.v[:] += st.x[3:6]
-    st.ba[:] += st.x[6:9]
-    st.bg[:] += st.x[9:12]
+    x, v, ba, bg = st.x, st.v, st.ba, st.bg
+    rotate_left(st, x[0:3])
+    for i in range(3):
+        v[i] += x[3 + i]
+        ba[i] += x[6 + i]
+        bg[i] += x[9 + i]
     if n_nav > 12:  # the horizontal frame rate estimated in the leveling mode
-        st.w[0:2] += st.x[12:14]
-    if st.x.shape[0] > n_nav:  # the pseudo-beams' errors
-        st.pb[:st.x.shape[0] - n_nav] += st.x[n_nav:]
-    st.x[:] = 0.0
+        st.w[0] += x[12]
+        st.w[1] += x[13]
+    for i in range(x.shape[0] - n_nav):  # the pseudo-beams' errors
+        st.pb[i] += x[n_nav + i]
+    x[:] = 0.0
 
 
 @numba.njit(cache=True)
 def record(st: State, Rt: np.ndarray, out: np.ndarray) -> None:
     """Posterior outputs of one ping (st.vb / st.J current, x = 0): DVL-frame velocity and covariance,
     biases, Euler angles."""
-    n = st.x.shape[0]
-    Jd, JP, cov = np.empty((3, n)), np.empty((3, n)), np.empty((3, 3))
+    Q = st.Q2  # scratch outside cov_propagate: no allocation per ping
+    Jd, JP, cov = Q[0:3], Q[3:6], Q[6:9, 0:3]
     mm(Rt, st.J, Jd)
     mm(Jd, st.P, JP)
     mm(JP, Jd.T, cov)

@@ -26,8 +26,9 @@ EARTH_RATE = 7.292115e-5  # rad/s (WGS84; the simulator uses the same value)
 #   with ekf.run_filter(bias_var=...): up to 6 more error states after the others, per beam and/or a NED
 #   velocity), first-order Gauss-Markov processes of stationary variance pq (6,) and correlation time
 #   ptau (6,) [s] (inf: a constant),
-#   both set when the error restarts; the rest is scratch space (no allocation in the 100 Hz loop).
-State = namedtuple("State", "C v ba bg w P x acc R tmp th dv h ph J vb Phi Q2 pb pq ptau")
+#   both set when the error restarts; the rest is scratch space (no allocation in the 100 Hz loop), nz (n, n + 1)
+#   among it: per row of Phi the count and the columns of its non-zero entries (kernel.cov_propagate).
+State = namedtuple("State", "C v ba bg w P x acc R tmp th dv h ph J vb Phi Q2 pb pq ptau nz")
 
 
 def increments(imu: np.ndarray, imu_time: np.ndarray) -> np.ndarray:
@@ -49,7 +50,7 @@ def new_state(C0: np.ndarray, v0: np.ndarray, P0: np.ndarray, w0: np.ndarray) ->
     return State(C0.copy(), v0.copy(), z3.copy(), z3.copy(), w0.copy(), P0.copy(), np.zeros(n), np.zeros(13),
                  np.zeros((3, 3)), np.zeros((3, 3)), z3.copy(), z3.copy(), np.zeros(n), np.zeros(n),
                  np.zeros((3, n)), z3.copy(), np.zeros((n, n)), np.zeros((n, n)), np.zeros(6), np.zeros(6),
-                 np.full(6, np.inf))
+                 np.full(6, np.inf), np.zeros((n, n + 1), dtype=np.int64))
 
 
 @numba.njit(cache=True)
@@ -115,22 +116,23 @@ def euler_from_dcm(C: np.ndarray) -> tuple:
 @numba.njit(cache=True)
 def step(st: State, inc: np.ndarray, frac: float, g_n: np.ndarray) -> None:
     """Advance the nominal state by ``frac`` (0..1] of the increment ``inc`` = [dt, theta, dv]."""
+    # the State's arrays as locals: numba re-reads a namedtuple field at every use (~3x slower at 100 Hz)
+    C, w_ie, th, dv, acc, v, bg, ba, R, tmp = st.C, st.w, st.th, st.dv, st.acc, st.v, st.bg, st.ba, st.R, st.tmp
     dt = inc[0] * frac
-    C, w_ie = st.C, st.w
     for i in range(3):  # C_bn w_ie: the Earth rate seen in the body axes
         wb = C[0, i] * w_ie[0] + C[1, i] * w_ie[1] + C[2, i] * w_ie[2]
-        st.th[i] = inc[1 + i] * frac - (st.bg[i] + wb) * dt
-        st.dv[i] = inc[4 + i] * frac - st.ba[i] * dt
-    st.acc[0] += dt
+        th[i] = inc[1 + i] * frac - (bg[i] + wb) * dt
+        dv[i] = inc[4 + i] * frac - ba[i] * dt
+    acc[0] += dt
     for i in range(3):
-        dvn = C[i, 0] * st.dv[0] + C[i, 1] * st.dv[1] + C[i, 2] * st.dv[2]
-        st.v[i] += dvn + g_n[i] * dt
-        st.acc[10 + i] += dvn
+        dvn = C[i, 0] * dv[0] + C[i, 1] * dv[1] + C[i, 2] * dv[2]
+        v[i] += dvn + g_n[i] * dt
+        acc[10 + i] += dvn
         for j in range(3):
-            st.acc[1 + 3 * i + j] += C[i, j] * dt
-    dcm_from_rotvec(st.th, st.R)
-    mm(C, st.R, st.tmp)
-    C[:] = st.tmp
+            acc[1 + 3 * i + j] += C[i, j] * dt
+    dcm_from_rotvec(th, R)
+    mm(C, R, tmp)
+    C[:] = tmp
 
 
 def level(f_b: np.ndarray) -> tuple[float, float]:
