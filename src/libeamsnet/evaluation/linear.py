@@ -57,13 +57,14 @@ class RidgeReference:
     alpha: float
     n_sub: int = N_SUB
 
-    def predict_missing(self, d: dict) -> np.ndarray:
-        x = (design(self.pattern, d, self.n_sub) - self.mu) / self.sd
-        return x @ self.coef + self.intercept
+    def predict_missing(self, d: dict, x: np.ndarray | None = None) -> np.ndarray:
+        """``x``: ``design(pattern, d)`` when the caller has it already."""
+        x = design(self.pattern, d, self.n_sub) if x is None else x
+        return ((x - self.mu) / self.sd) @ self.coef + self.intercept
 
-    def velocity(self, d: dict, H: np.ndarray) -> np.ndarray:
+    def velocity(self, d: dict, H: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
         full = np.array(d["beams_meas"], dtype=np.float64, copy=True)
-        full[:, self.pattern.missing_idx] = self.predict_missing(d)
+        full[:, self.pattern.missing_idx] = self.predict_missing(d, x)
         return least_squares(H, full)
 
 
@@ -85,12 +86,12 @@ def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray,
     sd = np.where(sd > 1e-12, sd, 1.0)  # a constant feature (e.g. a noise-free channel) carries nothing
     xs = (x - mu) / sd
     y = np.asarray(train[target], np.float64)[:, pattern.missing_idx]
-    v_val = np.asarray(val["v"], np.float64)
+    v_val, x_val = np.asarray(val["v"], np.float64), design(pattern, val)  # the features once, not per alpha
     best = None
     for alpha in alphas:
         coef, b = ridge(xs, y, alpha)
         ref = RidgeReference(pattern, mu, sd, coef, b, float(alpha))
-        rmse = speed_metrics(v_val, ref.velocity(val, H))["rmse"]
+        rmse = speed_metrics(v_val, ref.velocity(val, H, x_val))["rmse"]
         if best is None or rmse < best[0]:
             best = (rmse, ref)
     return best[1]

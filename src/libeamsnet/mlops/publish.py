@@ -27,7 +27,7 @@ from ..errors import DataError
 from . import flavor, registry
 from .runs import RUN_FILE, TAG_DATA_HASH, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
 from ..uris import redact
-from .store import TrackingConfig, TrackingError, load_config, store_lock, with_retry
+from .store import TrackingConfig, TrackingError, load_config, resolve_uri, store_lock, with_retry
 
 METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_"}
 SCALARS = ("imu_ablation_gap", "linear_alpha")  # per split, beside the method blocks
@@ -237,6 +237,19 @@ def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | 
         rec.write(Path(out[p]) / RUN_FILE)
 
 
+_TRACKERS: dict = {}  # (uri, experiment) -> Tracker: the evaluate stage logs ten patterns into one store
+
+
+def _evaluation_tracker(record: RunRecord, cfg) -> Tracker:
+    """One Tracker per store and experiment in this process (opening one checks the store and the
+    experiment: ~0.5 s, once instead of once per pattern)."""
+    tcfg = TrackingConfig(enabled=True, uri=record.tracking_uri or "", experiment=record.experiment or cfg.experiment)
+    key = (record.tracking_uri or resolve_uri(tcfg), tcfg.experiment)
+    if key not in _TRACKERS:
+        _TRACKERS[key] = Tracker.open(tcfg, uri=record.tracking_uri or None)
+    return _TRACKERS[key]
+
+
 def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],
                          model, params_path: str | os.PathLike = "params.yaml",
                          overrides: list[str] | None = None) -> dict | None:
@@ -251,9 +264,7 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
     if not record.enabled:
         print(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
         return None
-    tracker = Tracker.open(TrackingConfig(enabled=True, uri=record.tracking_uri or "",
-                                          experiment=record.experiment or cfg.experiment),
-                           uri=record.tracking_uri or None)
+    tracker = _evaluation_tracker(record, cfg)
     try:
         with_retry(tracker.client.get_run, record.run_id)
     except Exception as e:  # noqa: BLE001
