@@ -63,6 +63,15 @@ class RawSplit:
     def missions(self) -> list[int]:
         return sorted(int(i) for i in np.unique(self.dvl_mission))
 
+    def mission_imu(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """(imu, imu_time) of mission ``m``, selected once and kept (the outage benchmark asks for each
+        mission hundreds of times; a mask over every IMU sample and its copy each time took ~1.5 s)."""
+        cache = self.__dict__.setdefault("_mission_imu", {})
+        if m not in cache:
+            sel = self.imu_mission == m
+            cache[m] = (self.imu[sel], self.imu_time[sel])
+        return cache[m]
+
 
 def save_split(path: str | Path, split: RawSplit) -> None:
     split.validate(str(path))

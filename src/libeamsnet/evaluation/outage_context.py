@@ -64,9 +64,9 @@ def network_beams(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: 
         return out
     learned = SegmentLearned(ctx.H, ctx.window, {pattern: ctx.models[pattern]})
     for m in np.unique(raw.dvl_mission[pings]):
-        imu_sel, dvl_idx = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
+        dvl_idx = np.flatnonzero(raw.dvl_mission == m)
         rows = np.flatnonzero(raw.dvl_mission[pings] == m)
-        seg = Segment(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl_idx], beams[dvl_idx])
+        seg = Segment(*raw.mission_imu(int(m)), raw.dvl_time[dvl_idx], beams[dvl_idx])
         out[rows] = segment_beams(seg, learned, pattern, np.searchsorted(dvl_idx, pings[rows]))
     return out
 
