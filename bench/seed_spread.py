@@ -1,0 +1,90 @@
+"""How much of issue #11's table is the training seed: the default recipe trained and evaluated with
+several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed and pattern.
+
+    python bench/seed_spread.py [--seed 0 --seed 1 --seed 2] [--windows data/windows]
+                                [--out bench/results/seed_spread.json]
+
+Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
+with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
+references — MMSE, linear, LS-4 — do not depend on the seed). Written per seed and pattern: the test
+RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; and per
+seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
+≤ 0.85 x MMSE, gap ≥ 1.15). Seed 0 is the pipeline's own (params.yaml): its row should equal
+metrics/eval of the last ``dvc repro`` (float-order noise aside: README, "Run to run").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OBSERVABLE = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-3-4", "missing-1-2-3",
+              "missing-1-3-4"]
+FORE_AFT = ["missing-2-4", "missing-1-2-4", "missing-2-3-4"]
+
+
+def run_seed(seed: int, windows: Path, tmp: Path) -> dict:
+    sets = ["--set", f"train.seed={seed}", "--set", "tracking.enabled=false", "--set", "train.progress_bar=false"]
+    d = tmp / f"seed{seed}"
+    steps = [[sys.executable, "pipelines/train.py", "--windows", str(windows), "--out", str(d / "models"),
+              "--metrics", str(d / "train.json"), *sets],
+             [sys.executable, "pipelines/evaluate.py", "--windows", str(windows), "--models", str(d / "models"),
+              "--out", str(d / "eval"), "--plots", str(d / "plots"), "--estimates", str(d / "est"), *sets]]
+    for cmd in steps:
+        r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        if r.returncode != 0:
+            sys.exit(f"seed {seed}: {' '.join(cmd[1:3])} failed:\n{r.stderr[-3000:]}")
+    out = {}
+    for p in OBSERVABLE + FORE_AFT:
+        t = json.loads((d / "eval" / p / "metrics.json").read_text())["test"]
+        m = t["model"]["rmse"]
+        out[p] = {"rmse": m, "over_linear": m / t["linear"]["rmse"], "over_mmse": m / t["mmse"]["rmse"],
+                  "imu_gap": t["imu_ablation"]["rmse"] / m}
+    return out
+
+
+def marks(rows: dict) -> dict:
+    obs = [rows[p] for p in OBSERVABLE]
+    return {"linear_0.90": sum(r["over_linear"] <= 0.90 for r in obs), "mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in obs),
+            "gap_1.15": sum(r["imu_gap"] >= 1.15 for r in obs),
+            "fore_aft_le_mmse": sum(rows[p]["over_mmse"] <= 1.0 for p in FORE_AFT)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seed", type=int, action="append", default=None)
+    ap.add_argument("--windows", default="data/windows")
+    ap.add_argument("--out", default=str(ROOT / "bench/results/seed_spread.json"))
+    a = ap.parse_args()
+    seeds = a.seed or [0, 1, 2]
+    windows = Path(a.windows).resolve()
+    with tempfile.TemporaryDirectory() as tmp:
+        per_seed = {}
+        for s in seeds:
+            per_seed[str(s)] = run_seed(s, windows, Path(tmp))
+            print(f"seed {s}: {marks(per_seed[str(s)])}", flush=True)
+    spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
+              for p in OBSERVABLE + FORE_AFT}
+    summary = {p: {k: {"min": min(v), "median": statistics.median(v), "max": max(v)} for k, v in d.items()}
+               for p, d in spread.items()}
+    result = {"command": " ".join(["python", "bench/seed_spread.py", *sys.argv[1:]]), "seeds": seeds,
+              "marks_per_seed": {s: marks(r) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed}
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(json.dumps(result, indent=2) + "\n")
+    tmp_out.replace(out)
+    for p, d in summary.items():
+        print(f"{p:14s} x linear {d['over_linear']['min']:.3f}-{d['over_linear']['max']:.3f}  "
+              f"x MMSE {d['over_mmse']['min']:.3f}-{d['over_mmse']['max']:.3f}  gap {d['imu_gap']['min']:.2f}-{d['imu_gap']['max']:.2f}")
+    print(f"({out})")
+
+
+if __name__ == "__main__":
+    main()
