@@ -23,6 +23,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from libeamsnet.io import write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 OBSERVABLE = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-3-4", "missing-1-2-3",
               "missing-1-3-4"]
@@ -77,9 +79,7 @@ def main() -> None:
               "marks_per_seed": {s: marks(r) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = out.with_suffix(".tmp")
-    tmp_out.write_text(json.dumps(result, indent=2) + "\n")
-    tmp_out.replace(out)
+    write_json(out, result)  # temp file, then rename
     for p, d in summary.items():
         print(f"{p:14s} x linear {d['over_linear']['min']:.3f}-{d['over_linear']['max']:.3f}  "
               f"x MMSE {d['over_mmse']['min']:.3f}-{d['over_mmse']['max']:.3f}  gap {d['imu_gap']['min']:.2f}-{d['imu_gap']['max']:.2f}")

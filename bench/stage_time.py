@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from libeamsnet.io import write_json
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pipeline_time import ROOT, project_copy  # noqa: E402
 
@@ -60,9 +62,7 @@ def main() -> None:
               "loadavg_end": os.getloadavg()}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    write_json(out, result)  # temp file, then rename
     print(json.dumps(med), f"total {result['total_s']} s ({out})")
 
 
