@@ -1,15 +1,16 @@
 """How much of issue #11's table is the training seed: the default recipe trained and evaluated with
 several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed and pattern.
 
-    python bench/seed_spread.py [--seed 0 --seed 1 --seed 2] [--windows data/windows]
-                                [--out bench/results/seed_spread.json]
+    python bench/seed_spread.py [--seed 0 --seed 1 --seed 2] [--windows data/windows] [--params params.yaml]
+                                [--real] [--out bench/results/seed_spread.json]
 
 Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
 references — MMSE, linear, LS-4 — do not depend on the seed). Written per seed and pattern: the test
 RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; and per
 seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
-≤ 0.85 x MMSE, gap ≥ 1.15). Seed 0 is the pipeline's own (params.yaml): its row should equal
+≤ 0.85 x MMSE, gap ≥ 1.15; with ``--real``, the real-data marks instead: ≤ 0.85 x MMSE and gap ≥ 1.15
+on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Seed 0 is the pipeline's own (params.yaml): its row should equal
 metrics/eval of the last ``dvc repro`` (float-order noise aside: README, "Run to run").
 """
 
@@ -31,8 +32,11 @@ OBSERVABLE = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missi
 FORE_AFT = ["missing-2-4", "missing-1-2-4", "missing-2-3-4"]
 
 
-def run_seed(seed: int, windows: Path, tmp: Path) -> dict:
-    sets = ["--set", f"train.seed={seed}", "--set", "tracking.enabled=false", "--set", "train.progress_bar=false"]
+REAL_SIX = ["missing-1-3", "missing-2-4", "missing-1-2-3", "missing-1-2-4", "missing-1-3-4", "missing-2-3-4"]
+
+
+def run_seed(seed: int, windows: Path, params: Path, tmp: Path) -> dict:
+    sets = ["--params", str(params), "--set", f"train.seed={seed}", "--set", "tracking.enabled=false", "--set", "train.progress_bar=false"]
     d = tmp / f"seed{seed}"
     steps = [[sys.executable, "pipelines/train.py", "--windows", str(windows), "--out", str(d / "models"),
               "--metrics", str(d / "train.json"), *sets],
@@ -51,7 +55,11 @@ def run_seed(seed: int, windows: Path, tmp: Path) -> dict:
     return out
 
 
-def marks(rows: dict) -> dict:
+def marks(rows: dict, real: bool = False) -> dict:
+    if real:
+        six, rest = [rows[p] for p in REAL_SIX], [r for p, r in rows.items() if p not in REAL_SIX]
+        return {"six_mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in six), "six_gap_1.15": sum(r["imu_gap"] >= 1.15 for r in six),
+                "others_le_mmse": sum(r["over_mmse"] <= 1.0 for r in rest)}
     obs = [rows[p] for p in OBSERVABLE]
     return {"linear_0.90": sum(r["over_linear"] <= 0.90 for r in obs), "mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in obs),
             "gap_1.15": sum(r["imu_gap"] >= 1.15 for r in obs),
@@ -62,6 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seed", type=int, action="append", default=None)
     ap.add_argument("--windows", default="data/windows")
+    ap.add_argument("--params", default="params.yaml")
+    ap.add_argument("--real", action="store_true", help="report the real-data (A-KIT) marks of #11")
     ap.add_argument("--out", default=str(ROOT / "bench/results/seed_spread.json"))
     a = ap.parse_args()
     seeds = a.seed or [0, 1, 2]
@@ -69,14 +79,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         per_seed = {}
         for s in seeds:
-            per_seed[str(s)] = run_seed(s, windows, Path(tmp))
-            print(f"seed {s}: {marks(per_seed[str(s)])}", flush=True)
+            per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), Path(tmp))
+            print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
               for p in OBSERVABLE + FORE_AFT}
     summary = {p: {k: {"min": min(v), "median": statistics.median(v), "max": max(v)} for k, v in d.items()}
                for p, d in spread.items()}
     result = {"command": " ".join(["python", "bench/seed_spread.py", *sys.argv[1:]]), "seeds": seeds,
-              "marks_per_seed": {s: marks(r) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed}
+              "marks_per_seed": {s: marks(r, a.real) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)  # temp file, then rename
