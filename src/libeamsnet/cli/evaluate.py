@@ -48,7 +48,7 @@ def main(argv=None):
     from ..mlops import publish  # log into the train stage's MLflow run, register the model version
     from ..models.checkpoint import load_model  # lazy: torch only once the inputs are known to exist
 
-    results = {}
+    results, trackers = {}, {}  # trackers: one MLflow store opened for all the patterns
     for name in names:
         model_path = Path(a.models) / name / "model.ckpt"
         model = load_model(model_path, expected_pattern=name)
@@ -56,7 +56,7 @@ def main(argv=None):
                            estimates=Path(a.estimates) / f"{name}.npz")
         res = evaluate(get_pattern(name), model, a.windows, synth_cfg, outs, eval_cfg)
         publish.log_evaluation_stage(model_path.parent / publish.RUN_FILE, res, [outs.metrics, outs.plot], model,
-                                     a.params, a.overrides)
+                                     a.params, a.overrides, trackers)
         _report(name, res, eval_cfg.plot_split)
         results[name] = res
     if a.headline:

@@ -46,8 +46,8 @@ def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray
     v, std, nis = np.full(shape + (3,), np.nan), np.full(shape + (3,), np.nan), np.full(shape + (4,), np.nan)
     var = np.full(beams.shape, np.nan) if beam_var is None else beam_var
     for m in raw.missions():
-        imu_sel, dvl_sel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
-        res = run_filter(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl_sel], beams[:, dvl_sel],
+        dvl_sel = np.flatnonzero(raw.dvl_mission == m)
+        res = run_filter(*raw.mission_imu(m), raw.dvl_time[dvl_sel], beams[:, dvl_sel],
                          raw.dvl_attitude[dvl_sel], ctx.filter_cfg, beam_var=var[:, dvl_sel],
                          bias_var=None if bias_var is None else bias_var[:, dvl_sel],
                          bias_tau=None if bias_tau is None else bias_tau[:, dvl_sel])

@@ -237,24 +237,25 @@ def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | 
         rec.write(Path(out[p]) / RUN_FILE)
 
 
-_TRACKERS: dict = {}  # (uri, experiment) -> Tracker: the evaluate stage logs ten patterns into one store
-
-
-def _evaluation_tracker(record: RunRecord, cfg) -> Tracker:
-    """One Tracker per store and experiment in this process (opening one checks the store and the
-    experiment: ~0.5 s, once instead of once per pattern)."""
+def _evaluation_tracker(record: RunRecord, cfg, trackers: dict | None) -> Tracker:
+    """The Tracker of the record's store and experiment; with ``trackers`` (the caller's {(uri, experiment):
+    Tracker}) opened once for all the patterns that log into it (opening one checks the store and the
+    experiment: ~0.5 s)."""
     tcfg = TrackingConfig(enabled=True, uri=record.tracking_uri or "", experiment=record.experiment or cfg.experiment)
+    if trackers is None:
+        return Tracker.open(tcfg, uri=record.tracking_uri or None)
     key = (record.tracking_uri or resolve_uri(tcfg), tcfg.experiment)
-    if key not in _TRACKERS:
-        _TRACKERS[key] = Tracker.open(tcfg, uri=record.tracking_uri or None)
-    return _TRACKERS[key]
+    if key not in trackers:
+        trackers[key] = Tracker.open(tcfg, uri=record.tracking_uri or None)
+    return trackers[key]
 
 
 def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],
                          model, params_path: str | os.PathLike = "params.yaml",
-                         overrides: list[str] | None = None) -> dict | None:
+                         overrides: list[str] | None = None, trackers: dict | None = None) -> dict | None:
     """For stage ``evaluate@<pattern>``: log into the run named by ``models/<pattern>/mlflow_run.json``.
-    Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training)."""
+    Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training).
+    ``trackers``: a dict the caller keeps across patterns, so that each store is opened once."""
     params = read_params(params_path, overrides)
     cfg = load_config(params)
     if not cfg.enabled:  # no run record needed when nothing is logged
@@ -264,7 +265,7 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
     if not record.enabled:
         print(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
         return None
-    tracker = _evaluation_tracker(record, cfg)
+    tracker = _evaluation_tracker(record, cfg, trackers)
     try:
         with_retry(tracker.client.get_run, record.run_id)
     except Exception as e:  # noqa: BLE001

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from .measurements import attitude_update, beam_updates, dvl_velocity, inject, record, restart_pseudo_errors
-from .strapdown import State, mm, new_state, orthonormalize, step
+from .strapdown import State, new_state, orthonormalize, step
 
 # A (4, 3) = (1 + s) H R^T, Rt = R^T (body -> DVL), lever (3,), err = [beam bias, beam variance, gate],
 # att_var (3,) attitude-channel variances [rad^2], w_ie (3,) the Earth rate compensated at the start

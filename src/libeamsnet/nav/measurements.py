@@ -158,13 +158,13 @@ def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, e
             h[k] = A[i, 0] * J[0, k] + A[i, 1] * J[1, k] + A[i, 2] * J[2, k]
         y_hat = A[i, 0] * vb[0] + A[i, 1] * vb[1] + A[i, 2] * vb[2] + err[0]
         if augmented and not np.isnan(var[i]) and err[3] != 1.0:  # y = H v + b + e_i + n: its own error e_i
-            st.h[n_nav + i] = 1.0
+            h[n_nav + i] = 1.0
             y_hat += st.pb[i]
         if augmented and not np.isnan(var[i]) and err[3] != 0.0:  # + A_i C^T d: the NED error d
             o = ned_offset(err[3])
             for k in range(2):
                 g = A[i, 0] * st.C[k, 0] + A[i, 1] * st.C[k, 1] + A[i, 2] * st.C[k, 2]
-                st.h[n_nav + o + k] = g
+                h[n_nav + o + k] = g
                 y_hat += g * st.pb[o + k]
         nu, s, applied = scalar_update(st, y - y_hat, r, err[2])
         out[INNOV + i] = nu
