@@ -250,3 +250,4 @@ optuna:                          # hyperparameter studies: libeamsnet tune (docs
     scheduler: [none, cosine]                             # train.scheduler
     norm: [none, layer]                                   # model.norm: LayerNorm before each hidden ReLU
     stats_clip: null                                      # model.stats_clip, e.g. [0.0, 0.01] on real data
+    stats_log: [true, false]                              # model.stats_log: the statistics' stds as their log

@@ -7,7 +7,11 @@ last hidden layer. The variants are the default recipe (``models.config.RECIPES[
 choice changed at a time (in two rounds, see ``ROUND1``), plus the paper recipe.
 
 Usage: python bench/recipe_ablation.py [--windows data/windows] [--variants default,paper,...]
-       [--epochs N] [--out bench/results/recipe_ablation.json]
+       [--epochs N] [--seeds 0,1,2] [--out bench/results/recipe_ablation.json]
+
+With ``--seeds`` every variant is trained once per ``train.seed`` and stored with its per-seed scores and,
+under ``val``, the per-pattern median over the seeds (a choice between recipes should not rest on one
+seed's luck: README, "Seed to seed").
 """
 
 from __future__ import annotations
@@ -67,14 +71,25 @@ ROUND2 = {  # the base is round 1's "no-dropout"
     "no-dropout+lr-7e-4": ({}, {"lr": 7e-4}),
     "no-dropout+lr-1e-3+warmup-3": ({}, {"lr": 1e-3, "warmup_epochs": 3.0}),
 }
+# Round 3, three seeds each (--seeds 0,1,2), one change at a time to today's default ("no-stats-log").
+# A change is adopted only if its seed-median validation RMSE / linear over the seven observable patterns
+# is lower AND no seed breaks a mark the base meets on validation (fore/aft <= MMSE among them). stats-log
+# is better on the seven (every seed) but puts seed 0's fore/aft networks above MMSE: not adopted.
+ROUND3 = {
+    "no-stats-log": ({"stats_log": False}, {}),  # the base of round 3 = today's default
+    "stats-log": ({"stats_log": True}, {}),  # the stds' log, then all 36 statistics standardised
+    "stats-log+wd-1e-3": ({"stats_log": True}, {"weight_decay": 1e-3}),
+    "stats-log+lr-7e-4": ({"stats_log": True}, {"lr": 7e-4}),
+}
 # name -> (model changes, train changes) on top of the default recipe; None: the paper recipe as is
 EARLIER = {"lr": 2e-3, "warmup_epochs": 1.0}  # the train values both rounds' bases had
 VARIANTS = {**{k: ({"dropout": 0.1, **m}, {**EARLIER, **t}) for k, (m, t) in ROUND1.items()}, "paper": None,
-            **{k: (m, {**EARLIER, **t}) for k, (m, t) in ROUND2.items()}, "default": ({}, {})}
+            **{k: (m, {**EARLIER, **t}) for k, (m, t) in ROUND2.items()}, "default": ({}, {}),
+            **ROUND3}
 
 
-def configs(name: str, epochs: int | None) -> tuple[ModelConfig, TrainConfig]:
-    speed = {"progress_bar": False}
+def configs(name: str, epochs: int | None, seed: int | None = None) -> tuple[ModelConfig, TrainConfig]:
+    speed = {"progress_bar": False, **({} if seed is None else {"seed": seed})}
     if VARIANTS[name] is None:
         m, t = ModelConfig(), TrainConfig(**speed)
     else:
@@ -114,28 +129,48 @@ def main() -> None:
     ap.add_argument("--windows", default="data/windows")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--epochs", type=int, default=None, help="override every variant's epochs (a quick look)")
+    ap.add_argument("--seeds", default=None, help="comma-separated train.seed values: per-seed runs and medians")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "recipe_ablation.json"))
     a = ap.parse_args()
     windows = Path(a.windows)
     results = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {"variants": {}}
+    seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [None]
     for name in a.variants.split(","):
-        m, t = configs(name, a.epochs)
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            tm = train_patterns(list(PATTERN_NAMES), m, t, windows, TrainOutputs.in_root(tmp, list(PATTERN_NAMES)))
-            seconds = time.perf_counter() - t0
-            val = score(windows, Path(tmp), list(PATTERN_NAMES))
-        for p in val:
-            val[p].update(dead_last=tm[p]["dead_fraction_last_layer"], best_epoch=tm[p]["best_epoch"],
-                          epochs_run=tm[p]["epochs_run"])
-        results["variants"][name] = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t),
-                                     "seconds": round(seconds, 1), "val": val}
-        ratio = np.mean([val[p]["rmse"] / val[p]["linear_rmse"] for p in val])
-        print(f"{name:18s} {seconds:6.0f} s  mean val RMSE / linear {ratio:.3f}  " +
-              " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val), flush=True)
+        runs = {}
+        for seed in seeds:
+            m, t = configs(name, a.epochs, seed)
+            runs[t.seed] = run_variant(m, t, windows)
+            val = runs[t.seed]["val"]
+            ratio = np.mean([val[p]["rmse"] / val[p]["linear_rmse"] for p in val])
+            print(f"{name:18s} seed {t.seed} {runs[t.seed]['seconds']:6.0f} s  mean val RMSE / linear {ratio:.3f}  "
+                  + " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val), flush=True)
+        entry = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t)}
+        if a.seeds:
+            entry.update(seeds=runs, val=median_over_seeds([r["val"] for r in runs.values()]))
+        else:
+            entry.update(runs[t.seed])
+        results["variants"][name] = entry
         results["command"] = "python bench/recipe_ablation.py " + " ".join(
-            f"--{k} {v}" for k, v in (("windows", a.windows), ("epochs", a.epochs)) if v)
+            f"--{k} {v}" for k, v in (("windows", a.windows), ("epochs", a.epochs), ("seeds", a.seeds)) if v)
         write_json(a.out, results)
+
+
+def run_variant(m: ModelConfig, t: TrainConfig, windows: Path) -> dict:
+    """Train the ten patterns as one stack, score them on validation: {"seconds", "val": pattern -> scores}."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        tm = train_patterns(list(PATTERN_NAMES), m, t, windows, TrainOutputs.in_root(tmp, list(PATTERN_NAMES)))
+        seconds = time.perf_counter() - t0
+        val = score(windows, Path(tmp), list(PATTERN_NAMES))
+    for p in val:
+        val[p].update(dead_last=tm[p]["dead_fraction_last_layer"], best_epoch=tm[p]["best_epoch"],
+                      epochs_run=tm[p]["epochs_run"])
+    return {"seconds": round(seconds, 1), "val": val}
+
+
+def median_over_seeds(vals: list[dict]) -> dict:
+    """Per pattern and score, the median over the seeds' validation scores."""
+    return {p: {k: float(np.median([v[p][k] for v in vals])) for k in vals[0][p]} for p in vals[0]}
 
 
 if __name__ == "__main__":

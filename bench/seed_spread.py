@@ -2,7 +2,7 @@
 several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed and pattern.
 
     python bench/seed_spread.py [--seed 0 --seed 1 --seed 2] [--windows data/windows] [--params params.yaml]
-                                [--real] [--out bench/results/seed_spread.json]
+                                [--set model.stats_log=true ...] [--real] [--out bench/results/seed_spread.json]
 
 Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
@@ -35,8 +35,9 @@ FORE_AFT = ["missing-2-4", "missing-1-2-4", "missing-2-3-4"]
 REAL_SIX = ["missing-1-3", "missing-2-4", "missing-1-2-3", "missing-1-2-4", "missing-1-3-4", "missing-2-3-4"]
 
 
-def run_seed(seed: int, windows: Path, params: Path, tmp: Path) -> dict:
-    sets = ["--params", str(params), "--set", f"train.seed={seed}", "--set", "tracking.enabled=false", "--set", "train.progress_bar=false"]
+def run_seed(seed: int, windows: Path, params: Path, tmp: Path, extra: list[str] = ()) -> dict:
+    sets = ["--params", str(params), "--set", f"train.seed={seed}", "--set", "tracking.enabled=false", "--set", "train.progress_bar=false",
+            *[x for kv in extra for x in ("--set", kv)]]
     d = tmp / f"seed{seed}"
     steps = [[sys.executable, "pipelines/train.py", "--windows", str(windows), "--out", str(d / "models"),
               "--metrics", str(d / "train.json"), *sets],
@@ -71,6 +72,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, action="append", default=None)
     ap.add_argument("--windows", default="data/windows")
     ap.add_argument("--params", default="params.yaml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="params override for every seed's train and evaluate (e.g. model.stats_log=true)")
     ap.add_argument("--real", action="store_true", help="report the real-data (A-KIT) marks of #11")
     ap.add_argument("--out", default=str(ROOT / "bench/results/seed_spread.json"))
     a = ap.parse_args()
@@ -79,7 +82,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         per_seed = {}
         for s in seeds:
-            per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), Path(tmp))
+            per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), Path(tmp), a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
               for p in OBSERVABLE + FORE_AFT}

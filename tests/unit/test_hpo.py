@@ -145,12 +145,21 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
     assert sp.pool == [1, 5, 10] and sp.scheduler == ["none", "cosine"] and sp.norm == ["none", "layer"]
     fixed = {"model.norm": "layer", "train.lr": 1e-3, "train.weight_decay": 1e-5, "model.dropout": 0.1, "train.batch_size": 64,
              "model.conv_filters": 6, "train.optimizer": "adamw", "model.normalize": True, "model.stats": True,
-             "model.skip": False, "model.pool": 10, "train.scheduler": "cosine",
+             "model.skip": False, "model.pool": 10, "train.scheduler": "cosine", "model.stats_log": True,
              "model.hidden.0": 256, "model.hidden.1": 128, "model.hidden.2": 64}
     sample = space.suggest(optuna.trial.FixedTrial(fixed), sp)
     assert sample["train.skip_init"] == "default" and sample["model.pool"] == 10
     m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge"), epochs=3)
     assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats and m.norm == "layer"
+    assert sp.stats_log is None and "model.stats_log" not in sample  # needs model.stats: tuned where asked
+    logs = hcfg.SearchSpace(stats_log=[True, False])
+    m = space.apply_sample(space.suggest(optuna.trial.FixedTrial(fixed), logs), ModelConfig(), TrainConfig())[0]
+    assert m.stats_log and m.stats  # sampled with the statistics branch; off without it
+    no_stats = space.suggest(optuna.trial.FixedTrial({**fixed, "model.stats": False}), logs)
+    assert no_stats["model.stats_log"] is False and not space.apply_sample(no_stats, ModelConfig(), TrainConfig())[0].stats_log
+    # the best-parameters file (from Optuna's raw trial.params) implies the same values as the trial
+    best = space.sample_from_params({**fixed, "model.stats": False})
+    assert best["model.stats_log"] is False and best["train.skip_init"] == "default" and best["model.hidden"] == [256, 128, 64]
     with pytest.raises(ConfigError, match="norm"):
         hcfg.SearchSpace(norm=["none", "batch"]).check()
     # model.stats_clip: not in the default space; when tuned, 0 without the statistics branch

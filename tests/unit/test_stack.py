@@ -72,6 +72,7 @@ STACK_CFGS = {
     "default": TINY_DEFAULT,
     "layernorm": dataclasses.replace(TINY_DEFAULT, norm="layer"),
     "pool-fuse-clip": dataclasses.replace(TINY_DEFAULT, pool=4, fuse_beams=True, stats_clip=0.1, activation="gelu"),
+    "stats-log": dataclasses.replace(TINY_DEFAULT, stats_log=True),
 }
 
 
@@ -84,7 +85,7 @@ def stacked_pair(cfg, fast_dropout=True, norm=(None, None)):
         net = LiBeamsNet(cfg, get_pattern(p))
         if nm is not None:
             net.set_normalization(nm)
-        if cfg.stats_clip:
+        if cfg.scales_stats():
             net.set_stats_scaling(fit_acc, fit_gyro)  # the same training windows: shared scaling
         if fast_dropout:
             use_fast_dropout(net)

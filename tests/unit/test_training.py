@@ -99,8 +99,31 @@ def test_stats_clip_clips_and_standardises_the_statistics():
         ModelConfig(stats_clip=0.05).check()  # needs the statistics branch
 
 
-def test_a_network_trained_with_stats_clip_keeps_its_scaling(windows, tmp_path):
-    model = ModelConfig(hidden=[32, 16], normalize=True, stats=True, skip=True, stats_clip=0.05)
+def test_stats_log_takes_the_log_of_the_stds_and_standardises_without_clipping():
+    """model.stats_log: columns 6-11 become log(std) (the other 30 statistics unchanged), all 36
+    standardised on the fitting windows; a window far outside their range is not clipped."""
+    from libeamsnet.models.net import LOG_EPS, window_stats
+
+    p = get_pattern(PATTERN)
+    g = torch.Generator().manual_seed(1)
+    acc, gyro = torch.randn(200, 3, 100, generator=g), 0.1 * torch.randn(200, 3, 100, generator=g)
+    raw, logged = window_stats(acc, gyro), window_stats(acc, gyro, log_std=True)
+    torch.testing.assert_close(logged[:, 6:12], torch.log(raw[:, 6:12] + LOG_EPS))
+    assert torch.equal(logged[:, :6], raw[:, :6]) and torch.equal(logged[:, 12:], raw[:, 12:])
+    net = LiBeamsNet(ModelConfig(stats=True, skip=True, stats_log=True), p)
+    net.set_stats_scaling(acc, gyro)
+    z = net.scaled_stats(logged).double()
+    assert torch.allclose(z.mean(0), torch.zeros(z.shape[1], dtype=z.dtype), atol=1e-5)
+    assert torch.allclose(z.std(0, unbiased=False), torch.ones(z.shape[1], dtype=z.dtype), atol=1e-4)
+    far = net.scaled_stats(window_stats(acc[:1] * 100.0, gyro[:1], log_std=True))
+    assert (far[0, 6:9] > z[:, 6:9].max(0).values.float() + 1.0).all()  # extrapolated, not clipped
+    with pytest.raises(ConfigError, match="stats_log"):
+        ModelConfig(stats_log=True).check()  # needs the statistics branch
+
+
+@pytest.mark.parametrize("scaling", [{"stats_clip": 0.05}, {"stats_log": True}], ids=["clip", "log"])
+def test_a_network_trained_with_scaled_stats_keeps_its_scaling(windows, tmp_path, scaling):
+    model = ModelConfig(hidden=[32, 16], normalize=True, stats=True, skip=True, **scaling)
     train(PATTERN, model, cfg(epochs=1, skip_init="ridge"), windows, tmp_path / "m")
     net = load_model(tmp_path / "m" / "model.ckpt", PATTERN)
     from libeamsnet.data.datamodule import load_window_tensors as load_windows
@@ -110,7 +133,8 @@ def test_a_network_trained_with_stats_clip_keeps_its_scaling(windows, tmp_path):
     ref.load_state_dict(net.state_dict())
     ref.set_stats_scaling(tr["acc"], tr["gyro"])  # refitted on the training split: what training stored
     for k in ("stats_lo", "stats_hi", "stats_mean", "stats_std"):
-        assert torch.isfinite(getattr(net, k)).all()
+        if model.stats_clip or k in ("stats_mean", "stats_std"):  # stats_log alone: no clip, bounds at +-inf
+            assert torch.isfinite(getattr(net, k)).all()
         torch.testing.assert_close(getattr(net, k), getattr(ref, k))
 
 

@@ -61,6 +61,8 @@ class SearchSpace:
     # model.stats_clip (the statistics clipped to their training quantiles): not tuned by default; e.g.
     # [0.0, 0.01] on real data (docs/training.md: better on A-KIT, worse on the simulated day shift)
     stats_clip: list[float] | None = None
+    # model.stats_log (the stds' log): null here, as it needs model.stats; params.yaml tunes it beside stats
+    stats_log: list[bool] | None = None
 
     def check(self) -> None:
         for name in ("lr", "weight_decay", "dropout"):
@@ -78,7 +80,7 @@ class SearchSpace:
             require(0.0 <= self.dropout.low and self.dropout.high < 1.0, "dropout",
                     f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]")
         for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler", "norm",
-                     "stats_clip"):
+                     "stats_clip", "stats_log"):
             choices = getattr(self, name)
             if choices is not None:
                 require(len(choices) >= 1, name, "empty list of choices (use null to keep the params.yaml value)")

@@ -32,17 +32,22 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
                          ("train.optimizer", space.optimizer), ("model.normalize", space.normalize),
                          ("model.stats", space.stats), ("model.skip", space.skip), ("model.pool", space.pool),
                          ("train.scheduler", space.scheduler), ("model.norm", space.norm),
-                         ("model.stats_clip", space.stats_clip)):
+                         ("model.stats_clip", space.stats_clip), ("model.stats_log", space.stats_log)):
         if choices is not None:
             out[key] = trial.suggest_categorical(key, list(choices))
-    if out.get("model.stats") is False and "model.stats_clip" in out:
-        out["model.stats_clip"] = 0.0  # nothing to clip without the statistics branch
-    if out.get("model.skip") is False:
-        out["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
     if space.hidden is not None:
         out["model.hidden"] = [int(trial.suggest_categorical(f"model.hidden.{i}", list(c)))
                                for i, c in enumerate(space.hidden)]
-    return out
+    return consistent(out)
+
+
+def consistent(sample: dict[str, Any]) -> dict[str, Any]:
+    """The values a sample implies (in place): a trial and its best-parameters file train the same."""
+    if sample.get("model.stats") is False:  # nothing to clip or log without the statistics branch
+        sample.update({k: v for k, v in (("model.stats_clip", 0.0), ("model.stats_log", False)) if k in sample})
+    if sample.get("model.skip") is False:
+        sample["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
+    return sample
 
 
 def apply_sample(sample: dict[str, Any], model_cfg, train_cfg, **train_fixed):
@@ -63,7 +68,8 @@ def apply_sample(sample: dict[str, Any], model_cfg, train_cfg, **train_fixed):
 
 
 def sample_from_params(params: dict[str, Any]) -> dict[str, Any]:
-    """Optuna's ``trial.params`` (``model.hidden.0`` ...) -> dotted params.yaml keys (``model.hidden``)."""
+    """Optuna's ``trial.params`` (``model.hidden.0`` ...) -> dotted params.yaml keys (``model.hidden``),
+    with the values the sample implies (``consistent``), as the trial trained."""
     out: dict[str, Any] = {}
     hidden: dict[int, int] = {}
     for key, value in params.items():
@@ -73,7 +79,7 @@ def sample_from_params(params: dict[str, Any]) -> dict[str, Any]:
             out[key] = value
     if hidden:
         out["model.hidden"] = [hidden[i] for i in sorted(hidden)]
-    return out
+    return consistent(out)
 
 
 # ---------------------------------------------------------------------------------- best params

@@ -104,6 +104,13 @@ class ModelConfig:
     # > 0: the statistics branch's features clipped to their [q, 1 - q] quantiles on the training split,
     # then standardised (the stds are heavy-tailed on real data: docs/training.md); 0: as computed
     stats_clip: float = 0.0
+    # the statistics' stds as log(std), then all 36 standardised with training-split statistics (never
+    # clipped): vibration levels are multiplicative, so their log is additive and not heavy-tailed
+    stats_log: bool = False
+
+    def scales_stats(self) -> bool:
+        """Whether the statistics are standardised with buffers fitted on the training split."""
+        return self.stats and (self.stats_clip > 0 or self.stats_log)
 
     def check(self) -> None:
         require(self.norm in NORMS, "norm", f"must be one of {list(NORMS)}, got {self.norm!r}")
@@ -119,6 +126,7 @@ class ModelConfig:
         require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout}")
         require(0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0), "stats_clip",
                 f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}")
+        require(self.stats or not self.stats_log, "stats_log", "needs stats: true (it transforms the statistics branch)")
 
 
 # train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the

@@ -31,15 +31,23 @@ from .config import ModelConfig
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU, "elu": nn.ELU}
 N_SUB = 4  # sub-windows of the statistics branch
 N_STATS = 6 * (2 + N_SUB)
+LOG_EPS = 1e-6  # of a standardised channel's std: far below any IMU's noise floor
 
 
-def window_stats(acc: torch.Tensor, gyro: torch.Tensor, n_sub: int = N_SUB) -> torch.Tensor:
-    """(B, 3, W) acc and gyro -> (B, 6 (2 + n_sub)): per channel the mean, the std and the means of
-    ``n_sub`` equal sub-windows minus the mean (the trend within the window)."""
+def stats_of(cfg: ModelConfig, acc: torch.Tensor, gyro: torch.Tensor) -> torch.Tensor:
+    """The statistics branch's raw features of standardised windows, as ``cfg`` asks for them."""
+    return window_stats(acc, gyro, log_std=cfg.stats_log)
+
+
+def window_stats(acc: torch.Tensor, gyro: torch.Tensor, n_sub: int = N_SUB, log_std: bool = False) -> torch.Tensor:
+    """(B, 3, W) acc and gyro -> (B, 6 (2 + n_sub)): per channel the mean, the std (its log with
+    ``log_std``) and the means of ``n_sub`` equal sub-windows minus the mean (the trend within the window)."""
     x = torch.cat([acc, gyro], dim=1)  # (B, 6, W)
     mean = x.mean(dim=2)
     # two-pass population std: the same number as x.std(unbiased=False), ~4x faster on the CPU
     std = (x - mean[:, :, None]).square().mean(dim=2).sqrt()
+    if log_std:  # a vibration level is multiplicative (mounting, speed^k): additive in log, no heavy tail
+        std = torch.log(std + LOG_EPS)
     w = x.shape[2] - x.shape[2] % n_sub
     sub = x[:, :, :w].reshape(x.shape[0], 6, n_sub, w // n_sub).mean(dim=3) - mean[:, :, None]
     return torch.cat([mean, std, sub.flatten(1)], dim=1)
@@ -57,8 +65,8 @@ def standardised(cfg: ModelConfig, buf: dict, acc: torch.Tensor, gyro: torch.Ten
 
 
 def scale_stats(cfg: ModelConfig, buf: dict, stats: torch.Tensor) -> torch.Tensor:
-    """The statistics as the network uses them: clipped and standardised with ``stats_clip``'s buffers."""
-    if not cfg.stats_clip:
+    """The statistics as the network uses them: clipped and standardised with the fitted buffers."""
+    if not cfg.scales_stats():
         return stats
     return (torch.clamp(stats, buf["stats_lo"], buf["stats_hi"]) - buf["stats_mean"]) / buf["stats_std"]
 
@@ -88,7 +96,7 @@ class LiBeamsNet(nn.Module):
         self.register_buffer("gyro_std", torch.ones(1, 3, 1))
         self.register_buffer("beams_mean", torch.zeros(1, n_avail))
         self.register_buffer("beams_std", torch.ones(1, n_avail))
-        if cfg.stats and cfg.stats_clip > 0:  # identity until set_stats_scaling()
+        if cfg.scales_stats():  # identity until set_stats_scaling()
             self.register_buffer("stats_lo", torch.full((1, N_STATS), -torch.inf))
             self.register_buffer("stats_hi", torch.full((1, N_STATS), torch.inf))
             self.register_buffer("stats_mean", torch.zeros(1, N_STATS))
@@ -119,11 +127,15 @@ class LiBeamsNet(nn.Module):
 
     @torch.no_grad()
     def set_stats_scaling(self, acc: torch.Tensor, gyro: torch.Tensor) -> None:
-        """Fit ``stats_clip``'s buffers on the training windows (physical units, as forward takes them)."""
+        """Fit the statistics' buffers on the training windows (physical units, as forward takes them):
+        the [q, 1 - q] quantiles for ``stats_clip`` = q (no clip at q = 0), then mean and std."""
         acc, gyro, _ = self.normalized(acc, gyro)
-        s = window_stats(acc, gyro).double()
+        s = stats_of(self.cfg, acc, gyro).double()
         q = self.cfg.stats_clip
-        lo, hi = torch.quantile(s, q, dim=0), torch.quantile(s, 1 - q, dim=0)
+        if q > 0:
+            lo, hi = torch.quantile(s, q, dim=0), torch.quantile(s, 1 - q, dim=0)
+        else:  # stats_log alone: standardised, never clipped (slow days lie outside the fast days' range)
+            lo, hi = torch.full_like(s[0], -torch.inf), torch.full_like(s[0], torch.inf)
         c = torch.clamp(s, lo, hi)
         std = c.std(dim=0, unbiased=False)
         self.stats_lo.copy_(lo.view(1, -1))
@@ -141,7 +153,7 @@ class LiBeamsNet(nn.Module):
         b = acc.shape[0]
         feats = [z[:b].flatten(1), z[b:].flatten(1)]
         if self.cfg.stats:
-            stats = self.scaled_stats(window_stats(acc, gyro))
+            stats = self.scaled_stats(stats_of(self.cfg, acc, gyro))
             feats.append(stats)
         if self.cfg.fuse_beams:
             feats.append(beams)

@@ -18,10 +18,10 @@ ALPHAS = tuple(float(a) for a in np.logspace(-4, 2, 13))
 @torch.no_grad()
 def skip_inputs(net, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor) -> torch.Tensor:
     """What the network's skip path takes: [normalised beams, statistics of the normalised IMU]."""
-    from .net import window_stats
+    from .net import stats_of
 
     acc, gyro, beams = net.normalized(acc, gyro, beams)
-    return torch.cat([beams, net.scaled_stats(window_stats(acc, gyro))], dim=1) if net.cfg.stats else beams
+    return torch.cat([beams, net.scaled_stats(stats_of(net.cfg, acc, gyro))], dim=1) if net.cfg.stats else beams
 
 
 def _solve(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:

@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .components.dropout import FastDropout
-from .net import LiBeamsNet, scale_stats, standardised, window_stats
+from .net import LiBeamsNet, scale_stats, standardised, stats_of
 
 SHARED_BUFFERS = ("acc_mean", "acc_std", "gyro_mean", "gyro_std", "stats_lo", "stats_hi", "stats_mean", "stats_std")
 
@@ -76,7 +76,7 @@ def forward(base: LiBeamsNet, params: dict[str, torch.Tensor], weights_t: dict[s
     k = beams.shape[0]
     feats = [_conv_features(base, params["conv.weight"], params["conv.bias"], acc, gyro)]
     if cfg.stats:
-        stats = scale_stats(cfg, buf, window_stats(acc, gyro))
+        stats = scale_stats(cfg, buf, stats_of(cfg, acc, gyro))
         stats = stats.expand(k, *stats.shape)
         feats.append(stats)
     if cfg.fuse_beams:

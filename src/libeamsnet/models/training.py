@@ -210,7 +210,8 @@ def save_model_checkpoint(path: Path, key: str, module, state: dict) -> None:
 
 
 def _fit_stats_scaling(module, dm) -> None:
-    """model.stats_clip: every network's statistics scaling from the training windows (net.set_stats_scaling)."""
+    """model.stats_clip / stats_log: every network's statistics scaling from the training windows
+    (net.set_stats_scaling)."""
     acc, gyro = dm.split("train").tensors[:2]
     for p in module.keys:
         net = module.net(p)
@@ -291,7 +292,7 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         tune_malloc()
     pl.seed_everything(train_cfg.seed, workers=True, verbose=False)
     module = StackModule(**hp)
-    if model_cfg.stats_clip > 0 and ckpt_path is None:
+    if model_cfg.scales_stats() and ckpt_path is None:
         _fit_stats_scaling(module, dm)
     if train_cfg.skip_init == "ridge" and ckpt_path is None:
         _ridge_start(module, dm, model_cfg)
