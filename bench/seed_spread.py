@@ -2,7 +2,8 @@
 several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed and pattern.
 
     python bench/seed_spread.py [--seed 0 --seed 1 --seed 2] [--windows data/windows] [--params params.yaml]
-                                [--set model.stats_log=true ...] [--real] [--out bench/results/seed_spread.json]
+                                [--set model.stats_log=true ...] [--keep DIR] [--real]
+                                [--out bench/results/seed_spread.json]
 
 Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
@@ -74,15 +75,18 @@ def main() -> None:
     ap.add_argument("--params", default="params.yaml")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="params override for every seed's train and evaluate (e.g. model.stats_log=true)")
+    ap.add_argument("--keep", default=None, metavar="DIR",
+                    help="keep each seed's models and metrics in DIR/seed<N> (bench/issue11_table.py reads them)")
     ap.add_argument("--real", action="store_true", help="report the real-data (A-KIT) marks of #11")
     ap.add_argument("--out", default=str(ROOT / "bench/results/seed_spread.json"))
     a = ap.parse_args()
     seeds = a.seed or [0, 1, 2]
     windows = Path(a.windows).resolve()
     with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(a.keep).resolve() if a.keep else Path(tmp)
         per_seed = {}
         for s in seeds:
-            per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), Path(tmp), a.set)
+            per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
               for p in OBSERVABLE + FORE_AFT}
