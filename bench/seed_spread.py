@@ -8,7 +8,8 @@ several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed
 Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
 references — MMSE, linear, LS-4 — do not depend on the seed). Written per seed and pattern: the test
-RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; and per
+RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; under
+``ensemble`` the same for the seeds' networks averaged (their mean velocity per window); and per
 seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
 ≤ 0.85 x MMSE, gap ≥ 1.15; with ``--real``, the real-data marks instead: ≤ 0.85 x MMSE and gap ≥ 1.15
 on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Seed 0 is the pipeline's own (params.yaml): its row should equal
@@ -25,7 +26,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from libeamsnet.io import write_json
+from libeamsnet.physics.metrics import speed_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 OBSERVABLE = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-3-4", "missing-1-2-3",
@@ -54,6 +58,20 @@ def run_seed(seed: int, windows: Path, params: Path, tmp: Path, extra: list[str]
         m = t["model"]["rmse"]
         out[p] = {"rmse": m, "over_linear": m / t["linear"]["rmse"], "over_mmse": m / t["mmse"]["rmse"],
                   "imu_gap": t["imu_ablation"]["rmse"] / m}
+    return out
+
+
+def ensemble(folder: Path, seeds: list[int]) -> dict:
+    """The seeds' networks as one ensemble: per pattern the test RMSE of their mean velocity (each seed's
+    est/<pattern>.npz from the evaluate stage) and its ratios, and the mean of the members' RMSEs."""
+    out = {}
+    for p in OBSERVABLE + FORE_AFT:
+        est = [np.load(folder / f"seed{s}" / "est" / f"{p}.npz") for s in seeds]
+        v = est[0]["v_ref"]
+        rmse = speed_metrics(v, np.mean([e["v_model"] for e in est], axis=0))["rmse"]
+        out[p] = {"rmse": rmse, "over_linear": rmse / speed_metrics(v, est[0]["v_linear"])["rmse"],
+                  "over_mmse": rmse / speed_metrics(v, est[0]["v_mmse"])["rmse"],
+                  "members_mean_rmse": float(np.mean([speed_metrics(v, e["v_model"])["rmse"] for e in est]))}
     return out
 
 
@@ -88,12 +106,16 @@ def main() -> None:
         for s in seeds:
             per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
+        ens = ensemble(folder, seeds)
+    print("the seeds' mean velocity, per pattern: " + ", ".join(f"{p[8:]} {e['over_linear']:.3f}" for p, e in ens.items())
+          + " x linear")
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
               for p in OBSERVABLE + FORE_AFT}
     summary = {p: {k: {"min": min(v), "median": statistics.median(v), "max": max(v)} for k, v in d.items()}
                for p, d in spread.items()}
     result = {"command": " ".join(["python", "bench/seed_spread.py", *sys.argv[1:]]), "seeds": seeds,
-              "marks_per_seed": {s: marks(r, a.real) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed}
+              "marks_per_seed": {s: marks(r, a.real) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed,
+              "ensemble": ens}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)  # temp file, then rename
