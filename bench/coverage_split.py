@@ -1,0 +1,107 @@
+"""Diagnostic for #11 (docs/training.md, "Coverage"): is the day shift a matter of what the training
+days cover? The test split is never read.
+
+The validation day has three missions (6: slow, 7, 8). Two window sets, both judged on mission 8
+(held out; never trained on, never used for early stopping), both early-stopping on mission 6:
+
+* ``base``: the pipeline's training days as training split;
+* ``plus``: the same plus mission 7 (a slower regime than any training day).
+
+Each is trained and evaluated over three seeds (``bench/seed_spread.py``: the pipeline's train and
+evaluate stages, tracking off; the ``linear`` reference is fitted on the same training split as the
+network, so the ratio to it stays a like-for-like comparison). First, without training, the ridge
+reference alone: fitted on the training days, and on them plus the two other validation missions,
+each validation mission held out in turn.
+
+Usage: python bench/coverage_split.py [--windows data/windows] [--work /tmp/coverage]
+       [--out bench/results/coverage_split.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from libeamsnet.data.windows import load_windows
+from libeamsnet.evaluation.linear import fit_ridge_reference
+from libeamsnet.io import save_npz, write_json
+from libeamsnet.patterns import PATTERN_NAMES, get_pattern
+from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+from libeamsnet.physics.metrics import speed_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+KEYS = ("acc", "gyro", "v", "beams_ref", "beams_meas", "time", "mission")
+EARLY_STOP, EVAL, ADDED = 6, 8, 7  # validation missions: early stopping, the held-out judge, the one added
+
+
+def subset(d: dict, missions) -> dict:
+    keep = np.isin(d["mission"], list(missions))
+    return {k: v[keep] for k, v in d.items()}
+
+
+def joined(a: dict, b: dict) -> dict:
+    return {k: np.concatenate([a[k], b[k]]) for k in a}
+
+
+def mean_speed(d: dict) -> float:
+    return float(np.linalg.norm(d["v"], axis=1).mean())
+
+
+def ridge_probe(train: dict, val: dict) -> dict:
+    """Per held-out validation mission: the ridge reference's RMSE fitted on the training days (alpha
+    chosen on the other two missions) and refitted with those two missions added (the same alpha)."""
+    H = beam_matrix(SynthesizeConfig().tilt_deg)
+    out = {}
+    for hold in np.unique(val["mission"]).tolist():
+        rest, judge = subset(val, set(np.unique(val["mission"]).tolist()) - {hold}), subset(val, [hold])
+        more = joined(train, rest)
+        row = {"speed_mps": mean_speed(judge)}
+        for name in PATTERN_NAMES:
+            p = get_pattern(name)
+            ref = fit_ridge_reference(p, train, rest, H)
+            refit = fit_ridge_reference(p, more, rest, H, alphas=(ref.alpha,))
+            rmse = [speed_metrics(judge["v"].astype(float), r.velocity(judge, H))["rmse"] for r in (ref, refit)]
+            row[name] = {"train_days": rmse[0], "plus_two_missions": rmse[1], "ratio": rmse[1] / rmse[0]}
+        out[str(hold)] = row
+    return out
+
+
+def write_set(folder: Path, splits: dict, norm: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, d in splits.items():
+        save_npz(folder / f"{name}.npz", **d)
+    shutil.copy(norm, folder / "norm.json")  # the training days' normalisation, as the pipeline's
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", default="data/windows")
+    ap.add_argument("--work", default="/tmp/coverage", help="where the two window sets and their runs go")
+    ap.add_argument("--out", default=str(ROOT / "bench/results/coverage_split.json"))
+    a = ap.parse_args()
+    src, work = Path(a.windows), Path(a.work)
+    train, val = (load_windows(src / f"{s}.npz", 100, KEYS) for s in ("train", "val"))
+    result = {"command": " ".join(["python", "bench/coverage_split.py", *sys.argv[1:]]),
+              "ridge_probe": ridge_probe(train, val), "sets": {}}
+    for name, tr in (("base", train), ("plus", joined(train, subset(val, [ADDED])))):
+        folder = work / name
+        write_set(folder, {"train": tr, "val": subset(val, [EARLY_STOP]), "test": subset(val, [EVAL])},
+                  src / "norm.json")
+        out = work / f"{name}.json"
+        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--out", str(out)],
+                       cwd=ROOT, check=True)
+        spread = json.loads(out.read_text())
+        result["sets"][name] = {"n_train": len(tr["v"]), "train_speed_mps": mean_speed(tr),
+                                "per_seed": spread["per_seed"], "marks_per_seed": spread["marks_per_seed"]}
+    write_json(a.out, result)
+    print(f"({a.out})")
+
+
+if __name__ == "__main__":
+    main()
