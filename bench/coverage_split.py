@@ -5,7 +5,10 @@ The validation day has three missions (6: slow, 7, 8). Two window sets, both jud
 (held out; never trained on, never used for early stopping), both early-stopping on mission 6:
 
 * ``base``: the pipeline's training days as training split;
-* ``plus``: the same plus mission 7 (a slower regime than any training day).
+* ``plus``: the same plus mission 7 (a slower regime than any training day);
+* ``val67`` and ``val67_refit``: the training days, early stopping on missions 6 and 7, without and
+  with ``train.refit_skip`` (the skip path refitted on train + those two missions after training): the
+  pipeline's refit, judged on a mission it never saw.
 
 Each is trained and evaluated over three seeds (``bench/seed_spread.py``: the pipeline's train and
 evaluate stages, tracking off; the ``linear`` reference is fitted on the same training split as the
@@ -14,7 +17,7 @@ reference alone: fitted on the training days, and on them plus the two other val
 each validation mission held out in turn.
 
 Usage: python bench/coverage_split.py [--windows data/windows] [--work /tmp/coverage]
-       [--out bench/results/coverage_split.json]
+       [--sets base,plus,val67,val67_refit] [--out bench/results/coverage_split.json]
 """
 
 from __future__ import annotations
@@ -83,23 +86,30 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", default="data/windows")
     ap.add_argument("--work", default="/tmp/coverage", help="where the two window sets and their runs go")
+    ap.add_argument("--sets", default="base,plus,val67,val67_refit", help="which window sets to train (the others "
+                    "are kept from --out)")
     ap.add_argument("--out", default=str(ROOT / "bench/results/coverage_split.json"))
     a = ap.parse_args()
     src, work = Path(a.windows), Path(a.work)
     train, val = (load_windows(src / f"{s}.npz", 100, KEYS) for s in ("train", "val"))
     result = {"command": " ".join(["python", "bench/coverage_split.py", *sys.argv[1:]]),
               "ridge_probe": ridge_probe(train, val), "sets": {}}
-    for name, tr in (("base", train), ("plus", joined(train, subset(val, [ADDED])))):
+    old = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {}
+    result["sets"] = old.get("sets", {})
+    stop_6, stop_67 = subset(val, [EARLY_STOP]), subset(val, [EARLY_STOP, ADDED])
+    sets = {"base": (train, stop_6, []), "plus": (joined(train, subset(val, [ADDED])), stop_6, []),
+            "val67": (train, stop_67, []), "val67_refit": (train, stop_67, ["--set", "train.refit_skip=true"])}
+    for name in a.sets.split(","):
+        tr, stop, extra = sets[name]
         folder = work / name
-        write_set(folder, {"train": tr, "val": subset(val, [EARLY_STOP]), "test": subset(val, [EVAL])},
-                  src / "norm.json")
+        write_set(folder, {"train": tr, "val": stop, "test": subset(val, [EVAL])}, src / "norm.json")
         out = work / f"{name}.json"
-        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--out", str(out)],
+        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--out", str(out), *extra],
                        cwd=ROOT, check=True)
         spread = json.loads(out.read_text())
-        result["sets"][name] = {"n_train": len(tr["v"]), "train_speed_mps": mean_speed(tr),
+        result["sets"][name] = {"n_train": len(tr["v"]), "train_speed_mps": mean_speed(tr), "settings": extra[1::2],
                                 "per_seed": spread["per_seed"], "marks_per_seed": spread["marks_per_seed"]}
-    write_json(a.out, result)
+        write_json(a.out, result)
     print(f"({a.out})")
 
 

@@ -9,7 +9,9 @@ Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and 
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
 references — MMSE, linear, LS-4 — do not depend on the seed). Written per seed and pattern: the test
 RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; under
-``ensemble`` the same for the seeds' networks averaged (their mean velocity per window); and per
+``ensemble`` the same for the seeds' networks averaged (their mean velocity per window); with
+``--set train.refit_skip=true`` under ``linear_trainval`` the linear reference refitted on train + val
+the same way (the like-for-like comparison for a refitted network); and per
 seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
 ≤ 0.85 x MMSE, gap ≥ 1.15; with ``--real``, the real-data marks instead: ≤ 0.85 x MMSE and gap ≥ 1.15
 on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Seed 0 is the pipeline's own (params.yaml): its row should equal
@@ -75,6 +77,25 @@ def ensemble(folder: Path, seeds: list[int]) -> dict:
     return out
 
 
+def linear_trainval(windows: Path) -> dict:
+    """With ``train.refit_skip``: the like-for-like reference, the ``linear`` ridge refitted on train +
+    val at the strength its train-only fit chose on val; per pattern its test RMSE."""
+    from libeamsnet.data.windows import load_windows
+    from libeamsnet.evaluation.linear import fit_ridge_reference
+    from libeamsnet.patterns import get_pattern
+    from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+
+    keys = ("acc", "gyro", "v", "beams_meas", "beams_ref")
+    tr, va, te = (load_windows(windows / f"{s}.npz", 100, keys) for s in ("train", "val", "test"))
+    both, H = {k: np.concatenate([tr[k], va[k]]) for k in keys}, beam_matrix(SynthesizeConfig().tilt_deg)
+    out = {}
+    for p in OBSERVABLE + FORE_AFT:
+        alpha = fit_ridge_reference(get_pattern(p), tr, va, H).alpha
+        ref = fit_ridge_reference(get_pattern(p), both, va, H, alphas=(alpha,))
+        out[p] = {"rmse": speed_metrics(te["v"].astype(np.float64), ref.velocity(te, H))["rmse"], "alpha": alpha}
+    return out
+
+
 def marks(rows: dict, real: bool = False) -> dict:
     if real:
         six, rest = [rows[p] for p in REAL_SIX], [r for p, r in rows.items() if p not in REAL_SIX]
@@ -107,6 +128,7 @@ def main() -> None:
             per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
         ens = ensemble(folder, seeds)
+    refit = linear_trainval(windows) if "train.refit_skip=true" in a.set else None
     print("the seeds' mean velocity, per pattern: " + ", ".join(f"{p[8:]} {e['over_linear']:.3f}" for p, e in ens.items())
           + " x linear")
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
@@ -115,7 +137,7 @@ def main() -> None:
                for p, d in spread.items()}
     result = {"command": " ".join(["python", "bench/seed_spread.py", *sys.argv[1:]]), "seeds": seeds,
               "marks_per_seed": {s: marks(r, a.real) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed,
-              "ensemble": ens}
+              "ensemble": ens, **({"linear_trainval": refit} if refit else {})}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)  # temp file, then rename

@@ -138,6 +138,52 @@ def test_a_network_trained_with_scaled_stats_keeps_its_scaling(windows, tmp_path
         torch.testing.assert_close(getattr(net, k), getattr(ref, k))
 
 
+def test_refit_skip_solves_the_ridge_of_the_mlp_residual():
+    """ridge_init.refit_skip: the skip path becomes the closed-form ridge of (targets - the MLP's part of
+    the output) on the skip inputs; every other weight is kept."""
+    from libeamsnet.models.ridge_init import refit_skip, skip_inputs
+
+    p = get_pattern(PATTERN)
+    torch.manual_seed(0)
+    net = LiBeamsNet(ModelConfig(hidden=[16, 8], stats=True, skip=True, init="torch"), p).eval()
+    g = torch.Generator().manual_seed(3)
+    acc, gyro = torch.randn(300, 3, 100, generator=g), torch.randn(300, 3, 100, generator=g)
+    beams, y = torch.randn(300, 2, generator=g), torch.randn(300, 2, generator=g)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    with torch.no_grad():
+        x = skip_inputs(net, acc, gyro, beams).double().numpy()
+        rest = (net(acc, gyro, beams) - net.skip(skip_inputs(net, acc, gyro, beams))).double().numpy()
+    refit_skip(net, (acc, gyro, beams, y), alpha=0.1)
+    xc, r = x - x.mean(0), y.double().numpy() - rest
+    coef = np.linalg.solve(xc.T @ xc + 0.1 * len(x) * np.eye(x.shape[1]), xc.T @ (r - r.mean(0)))
+    np.testing.assert_allclose(net.skip.weight.detach().double().numpy(), coef.T, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(net.skip.bias.detach().double().numpy(), r.mean(0) - x.mean(0) @ coef, rtol=1e-4, atol=1e-6)
+    assert all(torch.equal(v, before[k]) for k, v in net.state_dict().items() if not k.startswith("skip."))
+
+
+def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_path):
+    """train.refit_skip: model.ckpt is the run without it, its skip path refitted on train + val at the
+    ridge start's strength (metrics ridge_alpha); needs the ridge start."""
+    from libeamsnet.data.datamodule import load_window_tensors as load_windows
+    from libeamsnet.models.ridge_init import refit_skip
+
+    model = ModelConfig(hidden=[32, 16], normalize=True, stats=True, skip=True, init="torch")
+    plain = train(PATTERN, model, cfg(epochs=2, skip_init="ridge"), windows, tmp_path / "plain")
+    refit = train(PATTERN, model, cfg(epochs=2, skip_init="ridge", refit_skip=True), windows, tmp_path / "refit")
+    assert plain["ridge_alpha"] == refit["ridge_alpha"] and plain["best_epoch"] == refit["best_epoch"]
+    net, got = load_model(tmp_path / "plain" / "model.ckpt", PATTERN), load_model(tmp_path / "refit" / "model.ckpt", PATTERN)
+    p = get_pattern(PATTERN)
+    tr, va = load_windows(windows / "train.npz", 100), load_windows(windows / "val.npz", 100)
+    both = {k: torch.cat([torch.as_tensor(tr[k]), torch.as_tensor(va[k])]) for k in ("acc", "gyro", "beams_meas")}
+    refit_skip(net, (both["acc"], both["gyro"], both["beams_meas"][:, p.available_idx],
+                     both["beams_meas"][:, p.missing_idx]), plain["ridge_alpha"])
+    for k, v in got.state_dict().items():
+        torch.testing.assert_close(v, net.state_dict()[k], rtol=1e-5, atol=1e-6)
+    assert not torch.equal(got.skip.weight, load_model(tmp_path / "plain" / "model.ckpt", PATTERN).skip.weight)
+    with pytest.raises(ConfigError, match="refit_skip"):
+        cfg(refit_skip=True).check()  # skip_init default: no ridge strength to refit with
+
+
 def stack_history(path, pattern=PATTERN) -> list[dict]:
     return torch.load(path, weights_only=True)["libeamsnet_stack"]["history"][pattern]
 

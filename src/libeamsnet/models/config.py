@@ -38,6 +38,9 @@ class TrainConfig:
     grad_clip: float = 0.0  # max gradient norm per network (0 = off)
     patience: int = 0  # early stopping: epochs without a better val loss (0 = off; the best weights are kept)
     skip_init: str = "default"  # default | ridge: the skip path starts as the ridge fit, the head at 0 (ridge_init.py)
+    # after training, the skip path refitted on train + val to the MLP's residual (the validation day's
+    # data in the final model; its validation numbers are then no longer held out: docs/training.md)
+    refit_skip: bool = False
     target: str = "measured"  # missing beams as measured (beams_meas) | "reference" (beams_ref)
     seed: int = 0
     accelerator: str = "cpu"
@@ -71,6 +74,8 @@ class TrainConfig:
         require(math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}")
         require(self.patience >= 0, "patience", f"must be >= 0 (0 = no early stopping), got {self.patience}")
         require(self.skip_init in ("default", "ridge"), "skip_init", f"must be default or ridge, got {self.skip_init!r}")
+        require(not self.refit_skip or self.skip_init == "ridge", "refit_skip",
+                "needs skip_init: ridge (the refit uses the ridge start's strength)")
         require(math.isfinite(self.weight_decay) and self.weight_decay >= 0, "weight_decay",
                 f"must be >= 0, got {self.weight_decay}")
         require(self.target in TARGETS, "target", f"must be one of {list(TARGETS)}, got {self.target!r}")

@@ -97,6 +97,7 @@ class StackModule(Membership, LightningModule):
         self._hp_vec = [torch.tensor([self.member_hp[m["key"]] for m in g], dtype=torch.float32) for g in grouped]
         self.history: dict[str, list[dict]] = {m["key"]: [] for m in members}
         self.best: dict[str, dict] = {}  # pattern -> {"epoch", "val_loss", "state"}
+        self.ridge_alpha: dict[str, float] = {}  # pattern -> the ridge start's strength (train.refit_skip)
         self.stopped: dict[str, int] = {}  # pattern -> the epoch its early stopping ended it
         self.diverged: dict[str, int] = {}  # member -> the epoch its loss became NaN/inf (per_member only)
         self.bad_epochs: dict[str, int] = {m["key"]: 0 for m in members}
@@ -357,7 +358,7 @@ class StackModule(Membership, LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["libeamsnet_stack"] = {"history": self.history, "best": self.best, "stopped": self.stopped,
                                           "bad_epochs": self.bad_epochs, "in_stack": self.in_stack,
-                                          "frozen": self.frozen}
+                                          "frozen": self.frozen, "ridge_alpha": self.ridge_alpha}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         state = checkpoint.get("libeamsnet_stack", {})
@@ -365,4 +366,5 @@ class StackModule(Membership, LightningModule):
         self.best, self.stopped = state.get("best", {}), state.get("stopped", {})
         self.bad_epochs = state.get("bad_epochs", self.bad_epochs)
         self.frozen = state.get("frozen", {})
+        self.ridge_alpha = state.get("ridge_alpha", {})
         self.restore_members(state.get("in_stack", self.in_stack))

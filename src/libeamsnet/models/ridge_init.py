@@ -5,6 +5,10 @@ closed form on the training windows (the strength chosen on the validation windo
 alone is the ``linear`` reference of the evaluation, on the same normalised inputs the network sees;
 the head starts at zero, so the untrained network *is* that regression and training only adds what
 the MLP finds on top of it (early stopping keeps the epoch where that helps the validation loss).
+
+``refit_skip`` (``train.refit_skip``): after training, the skip path refitted in closed form on the
+training and validation windows together, to the residual the trained MLP leaves, at the strength chosen
+here; the validation day's data then informs the final model (docs/training.md, "Coverage").
 """
 
 from __future__ import annotations
@@ -49,6 +53,18 @@ def fit_skip(net, train: tuple, val: tuple) -> float:
         net.head.weight.zero_()
         net.head.bias.zero_()
     return alpha
+
+
+@torch.no_grad()
+def refit_skip(net, data: tuple, alpha: float) -> None:
+    """Refit ``net.skip`` on ``data`` (acc, gyro, beams_available, targets) to what the rest of the
+    network leaves (targets minus the MLP's part of the output), at ``alpha``; the MLP is kept."""
+    x = torch.cat([skip_inputs(net, *(t[j:j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
+    out = torch.cat([net(*(t[j:j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
+    rest = out - net.skip(x)  # the head's part: the MLP's correction
+    coef, b = _solve(x.double().numpy(), (data[3] - rest).double().numpy(), alpha)
+    net.skip.weight.copy_(torch.as_tensor(coef.T, dtype=net.skip.weight.dtype))
+    net.skip.bias.copy_(torch.as_tensor(b, dtype=net.skip.bias.dtype))
 
 
 def ridge_init(nets: dict, dm) -> dict[str, float]:

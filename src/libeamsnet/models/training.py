@@ -227,7 +227,7 @@ def _ridge_start(module, dm, model_cfg: ModelConfig) -> None:
     if not model_cfg.skip:
         raise ConfigError("[train]", "skip_init", "ridge needs model.skip: true (the path it initialises)")
     nets = {p: module.net(p) for p in module.keys}
-    ridge_init(nets, dm)
+    module.ridge_alpha = ridge_init(nets, dm)
     for p, net in nets.items():
         i, k = module.slot(p)
         module.stacks[i].load_state_of(k, net.state_dict())
@@ -247,6 +247,26 @@ def _epoch_zero(module, dm) -> None:
                               for j in range(0, len(acc), 4096)])
             val = float((pred - target4[:, pat.missing_idx]).double().square().mean())
             module.best[p] = {"epoch": 0, "val_loss": val, "state": module.state(p)}
+
+
+def _refit_skip(module, dm) -> None:
+    """train.refit_skip: each network's best weights with the skip path refitted on train + val
+    (ridge_init.refit_skip, at its ridge start's strength)."""
+    import torch
+
+    from .ridge_init import refit_skip
+
+    both = [torch.cat([a, b]) for a, b in zip(dm.split("train").tensors, dm.split("val").tensors)]
+    for p in module.keys:
+        if p not in module.ridge_alpha:
+            raise ConfigError("[train]", "refit_skip", f"{p}: no ridge strength in the checkpoint (needs a run "
+                              "with skip_init: ridge from its start)")
+        pat, best = module.pattern_of[p], module.best[p]
+        net = module.net(p)
+        net.load_state_dict(best["state"])
+        refit_skip(net, (both[0], both[1], both[2][:, pat.available_idx], both[3][:, pat.missing_idx]),
+                   module.ridge_alpha[p])
+        module.best[p] = {**best, "state": {k: v.detach().clone() for k, v in net.state_dict().items()}}
 
 
 def _write_models(module, out: TrainOutputs) -> None:
@@ -298,6 +318,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         _ridge_start(module, dm, model_cfg)
         _epoch_zero(module, dm)
     _fit(_trainer(train_cfg, out.state_dir, callbacks, logger), module, dm, ckpt_path, train_cfg.flush_denormal)
+    if train_cfg.refit_skip:
+        _refit_skip(module, dm)
     _write_models(module, out)
     first = max(module.history.values(), key=len)  # the network that trained longest (restack: the others left)
     start = len(first) if module.history_start is None else module.history_start  # None: nothing left to run
@@ -309,6 +331,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
         m = summarize_history(p, module.history[p], start, ckpt_path is not None, module.stopped.get(p))
         if p in module.best:  # the weights model.ckpt holds (epoch 0: the ridge start, see _epoch_zero)
             m.update(best_val_loss=module.best[p]["val_loss"], best_epoch=module.best[p]["epoch"])
+        if p in module.ridge_alpha:  # the ridge start's strength (relative to the number of samples)
+            m["ridge_alpha"] = module.ridge_alpha[p]
         out[p] = {"pattern": module.pattern_of[p].name, **m, "samples_per_s": speed, "wall_time_s": wall,
                   "n_train": dm.n_train, "n_val": dm.n_val}
         if p in module.diverged:  # members only: the others went on
