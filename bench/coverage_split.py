@@ -1,8 +1,8 @@
 """Diagnostic for #11 (docs/training.md, "Coverage"): is the day shift a matter of what the training
 days cover? The test split is never read.
 
-The validation day has three missions (6: slow, 7, 8). Two window sets, both judged on mission 8
-(held out; never trained on, never used for early stopping), both early-stopping on mission 6:
+The validation day has three missions (6: slow, 7, 8). Four window sets, all judged on mission 8
+(held out; never trained on, never used for early stopping); the first two early-stop on mission 6:
 
 * ``base``: the pipeline's training days as training split;
 * ``plus``: the same plus mission 7 (a slower regime than any training day);

@@ -28,6 +28,10 @@ def mark(value: float, limit: float | None, below: bool = True) -> str:
     return "✓" if (value <= limit if below else value >= limit) else "✗"
 
 
+def dead(fraction: float | None) -> str:
+    return "n/a" if fraction is None else f"{fraction:.2f}"  # None: no ReLU layer (e.g. GELU)
+
+
 def limits(pattern: str, real: bool) -> tuple:
     """(linear, MMSE, gap) limits of #11 for one pattern; None: no target."""
     if real:
@@ -41,7 +45,7 @@ def row(pattern: str, test: dict, train: dict, real: bool) -> str:
     lim_lin, lim_mmse, lim_gap = limits(pattern, real)
     cells = [f"{m:.4f}", f"{lin:.4f}", f"{mmse:.4f}", f"{abl:.4f}", f"{test['ls4']['rmse']:.4f}",
              f"{m / lin:.3f} {mark(m / lin, lim_lin)}", f"{m / mmse:.3f} {mark(m / mmse, lim_mmse)}",
-             f"{abl / m:.2f} {mark(abl / m, lim_gap, below=False)}", f"{train['dead_fraction_last_layer']:.2f}",
+             f"{abl / m:.2f} {mark(abl / m, lim_gap, below=False)}", dead(train.get("dead_fraction_last_layer")),
              f"{train['best_epoch']} of {train['epochs_run']}"]
     return f"| {pattern} | " + " | ".join(cells) + " |"
 

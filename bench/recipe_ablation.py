@@ -144,7 +144,7 @@ def main() -> None:
             ratio = np.mean([val[p]["rmse"] / val[p]["linear_rmse"] for p in val])
             print(f"{name:18s} seed {t.seed} {runs[t.seed]['seconds']:6.0f} s  mean val RMSE / linear {ratio:.3f}  "
                   + " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val), flush=True)
-        entry = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t)}
+        entry = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t)}  # with --seeds: the last seed's
         if a.seeds:
             entry.update(seeds=runs, val=median_over_seeds([r["val"] for r in runs.values()]))
         else:

@@ -14,8 +14,9 @@ RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-
 the same way (the like-for-like comparison for a refitted network); and per
 seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
 ≤ 0.85 x MMSE, gap ≥ 1.15; with ``--real``, the real-data marks instead: ≤ 0.85 x MMSE and gap ≥ 1.15
-on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Seed 0 is the pipeline's own (params.yaml): its row should equal
-metrics/eval of the last ``dvc repro`` (float-order noise aside: README, "Run to run").
+on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Without
+``--set``, seed 0 is the pipeline's own (params.yaml): its row should equal metrics/eval of the last
+``dvc repro`` on the same machine (README, "Run to run").
 """
 
 from __future__ import annotations
@@ -77,6 +78,14 @@ def ensemble(folder: Path, seeds: list[int]) -> dict:
     return out
 
 
+def refits(sets: list[str]) -> bool:
+    """Whether the ``--set`` overrides switch train.refit_skip on (YAML truthiness, as the params loader)."""
+    import yaml
+
+    values = dict(kv.split("=", 1) for kv in sets if "=" in kv)
+    return bool(yaml.safe_load(values.get("train.refit_skip", "false")))
+
+
 def linear_trainval(windows: Path) -> dict:
     """With ``train.refit_skip``: the like-for-like reference, the ``linear`` ridge refitted on train +
     val at the strength its train-only fit chose on val; per pattern its test RMSE."""
@@ -128,7 +137,7 @@ def main() -> None:
             per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
         ens = ensemble(folder, seeds)
-    refit = linear_trainval(windows) if "train.refit_skip=true" in a.set else None
+    refit = linear_trainval(windows) if refits(a.set) else None
     print("the seeds' mean velocity, per pattern: " + ", ".join(f"{p[8:]} {e['over_linear']:.3f}" for p, e in ens.items())
           + " x linear")
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}

@@ -173,6 +173,14 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
         hcfg.SearchSpace(stats_clip=[0.0, 0.5]).check()
 
 
+def test_trials_never_refit_on_the_validation_split_they_are_judged_on(tmp_path):
+    """train.refit_skip in params.yaml does not reach a trial: its objective is the validation split."""
+    runner = objective.TrialRunner(get_pattern(PATTERN), optuna_cfg(tmp_path), MODEL,
+                                   dataclasses.replace(TRAIN, skip_init="ridge", refit_skip=True), tmp_path, None)
+    m_cfg, t_cfg = runner.configs({"train.lr": 2e-3})
+    assert t_cfg.refit_skip is False and t_cfg.skip_init == "ridge" and t_cfg.lr == 2e-3
+
+
 # --- bad inputs fail before any training ------------------------------------------------------------
 
 def test_unreachable_postgres_fails_fast_naming_the_uri(tmp_path, windows, monkeypatch):

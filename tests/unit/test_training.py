@@ -145,20 +145,26 @@ def test_refit_skip_solves_the_ridge_of_the_mlp_residual():
 
     p = get_pattern(PATTERN)
     torch.manual_seed(0)
-    net = LiBeamsNet(ModelConfig(hidden=[16, 8], stats=True, skip=True, init="torch"), p).eval()
+    net = LiBeamsNet(ModelConfig(hidden=[16, 8], stats=True, skip=True, init="torch", stats_log=True, dropout=0.5), p)
     g = torch.Generator().manual_seed(3)
     acc, gyro = torch.randn(300, 3, 100, generator=g), torch.randn(300, 3, 100, generator=g)
     beams, y = torch.randn(300, 2, generator=g), torch.randn(300, 2, generator=g)
+    net.set_stats_scaling(acc, gyro)
+    net.eval()
     before = {k: v.clone() for k, v in net.state_dict().items()}
     with torch.no_grad():
         x = skip_inputs(net, acc, gyro, beams).double().numpy()
         rest = (net(acc, gyro, beams) - net.skip(skip_inputs(net, acc, gyro, beams))).double().numpy()
+    net.train()  # refit_skip must switch dropout off itself
     refit_skip(net, (acc, gyro, beams, y), alpha=0.1)
     xc, r = x - x.mean(0), y.double().numpy() - rest
     coef = np.linalg.solve(xc.T @ xc + 0.1 * len(x) * np.eye(x.shape[1]), xc.T @ (r - r.mean(0)))
+    b = r.mean(0) - x.mean(0) @ coef
     np.testing.assert_allclose(net.skip.weight.detach().double().numpy(), coef.T, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(net.skip.bias.detach().double().numpy(), r.mean(0) - x.mean(0) @ coef, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(net.skip.bias.detach().double().numpy(), b, rtol=1e-4, atol=1e-6)
     assert all(torch.equal(v, before[k]) for k, v in net.state_dict().items() if not k.startswith("skip."))
+    with torch.no_grad():  # the whole forward: the MLP's part plus the refitted linear path
+        np.testing.assert_allclose(net(acc, gyro, beams).double().numpy(), rest + x @ coef + b, rtol=1e-4, atol=1e-5)
 
 
 def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_path):
@@ -168,9 +174,11 @@ def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_
     from libeamsnet.models.ridge_init import refit_skip
 
     model = ModelConfig(hidden=[32, 16], normalize=True, stats=True, skip=True, init="torch")
-    plain = train(PATTERN, model, cfg(epochs=2, skip_init="ridge"), windows, tmp_path / "plain")
-    refit = train(PATTERN, model, cfg(epochs=2, skip_init="ridge", refit_skip=True), windows, tmp_path / "refit")
+    plain = train(PATTERN, model, cfg(epochs=4, skip_init="ridge"), windows, tmp_path / "plain")
+    refit = train(PATTERN, model, cfg(epochs=4, skip_init="ridge", refit_skip=True), windows, tmp_path / "refit")
     assert plain["ridge_alpha"] == refit["ridge_alpha"] and plain["best_epoch"] == refit["best_epoch"]
+    assert 0 < plain["best_epoch"] < plain["epochs_run"]  # the best weights are not the last: which one is refitted shows
+    assert refit["refit_skip"] == 1 and "refit_skip" not in plain
     net, got = load_model(tmp_path / "plain" / "model.ckpt", PATTERN), load_model(tmp_path / "refit" / "model.ckpt", PATTERN)
     p = get_pattern(PATTERN)
     tr, va = load_windows(windows / "train.npz", 100), load_windows(windows / "val.npz", 100)
@@ -180,6 +188,13 @@ def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_
     for k, v in got.state_dict().items():
         torch.testing.assert_close(v, net.state_dict()[k], rtol=1e-5, atol=1e-6)
     assert not torch.equal(got.skip.weight, load_model(tmp_path / "plain" / "model.ckpt", PATTERN).skip.weight)
+    assert got.train_hp["refit_skip"] is True and net.train_hp["refit_skip"] is False  # what the outage stage checks
+    # a run resumed with the refit on (it acts after fit) ends as the uninterrupted refitted run
+    train(PATTERN, model, cfg(epochs=2, skip_init="ridge"), windows, tmp_path / "resumed")
+    train(PATTERN, model, cfg(epochs=4, skip_init="ridge", refit_skip=True, resume=True), windows, tmp_path / "resumed")
+    again = load_model(tmp_path / "resumed" / "model.ckpt", PATTERN).state_dict()
+    for k, v in got.state_dict().items():
+        torch.testing.assert_close(v, again[k], rtol=1e-5, atol=1e-6)
     with pytest.raises(ConfigError, match="refit_skip"):
         cfg(refit_skip=True).check()  # skip_init default: no ridge strength to refit with
 
@@ -220,6 +235,22 @@ def test_train_writes_checkpoints_and_metrics(windows, tmp_path):
 def test_reference_target_differs(windows, tmp_path, one_epoch):
     m = train(PATTERN, SMALL_MODEL, cfg(epochs=1, target="reference"), windows, tmp_path / "r")
     assert m["best_val_loss"] != one_epoch[1]["best_val_loss"]
+
+
+def test_resume_accepts_a_checkpoint_that_predates_new_options(tmp_path):
+    """A last.ckpt written before an option existed (its key absent) resumes when the option is at its
+    default; a real difference is still refused."""
+    from dataclasses import asdict
+
+    from libeamsnet.models.training import check_resume
+
+    model, train_cfg = asdict(SMALL_MODEL), asdict(cfg(epochs=2))
+    old = {"patterns": [PATTERN], "model": {k: v for k, v in model.items() if k != "stats_log"},
+           "train": {k: v for k, v in train_cfg.items() if k != "refit_skip"}}
+    torch.save({"hyper_parameters": old}, tmp_path / "last.ckpt")
+    check_resume(tmp_path / "last.ckpt", [PATTERN], model, train_cfg)  # no error
+    with pytest.raises(ConfigError, match="stats_log"):
+        check_resume(tmp_path / "last.ckpt", [PATTERN], {**model, "stats_log": True}, train_cfg)
 
 
 def test_resume_continues_from_last_checkpoint(windows, tmp_path):

@@ -21,6 +21,7 @@ Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] 
 import dataclasses
 import functools
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -58,6 +59,10 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
     models = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
               if (models_dir / p / "model.ckpt").is_file()}
+    refit = sorted(p for p, net in models.items() if net.train_hp.get("refit_skip"))
+    if refit:  # the hybrid's calibration and the auto rule are chosen on validation outages
+        print(f"WARNING: {', '.join(refit)}: trained with train.refit_skip (fitted on the validation split "
+              "too), so the hybrid calibration and the auto rule read them in-sample", file=sys.stderr)
     window = load_section("window", a.params, a.overrides)
     val = load_windows(windows / "val.npz", window.length, ("acc", "gyro", "beams_meas")) if models else {}
     pseudo = {p: pseudo_variance(net, p, val) for p, net in models.items()}  # the hybrid's calibration

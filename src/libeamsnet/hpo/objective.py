@@ -119,8 +119,9 @@ class TrialRunner:
 
     def configs(self, sample: dict):
         """(model_cfg, train_cfg) of a trial's sample (the trials' fixed settings applied)."""
+        # refit_skip off: a trial is judged on the validation split, which the refit would fit
         return apply_sample(sample, self.model_cfg, self.train_cfg, epochs=self.cfg.epochs, progress_bar=False,
-                            resume=False, compile_optimizer=self.cfg.compile_optimizer)
+                            resume=False, compile_optimizer=self.cfg.compile_optimizer, refit_skip=False)
 
     def run(self, trial, sample: dict) -> float:
         """Train and score one trial alone (with pruning)."""

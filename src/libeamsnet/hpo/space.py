@@ -43,8 +43,8 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
 
 def consistent(sample: dict[str, Any]) -> dict[str, Any]:
     """The values a sample implies (in place): a trial and its best-parameters file train the same."""
-    if sample.get("model.stats") is False:  # nothing to clip or log without the statistics branch
-        sample.update({k: v for k, v in (("model.stats_clip", 0.0), ("model.stats_log", False)) if k in sample})
+    if sample.get("model.stats") is False:  # nothing to clip or log without the statistics branch (even
+        sample.update({"model.stats_clip": 0.0, "model.stats_log": False})  # where params.yaml sets them)
     if sample.get("model.skip") is False:
         sample["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
     return sample

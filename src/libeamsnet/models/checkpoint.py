@@ -88,6 +88,7 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None):
         model.load_state_dict(state)
     except RuntimeError as e:
         raise DataError(ckpt_path, "state_dict", f"does not match the model config: {e}") from e
+    model.train_hp = dict(hp.get("train") or {})  # how it was trained (e.g. refit_skip), for its users' checks
     return model.eval()
 
 

@@ -109,8 +109,8 @@ class ModelConfig:
     # > 0: the statistics branch's features clipped to their [q, 1 - q] quantiles on the training split,
     # then standardised (the stds are heavy-tailed on real data: docs/training.md); 0: as computed
     stats_clip: float = 0.0
-    # the statistics' stds as log(std), then all 36 standardised with training-split statistics (never
-    # clipped): vibration levels are multiplicative, so their log is additive and not heavy-tailed
+    # the statistics' stds as log(std), then all 36 standardised with training-split statistics (clipped
+    # only with stats_clip > 0): vibration levels are multiplicative, so their log is additive, not heavy-tailed
     stats_log: bool = False
 
     def scales_stats(self) -> bool:

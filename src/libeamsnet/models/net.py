@@ -31,11 +31,11 @@ from .config import ModelConfig
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU, "elu": nn.ELU}
 N_SUB = 4  # sub-windows of the statistics branch
 N_STATS = 6 * (2 + N_SUB)
-LOG_EPS = 1e-6  # of a standardised channel's std: far below any IMU's noise floor
+LOG_EPS = 1e-6  # added to a channel's std (standardised under normalize): far below any IMU's noise floor
 
 
 def stats_of(cfg: ModelConfig, acc: torch.Tensor, gyro: torch.Tensor) -> torch.Tensor:
-    """The statistics branch's raw features of standardised windows, as ``cfg`` asks for them."""
+    """The statistics branch's raw features of the windows the layers see, as ``cfg`` asks for them."""
     return window_stats(acc, gyro, log_std=cfg.stats_log)
 
 

@@ -33,7 +33,8 @@ from .config import ModelConfig, TrainConfig
 
 # TrainConfig fields that do not change what is computed: a resume may change them
 NOT_TRAINING_RELEVANT = ("epochs", "resume", "accelerator", "devices", "strategy", "num_threads", "progress_bar",
-                         "compile_optimizer", "malloc_tuning", "flush_denormal", "val_batch_size", "progress_refresh", "steps_per_batch", "restack")
+                         "compile_optimizer", "malloc_tuning", "flush_denormal", "val_batch_size", "progress_refresh", "steps_per_batch", "restack",
+                         "refit_skip")  # refit_skip acts after fit, on the best weights (never stored refitted in last.ckpt)
 
 
 @dataclass
@@ -89,7 +90,9 @@ def check_resume(last: Path, patterns: list[str], model: dict, train: dict) -> N
         hp = torch.load(last, map_location="cpu", weights_only=True).get("hyper_parameters", {})
     except Exception as e:  # noqa: BLE001 - truncated, not a checkpoint ...
         raise DataError(last, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
-    was = {"patterns": hp.get("patterns"), "model": hp.get("model"), "train": relevant(hp.get("train") or {})}
+    # keys a checkpoint of an older version lacks take their defaults (new options default to off)
+    was = {"patterns": hp.get("patterns"), "model": {**asdict(ModelConfig()), **(hp.get("model") or {})},
+           "train": relevant({**asdict(TrainConfig()), **(hp.get("train") or {})})}
     now = {"patterns": list(patterns), "model": model, "train": relevant(train)}
     diff = [f"{sec}.{k}: {was[sec].get(k)!r} in the checkpoint, {now[sec].get(k)!r} now"
             for sec in ("model", "train") for k in sorted(set(was[sec] or {}) | set(now[sec]))
@@ -329,10 +332,12 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
     out = {}
     for p in names:
         m = summarize_history(p, module.history[p], start, ckpt_path is not None, module.stopped.get(p))
-        if p in module.best:  # the weights model.ckpt holds (epoch 0: the ridge start, see _epoch_zero)
+        if p in module.best:  # the epoch of model.ckpt's weights (0: the ridge start; refit_skip: refitted after)
             m.update(best_val_loss=module.best[p]["val_loss"], best_epoch=module.best[p]["epoch"])
         if p in module.ridge_alpha:  # the ridge start's strength (relative to the number of samples)
             m["ridge_alpha"] = module.ridge_alpha[p]
+        if train_cfg.refit_skip:  # model.ckpt's skip path is fitted on train + val: its val numbers are not held out
+            m["refit_skip"] = 1
         out[p] = {"pattern": module.pattern_of[p].name, **m, "samples_per_s": speed, "wall_time_s": wall,
                   "n_train": dm.n_train, "n_val": dm.n_val}
         if p in module.diverged:  # members only: the others went on
