@@ -16,7 +16,7 @@ network, so the ratio to it stays a like-for-like comparison). First, without tr
 reference alone: fitted on the training days, and on them plus the two other validation missions,
 each validation mission held out in turn.
 
-Usage: python bench/coverage_split.py [--windows data/windows] [--work /tmp/coverage]
+Usage: python bench/coverage_split.py [--windows data/windows] [--params params.yaml] [--work /tmp/coverage]
        [--sets base,plus,val67,val67_refit] [--out bench/results/coverage_split.json]
 """
 
@@ -31,11 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
+from libeamsnet.config import load_section
 from libeamsnet.data.windows import load_windows
 from libeamsnet.evaluation.linear import fit_ridge_reference
 from libeamsnet.io import save_npz, write_json
 from libeamsnet.patterns import PATTERN_NAMES, get_pattern
-from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+from libeamsnet.physics.beams import beam_matrix
 from libeamsnet.physics.metrics import speed_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,10 +57,10 @@ def mean_speed(d: dict) -> float:
     return float(np.linalg.norm(d["v"], axis=1).mean())
 
 
-def ridge_probe(train: dict, val: dict) -> dict:
+def ridge_probe(train: dict, val: dict, tilt_deg: float) -> dict:
     """Per held-out validation mission: the ridge reference's RMSE fitted on the training days (alpha
     chosen on the other two missions) and refitted with those two missions added (the same alpha)."""
-    H = beam_matrix(SynthesizeConfig().tilt_deg)
+    H = beam_matrix(tilt_deg)
     out = {}
     for hold in np.unique(val["mission"]).tolist():
         rest, judge = subset(val, set(np.unique(val["mission"]).tolist()) - {hold}), subset(val, [hold])
@@ -85,15 +86,17 @@ def write_set(folder: Path, splits: dict, norm: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", default="data/windows")
+    ap.add_argument("--params", default="params.yaml", help="the window length, the beam tilt and the recipe")
     ap.add_argument("--work", default="/tmp/coverage", help="where the two window sets and their runs go")
     ap.add_argument("--sets", default="base,plus,val67,val67_refit", help="which window sets to train (the others "
                     "are kept from --out)")
     ap.add_argument("--out", default=str(ROOT / "bench/results/coverage_split.json"))
     a = ap.parse_args()
     src, work = Path(a.windows), Path(a.work)
-    train, val = (load_windows(src / f"{s}.npz", 100, KEYS) for s in ("train", "val"))
+    length = load_section("window", a.params).length
+    train, val = (load_windows(src / f"{s}.npz", length, KEYS) for s in ("train", "val"))
     result = {"command": " ".join(["python", "bench/coverage_split.py", *sys.argv[1:]]),
-              "ridge_probe": ridge_probe(train, val), "sets": {}}
+              "ridge_probe": ridge_probe(train, val, load_section("synthesize", a.params).tilt_deg), "sets": {}}
     old = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {}
     result["sets"] = old.get("sets", {})
     stop_6, stop_67 = subset(val, [EARLY_STOP]), subset(val, [EARLY_STOP, ADDED])
@@ -104,7 +107,8 @@ def main() -> None:
         folder = work / name
         write_set(folder, {"train": tr, "val": stop, "test": subset(val, [EVAL])}, src / "norm.json")
         out = work / f"{name}.json"
-        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--out", str(out), *extra],
+        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--params",
+                        str(Path(a.params).resolve()), "--out", str(out), *extra],
                        cwd=ROOT, check=True)
         spread = json.loads(out.read_text())
         result["sets"][name] = {"n_train": len(tr["v"]), "train_speed_mps": mean_speed(tr), "settings": extra[1::2],

@@ -86,17 +86,20 @@ def refits(sets: list[str]) -> bool:
     return bool(yaml.safe_load(values.get("train.refit_skip", "false")))
 
 
-def linear_trainval(windows: Path) -> dict:
+def linear_trainval(windows: Path, params: Path, sets: list[str]) -> dict:
     """With ``train.refit_skip``: the like-for-like reference, the ``linear`` ridge refitted on train +
-    val at the strength its train-only fit chose on val; per pattern its test RMSE."""
+    val at the strength its train-only fit chose on val; per pattern its test RMSE (the window length
+    and the beam tilt from ``params`` and the ``--set`` overrides, as the evaluate stage reads them)."""
+    from libeamsnet.config import load_section
     from libeamsnet.data.windows import load_windows
     from libeamsnet.evaluation.linear import fit_ridge_reference
     from libeamsnet.patterns import get_pattern
-    from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+    from libeamsnet.physics.beams import beam_matrix
 
+    length = load_section("window", params, sets).length
     keys = ("acc", "gyro", "v", "beams_meas", "beams_ref")
-    tr, va, te = (load_windows(windows / f"{s}.npz", 100, keys) for s in ("train", "val", "test"))
-    both, H = {k: np.concatenate([tr[k], va[k]]) for k in keys}, beam_matrix(SynthesizeConfig().tilt_deg)
+    tr, va, te = (load_windows(windows / f"{s}.npz", length, keys) for s in ("train", "val", "test"))
+    both, H = {k: np.concatenate([tr[k], va[k]]) for k in keys}, beam_matrix(load_section("synthesize", params, sets).tilt_deg)
     out = {}
     for p in OBSERVABLE + FORE_AFT:
         alpha = fit_ridge_reference(get_pattern(p), tr, va, H).alpha
@@ -137,7 +140,7 @@ def main() -> None:
             per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
         ens = ensemble(folder, seeds)
-    refit = linear_trainval(windows) if refits(a.set) else None
+    refit = linear_trainval(windows, Path(a.params).resolve(), a.set) if refits(a.set) else None
     print("the seeds' mean velocity, per pattern: " + ", ".join(f"{p[8:]} {e['over_linear']:.3f}" for p, e in ens.items())
           + " x linear")
     spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
