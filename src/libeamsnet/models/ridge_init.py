@@ -72,9 +72,10 @@ def ridge_init(nets: dict, dm) -> dict[str, float]:
     """``fit_skip`` for every pattern's network (``nets``: pattern -> LiBeamsNet) from the datamodule's
     train and val splits (all four beams: each network takes its own columns). -> pattern -> alpha."""
     tr, va = dm.split("train").tensors, dm.split("val").tensors
-    out = {}
-    for name, net in nets.items():
-        p = net.pattern
-        pick = lambda t: (t[0], t[1], t[2][:, p.available_idx], t[3][:, p.missing_idx])
-        out[name] = fit_skip(net, pick(tr), pick(va))
-    return out
+    return {name: fit_skip(net, columns(tr, net.pattern), columns(va, net.pattern)) for name, net in nets.items()}
+
+
+def columns(tensors, pattern) -> tuple:
+    """A split's (acc, gyro, all four beams, all four targets) -> (acc, gyro, the pattern's available
+    beams, its missing targets): what fit_skip and refit_skip take."""
+    return tensors[0], tensors[1], tensors[2][:, pattern.available_idx], tensors[3][:, pattern.missing_idx]

@@ -257,18 +257,17 @@ def _refit_skip(module, dm) -> None:
     (ridge_init.refit_skip, at its ridge start's strength)."""
     import torch
 
-    from .ridge_init import refit_skip
+    from .ridge_init import columns, refit_skip
 
     both = [torch.cat([a, b]) for a, b in zip(dm.split("train").tensors, dm.split("val").tensors)]
     for p in module.keys:
         if p not in module.ridge_alpha:
             raise ConfigError("[train]", "refit_skip", f"{p}: no ridge strength in the checkpoint (needs a run "
                               "with skip_init: ridge from its start)")
-        pat, best = module.pattern_of[p], module.best[p]
+        best = module.best[p]
         net = module.net(p)
         net.load_state_dict(best["state"])
-        refit_skip(net, (both[0], both[1], both[2][:, pat.available_idx], both[3][:, pat.missing_idx]),
-                   module.ridge_alpha[p])
+        refit_skip(net, columns(both, net.pattern), module.ridge_alpha[p])
         module.best[p] = {**best, "state": {k: v.detach().clone() for k, v in net.state_dict().items()}}
 
 
