@@ -119,7 +119,8 @@ window:
 
 # The network and its training come from train.recipe (models/config.py RECIPES, docs/training.md):
 #   default  chosen on the validation split: normalised inputs, a statistics branch, the beams fed to the
-#            MLP too, a linear skip path started at the ridge fit, AdamW with a cosine schedule, early stopping
+#            MLP too, a linear skip path started at the ridge fit, AdamW with a cosine schedule, early stopping,
+#            then the skip path refitted on train + val (train.refit_skip; val is scored without the refit)
 #   paper    the LiBeamsNet paper exactly: 50 epochs, batch 32, lr 0.01, RMSprop, no normalisation, the
 #            paper's network (dvc exp run -S train.recipe=paper)
 # A key written here overrides the recipe's value, e.g. model.hidden: [512, 256, 64] or train.lr: 0.005.

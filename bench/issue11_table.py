@@ -4,7 +4,8 @@
 
 Per pattern, test split: LiBeamsNet's speed RMSE [m/s], the linear, MMSE, IMU-ablation and LS-4 rows, the
 ratios #11 judges (with its marks: ✓ met, ✗ missed, — no target), the dead fraction of the last hidden
-layer and the best epoch. ``--real``: the A-KIT marks (≤ 0.85 x MMSE and gap ≥ 1.15 on missing-1-3,
+layer and the best epoch; with a ``linear_trainval`` row in the metrics (a refitted network, the default
+recipe) also the ratio to it, like for like (#11 judges the train-only ``linear``). ``--real``: the A-KIT marks (≤ 0.85 x MMSE and gap ≥ 1.15 on missing-1-3,
 missing-2-4 and the three-missing patterns, ≤ MMSE on the others) instead of the simulated ones.
 """
 
@@ -20,6 +21,7 @@ FORE_AFT = ("missing-2-4", "missing-1-2-4", "missing-2-3-4")  # no remaining bea
 REAL_SIX = ("missing-1-3", "missing-2-4", "missing-1-2-3", "missing-1-2-4", "missing-1-3-4", "missing-2-3-4")
 HEADER = ("| Pattern | LiBeamsNet | Linear (ridge) | MMSE | IMU ablation | LS 4 beams | / linear | / MMSE | "
           "ablation gap | dead last layer | best epoch |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+TV = " / linear (train + val) |"  # the like-for-like column, inserted after "/ linear"
 
 
 def mark(value: float, limit: float | None, below: bool = True) -> str:
@@ -39,12 +41,13 @@ def limits(pattern: str, real: bool) -> tuple:
     return (None, 1.0, None) if pattern in FORE_AFT else (0.90, 0.85, 1.15)
 
 
-def row(pattern: str, test: dict, train: dict, real: bool) -> str:
+def row(pattern: str, test: dict, train: dict, real: bool, like_for_like: bool = False) -> str:
     m = test["model"]["rmse"]
     lin, mmse, abl = test["linear"]["rmse"], test["mmse"]["rmse"], test["imu_ablation"]["rmse"]
     lim_lin, lim_mmse, lim_gap = limits(pattern, real)
+    tv = [f"{m / test['linear_trainval']['rmse']:.3f}"] if like_for_like else []
     cells = [f"{m:.4f}", f"{lin:.4f}", f"{mmse:.4f}", f"{abl:.4f}", f"{test['ls4']['rmse']:.4f}",
-             f"{m / lin:.3f} {mark(m / lin, lim_lin)}", f"{m / mmse:.3f} {mark(m / mmse, lim_mmse)}",
+             f"{m / lin:.3f} {mark(m / lin, lim_lin)}", *tv, f"{m / mmse:.3f} {mark(m / mmse, lim_mmse)}",
              f"{abl / m:.2f} {mark(abl / m, lim_gap, below=False)}", dead(train.get("dead_fraction_last_layer")),
              f"{train['best_epoch']} of {train['epochs_run']}"]
     return f"| {pattern} | " + " | ".join(cells) + " |"
@@ -52,9 +55,14 @@ def row(pattern: str, test: dict, train: dict, real: bool) -> str:
 
 def table(eval_dir: Path, train_json: Path, real: bool) -> str:
     train = json.loads(train_json.read_text())
-    rows = [row(p, json.loads((eval_dir / p / "metrics.json").read_text())["test"], train[p], real)
-            for p in PATTERN_NAMES]
-    return "\n".join([HEADER, *rows])
+    tests = {p: json.loads((eval_dir / p / "metrics.json").read_text())["test"] for p in PATTERN_NAMES}
+    tv = all("linear_trainval" in t for t in tests.values())
+    rows = [row(p, tests[p], train[p], real, tv) for p in PATTERN_NAMES]
+    header = HEADER
+    if tv:
+        head, rule = HEADER.split("\n")
+        header = head.replace(" / linear |", " / linear |" + TV) + "\n" + rule + "---:|"
+    return "\n".join([header, *rows])
 
 
 def main() -> None:

@@ -8,10 +8,10 @@ several ``train.seed`` values on the pipeline's windows, the #11 ratios per seed
 Per seed, in fresh processes and a temporary folder: ``pipelines/train.py`` and ``pipelines/evaluate.py``
 with ``--set train.seed=<seed> --set tracking.enabled=false`` (nothing logged, nothing registered; the
 references — MMSE, linear, LS-4 — do not depend on the seed). Written per seed and pattern: the test
-RMSE of the network, its ratio to the ``linear`` reference and to MMSE, the IMU-ablation gap; under
-``ensemble`` the same for the seeds' networks averaged (their mean velocity per window); with
-``--set train.refit_skip=true`` under ``linear_trainval`` the linear reference refitted on train + val
-the same way (the like-for-like comparison for a refitted network); and per
+RMSE of the network, its ratio to the ``linear`` reference, to ``linear_trainval`` (the same ridge
+refitted on train + val: like for like with the default recipe's refitted networks) and to MMSE, the
+IMU-ablation gap; under ``ensemble`` the same for the seeds' networks averaged (their mean velocity per
+window); and per
 seed the number of the seven observable patterns that meet each of #11's marks (≤ 0.90 x linear,
 ≤ 0.85 x MMSE, gap ≥ 1.15; with ``--real``, the real-data marks instead: ≤ 0.85 x MMSE and gap ≥ 1.15
 on missing-1-3, missing-2-4 and the four three-missing patterns, ≤ MMSE on the four others). Without
@@ -59,7 +59,8 @@ def run_seed(seed: int, windows: Path, params: Path, tmp: Path, extra: list[str]
     for p in OBSERVABLE + FORE_AFT:
         t = json.loads((d / "eval" / p / "metrics.json").read_text())["test"]
         m = t["model"]["rmse"]
-        out[p] = {"rmse": m, "over_linear": m / t["linear"]["rmse"], "over_mmse": m / t["mmse"]["rmse"],
+        out[p] = {"rmse": m, "over_linear": m / t["linear"]["rmse"],
+                  "over_linear_trainval": m / t["linear_trainval"]["rmse"], "over_mmse": m / t["mmse"]["rmse"],
                   "imu_gap": t["imu_ablation"]["rmse"] / m}
     return out
 
@@ -73,38 +74,9 @@ def ensemble(folder: Path, seeds: list[int]) -> dict:
         v = est[0]["v_ref"]
         rmse = speed_metrics(v, np.mean([e["v_model"] for e in est], axis=0))["rmse"]
         out[p] = {"rmse": rmse, "over_linear": rmse / speed_metrics(v, est[0]["v_linear"])["rmse"],
+                  "over_linear_trainval": rmse / speed_metrics(v, est[0]["v_linear_trainval"])["rmse"],
                   "over_mmse": rmse / speed_metrics(v, est[0]["v_mmse"])["rmse"],
                   "members_mean_rmse": float(np.mean([speed_metrics(v, e["v_model"])["rmse"] for e in est]))}
-    return out
-
-
-def refits(sets: list[str]) -> bool:
-    """Whether the ``--set`` overrides switch train.refit_skip on (YAML truthiness, as the params loader)."""
-    import yaml
-
-    values = dict(kv.split("=", 1) for kv in sets if "=" in kv)
-    return bool(yaml.safe_load(values.get("train.refit_skip", "false")))
-
-
-def linear_trainval(windows: Path, params: Path, sets: list[str]) -> dict:
-    """With ``train.refit_skip``: the like-for-like reference, the ``linear`` ridge refitted on train +
-    val at the strength its train-only fit chose on val; per pattern its test RMSE (the window length
-    and the beam tilt from ``params`` and the ``--set`` overrides, as the evaluate stage reads them)."""
-    from libeamsnet.config import load_section
-    from libeamsnet.data.windows import load_windows
-    from libeamsnet.evaluation.linear import fit_ridge_reference
-    from libeamsnet.patterns import get_pattern
-    from libeamsnet.physics.beams import beam_matrix
-
-    length = load_section("window", params, sets).length
-    keys = ("acc", "gyro", "v", "beams_meas", "beams_ref")
-    tr, va, te = (load_windows(windows / f"{s}.npz", length, keys) for s in ("train", "val", "test"))
-    both, H = {k: np.concatenate([tr[k], va[k]]) for k in keys}, beam_matrix(load_section("synthesize", params, sets).tilt_deg)
-    out = {}
-    for p in OBSERVABLE + FORE_AFT:
-        alpha = fit_ridge_reference(get_pattern(p), tr, va, H).alpha
-        ref = fit_ridge_reference(get_pattern(p), both, va, H, alphas=(alpha,))
-        out[p] = {"rmse": speed_metrics(te["v"].astype(np.float64), ref.velocity(te, H))["rmse"], "alpha": alpha}
     return out
 
 
@@ -114,7 +86,8 @@ def marks(rows: dict, real: bool = False) -> dict:
         return {"six_mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in six), "six_gap_1.15": sum(r["imu_gap"] >= 1.15 for r in six),
                 "others_le_mmse": sum(r["over_mmse"] <= 1.0 for r in rest)}
     obs = [rows[p] for p in OBSERVABLE]
-    return {"linear_0.90": sum(r["over_linear"] <= 0.90 for r in obs), "mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in obs),
+    return {"linear_0.90": sum(r["over_linear"] <= 0.90 for r in obs),
+            "linear_trainval_0.90": sum(r["over_linear_trainval"] <= 0.90 for r in obs), "mmse_0.85": sum(r["over_mmse"] <= 0.85 for r in obs),
             "gap_1.15": sum(r["imu_gap"] >= 1.15 for r in obs),
             "fore_aft_le_mmse": sum(rows[p]["over_mmse"] <= 1.0 for p in FORE_AFT)}
 
@@ -140,21 +113,21 @@ def main() -> None:
             per_seed[str(s)] = run_seed(s, windows, Path(a.params).resolve(), folder, a.set)
             print(f"seed {s}: {marks(per_seed[str(s)], a.real)}", flush=True)
         ens = ensemble(folder, seeds)
-    refit = linear_trainval(windows, Path(a.params).resolve(), a.set) if refits(a.set) else None
     print("the seeds' mean velocity, per pattern: " + ", ".join(f"{p[8:]} {e['over_linear']:.3f}" for p, e in ens.items())
           + " x linear")
-    spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_mmse", "imu_gap")}
+    spread = {p: {k: [per_seed[str(s)][p][k] for s in seeds] for k in ("over_linear", "over_linear_trainval", "over_mmse", "imu_gap")}
               for p in OBSERVABLE + FORE_AFT}
     summary = {p: {k: {"min": min(v), "median": statistics.median(v), "max": max(v)} for k, v in d.items()}
                for p, d in spread.items()}
     result = {"command": " ".join(["python", "bench/seed_spread.py", *sys.argv[1:]]), "seeds": seeds,
               "marks_per_seed": {s: marks(r, a.real) for s, r in per_seed.items()}, "summary": summary, "per_seed": per_seed,
-              "ensemble": ens, **({"linear_trainval": refit} if refit else {})}
+              "ensemble": ens}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)  # temp file, then rename
     for p, d in summary.items():
         print(f"{p:14s} x linear {d['over_linear']['min']:.3f}-{d['over_linear']['max']:.3f}  "
+              f"x linear (train + val) {d['over_linear_trainval']['min']:.3f}-{d['over_linear_trainval']['max']:.3f}  "
               f"x MMSE {d['over_mmse']['min']:.3f}-{d['over_mmse']['max']:.3f}  gap {d['imu_gap']['min']:.2f}-{d['imu_gap']['max']:.2f}")
     print(f"({out})")
 

@@ -168,7 +168,7 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
     with open(out / "speed.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["sample", "time", "mission", "method", "speed"]  # long: one plot line per method
-    methods = ["reference", "libeamsnet", "linear", "mmse", "ls4", "imu_ablation"]
+    methods = ["reference", "libeamsnet", "linear", "linear_trainval", "mmse", "ls4", "imu_ablation"]
     assert [r["method"] for r in rows[::SIZES["test"]]] == methods and len(rows) == SIZES["test"] * len(methods)
     test = load_npz(windows / "test.npz")
     ref = rows[:SIZES["test"]]
@@ -339,7 +339,7 @@ def test_summary_table(windows, tmp_path):
     assert {p.name for p in paths.values()} == {"summary.csv", "summary.md", "summary_bars.csv", "summary_bars.png"}
     with open(paths["csv"]) as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 5 * 2  # patterns x methods x splits
+    assert len(rows) == 2 * 6 * 2  # patterns x methods x splits
     assert list(rows[0]) == ["pattern", "method", "split", "n", "rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf"]
     m24 = json.loads((root / "missing-2-4" / "metrics.json").read_text())
     r = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "MMSE" and r["split"] == "val")
@@ -350,7 +350,7 @@ def test_summary_table(windows, tmp_path):
     assert "| Pattern | Method | RMSE [m/s] | RMSE % | MAE [m/s] | MAE % | R² | VAF % |" in md
     t = m24["test"]["model"]
     assert f"| missing-2-4 | LiBeamsNet | {t['rmse']:.4f} | {t['rmse_pct']:.2f} |" in md
-    assert md.count("\n| missing-") == 10  # test split only
+    assert md.count("\n| missing-") == 12  # test split only
 
     with open(paths["bars"]) as f:
         bars = list(csv.DictReader(f))
@@ -406,8 +406,8 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     full = json.loads((out / "missing-2-4" / "metrics.json").read_text())
     shown = json.loads((tmp_path / "head.json").read_text())["missing-2-4"]  # what `dvc metrics show` lists
     assert shown["rmse"] == full["test"]["model"]["rmse"] and shown["mmse_rmse"] == full["test"]["mmse"]["rmse"]
-    assert set(shown) == {"rmse", "vaf", "ls4_rmse", "mmse_rmse", "linear_rmse", "imu_ablation_rmse",
-                          "imu_ablation_gap"}
+    assert set(shown) == {"rmse", "vaf", "ls4_rmse", "mmse_rmse", "linear_rmse", "linear_trainval_rmse",
+                          "imu_ablation_rmse", "imu_ablation_gap"}
     assert (tmp_path / "plots" / "missing-2-4.csv").is_file() and (tmp_path / "est" / "missing-2-4.npz").is_file()
     assert load_section("evaluate", params, ["evaluate.batch_size=7"]).batch_size == 7
 
@@ -428,7 +428,7 @@ def test_summarize_script(windows, tmp_path, capsys):
     assert (root / "summary.csv").is_file() and not (root / "summary_bars.png").exists()
     files = [str(root / "missing-2-4" / "metrics.json")]
     assert cli_run(main, ["--metrics", *files, "--out", str(tmp_path / "one" / "s"), "--no-png"]) == 0
-    assert len((tmp_path / "one" / "s.md").read_text().splitlines()) == 4 + 5
+    assert len((tmp_path / "one" / "s.md").read_text().splitlines()) == 4 + 6
     capsys.readouterr()
     assert cli_run(main, ["--metrics", str(tmp_path / "empty"), "--out", str(tmp_path / "x")]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -476,3 +476,43 @@ def test_ridge_reference_against_a_hand_computed_least_squares():
     coef, intercept = ridge(x, y, 1e-12)
     np.testing.assert_allclose(x @ coef + intercept, by_hand, atol=1e-6)
     np.testing.assert_allclose(by_hand, y, atol=1e-6)
+
+
+def test_linear_trainval_is_the_ridge_refitted_on_train_and_val_at_the_chosen_strength():
+    """linear_trainval: the train-only reference's alpha, refitted by hand on train + val together."""
+    from libeamsnet.evaluation.linear import design, fit_ridge_reference, refit_ridge_reference, ridge
+
+    rng = np.random.default_rng(1)
+    p = get_pattern("missing-1-2")
+
+    def split(n, shift):
+        d = {"acc": rng.normal(shift, 1, (n, 3, 100)), "gyro": rng.normal(0, 0.1, (n, 3, 100)),
+             "beams_meas": rng.normal(shift, 1, (n, 4))}
+        d["v"] = d["beams_meas"] @ np.linalg.pinv(beam_matrix(20.0)).T
+        return d
+
+    train, val = split(300, 0.0), split(120, 0.5)
+    ref = fit_ridge_reference(p, train, val, beam_matrix(20.0))
+    tv = refit_ridge_reference(ref, train, val)
+    x = np.concatenate([design(p, train), design(p, val)])
+    mu, sd = x.mean(0), x.std(0)
+    y = np.concatenate([train["beams_meas"], val["beams_meas"]])[:, p.missing_idx]
+    coef, b = ridge((x - mu) / sd, y, ref.alpha)
+    assert tv.alpha == ref.alpha
+    np.testing.assert_allclose(tv.predict_missing(val), ((design(p, val) - mu) / sd) @ coef + b, atol=1e-10)
+    assert not np.allclose(tv.predict_missing(val), ref.predict_missing(val), atol=1e-3)  # val is in the fit
+
+
+def test_held_out_model_scores_the_splits_the_refit_saw(windows):
+    """A refitted network: val (and train) scored with held_out_model, test with the final weights;
+    linear_trainval is reported on every split."""
+    final, held = small_model(seed=0), small_model(seed=1)
+    cfg = EvaluateConfig(splits=["train", "val", "test"])
+    both = evaluate(get_pattern("missing-2-4"), final, windows, SynthesizeConfig(), None, cfg, held_out_model=held)
+    only_final = evaluate(get_pattern("missing-2-4"), final, windows, SynthesizeConfig(), None, cfg)
+    only_held = evaluate(get_pattern("missing-2-4"), held, windows, SynthesizeConfig(), None, cfg)
+    assert both["refitted"] and not only_final["refitted"]
+    assert both["test"]["model"] == only_final["test"]["model"]
+    assert both["val"]["model"] == only_held["val"]["model"] != only_final["val"]["model"]
+    assert both["train"]["model"] == only_held["train"]["model"]
+    assert both["test"]["linear_trainval"]["rmse"] != both["test"]["linear"]["rmse"]

@@ -126,3 +126,36 @@ def test_outage_runs_in_mlflow(tmp_path, store):
                      ("ekf", "none"): {"all_rmse": 0.017, "all_n": 9.0},
                      ("mmse", "missing-2-4"): {"30s_rmse": 1.2, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5}}
     assert client.get_run(parent).data.metrics["nis_beam_1"] == 1.01
+
+
+def test_the_validation_outages_get_the_networks_fitted_without_them(tmp_path):
+    """cli.outage.networks: a refitted model.ckpt serves the validation split with the skip path it kept
+    from before the refit (held out), the test split with its final one; an unrefitted one is the same
+    network for both."""
+    import dataclasses
+
+    import torch
+
+    from libeamsnet.cli.outage import networks
+    from libeamsnet.io import torch_save
+    from libeamsnet.models.checkpoint import HELD_OUT_KEY
+    from libeamsnet.models.config import ModelConfig
+    from libeamsnet.models.net import LiBeamsNet
+    from libeamsnet.patterns import get_pattern
+
+    cfg = ModelConfig(hidden=[8], stats=True, skip=True, init="torch")
+    for name, refit in (("missing-2-4", True), ("missing-1-3", False)):
+        net = LiBeamsNet(cfg, get_pattern(name))
+        ckpt = {"hyper_parameters": {"pattern": name, "model": dataclasses.asdict(cfg), "train": {"refit_skip": refit}},
+                "state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}}
+        if refit:
+            ckpt[HELD_OUT_KEY] = {"model.skip.weight": torch.full_like(net.skip.weight, 0.5),
+                                  "model.skip.bias": torch.full_like(net.skip.bias, -1.0)}
+        (tmp_path / name).mkdir()
+        torch_save(ckpt, tmp_path / name / "model.ckpt")
+    held, final = networks(tmp_path)
+    assert set(held) == set(final) == {"missing-2-4", "missing-1-3"}
+    assert torch.all(held["missing-2-4"].skip.weight == 0.5) and torch.all(held["missing-2-4"].skip.bias == -1.0)
+    assert not torch.all(final["missing-2-4"].skip.weight == 0.5)
+    assert torch.equal(held["missing-2-4"].conv.weight, final["missing-2-4"].conv.weight)  # only the skip path differs
+    assert held["missing-1-3"] is final["missing-1-3"] and not final["missing-1-3"].refitted

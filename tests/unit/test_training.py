@@ -188,7 +188,14 @@ def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_
     for k, v in got.state_dict().items():
         torch.testing.assert_close(v, net.state_dict()[k], rtol=1e-5, atol=1e-6)
     assert not torch.equal(got.skip.weight, load_model(tmp_path / "plain" / "model.ckpt", PATTERN).skip.weight)
-    assert got.train_hp["refit_skip"] is True and net.train_hp["refit_skip"] is False  # what the outage stage checks
+    assert got.train_hp["refit_skip"] is True and net.train_hp["refit_skip"] is False
+    # the checkpoint keeps the network as fitted without val: exactly the plain run's weights
+    held, plain_net = load_model(tmp_path / "refit" / "model.ckpt", PATTERN, held_out=True), load_model(tmp_path / "plain" / "model.ckpt", PATTERN)
+    assert got.refitted and held.refitted and not plain_net.refitted
+    for k, v in held.state_dict().items():
+        torch.testing.assert_close(v, plain_net.state_dict()[k], rtol=1e-5, atol=1e-6)
+    assert torch.equal(load_model(tmp_path / "plain" / "model.ckpt", PATTERN, held_out=True).skip.weight,
+                       plain_net.skip.weight)  # nothing refitted: held_out is the same network
     # a run resumed with the refit on (it acts after fit) ends as the uninterrupted refitted run
     train(PATTERN, model, cfg(epochs=2, skip_init="ridge"), windows, tmp_path / "resumed")
     train(PATTERN, model, cfg(epochs=4, skip_init="ridge", refit_skip=True, resume=True), windows, tmp_path / "resumed")

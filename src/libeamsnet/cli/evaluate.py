@@ -21,7 +21,7 @@ from .common import base_parser, selected_patterns
 def _report(name: str, res: dict, split: str) -> None:
     r = res[split]
     fmt = lambda x, d: "n/a" if x is None else f"{x:.{d}f}"
-    for m in ("model", "ls4", "mmse", "imu_ablation", "linear"):
+    for m in ("model", "ls4", "mmse", "imu_ablation", "linear", "linear_trainval"):
         print(f"{name} {split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s ({fmt(r[m]['rmse_pct'], 2)} %), "
               f"VAF {fmt(r[m]['vaf'], 2)} %")
     print(f"{name} {split} IMU ablation gap (ablation RMSE / model RMSE): {fmt(r['imu_ablation_gap'], 3)}")
@@ -52,9 +52,10 @@ def main(argv=None):
     for name in names:
         model_path = Path(a.models) / name / "model.ckpt"
         model = load_model(model_path, expected_pattern=name)
+        held = load_model(model_path, name, held_out=True) if model.refitted else None  # val stays held out
         outs = EvalOutputs(metrics=Path(a.out) / name / "metrics.json", plot=Path(a.plots) / f"{name}.csv",
                            estimates=Path(a.estimates) / f"{name}.npz")
-        res = evaluate(get_pattern(name), model, a.windows, synth_cfg, outs, eval_cfg)
+        res = evaluate(get_pattern(name), model, a.windows, synth_cfg, outs, eval_cfg, held)
         publish.log_evaluation_stage(model_path.parent / publish.RUN_FILE, res, [outs.metrics, outs.plot], model,
                                      a.params, a.overrides, trackers)
         _report(name, res, eval_cfg.plot_split)

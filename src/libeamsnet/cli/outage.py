@@ -10,7 +10,9 @@ docs/ekf.md gives), <out>/health.json (NIS per beam, 3-sigma coverage), <out>/cu
 (RMS speed error against the time since the outage began, every estimator), <out>/envelope.csv and
 <out>/headline.json (the test split's speed RMSE: the filter's per duration, the others' at the
 longest; the stage's DVC metrics with health.json) and <out>/auto_rule.json (the `auto` estimator's
-rule, chosen on the validation outages: evaluation/auto.py; `auto` is scored on the test split). With
+rule, chosen on the validation outages: evaluation/auto.py; `auto` is scored on the test split). A network
+trained with train.refit_skip serves the validation split as fitted without it (load_model(held_out=True):
+the calibration and the rule are chosen out of sample) and the test split with its final weights. With
 tracking on, the segment models libeamsnet-ekf, -hybrid and -history-<pattern> are registered and
 promoted (mlops/segment_registry.py).
 Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] [--raw data/raw]
@@ -21,7 +23,6 @@ Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] 
 import dataclasses
 import functools
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -39,10 +40,22 @@ VEHICLE = ("dvl_mounting_yaw_deg", "dvl_lever_arm_m", "latitude_deg", "gravity_m
 FROM_DATA = (*VEHICLE, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt_deg")
 
 
+def networks(models_dir: Path) -> tuple[dict, dict]:
+    """(held out, final) LiBeamsNet per pattern with a models/<pattern>/model.ckpt. The hybrid's
+    calibration and the auto rule are chosen on the validation outages: there a network trained with
+    train.refit_skip runs as fitted without them (load_model(held_out=True)); the test split gets the final one."""
+    from ..models.checkpoint import load_model
+
+    final = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
+             if (models_dir / p / "model.ckpt").is_file()}
+    held = {p: load_model(models_dir / p / "model.ckpt", p, held_out=True) if net.refitted else net
+            for p, net in final.items()}
+    return held, final
+
+
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     from ..data.windows import load_windows
     from ..evaluation.outage_context import Context, pseudo_variance
-    from ..models.checkpoint import load_model
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
     from ..physics.beams import beam_matrix
@@ -57,15 +70,10 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     fcfg = dataclasses.replace(fcfg, **{k: vehicle[k] for k in VEHICLE})
     prior = fit_gaussian_prior(load_windows(windows / "train.npz", 100, ("v",))["v"])
     mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
-    models = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
-              if (models_dir / p / "model.ckpt").is_file()}
-    refit = sorted(p for p, net in models.items() if net.train_hp.get("refit_skip"))
-    if refit:  # the hybrid's calibration and the auto rule are chosen on validation outages
-        print(f"WARNING: {', '.join(refit)}: trained with train.refit_skip (fitted on the validation split "
-              "too), so the hybrid calibration and the auto rule read them in-sample", file=sys.stderr)
+    held, models = networks(models_dir)
     window = load_section("window", a.params, a.overrides)
     val = load_windows(windows / "val.npz", window.length, ("acc", "gyro", "beams_meas")) if models else {}
-    pseudo = {p: pseudo_variance(net, p, val) for p, net in models.items()}  # the hybrid's calibration
+    pseudo = {p: pseudo_variance(net, p, val) for p, net in held.items()}  # the hybrid's calibration
     if pseudo:
         print("outage: hybrid pseudo-measurement 1-sigma (validation RMSE of the regressed beams) [m/s]: "
               + ", ".join(f"{p} {np.sqrt(v).round(3).tolist()}" for p, v in pseudo.items()))
@@ -73,8 +81,9 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
 
     hist_dir = Path(a.history)
     history = {p: load_history(hist_dir / f"{p}.pt", p) for p in PATTERN_NAMES if (hist_dir / f"{p}.pt").is_file()}
-    return Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
-                   models, window, pseudo, history=history, geometry=geometry(vehicle, synth.tilt_deg))
+    ctx = Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
+                  held, window, pseudo, history=history, geometry=geometry(vehicle, synth.tilt_deg))
+    return ctx, models
 
 
 def _curves_csv(curves: dict) -> dict[str, str]:
@@ -100,7 +109,7 @@ def main(argv=None):
     from ..evaluation.auto import Guard, derive_rule
     from ..evaluation.outage_run import run_split
 
-    ctx = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])
+    ctx, final = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])  # ctx.models: held out
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
 
@@ -117,6 +126,7 @@ def main(argv=None):
                        val.per_outage, guard)
     rule.save(out / "auto_rule.json")
     print(rule.explain())
+    ctx.models = final  # the choices are made: the other splits (and the registered bundles) get the final networks
     for split in cfg.splits:
         raw, beams = split_data(split)
         res = val if split == "val" else run_split(raw, beams, cfg, ctx, rule)

@@ -15,16 +15,22 @@ reference velocity ``v``:
 * ``linear``       ridge regression of the missing beams on the available beams and per-window IMU
                    statistics, fitted on the train split, its strength chosen on the val split
                    (``linear.py``; ``linear_alpha`` is the chosen strength): what a linear learner gets.
+* ``linear_trainval`` the same ridge refitted on train + val at that strength: like for like with a
+                   network trained with ``train.refit_skip`` (the default recipe); held out on test only.
+
+A network trained with ``train.refit_skip`` scores the splits the refit saw (train, val) with the skip
+path fitted on train alone (``held_out_model``): its val numbers stay out of sample, as the choices
+made on them need; test is scored with the final weights. ``refitted`` (0/1) says which case it is.
 
 Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/missing-2-4/``):
 
 * ``metrics.json``   metrics, numbers only (the returned dict also has "pattern", "available",
                     "missing", "plot_split"), {"mmse_error_model",
-                     "<split>": {"model"|"ls4"|"mmse"|"imu_ablation"|"linear": {rmse, mae, rmse_pct,
+                     "<split>": {"model"|"ls4"|"mmse"|"imu_ablation"|"linear"|"linear_trainval": {rmse, mae, rmse_pct,
                      mae_pct, r2, vaf, n}, "missing_beam_rmse": {method: m/s}, "imu_ablation_gap",
                      "linear_alpha"}} (a plain output; `headline` picks what DVC lists)
 * ``speed.csv``      speed over the ``plot_split`` (test), long format: sample, time, mission, method
-                     (reference, libeamsnet, linear, mmse, ls4, imu_ablation), speed [m/s]
+                     (reference, libeamsnet, linear, linear_trainval, mmse, ls4, imu_ablation), speed [m/s]
                      (DVC plots: x=sample, y=speed, one line per method: .dvc/plots/by_method.json)
 * ``estimates.npz``  per-sample estimates of the ``plot_split`` (velocities, speeds, regressed beams)
 """
@@ -42,13 +48,14 @@ from ..data.rawdata import SPLITS
 from ..data.windows import load_windows
 from ..io import save_npz, write_json, write_text
 from ..models.inference import check_model, imu_mean_windows, model_velocity, predict_missing
-from .linear import RidgeReference, fit_ridge_reference
+from .linear import RidgeReference, fit_ridge_reference, refit_ridge_reference
 from ..patterns import Pattern
 from ..physics.baselines import fit_gaussian_prior, ls_velocity, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix
 from ..physics.metrics import speed_metrics
 
-METHODS = ("model", "ls4", "mmse", "imu_ablation", "linear")
+METHODS = ("model", "ls4", "mmse", "imu_ablation", "linear", "linear_trainval")
+REFIT_SPLITS = ("train", "val")  # what train.refit_skip fits on: scored with the held-out weights
 
 
 @dataclass
@@ -90,13 +97,15 @@ class References:
     mmse: object  # physics.baselines.MMSEEstimator
     imu_mean: tuple[np.ndarray, np.ndarray]  # training-set mean acc and gyro windows
     linear: RidgeReference
+    linear_trainval: RidgeReference
 
     @classmethod
     def fit(cls, pattern: Pattern, train: dict, val: dict, H: np.ndarray, synth_cfg: SynthesizeConfig,
             use_error_model: bool) -> "References":
         mmse = mmse_from_config(fit_gaussian_prior(train["v"]), synth_cfg, pattern.available_idx,
                                 use_error_model=use_error_model)
-        return cls(mmse, imu_mean_windows(train), fit_ridge_reference(pattern, train, val, H))
+        linear = fit_ridge_reference(pattern, train, val, H)
+        return cls(mmse, imu_mean_windows(train), linear, refit_ridge_reference(linear, train, val))
 
 
 def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, refs: References,
@@ -108,12 +117,14 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
     pred = predict_missing(model, d["acc"], d["gyro"], beams_avail, batch_size)
     pred_abl = predict_missing(model, refs.imu_mean[0], refs.imu_mean[1], beams_avail, batch_size)
     pred_lin = refs.linear.predict_missing(d)
+    pred_lin_tv = refs.linear_trainval.predict_missing(d)
     est = {
         "model": model_velocity(H, pattern, beams_meas, pred),
         "ls4": ls_velocity(H, beams_meas, [0, 1, 2, 3]),
         "mmse": refs.mmse.predict(beams_meas),
         "imu_ablation": model_velocity(H, pattern, beams_meas, pred_abl),
         "linear": model_velocity(H, pattern, beams_meas, pred_lin),
+        "linear_trainval": model_velocity(H, pattern, beams_meas, pred_lin_tv),
     }
     v = d["v"].astype(np.float64)
     out: dict = {m: speed_metrics(v, est[m]) for m in METHODS}
@@ -125,6 +136,7 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
         "mmse": _rmse(est["mmse"] @ H_miss.T, ref_miss),
         "imu_ablation": _rmse(pred_abl, ref_miss),
         "linear": _rmse(pred_lin, ref_miss),
+        "linear_trainval": _rmse(pred_lin_tv, ref_miss),
     }
     # how much the network takes from the IMU: > 1 when replacing its IMU input by the mean window hurts
     out["imu_ablation_gap"] = out["imu_ablation"]["rmse"] / out["model"]["rmse"] if out["model"]["rmse"] > 0 else None
@@ -133,8 +145,8 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
     return out, est
 
 
-PLOT_COLUMNS = {"reference": None, "libeamsnet": "model", "linear": "linear", "mmse": "mmse", "ls4": "ls4",
-                "imu_ablation": "imu_ablation"}  # plot name -> method (None: the reference speed)
+PLOT_COLUMNS = {"reference": None, "libeamsnet": "model", "linear": "linear", "linear_trainval": "linear_trainval",
+                "mmse": "mmse", "ls4": "ls4", "imu_ablation": "imu_ablation"}  # plot name -> method (None: the reference speed)
 
 
 def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
@@ -167,14 +179,16 @@ def headline(result: dict, split: str = "test") -> dict:
     metrics.json, a plain output): the network's speed RMSE and VAF beside the references' RMSE."""
     r = result[split]
     out = {"rmse": r["model"]["rmse"], "vaf": r["model"]["vaf"]}
-    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "imu_ablation")})
+    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "linear_trainval", "imu_ablation")})
     out["imu_ablation_gap"] = r["imu_ablation_gap"]
     return numbers_only(out)
 
 
 def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg: SynthesizeConfig,
-             out: str | os.PathLike | EvalOutputs | None, eval_cfg: EvaluateConfig | None = None) -> dict:
-    """Evaluate ``model`` (a LiBeamsNet of ``pattern``) on ``eval_cfg.splits`` of ``windows_dir``.
+             out: str | os.PathLike | EvalOutputs | None, eval_cfg: EvaluateConfig | None = None,
+             held_out_model=None) -> dict:
+    """Evaluate ``model`` (a LiBeamsNet of ``pattern``) on ``eval_cfg.splits`` of ``windows_dir``;
+    ``held_out_model`` (load_model(held_out=True) of a refitted model): scores ``REFIT_SPLITS`` instead.
 
     ``out``: a folder (files named as in ``EvalOutputs.in_dir``), an ``EvalOutputs``, or None (write
     nothing). Every input is validated before anything is computed; returns the metrics dict written
@@ -183,6 +197,8 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     eval_cfg = eval_cfg or EvaluateConfig()
     eval_cfg.check()
     window = check_model(model, pattern)
+    if held_out_model is not None and check_model(held_out_model, pattern) != window:
+        raise ValueError("held_out_model: another window length than the model's")
     windows_dir = Path(windows_dir)
     train = load_windows(windows_dir / "train.npz", window, ("acc", "gyro", "v", "beams_meas"))
     data = {s: load_windows(windows_dir / f"{s}.npz", window) for s in eval_cfg.splits}
@@ -193,10 +209,12 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     del train
 
     result: dict = {"pattern": pattern.name, "available": list(pattern.available), "missing": list(pattern.missing),
-                    "plot_split": eval_cfg.plot_split, "mmse_error_model": eval_cfg.mmse_error_model}
+                    "plot_split": eval_cfg.plot_split, "mmse_error_model": eval_cfg.mmse_error_model,
+                    "refitted": held_out_model is not None}
     plot_est = None
     for s in eval_cfg.splits:
-        result[s], est = evaluate_split(pattern, model, data[s], H, refs, eval_cfg.batch_size)
+        net = held_out_model if held_out_model is not None and s in REFIT_SPLITS else model
+        result[s], est = evaluate_split(pattern, net, data[s], H, refs, eval_cfg.batch_size)
         if s == eval_cfg.plot_split:
             plot_est = est
 

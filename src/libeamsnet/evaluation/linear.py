@@ -12,7 +12,9 @@ gyro x, y, z):
 
 Fitted on the training split only (features standardised with the training statistics; intercept not
 penalised); the ridge strength ``alpha`` is the one of ``ALPHAS`` with the lowest validation speed RMSE
-after LS. The test split never influences the fit or the choice.
+after LS. The test split never influences the fit or the choice. ``refit_ridge_reference``: the same
+ridge refitted on train + val at that strength (``linear_trainval``, like for like with a network trained
+with ``train.refit_skip``).
 """
 
 from __future__ import annotations
@@ -95,3 +97,14 @@ def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray,
         if best is None or rmse < best[0]:
             best = (rmse, ref)
     return best[1]
+
+
+def refit_ridge_reference(ref: RidgeReference, train: dict, val: dict, target: str = "beams_meas") -> RidgeReference:
+    """``ref`` refitted on ``train`` and ``val`` together at its strength (standardised with their joint
+    statistics): the like-for-like reference of a network trained with train.refit_skip."""
+    both = {k: np.concatenate([np.asarray(train[k]), np.asarray(val[k])]) for k in ("acc", "gyro", "beams_meas", target)}
+    x = design(ref.pattern, both, ref.n_sub)
+    mu, sd = x.mean(axis=0), x.std(axis=0)
+    sd = np.where(sd > 1e-12, sd, 1.0)
+    coef, b = ridge((x - mu) / sd, np.asarray(both[target], np.float64)[:, ref.pattern.missing_idx], ref.alpha)
+    return RidgeReference(ref.pattern, mu, sd, coef, b, ref.alpha, ref.n_sub)

@@ -30,6 +30,7 @@ METHOD_LABELS = {
     "mmse": ("MMSE", "MMSE"),
     "imu_ablation": ("IMU ablation", "IMU-ablation"),
     "linear": ("Linear (ridge)", "Linear"),
+    "linear_trainval": ("Linear (ridge, train + val)", "Linear-trainval"),
 }
 METRIC_COLUMNS = ("rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf")
 MD_HEADERS = ("RMSE [m/s]", "RMSE %", "MAE [m/s]", "MAE %", "R²", "VAF %")

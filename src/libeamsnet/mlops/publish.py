@@ -29,7 +29,8 @@ from .runs import RUN_FILE, TAG_DATA_HASH, TAG_DATA_SOURCE, TAG_KEY, RunRecord, 
 from ..uris import redact
 from .store import TrackingConfig, TrackingError, load_config, resolve_uri, store_lock, with_retry
 
-METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_"}
+METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_",
+                 "linear_trainval": "linear_trainval_"}
 SCALARS = ("imu_ablation_gap", "linear_alpha")  # per split, beside the method blocks
 PER_EPOCH = ("train_loss", "val_loss", "epoch")  # logged every epoch by Lightning's MLFlowLogger
 
@@ -88,7 +89,8 @@ def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, score
 def version_description(src: ModelSource, block: dict) -> str:
     """A registered version's description: its test speed metrics beside the references'."""
     rows = []
-    for key, label in (("model", "LiBeamsNet"), ("linear", "linear (ridge)"), ("mmse", "MMSE"),
+    for key, label in (("model", "LiBeamsNet"), ("linear", "linear (ridge)"),
+                       ("linear_trainval", "linear (ridge, train + val)"), ("mmse", "MMSE"),
                        ("imu_ablation", "IMU ablation"), ("ls4", "LS, 4 beams (floor)")):
         r = block.get(key) or {}
         if r.get("rmse") is not None:

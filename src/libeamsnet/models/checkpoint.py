@@ -15,6 +15,11 @@ from ..io import torch_save
 from ..patterns import PATTERN_NAMES, get_pattern
 from .config import ModelConfig
 
+# model.ckpt of a train.refit_skip run: the weights the refit replaced, as fitted on the training split
+# alone (validation then stays held out for the choices made on it: evaluate's val numbers, the outage
+# stage's calibration and auto rule)
+HELD_OUT_KEY = "libeamsnet_held_out"
+
 
 def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
     """A stack checkpoint (``lit_stack.StackModule``, e.g. last.ckpt) -> the single-network form of one of
@@ -74,8 +79,10 @@ def read_checkpoint(path: str | Path, expected_pattern: str | None = None) -> di
     return ckpt
 
 
-def load_model(ckpt_path: str | Path, expected_pattern: str | None = None):
-    """The trained ``LiBeamsNet`` of a checkpoint, in eval mode on the CPU."""
+def load_model(ckpt_path: str | Path, expected_pattern: str | None = None, held_out: bool = False):
+    """The trained ``LiBeamsNet`` of a checkpoint, in eval mode on the CPU. ``held_out``: the network as
+    fitted without the validation split (before train.refit_skip; the same network without a refit).
+    ``model.refitted`` says whether the two differ."""
     from .net import LiBeamsNet
 
     ckpt = read_checkpoint(ckpt_path, expected_pattern)
@@ -83,12 +90,14 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None):
     if hp["pattern"] not in PATTERN_NAMES:
         raise DataError(ckpt_path, "pattern", f"unknown pattern {hp['pattern']!r}")
     model = LiBeamsNet(ModelConfig(**hp["model"]), get_pattern(hp["pattern"]))
-    state = {k.removeprefix("model."): v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
+    weights = {**ckpt["state_dict"], **((ckpt.get(HELD_OUT_KEY) or {}) if held_out else {})}
+    state = {k.removeprefix("model."): v for k, v in weights.items() if k.startswith("model.")}
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
         raise DataError(ckpt_path, "state_dict", f"does not match the model config: {e}") from e
     model.train_hp = dict(hp.get("train") or {})  # how it was trained (e.g. refit_skip), for its users' checks
+    model.refitted = bool(ckpt.get(HELD_OUT_KEY))
     return model.eval()
 
 

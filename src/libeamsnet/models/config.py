@@ -39,7 +39,8 @@ class TrainConfig:
     patience: int = 0  # early stopping: epochs without a better val loss (0 = off; the best weights are kept)
     skip_init: str = "default"  # default | ridge: the skip path starts as the ridge fit, the head at 0 (ridge_init.py)
     # after training, the skip path refitted on train + val to the MLP's residual (the validation day's
-    # data in the final model; its validation numbers are then no longer held out: docs/training.md)
+    # data in the final model); model.ckpt keeps the skip path fitted on train alone for the choices made
+    # on the validation split (checkpoint.load_model(held_out=True); docs/training.md "Refit")
     refit_skip: bool = False
     target: str = "measured"  # missing beams as measured (beams_meas) | "reference" (beams_ref)
     seed: int = 0
@@ -142,7 +143,8 @@ RECIPES: dict[str, dict[str, dict]] = {
         "model": {"normalize": True, "init": "torch", "stats": True, "skip": True, "fuse_beams": True, "pool": 10,
                   "activation": "relu", "hidden": [256, 128], "dropout": 0.0},
         "train": {"optimizer": "adamw", "lr": 1.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
-                  "scheduler": "cosine", "warmup_epochs": 3.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge"},
+                  "scheduler": "cosine", "warmup_epochs": 3.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge",
+                  "refit_skip": True},
     },
 }
 

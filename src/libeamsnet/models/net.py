@@ -72,6 +72,8 @@ def scale_stats(cfg: ModelConfig, buf: dict, stats: torch.Tensor) -> torch.Tenso
 
 
 class LiBeamsNet(nn.Module):
+    refitted = False  # checkpoint.load_model: trained with train.refit_skip (a held-out twin exists)
+
     def __init__(self, cfg: ModelConfig, pattern: Pattern):
         super().__init__()
         self.cfg, self.pattern = cfg, pattern

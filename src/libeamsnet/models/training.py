@@ -4,7 +4,8 @@ Both train with ``lit_stack.StackModule`` (one shared minibatch stream, per-netw
 states, early stopping and best weights). They write, per pattern, into its folder:
 
   model.ckpt          the best-validation weights, a checkpoint ``checkpoint.load_model`` reads
-                      (hparams: pattern, model config; the per-epoch history)
+                      (hparams: pattern, model config; the per-epoch history; with ``train.refit_skip``
+                      also the skip path as it was before the refit: ``load_model(held_out=True)``)
   train_metrics.json  ``train()`` only; ``train_patterns`` returns the same numbers per pattern
 
 and into ``state_dir``: ``last.ckpt``, the whole stack after the latest epoch (optimizer state
@@ -27,7 +28,7 @@ from pathlib import Path
 from ..errors import ConfigError
 from ..io import torch_save, write_json
 from ..patterns import Pattern, get_pattern
-from .checkpoint import atomic_checkpoint_io, read_norm
+from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm
 from .components.numerics import flush_to_zero
 from .config import ModelConfig, TrainConfig
 
@@ -35,6 +36,9 @@ from .config import ModelConfig, TrainConfig
 NOT_TRAINING_RELEVANT = ("epochs", "resume", "accelerator", "devices", "strategy", "num_threads", "progress_bar",
                          "compile_optimizer", "malloc_tuning", "flush_denormal", "val_batch_size", "progress_refresh", "steps_per_batch", "restack",
                          "refit_skip")  # refit_skip acts after fit, on the best weights (never stored refitted in last.ckpt)
+
+
+SKIP_KEYS = ("skip.weight", "skip.bias")  # what train.refit_skip changes
 
 
 @dataclass
@@ -201,14 +205,17 @@ def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool,
     }
 
 
-def save_model_checkpoint(path: Path, key: str, module, state: dict) -> None:
+def save_model_checkpoint(path: Path, key: str, module, state: dict, held_out: dict | None = None) -> None:
     """One network's weights (``key``: its pattern, or its member key) as a checkpoint
-    ``checkpoint.read_checkpoint`` / ``load_model`` reads, with its own learning rate and weight decay."""
+    ``checkpoint.read_checkpoint`` / ``load_model`` reads, with its own learning rate and weight decay;
+    ``held_out``: the weights that differ when fitted without the validation split (train.refit_skip)."""
     lr, wd = module.member_hp[key]
     hp = {"pattern": module.pattern_of[key].name, "model": dict(module.hparams["model"]),
           "train": {**dict(module.hparams["train"]), "lr": lr, "weight_decay": wd}}
     ckpt = {"hyper_parameters": hp, "state_dict": {f"model.{k}": v for k, v in state.items()},
             "libeamsnet_history": list(module.history[key])}
+    if held_out:
+        ckpt[HELD_OUT_KEY] = {f"model.{k}": v for k, v in held_out.items()}
     torch_save(ckpt, path)
 
 
@@ -267,14 +274,16 @@ def _refit_skip(module, dm) -> None:
         best = module.best[p]
         net = module.net(p)
         net.load_state_dict(best["state"])
+        held_out = {k: best["state"][k].detach().clone() for k in SKIP_KEYS}  # fitted without val
         refit_skip(net, columns(both, net.pattern), module.ridge_alpha[p])
-        module.best[p] = {**best, "state": {k: v.detach().clone() for k, v in net.state_dict().items()}}
+        module.best[p] = {**best, "state": {k: v.detach().clone() for k, v in net.state_dict().items()},
+                          "held_out": held_out}
 
 
 def _write_models(module, out: TrainOutputs) -> None:
     for p, d in out.model_dirs.items():
-        best = module.best.get(p)
-        save_model_checkpoint(d / "model.ckpt", p, module, best["state"] if best else module.state(p))
+        best = module.best.get(p) or {}
+        save_model_checkpoint(d / "model.ckpt", p, module, best.get("state") or module.state(p), best.get("held_out"))
 
 
 def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_cfg: TrainConfig,
