@@ -10,6 +10,10 @@ The validation day has three missions (6: slow, 7, 8). Four window sets, all jud
   with ``train.refit_skip`` (the skip path refitted on train + those two missions after training): the
   pipeline's refit, judged on a mission it never saw.
 
+The first three sets run with ``train.refit_skip=false`` (the default recipe's refit since 2026-12-23;
+they were measured before it, when that was the default). The evaluation's ``linear_trainval`` of each
+set is the ridge refitted on its train + val (the like-for-like reference of ``val67_refit``).
+
 Each is trained and evaluated over three seeds (``bench/seed_spread.py``: the pipeline's train and
 evaluate stages, tracking off; the ``linear`` reference is fitted on the same training split as the
 network, so the ratio to it stays a like-for-like comparison). First, without training, the ridge
@@ -100,8 +104,9 @@ def main() -> None:
     old = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {}
     result["sets"] = old.get("sets", {})
     stop_6, stop_67 = subset(val, [EARLY_STOP]), subset(val, [EARLY_STOP, ADDED])
-    sets = {"base": (train, stop_6, []), "plus": (joined(train, subset(val, [ADDED])), stop_6, []),
-            "val67": (train, stop_67, []), "val67_refit": (train, stop_67, ["--set", "train.refit_skip=true"])}
+    plain = ["--set", "train.refit_skip=false"]  # the default recipe refits since 2026-12-23: these sets measure without
+    sets = {"base": (train, stop_6, plain), "plus": (joined(train, subset(val, [ADDED])), stop_6, plain),
+            "val67": (train, stop_67, plain), "val67_refit": (train, stop_67, ["--set", "train.refit_skip=true"])}
     for name in a.sets.split(","):
         tr, stop, extra = sets[name]
         folder = work / name

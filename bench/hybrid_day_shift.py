@@ -35,10 +35,12 @@ def main() -> None:
     a = p.parse_args()
     cfg = load_section("outage", a.params, a.overrides)
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    ctx = stage._context(a, Path(a.windows), Path(a.models), meta["vehicle"])
+    ctx, final = stage._context(a, Path(a.windows), Path(a.models), meta["vehicle"])  # ctx.models: held out
     ctx.error_state = True
     out = {"command": "python bench/hybrid_day_shift.py", "outage_s": 120.0}
     for split in ("val", "test"):
+        if split == "test":  # as the outage stage: the networks fitted without val on val, the final ones on test
+            ctx.models = final
         raw = load_split(Path(a.raw) / f"{split}.npz")
         beams = load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"]
         outages = place_outages(raw.dvl_time, raw.dvl_mission, 120.0, cfg)

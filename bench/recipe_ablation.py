@@ -95,7 +95,8 @@ def configs(name: str, epochs: int | None, seed: int | None = None) -> tuple[Mod
     else:
         dm, dt = VARIANTS[name]
         m = ModelConfig(**{**RECIPES["default"]["model"], **dm})
-        t = TrainConfig(**{**RECIPES["default"]["train"], "recipe": "default", **dt, **speed})
+        # refit_skip off: the variants are scored on the validation split, which the refit would fit
+        t = TrainConfig(**{**RECIPES["default"]["train"], "recipe": "default", "refit_skip": False, **dt, **speed})
     if epochs:
         t = dataclasses.replace(t, epochs=epochs, warmup_epochs=min(t.warmup_epochs, epochs - 1))
     return m, t

@@ -158,11 +158,12 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
 
     assert numbers(on_disk) and "pattern" not in on_disk
     for split in ("val", "test"):
-        assert set(METHODS) <= set(on_disk[split])
-        for m in METHODS:
+        methods = set(METHODS) - ({"linear_trainval"} if split == "val" else set())  # fitted on val: not scored there
+        assert methods <= set(on_disk[split]) and ("linear_trainval" in on_disk[split]) == (split == "test")
+        for m in methods:
             assert set(on_disk[split][m]) == {"rmse", "mae", "rmse_pct", "mae_pct", "r2", "vaf", "n"}
             assert on_disk[split][m]["n"] == SIZES[split]
-        assert set(on_disk[split]["missing_beam_rmse"]) == set(METHODS)
+        assert set(on_disk[split]["missing_beam_rmse"]) == methods
     assert "train" not in on_disk
 
     with open(out / "speed.csv") as f:
@@ -217,7 +218,7 @@ def test_deterministic_and_mode_restored(windows):
     assert model.training
     c = evaluate(get_pattern("missing-2-4"), model, windows, cfg, None, EvaluateConfig(batch_size=5))
     for split in ("val", "test"):
-        for m in METHODS:
+        for m in (m for m in METHODS if m in a[split]):  # linear_trainval: test only
             assert c[split][m]["rmse"] == pytest.approx(a[split][m]["rmse"], rel=1e-6)
 
 
@@ -339,7 +340,7 @@ def test_summary_table(windows, tmp_path):
     assert {p.name for p in paths.values()} == {"summary.csv", "summary.md", "summary_bars.csv", "summary_bars.png"}
     with open(paths["csv"]) as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 6 * 2  # patterns x methods x splits
+    assert len(rows) == 2 * (6 + 5)  # patterns x (methods on test + on val: linear_trainval is fitted on val)
     assert list(rows[0]) == ["pattern", "method", "split", "n", "rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf"]
     m24 = json.loads((root / "missing-2-4" / "metrics.json").read_text())
     r = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "MMSE" and r["split"] == "val")
@@ -419,6 +420,36 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     assert "absent/missing-2-4/model.ckpt" in err and "does not exist" in err and "\n" not in err
     assert cli_run(main, argv + ["--set", "evaluate.plot_split=train"]) == 2
     assert "plot_split" in capsys.readouterr().err
+
+
+def test_evaluate_script_scores_val_with_the_held_out_network(windows, tmp_path, monkeypatch):
+    """A refitted model.ckpt: the stage loads its held-out twin too and scores val with it (refitted: 1)."""
+    final, held = small_model(seed=0), small_model(seed=1)
+    final.refitted = True
+    calls = []
+
+    def load_model(path, expected_pattern=None, held_out=False):
+        calls.append(held_out)
+        return held if held_out else final
+
+    from libeamsnet.models import checkpoint
+
+    monkeypatch.setattr(checkpoint, "load_model", load_model)
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"evaluate": {"splits": ["val", "test"]}, "tracking": {"enabled": False}}))
+    ckpt = tmp_path / "models" / "missing-2-4" / "model.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"x")
+    out = tmp_path / "m"
+    argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--models",
+            str(tmp_path / "models"), "--out", str(out), "--plots", str(tmp_path / "plots"), "--estimates", str(tmp_path / "est")]
+    assert cli_run(command_main("evaluate"), argv) == 0
+    got = json.loads((out / "missing-2-4" / "metrics.json").read_text())
+    alone = {n: evaluate(get_pattern("missing-2-4"), net, windows, SynthesizeConfig(), None) for n, net in
+             (("held", held), ("final", final))}
+    assert calls == [False, True] and got["refitted"] == 1
+    assert got["val"]["model"]["rmse"] == pytest.approx(alone["held"]["val"]["model"]["rmse"], rel=1e-12)
+    assert got["test"]["model"]["rmse"] == pytest.approx(alone["final"]["test"]["model"]["rmse"], rel=1e-12)
 
 
 def test_summarize_script(windows, tmp_path, capsys):
@@ -505,7 +536,7 @@ def test_linear_trainval_is_the_ridge_refitted_on_train_and_val_at_the_chosen_st
 
 def test_held_out_model_scores_the_splits_the_refit_saw(windows):
     """A refitted network: val (and train) scored with held_out_model, test with the final weights;
-    linear_trainval is reported on every split."""
+    linear_trainval only on test (it is fitted on train + val)."""
     final, held = small_model(seed=0), small_model(seed=1)
     cfg = EvaluateConfig(splits=["train", "val", "test"])
     both = evaluate(get_pattern("missing-2-4"), final, windows, SynthesizeConfig(), None, cfg, held_out_model=held)
@@ -516,3 +547,4 @@ def test_held_out_model_scores_the_splits_the_refit_saw(windows):
     assert both["val"]["model"] == only_held["val"]["model"] != only_final["val"]["model"]
     assert both["train"]["model"] == only_held["train"]["model"]
     assert both["test"]["linear_trainval"]["rmse"] != both["test"]["linear"]["rmse"]
+    assert "linear_trainval" not in both["val"] and "linear_trainval" not in both["train"]

@@ -159,3 +159,32 @@ def test_the_validation_outages_get_the_networks_fitted_without_them(tmp_path):
     assert not torch.all(final["missing-2-4"].skip.weight == 0.5)
     assert torch.equal(held["missing-2-4"].conv.weight, final["missing-2-4"].conv.weight)  # only the skip path differs
     assert held["missing-1-3"] is final["missing-1-3"] and not final["missing-1-3"].refitted
+
+
+def test_the_choices_are_made_with_the_held_out_networks_and_the_splits_scored_with_the_final(monkeypatch):
+    """cli.outage.choose_then_score: the hybrid's calibration and the validation run behind the auto rule
+    see ctx.models as given (held out); the test split (and ctx afterwards) the final networks."""
+    import types
+
+    from libeamsnet.cli import outage as stage
+    from libeamsnet.evaluation import auto, hybrid, outage_run
+
+    held, final = {"missing-2-4": "held"}, {"missing-2-4": "final"}
+    seen = []
+
+    def run_split(raw, beams, cfg, ctx, rule=None):
+        seen.append((raw, ctx.models["missing-2-4"], rule))
+        return types.SimpleNamespace(curves={}, summary={raw: 1}, per_outage={}, health={})
+
+    def calibrate(raw, beams, cfg, ctx):
+        seen.append(("calibrate " + raw, ctx.models["missing-2-4"], None))
+        return {"missing-2-4": {"scale": 10.0, "debias_s": 0.0, "tau_s": None}}
+
+    monkeypatch.setattr(outage_run, "run_split", run_split)
+    monkeypatch.setattr(hybrid, "calibrate_hybrid", calibrate)
+    monkeypatch.setattr(auto, "derive_rule", lambda *args: types.SimpleNamespace(explain=lambda: "rule"))
+    ctx = types.SimpleNamespace(models=dict(held), pseudo_var={"missing-2-4": 1.0})
+    calibration, rule, results = stage.choose_then_score(lambda s: (s, None), OutageConfig(), ctx, final)
+    assert [(s[0], s[1]) for s in seen] == [("calibrate val", "held"), ("val", "held"), ("test", "final")]
+    assert seen[2][2] is rule and seen[1][2] is None  # the test split is scored with the rule chosen on val
+    assert ctx.models is final and calibration["missing-2-4"]["scale"] == 10.0 and set(results) == {"val", "test"}

@@ -202,6 +202,19 @@ def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_
     again = load_model(tmp_path / "resumed" / "model.ckpt", PATTERN).state_dict()
     for k, v in got.state_dict().items():
         torch.testing.assert_close(v, again[k], rtol=1e-5, atol=1e-6)
+    again_held = load_model(tmp_path / "resumed" / "model.ckpt", PATTERN, held_out=True).state_dict()
+    for k, v in plain_net.state_dict().items():  # the resumed refit keeps the train-only skip path too
+        torch.testing.assert_close(v, again_held[k], rtol=1e-5, atol=1e-6)
+    # a refitted checkpoint without the held-out weights (written before they were kept) is refused there
+    from libeamsnet.io import torch_save
+    from libeamsnet.models.checkpoint import HELD_OUT_KEY
+
+    legacy = torch.load(tmp_path / "refit" / "model.ckpt", weights_only=True)
+    del legacy[HELD_OUT_KEY]
+    torch_save(legacy, tmp_path / "legacy.ckpt")
+    assert load_model(tmp_path / "legacy.ckpt", PATTERN).refitted
+    with pytest.raises(DataError, match=HELD_OUT_KEY):
+        load_model(tmp_path / "legacy.ckpt", PATTERN, held_out=True)
     with pytest.raises(ConfigError, match="refit_skip"):
         cfg(refit_skip=True).check()  # skip_init default: no ridge strength to refit with
 

@@ -106,9 +106,6 @@ def main(argv=None):
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    from ..evaluation.auto import Guard, derive_rule
-    from ..evaluation.outage_run import run_split
-
     ctx, final = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])  # ctx.models: held out
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
@@ -118,18 +115,10 @@ def main(argv=None):
         return (load_split(Path(a.raw) / f"{split}.npz"),
                 load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"])
 
-    calibration = _calibrate(split_data, cfg, ctx)
-    val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
-    guard = Guard.of(cfg)
-    rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
-                       f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),
-                       val.per_outage, guard)
+    calibration, rule, results = choose_then_score(split_data, cfg, ctx, final)
     rule.save(out / "auto_rule.json")
-    print(rule.explain())
-    ctx.models = final  # the choices are made: the other splits (and the registered bundles) get the final networks
     for split in cfg.splits:
-        raw, beams = split_data(split)
-        res = val if split == "val" else run_split(raw, beams, cfg, ctx, rule)
+        raw, res = split_data(split)[0], results[split]
         summary[split], health[split] = res.summary, res.health
         if split == "test" or len(cfg.splits) == 1:
             for pattern, text in _curves_csv(res.curves).items():
@@ -154,6 +143,25 @@ def main(argv=None):
                [out / "curves", out / "envelope.csv", out / "auto_rule.json"], a.params, a.overrides, a.windows,
                ctx=ctx, guard=load_section("promote", a.params, a.overrides))
     return summary
+
+
+def choose_then_score(split_data, cfg, ctx, final: dict) -> tuple[dict, object, dict]:
+    """The hybrid's calibration and the auto rule, chosen on the validation outages with ``ctx.models``
+    (the networks fitted without them), then every split of ``cfg.splits`` scored; from the first split
+    after validation on (and in the registered bundles) ``ctx.models`` is ``final``.
+    -> (calibration, rule, {split: run_split's result})."""
+    from ..evaluation.auto import Guard, derive_rule
+    from ..evaluation.outage_run import run_split
+
+    calibration = _calibrate(split_data, cfg, ctx)
+    val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
+    guard = Guard.of(cfg)
+    rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
+                       f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),
+                       val.per_outage, guard)
+    print(rule.explain())
+    ctx.models = final  # the choices are made: the other splits get the final networks
+    return calibration, rule, {s: val if s == "val" else run_split(*split_data(s), cfg, ctx, rule) for s in cfg.splits}
 
 
 def _calibrate(split_data, cfg, ctx) -> dict:

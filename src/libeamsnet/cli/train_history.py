@@ -29,15 +29,16 @@ def _split(a, name: str):
 
 
 def _memoryless_nets(models: Path, names: list[str]) -> dict:
-    """The patterns' LiBeamsNet models (history.memoryless: their regression is an input), as fitted
-    without the validation split (train.refit_skip): the history network is early-stopped there."""
+    """The patterns' LiBeamsNet models (history.memoryless: their regression is an input): the final
+    networks, the ones the outage stage and predict feed it (with train.refit_skip their regression is
+    then in-sample on val as on train)."""
     from ..models.checkpoint import load_model
 
     missing = [n for n in names if not (models / n / "model.ckpt").is_file()]
     if missing:
         raise DataError(models / missing[0] / "model.ckpt", "file", "missing: history.memoryless needs the pattern's "
                         "trained LiBeamsNet (stage train), or set history.memoryless: false")
-    return {n: load_model(models / n / "model.ckpt", n, held_out=True) for n in names}
+    return {n: load_model(models / n / "model.ckpt", n) for n in names}
 
 
 def main(argv=None):

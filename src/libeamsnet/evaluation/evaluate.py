@@ -16,7 +16,8 @@ reference velocity ``v``:
                    statistics, fitted on the train split, its strength chosen on the val split
                    (``linear.py``; ``linear_alpha`` is the chosen strength): what a linear learner gets.
 * ``linear_trainval`` the same ridge refitted on train + val at that strength: like for like with a
-                   network trained with ``train.refit_skip`` (the default recipe); held out on test only.
+                   network trained with ``train.refit_skip`` (the default recipe); scored on test only
+                   (not on the splits it was fitted on).
 
 A network trained with ``train.refit_skip`` scores the splits the refit saw (train, val) with the skip
 path fitted on train alone (``held_out_model``): its val numbers stay out of sample, as the choices
@@ -179,7 +180,7 @@ def headline(result: dict, split: str = "test") -> dict:
     metrics.json, a plain output): the network's speed RMSE and VAF beside the references' RMSE."""
     r = result[split]
     out = {"rmse": r["model"]["rmse"], "vaf": r["model"]["vaf"]}
-    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "linear_trainval", "imu_ablation")})
+    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "linear_trainval", "imu_ablation") if m in r})
     out["imu_ablation_gap"] = r["imu_ablation_gap"]
     return numbers_only(out)
 
@@ -215,6 +216,8 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     for s in eval_cfg.splits:
         net = held_out_model if held_out_model is not None and s in REFIT_SPLITS else model
         result[s], est = evaluate_split(pattern, net, data[s], H, refs, eval_cfg.batch_size)
+        if s in REFIT_SPLITS:  # linear_trainval was fitted on these: no score of it there
+            del result[s]["linear_trainval"], result[s]["missing_beam_rmse"]["linear_trainval"]
         if s == eval_cfg.plot_split:
             plot_est = est
 

@@ -90,6 +90,10 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None, held_
     if hp["pattern"] not in PATTERN_NAMES:
         raise DataError(ckpt_path, "pattern", f"unknown pattern {hp['pattern']!r}")
     model = LiBeamsNet(ModelConfig(**hp["model"]), get_pattern(hp["pattern"]))
+    refit = bool((hp.get("train") or {}).get("refit_skip"))
+    if held_out and refit and not ckpt.get(HELD_OUT_KEY):
+        raise DataError(ckpt_path, HELD_OUT_KEY, "missing: trained with train.refit_skip before the weights fitted "
+                        "without the validation split were kept; retrain it (dvc repro train)")
     weights = {**ckpt["state_dict"], **((ckpt.get(HELD_OUT_KEY) or {}) if held_out else {})}
     state = {k.removeprefix("model."): v for k, v in weights.items() if k.startswith("model.")}
     try:
@@ -97,7 +101,7 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None, held_
     except RuntimeError as e:
         raise DataError(ckpt_path, "state_dict", f"does not match the model config: {e}") from e
     model.train_hp = dict(hp.get("train") or {})  # how it was trained (e.g. refit_skip), for its users' checks
-    model.refitted = bool(ckpt.get(HELD_OUT_KEY))
+    model.refitted = refit  # trained with train.refit_skip: load_model(held_out=True) differs
     return model.eval()
 
 

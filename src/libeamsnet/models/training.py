@@ -344,7 +344,7 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
             m.update(best_val_loss=module.best[p]["val_loss"], best_epoch=module.best[p]["epoch"])
         if p in module.ridge_alpha:  # the ridge start's strength (relative to the number of samples)
             m["ridge_alpha"] = module.ridge_alpha[p]
-        if train_cfg.refit_skip:  # model.ckpt's skip path is fitted on train + val: its val numbers are not held out
+        if train_cfg.refit_skip:  # model.ckpt's skip path is fitted on train + val (the train-only one kept beside it)
             m["refit_skip"] = 1
         out[p] = {"pattern": module.pattern_of[p].name, **m, "samples_per_s": speed, "wall_time_s": wall,
                   "n_train": dm.n_train, "n_val": dm.n_val}
