@@ -149,8 +149,9 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
              "model.hidden.0": 256, "model.hidden.1": 128, "model.hidden.2": 64}
     sample = space.suggest(optuna.trial.FixedTrial(fixed), sp)
     assert sample["train.skip_init"] == "default" and sample["model.pool"] == 10
-    m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge"), epochs=3)
-    assert not m.skip and t.skip_init == "default" and t.scheduler == "cosine" and m.stats and m.norm == "layer"
+    # no skip path: no ridge start and no refit, even over a recipe with both (its check would refuse the refit)
+    m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge", refit_skip=True), epochs=3)
+    assert not m.skip and t.skip_init == "default" and not t.refit_skip and t.scheduler == "cosine" and m.stats and m.norm == "layer"
     assert sp.stats_log is None and "model.stats_log" not in sample  # needs model.stats: tuned where asked
     logs = hcfg.SearchSpace(stats_log=[True, False])
     m = space.apply_sample(space.suggest(optuna.trial.FixedTrial(fixed), logs), ModelConfig(), TrainConfig())[0]
@@ -160,6 +161,7 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
     # the best-parameters file (from Optuna's raw trial.params) implies the same values as the trial
     best = space.sample_from_params({**fixed, "model.stats": False})
     assert best["model.stats_log"] is False and best["train.skip_init"] == "default" and best["model.hidden"] == [256, 128, 64]
+    assert best["train.refit_skip"] is False  # tune --apply of it under the default recipe must train
     with pytest.raises(ConfigError, match="norm"):
         hcfg.SearchSpace(norm=["none", "batch"]).check()
     # model.stats_clip: not in the default space; when tuned, 0 without the statistics branch

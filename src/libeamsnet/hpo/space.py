@@ -45,8 +45,8 @@ def consistent(sample: dict[str, Any]) -> dict[str, Any]:
     """The values a sample implies (in place): a trial and its best-parameters file train the same."""
     if sample.get("model.stats") is False:  # nothing to clip or log without the statistics branch (even
         sample.update({"model.stats_clip": 0.0, "model.stats_log": False})  # where params.yaml sets them)
-    if sample.get("model.skip") is False:
-        sample["train.skip_init"] = "default"  # the ridge start initialises the skip path: none without it
+    if sample.get("model.skip") is False:  # the ridge start initialises the skip path and the refit refits it:
+        sample.update({"train.skip_init": "default", "train.refit_skip": False})  # neither without it
     return sample
 
 
