@@ -327,6 +327,17 @@ def test_only_the_requested_splits(windows):
     assert "test" in res and "val" not in res
 
 
+def test_val_plot_leaves_out_the_ridge_fitted_on_val(windows, tmp_path):
+    out = tmp_path / "o"
+    evaluate(get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), out,
+             EvaluateConfig(plot_split="val"))
+    with open(out / "speed.csv") as f:
+        plotted = {r["method"] for r in csv.DictReader(f)}
+    assert "linear_trainval" not in plotted and {"libeamsnet", "linear", "mmse"} <= plotted
+    est = load_npz(out / "estimates.npz")
+    assert str(est["split"]) == "val" and "v_linear_trainval" not in est and est["v_linear"].shape == (SIZES["val"], 3)
+
+
 # ------------------------------------------------------------------------------------- summary
 def _two_variants(windows: Path, root: Path) -> Path:
     for name in ("missing-1-2-3", "missing-2-4"):  # written out of the PATTERN_NAMES order

@@ -34,6 +34,7 @@ Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/m
                      (reference, libeamsnet, linear, linear_trainval, mmse, ls4, imu_ablation), speed [m/s]
                      (DVC plots: x=sample, y=speed, one line per method: .dvc/plots/by_method.json)
 * ``estimates.npz``  per-sample estimates of the ``plot_split`` (velocities, speeds, regressed beams)
+  (linear_trainval is scored, plotted and saved on test only: on train/val it would be in-sample)
 """
 
 from __future__ import annotations
@@ -155,6 +156,8 @@ def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
     speed = lambda a: np.linalg.norm(np.asarray(a, np.float64), axis=1)
     lines = ["sample,time,mission,method,speed"]
     for label, method in PLOT_COLUMNS.items():
+        if method is not None and method not in est:  # not scored on this split (linear_trainval on train/val)
+            continue
         values = speed(d["v"] if method is None else est[method])
         lines += [f"{i},{float(d['time'][i]):.6f},{int(d['mission'][i])},{label},{values[i]:.6f}"
                   for i in range(len(values))]
@@ -217,7 +220,7 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
         net = held_out_model if held_out_model is not None and s in REFIT_SPLITS else model
         result[s], est = evaluate_split(pattern, net, data[s], H, refs, eval_cfg.batch_size)
         if s in REFIT_SPLITS:  # linear_trainval was fitted on these: no score of it there
-            del result[s]["linear_trainval"], result[s]["missing_beam_rmse"]["linear_trainval"]
+            del result[s]["linear_trainval"], result[s]["missing_beam_rmse"]["linear_trainval"], est["linear_trainval"]
         if s == eval_cfg.plot_split:
             plot_est = est
 
@@ -225,7 +228,8 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
         paths = out if isinstance(out, EvalOutputs) else EvalOutputs.in_dir(out)
         d = data[eval_cfg.plot_split]
         speed = lambda a: np.linalg.norm(np.asarray(a, np.float64), axis=1)
-        per_method = {f"v_{m}": plot_est[m] for m in METHODS} | {f"speed_{m}": speed(plot_est[m]) for m in METHODS}
+        shown = [m for m in METHODS if m in plot_est]
+        per_method = {f"v_{m}": plot_est[m] for m in shown} | {f"speed_{m}": speed(plot_est[m]) for m in shown}
         save_npz(paths.estimates, split=np.array(eval_cfg.plot_split), pattern=np.array(pattern.name),
                  available=np.array(pattern.available, dtype=np.int64),
                  missing=np.array(pattern.missing, dtype=np.int64),
