@@ -357,6 +357,9 @@ def test_summary_table(windows, tmp_path):
     r = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "MMSE" and r["split"] == "val")
     assert float(r["vaf"]) == pytest.approx(m24["val"]["mmse"]["vaf"], abs=1e-5)
     assert rows[0]["pattern"] == "missing-2-4"  # PATTERN_NAMES order: 2-missing before 3-missing
+    assert all(None not in r and None not in r.values() for r in rows)  # no row longer or shorter than the header
+    tv = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "Linear (ridge, train + val)")
+    assert tv["split"] == "test" and float(tv["rmse"]) == pytest.approx(m24["test"]["linear_trainval"]["rmse"], abs=1e-5)
 
     md = paths["md"].read_text()
     assert "| Pattern | Method | RMSE [m/s] | RMSE % | MAE [m/s] | MAE % | R² | VAF % |" in md

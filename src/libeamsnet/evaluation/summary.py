@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import os
@@ -114,10 +116,14 @@ def _fmt(x, digits: int) -> str:
 
 
 def to_csv(rows: list[dict], digits: int = 6) -> str:
+    """CSV with the csv module's quoting: a label such as "Linear (ridge, train + val)" holds a comma."""
     if not rows:
         return ""
-    cols = list(rows[0])
-    return "\n".join([",".join(cols)] + [",".join(_fmt(r[c], digits) for c in cols) for r in rows]) + "\n"
+    cols, buf = list(rows[0]), io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    w.writerows([_fmt(r[c], digits) for c in cols] for r in rows)
+    return buf.getvalue()
 
 
 def to_markdown(metrics: list[dict], split: str = "test") -> str:
