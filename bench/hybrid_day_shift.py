@@ -9,6 +9,7 @@ Usage: python bench/hybrid_day_shift.py [--params params.yaml] [--out bench/resu
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,7 @@ def main() -> None:
     meta = json.loads((Path(a.raw) / "meta.json").read_text())
     ctx, final = stage._context(a, Path(a.windows), Path(a.models), meta["vehicle"])  # ctx.models: held out
     ctx.error_state = True
-    out = {"command": "python bench/hybrid_day_shift.py", "outage_s": 120.0}
+    out = {"command": " ".join(["python", "bench/hybrid_day_shift.py", *sys.argv[1:]]), "outage_s": 120.0}
     for split in ("val", "test"):
         if split == "test":  # as the outage stage: the networks fitted without val on val, the final ones on test
             ctx.models = final
