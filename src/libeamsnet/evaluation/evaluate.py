@@ -40,7 +40,7 @@ Output files (``EvalOutputs``; default names inside one folder, e.g. ``metrics/m
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -99,7 +99,7 @@ class References:
     mmse: object  # physics.baselines.MMSEEstimator
     imu_mean: tuple[np.ndarray, np.ndarray]  # training-set mean acc and gyro windows
     linear: RidgeReference
-    linear_trainval: RidgeReference
+    linear_trainval: RidgeReference | None  # None: not scored (a split it was fitted on)
 
     @classmethod
     def fit(cls, pattern: Pattern, train: dict, val: dict, H: np.ndarray, synth_cfg: SynthesizeConfig,
@@ -112,24 +112,25 @@ class References:
 
 def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, refs: References,
                    batch_size: int) -> tuple[dict, dict[str, np.ndarray]]:
-    """Metrics and per-sample estimates of one (validated) split."""
+    """Metrics and per-sample estimates of one (validated) split (of every method ``refs`` has)."""
     avail, miss = pattern.available_idx, pattern.missing_idx
     beams_meas = d["beams_meas"].astype(np.float64)
     beams_avail = d["beams_meas"][:, avail]
     pred = predict_missing(model, d["acc"], d["gyro"], beams_avail, batch_size)
     pred_abl = predict_missing(model, refs.imu_mean[0], refs.imu_mean[1], beams_avail, batch_size)
     pred_lin = refs.linear.predict_missing(d)
-    pred_lin_tv = refs.linear_trainval.predict_missing(d)
     est = {
         "model": model_velocity(H, pattern, beams_meas, pred),
         "ls4": ls_velocity(H, beams_meas, [0, 1, 2, 3]),
         "mmse": refs.mmse.predict(beams_meas),
         "imu_ablation": model_velocity(H, pattern, beams_meas, pred_abl),
         "linear": model_velocity(H, pattern, beams_meas, pred_lin),
-        "linear_trainval": model_velocity(H, pattern, beams_meas, pred_lin_tv),
     }
+    if refs.linear_trainval is not None:
+        pred_lin_tv = refs.linear_trainval.predict_missing(d)
+        est["linear_trainval"] = model_velocity(H, pattern, beams_meas, pred_lin_tv)
     v = d["v"].astype(np.float64)
-    out: dict = {m: speed_metrics(v, est[m]) for m in METHODS}
+    out: dict = {m: speed_metrics(v, est[m]) for m in est}
     ref_miss = d["beams_ref"][:, miss]
     H_miss = H[miss]
     out["missing_beam_rmse"] = {
@@ -138,8 +139,9 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
         "mmse": _rmse(est["mmse"] @ H_miss.T, ref_miss),
         "imu_ablation": _rmse(pred_abl, ref_miss),
         "linear": _rmse(pred_lin, ref_miss),
-        "linear_trainval": _rmse(pred_lin_tv, ref_miss),
     }
+    if refs.linear_trainval is not None:
+        out["missing_beam_rmse"]["linear_trainval"] = _rmse(pred_lin_tv, ref_miss)
     # how much the network takes from the IMU: > 1 when replacing its IMU input by the mean window hurts
     out["imu_ablation_gap"] = out["imu_ablation"]["rmse"] / out["model"]["rmse"] if out["model"]["rmse"] > 0 else None
     out["linear_alpha"] = refs.linear.alpha
@@ -218,9 +220,9 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     plot_est = None
     for s in eval_cfg.splits:
         net = held_out_model if held_out_model is not None and s in REFIT_SPLITS else model
-        result[s], est = evaluate_split(pattern, net, data[s], H, refs, eval_cfg.batch_size)
-        if s in REFIT_SPLITS:  # linear_trainval was fitted on these: no score of it there
-            del result[s]["linear_trainval"], result[s]["missing_beam_rmse"]["linear_trainval"], est["linear_trainval"]
+        # linear_trainval was fitted on REFIT_SPLITS: no score, plot or estimate of it there
+        split_refs = replace(refs, linear_trainval=None) if s in REFIT_SPLITS else refs
+        result[s], est = evaluate_split(pattern, net, data[s], H, split_refs, eval_cfg.batch_size)
         if s == eval_cfg.plot_split:
             plot_est = est
 

@@ -70,6 +70,13 @@ class RidgeReference:
         return least_squares(H, full)
 
 
+def standardizer(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature (mean, std) of ``x``; a constant feature (e.g. a noise-free channel) carries nothing
+    and keeps std 1."""
+    sd = x.std(axis=0)
+    return x.mean(axis=0), np.where(sd > 1e-12, sd, 1.0)
+
+
 def ridge(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """Ridge on standardised ``x`` with an unpenalised intercept: (coef, intercept); ``alpha`` is
     scaled by the number of samples (so one grid fits every split size)."""
@@ -84,8 +91,7 @@ def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray,
                         alphas=ALPHAS) -> RidgeReference:
     """Fit on ``train`` for every alpha; keep the one with the lowest validation speed RMSE after LS."""
     x = design(pattern, train)
-    mu, sd = x.mean(axis=0), x.std(axis=0)
-    sd = np.where(sd > 1e-12, sd, 1.0)  # a constant feature (e.g. a noise-free channel) carries nothing
+    mu, sd = standardizer(x)
     xs = (x - mu) / sd
     y = np.asarray(train[target], np.float64)[:, pattern.missing_idx]
     v_val, x_val = np.asarray(val["v"], np.float64), design(pattern, val)  # the features once, not per alpha
@@ -104,7 +110,6 @@ def refit_ridge_reference(ref: RidgeReference, train: dict, val: dict, target: s
     statistics): the like-for-like reference of a network trained with train.refit_skip."""
     both = {k: np.concatenate([np.asarray(train[k]), np.asarray(val[k])]) for k in ("acc", "gyro", "beams_meas", target)}
     x = design(ref.pattern, both, ref.n_sub)
-    mu, sd = x.mean(axis=0), x.std(axis=0)
-    sd = np.where(sd > 1e-12, sd, 1.0)
+    mu, sd = standardizer(x)
     coef, b = ridge((x - mu) / sd, np.asarray(both[target], np.float64)[:, ref.pattern.missing_idx], ref.alpha)
     return RidgeReference(ref.pattern, mu, sd, coef, b, ref.alpha, ref.n_sub)
