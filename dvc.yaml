@@ -27,6 +27,7 @@ stages:
       - src/libeamsnet/simulator/motion.py
       - src/libeamsnet/simulator/sea.py
       - src/libeamsnet/simulator/sensors.py
+      - src/libeamsnet/uris.py
     params:
       - download
       - simulator
@@ -49,6 +50,7 @@ stages:
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/uris.py
       - data/raw
     params:
       - synthesize
@@ -70,6 +72,7 @@ stages:
       - src/libeamsnet/errors.py
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py
+      - src/libeamsnet/uris.py
       - data/raw
       - data/beams
     params:
@@ -200,6 +203,7 @@ stages:
       - pipelines/summarize.py
       - src/libeamsnet/__init__.py
       - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/summarize.py
       - src/libeamsnet/config.py
       - src/libeamsnet/errors.py
@@ -207,6 +211,7 @@ stages:
       - src/libeamsnet/evaluation/summary.py
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py
+      - src/libeamsnet/uris.py
       - metrics/eval
     params:
       - patterns

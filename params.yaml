@@ -25,7 +25,7 @@ download:
     base_url: https://raw.githubusercontent.com/ansfl/BeamsNet/main
     val_fraction: 0.25       # validation = the last quarter of TrainAndValidation (as the reference code)
   akit:                      # github.com/ansfl/A-KIT: 13 trajectories of 400 s, one mission each
-    base_url: https://raw.githubusercontent.com/ansfl/A-KIT/main
+    base_url: https://raw.githubusercontent.com/ansfl/A-KIT/c2168ede00642f37019f4e856050f30b08d8de06  # the first upload: the correction below is measured on it (main holds later files)
     train: [1, 2, 3, 4, 5, 6]  # runs 1-9: their frame and clock correction is measured (docs/frames.md)
     val: [7]
     test: [8, 9]

@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
+from .uris import redact
 
 # section name -> "module:Class". Imported lazily so that loading one section does not import torch.
 SECTIONS: dict[str, str] = {
@@ -99,7 +100,7 @@ def build(cls: type, data: Any, where: str, prefix: str = ""):
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(where, prefix or cls.__name__, f"expected a mapping, got {data!r}")
+        raise ConfigError(where, prefix or cls.__name__, f"expected a mapping, got {redact(repr(data))}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
@@ -138,8 +139,8 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
         for i, k in enumerate(keys[:-1]):
             node = node.setdefault(k, {})
             if not isinstance(node, dict):
-                raise ConfigError(f"{path} (--set {text})", ".".join(keys[:i + 1]),
-                                  f"is a value ({node!r}), not a section: it has no key {keys[i + 1]!r}")
+                raise ConfigError(f"{path} (--set {redact(text)})", ".".join(keys[:i + 1]),
+                                  f"is a value ({redact(repr(node))}), not a section: it has no key {keys[i + 1]!r}")
         node[keys[-1]] = value
     unknown = sorted(set(raw) - set(SECTIONS) - TOP_LEVEL_KEYS)
     if unknown:

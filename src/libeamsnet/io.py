@@ -184,6 +184,15 @@ def _first_bad_cell(path: Path, columns: tuple[str, ...], idx: list[int], allow_
     return None
 
 
+def _data_line(path: Path, k: int) -> int:
+    """The file line of data row ``k`` (0-based; the header and blank lines, which the parser skips, counted)."""
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        reader = csv.reader(f)
+        next(reader, None)
+        rows = (reader.line_num for row in reader if row)
+        return next((n for i, n in enumerate(rows) if i == k), k + 2)
+
+
 def _column_indices(path: Path, header: list[str], columns: tuple[str, ...]) -> list[int]:
     idx = []
     for col in columns:
@@ -238,5 +247,6 @@ def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_na
         step = np.diff(t)
         if np.any(~(step > 0)):
             k = int(np.argmax(~(step > 0))) + 1
-            raise errors.DataError(path, increasing, f"line {k + 2}: time {t[k]} s does not increase (previous {t[k - 1]} s)")
+            raise errors.DataError(path, increasing, f"line {_data_line(path, k)}: time {t[k]} s does not increase "
+                                                     f"(previous {t[k - 1]} s)")
     return data

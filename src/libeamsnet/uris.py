@@ -6,8 +6,8 @@ Every message, tag or param that shows a URI passes it through ``redact`` first:
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
-from urllib.parse import urlsplit, urlunsplit
 
 DB_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")
 REMOTE_SCHEMES = ("http", "https", "databricks")
@@ -30,17 +30,27 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(path) if path else None
 
 
+# scheme://user:<secret>@host...: the secret runs to the LAST "@" of the URI (an unencoded "/", "#", "?"
+# or "@" in a password is accepted by SQLAlchemy and urllib, so the netloc cannot be trusted to end at
+# the first "/"); an "@" later in the path masks more than the password, never less. Found anywhere in a
+# text (a message, a repr), so a URI is a run of non-blank characters.
+_USERINFO = re.compile(r"([A-Za-z][\w+.-]*://[^:/?#@\s]*:)(\S*)@")
+_SECRET_QUERY = re.compile(r"(?i)([?&;](?:password|passwd|pwd|secret|token|sig|signature|[\w-]*key)=)[^&;#\s'\"]*")
+
+
 def redact(uri: str) -> str:
-    """``postgresql://user:secret@host/db`` -> ``postgresql://user:***@host/db``; also a password given
-    as a ``password=`` query parameter. Anything that does not parse is returned as it is."""
-    try:
-        parts = urlsplit(uri)
-        password = parts.password
-    except ValueError:
-        return uri
-    if password:
-        parts = parts._replace(netloc=parts.netloc.replace(f":{password}@", ":***@", 1))
-    if "password=" in parts.query.lower():
-        query = "&".join("password=***" if q.lower().startswith("password=") else q for q in parts.query.split("&"))
-        parts = parts._replace(query=query)
-    return urlunsplit(parts) if (password or parts.query != urlsplit(uri).query) else uri
+    """``postgresql://user:secret@host/db`` -> ``postgresql://user:***@host/db``; also the values of
+    ``password=``, ``token=``, ``sig=``, ``*key=`` ... query parameters. Works on text, not on a parse, so a
+    URI that urllib refuses (or splits at a "/" inside the password), or one inside a longer text, is
+    masked too."""
+    return _SECRET_QUERY.sub(r"\1***", _USERINFO.sub(lambda m: f"{m.group(1)}***@", str(uri)))
+
+
+def mask(text: str, uri: str) -> str:
+    """``text`` (e.g. an error message that quotes ``uri``, its host or an exception about it) with every
+    secret of ``uri`` replaced by ``***``."""
+    secrets = [m.group(2) for m in _USERINFO.finditer(str(uri))]
+    secrets += [q.group(0).split("=", 1)[1] for q in _SECRET_QUERY.finditer(str(uri))]
+    for secret in sorted((x for x in secrets if x), key=len, reverse=True):
+        text = text.replace(secret, "***")
+    return text

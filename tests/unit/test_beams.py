@@ -73,3 +73,24 @@ def test_bad_config_names_file_and_field(data, field):
     with pytest.raises(ConfigError) as e:
         build(SynthesizeConfig, data, "params.yaml [synthesize]")
     assert "params.yaml [synthesize]" in str(e.value) and field in str(e.value)
+
+
+def test_synthesize_writes_no_split_when_one_is_bad(tmp_path):
+    """A corrupt test split must not leave new train/val beams beside the old test ones."""
+    from libeamsnet.cli import synthesize
+    from libeamsnet.data.rawdata import from_beamsnet_arrays, save_split
+    from libeamsnet.errors import DataError
+
+    rng = np.random.default_rng(0)
+    raw, out = tmp_path / "raw", tmp_path / "beams"
+    for name in ("train", "val"):
+        split = from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5)))
+        save_split(raw / f"{name}.npz", split)
+    (raw / "test.npz").write_bytes(b"not an npz")
+    (tmp_path / "params.yaml").write_text("synthesize: {}\n")
+    with pytest.raises(DataError, match="test.npz"):
+        synthesize.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--out", str(out)])
+    assert not out.exists() or list(out.iterdir()) == []
+    save_split(raw / "test.npz", from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5))))
+    synthesize.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--out", str(out)])
+    assert sorted(p.name for p in out.iterdir()) == ["test.npz", "train.npz", "val.npz"]

@@ -87,3 +87,13 @@ def test_bad_pattern_lists_fail_in_every_stage_that_reads_them(tmp_path, pattern
         assert run(command_main(command), ["--params", str(p)]) == 2, command
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "pattern" in err, (command, err)
+
+
+def test_errors_that_quote_a_value_hide_its_password(tmp_path):
+    p = write(tmp_path, "tracking:\n  enabled: true\n")
+    with pytest.raises(ConfigError) as e:  # the section itself set to a URI (".uri" forgotten)
+        load_section("tracking", p, ["tracking=postgresql://u:PLANTED@h/db"])
+    assert "PLANTED" not in str(e.value) and "u:***@h/db" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        load_section("tracking", p, ["tracking.enabled.uri=postgresql://u:PLANTED@h/db"])
+    assert "PLANTED" not in str(e.value) and "tracking.enabled" in str(e.value)

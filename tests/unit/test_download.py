@@ -34,7 +34,8 @@ def _get(server, dest, **kw):
 
 
 def _leftovers(dest):
-    return sorted(p.name for p in dest.parent.glob(dest.name + "*"))
+    """Files of this download beside the URL record (<dest>.source, tested on its own)."""
+    return sorted(p.name for p in dest.parent.glob(dest.name + "*") if p.suffix != ".source")
 
 
 def test_downloads_exact_bytes_verified_and_leaves_no_part(blob, tmp_path):
@@ -43,7 +44,7 @@ def test_downloads_exact_bytes_verified_and_leaves_no_part(blob, tmp_path):
     with serve(root) as srv:
         got = _get(srv, dest, expected_size=SIZE, sha256=hashlib.sha256(data).hexdigest())
     assert got == dest and dest.read_bytes() == data
-    assert _leftovers(dest) == ["blob.bin"]
+    assert _leftovers(dest) == ["blob.bin"] and (dest.parent / "blob.bin.source").is_file()
     assert [r.range for r in srv.requests] == [None]
 
 
@@ -281,3 +282,25 @@ def test_file_urls_work_for_local_mirrors(blob, tmp_path):
 def test_bad_url_scheme_is_a_clear_error(tmp_path):
     with pytest.raises(DownloadError, match="not a valid URL"):
         fetch("htp:/oops/x.bin", tmp_path / "x.bin", progress=False)
+
+
+def test_a_file_cached_from_another_url_is_fetched_again(tmp_path):
+    """A changed base_url must not silently reuse the files of the old one (no size or hash to tell)."""
+    for name, text in (("a", "old"), ("b", "new")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "f.csv").write_text(text)
+    dest = tmp_path / "cache" / "f.csv"
+    fetch((tmp_path / "a/f.csv").as_uri(), dest, progress=False)
+    fetch((tmp_path / "a/f.csv").as_uri(), dest, progress=False)  # same URL: the cache
+    (tmp_path / "a/f.csv").write_text("changed at the source")
+    assert fetch((tmp_path / "a/f.csv").as_uri(), dest, progress=False).read_text() == "old"
+    assert fetch((tmp_path / "b/f.csv").as_uri(), dest, progress=False).read_text() == "new"
+    assert "new" not in (tmp_path / "cache/f.csv.source").read_text()  # a hash, not the URL
+
+
+def test_errors_never_show_the_password_of_the_url(tmp_path, monkeypatch):
+    monkeypatch.setattr(download.time, "sleep", lambda s: None)
+    url = f"http://bob:PLANTED-pw@127.0.0.1:{free_port()}/x.bin?token=PLANTED-tok"
+    with pytest.raises(DownloadError) as e:
+        fetch(url, tmp_path / "x.bin", retries=1, progress=False)
+    assert "PLANTED" not in str(e.value) and "bob:***@127.0.0.1" in str(e.value) and "token=***" in str(e.value)

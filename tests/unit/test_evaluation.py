@@ -393,6 +393,18 @@ def test_summary_rejects_bad_metrics(tmp_path):
         load_metrics([tmp_path / "nope.json"])
 
 
+def test_summarize_patterns_default_to_all_like_the_other_stages(tmp_path):
+    from libeamsnet.cli import summarize
+
+    (tmp_path / "eval" / "missing-2-4").mkdir(parents=True)
+    (tmp_path / "params.yaml").write_text("window: {}\n")  # no patterns key: all ten, as train and evaluate
+    with pytest.raises(DataError, match="no metrics for pattern missing-1-2"):
+        summarize.main(["--params", str(tmp_path / "params.yaml"), "--metrics", str(tmp_path / "eval")])
+    (tmp_path / "params.yaml").write_text("patterns:\n")
+    with pytest.raises(ConfigError, match="expected a non-empty list of patterns"):
+        summarize.main(["--params", str(tmp_path / "params.yaml"), "--metrics", str(tmp_path / "eval")])
+
+
 # ------------------------------------------------------------------------------ pipeline scripts
 def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     model = small_model()

@@ -149,6 +149,23 @@ def test_rearranged_module_equals_the_serving_wrapper(pattern, cfg, tmp_path):
         assert spec["optimized_for_inference"] is optimize and spec["pattern"] == pattern
 
 
+def test_a_mixed_or_broken_export_is_refused(tmp_path):
+    """model.pt and model.json are renamed one after the other: a model that is not the one the spec
+    hashes (an export interrupted between the two) must not load as if it were."""
+    sv = flavor.serving_from_model(normalized_model("missing-2-4", seed=2), 20.0)
+    paths = export.export_serving(sv, tmp_path / "a", source={"registered_model": "none"})
+    other = export.export_serving(flavor.serving_from_model(normalized_model("missing-2-4", seed=5), 20.0),
+                                  tmp_path / "b", source={"registered_model": "none"})
+    other.model.replace(paths.model)  # the new model.pt beside the old model.json
+    with pytest.raises(export.ExportError, match="sha256 differs"):
+        export.load_exported(paths.spec.parent)
+    paths.spec.write_text("{half")
+    with pytest.raises(export.ExportError, match="not valid JSON"):
+        export.load_exported(paths.spec.parent)
+    with pytest.raises(export.ExportError, match="not an export folder"):
+        export.load_exported(tmp_path / "nothing")
+
+
 def test_export_without_champion_is_a_clear_error(store, tmp_path):
     register(store, normalized_model("missing-2-4"), "missing-2-4")
     with pytest.raises(PredictError, match=r"no 'champion' model for pattern\(s\) missing-1-3.*libeamsnet-missing-2-4"):

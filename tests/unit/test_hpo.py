@@ -456,3 +456,66 @@ def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows,
         assert len(c.get_metric_history(r.info.run_id, "train_loss")) == 2
     with pytest.raises(ConfigError, match="batch_trials"):
         optuna_cfg(tmp_path, batch_trials=0)
+
+
+def _stackable_cfg(tmp_path, **kw):
+    fixed = {k: None for k in ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats",
+                               "skip", "pool", "scheduler", "norm")}
+    return optuna_cfg(tmp_path, pruner="none", space={**fixed, "lr": {"low": 1e-3, "high": 5e-3, "log": True},
+                                                      "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True}}, **kw)
+
+
+def test_one_undefined_score_in_a_stack_fails_that_trial_only(tmp_path, windows, monkeypatch):
+    from libeamsnet.hpo import batch
+
+    real, calls = batch.objective_value, []
+
+    def second_undefined(final, objective_name):
+        calls.append(1)
+        if len(calls) == 2:
+            raise hstorage.TrialFailed("objective val_rmse is undefined (planted)")
+        return real(final, objective_name)
+
+    monkeypatch.setattr(batch, "objective_value", second_undefined)
+    cfg = _stackable_cfg(tmp_path, trials=3, batch_trials=3)
+    setup = hstudy.StudySetup(MODEL, dataclasses.replace(TRAIN, optimizer="adamw"), windows)
+    hstudy.run_study(PATTERN, cfg, setup)
+    assert [t.state for t in study_of(cfg).trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.COMPLETE]
+
+
+def test_an_interrupted_batch_leaves_no_trial_running(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from libeamsnet.hpo import batch
+
+    def interrupted(study, runner, trials):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(batch, "_run_batch", interrupted)
+    study = optuna.create_study(storage=hstorage.open_storage(f"journal:{tmp_path / 'j.log'}", "/"))
+    runner = SimpleNamespace(worker=Worker.current())
+    with pytest.raises(KeyboardInterrupt):
+        batch.optimize_batched(study, runner, 4, 0, 4)
+    trials = study.get_trials()
+    assert len(trials) == 4 and {t.state for t in trials} == {TrialState.FAIL}
+    assert all(hstorage.worker_of(t) == Worker.current() for t in trials)  # owned from the ask on
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
+def test_batched_trials_keep_their_heartbeat_on_rdb_storages(tmp_path, monkeypatch):
+    """Optuna beats only inside study.optimize: the batched loop must beat for the trials it asked."""
+    from libeamsnet.hpo import batch
+
+    storage = hstorage.open_storage(f"sqlite:///{tmp_path / 'o.db'}", "/", heartbeat_s=1)
+    study = optuna.create_study(storage=storage)
+    trials = [study.ask(), study.ask()]
+    beats = []
+    monkeypatch.setattr(storage, "record_heartbeat", beats.append)
+    with batch.heartbeats(study, trials):
+        time.sleep(0.2)
+    assert sorted(set(beats)) == sorted(t._trial_id for t in trials)
+    beats.clear()
+    journal = optuna.create_study(storage=hstorage.open_storage(f"journal:{tmp_path / 'j.log'}", "/"))
+    with batch.heartbeats(journal, [journal.ask()]):  # no heartbeat on a journal: nothing to do
+        pass
+    assert beats == []

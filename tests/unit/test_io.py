@@ -41,3 +41,14 @@ def test_torch_save_bytes_depend_on_the_object_only(tmp_path):
     assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "other-name.pt").read_bytes()
     assert torch.equal(torch.load(tmp_path / "a.pt", weights_only=True)["w"], obj["w"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt", "other-name.pt"]  # no temp file left
+
+
+def test_time_order_error_names_the_file_line_with_blank_lines(tmp_path):
+    from libeamsnet.errors import DataError
+    from libeamsnet.io import read_csv_columns
+
+    p = tmp_path / "dvl.csv"
+    p.write_text("Time [s],DVL X [m/s]\n0,1\n\n1,1\n0.5,1\n")  # line 3 blank: the bad time is on line 5
+    with pytest.raises(DataError, match=r"line 5: time 0.5 s does not increase") as e:
+        read_csv_columns(p, ("Time [s]", "DVL X [m/s]"), increasing="Time [s]")
+    assert e.value.field == "Time [s]"

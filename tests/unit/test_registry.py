@@ -334,3 +334,58 @@ def test_guard_never_makes_a_version_worse_than_mmse_champion(guard_reg):
     close = add(reg, p, {"test_vaf": 20.0, "test_rmse": 0.68, "test_mmse_rmse": 0.7})
     (row,) = registry.promote([p], "simulated", t.client)
     assert row.champion_version == str(close.version) and row.action == "promoted"
+
+
+def test_a_blocked_version_does_not_come_back_after_a_weaker_champion(guard_reg):
+    """v2 is 10 % worse than champion v1; v3 and v4 each stay within 5 % of the champion of their time,
+    so v4 is within 5 % of v2: a rerun must not walk v2 in (promote twice changes nothing)."""
+    reg = guard_reg
+    t, _ = reg
+    p = "missing-1-3"
+    add(reg, p, {"test_vaf": 90.0, "test_rmse": 1.00, "test_mmse_rmse": 2.0})
+    registry.promote([p], "simulated", t.client)
+    v2 = add(reg, p, {"test_vaf": 95.0, "test_rmse": 1.10, "test_mmse_rmse": 2.0})
+    v3 = add(reg, p, {"test_vaf": 92.0, "test_rmse": 1.04, "test_mmse_rmse": 2.0})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(v3.version) and str(v2.version) in row.blocked
+    v4 = add(reg, p, {"test_vaf": 93.0, "test_rmse": 1.08, "test_mmse_rmse": 2.0})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(v4.version)
+    (again,) = registry.promote([p], "simulated", t.client)
+    assert again.champion_version == str(v4.version) and again.action == "unchanged"
+    assert "more than 5 % worse than champion v3" in again.blocked[str(v2.version)]  # the verdict stands
+
+
+def test_a_re_evaluated_version_is_judged_on_its_new_scores(guard_reg):
+    """The evaluate stage reran alone (training cached): the same run registers again; its tags must
+    carry the new numbers, and a block on the old ones is taken back."""
+    reg = guard_reg
+    t, _ = reg
+    p = "missing-3-4"
+    champ = add(reg, p, {"test_vaf": 80.0, "test_rmse": 0.50, "test_mmse_rmse": 0.9})
+    registry.promote([p], "simulated", t.client)
+    v = add(reg, p, {"test_vaf": 85.0, "test_rmse": 0.60, "test_mmse_rmse": 0.9}, run="rerun-me")
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(champ.version) and str(v.version) in row.blocked
+    again = add(reg, p, {"test_vaf": 85.0, "test_rmse": 0.51, "test_mmse_rmse": 0.9}, run="rerun-me")
+    assert again.version == v.version and again.tags["test_rmse"] == repr(0.51)
+    assert registry.BLOCKED_TAG not in again.tags
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.champion_version == str(v.version) and row.action == "promoted"
+
+
+def test_a_store_error_is_not_read_as_no_champion():
+    from mlflow.exceptions import MlflowException
+
+    class Client:
+        def get_model_version_by_alias(self, name, alias):
+            raise MlflowException("connection reset by peer", error_code="INTERNAL_ERROR")
+
+    with pytest.raises(MlflowException, match="connection reset"):
+        registry._alias_version(Client(), "libeamsnet-missing-1-2", "champion")
+
+    class Missing:
+        def get_model_version_by_alias(self, name, alias):
+            raise MlflowException("alias champion not found", error_code="RESOURCE_DOES_NOT_EXIST")
+
+    assert registry._alias_version(Missing(), "libeamsnet-missing-1-2", "champion") is None

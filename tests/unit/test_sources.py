@@ -7,6 +7,7 @@ local HTTP server and run the real download code against them; they skip when th
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import sys
 import types
@@ -42,7 +43,7 @@ download:
     base_url: https://raw.githubusercontent.com/ansfl/BeamsNet/main
     val_fraction: 0.25       # validation = the last quarter of TrainAndValidation (as the reference code)
   akit:                      # github.com/ansfl/A-KIT: 13 trajectories of 400 s, one mission each
-    base_url: https://raw.githubusercontent.com/ansfl/A-KIT/main
+    base_url: https://raw.githubusercontent.com/ansfl/A-KIT/c2168ede00642f37019f4e856050f30b08d8de06
     train: [1, 2, 3, 4, 5, 6]
     val: [7]
     test: [8, 9]
@@ -431,6 +432,7 @@ def test_akit_missing_trajectory_on_the_server_is_a_404(tmp_path):
     _write_run(tmp_path / "www" / "Data" / "Trajectory1")
     cfg = _cfg(tmp_path, source="akit")
     cfg.akit.train, cfg.akit.val, cfg.akit.test = [1], [12], [13]
+    cfg.akit.correction = "none"  # the first upload's preset has clock offsets for runs 1-9 only
     with serve(tmp_path / "www") as srv, pytest.raises(DownloadError, match=r"Trajectory12/IMU_traject\w+.csv: HTTP 404"):
         cfg.akit.base_url = srv.url
         load_source(cfg)
@@ -448,3 +450,30 @@ def test_base_url_may_be_a_local_folder(tmp_path):
     splits = load_source(cfg)
     assert splits["test"].missions() == [3] and len(splits["train"].imu) == 3000
     assert (tmp_path / "cache/akit/Data/Trajectory3/DVL_trajectory3.csv").is_file()
+
+
+def test_meta_json_errors_name_the_file_and_key(tmp_path):
+    from libeamsnet.data.rawdata import load_vehicle
+    from libeamsnet.data.sources import vehicle
+
+    with pytest.raises(DataError, match=r"meta\.json: file: does not exist"):
+        load_vehicle(tmp_path)
+    (tmp_path / "meta.json").write_text("{not json")
+    with pytest.raises(DataError, match="is not valid JSON"):
+        load_vehicle(tmp_path)
+    (tmp_path / "meta.json").write_text(json.dumps({"source": "simulated"}))
+    with pytest.raises(DataError, match="vehicle: expected a mapping"):
+        load_vehicle(tmp_path)
+    good = vehicle(DownloadConfig())
+    (tmp_path / "meta.json").write_text(json.dumps({"vehicle": {k: v for k, v in good.items() if k != "gravity_mps2"}}))
+    with pytest.raises(DataError, match="vehicle.gravity_mps2: is missing"):
+        load_vehicle(tmp_path)
+    (tmp_path / "meta.json").write_text(json.dumps({"vehicle": good}))
+    assert load_vehicle(tmp_path) == good
+
+
+def test_akit_runs_without_a_measured_clock_offset_are_refused_before_downloading():
+    cfg = AkitConfig(train=[1, 2], val=[11], test=[3])
+    with pytest.raises(ConfigError, match=r"val: trajectory 11 has no measured clock offset in correction 'akit-first-upload'"):
+        cfg.check()
+    AkitConfig(train=[1, 2], val=[11], test=[3], correction="none").check()  # no offsets to need

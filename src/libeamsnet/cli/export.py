@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .common import base_parser
 from ..config import read_params
+from ..uris import redact
 
 
 def main(argv=None):
@@ -40,7 +41,7 @@ def main(argv=None):
         names += [n for n in PATTERN_NAMES if n not in names and models.get(n) is not None]
     names = [get_pattern(n).name for n in names]
     if not names:
-        raise PredictError(f"no pattern has a '{a.alias}' model in {uri}: nothing to export")
+        raise PredictError(f"no pattern has a '{a.alias}' model in {redact(uri)}: nothing to export")
     multi = len(names) > 1 or "all" in a.pattern
     out = {}
     for name in names:

@@ -22,7 +22,6 @@ Usage: libeamsnet outage [--params params.yaml] [--set outage.durations_s=[30]] 
 
 import dataclasses
 import functools
-import json
 import time
 from pathlib import Path
 
@@ -30,7 +29,7 @@ import numpy as np
 
 from ..config import load_section, read_params
 from ..errors import ConfigError
-from ..data.rawdata import load_split
+from ..data.rawdata import load_split, load_vehicle
 from ..evaluation.outage import headline
 from ..io import load_npz, write_json, write_text
 from ..patterns import PATTERN_NAMES, get_pattern
@@ -105,8 +104,7 @@ def main(argv=None):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
-    meta = json.loads((Path(a.raw) / "meta.json").read_text())
-    ctx, final = _context(a, Path(a.windows), Path(a.models), meta["vehicle"])  # ctx.models: held out
+    ctx, final = _context(a, Path(a.windows), Path(a.models), load_vehicle(a.raw))  # ctx.models: held out
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
 

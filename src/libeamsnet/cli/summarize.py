@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..config import read_params
 from ..errors import DataError
-from ..patterns import get_pattern
+from .common import selected_patterns
 from ..evaluation.summary import write_summary
 
 
@@ -26,7 +26,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     inputs = a.metrics
     if a.params:
-        patterns = [get_pattern(n).name for n in read_params(a.params).get("patterns", [])]
+        patterns = selected_patterns(read_params(a.params), None, a.params)  # all ten when absent, as train's
         folders = [Path(m) for m in a.metrics if Path(m).is_dir()]
         inputs = [m for m in a.metrics if not Path(m).is_dir()]
         for name in patterns:

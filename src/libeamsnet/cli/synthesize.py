@@ -24,9 +24,11 @@ def main(argv=None):
     cfg = load_section("synthesize", a.params, a.overrides)
     # One child stream per split: changing the test data never changes the training noise.
     seeds = np.random.SeedSequence(cfg.seed).spawn(len(SPLITS))
+    beams = {}  # every split first: a bad one leaves the old outputs as they were, not a mixed set
     for name, seed in zip(SPLITS, seeds):
         raw = load_split(Path(a.raw) / f"{name}.npz")
-        ref, meas = synthesize_beams(raw.dvl_v, cfg, np.random.default_rng(seed))
+        beams[name] = synthesize_beams(raw.dvl_v, cfg, np.random.default_rng(seed))
+    for name, (ref, meas) in beams.items():
         save_npz(Path(a.out) / f"{name}.npz", beams_ref=ref, beams_meas=meas)
         print(f"{name:5s}: {len(ref)} beam samples, error model {cfg.values()}")
 

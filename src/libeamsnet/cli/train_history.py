@@ -10,12 +10,11 @@ Usage: libeamsnet train_history [--pattern missing-2-4 ...] [--params params.yam
        [--raw data/raw] [--beams data/beams] [--models models] [--out history_models] [--metrics metrics/history_train.json]
 """
 
-import json
 import time
 from pathlib import Path
 
 from ..config import load_section, read_params
-from ..data.rawdata import load_split
+from ..data.rawdata import load_split, load_vehicle
 from ..errors import DataError
 from ..io import load_npz, write_json
 from .common import base_parser, selected_patterns
@@ -51,11 +50,11 @@ def main(argv=None):
     names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
     cfg = load_section("history", a.params, a.overrides)
     tilt = load_section("synthesize", a.params, a.overrides).tilt_deg
-    meta = json.loads((Path(a.raw) / "meta.json").read_text())
+    vehicle = load_vehicle(a.raw)
     from ..models.history import draw, geometry, save_history  # lazy: torch once the inputs are known
     from ..models.history_stack import fit_histories
 
-    geo = geometry(meta["vehicle"], tilt)
+    geo = geometry(vehicle, tilt)
     window = load_section("window", a.params, a.overrides)
     nets = _memoryless_nets(Path(a.models), names) if cfg.memoryless else {}
     train, val = (draw(*_split(a, name), geo, cfg, window) for name in ("train", "val"))  # shared by every pattern

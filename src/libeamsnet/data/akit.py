@@ -122,6 +122,13 @@ def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOA
     Data folder). Keeps the DVL samples whose (corrected) time lies within the GT and IMU records."""
     (imu_f, dvl_f, gt_f), (imu, dvl, gt) = _read(folder, n)
     lat, lon, layout = _lat_lon(gt_f, gt[:, 1], gt[:, 2])
+    if correction.gt_layout is not None and layout != correction.gt_layout:
+        raise DataError(gt_f, "Longitude [rad] / Latitude [rad]",
+                        f"these GT columns have the {layout!r} layout, but correction {correction.name!r} was measured "
+                        f"on {correction.gt_layout!r} files (the later upstream commit 42af1b1 also negated the GT "
+                        "pitch and rotated the DVL, so this correction would apply twice): download the first upload "
+                        "(download.akit.base_url at commit c2168ed, the default) or measure a correction for these "
+                        "files (bench/akit_frames.py, docs/frames.md)")
     imu_v, gt_att, dvl_v = apply_correction(imu[:, 1:], gt[:, 7:10], dvl[:, 1:], correction)
     imu_time = _clock(imu[:, 0], correction.imu_rate_hz, 0.0)
     dvl_time = _clock(dvl[:, 0], correction.dvl_rate_hz, correction.dvl_time_offset_s)

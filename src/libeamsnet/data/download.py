@@ -6,11 +6,15 @@ interrupted or corrupt download never looks like a cached one. A ``.part`` left 
 is resumed with an HTTP Range request on the next attempt (or the next run), conditioned on the file
 not having changed meanwhile (If-Range with the validator kept in ``<dest>.part.validator``).
 An HTML page answered with 200 (a login or error page) is refused before anything is cached.
+``<dest>.source`` holds a hash of the URL a cached file came from: a file cached from another URL (a
+changed base_url) is fetched again. Error messages never show a password or token of the URL.
 """
 
 from __future__ import annotations
 
 import errno
+import functools
+import hashlib
 import http.client
 import os
 import socket
@@ -25,7 +29,8 @@ from typing import Callable
 from tqdm import tqdm
 
 from ..errors import DownloadError
-from ..io import sha256_file
+from ..io import sha256_file, write_text
+from ..uris import mask
 
 USER_AGENT = "libeamsnet/0.1 (python-urllib)"
 CHUNK = 1 << 16
@@ -198,6 +203,36 @@ def _check_file(path: Path, expected_size: int | None, sha256: str | None,
     return None
 
 
+def _masked(f):
+    """Every DownloadError out of ``f(url, ...)`` with the URL's secrets masked (messages quote the URL,
+    its host and urllib's reasons)."""
+    @functools.wraps(f)
+    def wrapper(url: str, *args, **kwargs):
+        try:
+            return f(url, *args, **kwargs)
+        except DownloadError as e:
+            raise DownloadError(mask(str(e), url)) from None
+    return wrapper
+
+
+def _source_record(dest: Path) -> Path:
+    return dest.with_name(dest.name + ".source")
+
+
+def _url_digest(url: str) -> str:
+    return hashlib.sha256(url.encode()).hexdigest()  # hashed: a password in the URL never lands on disk
+
+
+def _drop_other_source(dest: Path, part: Path, url: str) -> None:
+    """Delete ``dest`` and any partial download of it when ``<dest>.source`` names another URL. A cache
+    without the record (written before it existed) is kept as it is."""
+    record = _source_record(dest)
+    if record.is_file() and record.read_text().strip() != _url_digest(url):
+        for stale in (dest, part, _validator_path(part), record):
+            stale.unlink(missing_ok=True)
+
+
+@_masked
 def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None, sha256: str | None = None,
           retries: int = 3, timeout: float = 30.0, progress: bool = True, backoff: float = 0.5,
           verify: Callable[[Path], None] | None = None,
@@ -214,6 +249,7 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
         raise DownloadError(f"{url}: not a valid URL: expected http://, https:// or file://")
     dest = Path(dest)
     part = dest.with_name(dest.name + ".part")
+    _drop_other_source(dest, part, url)
     if dest.is_file():
         if _check_file(dest, expected_size, sha256, verify) is None:
             return dest
@@ -246,4 +282,5 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
         raise DownloadError(f"{url} -> {dest}: {problem} (the download was deleted; if the source changed, "
                             f"check the base_url)")
     os.replace(part, dest)  # atomic on one file system: dest is either absent or complete
+    write_text(_source_record(dest), _url_digest(url) + "\n")
     return dest

@@ -43,6 +43,10 @@ class FrameCorrection:
     gt_rate_hz: float | None = None
     dvl_time_offset_s: float = 0.0  # IMU-clock time of DVL sample 0
     gt_time_offsets_s: tuple[tuple[int, float], ...] = ()  # (run, IMU-clock time of GT sample 0)
+    # the A-KIT GT column layout these values were measured on ("first-upload" | "later"); None: any.
+    # The later upstream files also differ in pitch sign and DVL rotation, so the wrong preset would
+    # correct them twice: data.akit refuses a mismatch.
+    gt_layout: str | None = None
 
 
 NONE = FrameCorrection("none")  # identity: the simulator's data and anything already in these conventions
@@ -66,6 +70,7 @@ AKIT_FIRST_UPLOAD = FrameCorrection(
     dvl_time_offset_s=1.030,
     gt_time_offsets_s=((1, -0.415), (2, -0.455), (3, -0.465), (4, -0.425), (5, 0.495), (6, 0.435),
                        (7, -0.435), (8, -0.415), (9, -0.405)),
+    gt_layout="first-upload",
 )
 
 

@@ -9,6 +9,7 @@ samples, ``dvl_attitude``), which the INS/DVL filter fuses; the windows do not u
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,6 +83,28 @@ def load_split(path: str | Path) -> RawSplit:
     z = load_npz(path, {"imu": 2, "imu_time": 1, "imu_mission": 1, "dvl_v": 2, "dvl_time": 1, "dvl_mission": 1})
     split = RawSplit(**{k: z[k] for k in RawSplit.__dataclass_fields__ if k in z})
     return split.validate(str(path))
+
+
+VEHICLE_KEYS = ("dvl_mounting_yaw_deg", "dvl_lever_arm_m", "latitude_deg", "gravity_mps2", "earth_rate")
+
+
+def load_vehicle(raw_dir: str | Path) -> dict:
+    """The ``vehicle`` block of ``raw_dir``/meta.json (written by the download stage: what the filter must
+    know of the vehicle); every failure is a DataError naming the file and the key."""
+    path = Path(raw_dir) / "meta.json"
+    if not path.is_file():
+        raise DataError(path, "file", "does not exist: rerun the download stage (dvc repro download)")
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DataError(path, "file", f"is not valid JSON ({e}): rerun the download stage") from None
+    vehicle = meta.get("vehicle") if isinstance(meta, dict) else None
+    if not isinstance(vehicle, dict):
+        raise DataError(path, "vehicle", f"expected a mapping with {', '.join(VEHICLE_KEYS)}, got {vehicle!r}")
+    missing = [k for k in VEHICLE_KEYS if k not in vehicle]
+    if missing:
+        raise DataError(path, f"vehicle.{missing[0]}", f"is missing (expected the keys {', '.join(VEHICLE_KEYS)})")
+    return vehicle
 
 
 def from_beamsnet_arrays(imu_in: np.ndarray, v: np.ndarray, mission: int | np.ndarray = 0, t0: float = 0.0,

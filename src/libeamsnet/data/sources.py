@@ -53,7 +53,9 @@ class BeamsnetConfig:
 
 @dataclass
 class AkitConfig:
-    base_url: str = "https://raw.githubusercontent.com/ansfl/A-KIT/main"
+    # the first upload (commit c2168ed), on which the "akit-first-upload" correction was measured; the
+    # repository's main holds later files with another pitch sign and DVL rotation (docs/frames.md)
+    base_url: str = "https://raw.githubusercontent.com/ansfl/A-KIT/c2168ede00642f37019f4e856050f30b08d8de06"
     # runs 1-9: the ones whose frame and clock correction is measured (docs/frames.md)
     train: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5, 6])
     val: list[int] = field(default_factory=lambda: [7])
@@ -75,6 +77,12 @@ class AkitConfig:
                     where = "twice in this split" if seen[i] == split else f"also in {seen[i]}"
                     require(False, split, f"trajectory {i} is {where}: the splits must not overlap")
                 seen[i] = split
+        measured = dict(PRESETS[self.correction].gt_time_offsets_s)
+        unmeasured = sorted(i for i in seen if measured and i not in measured)
+        require(not unmeasured, seen[unmeasured[0]] if unmeasured else "train",
+                f"trajectory {unmeasured[0] if unmeasured else ''} has no measured clock offset in correction "
+                f"{self.correction!r} (runs {sorted(measured)}; docs/frames.md): choose among those runs "
+                "(checked before anything is downloaded)")
 
 
 @dataclass

@@ -11,7 +11,7 @@ from ..mlops import flavor, registry
 from ..mlops.store import TrackingConfig, check_reachable, resolve_uri
 from ..models.net import LiBeamsNet
 from ..patterns import get_pattern
-from ..uris import sqlite_path
+from ..uris import mask, redact, sqlite_path
 
 
 class PredictError(LibeamsnetError):
@@ -47,7 +47,7 @@ class ChampionModels:
         self.alias = alias
         db = sqlite_path(self.uri)
         if db is not None and not db.is_file():
-            raise PredictError(f"no MLflow store at {db} ({self.uri}): train, evaluate and promote models first "
+            raise PredictError(f"no MLflow store at {db} ({redact(self.uri)}): train, evaluate and promote models first "
                                "(dvc repro), or point MLFLOW_TRACKING_URI / --tracking-uri at a store")
         if db is None:
             check_reachable(self.uri)
@@ -77,8 +77,8 @@ class ChampionModels:
             source = self.client.get_model_version_download_uri(name, mv.version)
             local = mlflow.artifacts.download_artifacts(artifact_uri=source, tracking_uri=self.uri)
         except MlflowException as e:
-            raise PredictError(f"models:/{name}/{mv.version} ({self.alias}) in {self.uri}: its files cannot be read "
-                               f"({str(e).splitlines()[0][:300]})") from None
+            raise PredictError(f"models:/{name}/{mv.version} ({self.alias}) in {redact(self.uri)}: its files cannot be read "
+                               f"({mask(str(e), self.uri).splitlines()[0][:300]})") from None
         sv = flavor.build_from_dir(Path(local) / flavor.DATA_DIR)
         if sv.pattern.name != pattern:
             raise PredictError(f"{name} version {mv.version} holds a {sv.pattern.name} model, not {pattern}")
@@ -107,7 +107,7 @@ class ChampionModels:
         names = ", ".join(registry.model_name(p) for p in patterns)
         listing = "; ".join(have) if have else "nothing"
         return PredictError(
-            f"no '{self.alias}' model for pattern(s) {', '.join(patterns)} ({names}) in {self.uri}; registered: "
+            f"no '{self.alias}' model for pattern(s) {', '.join(patterns)} ({names}) in {redact(self.uri)}; registered: "
             f"{listing}. Train + promote those patterns (add them to params.yaml patterns, dvc repro), pick "
             f"another alias (--alias), or fall back to the MMSE baseline for them (--fallback mmse)")
 

@@ -37,6 +37,7 @@ from ..errors import LibeamsnetError
 from ..io import atomic_path, sha256_file, write_json
 from ..mlops import flavor
 from ..physics.beams import beam_matrix
+from ..uris import redact
 
 FORMAT = "libeamsnet-torchscript/1"
 TOLERANCE = 1e-5
@@ -219,7 +220,7 @@ def export_champion(pattern: str, out_dir: str | os.PathLike | None = None, *, a
     mv = models.client.get_model_version(lm.name, lm.version)
     source = {"registered_model": lm.name, "version": lm.version, "alias": alias, "model_uri": lm.uri,
               "run_id": lm.run_id, "data_source": mv.tags.get("data_source"), "test_vaf": mv.tags.get("test_vaf"),
-              "tracking_uri": models.uri}
+              "tracking_uri": redact(models.uri)}
     # the alignment the model was trained with (its run's window.alignment), else the caller's default
     return export_serving(lm.serving, out_dir or Path("exports") / name, source=source, optimize=optimize,
                           alignment=lm.alignment or alignment or "forward")
@@ -229,5 +230,17 @@ def load_exported(path: str | os.PathLike):
     """``(torch.jit.load(model.pt), spec dict)`` of an export folder (or the .pt path)."""
     path = Path(path)
     folder = path if path.is_dir() else path.parent
-    spec = json.loads((folder / SPEC_FILE).read_text())
-    return torch.jit.load(str(folder / spec.get("file", MODEL_FILE)), map_location="cpu"), spec
+    spec_path = folder / SPEC_FILE
+    if not spec_path.is_file():
+        raise ExportError(f"{spec_path}: no such file: not an export folder (libeamsnet export writes one)")
+    try:
+        spec = json.loads(spec_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ExportError(f"{spec_path}: not valid JSON ({e})") from None
+    model_path = folder / spec.get("file", MODEL_FILE)
+    # model.pt and model.json are renamed into place one after the other: a crash in between leaves a
+    # new model beside the old spec, which the hash tells
+    if not model_path.is_file() or sha256_file(model_path) != spec.get("sha256"):
+        raise ExportError(f"{model_path}: missing or not the file {spec_path.name} describes (sha256 differs): "
+                          "an interrupted or mixed export; export again")
+    return torch.jit.load(str(model_path), map_location="cpu"), spec

@@ -22,6 +22,7 @@ from ..nav.rule import Rule, split_method
 from ..nav.segment import Learned, Segment, outage_clock, run_method
 from ..patterns import PATTERN_NAMES, labels
 from ..physics.beams import beam_matrix
+from ..uris import redact
 from .champions import PredictError
 from .prediction import Prediction
 
@@ -68,7 +69,7 @@ def _need(method: str, key: str, models: SegmentModels, tilt: float):
     bundle, uri = models.get(key)
     if bundle is None:
         raise PredictError(f"--method {method} needs the registry model libeamsnet-{key} under alias "
-                           f"'{models.alias}' in {models.uri}: run the outage stage (dvc repro) with tracking on")
+                           f"'{models.alias}' in {redact(models.uri)}: run the outage stage (dvc repro) with tracking on")
     if abs(bundle.tilt_deg - tilt) > 1e-9:
         raise PredictError(f"{uri} assumes beam tilt {bundle.tilt_deg} deg, the recording's geometry is {tilt} deg")
     return bundle, uri

@@ -28,6 +28,7 @@ from ..patterns import Pattern, get_pattern
 from .config import OptunaConfig, SearchSpace
 from .objective import TrialRunner, ValData
 from .space import apply_sample, sample_from_params, write_best_params
+from ..uris import redact
 from .storage import HPOError, TrialFailed, Worker, check_storage, fail_dead_local_trials, make_pruner, make_sampler, open_storage
 
 
@@ -129,7 +130,12 @@ def _open_tracking(pattern: Pattern, cfg: OptunaConfig, tracking_cfg, storage_di
 
     experiment = cfg.experiment or f"{tracking_cfg.experiment}-optuna"
     return StudyTracking.open(tracking_cfg, experiment, cfg.study_for(pattern.name), storage_display, pattern.name,
-                              cfg.direction, cfg.objective, flatten({"optuna": cfg}))
+                              cfg.direction, cfg.objective, _shown_params(cfg))
+
+
+def _shown_params(cfg: OptunaConfig) -> dict:
+    """The study's settings as MLflow params, a storage URI without its password."""
+    return {k: redact(v) if isinstance(v, str) else v for k, v in flatten({"optuna": cfg}).items()}
 
 
 def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, sampler=None, pruner=None) -> StudyResult:

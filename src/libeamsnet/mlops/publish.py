@@ -74,6 +74,7 @@ def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, score
     name = registry.model_name(src.pattern)
     existing = registry.find_version(tracker.client, name, run_id, data_source=src.data_source, split=src.split)
     if existing is not None:
+        tracker.write(registry.refresh_scores, tracker.client, name, existing, scores)
         return existing.version, existing.source
     # refuse a name held by another pattern before anything is logged
     tracker.write(registry.ensure_registered_model, tracker.client, name, src.pattern)
@@ -271,7 +272,7 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
     try:
         with_retry(tracker.client.get_run, record.run_id)
     except Exception as e:  # noqa: BLE001
-        raise TrackingError(f"{record_path}: run {record.run_id} is not in {tracker.uri} ({type(e).__name__}); "
+        raise TrackingError(f"{record_path}: run {record.run_id} is not in {redact(tracker.uri)} ({type(e).__name__}); "
                             f"retrain to log a new run (dvc repro -f train@{record.pattern}) or set "
                             "tracking.enabled=false") from None
     if metrics.get("pattern") not in (None, record.pattern):

@@ -23,8 +23,11 @@
     VAF ignores a constant offset, so without the guard a biased model with a higher VAF could win.
     Versions registered without RMSE tags (older ones) are judged by VAF only.
 
-  Nothing is deleted (versions, tags or aliases); an alias that already points at the right version
-  is not set again, so running promote twice changes nothing.
+  A block stands in later promotes (a version blocked against one champion does not come back
+  when a weaker one follows) until the version is evaluated again with other scores
+  (``refresh_scores`` then takes the tag back). Nothing else is deleted (versions, tags or aliases);
+  an alias that already points at the right version is not set again, so running promote twice
+  changes nothing.
 """
 
 from __future__ import annotations
@@ -134,6 +137,27 @@ def _vaf_tag(test_vaf) -> str:
     return "nan" if test_vaf is None or not math.isfinite(float(test_vaf)) else repr(float(test_vaf))
 
 
+def score_tags(scores: dict | float | None) -> dict[str, str]:
+    """The promotion rules' tags of a version: test_vaf always (NaN when unknown), the RMSEs when given."""
+    scores = scores if isinstance(scores, dict) else {"test_vaf": scores}
+    tags = {k: _vaf_tag(scores.get(k)) for k in ("test_rmse", "test_mmse_rmse") if k in scores}
+    return {"test_vaf": _vaf_tag(scores.get("test_vaf")), **tags}
+
+
+def refresh_scores(client, name: str, v, scores: dict | float | None):
+    """A version registered again from the same run after a new evaluation (e.g. a changed reference)
+    gets the new scores as tags, so that promotion judges today's numbers; a ``promotion_blocked``
+    verdict on the old ones is taken back (the next promote judges it again). -> the version, re-read."""
+    from .store import with_retry
+
+    new = {k: t for k, t in score_tags(scores).items() if v.tags.get(k) != t}
+    for k, t in new.items():
+        with_retry(client.set_model_version_tag, name, str(v.version), k, t)
+    if new and BLOCKED_TAG in v.tags:
+        with_retry(client.delete_model_version_tag, name, str(v.version), BLOCKED_TAG)
+    return client.get_model_version(name, str(v.version)) if new else v
+
+
 def register_version(run_id: str, model_uri: str, pattern: str, scores: dict | float | None, data_source: str,
                      split: str = "test", *, client=None, name: str | None = None):
     """Register ``model_uri`` (e.g. ModelInfo.model_uri ``models:/m-...``) as a new version of
@@ -147,15 +171,12 @@ def register_version(run_id: str, model_uri: str, pattern: str, scores: dict | f
     client = _client(client)
     name = name or model_name(pattern)
     uri = client.tracking_uri
-    scores = scores if isinstance(scores, dict) else {"test_vaf": scores}
-    tags = {k: _vaf_tag(scores.get(k)) for k in ("test_vaf", "test_rmse", "test_mmse_rmse") if k in scores}
-    tags.update({"test_vaf": _vaf_tag(scores.get("test_vaf")), "data_source": data_source, "run_id": run_id,
-                 "pattern": pattern, "split": split})
+    tags = {**score_tags(scores), "data_source": data_source, "run_id": run_id, "pattern": pattern, "split": split}
     with store_lock(uri):
         with_retry(ensure_registered_model, client, name, pattern)
         existing = find_version(client, name, run_id, data_source, split)
         if existing is not None:
-            return existing
+            return refresh_scores(client, name, existing, scores)
         previous = mlflow.get_tracking_uri()
         mlflow.set_tracking_uri(uri)
         try:
@@ -196,8 +217,10 @@ def _alias_version(client, name: str, alias: str) -> str | None:
 
     try:
         return str(client.get_model_version_by_alias(name, alias).version)
-    except MlflowException:
-        return None
+    except MlflowException as e:
+        if _not_found(e):
+            return None
+        raise  # a store error is not "no champion": the guard would be skipped against the real one
 
 
 def _set_alias(client, name: str, alias: str, version: str) -> bool:
@@ -242,9 +265,20 @@ def _mark_blocked(client, name: str, v, reason: str) -> bool:
     return True
 
 
+def _verdict(v, incumbent, cfg: PromoteConfig) -> str | None:
+    """blocked_reason, and a block recorded by an earlier promote stands: judged against the champion of
+    its time, a version must not come back once a weaker champion followed (promote stays idempotent and
+    the guard cannot be walked around in small steps). A re-evaluation takes the tag back (refresh_scores)."""
+    reason = blocked_reason(v, incumbent, cfg)
+    held = incumbent is not None and str(incumbent.version) == str(v.version)
+    if reason is None and cfg.guard and not held:
+        reason = v.tags.get(BLOCKED_TAG) or None
+    return reason
+
+
 def _choose(mine: list, incumbent, cfg: PromoteConfig) -> tuple[object | None, dict[str, str]]:
     """(the champion among ``mine``, {version: reason} of the blocked ones)."""
-    blocked = {str(v.version): r for v in mine if (r := blocked_reason(v, incumbent, cfg))}
+    blocked = {str(v.version): r for v in mine if (r := _verdict(v, incumbent, cfg))}
     eligible = [v for v in mine if str(v.version) not in blocked]
     if not eligible:
         return None, blocked

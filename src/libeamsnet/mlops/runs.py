@@ -21,7 +21,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 from ..errors import DataError
 from ..io import sha256_file, write_json
-from ..uris import sqlite_path
+from ..uris import mask, redact, sqlite_path
 from .store import (TrackingConfig, TrackingError, artifact_location, check_reachable, ensure_store, git,
                     repo_root, resolve_uri, with_retry, write)
 
@@ -176,9 +176,9 @@ class Tracker:
                 except MlflowException as e:  # created meanwhile (a server, without our lock)
                     exp = c.get_experiment_by_name(self.experiment)
                     if exp is None:
-                        raise TrackingError(f"{self.uri}: cannot create experiment {self.experiment!r}: {e}") from e
+                        raise TrackingError(mask(f"{self.uri}: cannot create experiment {self.experiment!r}: {e}", self.uri)) from None
             if exp.lifecycle_stage == "deleted":
-                raise TrackingError(f"{self.uri}: experiment {self.experiment!r} is deleted; restore it "
+                raise TrackingError(f"{redact(self.uri)}: experiment {self.experiment!r} is deleted; restore it "
                                     f"(mlflow experiments restore --experiment-id {exp.experiment_id}) or "
                                     "set tracking.experiment to another name")
             if exp.tags.get(EXPERIMENT_KIND_TAG) is None:  # made by an older libeamsnet: tag it once

@@ -24,7 +24,7 @@ from unittest import mock
 
 from ..config import build, read_params, require
 from ..errors import LibeamsnetError
-from ..uris import DB_SCHEMES, REMOTE_SCHEMES, redact, scheme, sqlite_path
+from ..uris import DB_SCHEMES, REMOTE_SCHEMES, mask, redact, scheme, sqlite_path
 
 ENV_DIR = "LIBEAMSNET_MLFLOW_DIR"
 ENV_URI = "MLFLOW_TRACKING_URI"
@@ -204,8 +204,8 @@ def database_unreachable(url: str, timeout_s: float = 5.0) -> str | None:
         return (f"the database driver {e.name!r} is not installed (pip install it, or name another driver "
                 f"in the URI, e.g. postgresql+psycopg2://)")
     except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
-        message = (str(e).splitlines() or [type(e).__name__])[0][:300]
-        return f"{type(e).__name__}: {message}".replace(url, redact(url))
+        message = (mask(str(e), url).splitlines() or [type(e).__name__])[0][:300]  # masked before it is cut
+        return f"{type(e).__name__}: {message}"
     return None
 
 
@@ -218,9 +218,9 @@ def _check_server(uri: str, timeout_s: float) -> None:
         try:
             MlflowClient(uri).search_experiments(max_results=1)
         except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
-            reason = str(e).splitlines()[0][:300] if str(e) else type(e).__name__
+            reason = mask(str(e), uri).splitlines()[0][:300] if str(e) else type(e).__name__
             raise TrackingError(f"MLflow tracking server {redact(uri)} is not reachable ({type(e).__name__}: "
-                                f"{reason.replace(uri, redact(uri))}); start it (mlflow server --host 127.0.0.1 "
+                                f"{reason}); start it (mlflow server --host 127.0.0.1 "
                                 f"--port 5000 ...) or {HINT}") from None
 
 

@@ -177,11 +177,21 @@ def _swap_lon_lat(text: str) -> str:
 
 @needs_akit
 def test_both_gt_column_layouts_load_to_the_same_arrays(run1, tmp_path):
-    later = load_akit_run(_copy_run(tmp_path, edit={"GT": _swap_lon_lat}), 1)
+    any_layout = dataclasses.replace(AKIT_FIRST_UPLOAD, gt_layout=None)
+    later = load_akit_run(_copy_run(tmp_path, edit={"GT": _swap_lon_lat}), 1, any_layout)
     assert (run1.gt_layout, later.gt_layout) == ("first-upload", "later")
     for name in ("imu", "imu_time", "dvl_v", "dvl_time", "attitude", "gt_v_ned", "latitude", "gravity"):
         np.testing.assert_array_equal(getattr(later, name), getattr(run1, name), err_msg=name)
     np.testing.assert_array_equal(later.gt.lla, run1.gt.lla)
+
+
+@needs_akit
+def test_first_upload_correction_refuses_later_layout_files(tmp_path):
+    """The later upstream files also negate the GT pitch and rotate the DVL: the first upload's preset
+    must not silently correct them a second time."""
+    with pytest.raises(DataError, match="'later' layout, but correction 'akit-first-upload'") as e:
+        load_akit_run(_copy_run(tmp_path, edit={"GT": _swap_lon_lat}), 1)
+    assert e.value.path.endswith("GT_trajectory1.csv") and e.value.field == "Longitude [rad] / Latitude [rad]"
 
 
 @needs_akit
