@@ -376,6 +376,26 @@ def test_summary_table(windows, tmp_path):
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_summary_leaves_undefined_metrics_empty(windows, tmp_path):
+    """R², VAF and the percentages are undefined on a degenerate split and absent from metrics.json
+    (numbers only): the summary shows an empty cell instead of refusing the file."""
+    root = _two_variants(windows, tmp_path / "metrics")
+    p = root / "missing-2-4" / "metrics.json"
+    m = json.loads(p.read_text())
+    for k in ("r2", "vaf", "rmse_pct", "mae_pct"):
+        del m["test"]["model"][k]
+    p.write_text(json.dumps(m))
+    paths = write_summary(root, root / "summary", png=False)
+    with open(paths["csv"]) as f:
+        r = next(r for r in csv.DictReader(f) if r["pattern"] == "missing-2-4" and r["method"] == "LiBeamsNet"
+                 and r["split"] == "test")
+    assert r["vaf"] == "" and r["r2"] == "" and float(r["rmse"]) == pytest.approx(m["test"]["model"]["rmse"], abs=1e-5)
+    del m["test"]["model"]["rmse"]
+    p.write_text(json.dumps(m))
+    with pytest.raises(DataError, match=r"test.model: lacks \['rmse'\]"):
+        write_summary(root, root / "summary", png=False)
+
+
 def test_summary_rejects_bad_metrics(tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "metrics.json").write_text('{"pattern": "missing-2-4"}')

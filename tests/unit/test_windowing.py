@@ -84,6 +84,19 @@ def test_gap_in_imu_drops_window():
     assert 2 not in w["time"] and dropped >= 1
 
 
+@pytest.mark.parametrize("alignment", ["forward", "causal"])
+def test_one_missing_imu_row_drops_the_windows_that_hold_it(alignment):
+    """A dropped row adds one period to the span, within its 5 % tolerance: the step itself must tell."""
+    from libeamsnet.data.windowing import window_starts
+
+    t_imu = np.delete(np.arange(1000) / 100.0, 450)  # IMU row at 4.50 s missing
+    t_dvl = np.arange(1.0, 9.0)
+    s, valid = window_starts(t_imu, t_dvl, WindowConfig(alignment=alignment))
+    hold = (t_imu[s] <= 4.495) & (t_imu[np.minimum(s + 99, len(t_imu) - 1)] >= 4.505)
+    assert hold.sum() == 1  # forward: the 4 s ping's window; causal: the 5 s one's
+    np.testing.assert_array_equal(valid, ~hold)
+
+
 def test_vectorised_windowing_is_fast_enough_to_run_on_full_size():
     # functional check on ~1.6 M samples (speed itself is measured in bench/window_speed.py)
     raw = ramp_split(16_000)
@@ -98,3 +111,11 @@ def test_norm_stats_from_train_only():
     s = norm_stats(w)
     assert s["n"] == 4 and len(s["acc_mean"]) == 3 and len(s["beams_std"]) == 4
     assert s["acc_mean"][0] == pytest.approx(np.arange(400).mean())
+
+
+def test_a_mission_without_imu_samples_is_dropped_not_a_crash():
+    t = np.arange(1000) / 100.0
+    raw = RawSplit(np.zeros((1000, 6)), t, np.zeros(1000, np.int64), np.ones((12, 3)),
+                   np.r_[np.arange(1.0, 9.0), np.arange(4.0)], np.r_[np.zeros(8, np.int64), np.ones(4, np.int64)]).validate()
+    w, dropped = make_windows(raw, np.zeros((12, 4)), np.zeros((12, 4)), WindowConfig())
+    assert len(w["v"]) == 8 and dropped == 4 and set(w["mission"]) == {0}

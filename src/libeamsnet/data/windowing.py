@@ -23,6 +23,7 @@ from .rawdata import RawSplit
 
 ALIGNMENTS = ("forward", "causal")
 TIME_TOL = 1e-6  # s: time stamps read from CSV carry rounding noise
+GAP_STEPS = 1.5  # an IMU step longer than this many periods is a missing row
 
 
 @dataclass
@@ -53,6 +54,10 @@ def window_starts(imu_time: np.ndarray, dvl_time: np.ndarray, cfg: WindowConfig)
         # No gap inside the window, and the window touches the DVL time (within one IMU period).
         span = imu_time[s + L - 1] - imu_time[s]
         valid &= np.abs(span - (L - 1) * dt) <= cfg.max_jitter * (L - 1) * dt + TIME_TOL
+        # the span alone lets up to 4 missing rows through (each adds one period, the tolerance is ~5):
+        # no step inside the window may be a missing row (> 1.5 periods: a jittery clock still passes)
+        missing_row = np.r_[0, np.cumsum(np.diff(imu_time) > GAP_STEPS * dt)]
+        valid &= missing_row[s + L - 1] == missing_row[s]
         edge = imu_time[s] - dvl_time if cfg.alignment == "forward" else dvl_time - imu_time[s + L - 1]
         valid &= (edge >= -TIME_TOL) & (edge < dt * (1 + cfg.max_jitter))
     else:
@@ -68,6 +73,8 @@ def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, c
     for mission in raw.missions():
         imu_sel = np.flatnonzero(raw.imu_mission == mission)
         dvl_sel = np.flatnonzero(raw.dvl_mission == mission)
+        if len(imu_sel) == 0:  # DVL pings without any IMU sample: no window, all dropped
+            continue
         s, valid = window_starts(raw.imu_time[imu_sel], raw.dvl_time[dvl_sel], cfg)
         rows.append(dvl_sel[valid])
         starts.append(imu_sel[0] + s[valid])  # missions are contiguous blocks of the IMU arrays

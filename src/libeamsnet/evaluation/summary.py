@@ -35,6 +35,9 @@ METHOD_LABELS = {
     "linear_trainval": ("Linear (ridge, train + val)", "Linear-trainval"),
 }
 METRIC_COLUMNS = ("rmse", "rmse_pct", "mae", "mae_pct", "r2", "vaf")
+# always defined; the others are undefined on a degenerate split (constant or zero speed: R², VAF, the %),
+# which metrics.json leaves out (DVC metrics hold numbers only): an empty cell, not an error
+REQUIRED_COLUMNS = ("rmse", "mae")
 MD_HEADERS = ("RMSE [m/s]", "RMSE %", "MAE [m/s]", "MAE %", "R²", "VAF %")
 
 
@@ -73,7 +76,7 @@ def load_metrics(paths) -> list[dict]:
         for split in ("val", "test"):
             for meth in METHOD_LABELS:
                 if split in m and meth in m[split]:
-                    missing = [k for k in METRIC_COLUMNS if k not in m[split][meth]]
+                    missing = [k for k in REQUIRED_COLUMNS if k not in m[split][meth]]
                     if missing:
                         raise DataError(p, f"{split}.{meth}", f"lacks {missing}")
         if m["pattern"] in seen:
@@ -94,7 +97,7 @@ def summary_rows(metrics: list[dict], splits=("val", "test")) -> list[dict]:
                 if r is None:
                     continue
                 rows.append({"pattern": m["pattern"], "method": label, "split": split, "n": r.get("n"),
-                             **{c: r[c] for c in METRIC_COLUMNS}})
+                             **{c: r.get(c) for c in METRIC_COLUMNS}})
     return rows
 
 
@@ -105,7 +108,7 @@ def bar_rows(metrics: list[dict]) -> list[dict]:
             r = m["test"].get(key)
             if r is not None:
                 rows.append({"variant": f"{m['pattern']}/{short}", "pattern": m["pattern"], "method": short,
-                             "test_vaf": r["vaf"], "test_rmse_pct": r["rmse_pct"], "test_rmse": r["rmse"]})
+                             "test_vaf": r.get("vaf"), "test_rmse_pct": r.get("rmse_pct"), "test_rmse": r["rmse"]})
     return rows
 
 
