@@ -138,7 +138,8 @@ train:
   resume: false              # continue from models/stack/last.ckpt (or libeamsnet train --resume)
   progress_bar: true
   val_every: 1
-  # Speed knobs (docs/training.md); none changes the mathematics.
+  # Speed knobs (docs/training.md); none changes the mathematics, except that steps_per_batch moves a
+  # learning-rate schedule's length slightly (docs/training.md "Known flaw").
   compile_optimizer: true    # RMSprop update as one torch.compile'd kernel (eager fallback; not with a schedule)
   steps_per_batch: 8         # optimizer steps per Lightning batch (fewer per-step overheads); 1 = textbook
   fast_dropout: true         # dropout mask from torch.rand (same distribution as bernoulli_)

@@ -18,7 +18,8 @@ TINY = {
     "simulator": {"days": {"train": {"seconds": 240}, "test": {"seconds": 60}}},
     "train": {"epochs": 1, "warmup_epochs": 0, "progress_bar": False},
     "patterns": ["missing-2-4", "missing-1-2-3"],
-    "outage": {"durations_s": [5, 10], "lead_s": 10.0, "gap_s": 5.0, "min_outages": 2},  # 60-s val: 2-3 outages
+    "outage": {"durations_s": [5, 10], "lead_s": 10.0, "gap_s": 5.0, "min_outages": 2,  # 60-s val: 2-3 outages
+               "hybrid_adapt_s": 10.0},  # <= lead_s (the lead window must not reach the previous outage)
     "history": {"epochs": 2, "lead_s": 10.0, "max_outage_s": 10.0},
     "tracking": {"enabled": False},  # the MLflow tests turn it on with their own store
 }

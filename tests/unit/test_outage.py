@@ -85,7 +85,7 @@ def test_curve_is_the_rms_per_bin():
 
 
 @pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"]),
-                                         ("hybrid_scales", [10.0, 0.0]), ("hybrid_adapt_s", -1.0),
+                                         ("hybrid_scales", [10.0, 0.0]), ("hybrid_adapt_s", -1.0), ("hybrid_adapt_s", 61.0), ("hybrid_debias_s", 61.0),
                                          ("hybrid_error_taus_s", [10.0, 0.0]), ("auto_alpha", 0.0),
                                          ("min_outages", 1)])
 def test_bad_outage_config_names_the_field(field, value):
@@ -173,11 +173,11 @@ def test_the_choices_are_made_with_the_held_out_networks_and_the_splits_scored_w
     seen = []
 
     def run_split(raw, beams, cfg, ctx, rule=None):
-        seen.append((raw, ctx.models["missing-2-4"], rule))
+        seen.append((raw, ctx.models["missing-2-4"], rule, cfg.seed))
         return types.SimpleNamespace(curves={}, summary={raw: 1}, per_outage={}, health={})
 
     def calibrate(raw, beams, cfg, ctx):
-        seen.append(("calibrate " + raw, ctx.models["missing-2-4"], None))
+        seen.append(("calibrate " + raw, ctx.models["missing-2-4"], None, cfg.seed))
         return {"missing-2-4": {"scale": 10.0, "debias_s": 0.0, "tau_s": None}}
 
     monkeypatch.setattr(outage_run, "run_split", run_split)
@@ -187,4 +187,24 @@ def test_the_choices_are_made_with_the_held_out_networks_and_the_splits_scored_w
     calibration, rule, results = stage.choose_then_score(lambda s: (s, None), OutageConfig(), ctx, final)
     assert [(s[0], s[1]) for s in seen] == [("calibrate val", "held"), ("val", "held"), ("test", "final")]
     assert seen[2][2] is rule and seen[1][2] is None  # the test split is scored with the rule chosen on val
+    # the rule's validation outages are not the ones the hybrid's scale was tuned on; test keeps its seed
+    assert (seen[1][3], seen[2][3]) == (OutageConfig().seed + stage.RULE_SEED_OFFSET, OutageConfig().seed)
     assert ctx.models is final and calibration["missing-2-4"]["scale"] == 10.0 and set(results) == {"val", "test"}
+
+
+def test_dead_reckoning_never_takes_an_outage_ping_for_a_fix(monkeypatch):
+    """The history's fit window [fix - lead_s, fix] may reach the previous outage's last ping; the
+    benchmark's beams still hold it, deployment's do not: every outage ping is passed without beams."""
+    import types
+
+    from libeamsnet.evaluation import outage_run
+    from libeamsnet.models import history
+
+    beams = np.arange(40.0 * 4).reshape(40, 4)
+    outages = [np.arange(5, 10), np.arange(21, 30)]
+    seen = {}
+    monkeypatch.setattr(history, "features", lambda raw, b, fix, pings, *a: seen.update(b=b, fix=fix) or (None, None))
+    outage_run.dead_reckoned(None, beams, outages, 60.0, types.SimpleNamespace(geometry=None))
+    inside = np.r_[5:10, 21:30]
+    assert np.isnan(seen["b"][inside]).all() and np.array_equal(np.delete(seen["b"], inside, 0), np.delete(beams, inside, 0))
+    assert set(seen["fix"]) == {4, 20} and not np.isnan(beams).any()  # the fixes keep their beams; the input is untouched

@@ -519,3 +519,31 @@ def test_a_log_gets_one_line_per_epoch_and_no_bar_or_lightning_notes(windows, tm
     assert [ln.split(":")[0] for ln in text.splitlines() if ln.startswith("epoch ")] == ["epoch 1/2", "epoch 2/2"]
     assert "\r" not in text and "it/s" not in text
     assert "GPU available" not in text and "Tip" not in text
+
+
+def test_resume_refuses_other_windows_and_a_longer_schedule(windows, tmp_path):
+    """A last.ckpt of a run on other window files, or of a cosine schedule of another length, would not
+    continue the run asked for: refused (the resume once 'continued' a finished run on regenerated data)."""
+    import shutil
+
+    out = tmp_path / "run"
+    train(PATTERN, SMALL_MODEL, cfg(epochs=2), windows, out)
+    other = tmp_path / "other_windows"
+    shutil.copytree(windows, other)
+    z = dict(np.load(other / "val.npz"))
+    z["v"] = z["v"] + np.float32(0.01)
+    np.savez(other / "val.npz", **z)
+    with pytest.raises(ConfigError, match=r"data: the checkpoint was trained on other windows \(val.npz differ\)"):
+        train(PATTERN, SMALL_MODEL, cfg(epochs=4, resume=True), other, out)
+    train(PATTERN, SMALL_MODEL, cfg(epochs=2, scheduler="cosine"), windows, tmp_path / "cos")
+    with pytest.raises(ConfigError, match=r"train.epochs: 2 in the checkpoint, 4 now"):
+        train(PATTERN, SMALL_MODEL, cfg(epochs=4, scheduler="cosine", resume=True), windows, tmp_path / "cos")
+
+
+def test_a_run_ended_by_early_stopping_resumes_without_another_epoch(windows, tmp_path):
+    out = tmp_path / "run"
+    first = train(PATTERN, SMALL_MODEL, cfg(epochs=30, patience=1), windows, out)
+    assert first["early_stopped"] and first["epochs_run"] < 30
+    again = train(PATTERN, SMALL_MODEL, cfg(epochs=30, patience=1, resume=True), windows, out)
+    assert again["epochs_run"] == first["epochs_run"] and again["epochs_this_run"] == 0
+    assert again["best_val_loss"] == first["best_val_loss"]

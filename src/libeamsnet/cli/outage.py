@@ -143,6 +143,9 @@ def main(argv=None):
     return summary
 
 
+RULE_SEED_OFFSET = 1  # the auto rule's validation outages: placed with outage.seed + 1
+
+
 def choose_then_score(split_data, cfg, ctx, final: dict) -> tuple[dict, object, dict]:
     """The hybrid's calibration and the auto rule, chosen on the validation outages with ``ctx.models``
     (the networks fitted without them), then every split of ``cfg.splits`` scored; from the first split
@@ -152,7 +155,9 @@ def choose_then_score(split_data, cfg, ctx, final: dict) -> tuple[dict, object, 
     from ..evaluation.outage_run import run_split
 
     calibration = _calibrate(split_data, cfg, ctx)
-    val = run_split(*split_data("val"), cfg, ctx)  # the auto rule is chosen on the validation outages
+    # the auto rule on other validation outages than those the hybrid's scale was tuned on (there the
+    # hybrid is <= the filter by construction, and the rule's test against it would be biased)
+    val = run_split(*split_data("val"), dataclasses.replace(cfg, seed=cfg.seed + RULE_SEED_OFFSET), ctx)
     guard = Guard.of(cfg)
     rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
                        f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),

@@ -86,8 +86,12 @@ class OutageConfig:
         require(set(self.splits) <= {"train", "val", "test"} and self.splits, "splits",
                 f"each must be train, val or test, got {self.splits}")
         require(self.curve_step_s > 0, "curve_step_s", f"must be > 0 s, got {self.curve_step_s}")
-        require(self.hybrid_debias_s >= 0, "hybrid_debias_s", f"must be seconds >= 0, got {self.hybrid_debias_s}")
-        require(self.hybrid_adapt_s >= 0, "hybrid_adapt_s", f"must be seconds >= 0, got {self.hybrid_adapt_s}")
+        # the lead errors are measured on the full pings before an outage: beyond lead_s they would reach
+        # the previous outage, whose beams the benchmark still holds
+        require(0 <= self.hybrid_debias_s <= self.lead_s, "hybrid_debias_s",
+                f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_debias_s}")
+        require(0 <= self.hybrid_adapt_s <= self.lead_s, "hybrid_adapt_s",
+                f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_adapt_s}")
         require(all(x > 0 for x in self.hybrid_error_taus_s), "hybrid_error_taus_s",
                 f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
                 f"{self.hybrid_error_taus_s}")

@@ -19,12 +19,17 @@ from .outage_context import Context, network_beams, network_velocity, run_ekf
 
 def dead_reckoned(raw, beams, outages, lead_s: float, ctx, histories: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams, seconds since the fix) at the outage pings, the fix being the ping before
-    each outage: the history networks' inputs, the same for every pattern (``histories``: see features)."""
+    each outage: the history networks' inputs, the same for every pattern (``histories``: see features;
+    one dict per placement of ``outages``, whose pings it treats as without beams)."""
     from ..models.history import features
 
     pings = np.concatenate(outages)
     fix = np.concatenate([np.full(len(o), o[0] - 1) for o in outages])
-    return features(raw, beams, fix, pings, ctx.geometry, lead_s, histories)
+    # the fit window [fix - lead_s, fix] can reach the last ping of the previous outage (placed >= lead_s
+    # before this one's start, not before its fix): that ping lacks its beams, as in deployment
+    seen = np.array(beams, dtype=np.float64, copy=True)
+    seen[pings] = np.nan
+    return features(raw, seen, fix, pings, ctx.geometry, lead_s, histories)
 
 
 def history_velocity(meas, pattern, ctx, reckoned, previous=None) -> np.ndarray:
@@ -100,8 +105,8 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
 
     arrays = split_arrays(raw)
     cells, outages = _scenarios(raw, beams, cfg)
-    histories: dict = {}  # the split's mission histories (dead reckoning), shared by every duration
-    learned = {d: learned_inputs(raw, beams, o, ctx, histories) for d, o in outages.items() if o}
+    # the mission histories (dead reckoning) per duration: each placement's outage pings are not full fixes
+    learned = {d: learned_inputs(raw, beams, o, ctx, {}) for d, o in outages.items() if o}
     hyb_keys, hyb = hybrid_cells(beams, outages, ctx, learned)
     v, std, nis = run_ekf(raw, np.stack([c[2] for c in cells]), ctx)
     if hyb:  # apart: with the error state their filter has more states

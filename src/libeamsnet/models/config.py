@@ -52,7 +52,8 @@ class TrainConfig:
     resume: bool = False  # continue from out_dir/last.ckpt if present
     progress_bar: bool = True
     val_every: int = 1  # validate (and checkpoint) every n epochs
-    # Speed knobs; none changes the mathematics.
+    # Speed knobs; none changes the mathematics (but steps_per_batch sets a schedule's length in whole
+    # chunks: docs/training.md "Known flaw").
     compile_optimizer: bool = True  # RMSprop update as one torch.compile'd kernel (eager fallback)
     steps_per_batch: int = 8  # minibatches (optimizer steps) per Lightning batch; 1 = textbook
     fast_dropout: bool = True  # dropout mask from torch.rand instead of bernoulli_ (same distribution)

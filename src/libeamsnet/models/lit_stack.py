@@ -75,6 +75,7 @@ class StackModule(Membership, LightningModule):
         super().__init__()
         self.save_hyperparameters()
         self.automatic_optimization = False
+        self.data_fingerprint: dict[str, str] = {}  # training.data_fingerprint of the windows (for a resume)
         self.cfg, self.tc = ModelConfig(**model), dict(train)
         members = [{"key": p, "pattern": p} for p in patterns] if members is None else members
         members = [{"lr": self.tc["lr"], "weight_decay": self.tc["weight_decay"], **m} for m in members]
@@ -358,7 +359,8 @@ class StackModule(Membership, LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["libeamsnet_stack"] = {"history": self.history, "best": self.best, "stopped": self.stopped,
                                           "bad_epochs": self.bad_epochs, "in_stack": self.in_stack,
-                                          "frozen": self.frozen, "ridge_alpha": self.ridge_alpha}
+                                          "frozen": self.frozen, "ridge_alpha": self.ridge_alpha,
+                                          "data": self.data_fingerprint}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         state = checkpoint.get("libeamsnet_stack", {})

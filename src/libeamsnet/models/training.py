@@ -80,20 +80,40 @@ def _check(cfg, section: str) -> None:
 
 
 def relevant(train: dict) -> dict:
-    return {k: v for k, v in train.items() if k not in NOT_TRAINING_RELEVANT}
+    """The settings a resume must keep: all but NOT_TRAINING_RELEVANT, and ``epochs`` too under a learning
+    rate schedule (its length is the run's: a longer run would jump back up the cosine)."""
+    free = NOT_TRAINING_RELEVANT if train.get("scheduler", "none") == "none" else \
+        tuple(k for k in NOT_TRAINING_RELEVANT if k != "epochs")
+    return {k: v for k, v in train.items() if k not in free}
 
 
-def check_resume(last: Path, patterns: list[str], model: dict, train: dict) -> None:
+def data_fingerprint(windows_dir: Path) -> dict[str, str]:
+    """sha256 of the window files a run trains and validates on (norm.json too, when there)."""
+    from ..io import sha256_file
+
+    names = [n for n in ("train.npz", "val.npz", "norm.json") if (Path(windows_dir) / n).is_file()]
+    return {n: sha256_file(Path(windows_dir) / n) for n in names}
+
+
+def check_resume(last: Path, patterns: list[str], model: dict, train: dict, data: dict | None = None) -> None:
     """A resume continues the run that wrote ``last`` only if it trains the same patterns with the same
-    model and the same training settings (epochs and the speed knobs may change)."""
+    model and the same training settings (epochs - without a schedule - and the speed knobs may change)
+    on the same window files (``data``: data_fingerprint)."""
     import torch
 
     from ..errors import DataError
 
     try:
-        hp = torch.load(last, map_location="cpu", weights_only=True).get("hyper_parameters", {})
+        ckpt = torch.load(last, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - truncated, not a checkpoint ...
         raise DataError(last, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
+    hp = ckpt.get("hyper_parameters", {})
+    was_data = (ckpt.get("libeamsnet_stack") or {}).get("data")
+    if data is not None and was_data != data:
+        what = "records no window fingerprint (an older version)" if not was_data else \
+            f"was trained on other windows ({', '.join(k for k in data if was_data.get(k) != data[k]) or 'other files'} differ)"
+        raise ConfigError(f"{last} (train.resume)", "data", f"the checkpoint {what}: resuming would continue "
+                          "another run on these data. Start afresh with --set train.resume=false (or delete the checkpoint)")
     # keys a checkpoint of an older version lacks take their defaults (new options default to off)
     was = {"patterns": hp.get("patterns"), "model": {**asdict(ModelConfig()), **(hp.get("model") or {})},
            "train": relevant({**asdict(TrainConfig()), **(hp.get("train") or {})})}
@@ -109,12 +129,13 @@ def check_resume(last: Path, patterns: list[str], model: dict, train: dict) -> N
                           "Start afresh with --set train.resume=false (or delete the checkpoint)")
 
 
-def _resume_from(out: TrainOutputs, patterns: list[str], module_hp: dict, train_cfg: TrainConfig) -> str | None:
+def _resume_from(out: TrainOutputs, patterns: list[str], module_hp: dict, train_cfg: TrainConfig,
+                 data: dict | None = None) -> str | None:
     """last.ckpt to resume from, or None for a fresh run (whose stale outputs are removed first:
     nothing of an earlier run may survive next to the new ones)."""
     last = out.state_dir / "last.ckpt"
     if train_cfg.resume and last.is_file():
-        check_resume(last, patterns, module_hp["model"], module_hp["train"])
+        check_resume(last, patterns, module_hp["model"], module_hp["train"], data)
         return str(last)
     last.unlink(missing_ok=True)
     for d in out.model_dirs.values():
@@ -316,13 +337,15 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
     norm = read_norm(windows_dir) if model_cfg.normalize else None
     hp = {"patterns": names if members is None else patterns, "model": asdict(model_cfg), "train": asdict(train_cfg),
           "norm": norm, "members": members}
-    ckpt_path = _resume_from(out, names, hp, train_cfg)
+    fingerprint = data_fingerprint(windows_dir)
+    ckpt_path = _resume_from(out, names, hp, train_cfg, fingerprint)
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
     if train_cfg.malloc_tuning:
         tune_malloc()
     pl.seed_everything(train_cfg.seed, workers=True, verbose=False)
     module = StackModule(**hp)
+    module.data_fingerprint = fingerprint
     if model_cfg.scales_stats() and ckpt_path is None:
         _fit_stats_scaling(module, dm)
     if train_cfg.skip_init == "ridge" and ckpt_path is None:

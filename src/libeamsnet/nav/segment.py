@@ -1,6 +1,8 @@
 """One method over a whole recording, ping after ping: what ``predict --method`` and the segment models
-(mlops/segment_flavor.py) run. Causal: a ping's velocity uses the IMU up to it and the pings before it
-(and, for the memoryless network, its 1-s IMU window as the models were trained).
+(mlops/segment_flavor.py) run. Causal: a ping's velocity uses the IMU up to it and the pings before it,
+except the memoryless network's 1-s IMU window, taken as the models were trained: with
+``window.alignment: forward`` (the paper's pairing, the default) the second *after* the ping, so the
+methods that use the network's beams (libeamsnet, hybrid, auto) look 1 s ahead; ``causal`` does not.
 
 Methods (per ping, by the beams present):
 
@@ -241,7 +243,8 @@ def history_velocity(seg: Segment, learned: Learned) -> np.ndarray:
         dr = dead_reckoned_beams(mh, fix[rows], rows, hcfg.lead_s, g.H, g.R, g.lever)
         since = seg.dvl_time[rows] - seg.dvl_time[fix[rows]]
         avail = seg.beams[np.ix_(rows, get_pattern(pattern).available_idx)]
-        # history.memoryless: the network's beams at the ping before (its IMU window ends at this ping)
+        # history.memoryless: the network's beams at the ping before (with window.alignment forward its IMU
+        # window is the second after that ping, i.e. it ends at this one)
         lb = network_beams(seg, learned, pattern, rows - 1) if hcfg.memoryless else None
         _complete(seg, learned.H, rows, pattern, predict_history(net, avail, dr, since, pattern, hcfg, lb), out)
     return out
