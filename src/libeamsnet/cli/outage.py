@@ -29,14 +29,13 @@ import numpy as np
 
 from ..config import load_section, read_params
 from ..errors import ConfigError
-from ..data.rawdata import load_split, load_vehicle
+from ..data.rawdata import VEHICLE_KEYS, load_split, load_vehicle
 from ..evaluation.outage import headline
 from ..io import load_npz, write_json, write_text
 from ..patterns import PATTERN_NAMES, get_pattern
 from .common import base_parser
 
-VEHICLE = ("dvl_mounting_yaw_deg", "dvl_lever_arm_m", "latitude_deg", "gravity_mps2", "earth_rate")
-FROM_DATA = (*VEHICLE, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt_deg")
+FROM_DATA = (*VEHICLE_KEYS, "beam_noise_std", "beam_scale_factor", "beam_bias", "tilt_deg")
 
 
 def networks(models_dir: Path) -> tuple[dict, dict]:
@@ -66,7 +65,7 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
         raise ConfigError(f"{a.params} [ekf]", sorted(given)[0], "comes from the data (data/raw/meta.json's vehicle, "
                           "the synthesize section's error model); set it there, not in ekf")
     fcfg = with_error_model(load_section("ekf", a.params, a.overrides), synth)
-    fcfg = dataclasses.replace(fcfg, **{k: vehicle[k] for k in VEHICLE})
+    fcfg = dataclasses.replace(fcfg, **{k: vehicle[k] for k in VEHICLE_KEYS})
     prior = fit_gaussian_prior(load_windows(windows / "train.npz", 100, ("v",))["v"])
     mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
     held, models = networks(models_dir)

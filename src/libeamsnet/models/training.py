@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..io import torch_save, write_json
+from ..io import sha256_file, torch_save, write_json
 from ..patterns import Pattern, get_pattern
 from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm
 from .components.numerics import flush_to_zero
@@ -89,8 +89,6 @@ def relevant(train: dict) -> dict:
 
 def data_fingerprint(windows_dir: Path) -> dict[str, str]:
     """sha256 of the window files a run trains and validates on (norm.json too, when there)."""
-    from ..io import sha256_file
-
     names = [n for n in ("train.npz", "val.npz", "norm.json") if (Path(windows_dir) / n).is_file()]
     return {n: sha256_file(Path(windows_dir) / n) for n in names}
 
