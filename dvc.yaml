@@ -72,6 +72,8 @@ stages:
       - src/libeamsnet/errors.py
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/uris.py
       - data/raw
       - data/beams
@@ -174,6 +176,7 @@ stages:
       - src/libeamsnet/physics/baselines.py
       - src/libeamsnet/physics/beams.py
       - src/libeamsnet/physics/metrics.py
+      - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/uris.py
       - data/windows
       - models
@@ -295,6 +298,7 @@ stages:
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/simulator/__init__.py
       - src/libeamsnet/simulator/config.py
       - src/libeamsnet/simulator/motion.py

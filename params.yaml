@@ -116,6 +116,8 @@ window:
   length: 100                # IMU samples per window (1 s at 100 Hz)
   rate_hz: 100.0
   max_jitter: 0.05
+  gravity: keep              # keep: the raw specific force (the paper) | remove: minus gravity at the ping's roll/pitch
+  gravity_mps2: 9.81         # (attitude channel; docs/training.md "Round 4": better on A-KIT, rejected on simulated val)
 
 # The network and its training come from train.recipe (models/config.py RECIPES, docs/training.md):
 #   default  chosen on the validation split: normalised inputs, a statistics branch, the beams fed to the

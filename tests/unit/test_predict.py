@@ -332,3 +332,46 @@ def test_the_attitude_channel_round_trips_through_npz_and_csv(tmp_path):
     predict.write_recording_csv(predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time),
                                 tmp_path / "i3.csv", tmp_path / "d3.csv")
     assert predict.read_recording(tmp_path / "i3.csv", tmp_path / "d3.csv").attitude is None
+
+
+def test_a_network_trained_without_gravity_gets_it_removed_with_the_attitude_channel():
+    """model.input_gravity > 0 (window.gravity: remove): predict subtracts gravity at each ping's roll
+    and pitch before the network, as the window stage did for training; a ping without attitude is
+    flagged no_attitude (NaN; the MMSE with the fallback), never fed the raw specific force. The segment path (the
+    streaming predictor, the outage benchmark) does the same."""
+    from dataclasses import replace
+
+    import torch
+
+    from libeamsnet.nav.segment import Learned, Segment, network_beams
+    from libeamsnet.physics.beams import beam_matrix
+    from libeamsnet.physics.rotations import gravity_body
+
+    rec, subset = make_recording(n_cycles=1, extra=False)
+    keep = [i for i, s in enumerate(subset) if s in ((0, 2), (0, 1, 2, 3))]
+    two = [k for k, i in enumerate(keep) if subset[i] == (0, 2)]  # missing-2-4 pings
+    att = np.random.default_rng(5).normal(0, 0.2, (len(keep), 3))
+    att[two[1]] = np.nan  # one ping without attitude
+    rec = Recording(rec.imu, rec.imu_time, rec.beams[keep], rec.dvl_time[keep], attitude=att).validate()
+    net = tiny_model("missing-2-4", seed=3)
+    net.cfg = replace(net.cfg, input_gravity=9.81)
+    pred = predict.predict_recording(rec, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions())
+    j = two[0]
+    ping = int(rec.dvl_time[j])
+    win = rec.imu[100 * ping: 100 * ping + 100].T.astype(np.float32)
+    acc = (win[:3] - gravity_body(att[j][None], 9.81).T).astype(np.float32)
+    with torch.no_grad():
+        miss = net(torch.from_numpy(acc[None]), torch.from_numpy(win[None, 3:].copy()),
+                   torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32)).double().numpy()[0]
+    full = rec.beams[j].copy()
+    full[[1, 3]] = miss
+    np.testing.assert_allclose(pred.velocity[j], np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], atol=1e-5)
+    assert pred.path[j] == "model"
+    assert pred.flag[two[1]] == "no_attitude" and not np.isfinite(pred.velocity[two[1]]).any()
+    seg = Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams, att)
+    got = network_beams(seg, Learned(beam_matrix(TILT), networks={"missing-2-4": net}), "missing-2-4", np.array(two[:2]))
+    np.testing.assert_allclose(got[0], miss, atol=1e-5)
+    assert np.isnan(got[1]).all()
+    bare = Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time).validate()  # no attitude channel at all
+    pred = predict.predict_recording(bare, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions())
+    assert set(pred.flag[two]) == {"no_attitude"}

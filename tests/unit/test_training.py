@@ -547,3 +547,20 @@ def test_a_run_ended_by_early_stopping_resumes_without_another_epoch(windows, tm
     again = train(PATTERN, SMALL_MODEL, cfg(epochs=30, patience=1, resume=True), windows, out)
     assert again["epochs_run"] == first["epochs_run"] and again["epochs_this_run"] == 0
     assert again["best_val_loss"] == first["best_val_loss"]
+
+
+def test_a_network_records_the_gravity_its_windows_removed(tmp_path):
+    """norm.json's input_gravity (window.gravity: remove) goes into the model config of the checkpoint,
+    so that predict removes the same; a different value set by hand is refused before training."""
+    from dataclasses import replace
+
+    win = write_windows(tmp_path / "w")
+    norm = json.loads((win / "norm.json").read_text())
+    (win / "norm.json").write_text(json.dumps({**norm, "input_gravity": 9.81}))
+    train(PATTERN, SMALL_MODEL, cfg(epochs=1), win, tmp_path / "m")
+    assert load_model(tmp_path / "m" / "model.ckpt", PATTERN).cfg.input_gravity == 9.81
+    with pytest.raises(ConfigError, match="model.input_gravity: is 9.8, but the windows .* remove 9.81"):
+        train(PATTERN, replace(SMALL_MODEL, input_gravity=9.8), cfg(epochs=1), win, tmp_path / "m2")
+    (win / "norm.json").write_text(json.dumps({**norm, "input_gravity": 1.0}))
+    with pytest.raises(DataError, match="norm.json: input_gravity: expected 0 or Earth's gravity"):
+        train(PATTERN, SMALL_MODEL, cfg(epochs=1), win, tmp_path / "m3")

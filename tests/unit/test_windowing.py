@@ -3,6 +3,7 @@ import pytest
 
 from libeamsnet.data.rawdata import RawSplit, from_beamsnet_arrays
 from libeamsnet.data.windowing import WindowConfig, make_windows, norm_stats, split_summary
+from libeamsnet.errors import ConfigError, DataError
 
 
 def ramp_split(n=10, mission=0):
@@ -119,3 +120,42 @@ def test_a_mission_without_imu_samples_is_dropped_not_a_crash():
                    np.r_[np.arange(1.0, 9.0), np.arange(4.0)], np.r_[np.zeros(8, np.int64), np.ones(4, np.int64)]).validate()
     w, dropped = make_windows(raw, np.zeros((12, 4)), np.zeros((12, 4)), WindowConfig())
     assert len(w["v"]) == 8 and dropped == 4 and set(w["mission"]) == {0}
+
+
+def still_split(attitudes, g=9.81):
+    """A vehicle at rest, one ping per second with the given (roll, pitch, yaw): the accelerometer reads
+    gravity's projection only, so removing it must leave zeros."""
+    from libeamsnet.physics.rotations import gravity_body
+
+    att = np.asarray(attitudes, dtype=np.float64)
+    n = len(att)
+    acc = np.repeat(gravity_body(att, g), 100, axis=0)
+    imu = np.column_stack([acc, np.zeros((100 * n, 3))])
+    return RawSplit(imu, np.arange(100 * n) / 100.0, np.zeros(100 * n, np.int64), np.zeros((n, 3)),
+                    np.arange(n, dtype=np.float64), np.zeros(n, np.int64), att).validate()
+
+
+def test_gravity_body_by_hand_and_in_the_frames_convention():
+    from libeamsnet.physics.rotations import attitude_rotation, gravity_body
+
+    # level: -g on z; 30 deg nose up: +g/2 forward (what A-KIT's climbs show); rolled 90 deg: -g on y
+    att = np.array([[0, 0, 1.0], [0, np.pi / 6, 2.0], [np.pi / 2, 0, 0], [0.3, -0.4, -2.0]])
+    got = gravity_body(att, 9.81)
+    np.testing.assert_allclose(got[:3], [[0, 0, -9.81], [9.81 / 2, 0, -9.81 * np.cos(np.pi / 6)], [0, -9.81, 0]], atol=1e-12)
+    # f_b = C_bn (a_n - g_n) at rest, with C_nb = attitude_rotation (NED, z down; the simulator's IMU model)
+    np.testing.assert_allclose(got, -attitude_rotation(att).inv().apply([0.0, 0.0, 9.81]), atol=1e-12)
+
+
+def test_gravity_remove_leaves_the_motion_and_needs_the_attitude():
+    raw = still_split([[0.0, 0.0, 0.0], [0.1, 0.3, 1.0], [-0.2, -0.25, 3.0]])
+    zeros = np.zeros((3, 4))
+    kept, _ = make_windows(raw, zeros, zeros, WindowConfig())
+    removed, _ = make_windows(raw, zeros, zeros, WindowConfig(gravity="remove"))
+    assert np.abs(kept["acc"]).max() > 9.0  # the raw specific force holds gravity
+    np.testing.assert_allclose(removed["acc"], 0.0, atol=1e-5)
+    np.testing.assert_array_equal(removed["gyro"], kept["gyro"])
+    no_att = RawSplit(raw.imu, raw.imu_time, raw.imu_mission, raw.dvl_v, raw.dvl_time, raw.dvl_mission).validate()
+    with pytest.raises(DataError, match=r"some/raw.npz: dvl_attitude: window.gravity: remove needs roll and pitch"):
+        make_windows(no_att, zeros, zeros, WindowConfig(gravity="remove"), "some/raw.npz")
+    with pytest.raises(ConfigError, match="gravity: must be one of"):
+        WindowConfig(gravity="subtract").check()

@@ -6,6 +6,11 @@ Alignment rule (``window.alignment``), by time stamps on the common clock of a m
   layout data (DVL n at n s, IMU k at k/100 s) that is exactly IMU samples 100n..100n+99.
 - ``causal``: the ``length`` IMU samples ending at the last IMU sample at or before the DVL time, i.e.
   the second *before* the DVL sample: what a vehicle has in real time when the ping arrives.
+With ``window.gravity: remove`` gravity's projection at the ping (from the attitude channel: roll and
+pitch) is subtracted from the window's accelerometer samples (``physics.rotations.remove_gravity``;
+docs/training.md "Gravity"); the networks trained on such windows record it (``model.input_gravity``)
+and predict applies the same with the recording's attitude channel. The paper feeds the raw specific
+force (``keep``, the default).
 A DVL sample whose window is not complete inside its own mission (start or end of a recording, an IMU
 gap, a run with a missing IMU row) is dropped and counted. All of this is vectorised with
 ``np.searchsorted`` and one fancy-index gather; the only Python loop is over missions.
@@ -19,9 +24,11 @@ import numpy as np
 
 from ..config import require
 from ..errors import DataError
+from ..physics.rotations import remove_gravity
 from .rawdata import RawSplit
 
 ALIGNMENTS = ("forward", "causal")
+GRAVITY = ("keep", "remove")
 TIME_TOL = 1e-6  # s: time stamps read from CSV carry rounding noise
 GAP_STEPS = 1.5  # an IMU step longer than this many periods is a missing row
 
@@ -32,9 +39,13 @@ class WindowConfig:
     length: int = 100  # IMU samples per window (1 s at 100 Hz)
     rate_hz: float = 100.0
     max_jitter: float = 0.05  # allowed relative deviation of a window's span from (length-1)/rate
+    gravity: str = "keep"  # keep: the raw specific force (the paper) | remove: minus gravity at the ping's attitude
+    gravity_mps2: float = 9.81  # g for gravity: remove
 
     def check(self) -> None:
         require(self.alignment in ALIGNMENTS, "alignment", f"must be one of {list(ALIGNMENTS)}, got {self.alignment!r}")
+        require(self.gravity in GRAVITY, "gravity", f"must be one of {list(GRAVITY)}, got {self.gravity!r}")
+        require(9.7 <= self.gravity_mps2 <= 9.9, "gravity_mps2", f"must be Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}")
         require(self.length >= 2, "length", f"must be >= 2 samples, got {self.length}")
         require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
         require(0 <= self.max_jitter < 1, "max_jitter", f"must be in [0, 1), got {self.max_jitter}")
@@ -65,9 +76,15 @@ def window_starts(imu_time: np.ndarray, dvl_time: np.ndarray, cfg: WindowConfig)
     return s, valid
 
 
-def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, cfg: WindowConfig) -> tuple[dict, int]:
+def removed_gravity(cfg: WindowConfig) -> float:
+    """The g [m/s^2] a window rule removes from the accelerometer (0: none); ``model.input_gravity``."""
+    return cfg.gravity_mps2 if cfg.gravity == "remove" else 0.0
+
+
+def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, cfg: WindowConfig,
+                 where: str = "raw split") -> tuple[dict, int]:
     """RawSplit + its synthesized beams -> (dict of window arrays as in docs/architecture.md, dropped count)."""
-    assert_contiguous_missions(raw, "raw split")
+    assert_contiguous_missions(raw, where)
     L = cfg.length
     rows, starts = [], []
     for mission in raw.missions():
@@ -80,6 +97,12 @@ def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, c
         starts.append(imu_sel[0] + s[valid])  # missions are contiguous blocks of the IMU arrays
     rows_a, starts_a = np.concatenate(rows), np.concatenate(starts)
     acc, gyro = gather_windows(raw.imu, starts_a, L)
+    if cfg.gravity == "remove":
+        att = None if raw.dvl_attitude is None else raw.dvl_attitude[rows_a]
+        if att is None or not np.isfinite(att[:, :2]).all():
+            raise DataError(where, "dvl_attitude", "window.gravity: remove needs roll and pitch at every windowed DVL "
+                                                   "ping (this source has no attitude channel or gaps in it); use keep")
+        acc = remove_gravity(acc, att, cfg.gravity_mps2)
     out = {
         "acc": acc,
         "gyro": gyro,

@@ -10,7 +10,9 @@
                  input normalisation (the model's buffers) and the LS matrix pinv(H) are constants
                  inside it. Loading it needs only ``torch`` (no libeamsnet, no MLflow, no pickle).
 * ``model.json`` the contract: pattern, available / missing beams, beam geometry (tilt, H, the LS
-                 matrix), window length and rate, alignment, input and output columns, the registry
+                 matrix), window length and rate, alignment, the gravity removed from acc (a model
+                 trained with window.gravity: remove takes acc minus gravity at the ping's roll and
+                 pitch: the caller subtracts it), input and output columns, the registry
                  model and version it came from, the torch version, the .pt's sha256 and a
                  self-test (one input row and its expected output).
 
@@ -185,7 +187,10 @@ def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None =
         },
         "window": {"length": serving.window, "rate_hz": 100.0, "alignment": alignment,
                    "rule": "forward: the IMU samples starting at the first one at or after the DVL ping; "
-                           "causal: the samples ending at the last one at or before it"},
+                           "causal: the samples ending at the last one at or before it",
+                   "gravity_removed_mps2": float(meta["model_config"].get("input_gravity", 0.0)),
+                   "gravity_rule": "0: acc is the raw specific force; g > 0: acc minus g (sin pitch, -sin roll cos "
+                                   "pitch, -cos roll cos pitch) with the roll and pitch at the DVL ping"},
         "input": {"shape": [-1, serving.n_inputs], "dtype": "float32", "columns": serving.input_columns,
                   "layout": meta["input_layout"],
                   "units": {"acc": "m/s^2", "gyro": "rad/s", "beam": "m/s"}, "frame": "IMU body frame; beams: DVL"},

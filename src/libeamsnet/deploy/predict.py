@@ -28,6 +28,8 @@ Per-sample problems never give a silent number: the velocity is NaN, ``path`` is
 * ``imu_window_incomplete``  the model is needed but the sample's IMU window is not complete (start
                              or end of the recording, an IMU gap): windowing.window_starts' rules
 * ``imu_nan``                the model is needed but its IMU window holds NaN/inf
+* ``no_attitude``            the model was trained with gravity removed (window.gravity: remove) and
+                             the sample has no roll/pitch in the recording's attitude channel
 * ``no_champion``            (``mmse`` rows only) the pattern has no model under the alias
 
 Structural problems of the whole input are errors (``DataError``): wrong array shapes or column
@@ -56,7 +58,7 @@ import numpy as np
 from ..data.windowing import WindowConfig, gather_windows, window_starts
 from ..errors import DataError
 from ..io import load_npz, write_json
-from ..models.inference import predict_missing
+from ..models.inference import model_acc, predict_missing
 from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
@@ -184,6 +186,12 @@ def _model_rows(w: _Work, rows: np.ndarray, lm: LoadedModel, opts: PredictOption
     acc, gyro = gather_windows(w.rec.imu, starts[good], opts.window.length)
     finite = np.isfinite(acc).all(axis=(1, 2)) & np.isfinite(gyro).all(axis=(1, 2))
     w.flag[good[~finite]] = "imu_nan"
+    if lm.serving.model.cfg.input_gravity:  # trained with window.gravity: remove: the same from the attitude channel
+        att = w.rec.attitude[good] if w.rec.attitude is not None else np.full((len(good), 3), np.nan)
+        no_att = finite & ~np.isfinite(att[:, :2]).all(axis=1)
+        w.flag[good[no_att]] = "no_attitude"
+        finite &= ~no_att
+        acc = model_acc(lm.serving.model, acc, att)
     leftover = np.concatenate([rows[~win_ok], good[~finite]])
     good = good[finite]
     if len(good):

@@ -14,7 +14,7 @@ from ..io import atomic_path
 
 PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "ekf+hybrid", "ekf+history", "ekf+libeamsnet",
          "none")
-FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_champion", "no_estimate")
+FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_attitude", "no_champion", "no_estimate")
 OUTPUT_COLUMNS = ("sample", "time", "n_beams", "pattern", "path", "vx", "vy", "vz", "speed",
                   "beam_1", "beam_2", "beam_3", "beam_4", "model_version", "model_uri", "flag")
 

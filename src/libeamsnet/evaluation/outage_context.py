@@ -66,7 +66,8 @@ def network_beams(raw: RawSplit, beams: np.ndarray, pings: np.ndarray, pattern: 
     for m in np.unique(raw.dvl_mission[pings]):
         dvl_idx = np.flatnonzero(raw.dvl_mission == m)
         rows = np.flatnonzero(raw.dvl_mission[pings] == m)
-        seg = Segment(*raw.mission_imu(int(m)), raw.dvl_time[dvl_idx], beams[dvl_idx])
+        att = None if raw.dvl_attitude is None else raw.dvl_attitude[dvl_idx]
+        seg = Segment(*raw.mission_imu(int(m)), raw.dvl_time[dvl_idx], beams[dvl_idx], att)
         out[rows] = segment_beams(seg, learned, pattern, np.searchsorted(dvl_idx, pings[rows]))
     return out
 

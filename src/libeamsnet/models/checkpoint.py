@@ -105,6 +105,21 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None, held_
     return model.eval()
 
 
+def windows_gravity(windows_dir: str | Path) -> float:
+    """The g the window stage removed from the accelerometer (norm.json ``input_gravity``; 0 when the key
+    is absent: windows written before window.gravity existed hold the raw specific force)."""
+    path = Path(windows_dir) / "norm.json"
+    if not path.is_file():
+        return 0.0
+    try:
+        g = json.loads(path.read_text()).get("input_gravity", 0.0)
+    except (ValueError, AttributeError) as e:
+        raise DataError(path, "file", f"is not a JSON object: {e}") from e
+    if not (isinstance(g, (int, float)) and not isinstance(g, bool) and (g == 0 or 9.7 <= g <= 9.9)):
+        raise DataError(path, "input_gravity", f"expected 0 or Earth's gravity in [9.7, 9.9] m/s^2, got {g!r}")
+    return float(g)
+
+
 def read_norm(windows_dir: str | Path) -> dict:
     path = Path(windows_dir) / "norm.json"
     if not path.is_file():

@@ -114,6 +114,10 @@ class ModelConfig:
     # the statistics' stds as log(std), then all 36 standardised with training-split statistics (clipped
     # only with stats_clip > 0): vibration levels are multiplicative, so their log is additive, not heavy-tailed
     stats_log: bool = False
+    # g [m/s^2] removed from the accelerometer input with the attitude at each ping (window.gravity: remove;
+    # 0: the raw specific force, the paper). Set by training from the windows' norm.json, so that predict
+    # and the streaming and segment models remove the same from a recording with its attitude channel.
+    input_gravity: float = 0.0
 
     def scales_stats(self) -> bool:
         """Whether the statistics are standardised with buffers fitted on the training split."""
@@ -134,6 +138,8 @@ class ModelConfig:
         require(0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0), "stats_clip",
                 f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}")
         require(self.stats or not self.stats_log, "stats_log", "needs stats: true (it transforms the statistics branch)")
+        require(self.input_gravity == 0.0 or 9.7 <= self.input_gravity <= 9.9, "input_gravity",
+                f"must be 0 (raw specific force) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.input_gravity}")
 
 
 # train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the

@@ -109,9 +109,10 @@ def inputs(avail: np.ndarray, dr: np.ndarray, since: np.ndarray, max_s: float, a
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
-def previous_ping_windows(raw: RawSplit, query: np.ndarray, window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(acc, gyro (Q, 3, W) float32, valid (Q,)): the IMU window (data.windowing rules, ``window`` a
-    WindowConfig) of the ping before each query ping, in the same mission; invalid rows are zeros."""
+def previous_ping_windows(raw: RawSplit, query: np.ndarray, window) -> tuple:
+    """(acc, gyro (Q, 3, W) float32, valid (Q,), attitude (Q, 3) or None): the IMU window (data.windowing
+    rules, ``window`` a WindowConfig) of the ping before each query ping, in the same mission, and that
+    ping's attitude (for a network trained with window.gravity: remove); invalid rows are zeros."""
     from ..data.windowing import gather_windows, window_starts
 
     W = window.length
@@ -127,7 +128,8 @@ def previous_ping_windows(raw: RawSplit, query: np.ndarray, window) -> tuple[np.
         if len(good):
             acc[good], gyro[good] = gather_windows(raw.imu[isel], starts[np.searchsorted(dsel, prev[good])], W)
             valid[good] = True
-    return acc, gyro, valid
+    att = None if raw.dvl_attitude is None else raw.dvl_attitude[np.maximum(prev, 0)]
+    return acc, gyro, valid, att
 
 
 class HistoryNet(nn.Module):
@@ -183,12 +185,15 @@ def draw(raw: RawSplit, beams: np.ndarray, geo: Geometry, cfg: HistoryConfig, wi
 def memoryless_beams(net, avail_prev: np.ndarray, windows: tuple) -> np.ndarray:
     """(Q, n_missing) the LiBeamsNet ``net``'s missing beams from the previous ping's available beams
     and IMU window; NaN where there is no valid window (or no network)."""
-    from .inference import predict_missing
+    from .inference import model_acc, predict_missing
 
-    acc, gyro, valid = windows
+    acc, gyro, valid, att = windows
     out = np.full((len(avail_prev), len(net.pattern.missing) if net is not None else 0), np.nan)
     if net is not None and valid.any():
-        out[valid] = predict_missing(net, acc[valid], gyro[valid], avail_prev[valid].astype(np.float32))
+        a = model_acc(net, acc[valid], None if att is None else att[valid])  # window.gravity: remove
+        ok = np.flatnonzero(valid)[np.isfinite(a).all(axis=(1, 2))]
+        keep = np.isfinite(a).all(axis=(1, 2))
+        out[ok] = predict_missing(net, a[keep], gyro[ok], avail_prev[ok].astype(np.float32))
     return out
 
 

@@ -7,6 +7,7 @@ import numpy as np
 from ..errors import DataError
 from ..patterns import Pattern
 from ..physics.beams import least_squares
+from ..physics.rotations import remove_gravity
 
 
 def check_model(model, pattern: Pattern) -> int:
@@ -17,6 +18,20 @@ def check_model(model, pattern: Pattern) -> int:
     if tuple(mp.missing) != tuple(pattern.missing):
         raise DataError("<model>", "pattern", f"model was trained for {mp.name}, evaluating {pattern.name}")
     return int(model.cfg.window)
+
+
+def model_acc(model, acc: np.ndarray, attitude: np.ndarray | None) -> np.ndarray:
+    """(K, 3, W) raw accelerometer windows as ``model`` takes them. A network trained on windows with
+    gravity removed (``cfg.input_gravity`` > 0, window.gravity: remove) gets gravity's projection at each
+    window's ping subtracted, from ``attitude`` (K, 3) roll, pitch, yaw; a window without it (no channel,
+    or a NaN roll/pitch) becomes NaN, so the callers' rule for non-finite windows leaves it out. Any
+    other network: ``acc`` as is."""
+    g = float(getattr(getattr(model, "cfg", None), "input_gravity", 0.0) or 0.0)
+    if g == 0.0:
+        return acc
+    if attitude is None:
+        return np.full(np.shape(acc), np.nan, np.float32)
+    return remove_gravity(acc, attitude, g)  # NaN attitude rows -> NaN windows
 
 
 def predict_missing(model, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray,

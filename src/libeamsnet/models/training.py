@@ -22,13 +22,13 @@ import logging
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from ..errors import ConfigError
 from ..io import sha256_file, torch_save, write_json
 from ..patterns import Pattern, get_pattern
-from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm
+from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm, windows_gravity
 from .components.numerics import flush_to_zero
 from .config import ModelConfig, TrainConfig
 
@@ -305,6 +305,14 @@ def _write_models(module, out: TrainOutputs) -> None:
         save_model_checkpoint(d / "model.ckpt", p, module, best.get("state") or module.state(p), best.get("held_out"))
 
 
+def _input_gravity(cfg: ModelConfig, g: float, windows_dir: Path) -> ModelConfig:
+    """``cfg`` with input_gravity = the windows' (norm.json); a different nonzero value set by hand is refused."""
+    if cfg.input_gravity not in (0.0, g):
+        raise ConfigError("params", "model.input_gravity", f"is {cfg.input_gravity}, but the windows in {windows_dir} "
+                          f"remove {g} m/s^2 (window.gravity); leave it unset: training takes it from the windows")
+    return replace(cfg, input_gravity=g)
+
+
 def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_cfg: TrainConfig,
                    windows_dir: str | Path, out: TrainOutputs, *, callbacks=(), logger=False,
                    members: list[dict] | None = None) -> dict[str, dict]:
@@ -327,6 +335,8 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
     _check(model_cfg, "model")  # dataclasses built in code never went through the loader's check
     _check(train_cfg, "train")
     windows_dir = Path(windows_dir)
+    # the networks record what their windows' accelerometer is (predict removes the same gravity)
+    model_cfg = _input_gravity(model_cfg, windows_gravity(windows_dir), windows_dir)
     # Everything that can be wrong with the inputs fails here, before the Trainer exists.
     dm = WindowDataModule(windows_dir, None, train_cfg.batch_size, train_cfg.target, train_cfg.seed,
                           window=model_cfg.window, val_batch_size=train_cfg.val_batch_size,

@@ -31,7 +31,7 @@ from ..data.windowing import WindowConfig, gather_windows, window_starts
 from ..errors import DataError
 from ..models.dead_reckoning import dead_reckoned_beams, mission_history
 from ..models.history import Geometry, predict_history
-from ..models.inference import predict_missing
+from ..models.inference import model_acc, predict_missing
 from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.beams import least_squares
 from .config import FilterConfig
@@ -116,6 +116,7 @@ def network_beams(seg: Segment, learned: Learned, pattern: str, rows: np.ndarray
     starts, valid = window_starts(seg.imu_time, seg.dvl_time[rows], learned.window)
     valid &= np.isfinite(seg.beams[np.ix_(rows, p.available_idx)]).all(axis=1)  # the pattern's beams present
     acc, gyro = gather_windows(seg.imu, starts[valid], learned.window.length)
+    acc = model_acc(net, acc, None if seg.attitude is None else seg.attitude[rows[valid]])  # window.gravity: remove
     ok = np.isfinite(acc).all(axis=(1, 2)) & np.isfinite(gyro).all(axis=(1, 2))
     good = np.flatnonzero(valid)[ok]
     if len(good):
