@@ -175,3 +175,19 @@ def test_export_without_champion_is_a_clear_error(store, tmp_path):
     out = main(["--params", str(tmp_path / "absent.yaml"), "--pattern", "all", "--out", str(tmp_path / "all"),
                 "--tracking-uri", store])
     assert list(out) == ["missing-2-4"] and (tmp_path / "all" / "missing-2-4" / "model.pt").is_file()
+
+
+def test_a_gravity_free_network_says_so_in_its_metadata_and_its_export(tmp_path):
+    """model.input_gravity > 0 (window.gravity: remove): the MLmodel metadata, the export's model.json
+    and the input example all state that acc comes without gravity; a raw network says 0."""
+    from dataclasses import replace
+
+    for g in (0.0, 9.81):
+        net = normalized_model("missing-2-4", seed=2)
+        net.cfg = replace(net.cfg, input_gravity=g)
+        sv = flavor.serving_from_model(net, 20.0)
+        assert sv.metadata()["acc_gravity_removed_mps2"] == g
+        acc_z = flavor.make_input_example(sv)[[f"acc_z_{t}" for t in range(100)]].to_numpy()
+        assert abs(acc_z.mean() - (-9.81 if g == 0 else 0.0)) < 0.05
+        spec = json.loads(export.export_serving(sv, tmp_path / str(g), source={"registered_model": "none"}).spec.read_text())
+        assert spec["window"]["gravity_removed_mps2"] == g

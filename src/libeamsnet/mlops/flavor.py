@@ -22,6 +22,10 @@ vx, vy, vz [m/s] from the measured available beams completed with the regressed 
                        ``data/state_dict.pt`` (loaded with ``weights_only=True``) and
                        ``data/libeamsnet.json``: no pickle is read.
 
+A network trained with ``window.gravity: remove`` (metadata ``acc_gravity_removed_mps2`` > 0) takes the
+acc columns with gravity at the ping's roll and pitch already subtracted (``physics.rotations.remove_gravity``);
+``libeamsnet predict`` does that from the recording's attitude channel, a direct caller must do it.
+
 The signature's inputs are 6 W + k unnamed ``double`` columns (so an ndarray passes MLflow's schema
 check as well as a named DataFrame; the names are checked here), its outputs are named. The MLmodel
 ``metadata`` holds the pattern, available/missing beams, tilt, window and column names.
@@ -147,6 +151,9 @@ class LiBeamsNetServing(nn.Module):
                             + ", ".join(f"beam_{b}" for b in self.pattern.available),
             "output_columns": self.output_columns,
             "model_config": dataclasses.asdict(self.model.cfg),
+            # > 0: trained with window.gravity: remove; the acc columns must then be the specific force minus
+            # g (sin pitch, -sin roll cos pitch, -cos roll cos pitch) at the ping (predict does that itself)
+            "acc_gravity_removed_mps2": float(self.model.cfg.input_gravity),
         }
 
 
@@ -172,7 +179,8 @@ def make_input_example(serving: LiBeamsNetServing, n: int = 2):
     rng = np.random.default_rng(0)
     w = serving.window
     acc = rng.normal(0.0, 0.05, (n, 3, w)).astype(np.float32)
-    acc[:, 2] += -9.81
+    if not serving.model.cfg.input_gravity:  # a raw specific force holds gravity; a gravity-free input does not
+        acc[:, 2] += -9.81
     gyro = rng.normal(0.0, 0.001, (n, 3, w)).astype(np.float32)
     beams = (np.array([1.0, 0.0, 0.0]) @ beam_matrix(serving.tilt_deg).T)[serving.pattern.available_idx]
     return input_frame(acc, gyro, np.tile(beams, (n, 1)), serving.pattern)
