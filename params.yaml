@@ -117,7 +117,7 @@ window:
   rate_hz: 100.0
   max_jitter: 0.05
   gravity: keep              # keep: the raw specific force (the paper) | remove: minus gravity at the ping's roll/pitch
-  gravity_mps2: 9.81         # (attitude channel; docs/training.md "Round 4": better on A-KIT, rejected on simulated val)
+  gravity_mps2: null         # null: the vehicle's (data/raw/meta.json: 9.81 simulated, 9.795 A-KIT); docs/training.md "Round 4"
 
 # The network and its training come from train.recipe (models/config.py RECIPES, docs/training.md):
 #   default  chosen on the validation split: normalised inputs, a statistics branch, the beams fed to the

@@ -18,6 +18,7 @@ import numpy as np
 
 from libeamsnet.data.windowing import norm_stats
 from libeamsnet.io import save_npz, write_json
+from libeamsnet.models.checkpoint import windows_gravity
 
 SPLITS = ("train", "val", "test")
 FRACTIONS = (0.65, 0.175)  # train, val; the rest is test
@@ -50,7 +51,9 @@ def main() -> None:
         save_npz(out / f"{name}.npz", **split)
         speed = np.linalg.norm(split["v"].astype(np.float64), axis=1)
         print(f"{name}: {mask.sum()} windows, mean speed {speed.mean():.3f} m/s")
-    write_json(out / "norm.json", norm_stats({k: v[masks["train"]] for k, v in merged.items()}))
+    # input_gravity carried over: windows made with window.gravity: remove stay marked as such
+    g = windows_gravity(a.windows)
+    write_json(out / "norm.json", {**norm_stats({k: v[masks["train"]] for k, v in merged.items()}), "input_gravity": g})
 
 
 if __name__ == "__main__":

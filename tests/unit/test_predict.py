@@ -375,3 +375,35 @@ def test_a_network_trained_without_gravity_gets_it_removed_with_the_attitude_cha
     bare = Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time).validate()  # no attitude channel at all
     pred = predict.predict_recording(bare, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions())
     assert set(pred.flag[two]) == {"no_attitude"}
+
+
+def test_the_segment_path_uses_the_champions_window_rule_and_says_when_attitude_is_missing():
+    """predict --method libeamsnet/auto (deploy/stateful.py) windows the IMU by the given window rule
+    (it used the default forward rule whatever window.alignment said), and a network trained with
+    window.gravity: remove on a recording without attitude gets a note, not silent NaNs."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from libeamsnet.data.windowing import WindowConfig
+    from libeamsnet.deploy.stateful import predict_segment
+    from libeamsnet.nav.segment import Learned, Segment, run_method
+    from libeamsnet.physics.beams import beam_matrix
+
+    rec, subset = make_recording(n_cycles=1, extra=False)
+    keep = [i for i, s in enumerate(subset) if s in ((0, 2), (0, 1, 2, 3))]
+    rec = Recording(rec.imu, rec.imu_time, rec.beams[keep], rec.dvl_time[keep]).validate()
+    net = tiny_model("missing-2-4", seed=4)
+    champions, seg_models = predict.StaticModels({"missing-2-4": net}), SimpleNamespace(alias="local")
+    seg = Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams)
+    causal = WindowConfig(alignment="causal")
+    got = predict_segment(rec, "libeamsnet", seg_models, TILT, champions=champions, window=causal)
+    want = run_method("libeamsnet", seg, None, Learned(beam_matrix(TILT), causal, {"missing-2-4": champions.get("missing-2-4").serving.model}))
+    forward = run_method("libeamsnet", seg, None, Learned(beam_matrix(TILT), WindowConfig(), {"missing-2-4": champions.get("missing-2-4").serving.model}))
+    np.testing.assert_allclose(got.velocity, want, atol=1e-6)
+    assert not np.allclose(np.nan_to_num(want), np.nan_to_num(forward))  # the rule matters on these pings
+    assert not any("window.gravity" in n for n in got.notes)
+    g_net = tiny_model("missing-2-4", seed=4)
+    g_net.cfg = replace(g_net.cfg, input_gravity=9.81)
+    got = predict_segment(rec, "libeamsnet", seg_models, TILT, champions=predict.StaticModels({"missing-2-4": g_net}))
+    two = [k for k, i in enumerate(keep) if subset[i] == (0, 2)]
+    assert set(got.flag[two]) == {"no_estimate"} and any("window.gravity: remove" in n for n in got.notes)

@@ -564,3 +564,15 @@ def test_a_network_records_the_gravity_its_windows_removed(tmp_path):
     (win / "norm.json").write_text(json.dumps({**norm, "input_gravity": 1.0}))
     with pytest.raises(DataError, match="norm.json: input_gravity: expected 0 or Earth's gravity"):
         train(PATTERN, SMALL_MODEL, cfg(epochs=1), win, tmp_path / "m3")
+
+
+def test_a_network_scored_on_windows_of_the_other_gravity_rule_is_refused(tmp_path):
+    from libeamsnet.models.checkpoint import check_windows_gravity
+
+    win = write_windows(tmp_path / "w")
+    net = LiBeamsNet(SMALL_MODEL, get_pattern(PATTERN))
+    check_windows_gravity(net, "m.ckpt", win)  # both raw: fine
+    norm = json.loads((win / "norm.json").read_text())
+    (win / "norm.json").write_text(json.dumps({**norm, "input_gravity": 9.81}))
+    with pytest.raises(DataError, match=r"m.ckpt: model.input_gravity: is 0.0 m/s\^2 but the windows .* remove 9.81"):
+        check_windows_gravity(net, "m.ckpt", win)

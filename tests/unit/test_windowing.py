@@ -150,12 +150,40 @@ def test_gravity_remove_leaves_the_motion_and_needs_the_attitude():
     raw = still_split([[0.0, 0.0, 0.0], [0.1, 0.3, 1.0], [-0.2, -0.25, 3.0]])
     zeros = np.zeros((3, 4))
     kept, _ = make_windows(raw, zeros, zeros, WindowConfig())
-    removed, _ = make_windows(raw, zeros, zeros, WindowConfig(gravity="remove"))
+    removed, _ = make_windows(raw, zeros, zeros, WindowConfig(gravity="remove", gravity_mps2=9.81))
     assert np.abs(kept["acc"]).max() > 9.0  # the raw specific force holds gravity
     np.testing.assert_allclose(removed["acc"], 0.0, atol=1e-5)
     np.testing.assert_array_equal(removed["gyro"], kept["gyro"])
     no_att = RawSplit(raw.imu, raw.imu_time, raw.imu_mission, raw.dvl_v, raw.dvl_time, raw.dvl_mission).validate()
     with pytest.raises(DataError, match=r"some/raw.npz: dvl_attitude: window.gravity: remove needs roll and pitch"):
-        make_windows(no_att, zeros, zeros, WindowConfig(gravity="remove"), "some/raw.npz")
+        make_windows(no_att, zeros, zeros, WindowConfig(gravity="remove", gravity_mps2=9.81), "some/raw.npz")
     with pytest.raises(ConfigError, match="gravity: must be one of"):
         WindowConfig(gravity="subtract").check()
+
+
+def test_the_window_stage_removes_the_vehicles_gravity_and_records_it(tmp_path):
+    """`libeamsnet window --set window.gravity=remove`: g from data/raw/meta.json's vehicle (A-KIT's
+    9.795, not a constant 9.81) unless window.gravity_mps2 is set; norm.json and the summary record it."""
+    import json
+
+    from libeamsnet.cli.window import main
+    from libeamsnet.data.rawdata import save_split
+    from libeamsnet.io import save_npz
+
+    raw_dir, beams_dir = tmp_path / "raw", tmp_path / "beams"
+    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
+               "gravity_mps2": 9.795, "earth_rate": True}
+    raw_dir.mkdir()
+    (raw_dir / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
+    for name in ("train", "val", "test"):
+        raw = still_split([[0.1, -0.2, 0.0], [0.0, 0.3, 1.0], [-0.1, 0.1, 2.0]], g=9.795)
+        save_split(raw_dir / f"{name}.npz", raw)
+        save_npz(beams_dir / f"{name}.npz", beams_ref=np.zeros((3, 4)), beams_meas=np.zeros((3, 4)))
+    (tmp_path / "params.yaml").write_text("window:\n  gravity: remove\n")
+    args = ["--params", str(tmp_path / "params.yaml"), "--raw", str(raw_dir), "--beams", str(beams_dir)]
+    main(args + ["--out", str(tmp_path / "w"), "--summary", str(tmp_path / "s.json")])
+    np.testing.assert_allclose(np.load(tmp_path / "w" / "train.npz")["acc"], 0.0, atol=1e-5)
+    assert json.loads((tmp_path / "w" / "norm.json").read_text())["input_gravity"] == 9.795
+    assert json.loads((tmp_path / "s.json").read_text())["gravity_removed_mps2"] == 9.795
+    main(args + ["--out", str(tmp_path / "w2"), "--summary", str(tmp_path / "s2.json"), "--set", "window.gravity_mps2=9.81"])
+    assert np.abs(np.load(tmp_path / "w2" / "train.npz")["acc"]).max() > 1e-3  # 9.81 leaves 0.015 m/s^2 of the 9.795

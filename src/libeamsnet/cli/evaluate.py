@@ -46,12 +46,13 @@ def main(argv=None):
 
     from ..evaluation.evaluate import EvalOutputs, evaluate
     from ..mlops import publish  # log into the train stage's MLflow run, register the model version
-    from ..models.checkpoint import load_model  # lazy: torch only once the inputs are known to exist
+    from ..models.checkpoint import check_windows_gravity, load_model  # lazy: torch only once the inputs exist
 
     results, trackers = {}, {}  # trackers: one MLflow store opened for all the patterns
     for name in names:
         model_path = Path(a.models) / name / "model.ckpt"
         model = load_model(model_path, expected_pattern=name)
+        check_windows_gravity(model, model_path, a.windows)
         held = load_model(model_path, name, held_out=True) if model.refitted else None  # val stays held out
         outs = EvalOutputs(metrics=Path(a.out) / name / "metrics.json", plot=Path(a.plots) / f"{name}.csv",
                            estimates=Path(a.estimates) / f"{name}.npz")

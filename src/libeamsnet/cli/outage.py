@@ -54,6 +54,7 @@ def networks(models_dir: Path) -> tuple[dict, dict]:
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     from ..data.windows import load_windows
     from ..evaluation.outage_context import Context, pseudo_variance
+    from ..models.checkpoint import check_windows_gravity
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
     from ..physics.beams import beam_matrix
@@ -69,6 +70,8 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     prior = fit_gaussian_prior(load_windows(windows / "train.npz", 100, ("v",))["v"])
     mmse = {p: mmse_from_config(prior, synth, get_pattern(p).available_idx) for p in PATTERN_NAMES}
     held, models = networks(models_dir)
+    for p, net in models.items():  # the calibration below reads the validation windows
+        check_windows_gravity(net, models_dir / p / "model.ckpt", windows)
     window = load_section("window", a.params, a.overrides)
     val = load_windows(windows / "val.npz", window.length, ("acc", "gyro", "beams_meas")) if models else {}
     pseudo = {p: pseudo_variance(net, p, val) for p, net in held.items()}  # the hybrid's calibration

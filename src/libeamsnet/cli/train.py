@@ -45,8 +45,9 @@ def main(argv=None):
     print(f"train: {len(patterns)} pattern(s), recipe {train_cfg.recipe}: {', '.join(patterns)}")
 
     from ..mlops import publish  # mlflow, torch, Lightning: only once the config is valid
-    from ..models.training import TrainOutputs, train_patterns
+    from ..models.training import TrainOutputs, train_patterns, with_windows_gravity
 
+    model_cfg = with_windows_gravity(model_cfg, a.windows)  # logged as trained (window.gravity: remove)
     out = TrainOutputs.in_root(a.out, patterns)
     if not train_cfg.resume:  # the folder is the stage's: no network of an earlier pattern list may linger in it
         import shutil

@@ -80,6 +80,9 @@ def main(argv=None):
     warnings.filterwarnings("ignore", message=".*log_every_n_steps.*")
     from ..hpo.study import StudySetup, run_study
 
+    from ..models.training import with_windows_gravity
+
+    model_cfg = with_windows_gravity(model_cfg, a.windows)  # the trials' logged config as trained
     setup = StudySetup(model_cfg, train_cfg, Path(a.windows), tilt_deg=synth_cfg.tilt_deg, tracking_cfg=track_cfg)
     results = []
     for pattern in patterns:

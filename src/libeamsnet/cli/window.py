@@ -7,13 +7,14 @@ Usage: libeamsnet window [--params params.yaml] [--set window.alignment=causal] 
        [--beams data/beams] [--out data/windows] [--summary metrics/window_summary.json]
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 from .common import base_parser
 from ..config import load_section
 from ..errors import DataError
 from ..io import load_npz, save_npz, write_json
-from ..data.rawdata import SPLITS, load_split
+from ..data.rawdata import SPLITS, load_split, load_vehicle
 from ..data.windowing import make_windows, norm_stats, removed_gravity, split_summary
 
 
@@ -25,6 +26,8 @@ def main(argv=None):
     p.add_argument("--summary", default="metrics/window_summary.json")
     a = p.parse_args(argv)
     cfg = load_section("window", a.params, a.overrides)
+    if cfg.gravity == "remove" and cfg.gravity_mps2 is None:  # the vehicle's local gravity, as the filter's
+        cfg = replace(cfg, gravity_mps2=float(load_vehicle(a.raw)["gravity_mps2"]))
     summary, windows = {"alignment": cfg.alignment, "length": cfg.length, "gravity_removed_mps2": removed_gravity(cfg)}, {}
     for name in SPLITS:
         raw_path = Path(a.raw) / f"{name}.npz"

@@ -40,12 +40,13 @@ class WindowConfig:
     rate_hz: float = 100.0
     max_jitter: float = 0.05  # allowed relative deviation of a window's span from (length-1)/rate
     gravity: str = "keep"  # keep: the raw specific force (the paper) | remove: minus gravity at the ping's attitude
-    gravity_mps2: float = 9.81  # g for gravity: remove
+    gravity_mps2: float | None = None  # g for gravity: remove; None: the vehicle's (data/raw/meta.json)
 
     def check(self) -> None:
         require(self.alignment in ALIGNMENTS, "alignment", f"must be one of {list(ALIGNMENTS)}, got {self.alignment!r}")
         require(self.gravity in GRAVITY, "gravity", f"must be one of {list(GRAVITY)}, got {self.gravity!r}")
-        require(9.7 <= self.gravity_mps2 <= 9.9, "gravity_mps2", f"must be Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}")
+        require(self.gravity_mps2 is None or 9.7 <= self.gravity_mps2 <= 9.9, "gravity_mps2",
+                f"must be null (the vehicle's, data/raw/meta.json) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}")
         require(self.length >= 2, "length", f"must be >= 2 samples, got {self.length}")
         require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
         require(0 <= self.max_jitter < 1, "max_jitter", f"must be in [0, 1), got {self.max_jitter}")
@@ -77,8 +78,13 @@ def window_starts(imu_time: np.ndarray, dvl_time: np.ndarray, cfg: WindowConfig)
 
 
 def removed_gravity(cfg: WindowConfig) -> float:
-    """The g [m/s^2] a window rule removes from the accelerometer (0: none); ``model.input_gravity``."""
-    return cfg.gravity_mps2 if cfg.gravity == "remove" else 0.0
+    """The g [m/s^2] a window rule removes from the accelerometer (0: none); ``model.input_gravity``.
+    ``cfg.gravity_mps2`` must be resolved (not None) when gravity is removed."""
+    if cfg.gravity != "remove":
+        return 0.0
+    if cfg.gravity_mps2 is None:
+        raise ValueError("window.gravity_mps2 unresolved: set it, or take the vehicle's (cli/window.py)")
+    return float(cfg.gravity_mps2)
 
 
 def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, cfg: WindowConfig,
@@ -102,7 +108,7 @@ def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, c
         if att is None or not np.isfinite(att[:, :2]).all():
             raise DataError(where, "dvl_attitude", "window.gravity: remove needs roll and pitch at every windowed DVL "
                                                    "ping (this source has no attitude channel or gaps in it); use keep")
-        acc = remove_gravity(acc, att, cfg.gravity_mps2)
+        acc = remove_gravity(acc, att, removed_gravity(cfg))
     out = {
         "acc": acc,
         "gyro": gyro,

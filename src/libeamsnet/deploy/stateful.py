@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..data.windowing import WindowConfig
 from ..nav.rule import Rule, split_method
 from ..nav.segment import Learned, Segment, outage_clock, run_method
 from ..patterns import PATTERN_NAMES, labels
@@ -87,8 +88,9 @@ def _history(seg: Segment, models: SegmentModels, tilt: float):
     return learned, uris
 
 
-def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: float, champions=None):
-    """(v (N, 3), uri per ping) of one method over the recording."""
+def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: float, champions=None, window=None):
+    """(v (N, 3), uri per ping) of one method over the recording (``window``: the WindowConfig the
+    champions were trained with, for ``libeamsnet``; the segment models carry their own)."""
     n = len(seg.dvl_time)
     uri = np.full(n, "", dtype="<U128")
     if method == "ls":
@@ -106,7 +108,7 @@ def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: floa
             uri[lab == p] = u
         return v, uri
     if method == "libeamsnet":
-        learned, lab = Learned(beam_matrix(tilt)), labels(seg.beams)
+        learned, lab = Learned(beam_matrix(tilt), window or WindowConfig()), labels(seg.beams)
         for p in sorted(set(lab) & set(PATTERN_NAMES)):
             lm = champions.get(p) if champions is not None else None
             if lm is not None:
@@ -114,6 +116,19 @@ def method_velocity(method: str, seg: Segment, models: SegmentModels, tilt: floa
                 uri[lab == p] = lm.uri
         return run_method("libeamsnet", seg, None, learned), uri
     raise PredictError(f"method must be one of {list(SEGMENT_METHODS) + ['libeamsnet']}, got {method!r}")
+
+
+def _gravity_free_networks(used: set, seg: Segment, models: SegmentModels, champions) -> bool:
+    """Whether a network that ``used`` runs was trained on gravity-free windows (model.input_gravity > 0)."""
+    pats = sorted(set(labels(seg.beams)) & set(PATTERN_NAMES))
+    nets = []
+    if "libeamsnet" in used and champions is not None:
+        nets += [lm.serving.model for p in pats if (lm := champions.get(p)) is not None]
+    keys = (["hybrid"] if "hybrid" in used else []) + ([f"history-{p}" for p in pats] if "history" in used else [])
+    for key in keys:
+        bundle = models.get(key)[0]
+        nets += list(bundle.learned.networks.values()) if bundle is not None else []
+    return any(getattr(getattr(n, "cfg", None), "input_gravity", 0.0) for n in nets)
 
 
 def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None,
@@ -135,7 +150,7 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
         rows, parts = chosen == m, split_method(str(m))
         for k in parts:
             if k not in runs:
-                runs[k] = method_velocity(k, seg, models, tilt, champions)
+                runs[k] = method_velocity(k, seg, models, tilt, champions, window)
         v[rows] = np.mean([runs[k][0][rows] for k in parts], axis=0)
         uri[rows] = runs[parts[-1]][1][rows]  # a blend's: its learned method's model
     memoryless = np.isin(chosen, ["ls", "libeamsnet", "history"])
@@ -148,6 +163,11 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
     notes = [] if method != "auto" else [rule.explain()]
     used = {k for m in np.unique(chosen) for k in split_method(str(m))}
+    if (seg.attitude is None or not np.isfinite(seg.attitude[:, :2]).all()) and _gravity_free_networks(
+            used, seg, models, champions):
+        notes.append("attitude: a network in use was trained with window.gravity: remove and needs roll and pitch "
+                     "at each ping; pings without them have no network estimate (libeamsnet: flag no_estimate; "
+                     "hybrid: the filter alone there)")
     if seg.attitude is None and used & {"ekf", "hybrid", "history"}:
         notes.append("attitude: the recording has no attitude channel (npz key attitude, DVL CSV columns roll, pitch, "
                      "yaw): the filter levels from the accelerometer and holds the heading"

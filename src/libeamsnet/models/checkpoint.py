@@ -120,6 +120,15 @@ def windows_gravity(windows_dir: str | Path) -> float:
     return float(g)
 
 
+def check_windows_gravity(model, ckpt_path: str | Path, windows_dir: str | Path) -> None:
+    """A network scored on window files must have been trained on windows of the same gravity rule
+    (window.gravity): else its acc input is off by g at every sample. DataError naming both."""
+    g_model, g_win = float(getattr(model.cfg, "input_gravity", 0.0) or 0.0), windows_gravity(windows_dir)
+    if g_model != g_win:
+        raise DataError(ckpt_path, "model.input_gravity", f"is {g_model} m/s^2 but the windows in {windows_dir} "
+                        f"remove {g_win} (window.gravity): retrain, or window the data as the model was trained")
+
+
 def read_norm(windows_dir: str | Path) -> dict:
     path = Path(windows_dir) / "norm.json"
     if not path.is_file():

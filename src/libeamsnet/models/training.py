@@ -305,8 +305,10 @@ def _write_models(module, out: TrainOutputs) -> None:
         save_model_checkpoint(d / "model.ckpt", p, module, best.get("state") or module.state(p), best.get("held_out"))
 
 
-def _input_gravity(cfg: ModelConfig, g: float, windows_dir: Path) -> ModelConfig:
-    """``cfg`` with input_gravity = the windows' (norm.json); a different nonzero value set by hand is refused."""
+def with_windows_gravity(cfg: ModelConfig, windows_dir: str | Path) -> ModelConfig:
+    """``cfg`` with input_gravity = the g its windows had removed (norm.json, window.gravity); a different
+    nonzero value set by hand is refused. Callers that log the config (MLflow) apply it first."""
+    g = windows_gravity(windows_dir)
     if cfg.input_gravity not in (0.0, g):
         raise ConfigError("params", "model.input_gravity", f"is {cfg.input_gravity}, but the windows in {windows_dir} "
                           f"remove {g} m/s^2 (window.gravity); leave it unset: training takes it from the windows")
@@ -336,7 +338,7 @@ def train_patterns(patterns: list[Pattern | str], model_cfg: ModelConfig, train_
     _check(train_cfg, "train")
     windows_dir = Path(windows_dir)
     # the networks record what their windows' accelerometer is (predict removes the same gravity)
-    model_cfg = _input_gravity(model_cfg, windows_gravity(windows_dir), windows_dir)
+    model_cfg = with_windows_gravity(model_cfg, windows_dir)
     # Everything that can be wrong with the inputs fails here, before the Trainer exists.
     dm = WindowDataModule(windows_dir, None, train_cfg.batch_size, train_cfg.target, train_cfg.seed,
                           window=model_cfg.window, val_batch_size=train_cfg.val_batch_size,
