@@ -198,3 +198,29 @@ def test_history_networks_trained_as_one_stack_equal_them_trained_alone(short, n
         for k, v in got.state_dict().items():
             torch.testing.assert_close(v, want[k], rtol=1e-4, atol=1e-5)
     assert info["best_epoch"] > 0  # the networks did train (else equal weights would prove nothing)
+
+
+def test_the_memoryless_input_of_a_gravity_free_network_uses_the_previous_pings_attitude(short):
+    """A LiBeamsNet trained with window.gravity: remove gets, as the history networks' input, the
+    previous ping's window minus gravity at *that* ping's roll/pitch; without attitude: no input (NaN)."""
+    from helpers.mlflow_store import tiny_model
+
+    from libeamsnet.models.history import memoryless_beams
+    from libeamsnet.models.inference import predict_missing
+    from libeamsnet.physics.rotations import remove_gravity
+
+    cfg = dataclasses.replace(CFG, memoryless=True, epochs=1)
+    p = get_pattern("missing-1-2-3")
+    raw = split(short)
+    d = draw(raw, np.array(short.beams), GEO, cfg)
+    acc, gyro, valid, att = d.prev_windows
+    net = tiny_model(p.name, seed=1)
+    net.cfg = dataclasses.replace(net.cfg, input_gravity=9.81)
+    avail = d.prev_beams[:, p.available_idx]
+    got = memoryless_beams(net, avail, d.prev_windows)
+    v = np.flatnonzero(valid)
+    want = predict_missing(net, remove_gravity(acc[v], att[v], 9.81), gyro[v], avail[v].astype(np.float32))
+    np.testing.assert_allclose(got[v], want, atol=1e-6)
+    raw_input = predict_missing(net, acc[v], gyro[v], avail[v].astype(np.float32))
+    assert np.abs(raw_input - want).max() > 1e-3  # the compensation changes the input
+    assert np.isnan(memoryless_beams(net, avail, (acc, gyro, valid, None))).all()

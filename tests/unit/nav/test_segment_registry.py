@@ -137,3 +137,23 @@ def test_a_missing_segment_model_is_a_clear_error(short, store):
         predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="hybrid"))
     ls = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="ls"))
     assert set(ls.path[80:120]) == {"none"} and set(ls.flag[80:120]) == {"no_estimate"} and set(ls.path[:80]) == {"ls4"}
+
+
+def test_a_bundle_keeps_a_gravity_free_network_and_its_window_rule(short, tmp_path):
+    """A hybrid bundle saved and loaded again keeps its network's model.input_gravity (window.gravity:
+    remove) and the window rule, so the registered segment model removes the same gravity."""
+    import dataclasses
+
+    from helpers.mlflow_store import tiny_model
+
+    from libeamsnet.data.windowing import WindowConfig
+    from libeamsnet.mlops.segment_flavor import load_bundle, save_bundle
+
+    net = tiny_model("missing-2-4", seed=2)
+    net.cfg = dataclasses.replace(net.cfg, input_gravity=9.795)
+    window = WindowConfig(alignment="causal", gravity="remove", gravity_mps2=9.795)
+    b = make_bundle("hybrid", 20.0, short.cfg(), window, {"missing-2-4": net}, {"missing-2-4": [0.01, 0.02]})
+    save_bundle(tmp_path / "b", b)
+    back = load_bundle(tmp_path / "b")
+    assert back.learned.networks["missing-2-4"].cfg.input_gravity == 9.795
+    assert back.learned.window == window
