@@ -73,7 +73,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
-      - src/libeamsnet/physics/rotations.py
+      - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/uris.py
       - data/raw
       - data/beams
@@ -124,6 +124,7 @@ stages:
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/uris.py
       - data/windows
     params:
@@ -175,8 +176,8 @@ stages:
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/baselines.py
       - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/physics/metrics.py
-      - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/uris.py
       - data/windows
       - models
@@ -298,7 +299,7 @@ stages:
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
-      - src/libeamsnet/physics/rotations.py
+      - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/simulator/__init__.py
       - src/libeamsnet/simulator/config.py
       - src/libeamsnet/simulator/motion.py
@@ -377,6 +378,7 @@ stages:
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/baselines.py
       - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/physics/metrics.py
       - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/simulator/__init__.py

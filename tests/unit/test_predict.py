@@ -345,7 +345,7 @@ def test_a_network_trained_without_gravity_gets_it_removed_with_the_attitude_cha
 
     from libeamsnet.nav.segment import Learned, Segment, network_beams
     from libeamsnet.physics.beams import beam_matrix
-    from libeamsnet.physics.rotations import gravity_body
+    from libeamsnet.physics.gravity import gravity_body
 
     rec, subset = make_recording(n_cycles=1, extra=False)
     keep = [i for i, s in enumerate(subset) if s in ((0, 2), (0, 1, 2, 3))]

@@ -567,7 +567,7 @@ def test_a_network_records_the_gravity_its_windows_removed(tmp_path):
 
 
 def test_a_network_scored_on_windows_of_the_other_gravity_rule_is_refused(tmp_path):
-    from libeamsnet.models.checkpoint import check_windows_gravity
+    from libeamsnet.models.inference import check_windows_gravity
 
     win = write_windows(tmp_path / "w")
     net = LiBeamsNet(SMALL_MODEL, get_pattern(PATTERN))

@@ -125,7 +125,7 @@ def test_a_mission_without_imu_samples_is_dropped_not_a_crash():
 def still_split(attitudes, g=9.81):
     """A vehicle at rest, one ping per second with the given (roll, pitch, yaw): the accelerometer reads
     gravity's projection only, so removing it must leave zeros."""
-    from libeamsnet.physics.rotations import gravity_body
+    from libeamsnet.physics.gravity import gravity_body
 
     att = np.asarray(attitudes, dtype=np.float64)
     n = len(att)
@@ -136,7 +136,8 @@ def still_split(attitudes, g=9.81):
 
 
 def test_gravity_body_by_hand_and_in_the_frames_convention():
-    from libeamsnet.physics.rotations import attitude_rotation, gravity_body
+    from libeamsnet.physics.gravity import gravity_body
+    from libeamsnet.physics.rotations import attitude_rotation
 
     # level: -g on z; 30 deg nose up: +g/2 forward (what A-KIT's climbs show); rolled 90 deg: -g on y
     att = np.array([[0, 0, 1.0], [0, np.pi / 6, 2.0], [np.pi / 2, 0, 0], [0.3, -0.4, -2.0]])

@@ -46,7 +46,8 @@ def main(argv=None):
 
     from ..evaluation.evaluate import EvalOutputs, evaluate
     from ..mlops import publish  # log into the train stage's MLflow run, register the model version
-    from ..models.checkpoint import check_windows_gravity, load_model  # lazy: torch only once the inputs exist
+    from ..models.checkpoint import load_model  # lazy: torch only once the inputs are known to exist
+    from ..models.inference import check_windows_gravity
 
     results, trackers = {}, {}  # trackers: one MLflow store opened for all the patterns
     for name in names:

@@ -54,7 +54,7 @@ def networks(models_dir: Path) -> tuple[dict, dict]:
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     from ..data.windows import load_windows
     from ..evaluation.outage_context import Context, pseudo_variance
-    from ..models.checkpoint import check_windows_gravity
+    from ..models.inference import check_windows_gravity
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
     from ..physics.beams import beam_matrix

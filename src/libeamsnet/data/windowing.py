@@ -7,7 +7,7 @@ Alignment rule (``window.alignment``), by time stamps on the common clock of a m
 - ``causal``: the ``length`` IMU samples ending at the last IMU sample at or before the DVL time, i.e.
   the second *before* the DVL sample: what a vehicle has in real time when the ping arrives.
 With ``window.gravity: remove`` gravity's projection at the ping (from the attitude channel: roll and
-pitch) is subtracted from the window's accelerometer samples (``physics.rotations.remove_gravity``;
+pitch) is subtracted from the window's accelerometer samples (``physics.gravity.remove_gravity``;
 docs/training.md "Gravity"); the networks trained on such windows record it (``model.input_gravity``)
 and predict applies the same with the recording's attitude channel. The paper feeds the raw specific
 force (``keep``, the default).
@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import require
 from ..errors import DataError
-from ..physics.rotations import remove_gravity
+from ..physics.gravity import is_earth_gravity, remove_gravity
 from .rawdata import RawSplit
 
 ALIGNMENTS = ("forward", "causal")
@@ -45,7 +45,7 @@ class WindowConfig:
     def check(self) -> None:
         require(self.alignment in ALIGNMENTS, "alignment", f"must be one of {list(ALIGNMENTS)}, got {self.alignment!r}")
         require(self.gravity in GRAVITY, "gravity", f"must be one of {list(GRAVITY)}, got {self.gravity!r}")
-        require(self.gravity_mps2 is None or 9.7 <= self.gravity_mps2 <= 9.9, "gravity_mps2",
+        require(self.gravity_mps2 is None or is_earth_gravity(self.gravity_mps2), "gravity_mps2",
                 f"must be null (the vehicle's, data/raw/meta.json) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}")
         require(self.length >= 2, "length", f"must be >= 2 samples, got {self.length}")
         require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")

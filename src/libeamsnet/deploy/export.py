@@ -188,7 +188,7 @@ def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None =
         "window": {"length": serving.window, "rate_hz": 100.0, "alignment": alignment,
                    "rule": "forward: the IMU samples starting at the first one at or after the DVL ping; "
                            "causal: the samples ending at the last one at or before it",
-                   "gravity_removed_mps2": float(meta["model_config"].get("input_gravity", 0.0)),
+                   "gravity_removed_mps2": meta["acc_gravity_removed_mps2"],
                    "gravity_rule": "0: acc is the raw specific force; g > 0: acc minus g (sin pitch, -sin roll cos "
                                    "pitch, -cos roll cos pitch) with the roll and pitch at the DVL ping"},
         "input": {"shape": [-1, serving.n_inputs], "dtype": "float32", "columns": serving.input_columns,

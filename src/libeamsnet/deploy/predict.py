@@ -58,7 +58,7 @@ import numpy as np
 from ..data.windowing import WindowConfig, gather_windows, window_starts
 from ..errors import DataError
 from ..io import load_npz, write_json
-from ..models.inference import model_acc, predict_missing
+from ..models.inference import model_acc, network_gravity, predict_missing
 from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
@@ -186,7 +186,7 @@ def _model_rows(w: _Work, rows: np.ndarray, lm: LoadedModel, opts: PredictOption
     acc, gyro = gather_windows(w.rec.imu, starts[good], opts.window.length)
     finite = np.isfinite(acc).all(axis=(1, 2)) & np.isfinite(gyro).all(axis=(1, 2))
     w.flag[good[~finite]] = "imu_nan"
-    if lm.serving.model.cfg.input_gravity:  # trained with window.gravity: remove: the same from the attitude channel
+    if network_gravity(lm.serving.model):  # trained with window.gravity: remove: the same from the attitude channel
         att = w.rec.attitude[good] if w.rec.attitude is not None else np.full((len(good), 3), np.nan)
         no_att = finite & ~np.isfinite(att[:, :2]).all(axis=1)
         w.flag[good[no_att]] = "no_attitude"

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.windowing import WindowConfig
+from ..models.inference import network_gravity
 from ..nav.rule import Rule, split_method
 from ..nav.segment import Learned, Segment, outage_clock, run_method
 from ..patterns import PATTERN_NAMES, labels
@@ -128,7 +129,7 @@ def _gravity_free_networks(used: set, seg: Segment, models: SegmentModels, champ
     for key in keys:
         bundle = models.get(key)[0]
         nets += list(bundle.learned.networks.values()) if bundle is not None else []
-    return any(getattr(getattr(n, "cfg", None), "input_gravity", 0.0) for n in nets)
+    return any(network_gravity(n) for n in nets)
 
 
 def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None,

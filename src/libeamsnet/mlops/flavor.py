@@ -23,7 +23,7 @@ vx, vy, vz [m/s] from the measured available beams completed with the regressed 
                        ``data/libeamsnet.json``: no pickle is read.
 
 A network trained with ``window.gravity: remove`` (metadata ``acc_gravity_removed_mps2`` > 0) takes the
-acc columns with gravity at the ping's roll and pitch already subtracted (``physics.rotations.remove_gravity``);
+acc columns with gravity at the ping's roll and pitch already subtracted (``physics.gravity.remove_gravity``);
 ``libeamsnet predict`` does that from the recording's attitude channel, a direct caller must do it.
 
 The signature's inputs are 6 W + k unnamed ``double`` columns (so an ndarray passes MLflow's schema

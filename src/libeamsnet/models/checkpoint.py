@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from ..errors import DataError
+from ..physics.gravity import is_earth_gravity
 from ..io import torch_save
 from ..patterns import PATTERN_NAMES, get_pattern
 from .config import ModelConfig
@@ -115,18 +116,9 @@ def windows_gravity(windows_dir: str | Path) -> float:
         g = json.loads(path.read_text()).get("input_gravity", 0.0)
     except (ValueError, AttributeError) as e:
         raise DataError(path, "file", f"is not a JSON object: {e}") from e
-    if not (isinstance(g, (int, float)) and not isinstance(g, bool) and (g == 0 or 9.7 <= g <= 9.9)):
+    if isinstance(g, bool) or not (g == 0 or is_earth_gravity(g)):
         raise DataError(path, "input_gravity", f"expected 0 or Earth's gravity in [9.7, 9.9] m/s^2, got {g!r}")
     return float(g)
-
-
-def check_windows_gravity(model, ckpt_path: str | Path, windows_dir: str | Path) -> None:
-    """A network scored on window files must have been trained on windows of the same gravity rule
-    (window.gravity): else its acc input is off by g at every sample. DataError naming both."""
-    g_model, g_win = float(getattr(model.cfg, "input_gravity", 0.0) or 0.0), windows_gravity(windows_dir)
-    if g_model != g_win:
-        raise DataError(ckpt_path, "model.input_gravity", f"is {g_model} m/s^2 but the windows in {windows_dir} "
-                        f"remove {g_win} (window.gravity): retrain, or window the data as the model was trained")
 
 
 def read_norm(windows_dir: str | Path) -> dict:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from ..config import require
 from ..data.windows import TARGETS
+from ..physics.gravity import is_earth_gravity
 
 ACTIVATIONS = ("relu", "tanh", "gelu", "elu")
 OPTIMIZERS = ("rmsprop", "adam", "adamw", "sgd")
@@ -138,7 +139,7 @@ class ModelConfig:
         require(0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0), "stats_clip",
                 f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}")
         require(self.stats or not self.stats_log, "stats_log", "needs stats: true (it transforms the statistics branch)")
-        require(self.input_gravity == 0.0 or 9.7 <= self.input_gravity <= 9.9, "input_gravity",
+        require(self.input_gravity == 0.0 or is_earth_gravity(self.input_gravity), "input_gravity",
                 f"must be 0 (raw specific force) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.input_gravity}")
 
 

@@ -191,8 +191,8 @@ def memoryless_beams(net, avail_prev: np.ndarray, windows: tuple) -> np.ndarray:
     out = np.full((len(avail_prev), len(net.pattern.missing) if net is not None else 0), np.nan)
     if net is not None and valid.any():
         a = model_acc(net, acc[valid], None if att is None else att[valid])  # window.gravity: remove
-        ok = np.flatnonzero(valid)[np.isfinite(a).all(axis=(1, 2))]
         keep = np.isfinite(a).all(axis=(1, 2))
+        ok = np.flatnonzero(valid)[keep]
         out[ok] = predict_missing(net, a[keep], gyro[ok], avail_prev[ok].astype(np.float32))
     return out
 

@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import DataError
 from ..patterns import Pattern
 from ..physics.beams import least_squares
-from ..physics.rotations import remove_gravity
+from ..physics.gravity import remove_gravity
 
 
 def check_model(model, pattern: Pattern) -> int:
@@ -20,18 +20,34 @@ def check_model(model, pattern: Pattern) -> int:
     return int(model.cfg.window)
 
 
+def network_gravity(model) -> float:
+    """The g [m/s^2] ``model`` was trained without (``cfg.input_gravity``, window.gravity: remove); 0: raw."""
+    return float(getattr(getattr(model, "cfg", None), "input_gravity", 0.0) or 0.0)
+
+
 def model_acc(model, acc: np.ndarray, attitude: np.ndarray | None) -> np.ndarray:
     """(K, 3, W) raw accelerometer windows as ``model`` takes them. A network trained on windows with
     gravity removed (``cfg.input_gravity`` > 0, window.gravity: remove) gets gravity's projection at each
     window's ping subtracted, from ``attitude`` (K, 3) roll, pitch, yaw; a window without it (no channel,
     or a NaN roll/pitch) becomes NaN, so the callers' rule for non-finite windows leaves it out. Any
     other network: ``acc`` as is."""
-    g = float(getattr(getattr(model, "cfg", None), "input_gravity", 0.0) or 0.0)
+    g = network_gravity(model)
     if g == 0.0:
         return acc
     if attitude is None:
         return np.full(np.shape(acc), np.nan, np.float32)
     return remove_gravity(acc, attitude, g)  # NaN attitude rows -> NaN windows
+
+
+def check_windows_gravity(model, ckpt_path, windows_dir) -> None:
+    """A network scored on window files must have been trained on windows of the same gravity rule
+    (window.gravity): else its acc input is off by g at every sample. DataError naming both."""
+    from .checkpoint import windows_gravity
+
+    g_model, g_win = network_gravity(model), windows_gravity(windows_dir)
+    if g_model != g_win:
+        raise DataError(ckpt_path, "model.input_gravity", f"is {g_model} m/s^2 but the windows in {windows_dir} "
+                        f"remove {g_win} (window.gravity): retrain, or window the data as the model was trained")
 
 
 def predict_missing(model, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray,

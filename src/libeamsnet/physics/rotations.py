@@ -28,20 +28,6 @@ def euler(rot: Rotation) -> np.ndarray:
     return rot.as_euler("ZYX")[:, ::-1]
 
 
-def gravity_body(attitude, g: float) -> np.ndarray:
-    """(N, 3) roll, pitch, yaw -> (N, 3) the specific force of a vehicle at rest in body axes,
-    -C_bn (0, 0, g) = g (sin pitch, -sin roll cos pitch, -cos roll cos pitch) (NED, z down; yaw drops out)."""
-    att = np.asarray(attitude, dtype=np.float64)
-    roll, pitch = att[:, 0], att[:, 1]
-    return g * np.stack([np.sin(pitch), -np.sin(roll) * np.cos(pitch), -np.cos(roll) * np.cos(pitch)], axis=1)
-
-
-def remove_gravity(acc: np.ndarray, attitude, g: float) -> np.ndarray:
-    """(K, 3, W) accelerometer windows minus gravity's projection at each window's ping (``attitude``
-    (K, 3)): what is left is the specific force of the motion, without the attitude's share."""
-    return (np.asarray(acc) - gravity_body(attitude, g)[:, :, None]).astype(np.float32)
-
-
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of scalar-last quaternions (scipy's layout): R(a b) = R(a) R(b)."""
     x1, y1, z1, w1 = a.T

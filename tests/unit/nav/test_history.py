@@ -207,7 +207,7 @@ def test_the_memoryless_input_of_a_gravity_free_network_uses_the_previous_pings_
 
     from libeamsnet.models.history import memoryless_beams
     from libeamsnet.models.inference import predict_missing
-    from libeamsnet.physics.rotations import remove_gravity
+    from libeamsnet.physics.gravity import remove_gravity
 
     cfg = dataclasses.replace(CFG, memoryless=True, epochs=1)
     p = get_pattern("missing-1-2-3")
