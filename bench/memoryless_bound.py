@@ -11,12 +11,24 @@ have to know the current. Three versions per pattern, test split, speed RMSE [m/
 
 * ``oracle_net``: P v from the network's own estimate (data/eval, the evaluate stage's test estimates);
 * ``oracle_ls4``: P v from the four-beam least squares (beams a network does not have: generous);
-* ``current_only``: P v exact, so only the current's part is wrong (no beam noise at all).
+* ``current_only``: P v exact, so only the current's part is wrong (no beam noise at all);
+* ``oracle_meas``: P v from the measured available beams alone (pinv of their rows): what the LS of a
+  beams-then-LS estimator keeps of them wherever the missing rows cannot reach (the horizontal seen part).
+
+The validation split's network, linear and LS-4 RMSE (metrics.json) show what a recipe chosen there can
+see: ``val_target_0.90x_linear`` below ``val_ls4`` is a target under the four-beam floor on that day.
+With ``--val-estimates`` (the evaluate stage run with ``evaluate.plot_split=val`` into a scratch folder),
+also a speed-level correction chosen on validation: a velocity estimate's norm is biased low (Jensen:
+E|v| >= |E v|), and ``sqrt(|v_hat|^2 + c)`` with c minimising the val speed RMSE is applied to the test
+estimates of the network and of the linear reference alike (``speed_corrected``): does the ratio move?
 
 Also the RMS of the network's error in the unseen directions against the current's there, and their
 correlation (-1 would be: the network's unseen-direction error is the current, sign reversed).
 Usage: python bench/memoryless_bound.py [--params params.yaml] [--windows data/windows]
                                         [--estimates data/eval] [--out bench/results/memoryless_bound.json]
+                                        [--val-estimates DIR]
+  e.g. libeamsnet evaluate --set tracking.enabled=false --set evaluate.plot_split=val --out /tmp/ev_val/m \
+         --plots /tmp/ev_val/p --estimates /tmp/ev_val/e; python bench/memoryless_bound.py --val-estimates /tmp/ev_val/e
 """
 
 from __future__ import annotations
@@ -48,8 +60,10 @@ def bounds(e: dict, cur: np.ndarray, H: np.ndarray) -> dict:
     N = np.eye(3) - P
     v, s = e["v_ref"].astype(np.float64), e["speed_ref"].astype(np.float64)
     unseen = (v - cur + cur.mean(0)) @ N.T  # exact, but for the current (its split mean instead)
+    v_meas = e["beams_meas"][:, np.asarray(e["available"]) - 1] @ np.linalg.pinv(Ha).T  # = P v_meas
     speed = {k: np.linalg.norm(x @ P.T + unseen, axis=1)
-             for k, x in (("oracle_net", e["v_model"]), ("oracle_ls4", e["v_ls4"]), ("current_only", v))}
+             for k, x in (("oracle_net", e["v_model"]), ("oracle_ls4", e["v_ls4"]), ("current_only", v),
+                          ("oracle_meas", v_meas))}
     err_net, cur_unseen = (e["v_model"] - v) @ N.T, (cur - cur.mean(0)) @ N.T
     out = {k: round(rmse(x, s), 4) for k, x in speed.items()}
     out.update(unseen_error_rms_net=round(float(np.sqrt((err_net**2).sum(1).mean())), 4),
@@ -60,6 +74,24 @@ def bounds(e: dict, cur: np.ndarray, H: np.ndarray) -> dict:
     return out
 
 
+C_GRID = np.linspace(0.0, 0.1, 101)  # m^2/s^2
+
+
+def corrected_rmse(e: dict, key: str, c: float) -> float:
+    return rmse(np.sqrt((e[key].astype(np.float64) ** 2).sum(1) + c), e["speed_ref"].astype(np.float64))
+
+
+def speed_corrected(val: dict, test: dict) -> dict:
+    """c chosen on val per method, then the test RMSE with it (network and linear alike)."""
+    out = {}
+    for name, key in (("network", "v_model"), ("linear", "v_linear")):
+        c = float(C_GRID[np.argmin([corrected_rmse(val, key, c) for c in C_GRID])])
+        out[name] = {"c_m2ps2": round(c, 4), "val": round(corrected_rmse(val, key, c), 4),
+                     "test": round(corrected_rmse(test, key, c), 4)}
+    out["ratio_test"] = round(out["network"]["test"] / out["linear"]["test"], 3)
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--params", default="params.yaml")
@@ -67,6 +99,7 @@ def main(argv=None) -> None:
     ap.add_argument("--estimates", default="data/eval")
     ap.add_argument("--metrics", default="metrics/eval")
     ap.add_argument("--out", default="bench/results/memoryless_bound.json")
+    ap.add_argument("--val-estimates", default=None, help="the evaluate stage's estimates of the val split")
     a = ap.parse_args(argv)
     cfg = load_section("simulator", a.params, [])
     H = beam_matrix(load_section("synthesize", a.params, []).tilt_deg)
@@ -81,13 +114,23 @@ def main(argv=None) -> None:
         mismatch = float(np.abs(v_all[rows] - e["v_ref"]).max())
         if mismatch > 1e-5:
             raise SystemExit(f"{path}: the re-flown velocity differs by {mismatch:.3g} m/s (other simulator params?)")
-        m = json.loads((Path(a.metrics) / name / "metrics.json").read_text())["test"]
+        metrics = json.loads((Path(a.metrics) / name / "metrics.json").read_text())
+        m, mv = metrics["test"], metrics["val"]
         row = {"network": round(m["model"]["rmse"], 4), "linear": round(m["linear"]["rmse"], 4),
                "target_0.90x_linear": round(0.9 * m["linear"]["rmse"], 4), "ls4": round(m["ls4"]["rmse"], 4),
-               **bounds(e, cur_all[rows].astype(np.float64), H)}
+               **bounds(e, cur_all[rows].astype(np.float64), H),
+               "val_network": round(mv["model"]["rmse"], 4), "val_linear": round(mv["linear"]["rmse"], 4),
+               "val_target_0.90x_linear": round(0.9 * mv["linear"]["rmse"], 4), "val_ls4": round(mv["ls4"]["rmse"], 4)}
+        if a.val_estimates:
+            vpath = Path(a.val_estimates) / f"{name}.npz"
+            val = dict(np.load(vpath))
+            if str(val["split"]) != "val":
+                raise SystemExit(f"{vpath}: split {val['split']!s}, expected val (evaluate.plot_split=val)")
+            row["speed_corrected"] = speed_corrected(val, e)
         out[name] = row
         print(name, row)
-    write_json(a.out, {"command": "python bench/memoryless_bound.py", "split": "test", **out})
+    cmd = "python bench/memoryless_bound.py" + (f" --val-estimates {a.val_estimates}" if a.val_estimates else "")
+    write_json(a.out, {"command": cmd, "split": "test", **out})
     print(f"-> {a.out}")
 
 

@@ -466,6 +466,11 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     assert "absent/missing-2-4/model.ckpt" in err and "does not exist" in err and "\n" not in err
     assert cli_run(main, argv + ["--set", "evaluate.plot_split=train"]) == 2
     assert "plot_split" in capsys.readouterr().err
+    # val as the plot split: linear_trainval is not scored there (fitted on it) and is left out of the report
+    assert cli_run(main, argv + ["--set", "evaluate.plot_split=val"]) == 0
+    shown = capsys.readouterr().out
+    assert "missing-2-4 val linear      :" in shown and "val linear_trainval" not in shown
+    assert str(np.load(tmp_path / "est" / "missing-2-4.npz")["split"]) == "val"
 
 
 def test_evaluate_script_scores_val_with_the_held_out_network(windows, tmp_path, monkeypatch):

@@ -22,6 +22,8 @@ def _report(name: str, res: dict, split: str) -> None:
     r = res[split]
     fmt = lambda x, d: "n/a" if x is None else f"{x:.{d}f}"
     for m in ("model", "ls4", "mmse", "imu_ablation", "linear", "linear_trainval"):
+        if m not in r:  # not scored on this split (linear_trainval on the splits it was fitted on)
+            continue
         print(f"{name} {split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s ({fmt(r[m]['rmse_pct'], 2)} %), "
               f"VAF {fmt(r[m]['vaf'], 2)} %")
     print(f"{name} {split} IMU ablation gap (ablation RMSE / model RMSE): {fmt(r['imu_ablation_gap'], 3)}")
