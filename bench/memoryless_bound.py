@@ -23,7 +23,10 @@ E|v| >= |E v|), and ``sqrt(|v_hat|^2 + c)`` with c minimising the val speed RMSE
 estimates of the network and of the linear reference alike (``speed_corrected``): does the ratio move?
 
 Also the RMS of the network's error in the unseen directions against the current's there, and their
-correlation (-1 would be: the network's unseen-direction error is the current, sign reversed).
+correlation (-1 would be: the network's unseen-direction error is the current, sign reversed), and
+``max_noncurrent_error_fraction``: the largest k (grid 0.01) at which the oracle_meas velocity plus k times
+the network's unseen error less the current's part still meets the target: how much of the network's
+learnable unseen error a memoryless estimator could keep (1.0: the grid's end, all of it).
 Usage: python bench/memoryless_bound.py [--params params.yaml] [--windows data/windows]
                                         [--estimates data/eval] [--out bench/results/memoryless_bound.json]
                                         [--val-estimates DIR]
@@ -53,7 +56,7 @@ def rmse(speed: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sqrt(np.mean((speed - ref) ** 2)))
 
 
-def bounds(e: dict, cur: np.ndarray, H: np.ndarray) -> dict:
+def bounds(e: dict, cur: np.ndarray, H: np.ndarray, target: float) -> dict:
     """The three oracle RMSEs and the unseen-direction comparison of one pattern's test estimates."""
     Ha = H[np.asarray(e["available"]) - 1]
     P = np.linalg.pinv(Ha) @ Ha  # onto what the available beams see
@@ -61,11 +64,15 @@ def bounds(e: dict, cur: np.ndarray, H: np.ndarray) -> dict:
     v, s = e["v_ref"].astype(np.float64), e["speed_ref"].astype(np.float64)
     unseen = (v - cur + cur.mean(0)) @ N.T  # exact, but for the current (its split mean instead)
     v_meas = e["beams_meas"][:, np.asarray(e["available"]) - 1] @ np.linalg.pinv(Ha).T  # = P v_meas
+    err_net, cur_unseen = (e["v_model"] - v) @ N.T, (cur - cur.mean(0)) @ N.T
     speed = {k: np.linalg.norm(x @ P.T + unseen, axis=1)
              for k, x in (("oracle_net", e["v_model"]), ("oracle_ls4", e["v_ls4"]), ("current_only", v),
                           ("oracle_meas", v_meas))}
-    err_net, cur_unseen = (e["v_model"] - v) @ N.T, (cur - cur.mean(0)) @ N.T
     out = {k: round(rmse(x, s), 4) for k, x in speed.items()}
+    err_rest = err_net + cur_unseen  # the network's unseen error without the current's part
+    ks = [k for k in np.arange(0, 101) / 100 if rmse(np.linalg.norm(v_meas + unseen + k * err_rest, axis=1), s) <= target]
+    out["max_noncurrent_error_fraction"] = float(max(ks)) if ks else None
+    out["noncurrent_error_rms_net"] = round(float(np.sqrt((err_rest**2).sum(1).mean())), 4)
     out.update(unseen_error_rms_net=round(float(np.sqrt((err_net**2).sum(1).mean())), 4),
                unseen_current_rms=round(float(np.sqrt((cur_unseen**2).sum(1).mean())), 4))
     if round(N.trace()) == 1:  # one unseen direction n: the signed correlation along it is defined
@@ -118,7 +125,7 @@ def main(argv=None) -> None:
         m, mv = metrics["test"], metrics["val"]
         row = {"network": round(m["model"]["rmse"], 4), "linear": round(m["linear"]["rmse"], 4),
                "target_0.90x_linear": round(0.9 * m["linear"]["rmse"], 4), "ls4": round(m["ls4"]["rmse"], 4),
-               **bounds(e, cur_all[rows].astype(np.float64), H),
+               **bounds(e, cur_all[rows].astype(np.float64), H, 0.9 * m["linear"]["rmse"]),
                "val_network": round(mv["model"]["rmse"], 4), "val_linear": round(mv["linear"]["rmse"], 4),
                "val_target_0.90x_linear": round(0.9 * mv["linear"]["rmse"], 4), "val_ls4": round(mv["ls4"]["rmse"], 4)}
         if a.val_estimates:
