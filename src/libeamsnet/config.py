@@ -20,7 +20,7 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
-from .uris import redact
+from .uris import mask, redact
 
 # section name -> "module:Class". Imported lazily so that loading one section does not import torch.
 SECTIONS: dict[str, str] = {
@@ -120,17 +120,22 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
         raise ConfigError("override", text, "expected key=value, e.g. download.source=akit")
     key, raw = text.split("=", 1)
-    return key.split("."), yaml.safe_load(raw)
+    try:
+        return key.split("."), yaml.safe_load(raw)
+    except yaml.YAMLError as e:  # e.g. an unclosed quote or bracket
+        # the parser's snippet may cut a URI before its user:password@, so mask the value's secrets by text
+        raise ConfigError("override", key, f"the value is not valid YAML: {mask(' '.join(str(e).split()), raw)}") from None
 
 
 def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(str(path), "file", "does not exist")
+    text = path.read_text()
     try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(str(path), "file", f"is not valid YAML: {e}") from e
+        raw = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:  # its snippet of the file may cut a URI before user:password@: mask by text
+        raise ConfigError(str(path), "file", f"is not valid YAML: {mask(' '.join(str(e).split()), text)}") from None
     if not isinstance(raw, dict):
         raise ConfigError(str(path), "file", "expected a mapping of sections")
     for text in overrides or []:

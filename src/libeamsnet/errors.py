@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+from .uris import redact
+
 
 class LibeamsnetError(Exception):
     """Base class: the CLI prints these as one clean line instead of a traceback."""
 
 
 class ConfigError(LibeamsnetError, ValueError):
-    """A bad value in params.yaml (or an override)."""
+    """A bad value in params.yaml (or an override). The problem text is redacted: it often quotes the
+    value, and a tracking or storage URI's value may hold a password."""
 
     def __init__(self, where: str, field: str, problem: str):
-        self.where, self.field, self.problem = where, field, problem
-        super().__init__(f"{where}: {field}: {problem}")
+        self.where, self.field, self.problem = where, field, redact(problem)
+        super().__init__(f"{where}: {field}: {self.problem}")
 
 
 class DataError(LibeamsnetError, ValueError):

@@ -97,3 +97,26 @@ def test_errors_that_quote_a_value_hide_its_password(tmp_path):
     with pytest.raises(ConfigError) as e:
         load_section("tracking", p, ["tracking.enabled.uri=postgresql://u:PLANTED@h/db"])
     assert "PLANTED" not in str(e.value) and "tracking.enabled" in str(e.value)
+
+
+def test_bad_yaml_and_bad_types_never_show_a_uris_password(tmp_path):
+    """A config error quotes the value; a tracking/storage URI's password is masked in every one of them."""
+    uri = "postgresql://u:s3cretpw@db.example/mlflow"
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text(f'tracking:\n  uri: "{uri}" x\n')
+    empty = write(tmp_path, "{}")
+    cases = [
+        (bad_yaml, []),  # the YAML parser's snippet of the file
+        (empty, [f'tracking.uri="{uri}']),  # an override's unclosed quote
+        (empty, [f"tracking.uri=[{uri}]"]),  # a list where a string belongs
+        (empty, [f"optuna.storage={uri}: 1"]),  # a mapping where a string belongs
+    ]
+    for params, overrides in cases:
+        section = "optuna" if any("optuna" in o for o in overrides) else "tracking"
+        with pytest.raises(ConfigError) as e:
+            load_section(section, params, overrides)
+        text = str(e.value)
+        assert "s3cretpw" not in text and "u:***@db.example" in text, text
+        assert "\n" not in text  # one line, as the CLI prints it
+    with pytest.raises(ConfigError, match=r"override: window.length: the value is not valid YAML"):
+        load_section("window", write(tmp_path, "{}"), ["window.length=[1,"])

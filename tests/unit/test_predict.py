@@ -246,6 +246,13 @@ def test_mmse_fallback_by_hand(champions, store, tmp_path):
     p2 = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "prior.json"))
     np.testing.assert_allclose(p2.velocity, pred.velocity, atol=1e-12, equal_nan=True)
     assert "mmse" in pred.summary()
+    # a JSON prior that is no covariance, or a bad n, is refused naming the field (not silent MMSE numbers)
+    good = json.loads((tmp_path / "prior.json").read_text())
+    for field, change in (("cov", {"cov": (-np.eye(3)).tolist()}), ("cov", {"cov": [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]}),
+                          ("n", {"n": "many"}), ("n", {"n": -3})):
+        (tmp_path / "bad_prior.json").write_text(json.dumps({**good, **change}))
+        with pytest.raises(DataError, match=rf"bad_prior.json: {field}: "):
+            predict.load_prior(tmp_path / "bad_prior.json")
 
 
 def test_cli_error_is_one_line(champions, tmp_path):

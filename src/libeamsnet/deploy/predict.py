@@ -117,8 +117,22 @@ def load_prior(path: str | os.PathLike):
             raise DataError(path, "file", f"not a prior JSON with mean (3) and cov (3 x 3): {e}") from None
         if mean.shape != (3,) or cov.shape != (3, 3) or not (np.isfinite(mean).all() and np.isfinite(cov).all()):
             raise DataError(path, "mean/cov", f"expected finite mean (3,) and cov (3, 3), got {mean.shape}, {cov.shape}")
-        return GaussianPrior(mean=mean, cov=cov, n=int(d.get("n", 0)))
+        _check_cov(path, cov)
+        n = d.get("n", 0)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise DataError(path, "n", f"expected a non-negative integer (the samples behind the prior), got {n!r}")
+        return GaussianPrior(mean=mean, cov=cov, n=n)
     return fit_gaussian_prior(load_npz(path, {"v": 2})["v"])
+
+
+def _check_cov(path: Path, cov: np.ndarray) -> None:
+    """A covariance: symmetric and positive semi-definite (else the MMSE gain is silently wrong)."""
+    scale = max(float(np.abs(cov).max()), 1e-300)
+    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * scale):
+        raise DataError(path, "cov", f"must be symmetric, got {cov.tolist()}")
+    low = float(np.linalg.eigvalsh(cov).min())
+    if low < -1e-9 * scale:
+        raise DataError(path, "cov", f"must be positive semi-definite (a covariance), smallest eigenvalue {low:.3g}")
 
 
 def save_prior(path: str | os.PathLike, prior) -> None:
