@@ -512,6 +512,14 @@ def test_summarize_script(windows, tmp_path, capsys):
     assert cli_run(main, ["--metrics", *files, "--out", str(tmp_path / "one" / "s"), "--no-png"]) == 0
     assert len((tmp_path / "one" / "s.md").read_text().splitlines()) == 4 + 6
     capsys.readouterr()
+    # --params with files named: each file stands for its pattern; a file of a pattern not listed is left out
+    (tmp_path / "p24.yaml").write_text("patterns: [missing-2-4]\n")
+    both = files + [str(root / "missing-1-2-3" / "metrics.json")]
+    assert cli_run(main, ["--params", str(tmp_path / "p24.yaml"), "--metrics", *both, "--out", str(tmp_path / "two" / "s"),
+                          "--no-png"]) == 0
+    with open(tmp_path / "two" / "s.csv") as f:
+        assert {r["pattern"] for r in csv.DictReader(f)} == {"missing-2-4"}
+    capsys.readouterr()
     assert cli_run(main, ["--metrics", str(tmp_path / "empty"), "--out", str(tmp_path / "x")]) == 2
     assert "does not exist" in capsys.readouterr().err
 

@@ -52,3 +52,16 @@ def test_time_order_error_names_the_file_line_with_blank_lines(tmp_path):
     with pytest.raises(DataError, match=r"line 5: time 0.5 s does not increase") as e:
         read_csv_columns(p, ("Time [s]", "DVL X [m/s]"), increasing="Time [s]")
     assert e.value.field == "Time [s]"
+
+
+def test_an_output_under_a_file_is_a_clear_error(tmp_path):
+    """A file where the output folder should be: a DataError naming that file, nothing written."""
+    from libeamsnet.errors import DataError
+    from libeamsnet.io import make_dir, write_json
+
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(DataError, match=r"afile: folder: is a file, so the output folder .*afile/sub cannot be made"):
+        write_json(tmp_path / "afile" / "sub" / "x.json", {"a": 1})
+    with pytest.raises(DataError, match=r"afile: folder: is a file"):
+        make_dir(tmp_path / "afile")
+    assert (tmp_path / "afile").read_text() == "x" and make_dir(tmp_path / "new" / "dir").is_dir()

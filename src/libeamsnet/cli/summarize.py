@@ -2,18 +2,32 @@
 
 Writes <out>.csv, <out>.md, <out>_bars.csv (DVC bar chart: x=test_vaf / test_rmse_pct, y=variant) and
 <out>_bars.png. With --params, only the patterns listed in params.yaml are summarised (a folder may
-still hold metrics of a pattern that was dropped from the list).
+still hold metrics of a pattern that was dropped from the list); a metrics.json file given by name
+stands for its pattern (its folder's name, as in metrics/eval/<pattern>/), before the folders.
 Usage: libeamsnet summarize [--params params.yaml] [--metrics metrics/eval | metrics/eval/missing-2-4/metrics.json ...]
        [--out metrics/summary] [--no-png]
 """
 
 import argparse
+import json
 from pathlib import Path
 
 from ..config import read_params
 from ..errors import DataError
 from .common import selected_patterns
 from ..evaluation.summary import write_summary
+
+
+def _pattern_of(path: Path) -> str:
+    """The pattern of a metrics.json file: its ``pattern`` field, else its folder (as the summary reads it)."""
+    try:
+        m = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(path, "file", "does not exist") from None
+    except (OSError, ValueError) as e:
+        raise DataError(path, "file", f"is not valid JSON ({e})") from None
+    name = m.get("pattern") if isinstance(m, dict) else None
+    return name if isinstance(name, str) else path.parent.name
 
 
 def main(argv=None):
@@ -28,9 +42,13 @@ def main(argv=None):
     if a.params:
         patterns = selected_patterns(read_params(a.params), None, a.params)  # all ten when absent, as train's
         folders = [Path(m) for m in a.metrics if Path(m).is_dir()]
-        inputs = [m for m in a.metrics if not Path(m).is_dir()]
+        given: dict[str, Path] = {}  # metrics.json files named on the command line, by their pattern
+        for f in (Path(m) for m in a.metrics if not Path(m).is_dir()):
+            given.setdefault(_pattern_of(f), f)
+        inputs = []
         for name in patterns:
-            found = [f / name / "metrics.json" for f in folders if (f / name / "metrics.json").is_file()]
+            found = [given[name]] if name in given else [
+                f / name / "metrics.json" for f in folders if (f / name / "metrics.json").is_file()]
             if not found:
                 raise DataError(folders[0] / name / "metrics.json" if folders else name, "file",
                                 f"no metrics for pattern {name} (run evaluate@{name} first)")

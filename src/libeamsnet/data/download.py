@@ -29,7 +29,7 @@ from typing import Callable
 from tqdm import tqdm
 
 from ..errors import DownloadError
-from ..io import sha256_file, write_text
+from ..io import make_dir, sha256_file, write_text
 from ..uris import mask
 
 USER_AGENT = "libeamsnet/0.1 (python-urllib)"
@@ -254,7 +254,7 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
         if _check_file(dest, expected_size, sha256, verify) is None:
             return dest
         dest.unlink()  # a stale or corrupt copy: fetch it again
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    make_dir(dest.parent)
     reached, last = False, ""
     for attempt in range(retries + 1):
         if attempt:

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from ..errors import LibeamsnetError
-from ..io import atomic_path, sha256_file, write_json
+from ..io import atomic_path, make_dir, sha256_file, write_json
 from ..mlops import flavor
 from ..physics.beams import beam_matrix
 from ..uris import redact
@@ -163,8 +163,7 @@ def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None =
         raise ExportError(f"the TorchScript export differs from the model by {err:.3g} x (1 + |output|)"
                           f" (> {TOLERANCE})")
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = make_dir(out_dir)
     model_path, spec_path = out_dir / MODEL_FILE, out_dir / SPEC_FILE
     with atomic_path(model_path, suffix=".pt") as tmp:
         torch.jit.save(scripted, str(tmp))

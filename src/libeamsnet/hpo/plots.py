@@ -6,7 +6,7 @@ import os
 import warnings
 from pathlib import Path
 
-from ..io import atomic_path
+from ..io import atomic_path, make_dir
 
 
 def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path]:
@@ -16,7 +16,7 @@ def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path
     import optuna
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     done = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
     written: list[Path] = []
     evaluator = lambda: optuna.importance.FanovaImportanceEvaluator(seed=0)
