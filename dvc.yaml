@@ -243,6 +243,8 @@ stages:
       - src/libeamsnet/cli/common.py
       - src/libeamsnet/cli/promote.py
       - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/errors.py
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py

@@ -168,8 +168,9 @@ def test_a_mixed_or_broken_export_is_refused(tmp_path):
 
 def test_export_without_champion_is_a_clear_error(store, tmp_path):
     register(store, normalized_model("missing-2-4"), "missing-2-4")
-    with pytest.raises(PredictError, match=r"no 'champion' model for pattern\(s\) missing-1-3.*libeamsnet-missing-2-4"):
+    with pytest.raises(PredictError, match=r"no 'champion' model for pattern\(s\) missing-1-3.*libeamsnet-missing-2-4") as e:
         export.export_champion("missing-1-3", tmp_path / "x", tracking_uri=store)
+    assert "--fallback" not in str(e.value)  # predict's option; export has none
     assert not (tmp_path / "x").exists()
     main = command_main("export")
     out = main(["--params", str(tmp_path / "absent.yaml"), "--pattern", "all", "--out", str(tmp_path / "all"),

@@ -220,7 +220,9 @@ def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
              (["--set", "optuna.pruner=sometimes"], "pruner: must be one of"),
              (["--storage", f"postgresql://127.0.0.1:{free_port()}/x"], "is not reachable"),
              (["--windows", str(tmp_path / "nowhere")], "val.npz: file: does not exist"),
-             (["--windows", str(no_train)], "train.npz: file: does not exist")]
+             (["--windows", str(no_train)], "train.npz: file: does not exist"),
+             # the default recipe's 3 warm-up epochs under a 1-epoch cap: refused before a study opens
+             (["--set", "train.recipe=default", "--epochs", "1"], "optuna.epochs=1: warmup_epochs: must be in [0, epochs=1)")]
     for extra, words in cases:
         rc, out, err = _tune(base + extra, capsys)
         assert rc == 2, (extra, out, err)

@@ -208,3 +208,11 @@ def test_dead_reckoning_never_takes_an_outage_ping_for_a_fix(monkeypatch):
     inside = np.r_[5:10, 21:30]
     assert np.isnan(seen["b"][inside]).all() and np.array_equal(np.delete(seen["b"], inside, 0), np.delete(beams, inside, 0))
     assert set(seen["fix"]) == {4, 20} and not np.isnan(beams).any()  # the fixes keep their beams; the input is untouched
+
+
+def test_the_console_table_labels_the_no_outage_cell_all(capsys):
+    from libeamsnet.cli import outage as stage
+
+    stage._print_table({"ekf": {"none": {"all": {"rmse": 0.017, "n": 9}}, "missing-2-4": {"30": {"rmse": 0.5, "n": 3}}}})
+    out = capsys.readouterr().out
+    assert "speed RMSE [m/s]: all 0.017" in out and "speed RMSE [m/s]: 30s 0.500" in out and "alls" not in out

@@ -270,6 +270,9 @@ def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_p
     again = json.loads((tmp_path / "promotion.json").read_text())
     assert again["patterns"][p]["action"] == "unchanged" and again["parents_finished"] == []
     assert (REPO / "pipelines" / "promote.py").is_file()
+    with pytest.raises(SystemExit) as e:  # a split that is none: argparse's usage error, nothing written
+        cli.main(args[:-2] + ["--out", str(tmp_path / "bogus.json"), "--split", "bogus"])
+    assert e.value.code == 2 and not (tmp_path / "bogus.json").exists()
 
 
 def test_a_failing_promotion_still_closes_the_parent_run(reg, tmp_path, monkeypatch):

@@ -195,5 +195,5 @@ def _print_table(top: dict) -> None:
     for pattern in ("none", "missing-2-4", "missing-1-2-3-4"):
         for est, by_p in top.items():
             cells = by_p.get(pattern, {})
-            line = "  ".join(f"{d}s {c['rmse']:.3f}" for d, c in cells.items() if "rmse" in c)
+            line = "  ".join(f"{d if d == 'all' else f'{d}s'} {c['rmse']:.3f}" for d, c in cells.items() if "rmse" in c)
             print(f"{pattern:16s} {est:10s} speed RMSE [m/s]: {line}")

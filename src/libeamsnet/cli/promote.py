@@ -13,6 +13,7 @@ Usage: libeamsnet promote [--params params.yaml] [--set k=v] [--models models]
 from pathlib import Path
 
 from ..config import read_params
+from ..data.rawdata import SPLITS
 from ..io import write_json
 from .common import base_parser, selected_patterns
 
@@ -21,7 +22,7 @@ def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--models", default="models", help="folder with <pattern>/mlflow_run.json (default models)")
     p.add_argument("--out", default="metrics/promotion.json", help="output JSON (default metrics/promotion.json)")
-    p.add_argument("--split", default="test", help="the split whose VAF ranks the versions (default test)")
+    p.add_argument("--split", default="test", choices=SPLITS, help="the split whose VAF ranks the versions (default test)")
     a = p.parse_args(argv)
     params = read_params(a.params, a.overrides)
     patterns = selected_patterns(params, None, str(a.params))  # [] or null is an error, not "all ten"

@@ -102,14 +102,15 @@ class ChampionModels:
             out.append(f"{rm.name} ({shown})")
         return sorted(out)
 
-    def missing_error(self, patterns: list[str]) -> PredictError:
+    def missing_error(self, patterns: list[str], fallback: bool = True) -> PredictError:
+        """``fallback``: the caller has --fallback mmse (predict, not export)."""
         have = self.registered()
         names = ", ".join(registry.model_name(p) for p in patterns)
         listing = "; ".join(have) if have else "nothing"
         return PredictError(
             f"no '{self.alias}' model for pattern(s) {', '.join(patterns)} ({names}) in {redact(self.uri)}; registered: "
             f"{listing}. Train + promote those patterns (add them to params.yaml patterns, dvc repro), pick "
-            f"another alias (--alias), or fall back to the MMSE baseline for them (--fallback mmse)")
+            f"another alias (--alias)" + (", or fall back to the MMSE baseline for them (--fallback mmse)" if fallback else ""))
 
 
 class StaticModels:

@@ -220,7 +220,7 @@ def export_champion(pattern: str, out_dir: str | os.PathLike | None = None, *, a
     models = ChampionModels(tracking_uri, alias)
     lm = models.get(name)
     if lm is None:
-        raise models.missing_error([name])
+        raise models.missing_error([name], fallback=False)
     mv = models.client.get_model_version(lm.name, lm.version)
     source = {"registered_model": lm.name, "version": lm.version, "alias": alias, "model_uri": lm.uri,
               "run_id": lm.run_id, "data_source": mv.tags.get("data_source"), "test_vaf": mv.tags.get("test_vaf"),
