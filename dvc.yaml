@@ -73,6 +73,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py
       - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/beams.py
       - src/libeamsnet/physics/gravity.py
       - src/libeamsnet/uris.py
       - data/raw

@@ -86,6 +86,17 @@ def write_json(path: str | os.PathLike, obj) -> None:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 
+def load_json(path: str | os.PathLike):
+    """A JSON file's content; DataError naming the file if it is absent or not JSON."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise errors.DataError(path, "file", "does not exist (run the earlier pipeline stage first: dvc repro)") from None
+    except (OSError, ValueError) as e:
+        raise errors.DataError(path, "file", f"is not valid JSON ({e})") from None
+
+
 def write_text(path: str | os.PathLike, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)

@@ -93,4 +93,36 @@ def test_synthesize_writes_no_split_when_one_is_bad(tmp_path):
     assert not out.exists() or list(out.iterdir()) == []
     save_split(raw / "test.npz", from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5))))
     synthesize.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--out", str(out)])
-    assert sorted(p.name for p in out.iterdir()) == ["test.npz", "train.npz", "val.npz"]
+    assert sorted(p.name for p in out.iterdir()) == ["error_model.json", "test.npz", "train.npz", "val.npz"]
+
+
+def test_the_beams_tilt_and_error_model_travel_to_the_windows_and_are_checked(tmp_path):
+    """synthesize records tilt and error model, the window stage copies them into norm.json, and a later
+    stage computing with another synthesize section (tilt 25 on beams made at 20) gets a DataError instead
+    of LS / MMSE numbers from the wrong geometry."""
+    import json
+
+    from libeamsnet.cli import synthesize, window
+    from libeamsnet.data.rawdata import from_beamsnet_arrays, save_split
+    from libeamsnet.data.windows import beam_error_model
+    from libeamsnet.errors import DataError
+    from libeamsnet.physics.beams import SynthesizeConfig, check_error_model, error_model
+
+    rng = np.random.default_rng(0)
+    raw, beams, wins = tmp_path / "raw", tmp_path / "beams", tmp_path / "windows"
+    for name in ("train", "val", "test"):
+        save_split(raw / f"{name}.npz", from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5))))
+    params = tmp_path / "params.yaml"
+    params.write_text("synthesize:\n  tilt_deg: 20.0\n  preset: beamsnet-code\n")
+    synthesize.main(["--params", str(params), "--raw", str(raw), "--out", str(beams)])
+    window.main(["--params", str(params), "--raw", str(raw), "--beams", str(beams), "--out", str(wins),
+                 "--summary", str(tmp_path / "s.json")])
+    made = SynthesizeConfig(tilt_deg=20.0, preset="beamsnet-code")
+    assert beam_error_model(beams) == beam_error_model(wins) == error_model(made)
+    assert json.loads((wins / "norm.json").read_text())["beam_error_model"]["tilt_deg"] == 20.0
+    check_error_model(beam_error_model(wins), made, "w")  # the same section: no error
+    check_error_model(None, SynthesizeConfig(tilt_deg=25.0), "w")  # data from before the record: not checked
+    with pytest.raises(DataError, match=r"norm.json: tilt_deg: the beams were synthesized with tilt_deg = 20.0, .* says 25.0"):
+        check_error_model(beam_error_model(wins), SynthesizeConfig(tilt_deg=25.0, preset="beamsnet-code"), str(wins / "norm.json"))
+    with pytest.raises(DataError, match=r"bias: the beams were synthesized with bias = 0.001,"):
+        check_error_model(beam_error_model(beams), SynthesizeConfig(tilt_deg=20.0), "b")  # preset none: another bias

@@ -466,6 +466,17 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
     assert "absent/missing-2-4/model.ckpt" in err and "does not exist" in err and "\n" not in err
     assert cli_run(main, argv + ["--set", "evaluate.plot_split=train"]) == 2
     assert "plot_split" in capsys.readouterr().err
+    # windows whose beams were made at another tilt than the synthesize section's: refused, not scored
+    import shutil
+
+    other = tmp_path / "windows_tilt25"
+    shutil.copytree(windows, other)
+    norm = json.loads((other / "norm.json").read_text()) if (other / "norm.json").is_file() else {}
+    (other / "norm.json").write_text(json.dumps({**norm, "beam_error_model": {"tilt_deg": 25.0}}))
+    tilted = argv[:]
+    tilted[tilted.index(str(windows))] = str(other)
+    assert cli_run(main, tilted) == 2
+    assert "norm.json: tilt_deg: the beams were synthesized with tilt_deg = 25.0" in capsys.readouterr().err
     # val as the plot split: linear_trainval is not scored there (fitted on it) and is left out of the report
     assert cli_run(main, argv + ["--set", "evaluate.plot_split=val"]) == 0
     shown = capsys.readouterr().out

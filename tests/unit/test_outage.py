@@ -216,3 +216,24 @@ def test_the_console_table_labels_the_no_outage_cell_all(capsys):
     stage._print_table({"ekf": {"none": {"all": {"rmse": 0.017, "n": 9}}, "missing-2-4": {"30": {"rmse": 0.5, "n": 3}}}})
     out = capsys.readouterr().out
     assert "speed RMSE [m/s]: all 0.017" in out and "speed RMSE [m/s]: 30s 0.500" in out and "alls" not in out
+
+
+def test_the_stage_refuses_beams_made_with_another_tilt(tmp_path):
+    """data/beams/error_model.json says tilt 25, the synthesize section 20: a DataError before any filter runs."""
+    import json
+
+    from libeamsnet.cli import outage as stage
+    from libeamsnet.errors import DataError
+
+    raw, beams = tmp_path / "raw", tmp_path / "beams"
+    raw.mkdir(), beams.mkdir()
+    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
+               "gravity_mps2": 9.81, "earth_rate": True}
+    (raw / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
+    (beams / "error_model.json").write_text(json.dumps({"tilt_deg": 25.0, "scale_factor": 0.007, "bias": 0.0001,
+                                                        "noise_std": 0.042}))
+    (tmp_path / "params.yaml").write_text("synthesize:\n  tilt_deg: 20.0\n")
+    with pytest.raises(DataError, match=r"error_model.json: tilt_deg: the beams were synthesized with tilt_deg = 25.0"):
+        stage.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--beams", str(beams),
+                    "--windows", str(tmp_path / "w"), "--models", str(tmp_path / "m"), "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()

@@ -12,9 +12,11 @@ Usage: libeamsnet evaluate [--pattern missing-2-4 ...] [--params params.yaml] [-
 from pathlib import Path
 
 from ..config import load_section, read_params
+from ..data.windows import beam_error_model
 from ..errors import DataError
 from ..io import write_json
 from ..patterns import get_pattern
+from ..physics.beams import check_error_model
 from .common import base_parser, selected_patterns
 
 
@@ -42,6 +44,8 @@ def main(argv=None):
     names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
     synth_cfg = load_section("synthesize", a.params, a.overrides)
     eval_cfg = load_section("evaluate", a.params, a.overrides)
+    # LS-4, MMSE and the serving model's tilt use the synthesize section: it must be what the beams were made with
+    check_error_model(beam_error_model(a.windows), synth_cfg, str(Path(a.windows) / "norm.json"))
     for name in names:
         if not (Path(a.models) / name / "model.ckpt").is_file():
             raise DataError(Path(a.models) / name / "model.ckpt", "file", "does not exist (train it first: dvc repro train)")

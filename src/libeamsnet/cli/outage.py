@@ -52,15 +52,16 @@ def networks(models_dir: Path) -> tuple[dict, dict]:
 
 
 def _context(a, windows: Path, models_dir: Path, vehicle: dict):
-    from ..data.windows import load_windows
+    from ..data.windows import beam_error_model, load_windows
     from ..evaluation.outage_context import Context, pseudo_variance
     from ..models.inference import check_windows_gravity
     from ..nav.config import with_error_model
     from ..physics.baselines import fit_gaussian_prior, mmse_from_config
-    from ..physics.beams import beam_matrix
+    from ..physics.beams import ERROR_MODEL_FILE, beam_matrix, check_error_model
     from ..simulator.sensors import mounting_matrix
 
     synth = load_section("synthesize", a.params, a.overrides)
+    check_error_model(beam_error_model(a.beams), synth, str(Path(a.beams) / ERROR_MODEL_FILE))
     given = set((read_params(a.params, a.overrides).get("ekf") or {})) & set(FROM_DATA)
     if given:
         raise ConfigError(f"{a.params} [ekf]", sorted(given)[0], "comes from the data (data/raw/meta.json's vehicle, "

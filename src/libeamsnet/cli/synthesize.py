@@ -1,7 +1,8 @@
 """DVC stage `synthesize`: beams from the reference DVL velocity with the error model (paper eq. 4).
 
 Writes data/beams/{train,val,test}.npz with `beams_ref` (error-free H v) and `beams_meas`
-(H(v(1+s)) + b + n), row-aligned with data/raw/<split>.npz.
+(H(v(1+s)) + b + n), row-aligned with data/raw/<split>.npz, and data/beams/error_model.json (tilt and
+error model in force: the window stage passes it on, evaluate and outage check their section against it).
 Usage: libeamsnet synthesize [--params params.yaml] [--set synthesize.noise_std=0.02] [--raw data/raw] [--out data/beams]
 """
 
@@ -11,8 +12,8 @@ import numpy as np
 
 from .common import base_parser
 from ..config import load_section
-from ..physics.beams import synthesize_beams
-from ..io import save_npz
+from ..physics.beams import ERROR_MODEL_FILE, error_model, synthesize_beams
+from ..io import save_npz, write_json
 from ..data.rawdata import SPLITS, load_split
 
 
@@ -31,4 +32,5 @@ def main(argv=None):
     for name, (ref, meas) in beams.items():
         save_npz(Path(a.out) / f"{name}.npz", beams_ref=ref, beams_meas=meas)
         print(f"{name:5s}: {len(ref)} beam samples, error model {cfg.values()}")
+    write_json(Path(a.out) / ERROR_MODEL_FILE, error_model(cfg))
 

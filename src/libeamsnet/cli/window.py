@@ -1,7 +1,8 @@
 """DVC stage `window`: pair each DVL sample with its 1 s IMU window -> data/windows/{split}.npz.
 
-Also writes data/windows/norm.json (training-split statistics for optional input normalisation, and
-``input_gravity``: the g removed from the accelerometer, 0 with window.gravity: keep) and
+Also writes data/windows/norm.json (training-split statistics for optional input normalisation,
+``input_gravity``: the g removed from the accelerometer, 0 with window.gravity: keep, and
+``beam_error_model``: data/beams/error_model.json, the beams' tilt and error model) and
 a summary (counts, dropped, mean speed per split; DVC metrics, outside the out folder).
 Usage: libeamsnet window [--params params.yaml] [--set window.alignment=causal] [--raw data/raw]
        [--beams data/beams] [--out data/windows] [--summary metrics/window_summary.json]
@@ -13,9 +14,10 @@ from pathlib import Path
 from .common import base_parser
 from ..config import load_section
 from ..errors import DataError
-from ..io import load_npz, save_npz, write_json
+from ..io import load_json, load_npz, save_npz, write_json
 from ..data.rawdata import SPLITS, load_split, load_vehicle
 from ..data.windowing import make_windows, norm_stats, removed_gravity, split_summary
+from ..physics.beams import ERROR_MODEL_FILE
 
 
 def main(argv=None):
@@ -46,7 +48,10 @@ def main(argv=None):
         print(f"{name:5s}: {summary[name]['count']} windows, {dropped} dropped, mean speed {summary[name]['mean_speed']:.3f} m/s")
     for name, w in windows.items():  # write only after every split succeeded
         save_npz(Path(a.out) / f"{name}.npz", **w)
-    # input_gravity: what the networks trained on these windows record (model.input_gravity)
-    write_json(Path(a.out) / "norm.json", {**norm_stats(windows["train"]), "input_gravity": removed_gravity(cfg)})
+    # input_gravity: what the networks trained on these windows record (model.input_gravity);
+    # beam_error_model: the beams' tilt and error model, which evaluate checks its synthesize section against
+    record = Path(a.beams) / ERROR_MODEL_FILE
+    beam_model = {"beam_error_model": load_json(record)} if record.is_file() else {}
+    write_json(Path(a.out) / "norm.json", {**norm_stats(windows["train"]), "input_gravity": removed_gravity(cfg), **beam_model})
     write_json(a.summary, summary)
 

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..io import load_npz
+from ..io import load_json, load_npz
+from ..physics.beams import ERROR_MODEL_FILE
 
 WINDOW_KEYS = ("acc", "gyro", "v", "beams_ref", "beams_meas", "time", "mission")
 TARGETS = {"measured": "beams_meas", "reference": "beams_ref"}  # train.target -> the window array regressed
@@ -60,3 +61,22 @@ def load_windows(path: str | os.PathLike, window: int, keys=WINDOW_KEYS) -> dict
     for k in keys:
         _check_array(path, k, d[k], n, window, keys[0])
     return {k: d[k] for k in keys}
+
+
+def beam_error_model(folder: str | os.PathLike) -> dict | None:
+    """The tilt and error model the beams of ``folder`` were synthesized with: data/beams' error_model.json,
+    or a windows folder's norm.json ``beam_error_model`` (the window stage's copy); None for data written
+    before the record was kept."""
+    folder = Path(folder)
+    if (folder / ERROR_MODEL_FILE).is_file():
+        path, record = folder / ERROR_MODEL_FILE, load_json(folder / ERROR_MODEL_FILE)
+    elif (folder / "norm.json").is_file():
+        path, norm = folder / "norm.json", load_json(folder / "norm.json")
+        record = norm.get("beam_error_model") if isinstance(norm, dict) else None
+        if record is None:
+            return None
+    else:
+        return None
+    if not (isinstance(record, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in record.values())):
+        raise DataError(path, "beam_error_model", f"expected a mapping of numbers (tilt_deg, scale_factor, ...), got {record!r}")
+    return record

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import require
+from ..errors import DataError
 
 # The paper's values; the BeamsNet reference code instead uses noise std 0.042**2 (= 0.001764) and bias
 # 0.001 (see docs/deviations.md). `synthesize.preset: beamsnet-code` (or `paper`) replaces the three
@@ -48,6 +49,24 @@ class SynthesizeConfig:
         if self.preset == "none":
             return {"scale_factor": self.scale_factor, "bias": self.bias, "noise_std": self.noise_std}
         return dict(PRESETS[self.preset])
+
+
+ERROR_MODEL_FILE = "error_model.json"  # beside data/beams/*.npz: what they were synthesized with
+
+
+def error_model(cfg: SynthesizeConfig) -> dict[str, float]:
+    """The beam geometry and error model in force (what the synthesize stage records)."""
+    return {"tilt_deg": float(cfg.tilt_deg), **{k: float(v) for k, v in cfg.values().items()}}
+
+
+def check_error_model(recorded: dict | None, cfg: SynthesizeConfig, where: str) -> None:
+    """``recorded`` (the beams' own record; None: data from before it was kept) against the synthesize
+    section a later stage computes with: a different tilt or error model gives wrong LS / MMSE numbers."""
+    for key, want in error_model(cfg).items():
+        got = (recorded or {}).get(key, want)
+        if not np.isclose(got, want, rtol=1e-12, atol=0.0):
+            raise DataError(where, key, f"the beams were synthesized with {key} = {got}, the synthesize section now "
+                                        f"says {want} (rerun synthesize and window: dvc repro, or set it back)")
 
 
 def beam_matrix(tilt_deg: float = 20.0) -> np.ndarray:
