@@ -15,8 +15,10 @@ from pathlib import Path
 
 from ..config import load_section, read_params
 from ..data.rawdata import load_split, load_vehicle
+from ..data.windows import beam_error_model
 from ..errors import DataError
 from ..io import load_npz, write_json
+from ..physics.beams import ERROR_MODEL_FILE, check_error_model
 from .common import base_parser, selected_patterns
 
 
@@ -49,7 +51,9 @@ def main(argv=None):
     a = p.parse_args(argv)
     names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
     cfg = load_section("history", a.params, a.overrides)
-    tilt = load_section("synthesize", a.params, a.overrides).tilt_deg
+    synth = load_section("synthesize", a.params, a.overrides)
+    check_error_model(beam_error_model(a.beams), synth, str(Path(a.beams) / ERROR_MODEL_FILE))
+    tilt = synth.tilt_deg
     vehicle = load_vehicle(a.raw)
     from ..models.history import draw, geometry, save_history  # lazy: torch once the inputs are known
     from ..models.history_stack import fit_histories

@@ -224,3 +224,22 @@ def test_the_memoryless_input_of_a_gravity_free_network_uses_the_previous_pings_
     raw_input = predict_missing(net, acc[v], gyro[v], avail[v].astype(np.float32))
     assert np.abs(raw_input - want).max() > 1e-3  # the compensation changes the input
     assert np.isnan(memoryless_beams(net, avail, (acc, gyro, valid, None))).all()
+
+
+def test_the_history_stage_refuses_beams_made_with_another_tilt(tmp_path):
+    """data/beams/error_model.json says tilt 25, the synthesize section 20: a DataError before any training."""
+    import json
+
+    import pytest
+
+    from libeamsnet.cli import train_history as stage
+    from libeamsnet.errors import DataError
+
+    beams = tmp_path / "beams"
+    beams.mkdir()
+    (beams / "error_model.json").write_text(json.dumps({"tilt_deg": 25.0}))
+    (tmp_path / "params.yaml").write_text("synthesize:\n  tilt_deg: 20.0\npatterns: [missing-2-4]\n")
+    with pytest.raises(DataError, match=r"error_model.json: tilt_deg: the beams were synthesized with tilt_deg = 25.0"):
+        stage.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(tmp_path / "raw"), "--beams", str(beams),
+                    "--out", str(tmp_path / "h"), "--metrics", str(tmp_path / "m.json")])
+    assert not (tmp_path / "h").exists() and not (tmp_path / "m.json").exists()
