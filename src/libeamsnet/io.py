@@ -242,16 +242,29 @@ def csv_has_columns(path: str | os.PathLike, columns: tuple[str, ...]) -> bool:
     return all(sum(_matches(col, h) for h in header) == 1 for col in columns)
 
 
+def _check_units(path: Path, header: list[str], columns: tuple[str, ...], idx: list[int], units: dict) -> None:
+    """A header's unit in brackets, where it has one, must be one the caller reads the column in."""
+    for col, j in zip(columns, idx):
+        unit = _key(header[j])[1]
+        allowed = units.get(col)
+        if unit is not None and allowed and unit not in {"".join(u.split()).lower() for u in allowed}:
+            raise errors.DataError(path, header[j], f"unit [{unit}], but {col} is read in [{allowed[0]}] (convert the "
+                                                    "column, or name it without a unit if it already is in that unit)")
+
+
 def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_nan: bool = False,
-                     increasing: str | None = None) -> np.ndarray:
+                     increasing: str | None = None, units: dict[str, tuple[str, ...]] | None = None) -> np.ndarray:
     """(rows, len(columns)) float64. Empty cells and ``nan`` are NaN, allowed only with ``allow_nan``;
-    ``increasing``: a column that must increase strictly (a time stamp)."""
+    ``increasing``: a column that must increase strictly (a time stamp); ``units``: column -> the unit
+    spellings it may carry in its header (a header without a unit is taken as in the first)."""
     import pandas as pd
 
     path = Path(path)
     if not path.is_file():
         raise errors.DataError(path, "file", "does not exist")
-    idx = _column_indices(path, _header(path), columns)
+    header = _header(path)
+    idx = _column_indices(path, header, columns)
+    _check_units(path, header, columns, idx, units or {})
     try:  # pandas' C parser: ~0.1 s for 40,000 rows
         frame = pd.read_csv(path, usecols=idx, encoding="utf-8-sig", dtype=np.float64,
                             keep_default_na=False, na_values=["", "nan", "NaN"], skip_blank_lines=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import runpy
 
 import numpy as np
@@ -131,6 +132,13 @@ def test_files_npz_and_csv_and_the_cli(champions, tmp_path):
     imu[imu.columns[::-1]].to_csv(tmp_path / "imu_akit.csv", index=False)
     c = predict.predict_file(tmp_path / "imu_akit.csv", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions))
     np.testing.assert_allclose(c.velocity, b.velocity, equal_nan=True)
+    # ... but a unit the reader would misread is refused: acc in g, gyro in deg/s (the numbers are not converted)
+    for col, unit in (("ACC X [m/s^2]", "g"), ("GYRO Z [rad/s]", "deg/s")):
+        wrong = imu.rename(columns={col: col.split(" [")[0] + f" [{unit}]"})
+        wrong.to_csv(tmp_path / "imu_unit.csv", index=False)
+        with pytest.raises(DataError, match=rf"imu_unit.csv: {re.escape(col.split(' [')[0])} \[{re.escape(unit)}\]: unit "
+                                            rf"\[{re.escape(unit)}\], but .* is read in \["):
+            predict.read_recording(tmp_path / "imu_unit.csv", tmp_path / "dvl.csv")
 
     main = command_main("predict")
     out = main(["--params", str(tmp_path / "absent.yaml"), "--input", str(tmp_path / "rec.npz"),
@@ -158,6 +166,16 @@ def test_structural_errors_are_clear(tmp_path):
     t[3] = np.nan
     with pytest.raises(DataError, match="dvl_time: holds NaN"):
         Recording(rec.imu, rec.imu_time, rec.beams, t).validate()
+    t = rec.dvl_time.copy()
+    t[[3, 4]] = t[[4, 3]]  # two pings swapped: the filters and the history would read them out of order
+    with pytest.raises(DataError, match="dvl_time: must increase strictly: sample 4"):
+        Recording(rec.imu, rec.imu_time, rec.beams, t).validate()
+    att = np.zeros((len(rec.beams), 3))
+    att[:, 2] = np.linspace(0, 20, len(att))  # an unwrapped yaw beyond 2 pi is fine
+    assert Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time, attitude=att).validate().attitude is att
+    att[5, 1] = 12.0  # a pitch of 12 "rad": degrees
+    with pytest.raises(DataError, match=r"attitude pitch: 12 at DVL sample 5 is beyond \+-1.571 rad: .*radians"):
+        Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time, attitude=att).validate()
 
     predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
     import pandas as pd

@@ -21,6 +21,10 @@ from ..io import atomic_path, csv_has_columns, load_npz, read_csv_columns, save_
 IMU_COLUMNS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
 BEAM_COLUMNS = ("beam_1", "beam_2", "beam_3", "beam_4")
 ATTITUDE_COLUMNS = ("roll", "pitch", "yaw")
+# the units a CSV header may name in brackets (``acc_x [m/s^2]``); another (``[g]``, ``[deg/s]``) is refused
+UNITS = {"time": ("s",), **{c: ("m/s^2", "m/s2", "m/s²", "ms^-2") for c in IMU_COLUMNS[:3]},
+         **{c: ("rad/s",) for c in IMU_COLUMNS[3:]}, **{c: ("m/s",) for c in BEAM_COLUMNS},
+         **{c: ("rad",) for c in ATTITUDE_COLUMNS}}
 
 
 @dataclass
@@ -65,14 +69,22 @@ class Recording:
                                                    f"sample, got {att.shape}")
             if np.isinf(att).any():
                 raise DataError(where, "attitude", "holds inf (NaN marks a DVL sample without attitude)")
+            for k, (name, limit) in enumerate((("roll", np.pi), ("pitch", np.pi / 2))):  # yaw may be unwrapped
+                over = np.abs(att[:, k]) > limit + 1e-6
+                if over.any():
+                    i = int(np.argmax(over))
+                    raise DataError(where, f"attitude {name}", f"{att[i, k]:g} at DVL sample {i} is beyond +-{limit:.4g} "
+                                                             "rad: the attitude must be in radians (degrees?)")
             self.attitude = None if np.isnan(att).all() else att
         for name, t in (("imu_time", imu_t), ("dvl_time", dvl_t)):
             if not np.isfinite(t).all():
                 raise DataError(where, name, f"holds NaN/inf (first at index {int(np.argmax(~np.isfinite(t)))})")
+        for name, t in (("imu_time", imu_t), ("dvl_time", dvl_t)):
+            step = np.diff(t)
+            if np.any(step <= 0):
+                k = int(np.argmax(step <= 0)) + 1
+                raise DataError(where, name, f"must increase strictly: sample {k} ({t[k]} s) after {t[k - 1]} s")
         d = np.diff(imu_t)
-        if np.any(d <= 0):
-            k = int(np.argmax(d <= 0)) + 1
-            raise DataError(where, "imu_time", f"must increase strictly: sample {k} ({imu_t[k]} s) after {imu_t[k - 1]} s")
         if len(d):
             dt = float(np.median(d))
             if abs(dt * rate_hz - 1.0) > max_jitter:
@@ -106,9 +118,10 @@ def read_recording(path: str | os.PathLike, dvl_path: str | os.PathLike | None =
         if dvl_path is None:
             raise DataError(path, "dvl", "a CSV recording is two files: the IMU CSV and the DVL (beams) CSV "
                                          "(libeamsnet predict --input imu.csv --dvl dvl.csv)")
-        imu = read_csv_columns(path, ("time", *IMU_COLUMNS), allow_nan=True)
+        imu = read_csv_columns(path, ("time", *IMU_COLUMNS), allow_nan=True, units=UNITS)
         with_att = csv_has_columns(dvl_path, ATTITUDE_COLUMNS)
-        dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * with_att]), allow_nan=True)
+        dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * with_att]), allow_nan=True,
+                               units=UNITS)
         return Recording(imu[:, 1:], imu[:, 0], dvl[:, 1:5], dvl[:, 0], f"{path} + {dvl_path}",
                          dvl[:, 5:8] if with_att else None).validate()
     raise DataError(path, "file", "expected a .npz recording or an IMU .csv with a DVL .csv (docs/usage.md)")
