@@ -63,7 +63,7 @@ from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
-from .prediction import FLAGS, OUTPUT_COLUMNS, PATHS, Prediction
+from .prediction import FLAGS, MAX_BEAM_MPS, OUTPUT_COLUMNS, PATHS, Prediction, out_of_range
 from .recording import Recording, read_recording, recording_from_split, save_recording, write_recording_csv
 
 # the user-facing names of `from libeamsnet.deploy import predict`
@@ -72,7 +72,6 @@ __all__ = ["FLAGS", "OUTPUT_COLUMNS", "PATHS", "ChampionModels", "PredictError",
            "recording_from_split", "save_prior", "save_recording", "write_recording_csv"]
 
 FALLBACKS = ("error", "mmse")
-MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
 DEFAULT_PRIOR = Path("data") / "windows" / "train.npz"
 DEFAULT_RULE = Path("metrics") / "outage" / "auto_rule.json"
 
@@ -282,7 +281,7 @@ def predict_recording(rec: Recording, models=None, opts: PredictOptions | None =
     rec.validate(opts.window.rate_hz, opts.window.max_jitter)
     w = _Work.start(rec, beam_matrix(opts.synth.tilt_deg))
     n_beams = w.present.sum(axis=1)
-    bad_beam = (w.present & ~(np.isfinite(rec.beams) & (np.abs(rec.beams) <= MAX_BEAM_MPS))).any(axis=1)
+    bad_beam = (w.present & out_of_range(rec.beams)).any(axis=1)
     w.flag[n_beams == 0] = "no_beams"
     w.flag[bad_beam] = "beam_out_of_range"
     ok = (n_beams > 0) & ~bad_beam

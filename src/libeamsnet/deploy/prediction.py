@@ -14,6 +14,14 @@ from ..io import atomic_path
 
 PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "ekf+hybrid", "ekf+history", "ekf+libeamsnet",
          "none")
+MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
+
+
+def out_of_range(beams: np.ndarray) -> np.ndarray:
+    """(N, 4) mask: a present beam (not NaN) that is not finite or beyond ``MAX_BEAM_MPS``."""
+    return ~np.isnan(beams) & ~(np.isfinite(beams) & (np.abs(beams) <= MAX_BEAM_MPS))
+
+
 FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_attitude", "no_champion", "no_estimate")
 OUTPUT_COLUMNS = ("sample", "time", "n_beams", "pattern", "path", "vx", "vy", "vz", "speed",
                   "beam_1", "beam_2", "beam_3", "beam_4", "model_version", "model_uri", "flag")

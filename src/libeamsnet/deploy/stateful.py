@@ -11,7 +11,9 @@
 ``path`` is the method that made the row (``ls4`` / ``ls3`` for least squares; ``ekf+hybrid``: the rule's
 hedge, the mean of the two methods' velocities, each method run once over the recording); a row without an estimate
 (the filter before its first ping with >= 3 beams, a history ping with no full fix before it or without
-an attitude channel, a pattern without a model) is NaN with flag ``no_estimate``.
+an attitude channel, a pattern without a model) is NaN with flag ``no_estimate``. A beam out of range (not
+finite or beyond 10 m/s) is dropped as missing before any method sees it: its row is flagged
+``beam_out_of_range`` and estimated from the other beams where the method can.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..patterns import PATTERN_NAMES, labels
 from ..physics.beams import beam_matrix
 from ..uris import redact
 from .champions import PredictError
-from .prediction import Prediction
+from .prediction import Prediction, out_of_range
 
 SEGMENT_METHODS = ("ls", "ekf", "hybrid", "history", "auto")
 
@@ -63,8 +65,12 @@ class SegmentModels:
         return bundle_from_uri(source, self.uri), f"models:/{name}/{mv.version}"
 
 
-def _segment(rec) -> Segment:
-    return Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams, rec.attitude)
+def _segment(rec) -> tuple[Segment, np.ndarray]:
+    """The recording as a segment, a beam out of range (not finite, beyond MAX_BEAM_MPS) dropped as missing
+    so that no method computes with it, and the rows that had one (flag beam_out_of_range)."""
+    bad = out_of_range(rec.beams)
+    beams = np.where(bad, np.nan, rec.beams)
+    return Segment(rec.imu, rec.imu_time, rec.dvl_time, beams, rec.attitude), bad.any(axis=1)
 
 
 def _need(method: str, key: str, models: SegmentModels, tilt: float):
@@ -135,7 +141,7 @@ def _gravity_free_networks(used: set, seg: Segment, models: SegmentModels, champ
 def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None,
                     champions=None, window=None) -> Prediction:
     """One row per DVL sample of ``rec`` (a validated deploy.recording.Recording) by ``method``."""
-    seg = _segment(rec)
+    seg, bad_beam = _segment(rec)
     lab = labels(seg.beams)
     n_beams = np.isfinite(seg.beams).sum(axis=1)
     if method == "auto":
@@ -160,6 +166,7 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     flag = np.full(len(lab), "", dtype="<U21")
     none = ~np.isfinite(v).all(axis=1)
     flag[none] = np.where(n_beams[none] == 0, "no_beams", "no_estimate")
+    flag[bad_beam] = "beam_out_of_range"  # the row's estimate, if any, is from its other beams
     path[none] = "none"
     version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
     notes = [] if method != "auto" else [rule.explain()]

@@ -157,3 +157,21 @@ def test_a_bundle_keeps_a_gravity_free_network_and_its_window_rule(short, tmp_pa
     back = load_bundle(tmp_path / "b")
     assert back.learned.networks["missing-2-4"].cfg.input_gravity == 9.795
     assert back.learned.window == window
+
+
+def test_a_beam_out_of_range_is_dropped_for_the_segment_methods(short, store):
+    """A 50 m/s or inf beam is not used by ls (nor by the filters: the segment they see has it as missing);
+    its row is flagged beam_out_of_range and estimated from the other three beams."""
+    rec = recording(short)
+    bad = recording(short)
+    bad.beams = bad.beams.copy()
+    bad.beams[10, 1], bad.beams[11, 3] = 50.0, np.inf
+    dropped = recording(short)
+    dropped.beams = dropped.beams.copy()
+    dropped.beams[10, 1] = dropped.beams[11, 3] = np.nan
+    opts = predict.PredictOptions(tracking_uri=store, method="ls")
+    got, want = predict.predict_recording(bad, opts=opts), predict.predict_recording(dropped, opts=opts)
+    np.testing.assert_array_equal(got.velocity, want.velocity)
+    assert list(got.flag[[9, 10, 11, 12]]) == ["", "beam_out_of_range", "beam_out_of_range", ""]
+    assert list(got.path[[10, 11]]) == ["ls3", "ls3"] and np.isfinite(got.velocity[[10, 11]]).all()
+    assert np.abs(got.velocity[10] - predict.predict_recording(rec, opts=opts).velocity[10]).max() < 0.5
