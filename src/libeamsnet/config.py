@@ -127,11 +127,13 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         raise ConfigError("override", key, f"the value is not valid YAML: {mask(' '.join(str(e).split()), raw)}") from None
 
 
-def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None) -> dict:
+def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None, missing_ok: bool = False) -> dict:
+    """params.yaml with the ``--set`` overrides applied; ``missing_ok``: an absent file is the defaults
+    (predict and export outside a checkout), the overrides still applied and checked."""
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() and not missing_ok:
         raise ConfigError(str(path), "file", "does not exist")
-    text = path.read_text()
+    text = path.read_text() if path.is_file() else "{}"
     try:
         raw = yaml.safe_load(text) or {}
     except yaml.YAMLError as e:  # its snippet of the file may cut a URI before user:password@: mask by text
@@ -153,9 +155,10 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
     return raw
 
 
-def load_section(name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None):
+def load_section(name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None,
+                 missing_ok: bool = False):
     """The dataclass of one section of params.yaml (its defaults where the section is absent)."""
-    raw = read_params(path, overrides)
+    raw = read_params(path, overrides, missing_ok)
     return build(section_class(name), raw.get(name), f"{path} [{name}]", "")
 
 

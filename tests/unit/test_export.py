@@ -89,7 +89,8 @@ def test_export_runs_without_the_project_and_equals_the_mlflow_model(store, tmp_
     pattern = "missing-2-4"
     register(store, normalized_model(pattern, seed=4), pattern)
     main = command_main("export")
-    paths = main(["--params", str(tmp_path / "absent.yaml"), "--pattern", pattern, "--out", str(tmp_path / "exp"),
+    (tmp_path / "empty.yaml").write_text("{}\n")
+    paths = main(["--params", str(tmp_path / "empty.yaml"), "--pattern", pattern, "--out", str(tmp_path / "exp"),
                   "--tracking-uri", store])[pattern]
     assert paths.model == tmp_path / "exp" / "model.pt" and paths.spec == tmp_path / "exp" / "model.json"
 
@@ -173,7 +174,8 @@ def test_export_without_champion_is_a_clear_error(store, tmp_path):
     assert "--fallback" not in str(e.value)  # predict's option; export has none
     assert not (tmp_path / "x").exists()
     main = command_main("export")
-    out = main(["--params", str(tmp_path / "absent.yaml"), "--pattern", "all", "--out", str(tmp_path / "all"),
+    (tmp_path / "empty.yaml").write_text("{}\n")
+    out = main(["--params", str(tmp_path / "empty.yaml"), "--pattern", "all", "--out", str(tmp_path / "all"),
                 "--tracking-uri", store])
     assert list(out) == ["missing-2-4"] and (tmp_path / "all" / "missing-2-4" / "model.pt").is_file()
 

@@ -17,7 +17,7 @@ from libeamsnet.mlops import registry
 from libeamsnet.mlops import runs
 from libeamsnet.mlops import store as st
 from libeamsnet.physics.beams import SynthesizeConfig
-from libeamsnet.errors import DataError
+from libeamsnet.errors import ConfigError, DataError
 from libeamsnet.patterns import PATTERN_NAMES
 from libeamsnet.deploy.predict import PredictError, Recording
 
@@ -105,7 +105,7 @@ def test_model_runs_batched_once_per_pattern(champions, monkeypatch):
     assert len(calls) == 10 and all(c == 3 * 2 for c in calls)  # one batched call per pattern
 
 
-def test_files_npz_and_csv_and_the_cli(champions, tmp_path):
+def test_files_npz_and_csv_and_the_cli(champions, tmp_path, monkeypatch):
     rec, _ = make_recording(n_cycles=1)
     predict.save_recording(rec, tmp_path / "rec.npz")
     predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
@@ -141,10 +141,19 @@ def test_files_npz_and_csv_and_the_cli(champions, tmp_path):
             predict.read_recording(tmp_path / "imu_unit.csv", tmp_path / "dvl.csv")
 
     main = command_main("predict")
-    out = main(["--params", str(tmp_path / "absent.yaml"), "--input", str(tmp_path / "rec.npz"),
-                "--out", str(tmp_path / "cli.csv"), "--tracking-uri", champions])
+    (tmp_path / "empty.yaml").write_text("{}\n")
+    args = ["--input", str(tmp_path / "rec.npz"), "--out", str(tmp_path / "cli.csv"), "--tracking-uri", champions]
+    out = main(["--params", str(tmp_path / "empty.yaml"), *args])
     np.testing.assert_allclose(out.velocity, a.velocity, equal_nan=True)
     assert (tmp_path / "cli.csv").is_file()
+    # a --params that is not there is an error (not the defaults), and --set applies without a params file
+    with pytest.raises(ConfigError, match=r"typo.yaml: file: does not exist"):
+        main(["--params", str(tmp_path / "typo.yaml"), *args])
+    monkeypatch.chdir(tmp_path)  # no params.yaml here: the defaults, with --set on top
+    with pytest.raises(predict.PredictError, match="the recording's geometry is 25.0 deg"):  # --set took effect
+        main([*args, "--set", "synthesize.tilt_deg=25"])
+    with pytest.raises(ConfigError, match="bogus: unknown section"):
+        main([*args, "--set", "bogus.key=1"])
 
 
 # ---------------------------------------------------------------------------------- bad input
@@ -276,8 +285,9 @@ def test_mmse_fallback_by_hand(champions, store, tmp_path):
 def test_cli_error_is_one_line(champions, tmp_path):
     rec, _ = make_recording(n_cycles=1, extra=False)
     predict.save_recording(rec, tmp_path / "rec.npz")
+    (tmp_path / "empty.yaml").write_text("{}\n")
     r = run_python("import sys; from libeamsnet.cli import main; sys.argv[0] = 'libeamsnet'; sys.exit(main())",
-                   "predict", "--params", str(tmp_path / "none.yaml"), "--input", str(tmp_path / "rec.npz"),
+                   "predict", "--params", str(tmp_path / "empty.yaml"), "--input", str(tmp_path / "rec.npz"),
                    "--out", str(tmp_path / "o.csv"), "--tracking-uri", champions, "--alias", "nope")
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: no 'nope' model for pattern(s)")
@@ -330,7 +340,7 @@ def test_cli_in_a_fresh_process_uses_only_the_given_store(champions, tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
     env["PYTHONWARNINGS"] = "ignore"
     for cmd in (["predict", "--input", "rec.npz", "--out", "out.npz"], ["export", "--pattern", "missing-2-4", "--out", "exp"]):
-        r = subprocess.run([exe, *cmd, "--params", "absent.yaml", "--tracking-uri", champions], cwd=tmp_path,
+        r = subprocess.run([exe, *cmd, "--tracking-uri", champions], cwd=tmp_path,  # no params.yaml there
                            capture_output=True, text=True, timeout=300, env=env)
         assert r.returncode == 0, r.stderr[-3000:]
     assert not (tmp_path / "mlflow.db").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from pathlib import Path
 from typing import Callable, Sequence
 
 from ..errors import ConfigError, LibeamsnetError
@@ -18,6 +19,13 @@ def base_parser(description: str, prog: str | None = None) -> argparse.ArgumentP
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a params value, e.g. --set download.source=akit (repeatable)")
     return p
+
+
+def require_named_params(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """For the commands that also run outside a checkout (predict, export), where an absent default
+    params.yaml means the defaults (with --set on top): a --params named explicitly must exist."""
+    if a.params != p.get_default("params") and not Path(a.params).is_file():
+        raise ConfigError(str(a.params), "file", "does not exist (--params names a file that is not there)")
 
 
 EXIT_TERMINATED = 128 + signal.SIGTERM  # 143, the shell's code for "killed by SIGTERM"

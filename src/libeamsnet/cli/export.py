@@ -9,7 +9,7 @@ Usage: libeamsnet export --pattern missing-2-4 [--out exports/missing-2-4] [--al
 
 from pathlib import Path
 
-from .common import base_parser
+from .common import base_parser, require_named_params
 from ..config import read_params
 from ..uris import redact
 
@@ -26,7 +26,8 @@ def main(argv=None):
     p.add_argument("--tracking-uri", default=None,
                    help="MLflow store (default: $MLFLOW_TRACKING_URI, else tracking.uri, else <repo>/mlruns/mlflow.db)")
     a = p.parse_args(argv)
-    raw = read_params(a.params, a.overrides) if Path(a.params).is_file() else {}
+    require_named_params(p, a)
+    raw = read_params(a.params, a.overrides, missing_ok=True)  # no params.yaml: the defaults, --set on top
 
     from ..deploy import export
     from ..deploy.champions import ChampionModels, PredictError

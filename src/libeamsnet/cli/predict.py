@@ -13,9 +13,8 @@ Usage: libeamsnet predict --input rec.npz --out pred.csv [--method auto] [--expl
        [--alignment forward|causal] [--prior data/windows/train.npz] [--tracking-uri sqlite:///...]
 """
 
-from pathlib import Path
 
-from .common import base_parser
+from .common import base_parser, require_named_params
 from ..config import load_section, read_params
 
 
@@ -47,19 +46,11 @@ def main(argv=None):
     if a.input is None or a.out is None:
         p.error("--input and --out are required (unless --explain alone)")
 
-    params = Path(a.params)
+    # outside a checkout (no params.yaml): the defaults (forward alignment, 20 deg tilt), --set on top
+    require_named_params(p, a)
     overrides = list(a.overrides) + ([f"window.alignment={a.alignment}"] if a.alignment else [])
-    if params.is_file():
-        synth = load_section("synthesize", params, overrides)
-        window = load_section("window", params, overrides)
-        evaluate = load_section("evaluate", params, overrides)
-        raw = read_params(params, overrides)
-    else:  # outside a checkout: the defaults (forward alignment, 20 deg tilt)
-        from ..data.windowing import WindowConfig
-        from ..evaluation.evaluate import EvaluateConfig
-        from ..physics.beams import SynthesizeConfig
-
-        synth, window, evaluate, raw = SynthesizeConfig(), WindowConfig(alignment=a.alignment or "forward"), EvaluateConfig(), {}
+    synth, window, evaluate = (load_section(s, a.params, overrides, missing_ok=True) for s in ("synthesize", "window", "evaluate"))
+    raw = read_params(a.params, overrides, missing_ok=True)
 
     from ..deploy.predict import PredictOptions, predict_file
     from ..mlops.store import load_config, resolve_uri
