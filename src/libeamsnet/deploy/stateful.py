@@ -76,7 +76,7 @@ def _segment(rec) -> tuple[Segment, np.ndarray]:
 def _need(method: str, key: str, models: SegmentModels, tilt: float):
     bundle, uri = models.get(key)
     if bundle is None:
-        raise PredictError(f"--method {method} needs the registry model libeamsnet-{key} under alias "
+        raise PredictError(f"the {method} method needs the registry model libeamsnet-{key} under alias "
                            f"'{models.alias}' in {redact(models.uri)}: run the outage stage (dvc repro) with tracking on")
     if abs(bundle.tilt_deg - tilt) > 1e-9:
         raise PredictError(f"{uri} assumes beam tilt {bundle.tilt_deg} deg, the recording's geometry is {tilt} deg")
@@ -86,12 +86,17 @@ def _need(method: str, key: str, models: SegmentModels, tilt: float):
 def _history(seg: Segment, models: SegmentModels, tilt: float):
     """(Learned with every pattern's history network found, {pattern: uri})."""
     learned, uris = Learned(beam_matrix(tilt)), {}
-    for p in sorted(set(labels(seg.beams)) & set(PATTERN_NAMES), key=PATTERN_NAMES.index):
+    patterns = sorted(set(labels(seg.beams)) & set(PATTERN_NAMES), key=PATTERN_NAMES.index)
+    for p in patterns:
         bundle, uri = models.get(f"history-{p}")
         if bundle is not None:
             learned.history.update(bundle.learned.history)
             learned.networks.update(bundle.learned.networks)  # history.memoryless: its input network
             learned.geometry, uris[p] = bundle.learned.geometry, uri
+    if patterns and not uris:  # not one of the recording's outage patterns has a history network
+        raise PredictError(f"the history method needs registry models libeamsnet-history-<pattern> under alias "
+                           f"'{models.alias}' in {redact(models.uri)} for {', '.join(patterns)}; none is there (train "
+                           "them: dvc repro train_history outage, with tracking on)")
     return learned, uris
 
 
@@ -171,6 +176,12 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
     version = np.array([u.rsplit("/", 1)[-1] if u else "" for u in uri], dtype="<U16")
     notes = [] if method != "auto" else [rule.explain()]
     used = {k for m in np.unique(chosen) for k in split_method(str(m))}
+    if "history" in used:
+        by_history = np.array(["history" in split_method(str(m)) for m in chosen], dtype=bool)
+        absent = [p for p in PATTERN_NAMES if p in set(lab[by_history]) and models.get(f"history-{p}")[0] is None]
+        if absent:
+            notes.append(f"history: no libeamsnet-history model under alias '{models.alias}' for {', '.join(absent)}: "
+                         "their rows have no history estimate (flag no_estimate)")
     if (seg.attitude is None or not np.isfinite(seg.attitude[:, :2]).all()) and _gravity_free_networks(
             used, seg, models, champions):
         notes.append("attitude: a network in use was trained with window.gravity: remove and needs roll and pitch "

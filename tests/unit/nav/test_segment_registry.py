@@ -125,6 +125,12 @@ def test_registry_round_trip_promotion_guard_and_predict(short, side, store):
     np.testing.assert_allclose(mixed.velocity[80:100], direct[80:100], atol=1e-12)
     assert list(mixed.path[[0, 80, 100]]) == ["ekf", "ekf", "ekf+history"]
     assert mixed.model_uri[100] == "models:/libeamsnet-history-missing-2-4/1" and "ekf+history" in mixed.summary()
+    # history for a recording with a second outage pattern that has no history network: a note names it
+    two = recording(short)
+    two.beams[130:150][:, [0, 2]] = np.nan  # beams 1 and 3 lost there: missing-1-3
+    h2 = predict.predict_recording(two, opts=predict.PredictOptions(tracking_uri=store, method="history"))
+    assert "no libeamsnet-history model under alias 'champion' for missing-1-3" in h2.summary()
+    assert set(h2.flag[130:150]) == {"no_estimate"} and np.isfinite(h2.velocity[100:120]).all()
     rec.attitude = None  # without the attitude channel: the filter levels, history has nothing, both said
     blind = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="auto", rule=rule))
     assert set(blind.flag[80:100]) == {"no_estimate"} and np.isfinite(blind.velocity[100:120]).all()
@@ -135,6 +141,9 @@ def test_a_missing_segment_model_is_a_clear_error(short, store):
     rec = recording(short)
     with pytest.raises(predict.PredictError, match="libeamsnet-hybrid under alias 'champion'"):
         predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="hybrid"))
+    with pytest.raises(predict.PredictError, match=r"the history method needs registry models libeamsnet-history-"
+                                                   r"<pattern> under alias 'nosuch' .* for missing-2-4; none is there"):
+        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="history", alias="nosuch"))
     ls = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="ls"))
     assert set(ls.path[80:120]) == {"none"} and set(ls.flag[80:120]) == {"no_estimate"} and set(ls.path[:80]) == {"ls4"}
 
