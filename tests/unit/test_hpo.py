@@ -314,6 +314,25 @@ def test_interrupted_study_resumes_with_the_same_name(tmp_path, windows, store, 
     assert len({t.params["train.lr"] for t in trials}) == 6
 
 
+def test_a_study_resumed_with_another_search_space_is_refused_before_a_trial(tmp_path, windows, store, monkeypatch):
+    """optuna.space edited between two runs of one study: one HPOError naming it, no trial, no RUNNING parent run
+    (Optuna itself refuses a changed categorical only inside a trial, with a traceback and a failed trial)."""
+    import lightning.pytorch as pl
+    from mlflow import MlflowClient
+
+    setup = hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(uri=store))
+    cfg = optuna_cfg(tmp_path, trials=1, pruner="none")
+    hstudy.run_study(PATTERN, cfg, setup)
+    monkeypatch.setattr(pl.Trainer, "fit", lambda *a, **k: pytest.fail("Trainer.fit was reached"))
+    edited = optuna_cfg(tmp_path, trials=1, pruner="none", space={**SMALL_SPACE, "batch_size": [16, 32]})
+    with pytest.raises(HPOError, match=r"was created with another search space \(optuna.space: .*use another --study-name"):
+        hstudy.run_study(PATTERN, edited, setup)
+    assert [t.state for t in study_of(cfg).trials] == [TrialState.COMPLETE]
+    runs = MlflowClient(store).search_runs([r.experiment_id for r in MlflowClient(store).search_experiments()],
+                                           "tags.`libeamsnet.role` = 'study'")
+    assert runs and all(r.info.status != "RUNNING" for r in runs)
+
+
 def test_a_dead_local_workers_trial_is_failed_and_the_study_continues(tmp_path, windows):
     cfg = optuna_cfg(tmp_path, trials=1, pruner="none")
     storage = hstorage.open_storage(cfg.storage, "/")
@@ -420,6 +439,9 @@ def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, window
 
     path.write_text("lr: 0.1\n")
     with pytest.raises(DataError, match="expected a dotted params key"):
+        space.read_best_params(path)
+    path.write_bytes(b"\xff\xfe train.lr: 0.1\n")  # not UTF-8: a DataError, not a UnicodeDecodeError
+    with pytest.raises(DataError, match="is not UTF-8 text"):
         space.read_best_params(path)
 
 

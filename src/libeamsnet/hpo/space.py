@@ -112,6 +112,8 @@ def read_best_params(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
         raise DataError(path, "file", f"is not valid YAML: {e}") from e
+    except UnicodeDecodeError as e:
+        raise DataError(path, "file", f"is not UTF-8 text ({e.reason} at byte {e.start})") from None
     if not isinstance(data, dict) or not data:
         raise DataError(path, "file", "expected a mapping of dotted params keys, e.g. 'train.lr: 0.003'")
     for k in data:

@@ -16,6 +16,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,10 +112,16 @@ def _open_study(pattern: Pattern, cfg: OptunaConfig, storage_display: str, root:
     study = optuna.create_study(storage=storage, study_name=name, direction=cfg.direction,
                                 sampler=sampler or make_sampler(cfg), pruner=pruner or make_pruner(cfg),
                                 load_if_exists=True)
-    for key, value in (("pattern", pattern.name), ("objective", cfg.objective)):
+    # the search space too: Optuna refuses another distribution under a parameter's name only inside a trial
+    # (a traceback, a failed trial), and a study's sampler assumes one space
+    space = json.dumps(dataclasses.asdict(cfg.space), sort_keys=True)
+    for key, value in (("pattern", pattern.name), ("objective", cfg.objective), ("space", space)):
         old = study.user_attrs.get(key)
         if old is None:
             study.set_user_attr(key, value)
+        elif old != value and key == "space":
+            raise HPOError(f"study {name!r} in {storage_display} was created with another search space (optuna.space: "
+                           f"{old}); use another --study-name for this one")
         elif old != value:
             raise HPOError(f"study {name!r} in {storage_display} is for {key} {old!r}, not {value!r}; "
                            "use another --study-name")
@@ -153,7 +161,12 @@ def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, s
     runner = TrialRunner(pattern, cfg, setup.model_cfg, setup.train_cfg, Path(setup.windows_dir), val,
                          trial_dir=Path(setup.trial_dir) if setup.trial_dir is not None else None)
     runner.tracking = tracking = _open_tracking(pattern, cfg, setup.tracking_cfg, storage_display)
-    study = _open_study(pattern, cfg, storage_display, root, tracking, sampler, pruner)
+    try:
+        study = _open_study(pattern, cfg, storage_display, root, tracking, sampler, pruner)
+    except HPOError:
+        if tracking is not None:  # its parent run was opened (RUNNING) for a study that does not run
+            tracking.kill()
+        raise
     reaped = fail_dead_local_trials(study, runner.worker)
     if tracking is not None:
         reconcile_runs(study, tracking)
