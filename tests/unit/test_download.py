@@ -304,3 +304,26 @@ def test_errors_never_show_the_password_of_the_url(tmp_path, monkeypatch):
     with pytest.raises(DownloadError) as e:
         fetch(url, tmp_path / "x.bin", retries=1, progress=False)
     assert "PLANTED" not in str(e.value) and "bob:***@127.0.0.1" in str(e.value) and "token=***" in str(e.value)
+
+
+def test_a_user_and_password_in_the_url_go_in_a_basic_auth_header(blob, tmp_path, monkeypatch):
+    """``http://user:pw@host/...``: urllib would resolve ``user:pw@host`` as a host name; the request goes to
+    the host with ``Authorization: Basic``, and no message shows the password. A "[" in a URL is a
+    DownloadError, not a ValueError traceback."""
+    import base64
+
+    real_open, seen = download._open, []
+
+    def spy(url, headers, timeout):
+        seen.append((url, headers.get("Authorization")))
+        return real_open(url, headers, timeout)
+
+    monkeypatch.setattr(download, "_open", spy)
+    root, data = blob
+    with serve(root) as srv:
+        fetch(f"{srv.url}/blob.bin".replace("http://", "http://me:p%40ss@"), tmp_path / "f.bin", retries=0, progress=False)
+    assert (tmp_path / "f.bin").read_bytes() == data
+    assert seen[0] == (f"{srv.url}/blob.bin", "Basic " + base64.b64encode(b"me:p@ss").decode())
+    with pytest.raises(DownloadError, match=r"not a valid URL \(Invalid IPv6 URL\)") as e:
+        fetch("http://me:s3cret@[::1/x", tmp_path / "g.bin", retries=0, progress=False)
+    assert "s3cret" not in str(e.value)

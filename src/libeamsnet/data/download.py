@@ -7,7 +7,8 @@ is resumed with an HTTP Range request on the next attempt (or the next run), con
 not having changed meanwhile (If-Range with the validator kept in ``<dest>.part.validator``).
 An HTML page answered with 200 (a login or error page) is refused before anything is cached.
 ``<dest>.source`` holds a hash of the URL a cached file came from: a file cached from another URL (a
-changed base_url) is fetched again. Error messages never show a password or token of the URL.
+changed base_url) is fetched again. Error messages never show a password or token of the URL; a
+``user:password@`` in it is sent as HTTP Basic authentication.
 """
 
 from __future__ import annotations
@@ -60,6 +61,20 @@ def offline_message(url: str, reason: object, base_url_key: str) -> str:
             f"(the default; e.g. dvc exp run -S download.source=simulated), or point {base_url_key} at a "
             f"mirror or at a local `python -m http.server` serving a copy of the files "
             f"(e.g. -S {base_url_key}=http://127.0.0.1:8000).")
+
+
+def basic_auth(url: str, headers: dict[str, str]) -> tuple[str, dict[str, str]]:
+    """``http://user:pw@host/...`` -> the URL without its user info and an ``Authorization: Basic`` header
+    (urllib would take ``user:pw@host`` for the host name)."""
+    import base64
+
+    parts = urllib.parse.urlsplit(url)
+    if "@" not in parts.netloc:
+        return url, headers
+    userinfo, host = parts.netloc.rsplit("@", 1)
+    user, _, password = userinfo.partition(":")
+    token = base64.b64encode(f"{urllib.parse.unquote(user)}:{urllib.parse.unquote(password)}".encode()).decode()
+    return urllib.parse.urlunsplit(parts._replace(netloc=host)), {**headers, "Authorization": f"Basic {token}"}
 
 
 def _open(url: str, headers: dict[str, str], timeout: float):
@@ -117,7 +132,7 @@ def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, pr
                **_resume_headers(part, expected_size, sha256)}
     have = part.stat().st_size if "Range" in headers else 0
     try:
-        resp = _open(url, headers, timeout)
+        resp = _open(*basic_auth(url, headers), timeout)
     except urllib.error.HTTPError as e:
         e.close()
         if e.code == 416 and have:  # nothing left after `have`: the partial may already be complete
@@ -245,7 +260,11 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
     ``base_url_key`` names the config key the offline message tells the user to change.
     Raises DownloadError (404 and verification failures at once, without retrying).
     """
-    if urllib.parse.urlsplit(url).scheme not in ("http", "https", "file"):  # e.g. a typo in base_url
+    try:
+        scheme = urllib.parse.urlsplit(url).scheme
+    except ValueError as e:  # e.g. "Invalid IPv6 URL" for a "[" in it
+        raise DownloadError(f"{url}: not a valid URL ({e})") from None  # masked by _masked
+    if scheme not in ("http", "https", "file"):  # e.g. a typo in base_url
         raise DownloadError(f"{url}: not a valid URL: expected http://, https:// or file://")
     dest = Path(dest)
     part = dest.with_name(dest.name + ".part")
