@@ -47,6 +47,11 @@ def get_pattern(name: str) -> Pattern:
     raise ConfigError("pattern", name, f"not one of the ten missing-beam patterns {list(PATTERN_NAMES)}")
 
 
+# every name ``labels`` gives: no beam missing, one, the ten patterns, all four
+LABELS = ("missing-none", *("missing-" + "-".join(str(i) for i in c) for k in range(1, 5)
+                            for c in combinations(range(1, 5), k)))
+
+
 def labels(beams) -> "np.ndarray":
     """Per ping of ``beams`` (N, 4), NaN = absent, the name of the beams it lacks: ``missing-none``,
     ``missing-2``, ``missing-2-4``, ... (the ten patterns' names where they apply)."""

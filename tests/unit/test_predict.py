@@ -147,6 +147,8 @@ def test_files_npz_and_csv_and_the_cli(champions, tmp_path, monkeypatch):
     np.testing.assert_allclose(out.velocity, a.velocity, equal_nan=True)
     assert (tmp_path / "cli.csv").is_file()
     # a --params that is not there is an error (not the defaults), and --set applies without a params file
+    with pytest.raises(DataError, match=r"o.txt: file: output must be .csv or .npz"):  # before any work (no input)
+        predict.predict_file(tmp_path / "absent.npz", tmp_path / "o.txt")
     with pytest.raises(ConfigError, match=r"typo.yaml: file: does not exist"):
         main(["--params", str(tmp_path / "typo.yaml"), *args])
     monkeypatch.chdir(tmp_path)  # no params.yaml here: the defaults, with --set on top

@@ -63,7 +63,7 @@ from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
-from .prediction import FLAGS, MAX_BEAM_MPS, OUTPUT_COLUMNS, PATHS, Prediction, out_of_range
+from .prediction import FLAGS, MAX_BEAM_MPS, OUTPUT_COLUMNS, PATHS, Prediction, check_output_path, out_of_range
 from .recording import Recording, read_recording, recording_from_split, save_recording, write_recording_csv
 
 # the user-facing names of `from libeamsnet.deploy import predict`
@@ -329,6 +329,8 @@ def _predict_segment(rec: Recording, models, opts: PredictOptions) -> Prediction
 
 def predict_file(input_path, out_path=None, dvl_path=None, models=None, opts: PredictOptions | None = None) -> Prediction:
     """``read_recording`` + ``predict_recording`` (+ ``Prediction.save`` when ``out_path``)."""
+    if out_path is not None:
+        check_output_path(out_path)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=UserWarning, module="mlflow")
         pred = predict_recording(read_recording(input_path, dvl_path), models, opts)

@@ -17,6 +17,12 @@ PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "ekf+hybrid"
 MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
 
 
+def check_output_path(path: str | os.PathLike) -> None:
+    """A prediction is written as .csv or .npz (checked before the work, not after it)."""
+    if Path(path).suffix.lower() not in (".csv", ".npz"):
+        raise DataError(path, "file", "output must be .csv or .npz")
+
+
 def out_of_range(beams: np.ndarray) -> np.ndarray:
     """(N, 4) mask: a present beam (not NaN) that is not finite or beyond ``MAX_BEAM_MPS``."""
     return ~np.isnan(beams) & ~(np.isfinite(beams) & (np.abs(beams) <= MAX_BEAM_MPS))
@@ -94,5 +100,5 @@ class Prediction:
             with atomic_path(path, suffix=".csv") as tmp:
                 self.to_frame().to_csv(tmp, index=False, float_format="%.9g", na_rep="nan")
         else:
-            raise DataError(path, "file", "output must be .csv or .npz")
+            check_output_path(path)
         return path

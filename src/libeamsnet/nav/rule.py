@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..io import write_json
+from ..patterns import LABELS
 from .segment import METHODS
 
 
@@ -109,6 +110,8 @@ def load_rule(path: str | os.PathLike) -> Rule:
     if default not in METHODS:
         raise DataError(path, "default", f"expected one of {list(METHODS)}, got {default!r}")
     for pattern, steps in d["rule"].items():
+        if pattern not in LABELS:  # a misspelt pattern would silently leave its pings to the default
+            raise DataError(path, f"rule.{pattern}", f"not a beam pattern (expected one of {list(LABELS)})")
         if not isinstance(steps, list) or not steps:
             raise DataError(path, f"rule.{pattern}", "expected a non-empty list of {until_s, method}")
         for s in steps:
@@ -117,6 +120,6 @@ def load_rule(path: str | os.PathLike) -> Rule:
                                                                 f"joined by {BLEND!r} (a blend), got "
                                                                 f"{s.get('method') if isinstance(s, dict) else s!r}")
             u = s.get("until_s")
-            if u is not None and not (isinstance(u, (int, float)) and u > 0):
+            if u is not None and not (isinstance(u, (int, float)) and not isinstance(u, bool) and u > 0):
                 raise DataError(path, f"rule.{pattern}.until_s", f"expected seconds > 0 or null, got {u!r}")
     return Rule(d["rule"], default, str(d.get("chosen_on", "")))

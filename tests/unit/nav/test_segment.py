@@ -137,6 +137,11 @@ def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
         load_rule(tmp_path / "bad.json")
     with pytest.raises(DataError, match="no auto rule"):
         load_rule(tmp_path / "absent.json")
+    for change, words in (({"missing-2-4x": bad["rule"].pop("missing-2-4")}, "rule.missing-2-4x: not a beam pattern"),
+                          ({"missing-2-4": [{"until_s": True, "method": "ekf"}]}, r"rule.missing-2-4.until_s: .* got True")):
+        (tmp_path / "bad2.json").write_text(json.dumps({**bad, "rule": {**bad["rule"], **change}}))
+        with pytest.raises(DataError, match=words):  # a misspelt pattern, a boolean for seconds
+            load_rule(tmp_path / "bad2.json")
 
 
 def test_the_rule_keeps_the_filter_without_evidence_over_the_outages():
