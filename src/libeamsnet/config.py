@@ -107,6 +107,9 @@ def build(cls: type, data: Any, where: str, prefix: str = ""):
     if unknown:
         raise ConfigError(where, f"{prefix}.{unknown[0]}".lstrip("."), f"unknown key (known: {sorted(names)})")
     kwargs = {k: _convert(v, hints[k], where, f"{prefix}.{k}".lstrip(".")) for k, v in data.items()}
+    for k, v in kwargs.items():  # every seed: numpy's generators refuse a negative one (a traceback later)
+        if (k == "seed" or k.endswith("_seed")) and isinstance(v, int) and v < 0:
+            raise ConfigError(where, f"{prefix}.{k}".lstrip("."), f"must be a non-negative integer, got {v}")
     obj = cls(**kwargs)
     if hasattr(obj, "check"):
         try:

@@ -120,3 +120,12 @@ def test_bad_yaml_and_bad_types_never_show_a_uris_password(tmp_path):
         assert "\n" not in text  # one line, as the CLI prints it
     with pytest.raises(ConfigError, match=r"override: window.length: the value is not valid YAML"):
         load_section("window", write(tmp_path, "{}"), ["window.length=[1,"])
+
+
+@pytest.mark.parametrize("section", ["synthesize", "simulator", "outage", "history", "train", "optuna"])
+def test_a_negative_seed_is_a_config_error(tmp_path, section):
+    """numpy's generators refuse negative seeds deep inside a stage; the config says so first."""
+    key = "sampler_seed" if section == "optuna" else "seed"
+    with pytest.raises(ConfigError, match=rf"\[{section}\]: {key}: must be a non-negative integer, got -1"):
+        load_section(section, write(tmp_path, "{}"), [f"{section}.{key}=-1"])
+    assert getattr(load_section(section, write(tmp_path, "{}"), [f"{section}.{key}=0"]), key) == 0

@@ -407,6 +407,11 @@ def test_summary_rejects_bad_metrics(tmp_path):
     (tmp_path / "a" / "metrics.json").write_text("{not json")
     with pytest.raises(DataError, match="JSON"):
         load_metrics(tmp_path)
+    for text, field in (('{"pattern": "missing-2-4", "test": {"model": null}}', "test.model"),
+                        ('{"pattern": "missing-2-4", "test": {}, "val": 5}', "val")):  # hand-edited shapes
+        (tmp_path / "a" / "metrics.json").write_text(text)
+        with pytest.raises(DataError, match=rf"metrics.json: {field}: expected a mapping"):
+            load_metrics(tmp_path)
     with pytest.raises(DataError, match="no \\*/metrics.json"):
         load_metrics(tmp_path / "a")
     with pytest.raises(DataError, match="does not exist"):

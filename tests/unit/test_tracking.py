@@ -380,3 +380,17 @@ def test_two_pipelines_at_once_on_one_new_sqlite_store(tmp_path):
             assert run.data.metrics["test_vaf"] == 90.0 + i
             assert [m.step for m in c.get_metric_history(cid, "val_loss")] == list(range(8))
     assert len(found) == 3 + 6
+
+
+def test_a_hand_edited_run_record_of_the_wrong_shape_is_a_data_error(tmp_path):
+    """models/<pattern>/mlflow_run.json as a list, a number for a URI, no enabled: DataError naming the field."""
+    from libeamsnet.errors import DataError
+
+    path = tmp_path / "mlflow_run.json"
+    for text, field in (("[]", "file"), ('{"enabled": true, "tracking_uri": 7}', "tracking_uri"),
+                        ('{"run_id": "x"}', "enabled"), ("{nope", "file")):
+        path.write_text(text)
+        with pytest.raises(DataError, match=rf"mlflow_run.json: {field}: "):
+            runs.RunRecord.read(path)
+    path.write_text('{"enabled": true, "run_id": "abc", "extra": 1}')
+    assert runs.RunRecord.read(path).run_id == "abc"  # unknown keys (newer records) are ignored

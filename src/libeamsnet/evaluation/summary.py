@@ -74,8 +74,12 @@ def load_metrics(paths) -> list[dict]:
         if "test" not in m or not isinstance(m["test"], dict):
             raise DataError(p, "test", "missing: the summary needs the test split")
         for split in ("val", "test"):
+            if split in m and not isinstance(m[split], dict):
+                raise DataError(p, split, f"expected a mapping of methods, got {m[split]!r}")
             for meth in METHOD_LABELS:
                 if split in m and meth in m[split]:
+                    if not isinstance(m[split][meth], dict):
+                        raise DataError(p, f"{split}.{meth}", f"expected a mapping of metrics, got {m[split][meth]!r}")
                     missing = [k for k in REQUIRED_COLUMNS if k not in m[split][meth]]
                     if missing:
                         raise DataError(p, f"{split}.{meth}", f"lacks {missing}")

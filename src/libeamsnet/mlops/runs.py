@@ -120,10 +120,17 @@ class RunRecord:
             raise DataError(path, "file", "does not exist (rerun the train stage: dvc repro train@<pattern>)")
         try:
             data = json.loads(path.read_text())
-            names = {f.name for f in dataclasses.fields(cls)}
-            return cls(**{k: v for k, v in data.items() if k in names})
-        except (json.JSONDecodeError, TypeError) as e:
-            raise DataError(path, "file", f"is not a run record ({e})") from e
+        except json.JSONDecodeError as e:
+            raise DataError(path, "file", f"is not a run record ({e})") from None
+        if not isinstance(data, dict):
+            raise DataError(path, "file", f"is not a run record (expected a JSON object, got {type(data).__name__})")
+        names = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(data.get("enabled"), bool):
+            raise DataError(path, "enabled", f"expected true or false, got {data.get('enabled')!r}")
+        for k in names - {"enabled"}:  # hand-edited records: a wrong type fails here, not deep in MLflow
+            if data.get(k) is not None and not isinstance(data[k], str):
+                raise DataError(path, k, f"expected a string or null, got {data[k]!r}")
+        return cls(**{k: v for k, v in data.items() if k in names})
 
 
 # -------------------------------------------------------------------------------------- tracker
