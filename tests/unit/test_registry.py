@@ -392,3 +392,27 @@ def test_a_store_error_is_not_read_as_no_champion():
             raise MlflowException("alias champion not found", error_code="RESOURCE_DOES_NOT_EXIST")
 
     assert registry._alias_version(Missing(), "libeamsnet-missing-1-2", "champion") is None
+
+
+def test_an_evaluation_without_the_test_split_leaves_the_registered_version_alone(store):
+    """evaluate.splits: [val] rerun on a registered model: its run gets the val metrics, but the version keeps
+    its test scores, its promotion_blocked verdict and its description (no all-NaN scores to promote on)."""
+    from helpers.mlflow_store import fake_metrics
+
+    from libeamsnet.mlops import publish
+
+    t = runs.Tracker.open(st.TrackingConfig(), uri=store)
+    parent = t.get_or_create_parent("val-only", {"data_source": "simulated"})
+    run_id = t.start_child_run("missing-2-4", parent, {"window.alignment": "forward"})
+    src = publish.ModelSource("missing-2-4", "simulated", tilt_deg=20.0)
+    model = tiny_model("missing-2-4")
+    first = publish.log_evaluation(t, run_id, fake_metrics("missing-2-4", 90.0, rmse=0.5), [], model, src)
+    name = registry.model_name("missing-2-4")
+    t.client.set_model_version_tag(name, first["version"], registry.BLOCKED_TAG, "worse than the MMSE reference")
+    before = t.client.get_model_version(name, first["version"])
+    val_only = {k: v for k, v in fake_metrics("missing-2-4", 95.0, rmse=0.1).items() if k != "test"}
+    again = publish.log_evaluation(t, run_id, val_only, [], model, src)
+    after = t.client.get_model_version(name, first["version"])
+    assert again["version"] is None and after.tags == before.tags and after.description == before.description
+    assert after.tags["test_rmse"] == repr(0.5) and registry.BLOCKED_TAG in after.tags
+    assert t.client.get_run(run_id).data.metrics["val_rmse"] == pytest.approx(0.1)

@@ -115,9 +115,12 @@ def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iter
     tracker.log_metrics(run_id, flat)
     tracker.log_artifacts(run_id, artifacts)
     tracker.write(tracker.client.set_tag, run_id, "libeamsnet.evaluated", "true")
-    version, uri = register_model(tracker, run_id, model, src, scores)
-    tracker.write(tracker.client.update_model_version, registry.model_name(src.pattern), version,
-                  description=version_description(src, block))
+    version = uri = None
+    if src.split in metrics:  # the ranking split scored: register (or re-score) the version
+        version, uri = register_model(tracker, run_id, model, src, scores)
+        tracker.write(tracker.client.update_model_version, registry.model_name(src.pattern), version,
+                      description=version_description(src, block))
+    # else (evaluate.splits without it): a registered version keeps the scores, verdict and description it has
     tracker.finish_run(run_id, "FINISHED")
     return {"run_id": run_id, "metrics": flat, "registered_model": registry.model_name(src.pattern),
             "version": version, "model_uri": uri, f"{src.split}_vaf": vaf}
@@ -280,7 +283,8 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
                                                 f"{metrics.get('pattern')} (stale models/ folder? rerun dvc repro)")
     source = str((params.get("download") or {}).get("source", record.data_source or "unknown"))
     tilt = float((params.get("synthesize") or {}).get("tilt_deg", 20.0))
-    res = log_evaluation(tracker, record.run_id, metrics, artifacts, model,
-                         ModelSource(record.pattern or metrics.get("pattern"), source, tilt_deg=tilt))
-    print(f"mlflow: logged run {record.run_id}; {res['registered_model']} version {res['version']}")
+    src = ModelSource(record.pattern or metrics.get("pattern"), source, tilt_deg=tilt)
+    res = log_evaluation(tracker, record.run_id, metrics, artifacts, model, src)
+    print(f"mlflow: logged run {record.run_id}; " + (f"{res['registered_model']} version {res['version']}"
+          if res["version"] else f"not registered: the {src.split} split was not evaluated (evaluate.splits)"))
     return res
