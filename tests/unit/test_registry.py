@@ -302,6 +302,24 @@ def guard_reg(store):
     return t, info.model_uri
 
 
+def test_no_alias_stays_on_a_rejected_version_and_another_sources_champion_is_named(guard_reg, capsys):
+    """Every version of the source blocked (the champion's own scores now worse than MMSE): champion and
+    champion-<source> leave it (predict would use a rejected model). A source with no version yet keeps
+    `champion` on the other source's, and promote says so."""
+    reg = guard_reg
+    t, _ = reg
+    p = "missing-1-3-4"
+    v = add(reg, p, {"test_vaf": 50.0, "test_rmse": 0.6, "test_mmse_rmse": 0.7})
+    assert registry.promote([p], "simulated", t.client)[0].action == "first champion"
+    (row,) = registry.promote([p], "akit", t.client)
+    assert row.action == "no versions" and "'champion' still points at v1 of another data source" in row.note
+    assert aliases(reg, p) == {"champion": v.version, "champion-simulated": v.version}
+    t.client.set_model_version_tag(registry.model_name(p), v.version, "test_rmse", "0.9")  # re-scored: worse than MMSE
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert row.action == "blocked" and row.champion_version is None and row.previous_champion == "1"
+    assert aliases(reg, p) == {} and row.note == "removed champion-simulated and champion from v1 (every version blocked)"
+
+
 def test_guard_refuses_a_higher_vaf_with_a_worse_rmse(guard_reg):
     """Today's missing-2-4 case: the retrained model has test VAF 26 % against -96 %, but RMSE 1.144 m/s
     against the champion's 0.900 (MMSE 1.197): VAF ignores the offset; the guard keeps the champion."""

@@ -71,6 +71,8 @@ def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, mo
             d[k] = int(d[k]) if d[k] is not None else None
         for v, reason in r.blocked.items():
             print(f"promote: {r.pattern} v{v} not eligible: {reason}")
+        if r.note:
+            print(f"promote: {r.pattern}: {r.note}")
         summary["patterns"][r.pattern] = d
     summary["parents_finished"] = close_parents(tracker, records, table, summary)
     return summary

@@ -199,6 +199,7 @@ class PromotionRow:
     previous_champion: str | None
     action: str  # first champion | promoted | kept | kept, newest blocked | unchanged | blocked | no versions
     blocked: dict[str, str] = field(default_factory=dict)  # version -> why it may not be champion
+    note: str = ""  # an alias removed from a rejected version, or `champion` left on another source's
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -230,6 +231,16 @@ def _set_alias(client, name: str, alias: str, version: str) -> bool:
     if _alias_version(client, name, alias) == str(version):
         return False
     with_retry(client.set_registered_model_alias, name, alias, str(version))
+    return True
+
+
+def _drop_alias_on(client, name: str, alias: str, rejected: set[str]) -> bool:
+    """Remove ``alias`` where it points at a version the guard rejects; True if it was removed."""
+    from .store import with_retry
+
+    if _alias_version(client, name, alias) not in rejected:
+        return False
+    with_retry(client.delete_registered_model_alias, name, alias)
     return True
 
 
@@ -295,7 +306,10 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
     mine = [v for v in versions(client, name)
             if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split]
     if not mine:
-        return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions")
+        other = _alias_version(client, name, CHAMPION)
+        note = (f"'{CHAMPION}' still points at v{other} of another data source (no {data_source} version): predict's "
+                f"default alias uses it; pin one with @{source_alias(CHAMPION, data_source)}") if other else ""
+        return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions", note=note)
     by_version = {str(v.version): v for v in mine}
     champ_alias, chall_alias = source_alias(CHAMPION, data_source), source_alias(CHALLENGER, data_source)
     incumbent = _alias_version(client, name, champ_alias)
@@ -304,9 +318,11 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
     champion, blocked = _choose(mine, by_version.get(incumbent), cfg)
     changed = any([_mark_blocked(client, name, by_version[v], r) for v, r in blocked.items()])
     newest_v = str(newest.version)
-    if champion is None:  # every version is blocked: no alias moves
-        return PromotionRow(pattern, name, data_source, incumbent, None, newest_v, _fmt(_vaf(newest)), incumbent,
-                            "blocked", blocked)
+    if champion is None:  # every version is blocked: no champion, so no alias may stay on a rejected version
+        dropped = [a for a in (champ_alias, CHAMPION) if _drop_alias_on(client, name, a, set(blocked))]
+        note = f"removed {' and '.join(dropped)} from v{incumbent} (every version blocked)" if dropped else ""
+        return PromotionRow(pattern, name, data_source, None, None, newest_v, _fmt(_vaf(newest)), incumbent,
+                            "blocked", blocked, note)
     champ_v = str(champion.version)
     changed |= _set_alias(client, name, champ_alias, champ_v)
     changed |= _set_alias(client, name, CHAMPION, champ_v)
