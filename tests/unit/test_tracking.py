@@ -394,3 +394,25 @@ def test_a_hand_edited_run_record_of_the_wrong_shape_is_a_data_error(tmp_path):
             runs.RunRecord.read(path)
     path.write_text('{"enabled": true, "run_id": "abc", "extra": 1}')
     assert runs.RunRecord.read(path).run_id == "abc"  # unknown keys (newer records) are ignored
+
+
+def test_evaluate_checks_every_run_record_before_writing_or_logging(store, tmp_path, capsys):
+    """A stale models/<pattern>/mlflow_run.json (its run is not in the store): the evaluate stage stops with
+    one error before any pattern is evaluated, so no metrics/plots/estimates look finished."""
+    from libeamsnet.cli import command_main
+    from libeamsnet.cli.common import run
+
+    windows = write_windows(tmp_path / "windows")
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"tracking": {"enabled": True, "uri": store}}))
+    for p in ("missing-1-2", "missing-2-4"):
+        (tmp_path / "models" / p).mkdir(parents=True)
+        (tmp_path / "models" / p / "model.ckpt").write_bytes(b"x")
+        runs.RunRecord(enabled=True, run_id="0" * 32, tracking_uri=store, experiment="libeamsnet",
+                       pattern=p).write(tmp_path / "models" / p / "mlflow_run.json")
+    out = tmp_path / "out"
+    rc = run(command_main("evaluate"), ["--params", str(params), "--pattern", "missing-1-2", "--pattern", "missing-2-4",
+                                        "--windows", str(windows), "--models", str(tmp_path / "models"),
+                                        "--out", str(out / "m"), "--plots", str(out / "p"), "--estimates", str(out / "e")])
+    assert rc == 2 and "run 00000000000000000000000000000000 is not in" in capsys.readouterr().err
+    assert not out.exists()

@@ -56,6 +56,8 @@ def main(argv=None):
     from ..models.inference import check_windows_gravity
 
     results, trackers = {}, {}  # trackers: one MLflow store opened for all the patterns
+    for name in names:  # every pattern's run checked first: a stale record stops it before any output or log
+        publish.evaluation_run(Path(a.models) / name / publish.RUN_FILE, a.params, a.overrides, trackers, quiet=True)
     for name in names:
         model_path = Path(a.models) / name / "model.ckpt"
         model = load_model(model_path, expected_pattern=name)

@@ -256,20 +256,20 @@ def _evaluation_tracker(record: RunRecord, cfg, trackers: dict | None) -> Tracke
     return trackers[key]
 
 
-def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],
-                         model, params_path: str | os.PathLike = "params.yaml",
-                         overrides: list[str] | None = None, trackers: dict | None = None) -> dict | None:
-    """For stage ``evaluate@<pattern>``: log into the run named by ``models/<pattern>/mlflow_run.json``.
-    Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training).
-    ``trackers``: a dict the caller keeps across patterns, so that each store is opened once."""
+def evaluation_run(record_path: str | os.PathLike, params_path: str | os.PathLike = "params.yaml",
+                   overrides: list[str] | None = None, trackers: dict | None = None, quiet: bool = False):
+    """(tracker, record, params) of the run an evaluation logs into, checked to exist; None when tracking
+    is off (in params.yaml or at training). The evaluate stage asks it of every pattern before it
+    evaluates any, so a stale record stops it before an output is written or a run logged."""
+    say = (lambda _msg: None) if quiet else print
     params = read_params(params_path, overrides)
     cfg = load_config(params)
     if not cfg.enabled:  # no run record needed when nothing is logged
-        print("mlflow: tracking disabled (tracking.enabled: false); nothing logged")
+        say("mlflow: tracking disabled (tracking.enabled: false); nothing logged")
         return None
     record = RunRecord.read(record_path)
     if not record.enabled:
-        print(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
+        say(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
         return None
     tracker = _evaluation_tracker(record, cfg, trackers)
     try:
@@ -278,6 +278,19 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
         raise TrackingError(f"{record_path}: run {record.run_id} is not in {redact(tracker.uri)} ({type(e).__name__}); "
                             f"retrain to log a new run (dvc repro -f train@{record.pattern}) or set "
                             "tracking.enabled=false") from None
+    return tracker, record, params
+
+
+def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],
+                         model, params_path: str | os.PathLike = "params.yaml",
+                         overrides: list[str] | None = None, trackers: dict | None = None) -> dict | None:
+    """For stage ``evaluate@<pattern>``: log into the run named by ``models/<pattern>/mlflow_run.json``.
+    Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training).
+    ``trackers``: a dict the caller keeps across patterns, so that each store is opened once."""
+    target = evaluation_run(record_path, params_path, overrides, trackers)
+    if target is None:
+        return None
+    tracker, record, params = target
     if metrics.get("pattern") not in (None, record.pattern):
         raise DataError(record_path, "pattern", f"the run record is for {record.pattern}, the metrics for "
                                                 f"{metrics.get('pattern')} (stale models/ folder? rerun dvc repro)")
