@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -258,6 +259,13 @@ def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_p
     params.write_text(yaml.safe_dump({"patterns": [p, "missing-2-3"], "download": {"source": "simulated"}}))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     args = ["promote", "--params", str(params), "--models", str(tmp_path / "models"), "--out", str(tmp_path / "promotion.json")]
+    # the configured store (here the default) is not the one the run records were logged into: refused,
+    # nothing promoted or written, no store created at the records' path or the configured one
+    with pytest.raises(SystemExit) as e:
+        sys.exit(cli.main(args))
+    assert e.value.code == 2 and not (tmp_path / "promotion.json").exists()
+    params.write_text(yaml.safe_dump({"patterns": [p, "missing-2-3"], "download": {"source": "simulated"},
+                                      "tracking": {"uri": t.uri}}))
     assert cli.main(args) == 0  # = `libeamsnet promote ...`
     out = json.loads((tmp_path / "promotion.json").read_text())
     assert out["patterns"][p]["champion_version"] == 1 and out["patterns"][p]["action"] == "first champion"

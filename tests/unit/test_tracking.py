@@ -416,3 +416,9 @@ def test_evaluate_checks_every_run_record_before_writing_or_logging(store, tmp_p
                                         "--out", str(out / "m"), "--plots", str(out / "p"), "--estimates", str(out / "e")])
     assert rc == 2 and "run 00000000000000000000000000000000 is not in" in capsys.readouterr().err
     assert not out.exists()
+    gone = f"sqlite:///{tmp_path / 'elsewhere' / 'mlflow.db'}"  # a record of a store that is not there: not created
+    runs.RunRecord(enabled=True, run_id="0" * 32, tracking_uri=gone, experiment="libeamsnet",
+                   pattern="missing-1-2").write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
+    rc = run(command_main("evaluate"), ["--params", str(params), "--pattern", "missing-1-2", "--windows", str(windows),
+                                        "--models", str(tmp_path / "models"), "--out", str(out / "m")])
+    assert rc == 2 and "its run's store" in capsys.readouterr().err and not (tmp_path / "elsewhere").exists()

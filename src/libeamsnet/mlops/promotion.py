@@ -10,7 +10,8 @@ from pathlib import Path
 from ..io import write_json
 from . import registry
 from .runs import RUN_FILE, RunRecord, Tracker
-from .store import TrackingConfig, with_retry
+from ..uris import redact
+from .store import TrackingConfig, TrackingError, resolve_uri, with_retry
 
 
 def _records(models_dir: Path, patterns: list[str]) -> list[RunRecord]:
@@ -23,6 +24,19 @@ def _records(models_dir: Path, patterns: list[str]) -> list[RunRecord]:
             if rec.enabled and rec.run_id:
                 out.append(rec)
     return out
+
+
+def promotion_store(cfg: TrackingConfig, records: list[RunRecord], models_dir: Path) -> str:
+    """The store to promote in: the configured one ($MLFLOW_TRACKING_URI, tracking.uri, the default), which
+    must be the one the run records were logged into (a models/ folder of another checkout or store would
+    otherwise have promote write there, or create an empty store at its path)."""
+    uri = resolve_uri(cfg)
+    logged = sorted({r.tracking_uri for r in records if r.tracking_uri} - {uri})
+    if logged:
+        raise TrackingError(f"{models_dir}: the models' run records were logged into {redact(logged[0])}, but the "
+                            f"configured store is {redact(uri)}: promote in the store they were evaluated in (set "
+                            "MLFLOW_TRACKING_URI or tracking.uri to it), or retrain into this one (dvc repro -f train)")
+    return uri
 
 
 def close_parents(tracker: Tracker, records: list[RunRecord], table: str, summary: dict) -> list[str]:
@@ -54,7 +68,7 @@ def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, mo
         print("promote: tracking disabled (tracking.enabled: false); nothing promoted")
         return summary
     records = _records(models_dir, patterns)
-    uri = next((r.tracking_uri for r in records if r.tracking_uri), None)
+    uri = promotion_store(cfg, records, models_dir)
     tracker = Tracker.open(cfg, uri=uri)
     try:
         rows = registry.promote(patterns, data_source, tracker.client, split=split, cfg=guard)

@@ -26,7 +26,7 @@ from ..config import flatten, read_params
 from ..errors import DataError
 from . import flavor, registry
 from .runs import RUN_FILE, TAG_DATA_HASH, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
-from ..uris import redact
+from ..uris import redact, sqlite_path
 from .store import TrackingConfig, TrackingError, load_config, resolve_uri, store_lock, with_retry
 
 METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_",
@@ -271,6 +271,11 @@ def evaluation_run(record_path: str | os.PathLike, params_path: str | os.PathLik
     if not record.enabled:
         say(f"mlflow: tracking disabled when the model was trained ({record_path}); nothing logged")
         return None
+    db = sqlite_path(record.tracking_uri) if record.tracking_uri else None
+    if db is not None and not db.is_file():  # opening it would create an empty store there
+        raise TrackingError(f"{record_path}: its run's store {redact(record.tracking_uri)} does not exist (a models/ "
+                            f"folder of another checkout?): retrain to log a new run (dvc repro -f train@{record.pattern}) "
+                            "or set tracking.enabled=false")
     tracker = _evaluation_tracker(record, cfg, trackers)
     try:
         with_retry(tracker.client.get_run, record.run_id)
