@@ -476,7 +476,7 @@ def test_fast_dropout_statistics():
 
 # --- the entry point ------------------------------------------------------------------------------
 
-def test_pipeline_cli(windows, tmp_path, capsys):
+def test_pipeline_cli(windows, tmp_path, capsys, monkeypatch):
     from libeamsnet.cli import command_main
     from libeamsnet.cli.common import run as cli_run
     params = tmp_path / "params.yaml"
@@ -507,6 +507,14 @@ def test_pipeline_cli(windows, tmp_path, capsys):
     rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.lr=0", "--windows", str(windows),
              "--out", str(out))
     assert rc == 2 and "lr: must be a positive number" in capsys.readouterr().err
+    # a typo in --windows, or a tracking store that is down: refused before the trained networks are removed
+    rc = run("--pattern", PATTERN, "--params", str(params), "--windows", str(tmp_path / "nope"), "--out", str(out))
+    assert rc == 2 and "nope/train.npz: file: does not exist" in capsys.readouterr().err
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9/")  # (the test session's own store is set there)
+    rc = run("--pattern", PATTERN, "--params", str(params), "--windows", str(windows), "--out", str(out),
+             "--set", "tracking.enabled=true")
+    assert rc == 2 and "not reachable" in capsys.readouterr().err
+    assert (out / PATTERN / "model.ckpt").is_file() and (out / "missing-1-2-3" / "model.ckpt").is_file()
 
 
 def test_a_log_gets_one_line_per_epoch_and_no_bar_or_lightning_notes(windows, tmp_path, capfd, caplog):

@@ -108,6 +108,9 @@ def main(argv=None):
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
     ctx, final = _context(a, Path(a.windows), Path(a.models), load_vehicle(a.raw))  # ctx.models: held out
+    from ..mlops.side_runs import check_side_store
+
+    check_side_store(read_params(a.params, a.overrides), "outage")  # a dead server: before the work and the files
     out, t0 = Path(a.out), time.perf_counter()
     summary, health = {}, {}
 

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from ..config import read_params
+from ..errors import DataError
 from ..io import write_json
 from ..models.config import load_model_config, load_train_config
 from ..patterns import PATTERN_NAMES
@@ -48,14 +49,18 @@ def main(argv=None):
     from ..models.training import TrainOutputs, train_patterns, with_windows_gravity
 
     model_cfg = with_windows_gravity(model_cfg, a.windows)  # logged as trained (window.gravity: remove)
+    for split in ("train", "val"):  # checked before the old outputs go (a typo in --windows must not cost them)
+        if not (Path(a.windows) / f"{split}.npz").is_file():
+            raise DataError(Path(a.windows) / f"{split}.npz", "file", "does not exist (run the window stage first: dvc repro)")
     out = TrainOutputs.in_root(a.out, patterns)
-    if not train_cfg.resume:  # the folder is the stage's: no network of an earlier pattern list may linger in it
-        import shutil
-
-        for name in (*PATTERN_NAMES, "stack"):
-            shutil.rmtree(Path(a.out) / name, ignore_errors=True)
-    # The tracking store is checked (a dead server fails here, before any training step).
+    # The tracking store is checked (a dead server fails here, before any training step and before the
+    # old outputs are removed).
     with publish.training_runs(patterns, model_cfg, train_cfg, a.params, overrides, out.model_dirs, a.windows) as runs:
+        if not train_cfg.resume:  # the folder is the stage's: no network of an earlier pattern list may linger in it
+            import shutil
+
+            for name in (*PATTERN_NAMES, "stack"):
+                shutil.rmtree(Path(a.out) / name, ignore_errors=True)
         metrics = train_patterns(patterns, model_cfg, train_cfg, a.windows, out, callbacks=runs.callbacks)
         runs.log_results(metrics)
     if a.metrics:

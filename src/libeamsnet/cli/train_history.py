@@ -55,8 +55,11 @@ def main(argv=None):
     check_error_model(beam_error_model(a.beams), synth, str(Path(a.beams) / ERROR_MODEL_FILE))
     tilt = synth.tilt_deg
     vehicle = load_vehicle(a.raw)
+    from ..mlops.side_runs import check_side_store
     from ..models.history import draw, geometry, save_history  # lazy: torch once the inputs are known
     from ..models.history_stack import fit_histories
+
+    check_side_store(read_params(a.params, a.overrides), "history")  # a dead server: before training and writing
 
     geo = geometry(vehicle, tilt)
     window = load_section("window", a.params, a.overrides)

@@ -29,6 +29,14 @@ class SideRuns:
         return run
 
 
+def check_side_store(params: dict, suffix: str) -> None:
+    """The store the stage will log into, reached now (a server that is down fails before the work and
+    before any output is written, not after); nothing when tracking is off."""
+    cfg = load_config(params)
+    if cfg.enabled:
+        Tracker.open(cfg.__class__(enabled=True, uri=cfg.uri, experiment=f"{cfg.experiment}-{suffix}"))
+
+
 @contextlib.contextmanager
 def side_runs(params: dict, suffix: str, data_dir: str | os.PathLike) -> Iterator[SideRuns | None]:
     """The parent run (None, printed, when tracking is off); FINISHED after the block, FAILED if it raises."""

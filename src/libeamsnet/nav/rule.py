@@ -122,4 +122,13 @@ def load_rule(path: str | os.PathLike) -> Rule:
             u = s.get("until_s")
             if u is not None and not (isinstance(u, (int, float)) and not isinstance(u, bool) and u > 0):
                 raise DataError(path, f"rule.{pattern}.until_s", f"expected seconds > 0 or null, got {u!r}")
+            rmse = s.get("rmse", {})  # the validation RMS shown by --explain: {method: m/s}
+            if not (isinstance(rmse, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                   for v in rmse.values())):
+                raise DataError(path, f"rule.{pattern}.rmse", f"expected a mapping method -> m/s, got {rmse!r}")
+        ends = [s.get("until_s") for s in steps]
+        bounded = [u for u in ends if u is not None]
+        if None in ends[:-1] or any(b >= c for b, c in zip(bounded, bounded[1:])):  # a step no outage would reach
+            raise DataError(path, f"rule.{pattern}.until_s", f"must increase from step to step, null only in the "
+                                                             f"last, got {ends}")
     return Rule(d["rule"], default, str(d.get("chosen_on", "")))

@@ -243,3 +243,29 @@ def test_the_history_stage_refuses_beams_made_with_another_tilt(tmp_path):
         stage.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(tmp_path / "raw"), "--beams", str(beams),
                     "--out", str(tmp_path / "h"), "--metrics", str(tmp_path / "m.json")])
     assert not (tmp_path / "h").exists() and not (tmp_path / "m.json").exists()
+
+
+def test_the_history_and_outage_stages_reach_the_store_before_any_work(tmp_path, monkeypatch):
+    """A tracking server that is down: both stages stop before training / benchmarking and write nothing
+    (they used to write complete-looking outputs, then fail when logging)."""
+    import json
+
+    import pytest
+
+    from libeamsnet.cli import outage, train_history
+    from libeamsnet.mlops.store import TrackingError
+
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
+               "gravity_mps2": 9.81, "earth_rate": True}
+    (raw / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
+    (tmp_path / "params.yaml").write_text("patterns: [missing-2-4]\n")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9/")  # a server that is down
+    base = ["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--beams", str(tmp_path / "beams")]
+    with pytest.raises(TrackingError, match="not reachable"):
+        train_history.main(base + ["--out", str(tmp_path / "h"), "--metrics", str(tmp_path / "h.json")])
+    monkeypatch.setattr(outage, "_context", lambda *args: (None, None))  # the inputs, loaded first, are not the point
+    with pytest.raises(TrackingError, match="not reachable"):
+        outage.main(base + ["--out", str(tmp_path / "o")])
+    assert not any((tmp_path / n).exists() for n in ("h", "h.json", "o"))

@@ -138,7 +138,13 @@ def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
     with pytest.raises(DataError, match="no auto rule"):
         load_rule(tmp_path / "absent.json")
     for change, words in (({"missing-2-4x": bad["rule"].pop("missing-2-4")}, "rule.missing-2-4x: not a beam pattern"),
-                          ({"missing-2-4": [{"until_s": True, "method": "ekf"}]}, r"rule.missing-2-4.until_s: .* got True")):
+                          ({"missing-2-4": [{"until_s": True, "method": "ekf"}]}, r"rule.missing-2-4.until_s: .* got True"),
+                          ({"missing-2-4": [{"until_s": 30, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
+                           r"rule.missing-2-4.until_s: must increase .* got \[30, 5\]"),
+                          ({"missing-2-4": [{"until_s": None, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
+                           "null only in the last"),
+                          ({"missing-2-4": [{"until_s": 5, "method": "ekf", "rmse": ["ekf"]}]},
+                           "rule.missing-2-4.rmse: expected a mapping")):
         (tmp_path / "bad2.json").write_text(json.dumps({**bad, "rule": {**bad["rule"], **change}}))
         with pytest.raises(DataError, match=words):  # a misspelt pattern, a boolean for seconds
             load_rule(tmp_path / "bad2.json")
