@@ -69,6 +69,7 @@ stages:
       - src/libeamsnet/data/__init__.py
       - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/data/windowing.py
+      - src/libeamsnet/data/windows.py
       - src/libeamsnet/errors.py
       - src/libeamsnet/io.py
       - src/libeamsnet/patterns.py

@@ -3,31 +3,18 @@
 Writes <out>.csv, <out>.md, <out>_bars.csv (DVC bar chart: x=test_vaf / test_rmse_pct, y=variant) and
 <out>_bars.png. With --params, only the patterns listed in params.yaml are summarised (a folder may
 still hold metrics of a pattern that was dropped from the list); a metrics.json file given by name
-stands for its pattern (its folder's name, as in metrics/eval/<pattern>/), before the folders.
+stands for its pattern (its ``pattern`` field, else its folder: metrics/eval/<pattern>/), before the folders.
 Usage: libeamsnet summarize [--params params.yaml] [--metrics metrics/eval | metrics/eval/missing-2-4/metrics.json ...]
        [--out metrics/summary] [--no-png]
 """
 
 import argparse
-import json
 from pathlib import Path
 
 from ..config import read_params
 from ..errors import DataError
 from .common import selected_patterns
-from ..evaluation.summary import write_summary
-
-
-def _pattern_of(path: Path) -> str:
-    """The pattern of a metrics.json file: its ``pattern`` field, else its folder (as the summary reads it)."""
-    try:
-        m = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(path, "file", "does not exist") from None
-    except (OSError, ValueError) as e:
-        raise DataError(path, "file", f"is not valid JSON ({e})") from None
-    name = m.get("pattern") if isinstance(m, dict) else None
-    return name if isinstance(name, str) else path.parent.name
+from ..evaluation.summary import read_metrics, write_summary
 
 
 def main(argv=None):
@@ -44,7 +31,7 @@ def main(argv=None):
         folders = [Path(m) for m in a.metrics if Path(m).is_dir()]
         given: dict[str, Path] = {}  # metrics.json files named on the command line, by their pattern
         for f in (Path(m) for m in a.metrics if not Path(m).is_dir()):
-            given.setdefault(_pattern_of(f), f)
+            given.setdefault(read_metrics(f)["pattern"], f)
         inputs = []
         for name in patterns:
             found = [given[name]] if name in given else [

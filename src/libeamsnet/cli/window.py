@@ -14,10 +14,10 @@ from pathlib import Path
 from .common import base_parser
 from ..config import load_section
 from ..errors import DataError
-from ..io import load_json, load_npz, save_npz, write_json
+from ..io import load_npz, save_npz, write_json
 from ..data.rawdata import SPLITS, load_split, load_vehicle
 from ..data.windowing import make_windows, norm_stats, removed_gravity, split_summary
-from ..physics.beams import ERROR_MODEL_FILE
+from ..data.windows import beam_error_model
 
 
 def main(argv=None):
@@ -50,8 +50,8 @@ def main(argv=None):
         save_npz(Path(a.out) / f"{name}.npz", **w)
     # input_gravity: what the networks trained on these windows record (model.input_gravity);
     # beam_error_model: the beams' tilt and error model, which evaluate checks its synthesize section against
-    record = Path(a.beams) / ERROR_MODEL_FILE
-    beam_model = {"beam_error_model": load_json(record)} if record.is_file() else {}
-    write_json(Path(a.out) / "norm.json", {**norm_stats(windows["train"]), "input_gravity": removed_gravity(cfg), **beam_model})
+    beam_model = beam_error_model(a.beams)  # None for beams synthesized before the record was kept
+    write_json(Path(a.out) / "norm.json", {**norm_stats(windows["train"]), "input_gravity": removed_gravity(cfg),
+                                           **({"beam_error_model": beam_model} if beam_model else {})})
     write_json(a.summary, summary)
 

@@ -63,7 +63,8 @@ from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
-from .prediction import FLAGS, MAX_BEAM_MPS, OUTPUT_COLUMNS, PATHS, Prediction, check_output_path, out_of_range
+from .prediction import MAX_BEAM_MPS  # noqa: F401 - re-exported: docs/usage.md names predict.MAX_BEAM_MPS
+from .prediction import FLAGS, OUTPUT_COLUMNS, PATHS, Prediction, check_output_path, out_of_range
 from .recording import Recording, read_recording, recording_from_split, save_recording, write_recording_csv
 
 # the user-facing names of `from libeamsnet.deploy import predict`
@@ -281,7 +282,7 @@ def predict_recording(rec: Recording, models=None, opts: PredictOptions | None =
     rec.validate(opts.window.rate_hz, opts.window.max_jitter)
     w = _Work.start(rec, beam_matrix(opts.synth.tilt_deg))
     n_beams = w.present.sum(axis=1)
-    bad_beam = (w.present & out_of_range(rec.beams)).any(axis=1)
+    bad_beam = out_of_range(rec.beams).any(axis=1)  # present (not NaN) and not finite or too large
     w.flag[n_beams == 0] = "no_beams"
     w.flag[bad_beam] = "beam_out_of_range"
     ok = (n_beams > 0) & ~bad_beam

@@ -58,17 +58,26 @@ def find_metrics(paths) -> list[Path]:
     return found
 
 
+def read_metrics(p: Path) -> dict:
+    """One metrics JSON, its ``pattern`` set: the field where there is one, else its folder's name
+    (metrics/eval/<pattern>/metrics.json)."""
+    try:
+        m = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise DataError(p, "file", "does not exist") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(p, "file", f"is not valid JSON ({e})") from e
+    if not isinstance(m, dict):
+        raise DataError(p, "file", "is not a metrics mapping of evaluation.py")
+    m["pattern"] = m.get("pattern") if isinstance(m.get("pattern"), str) else p.parent.name
+    return m
+
+
 def load_metrics(paths) -> list[dict]:
     """Read and check every metrics JSON; sorted in the order of patterns.PATTERN_NAMES."""
     out, seen = [], {}
     for p in find_metrics(paths):
-        try:
-            m = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise DataError(p, "file", f"is not valid JSON ({e})") from e
-        if not isinstance(m, dict):
-            raise DataError(p, "file", "is not a metrics mapping of evaluation.py")
-        m["pattern"] = m.get("pattern") if isinstance(m.get("pattern"), str) else p.parent.name
+        m = read_metrics(p)
         if m["pattern"] not in PATTERN_NAMES:  # metrics/eval/<pattern>/metrics.json
             raise DataError(p, "pattern", f"the folder {p.parent.name!r} is not a pattern (expected one of {PATTERN_NAMES})")
         if "test" not in m or not isinstance(m["test"], dict):
