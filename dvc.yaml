@@ -103,6 +103,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/publish.py
       - src/libeamsnet/mlops/registry.py
       - src/libeamsnet/mlops/runs.py
@@ -114,10 +115,12 @@ stages:
       - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/components/optimizers.py
       - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/fit_steps.py
       - src/libeamsnet/models/health.py
       - src/libeamsnet/models/lit_stack.py
       - src/libeamsnet/models/membership.py
       - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/resume.py
       - src/libeamsnet/models/ridge_init.py
       - src/libeamsnet/models/schedule.py
       - src/libeamsnet/models/stack.py
@@ -161,14 +164,15 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/publish.py
       - src/libeamsnet/mlops/registry.py
       - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
-      - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
@@ -251,6 +255,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/promotion.py
+      - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/registry.py
       - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/store.py
@@ -288,13 +293,14 @@ stages:
       - src/libeamsnet/mlops/side_runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
-      - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/models/history.py
+      - src/libeamsnet/models/history_fit.py
       - src/libeamsnet/models/history_stack.py
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
@@ -336,7 +342,6 @@ stages:
       - src/libeamsnet/cli/outage.py
       - src/libeamsnet/config.py
       - src/libeamsnet/data/__init__.py
-      - src/libeamsnet/data/datamodule.py
       - src/libeamsnet/data/rawdata.py
       - src/libeamsnet/data/windowing.py
       - src/libeamsnet/data/windows.py
@@ -351,6 +356,7 @@ stages:
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
       - src/libeamsnet/mlops/outage_runs.py
+      - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/registry.py
       - src/libeamsnet/mlops/runs.py
       - src/libeamsnet/mlops/segment_flavor.py
@@ -358,10 +364,9 @@ stages:
       - src/libeamsnet/mlops/side_runs.py
       - src/libeamsnet/mlops/store.py
       - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
-      - src/libeamsnet/models/checkpoint.py
-      - src/libeamsnet/models/components/numerics.py
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/dead_reckoning.py
       - src/libeamsnet/models/history.py

@@ -36,9 +36,13 @@ def pitch_by_run(root: Path, limit: float) -> tuple[dict, dict]:
             k = d["dvl_mission"] == run
             p = np.rad2deg(d["dvl_attitude"][k, 1])
             series[int(run)] = (d["dvl_time"][k], p)
-            stats[int(run)] = {"split": split, "min_deg": round(float(p.min()), 1), "max_deg": round(float(p.max()), 1),
-                               f"frac_above_+{limit:g}": round(float((p > limit).mean()), 3),
-                               f"frac_below_-{limit:g}": round(float((p < -limit).mean()), 3)}
+            stats[int(run)] = {
+                "split": split,
+                "min_deg": round(float(p.min()), 1),
+                "max_deg": round(float(p.max()), 1),
+                f"frac_above_+{limit:g}": round(float((p > limit).mean()), 3),
+                f"frac_below_-{limit:g}": round(float((p < -limit).mean()), 3),
+            }
     return stats, series
 
 
@@ -52,16 +56,22 @@ def forward_force(root: Path) -> dict:
     for s in ("val", "test"):
         for run in np.unique(w[s]["mission"]):
             f = fx[s][w[s]["mission"] == run]
-            out[f"run{run}"] = {"frac_outside": round(float(((f < lo) | (f > hi)).mean()), 3),
-                                "min_mps2": round(float(f.min()), 2), "max_mps2": round(float(f.max()), 2)}
+            out[f"run{run}"] = {
+                "frac_outside": round(float(((f < lo) | (f > hi)).mean()), 3),
+                "min_mps2": round(float(f.min()), 2),
+                "max_mps2": round(float(f.max()), 2),
+            }
     return out
 
 
 def ratios(e: dict, k: np.ndarray) -> dict:
     s = e["speed_ref"][k]
     model = rmse(e["speed_model"][k], s)
-    return {"n": int(k.sum()), "over_mmse": round(model / rmse(e["speed_mmse"][k], s), 3),
-            "gap": round(rmse(e["speed_imu_ablation"][k], s) / model, 2)}
+    return {
+        "n": int(k.sum()),
+        "over_mmse": round(model / rmse(e["speed_mmse"][k], s), 3),
+        "gap": round(rmse(e["speed_imu_ablation"][k], s) / model, 2),
+    }
 
 
 def main(argv=None) -> None:

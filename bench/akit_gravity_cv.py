@@ -40,29 +40,71 @@ def stage(name: str, sets: list[str], *args: str) -> None:
 def fold(k: int, url: str, work: Path) -> dict:
     d = work / f"val{k}"
     train = [r for r in RUNS if r != k]
-    sets = ["download.source=akit", f"download.akit.base_url={url}", f"download.akit.train={train}",
-            f"download.akit.val=[{k}]", f"download.cache_dir={work / 'cache'}", "download.progress=false",
-            "tracking.enabled=false", "train.progress_bar=false", "evaluate.splits=[val]", "evaluate.plot_split=val"]
+    sets = [
+        "download.source=akit",
+        f"download.akit.base_url={url}",
+        f"download.akit.train={train}",
+        f"download.akit.val=[{k}]",
+        f"download.cache_dir={work / 'cache'}",
+        "download.progress=false",
+        "tracking.enabled=false",
+        "train.progress_bar=false",
+        "evaluate.splits=[val]",
+        "evaluate.plot_split=val",
+    ]
     stage("download", sets, "--out", str(d / "raw"))
     stage("synthesize", sets, "--raw", str(d / "raw"), "--out", str(d / "beams"))
     out = {}
     for g in ("keep", "remove"):
         o, s = d / g, sets + [f"window.gravity={g}"]
-        stage("window", s, "--raw", str(d / "raw"), "--beams", str(d / "beams"), "--out", str(o / "windows"),
-              "--summary", str(o / "window_summary.json"))
-        stage("train", s, "--windows", str(o / "windows"), "--out", str(o / "models"), "--metrics", str(o / "train.json"))
-        stage("evaluate", s, "--windows", str(o / "windows"), "--models", str(o / "models"), "--out", str(o / "eval"),
-              "--plots", str(o / "plots"), "--estimates", str(o / "est"))
+        stage(
+            "window",
+            s,
+            "--raw",
+            str(d / "raw"),
+            "--beams",
+            str(d / "beams"),
+            "--out",
+            str(o / "windows"),
+            "--summary",
+            str(o / "window_summary.json"),
+        )
+        stage(
+            "train", s, "--windows", str(o / "windows"), "--out", str(o / "models"), "--metrics", str(o / "train.json")
+        )
+        stage(
+            "evaluate",
+            s,
+            "--windows",
+            str(o / "windows"),
+            "--models",
+            str(o / "models"),
+            "--out",
+            str(o / "eval"),
+            "--plots",
+            str(o / "plots"),
+            "--estimates",
+            str(o / "est"),
+        )
         rows = {}
         for p in SIX + OTHERS:
             m = json.loads((o / "eval" / p / "metrics.json").read_text())["val"]
-            rows[p] = {"rmse": round(m["model"]["rmse"], 4), "x_mmse": round(m["model"]["rmse"] / m["mmse"]["rmse"], 3),
-                       "gap": round(m["imu_ablation_gap"], 3)}
-        out[g] = {"patterns": rows, "six_mean_x_mmse": round(statistics.mean(rows[p]["x_mmse"] for p in SIX), 3),
-                  "others_mean_x_mmse": round(statistics.mean(rows[p]["x_mmse"] for p in OTHERS), 3),
-                  "six_le_0.85_mmse": sum(rows[p]["x_mmse"] <= 0.85 for p in SIX)}
-        print(f"val run {k} {g}: six {out[g]['six_mean_x_mmse']} x MMSE ({out[g]['six_le_0.85_mmse']}/6 <= 0.85), "
-              f"others {out[g]['others_mean_x_mmse']}", flush=True)
+            rows[p] = {
+                "rmse": round(m["model"]["rmse"], 4),
+                "x_mmse": round(m["model"]["rmse"] / m["mmse"]["rmse"], 3),
+                "gap": round(m["imu_ablation_gap"], 3),
+            }
+        out[g] = {
+            "patterns": rows,
+            "six_mean_x_mmse": round(statistics.mean(rows[p]["x_mmse"] for p in SIX), 3),
+            "others_mean_x_mmse": round(statistics.mean(rows[p]["x_mmse"] for p in OTHERS), 3),
+            "six_le_0.85_mmse": sum(rows[p]["x_mmse"] <= 0.85 for p in SIX),
+        }
+        print(
+            f"val run {k} {g}: six {out[g]['six_mean_x_mmse']} x MMSE ({out[g]['six_le_0.85_mmse']}/6 <= 0.85), "
+            f"others {out[g]['others_mean_x_mmse']}",
+            flush=True,
+        )
     out["remove_lower_six"] = out["remove"]["six_mean_x_mmse"] < out["keep"]["six_mean_x_mmse"]
     out["remove_lower_others"] = out["remove"]["others_mean_x_mmse"] < out["keep"]["others_mean_x_mmse"]
     return out
@@ -75,18 +117,36 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default="bench/results/akit/gravity_run_cv.json")
     a = ap.parse_args(argv)
     folds = {f"val_run_{k}": fold(k, a.url, Path(a.work)) for k in RUNS}
-    summary = {g: {"six_mean_x_mmse": [f[g]["six_mean_x_mmse"] for f in folds.values()],
-                   "others_mean_x_mmse": [f[g]["others_mean_x_mmse"] for f in folds.values()],
-                   "six_le_0.85_mmse": [f[g]["six_le_0.85_mmse"] for f in folds.values()]} for g in ("keep", "remove")}
-    summary["per_pattern"] = {p: {"keep_median_x_mmse": statistics.median(f["keep"]["patterns"][p]["x_mmse"] for f in folds.values()),
-                                  "remove_median_x_mmse": statistics.median(f["remove"]["patterns"][p]["x_mmse"] for f in folds.values()),
-                                  "remove_lower_folds": sum(f["remove"]["patterns"][p]["x_mmse"] < f["keep"]["patterns"][p]["x_mmse"]
-                                                            for f in folds.values())} for p in SIX + OTHERS}
+    summary = {
+        g: {
+            "six_mean_x_mmse": [f[g]["six_mean_x_mmse"] for f in folds.values()],
+            "others_mean_x_mmse": [f[g]["others_mean_x_mmse"] for f in folds.values()],
+            "six_le_0.85_mmse": [f[g]["six_le_0.85_mmse"] for f in folds.values()],
+        }
+        for g in ("keep", "remove")
+    }
+    summary["per_pattern"] = {
+        p: {
+            "keep_median_x_mmse": statistics.median(f["keep"]["patterns"][p]["x_mmse"] for f in folds.values()),
+            "remove_median_x_mmse": statistics.median(f["remove"]["patterns"][p]["x_mmse"] for f in folds.values()),
+            "remove_lower_folds": sum(
+                f["remove"]["patterns"][p]["x_mmse"] < f["keep"]["patterns"][p]["x_mmse"] for f in folds.values()
+            ),
+        }
+        for p in SIX + OTHERS
+    }
     summary["remove_lower_six_folds"] = sum(f["remove_lower_six"] for f in folds.values())
     summary["remove_lower_others_folds"] = sum(f["remove_lower_others"] for f in folds.values())
-    write_json(a.out, {"command": "python bench/akit_gravity_cv.py", "recipe": "default, seed 0",
-                       "splits": "train: runs 1-7 less the validation run; val: that run; runs 8-9 not scored",
-                       "summary": summary, "folds": folds})
+    write_json(
+        a.out,
+        {
+            "command": "python bench/akit_gravity_cv.py",
+            "recipe": "default, seed 0",
+            "splits": "train: runs 1-7 less the validation run; val: that run; runs 8-9 not scored",
+            "summary": summary,
+            "folds": folds,
+        },
+    )
     print(json.dumps(summary))
     print(f"-> {a.out}")
 

@@ -47,8 +47,12 @@ def gbm(d, pattern, X) -> list:
     y = d["train"]["beams_meas"][:, pattern.missing_idx]
     out = []
     for lr, leaf in GBM:
-        ms = [HistGradientBoostingRegressor(learning_rate=lr, max_iter=300, min_samples_leaf=leaf, early_stopping=False,
-                                            random_state=0).fit(X["train"], y[:, k]) for k in range(y.shape[1])]
+        ms = [
+            HistGradientBoostingRegressor(
+                learning_rate=lr, max_iter=300, min_samples_leaf=leaf, early_stopping=False, random_state=0
+            ).fit(X["train"], y[:, k])
+            for k in range(y.shape[1])
+        ]
         out.append(([lr, leaf], lambda s, ms=ms: np.stack([m.predict(X[s]) for m in ms], 1)))
     return out
 
@@ -60,8 +64,11 @@ def mlp(d, pattern, X, scaling: str) -> list:
     if scaling == "winsorised":  # clipped to the training split's 1 % / 99 % quantiles, then standardised
         lo, hi = np.quantile(X["train"], [0.01, 0.99], axis=0)
         X = {s: np.clip(x, lo, hi) for s, x in X.items()}
-    sc = (QuantileTransformer(n_quantiles=200, output_distribution="normal", random_state=0) if scaling == "quantile"
-          else StandardScaler()).fit(X["train"])
+    sc = (
+        QuantileTransformer(n_quantiles=200, output_distribution="normal", random_state=0)
+        if scaling == "quantile"
+        else StandardScaler()
+    ).fit(X["train"])
     xs = {s: sc.transform(x) for s, x in X.items()}
     y = d["train"]["beams_meas"][:, pattern.missing_idx]
     out = []
@@ -84,14 +91,16 @@ def main(argv=None) -> None:
         p = get_pattern(name)
         k = len(p.available_idx)
         full = {s: design(p, d[s]) for s in d}
-        short = {s: x[:, :k + 12] for s, x in full.items()}  # beams, channel means, channel stds
+        short = {s: x[:, : k + 12] for s, x in full.items()}  # beams, channel means, channel stds
         ref = fit_ridge_reference(p, d["train"], d["val"], H)
-        r = {"linear": round(speed_metrics(d["test"]["v"], ref.velocity(d["test"], H))["rmse"], 4),
-             "gbm": best_of(d, p, H, gbm(d, p, full)),
-             "gbm_means_stds": best_of(d, p, H, gbm(d, p, {s: x[:, k:] for s, x in short.items()})),
-             "mlp_standardised": best_of(d, p, H, mlp(d, p, short, "standard")),
-             "mlp_winsorised": best_of(d, p, H, mlp(d, p, short, "winsorised")),
-             "mlp_quantile": best_of(d, p, H, mlp(d, p, short, "quantile"))}
+        r = {
+            "linear": round(speed_metrics(d["test"]["v"], ref.velocity(d["test"], H))["rmse"], 4),
+            "gbm": best_of(d, p, H, gbm(d, p, full)),
+            "gbm_means_stds": best_of(d, p, H, gbm(d, p, {s: x[:, k:] for s, x in short.items()})),
+            "mlp_standardised": best_of(d, p, H, mlp(d, p, short, "standard")),
+            "mlp_winsorised": best_of(d, p, H, mlp(d, p, short, "winsorised")),
+            "mlp_quantile": best_of(d, p, H, mlp(d, p, short, "quantile")),
+        }
         result["patterns"][name] = r
         print(name, {m: (v if isinstance(v, float) else v["test"]) for m, v in r.items()}, flush=True)
     write_json(a.out, result)

@@ -92,32 +92,62 @@ def main() -> None:
     ap.add_argument("--windows", default="data/windows")
     ap.add_argument("--params", default="params.yaml", help="the window length, the beam tilt and the recipe")
     ap.add_argument("--work", default="/tmp/coverage", help="where the two window sets and their runs go")
-    ap.add_argument("--sets", default="base,plus,val67,val67_refit", help="which window sets to train (the others "
-                    "are kept from --out)")
+    ap.add_argument(
+        "--sets",
+        default="base,plus,val67,val67_refit",
+        help="which window sets to train (the others are kept from --out)",
+    )
     ap.add_argument("--out", default=str(ROOT / "bench/results/coverage_split.json"))
     a = ap.parse_args()
     src, work = Path(a.windows), Path(a.work)
     length = load_section("window", a.params).length
     train, val = (load_windows(src / f"{s}.npz", length, KEYS) for s in ("train", "val"))
-    result = {"command": " ".join(["python", "bench/coverage_split.py", *sys.argv[1:]]),
-              "ridge_probe": ridge_probe(train, val, load_section("synthesize", a.params).tilt_deg), "sets": {}}
+    result = {
+        "command": " ".join(["python", "bench/coverage_split.py", *sys.argv[1:]]),
+        "ridge_probe": ridge_probe(train, val, load_section("synthesize", a.params).tilt_deg),
+        "sets": {},
+    }
     old = json.loads(Path(a.out).read_text()) if Path(a.out).is_file() else {}
     result["sets"] = old.get("sets", {})
     stop_6, stop_67 = subset(val, [EARLY_STOP]), subset(val, [EARLY_STOP, ADDED])
-    plain = ["--set", "train.refit_skip=false"]  # the default recipe refits since 2026-12-23: these sets measure without
-    sets = {"base": (train, stop_6, plain), "plus": (joined(train, subset(val, [ADDED])), stop_6, plain),
-            "val67": (train, stop_67, plain), "val67_refit": (train, stop_67, ["--set", "train.refit_skip=true"])}
+    plain = [
+        "--set",
+        "train.refit_skip=false",
+    ]  # the default recipe refits since 2026-12-23: these sets measure without
+    sets = {
+        "base": (train, stop_6, plain),
+        "plus": (joined(train, subset(val, [ADDED])), stop_6, plain),
+        "val67": (train, stop_67, plain),
+        "val67_refit": (train, stop_67, ["--set", "train.refit_skip=true"]),
+    }
     for name in a.sets.split(","):
         tr, stop, extra = sets[name]
         folder = work / name
         write_set(folder, {"train": tr, "val": stop, "test": subset(val, [EVAL])}, src / "norm.json")
         out = work / f"{name}.json"
-        subprocess.run([sys.executable, "bench/seed_spread.py", "--windows", str(folder), "--params",
-                        str(Path(a.params).resolve()), "--out", str(out), *extra],
-                       cwd=ROOT, check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "bench/seed_spread.py",
+                "--windows",
+                str(folder),
+                "--params",
+                str(Path(a.params).resolve()),
+                "--out",
+                str(out),
+                *extra,
+            ],
+            cwd=ROOT,
+            check=True,
+        )
         spread = json.loads(out.read_text())
-        result["sets"][name] = {"n_train": len(tr["v"]), "train_speed_mps": mean_speed(tr), "settings": extra[1::2],
-                                "per_seed": spread["per_seed"], "marks_per_seed": spread["marks_per_seed"]}
+        result["sets"][name] = {
+            "n_train": len(tr["v"]),
+            "train_speed_mps": mean_speed(tr),
+            "settings": extra[1::2],
+            "per_seed": spread["per_seed"],
+            "marks_per_seed": spread["marks_per_seed"],
+        }
         write_json(a.out, result)
     print(f"({a.out})")
 

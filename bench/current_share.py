@@ -42,8 +42,13 @@ def currents(cfg, part: str) -> tuple[np.ndarray, np.ndarray]:
     for i, s in enumerate(secs):
         rng = np.random.default_rng([cfg.seed, 1 if part == "test" else 0, i])
         plan = plan_mission(rng, s, day, cfg.motion, float(slow[i]))
-        waves = Waves.draw(rng, day.sea_state_hs_m * rng.uniform(0.7, 1.3), day.wave_period_s,
-                           g=cfg.earth.gravity_mps2, hull_length=cfg.sea.hull_length_m)
+        waves = Waves.draw(
+            rng,
+            day.sea_state_hs_m * rng.uniform(0.7, 1.3),
+            day.wave_period_s,
+            g=cfg.earth.gravity_mps2,
+            hull_length=cfg.sea.hull_length_m,
+        )
         trim = np.deg2rad(cfg.motion.trim_pitch_deg_per_mps2) if cfg.speed_cues else 0.0
         traj = fly(plan, s, rng, cfg, waves, trim_per_speed2=trim)
         k = slice(0, len(traj.t), 100)
@@ -72,8 +77,10 @@ def main(argv=None) -> None:
         rows = x["time"].astype(int)  # DVL sample n of a part is at n s
         mismatch = float(np.abs(v[rows] - x["v"]).max())
         if mismatch > 1e-5:
-            raise SystemExit(f"{a.windows}/{split}.npz: the re-flown velocity differs by {mismatch:.3g} m/s "
-                             "(other simulator params than the windows'?)")
+            raise SystemExit(
+                f"{a.windows}/{split}.npz: the re-flown velocity differs by {mismatch:.3g} m/s "
+                "(other simulator params than the windows'?)"
+            )
         out[split] = {}
         for name in PATTERNS:
             p = get_pattern(name)
@@ -84,9 +91,11 @@ def main(argv=None) -> None:
                 "beams": [i + 1 for i in p.missing_idx],
                 "error_rms": np.round(np.sqrt((err**2).mean(0)), 4).tolist(),
                 "current_rms": np.round(np.sqrt((proj**2).mean(0)), 4).tolist(),
-                "r2": [round(float(1 - np.var(err[:, k] + proj[:, k]) / np.var(err[:, k])), 3)
-                       for k in range(err.shape[1])],
-                "slope": [round(float(np.polyfit(proj[:, k], err[:, k], 1)[0]), 3) for k in range(err.shape[1])]}
+                "r2": [
+                    round(float(1 - np.var(err[:, k] + proj[:, k]) / np.var(err[:, k])), 3) for k in range(err.shape[1])
+                ],
+                "slope": [round(float(np.polyfit(proj[:, k], err[:, k], 1)[0]), 3) for k in range(err.shape[1])],
+            }
             print(split, name, out[split][name])
     write_json(a.out, {"command": "python bench/current_share.py", **out})
     print(f"-> {a.out}")

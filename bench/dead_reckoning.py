@@ -43,24 +43,43 @@ def main() -> None:
     errors = {}
     for mission in np.unique(raw.dvl_mission):
         imu_sel, dvl = raw.imu_mission == mission, np.flatnonzero(raw.dvl_mission == mission)
-        m = mission_history(raw.imu[imu_sel], raw.imu_time[imu_sel], raw.dvl_time[dvl], beams[dvl],
-                            raw.dvl_attitude[dvl], geo.H, geo.R, geo.lever, geo.gravity)
-        fixes = np.flatnonzero(np.isfinite(m.u[:, 0]) & (m.time - m.time[0] >= a.lead_s))[::a.every]
+        m = mission_history(
+            raw.imu[imu_sel],
+            raw.imu_time[imu_sel],
+            raw.dvl_time[dvl],
+            beams[dvl],
+            raw.dvl_attitude[dvl],
+            geo.H,
+            geo.R,
+            geo.lever,
+            geo.gravity,
+        )
+        fixes = np.flatnonzero(np.isfinite(m.u[:, 0]) & (m.time - m.time[0] >= a.lead_s))[:: a.every]
         for h in (float(x) for x in a.horizons.split(",")):
             q = np.searchsorted(m.time, m.time[fixes] + h)
             keep = q < len(m.time)
             f, q = fixes[keep], q[keep]
             body = extrapolate(m, f, q, a.lead_s)
-            for name, v_n in (("body_bias", body), ("ned_line", np.stack([ned_line(m, i, j, a.lead_s) for i, j in zip(f, q)]))):
+            for name, v_n in (
+                ("body_bias", body),
+                ("ned_line", np.stack([ned_line(m, i, j, a.lead_s) for i, j in zip(f, q)])),
+            ):
                 v = dvl_frame(m, q, v_n, geo.R, geo.lever)
                 truth = raw.dvl_v[dvl][q]
                 e = errors.setdefault(name, {}).setdefault(f"{h:g}", {"speed": [], "vector": []})
                 e["speed"] += (np.linalg.norm(v, axis=1) - np.linalg.norm(truth, axis=1)).tolist()
                 e["vector"] += np.linalg.norm(v - truth, axis=1).tolist()
-    out = {"command": "python bench/dead_reckoning.py " + f"--split {a.split} --every {a.every}",
-           "lead_s": a.lead_s, "rms_error_mps": {
-               name: {h: {k: round(float(np.sqrt(np.mean(np.square(x)))), 4) for k, x in e.items()} | {"n": len(e["speed"])}
-                      for h, e in by_h.items()} for name, by_h in errors.items()}}
+    out = {
+        "command": "python bench/dead_reckoning.py " + f"--split {a.split} --every {a.every}",
+        "lead_s": a.lead_s,
+        "rms_error_mps": {
+            name: {
+                h: {k: round(float(np.sqrt(np.mean(np.square(x)))), 4) for k, x in e.items()} | {"n": len(e["speed"])}
+                for h, e in by_h.items()
+            }
+            for name, by_h in errors.items()
+        },
+    }
     for name, by_h in out["rms_error_mps"].items():
         print(f"{name:10s} speed RMS error: " + "  ".join(f"{h} s {e['speed']:.3f}" for h, e in by_h.items()))
     write_json(Path(a.out), out)

@@ -25,11 +25,11 @@ import time
 import numba
 import numpy as np
 
-from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix, synthesize_beams
 from libeamsnet.io import write_json
 from libeamsnet.nav.config import FilterConfig, with_error_model, with_vehicle
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.patterns import ALL_PATTERNS
+from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix, synthesize_beams
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
 from libeamsnet.simulator.sensors import mounting_matrix
 
@@ -72,7 +72,7 @@ def outage_scenarios(beams: np.ndarray, rng: np.random.Generator) -> np.ndarray:
             gap = max(150, 4 * dur)
             for start in range(120, len(beams) - dur, gap):
                 s = start + int(rng.integers(0, gap - dur))
-                b[s:min(s + dur, len(b)), lost] = np.nan
+                b[s : min(s + dur, len(b)), lost] = np.nan
             out.append(b)
     return np.stack(out)
 
@@ -85,16 +85,21 @@ def timed(day: Day, beams: np.ndarray, repeats: int, cfg: FilterConfig | None = 
         run_filter(day.imu, day.t, day.dvl_time, beams, day.attitude, cfg)
         runs.append(time.perf_counter() - t0)
     med = statistics.median(runs)
-    return {"scenarios": int(beams.shape[0]), "median_s": med, "runs_s": runs,
-            "real_time_factor": SECONDS / med, "scenario_seconds_per_s": SECONDS * beams.shape[0] / med,
-            "ok": med < LIMIT_S}
+    return {
+        "scenarios": int(beams.shape[0]),
+        "median_s": med,
+        "runs_s": runs,
+        "real_time_factor": SECONDS / med,
+        "scenario_seconds_per_s": SECONDS * beams.shape[0] / med,
+        "ok": med < LIMIT_S,
+    }
 
 
 def fixed_outages(beams: np.ndarray, lost: list[int], dur: int) -> tuple[np.ndarray, list[int]]:
     """Outages of ``dur`` s, each after 120 s of full beams; returns the beams and the last outage pings."""
     b, ends = beams.copy(), []
     for s in range(120, len(beams) - dur, 120 + dur):
-        b[s:s + dur, lost] = np.nan
+        b[s : s + dur, lost] = np.nan
         ends.append(s + dur - 1)
     return b, ends
 
@@ -118,21 +123,35 @@ def consistency(r, day: Day, k: int, pings) -> list[float]:
 
 def accuracy(day: Day, attitude) -> dict:
     """Full beams vs LS-4, NIS, and outage-end speed errors (2+4 lost, all lost; 30 s and 120 s)."""
-    cases = [(name, lost, dur) for name, lost in (("beams_2_4_lost", [1, 3]), ("all_lost", [0, 1, 2, 3]))
-             for dur in (30, 120)]
+    cases = [
+        (name, lost, dur)
+        for name, lost in (("beams_2_4_lost", [1, 3]), ("all_lost", [0, 1, 2, 3]))
+        for dur in (30, 120)
+    ]
     built = [fixed_outages(day.beams, lost, dur) for _, lost, dur in cases]
     r = run_filter(day.imu, day.t, day.dvl_time, np.stack([day.beams] + [b for b, _ in built]), attitude, day.cfg)
-    ls = (day.beams - day.cfg.beam_bias) @ np.linalg.pinv(beam_matrix(day.cfg.tilt_deg)).T / (1 + day.cfg.beam_scale_factor)
-    res = {"attitude_source": r.attitude_source,
-           "full_speed_rmse_mps": rmse(speed_err(r.v_dvl[0, 10:], day.dvl[10:])),
-           "ls4_speed_rmse_mps": rmse(speed_err(ls[10:], day.dvl[10:])),
-           "full_mean_nis_per_beam": np.nanmean(r.nis[0, 1:], axis=0).tolist(),
-           "full_mean_z2_fwd_lat_up": consistency(r, day, 0, slice(10, None)), "outage_end_speed_error_mps": {}}
+    ls = (
+        (day.beams - day.cfg.beam_bias)
+        @ np.linalg.pinv(beam_matrix(day.cfg.tilt_deg)).T
+        / (1 + day.cfg.beam_scale_factor)
+    )
+    res = {
+        "attitude_source": r.attitude_source,
+        "full_speed_rmse_mps": rmse(speed_err(r.v_dvl[0, 10:], day.dvl[10:])),
+        "ls4_speed_rmse_mps": rmse(speed_err(ls[10:], day.dvl[10:])),
+        "full_mean_nis_per_beam": np.nanmean(r.nis[0, 1:], axis=0).tolist(),
+        "full_mean_z2_fwd_lat_up": consistency(r, day, 0, slice(10, None)),
+        "outage_end_speed_error_mps": {},
+    }
     for k, ((name, _, dur), (_, ends)) in enumerate(zip(cases, built), start=1):
         e = np.abs(speed_err(r.v_dvl[k, ends], day.dvl[ends]))
         res["outage_end_speed_error_mps"][f"{name}_{dur}s"] = {
-            "n": len(ends), "mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max()),
-            "mean_z2_fwd_lat_up": consistency(r, day, k, ends)}
+            "n": len(ends),
+            "mean": float(e.mean()),
+            "median": float(np.median(e)),
+            "max": float(e.max()),
+            "mean_z2_fwd_lat_up": consistency(r, day, k, ends),
+        }
     return res
 
 
@@ -145,10 +164,15 @@ def cov_step_check(day: Day) -> dict:
         t0 = time.perf_counter()
         res[step] = (run_filter(day.imu, day.t, day.dvl_time, beams, day.attitude, cfg), time.perf_counter() - t0)
     ref = res[0.01][0]
-    return {str(step): {"seconds_S2": sec, "max_abs_dv_mps": float(np.nanmax(np.abs(r.v_dvl - ref.v_dvl))),
-                        "max_rel_dstd": float(np.nanmax(np.abs(r.v_dvl_std / ref.v_dvl_std - 1))),
-                        "max_abs_dnis": float(np.nanmax(np.abs(r.nis - ref.nis)))}
-            for step, (r, sec) in res.items()}
+    return {
+        str(step): {
+            "seconds_S2": sec,
+            "max_abs_dv_mps": float(np.nanmax(np.abs(r.v_dvl - ref.v_dvl))),
+            "max_rel_dstd": float(np.nanmax(np.abs(r.v_dvl_std / ref.v_dvl_std - 1))),
+            "max_abs_dnis": float(np.nanmax(np.abs(r.nis - ref.nis))),
+        }
+        for step, (r, sec) in res.items()
+    }
 
 
 def pyins_run(day: Day) -> dict:
@@ -156,25 +180,52 @@ def pyins_run(day: Day) -> dict:
     import pandas as pd
     from pyins import filters, measurements, strapdown, util
 
-    imu = pd.DataFrame(np.hstack([day.imu[:, 3:], day.imu[:, :3]]), index=day.t, columns=util.GYRO_COLS + util.ACCEL_COLS)
-    v_dvl = (day.beams - day.cfg.beam_bias) @ np.linalg.pinv(beam_matrix(day.cfg.tilt_deg)).T / (1 + day.cfg.beam_scale_factor)
+    imu = pd.DataFrame(
+        np.hstack([day.imu[:, 3:], day.imu[:, :3]]), index=day.t, columns=util.GYRO_COLS + util.ACCEL_COLS
+    )
+    v_dvl = (
+        (day.beams - day.cfg.beam_bias)
+        @ np.linalg.pinv(beam_matrix(day.cfg.tilt_deg)).T
+        / (1 + day.cfg.beam_scale_factor)
+    )
     v_b = v_dvl @ mounting_matrix(day.cfg.dvl_mounting_yaw_deg).T
     meas = measurements.BodyVelocity(pd.DataFrame(v_b, index=day.dvl_time, columns=["VX", "VY", "VZ"]), 0.09)
     e = np.rad2deg(day.attitude[0])
-    pva = pd.Series({"lat": day.sim.earth.latitude_deg, "lon": 35.0, "alt": -10.0, "VN": 0.0, "VE": 0.0, "VD": 0.0,
-                     "roll": e[0], "pitch": e[1], "heading": e[2] % 360}, name=0.0)
+    pva = pd.Series(
+        {
+            "lat": day.sim.earth.latitude_deg,
+            "lon": 35.0,
+            "alt": -10.0,
+            "VN": 0.0,
+            "VE": 0.0,
+            "VD": 0.0,
+            "roll": e[0],
+            "pitch": e[1],
+            "heading": e[2] % 360,
+        },
+        name=0.0,
+    )
     t0 = time.perf_counter()
     inc = strapdown.compute_increments_from_imu(imu, "rate")
     filters.run_feedback_filter(pva, 1.0, 1.0, 0.1, 1.0, inc, measurements=[meas], time_step=0.1)
     sec = time.perf_counter() - t0
-    return {"what": "pyins 1.0.1 run_feedback_filter, 1 scenario, BodyVelocity (LS-4) at 1 Hz, time_step 0.1 s",
-            "seconds": sec, "real_time_factor": SECONDS / sec}
+    return {
+        "what": "pyins 1.0.1 run_feedback_filter, 1 scenario, BodyVelocity (LS-4) at 1 Hz, time_step 0.1 s",
+        "seconds": sec,
+        "real_time_factor": SECONDS / sec,
+    }
 
 
 def machine() -> dict:
-    return {"cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-            "numba_threads": numba.get_num_threads(), "numba": numba.__version__, "numpy": np.__version__,
-            "python": platform.python_version(), "load_average_1min_at_start": os.getloadavg()[0]}
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "numba_threads": numba.get_num_threads(),
+        "numba": numba.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "load_average_1min_at_start": os.getloadavg()[0],
+    }
 
 
 def main(argv=None) -> int:
@@ -187,9 +238,13 @@ def main(argv=None) -> int:
     day = make_day()
     scen = outage_scenarios(day.beams, np.random.default_rng(7))
     run_filter(day.imu, day.t, day.dvl_time, day.beams, day.attitude, day.cfg)  # warm-up: numba cache
-    result = {"what": f"nav.ekf.run_filter over the simulated {SECONDS}-s test mission (100 Hz IMU, 1 Hz DVL)",
-              "limit_s": LIMIT_S, "machine": mach, "S1": timed(day, day.beams[None], a.repeats),
-              "S56": timed(day, scen, a.repeats)}
+    result = {
+        "what": f"nav.ekf.run_filter over the simulated {SECONDS}-s test mission (100 Hz IMU, 1 Hz DVL)",
+        "limit_s": LIMIT_S,
+        "machine": mach,
+        "S1": timed(day, day.beams[None], a.repeats),
+        "S56": timed(day, scen, a.repeats),
+    }
     result["ok"] = result["S1"]["ok"] and result["S56"]["ok"]
     result["accuracy_channel"] = accuracy(day, day.attitude)
     result["accuracy_leveling"] = accuracy(day, None)

@@ -74,17 +74,27 @@ def main() -> None:
     a = ap.parse_args()
     windows = Path(a.windows)
     peak = gemm_gflop_s()
-    result = {"command": " ".join(["python", "bench/flop_bound.py", *sys.argv[1:]]), "threads": torch.get_num_threads(),
-              "gemm_gflop_s": round(peak, 1), "patterns": PATTERNS, "target_per_model": TARGET, "recipes": {}}
+    result = {
+        "command": " ".join(["python", "bench/flop_bound.py", *sys.argv[1:]]),
+        "threads": torch.get_num_threads(),
+        "gemm_gflop_s": round(peak, 1),
+        "patterns": PATTERNS,
+        "target_per_model": TARGET,
+        "recipes": {},
+    }
     for recipe in a.recipe or ["default", "paper"]:
         flop, params = flop_per_sample(recipe, windows)
         run = worker_plain(windows, recipe, BATCH, a.epochs)
         plain = run["n_train"] / statistics.median(run["train_s"][1:])
         needed = PATTERNS * TARGET * plain * flop / 1e9
         result["recipes"][recipe] = {
-            "parameters": params, "mflop_per_sample": round(flop / 1e6, 3),
-            "plain_loop_samples_per_s": round(plain, 1), "plain_loop_gflop_s": round(plain * flop / 1e9, 1),
-            "needed_gflop_s": round(needed, 1), "needed_over_gemm": round(needed / peak, 2)}
+            "parameters": params,
+            "mflop_per_sample": round(flop / 1e6, 3),
+            "plain_loop_samples_per_s": round(plain, 1),
+            "plain_loop_gflop_s": round(plain * flop / 1e9, 1),
+            "needed_gflop_s": round(needed, 1),
+            "needed_over_gemm": round(needed / peak, 2),
+        }
         print(recipe, result["recipes"][recipe], flush=True)
     write_json(a.out, result)
     print(f"GEMM {peak:.1f} GFLOP/s -> {a.out}")

@@ -30,24 +30,54 @@ from libeamsnet.mlops.store import TrackingConfig
 from libeamsnet.models.config import load_model_config, load_train_config
 
 REPO = Path(__file__).resolve().parents[1]
-FIXED = ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats", "skip", "pool",
-         "scheduler", "norm")
+FIXED = (
+    "dropout",
+    "batch_size",
+    "conv_filters",
+    "hidden",
+    "optimizer",
+    "normalize",
+    "stats",
+    "skip",
+    "pool",
+    "scheduler",
+    "norm",
+)
 
 
 def run(batch: int, a, tmp: Path, tag: str) -> dict:
     from libeamsnet.hpo.study import StudySetup, run_study
 
-    space = {**{k: None for k in FIXED}, "lr": {"low": 1e-4, "high": 1e-2, "log": True},
-             "weight_decay": {"low": 1e-6, "high": 1e-2, "log": True}}
-    cfg = build(OptunaConfig, {"trials": a.trials, "epochs": a.epochs, "batch_trials": batch, "pruner": "none",
-                               "storage": f"journal:{tmp / f'{tag}.log'}", "study_name": f"bench-{tag}", "plots": False,
-                               "best_params_out": str(tmp / f"best-{tag}.yaml"), "space": space}, "bench [optuna]")
+    space = {
+        **{k: None for k in FIXED},
+        "lr": {"low": 1e-4, "high": 1e-2, "log": True},
+        "weight_decay": {"low": 1e-6, "high": 1e-2, "log": True},
+    }
+    cfg = build(
+        OptunaConfig,
+        {
+            "trials": a.trials,
+            "epochs": a.epochs,
+            "batch_trials": batch,
+            "pruner": "none",
+            "storage": f"journal:{tmp / f'{tag}.log'}",
+            "study_name": f"bench-{tag}",
+            "plots": False,
+            "best_params_out": str(tmp / f"best-{tag}.yaml"),
+            "space": space,
+        },
+        "bench [optuna]",
+    )
     params = REPO / "params.yaml"
     # the default recipe warms up for 3 epochs: none here, so that trials of --epochs 3 are valid
-    setup = StudySetup(load_model_config(params, []), load_train_config(params, ["train.warmup_epochs=0"]),
-                       REPO / "data" / "windows",
-                       tilt_deg=load_section("synthesize", params, []).tilt_deg,
-                       tracking_cfg=TrackingConfig(enabled=False), trial_dir=tmp / "trials")
+    setup = StudySetup(
+        load_model_config(params, []),
+        load_train_config(params, ["train.warmup_epochs=0"]),
+        REPO / "data" / "windows",
+        tilt_deg=load_section("synthesize", params, []).tilt_deg,
+        tracking_cfg=TrackingConfig(enabled=False),
+        trial_dir=tmp / "trials",
+    )
     t0 = time.perf_counter()
     res = run_study(a.pattern, cfg, setup)
     wall = time.perf_counter() - t0
@@ -56,8 +86,13 @@ def run(batch: int, a, tmp: Path, tag: str) -> dict:
     from libeamsnet.hpo.storage import open_storage
 
     study = optuna.load_study(study_name=cfg.study_for(a.pattern), storage=open_storage(cfg.storage, "/"))
-    return {"seconds": wall, "trials_per_hour": 3600 * res.n_complete / wall, "n_complete": res.n_complete,
-            "best_value": res.best_value, "values": [t.value for t in study.trials]}
+    return {
+        "seconds": wall,
+        "trials_per_hour": 3600 * res.n_complete / wall,
+        "n_complete": res.n_complete,
+        "best_value": res.best_value,
+        "values": [t.value for t in study.trials],
+    }
 
 
 def main(argv=None):
@@ -84,14 +119,28 @@ def main(argv=None):
             rows["batched"].append(run(a.batch, a, Path(tmp), f"batch{r}"))
             print({k: round(v[-1]["trials_per_hour"], 1) for k, v in rows.items()}, flush=True)
     med = {k: float(np.median([x["trials_per_hour"] for x in v])) for k, v in rows.items()}
-    same = [abs(x - y) for r0, r1 in zip(rows["one_at_a_time"], rows["batched"])
-            for x, y in zip(r0["values"][:5], r1["values"][:5])]  # the random startup trials: the same samples
-    out = {"pattern": a.pattern, "max_abs_diff_startup_values": max(same), "trials": a.trials, "batch_trials": a.batch, "epochs": a.epochs, "rounds": a.rounds, "runs": rows,
-           "trials_per_hour": med, "ratio": med["batched"] / med["one_at_a_time"],
-           "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
+    same = [
+        abs(x - y)
+        for r0, r1 in zip(rows["one_at_a_time"], rows["batched"])
+        for x, y in zip(r0["values"][:5], r1["values"][:5])
+    ]  # the random startup trials: the same samples
+    out = {
+        "pattern": a.pattern,
+        "max_abs_diff_startup_values": max(same),
+        "trials": a.trials,
+        "batch_trials": a.batch,
+        "epochs": a.epochs,
+        "rounds": a.rounds,
+        "runs": rows,
+        "trials_per_hour": med,
+        "ratio": med["batched"] / med["one_at_a_time"],
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+    }
     write_json(a.out, out)
-    print(f"trials per hour: one at a time {med['one_at_a_time']:.0f}, batched {med['batched']:.0f} "
-          f"(x{out['ratio']:.2f}); the 5 random trials' values agree to {out['max_abs_diff_startup_values']:.2g} -> {a.out}")
+    print(
+        f"trials per hour: one at a time {med['one_at_a_time']:.0f}, batched {med['batched']:.0f} "
+        f"(x{out['ratio']:.2f}); the 5 random trials' values agree to {out['max_abs_diff_startup_values']:.2g} -> {a.out}"
+    )
 
 
 if __name__ == "__main__":

@@ -29,9 +29,14 @@ PATTERNS = ("missing-1-2", "missing-1-3", "missing-3-4")
 
 def main() -> None:
     p = base_parser(__doc__.splitlines()[0])
-    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("windows", "data/windows"),
-                          ("models", "models"), ("history", "history_models"),
-                          ("out", "bench/results/hybrid_day_shift.json")):
+    for name, default in (
+        ("raw", "data/raw"),
+        ("beams", "data/beams"),
+        ("windows", "data/windows"),
+        ("models", "models"),
+        ("history", "history_models"),
+        ("out", "bench/results/hybrid_day_shift.json"),
+    ):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args()
     cfg = load_section("outage", a.params, a.overrides)
@@ -49,10 +54,14 @@ def main() -> None:
         for pattern in PATTERNS:
             miss = get_pattern(pattern).missing_idx
             pred = network_beams(raw, beams, pings, pattern, ctx)
-            row = {"network_rmse": np.sqrt(np.nanmean((pred - beams[np.ix_(pings, miss)]) ** 2, axis=0)).round(4).tolist(),
-                   "validation_rmse": np.sqrt(ctx.pseudo_var[pattern]).round(4).tolist()}
+            row = {
+                "network_rmse": np.sqrt(np.nanmean((pred - beams[np.ix_(pings, miss)]) ** 2, axis=0)).round(4).tolist(),
+                "validation_rmse": np.sqrt(ctx.pseudo_var[pattern]).round(4).tolist(),
+            }
             for scale in (1.0, 10.0):
-                cell = hybrid_scenario(beams, outages, pattern, pred, scale * ctx.pseudo_var[pattern], ctx.pseudo_var[pattern])
+                cell = hybrid_scenario(
+                    beams, outages, pattern, pred, scale * ctx.pseudo_var[pattern], ctx.pseudo_var[pattern]
+                )
                 _, _, nis = run_hybrid(raw, [cell], ctx)
                 row[f"mean_nis_scale_{scale:g}"] = round(float(np.nanmean(nis[0][np.ix_(pings, miss)])), 3)
             out.setdefault(split, {})[pattern] = row

@@ -19,8 +19,10 @@ from libeamsnet.patterns import PATTERN_NAMES
 
 FORE_AFT = ("missing-2-4", "missing-1-2-4", "missing-2-3-4")  # no remaining beam sees the forward speed
 REAL_SIX = ("missing-1-3", "missing-2-4", "missing-1-2-3", "missing-1-2-4", "missing-1-3-4", "missing-2-3-4")
-HEADER = ("| Pattern | LiBeamsNet | Linear (ridge) | MMSE | IMU ablation | LS 4 beams | / linear | / MMSE | "
-          "ablation gap | dead last layer | best epoch |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+HEADER = (
+    "| Pattern | LiBeamsNet | Linear (ridge) | MMSE | IMU ablation | LS 4 beams | / linear | / MMSE | "
+    "ablation gap | dead last layer | best epoch |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+)
 TV = " / linear (train + val) |"  # the like-for-like column, inserted after "/ linear"
 
 
@@ -46,10 +48,19 @@ def row(pattern: str, test: dict, train: dict, real: bool, like_for_like: bool =
     lin, mmse, abl = test["linear"]["rmse"], test["mmse"]["rmse"], test["imu_ablation"]["rmse"]
     lim_lin, lim_mmse, lim_gap = limits(pattern, real)
     tv = [f"{m / test['linear_trainval']['rmse']:.3f}"] if like_for_like else []
-    cells = [f"{m:.4f}", f"{lin:.4f}", f"{mmse:.4f}", f"{abl:.4f}", f"{test['ls4']['rmse']:.4f}",
-             f"{m / lin:.3f} {mark(m / lin, lim_lin)}", *tv, f"{m / mmse:.3f} {mark(m / mmse, lim_mmse)}",
-             f"{abl / m:.2f} {mark(abl / m, lim_gap, below=False)}", dead(train.get("dead_fraction_last_layer")),
-             f"{train['best_epoch']} of {train['epochs_run']}"]
+    cells = [
+        f"{m:.4f}",
+        f"{lin:.4f}",
+        f"{mmse:.4f}",
+        f"{abl:.4f}",
+        f"{test['ls4']['rmse']:.4f}",
+        f"{m / lin:.3f} {mark(m / lin, lim_lin)}",
+        *tv,
+        f"{m / mmse:.3f} {mark(m / mmse, lim_mmse)}",
+        f"{abl / m:.2f} {mark(abl / m, lim_gap, below=False)}",
+        dead(train.get("dead_fraction_last_layer")),
+        f"{train['best_epoch']} of {train['epochs_run']}",
+    ]
     return f"| {pattern} | " + " | ".join(cells) + " |"
 
 

@@ -35,8 +35,8 @@ import numpy as np
 import torch
 
 from libeamsnet.deploy import export
-from libeamsnet.mlops import flavor
 from libeamsnet.io import write_json
+from libeamsnet.mlops import flavor
 from libeamsnet.models.config import ModelConfig
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
@@ -90,9 +90,14 @@ def latency_stats(ts: np.ndarray) -> dict:
     least disturbed stretch of a shared machine)."""
     ms = ts * 1e3
     flat = ms.reshape(-1)
-    return {"median_ms": float(np.median(flat)), "p10_ms": float(np.percentile(flat, 10)),
-            "p90_ms": float(np.percentile(flat, 90)), "min_ms": float(flat.min()),
-            "best_block_median_ms": float(np.median(ms, axis=1).min()), "runs": int(flat.size)}
+    return {
+        "median_ms": float(np.median(flat)),
+        "p10_ms": float(np.percentile(flat, 10)),
+        "p90_ms": float(np.percentile(flat, 90)),
+        "min_ms": float(flat.min()),
+        "best_block_median_ms": float(np.median(ms, axis=1).min()),
+        "runs": int(flat.size),
+    }
 
 
 def throughput_stats(ts: np.ndarray, batch: int) -> dict:
@@ -134,15 +139,18 @@ def main(argv=None) -> dict:
             many = interleaved(variants, xb, a.batch_runs, rounds=a.batch_runs // 3, warmup=3)
             for name in variants:
                 block[name] = {"batch1": latency_stats(one[name]), "batch": throughput_stats(many[name], a.batch)}
-                print(f"threads {threads} {name:19s} batch 1: {block[name]['batch1']['median_ms']:.4f} ms median "
-                      f"(p90 {block[name]['batch1']['p90_ms']:.4f}, best block "
-                      f"{block[name]['batch1']['best_block_median_ms']:.4f}); batch {a.batch}: "
-                      f"{block[name]['batch']['samples_per_s']:,.0f} samples/s", flush=True)
+                print(
+                    f"threads {threads} {name:19s} batch 1: {block[name]['batch1']['median_ms']:.4f} ms median "
+                    f"(p90 {block[name]['batch1']['p90_ms']:.4f}, best block "
+                    f"{block[name]['batch1']['best_block_median_ms']:.4f}); batch {a.batch}: "
+                    f"{block[name]['batch']['samples_per_s']:,.0f} samples/s",
+                    flush=True,
+                )
         results[f"threads_{threads}"] = block
     best = min(results[k]["exported"]["batch1"]["median_ms"] for k in results)
     out = {
         "what": "LiBeamsNet missing-2-4 (paper-size network, normalisation on) inference on the CPU: batch-1 latency "
-                "and batch throughput, eager vs exported TorchScript (libeamsnet.export)",
+        "and batch throughput, eager vs exported TorchScript (libeamsnet.export)",
         "target_batch1_ms": TARGET_MS,
         "exported_batch1_median_ms_best": best,
         "ok": bool(best < TARGET_MS),
@@ -157,7 +165,9 @@ def main(argv=None) -> dict:
         "note": "the development machine's 2 cores are shared with other jobs: medians, not means",
     }
     write_json(a.out, out)
-    print(f"exported batch-1 median {best:.4f} ms (target < {TARGET_MS} ms: {'ok' if out['ok'] else 'MISSED'}) -> {a.out}")
+    print(
+        f"exported batch-1 median {best:.4f} ms (target < {TARGET_MS} ms: {'ok' if out['ok'] else 'MISSED'}) -> {a.out}"
+    )
     return out
 
 

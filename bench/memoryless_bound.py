@@ -45,11 +45,17 @@ from current_share import currents
 
 from libeamsnet.config import load_section
 from libeamsnet.io import write_json
-from libeamsnet.patterns import get_pattern
 from libeamsnet.physics.beams import beam_matrix
 
-OBSERVABLE = ("missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-3-4", "missing-1-2-3",
-              "missing-1-3-4")  # #11's seven: the remaining beams see the forward speed
+OBSERVABLE = (
+    "missing-1-2",
+    "missing-1-3",
+    "missing-1-4",
+    "missing-2-3",
+    "missing-3-4",
+    "missing-1-2-3",
+    "missing-1-3-4",
+)  # #11's seven: the remaining beams see the forward speed
 
 
 def rmse(speed: np.ndarray, ref: np.ndarray) -> float:
@@ -65,16 +71,26 @@ def bounds(e: dict, cur: np.ndarray, H: np.ndarray, target: float) -> dict:
     unseen = (v - cur + cur.mean(0)) @ N.T  # exact, but for the current (its split mean instead)
     v_meas = e["beams_meas"][:, np.asarray(e["available"]) - 1] @ np.linalg.pinv(Ha).T  # = P v_meas
     err_net, cur_unseen = (e["v_model"] - v) @ N.T, (cur - cur.mean(0)) @ N.T
-    speed = {k: np.linalg.norm(x @ P.T + unseen, axis=1)
-             for k, x in (("oracle_net", e["v_model"]), ("oracle_ls4", e["v_ls4"]), ("current_only", v),
-                          ("oracle_meas", v_meas))}
+    speed = {
+        k: np.linalg.norm(x @ P.T + unseen, axis=1)
+        for k, x in (
+            ("oracle_net", e["v_model"]),
+            ("oracle_ls4", e["v_ls4"]),
+            ("current_only", v),
+            ("oracle_meas", v_meas),
+        )
+    }
     out = {k: round(rmse(x, s), 4) for k, x in speed.items()}
     err_rest = err_net + cur_unseen  # the network's unseen error without the current's part
-    ks = [k for k in np.arange(0, 101) / 100 if rmse(np.linalg.norm(v_meas + unseen + k * err_rest, axis=1), s) <= target]
+    ks = [
+        k for k in np.arange(0, 101) / 100 if rmse(np.linalg.norm(v_meas + unseen + k * err_rest, axis=1), s) <= target
+    ]
     out["max_noncurrent_error_fraction"] = float(max(ks)) if ks else None
     out["noncurrent_error_rms_net"] = round(float(np.sqrt((err_rest**2).sum(1).mean())), 4)
-    out.update(unseen_error_rms_net=round(float(np.sqrt((err_net**2).sum(1).mean())), 4),
-               unseen_current_rms=round(float(np.sqrt((cur_unseen**2).sum(1).mean())), 4))
+    out.update(
+        unseen_error_rms_net=round(float(np.sqrt((err_net**2).sum(1).mean())), 4),
+        unseen_current_rms=round(float(np.sqrt((cur_unseen**2).sum(1).mean())), 4),
+    )
     if round(N.trace()) == 1:  # one unseen direction n: the signed correlation along it is defined
         n = np.linalg.svd(N)[0][:, 0]
         out["corr_net_error_current"] = round(float(np.corrcoef(err_net @ n, cur_unseen @ n)[0, 1]), 3)
@@ -93,8 +109,11 @@ def speed_corrected(val: dict, test: dict) -> dict:
     out = {}
     for name, key in (("network", "v_model"), ("linear", "v_linear")):
         c = float(C_GRID[np.argmin([corrected_rmse(val, key, c) for c in C_GRID])])
-        out[name] = {"c_m2ps2": round(c, 4), "val": round(corrected_rmse(val, key, c), 4),
-                     "test": round(corrected_rmse(test, key, c), 4)}
+        out[name] = {
+            "c_m2ps2": round(c, 4),
+            "val": round(corrected_rmse(val, key, c), 4),
+            "test": round(corrected_rmse(test, key, c), 4),
+        }
     out["ratio_test"] = round(out["network"]["test"] / out["linear"]["test"], 3)
     return out
 
@@ -123,11 +142,17 @@ def main(argv=None) -> None:
             raise SystemExit(f"{path}: the re-flown velocity differs by {mismatch:.3g} m/s (other simulator params?)")
         metrics = json.loads((Path(a.metrics) / name / "metrics.json").read_text())
         m, mv = metrics["test"], metrics["val"]
-        row = {"network": round(m["model"]["rmse"], 4), "linear": round(m["linear"]["rmse"], 4),
-               "target_0.90x_linear": round(0.9 * m["linear"]["rmse"], 4), "ls4": round(m["ls4"]["rmse"], 4),
-               **bounds(e, cur_all[rows].astype(np.float64), H, 0.9 * m["linear"]["rmse"]),
-               "val_network": round(mv["model"]["rmse"], 4), "val_linear": round(mv["linear"]["rmse"], 4),
-               "val_target_0.90x_linear": round(0.9 * mv["linear"]["rmse"], 4), "val_ls4": round(mv["ls4"]["rmse"], 4)}
+        row = {
+            "network": round(m["model"]["rmse"], 4),
+            "linear": round(m["linear"]["rmse"], 4),
+            "target_0.90x_linear": round(0.9 * m["linear"]["rmse"], 4),
+            "ls4": round(m["ls4"]["rmse"], 4),
+            **bounds(e, cur_all[rows].astype(np.float64), H, 0.9 * m["linear"]["rmse"]),
+            "val_network": round(mv["model"]["rmse"], 4),
+            "val_linear": round(mv["linear"]["rmse"], 4),
+            "val_target_0.90x_linear": round(0.9 * mv["linear"]["rmse"], 4),
+            "val_ls4": round(mv["ls4"]["rmse"], 4),
+        }
         if a.val_estimates:
             vpath = Path(a.val_estimates) / f"{name}.npz"
             val = dict(np.load(vpath))

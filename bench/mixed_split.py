@@ -27,8 +27,12 @@ FRACTIONS = (0.65, 0.175)  # train, val; the rest is test
 def block_keys(parts: list[dict], block_s: float) -> np.ndarray:
     """One key per window: (source split, mission, time block). The source split is part of the key
     because a mission may be cut between two splits (its windows then come from both)."""
-    keys = [np.stack([np.full(len(p["time"]), i), p["mission"].astype(np.int64),
-                      (p["time"] // block_s).astype(np.int64)], axis=1) for i, p in enumerate(parts)]
+    keys = [
+        np.stack(
+            [np.full(len(p["time"]), i), p["mission"].astype(np.int64), (p["time"] // block_s).astype(np.int64)], axis=1
+        )
+        for i, p in enumerate(parts)
+    ]
     return np.concatenate(keys)
 
 

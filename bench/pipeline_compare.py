@@ -41,10 +41,14 @@ def cells(summary: dict, method: str):
 
 def outage_counts(s: dict) -> dict:
     hyb = [(r, s["ekf"][p][d]["rmse"]) for p, d, r in cells(s, "hybrid") if int(d) >= 30]
-    auto = [(r, min(s[m][p][d]["rmse"] for m in SINGLE if s.get(m, {}).get(p, {}).get(d, {}).get("rmse")))
-            for p, d, r in cells(s, "auto")]
-    return {"hybrid_le_ekf_30s_up": f"{sum(h <= e for h, e in hyb)} of {len(hyb)}",
-            "auto_within_5pct": f"{sum(a <= 1.05 * b for a, b in auto)} of {len(auto)}"}
+    auto = [
+        (r, min(s[m][p][d]["rmse"] for m in SINGLE if s.get(m, {}).get(p, {}).get(d, {}).get("rmse")))
+        for p, d, r in cells(s, "auto")
+    ]
+    return {
+        "hybrid_le_ekf_30s_up": f"{sum(h <= e for h, e in hyb)} of {len(hyb)}",
+        "auto_within_5pct": f"{sum(a <= 1.05 * b for a, b in auto)} of {len(auto)}",
+    }
 
 
 def main(argv=None) -> None:
@@ -63,20 +67,37 @@ def main(argv=None) -> None:
             if a.real:
                 ok = c["rmse"] <= 0.85 * c["mmse_rmse"] and gap if p in REAL_SIX else c["rmse"] <= c["mmse_rmse"]
             else:
-                ok = (c["rmse"] <= c["mmse_rmse"] if p in FORE_AFT else
-                      c["rmse"] <= 0.9 * c["linear_rmse"] and c["rmse"] <= 0.85 * c["mmse_rmse"] and gap)
-            evals[p] = {"base": round(m["rmse"], 4), "variant": round(c["rmse"], 4), "ratio": round(c["rmse"] / m["rmse"], 3),
-                        "variant_over_linear": round(c["rmse"] / c["linear_rmse"], 3),
-                        "variant_over_mmse": round(c["rmse"] / c["mmse_rmse"], 3), "variant_gap": round(c["imu_ablation_gap"], 2),
-                        "variant_meets_11": bool(ok)}
+                ok = (
+                    c["rmse"] <= c["mmse_rmse"]
+                    if p in FORE_AFT
+                    else c["rmse"] <= 0.9 * c["linear_rmse"] and c["rmse"] <= 0.85 * c["mmse_rmse"] and gap
+                )
+            evals[p] = {
+                "base": round(m["rmse"], 4),
+                "variant": round(c["rmse"], 4),
+                "ratio": round(c["rmse"] / m["rmse"], 3),
+                "variant_over_linear": round(c["rmse"] / c["linear_rmse"], 3),
+                "variant_over_mmse": round(c["rmse"] / c["mmse_rmse"], 3),
+                "variant_gap": round(c["imu_ablation_gap"], 2),
+                "variant_meets_11": bool(ok),
+            }
     sf, sc = load(a.base, "metrics/outage/summary.json"), load(a.variant, "metrics/outage/summary.json")
     outage = {}
     for method in ("ekf", "ins", "mmse", "libeamsnet", "hybrid", "history", "auto"):
         r = np.array([sc[method][p][d]["rmse"] / x for p, d, x in cells(sf, method)])
-        outage[method] = {"cells": len(r), "min": round(float(r.min()), 3), "median": round(float(np.median(r)), 3),
-                          "max": round(float(r.max()), 3)}
-    out = {"base": str(a.base), "variant": str(a.variant), "eval_test": evals, "outage_variant_over_base": outage,
-           "outage_counts": {"base": outage_counts(sf), "variant": outage_counts(sc)}}
+        outage[method] = {
+            "cells": len(r),
+            "min": round(float(r.min()), 3),
+            "median": round(float(np.median(r)), 3),
+            "max": round(float(r.max()), 3),
+        }
+    out = {
+        "base": str(a.base),
+        "variant": str(a.variant),
+        "eval_test": evals,
+        "outage_variant_over_base": outage,
+        "outage_counts": {"base": outage_counts(sf), "variant": outage_counts(sc)},
+    }
     print(json.dumps(out, indent=1))
     write_json(a.out, out)
 

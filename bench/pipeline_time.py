@@ -72,7 +72,7 @@ def worker_plain(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
         t = time.perf_counter()
         perm = torch.randperm(n)
         for i in range(0, n, batch):
-            idx = perm[i:i + batch]
+            idx = perm[i : i + batch]
             loss = torch.nn.functional.mse_loss(net(acc[idx], gyro[idx], x_beams[idx]), y[idx])
             opt.zero_grad()
             loss.backward()
@@ -139,14 +139,31 @@ def repro(recipe: str) -> dict:
             shutil.copy(repo / "metrics" / f, keep / f.replace("/", "_"))
         stages = [ln.split("'")[1] for ln in r.stdout.splitlines() if ln.startswith("Running stage")]
     first = next(iter(train.values()))
-    return {"repro_seconds": round(seconds, 1), "stages": stages, "n_train": first["n_train"],
-            "train_wall_s": first["wall_time_s"], "train_samples_per_s_per_model_pipeline": first["samples_per_s"],
-            "epochs_run": {p: m["epochs_run"] for p, m in train.items()}}
+    return {
+        "repro_seconds": round(seconds, 1),
+        "stages": stages,
+        "n_train": first["n_train"],
+        "train_wall_s": first["wall_time_s"],
+        "train_samples_per_s_per_model_pipeline": first["samples_per_s"],
+        "epochs_run": {p: m["epochs_run"] for p, m in train.items()},
+    }
 
 
 def run_worker(kind: str, windows: Path, recipe: str, batch: int, epochs: int) -> dict:
-    cmd = [sys.executable, __file__, "--worker", kind, "--windows", str(windows), "--recipe", recipe,
-           "--batch", str(batch), "--epochs", str(epochs)]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--worker",
+        kind,
+        "--windows",
+        str(windows),
+        "--recipe",
+        recipe,
+        "--batch",
+        str(batch),
+        "--epochs",
+        str(epochs),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         sys.exit(f"{kind} worker failed:\n{res.stderr[-3000:]}")
@@ -158,14 +175,22 @@ def throughput(windows: Path, recipe: str, batch: int, epochs: int, rounds: int)
     for r in range(rounds):
         for kind in runs:
             runs[kind].append(run_worker(kind, windows, recipe, batch, epochs))
-            print(f"{recipe} batch {batch} round {r + 1} {kind}: s/epoch "
-                  f"{[round(x, 2) for x in runs[kind][-1]['train_s']]}", flush=True)
+            print(
+                f"{recipe} batch {batch} round {r + 1} {kind}: s/epoch "
+                f"{[round(x, 2) for x in runs[kind][-1]['train_s']]}",
+                flush=True,
+            )
     n = runs["plain"][0]["n_train"]
     plain = n / statistics.median(x for res in runs["plain"] for x in res["train_s"][1:])
     stack = n / statistics.median(x for res in runs["stack"] for x in res["train_s"][1:])
-    return {"batch_size": batch, "plain_loop_samples_per_s": round(plain, 1),
-            "train_samples_per_s_per_model": round(stack, 1), "ratio": round(stack / plain, 3),
-            "patterns": runs["stack"][0]["patterns"], "runs": runs}
+    return {
+        "batch_size": batch,
+        "plain_loop_samples_per_s": round(plain, 1),
+        "train_samples_per_s_per_model": round(stack, 1),
+        "ratio": round(stack / plain, 3),
+        "patterns": runs["stack"][0]["patterns"],
+        "runs": runs,
+    }
 
 
 def measure(recipe: str, windows: Path, a) -> dict:
@@ -180,12 +205,17 @@ def measure(recipe: str, windows: Path, a) -> dict:
     batches = sorted({train_cfg.batch_size, 32})
     out["throughput"] = {str(b): throughput(windows, recipe, b, a.epochs, a.rounds) for b in batches}
     own, b32 = out["throughput"][str(train_cfg.batch_size)], out["throughput"]["32"]
-    out.update(plain_loop_samples_per_s=b32["plain_loop_samples_per_s"],
-               train_samples_per_s_per_model=b32["train_samples_per_s_per_model"], ratio=b32["ratio"])
+    out.update(
+        plain_loop_samples_per_s=b32["plain_loop_samples_per_s"],
+        train_samples_per_s_per_model=b32["train_samples_per_s_per_model"],
+        ratio=b32["ratio"],
+    )
     if "repro_seconds" in out:
         work = len(patterns) * train_cfg.epochs * out["n_train"]
         plain_s = work / own["plain_loop_samples_per_s"]
-        out.update(plain_loop_seconds_for_the_work=round(plain_s, 1), repro_ratio=round(out["repro_seconds"] / plain_s, 3))
+        out.update(
+            plain_loop_seconds_for_the_work=round(plain_s, 1), repro_ratio=round(out["repro_seconds"] / plain_s, 3)
+        )
     return out
 
 
@@ -210,22 +240,39 @@ def main() -> None:
     load0 = os.getloadavg()
     recipes = {r: measure(r, windows, a) for r in (a.recipe or ["default", "paper"])}
     first = next(iter(recipes.values()))
-    result = {"command": " ".join(["python", "bench/pipeline_time.py", *sys.argv[1:]]),
-              **{k: first.get(k) for k in ("repro_seconds", "train_samples_per_s_per_model",
-                                           "plain_loop_samples_per_s", "ratio", "repro_ratio")},
-              "recipes": recipes,
-              "host": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": load0,
-                       "loadavg_end": os.getloadavg(), "torch": __import__("torch").__version__,
-                       "machine": platform.processor() or platform.machine()}}
+    result = {
+        "command": " ".join(["python", "bench/pipeline_time.py", *sys.argv[1:]]),
+        **{
+            k: first.get(k)
+            for k in (
+                "repro_seconds",
+                "train_samples_per_s_per_model",
+                "plain_loop_samples_per_s",
+                "ratio",
+                "repro_ratio",
+            )
+        },
+        "recipes": recipes,
+        "host": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "loadavg_start": load0,
+            "loadavg_end": os.getloadavg(),
+            "torch": __import__("torch").__version__,
+            "machine": platform.processor() or platform.machine(),
+        },
+    }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2) + "\n")
     tmp.replace(out)
     for r, m in recipes.items():
-        print(f"{r}: repro {m.get('repro_seconds')} s, repro_ratio {m.get('repro_ratio')}; batch 32: stack "
-              f"{m['train_samples_per_s_per_model']} samples/s per model vs plain {m['plain_loop_samples_per_s']}"
-              f" -> {m['ratio']}x  ({out})")
+        print(
+            f"{r}: repro {m.get('repro_seconds')} s, repro_ratio {m.get('repro_ratio')}; batch 32: stack "
+            f"{m['train_samples_per_s_per_model']} samples/s per model vs plain {m['plain_loop_samples_per_s']}"
+            f" -> {m['ratio']}x  ({out})"
+        )
 
 
 if __name__ == "__main__":

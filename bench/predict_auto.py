@@ -42,7 +42,7 @@ def make(path: Path) -> tuple[np.ndarray, np.ndarray]:
     b, k, i = rec.beams.copy(), 70, 0
     while k < len(b) - 130:
         d = int(rng.choice([5, 10, 30, 60, 120]))
-        b[k:k + d, PATTERNS[i % len(PATTERNS)]] = np.nan
+        b[k : k + d, PATTERNS[i % len(PATTERNS)]] = np.nan
         k, i = k + d + 60 + int(rng.integers(0, 30)), i + 1
     rec.beams = b
     save_recording(rec, path)
@@ -59,25 +59,40 @@ def main(argv=None):
         rec = Path(tmp) / "recording.npz"
         truth, outage = make(rec)
         speed = np.linalg.norm(truth, axis=1)
-        result = {"pings": int(len(truth)), "outage_pings": int(outage.sum()), "rounds": a.rounds, "methods": {},
-                  "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-                  "load_avg_start": os.getloadavg()[0]}
+        result = {
+            "pings": int(len(truth)),
+            "outage_pings": int(outage.sum()),
+            "rounds": a.rounds,
+            "methods": {},
+            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+            "load_avg_start": os.getloadavg()[0],
+        }
         for method in METHODS:
             times = []
             for _ in range(a.rounds):
                 out = Path(tmp) / f"{method}.csv"
                 t0 = time.perf_counter()
-                subprocess.run([str(exe), "predict", "--input", str(rec), "--out", str(out), "--method", method],
-                               cwd=REPO, check=True, capture_output=True, text=True)
+                subprocess.run(
+                    [str(exe), "predict", "--input", str(rec), "--out", str(out), "--method", method],
+                    cwd=REPO,
+                    check=True,
+                    capture_output=True,
+                    text=True,
+                )
                 times.append(time.perf_counter() - t0)
             import pandas as pd
 
             err = pd.read_csv(out)["speed"].to_numpy() - speed
             result["methods"][method] = {
-                "seconds_median": float(np.median(times)), "seconds": times,
+                "seconds_median": float(np.median(times)),
+                "seconds": times,
                 "outage_rmse": float(np.sqrt(np.nanmean(err[outage] ** 2))),
-                "all_rmse": float(np.sqrt(np.nanmean(err**2))), "nan_rows": int(np.isnan(err).sum())}
-            print(f"{method:8s} {np.median(times):6.2f} s  outage speed RMSE {result['methods'][method]['outage_rmse']:.4f} m/s")
+                "all_rmse": float(np.sqrt(np.nanmean(err**2))),
+                "nan_rows": int(np.isnan(err).sum()),
+            }
+            print(
+                f"{method:8s} {np.median(times):6.2f} s  outage speed RMSE {result['methods'][method]['outage_rmse']:.4f} m/s"
+            )
     result["load_avg_end"] = os.getloadavg()[0]
     result["target_s"], result["ok"] = 30.0, result["methods"]["auto"]["seconds_median"] < 30.0
     write_json(a.out, result)

@@ -83,9 +83,13 @@ ROUND3 = {
 }
 # name -> (model changes, train changes) on top of the default recipe; None: the paper recipe as is
 EARLIER = {"lr": 2e-3, "warmup_epochs": 1.0}  # the train values both rounds' bases had
-VARIANTS = {**{k: ({"dropout": 0.1, **m}, {**EARLIER, **t}) for k, (m, t) in ROUND1.items()}, "paper": None,
-            **{k: (m, {**EARLIER, **t}) for k, (m, t) in ROUND2.items()}, "default": ({}, {}),
-            **ROUND3}
+VARIANTS = {
+    **{k: ({"dropout": 0.1, **m}, {**EARLIER, **t}) for k, (m, t) in ROUND1.items()},
+    "paper": None,
+    **{k: (m, {**EARLIER, **t}) for k, (m, t) in ROUND2.items()},
+    "default": ({}, {}),
+    **ROUND3,
+}
 
 
 def configs(name: str, epochs: int | None, seed: int | None = None) -> tuple[ModelConfig, TrainConfig]:
@@ -117,10 +121,12 @@ def score(windows: Path, folder: Path, patterns: list[str]) -> dict:
         pred = predict_missing(model, val["acc"], val["gyro"], val["beams_meas"][:, p.available_idx])
         abl = predict_missing(model, *imu_mean_windows(train), val["beams_meas"][:, p.available_idx])
         rmse = speed_metrics(v, model_velocity(H, p, beams, pred))["rmse"]
-        out[name] = {"rmse": rmse,
-                     "ablation_rmse": speed_metrics(v, model_velocity(H, p, beams, abl))["rmse"],
-                     "linear_rmse": speed_metrics(v, refs.linear.velocity(val, H))["rmse"],
-                     "mmse_rmse": speed_metrics(v, refs.mmse.predict(beams))["rmse"]}
+        out[name] = {
+            "rmse": rmse,
+            "ablation_rmse": speed_metrics(v, model_velocity(H, p, beams, abl))["rmse"],
+            "linear_rmse": speed_metrics(v, refs.linear.velocity(val, H))["rmse"],
+            "mmse_rmse": speed_metrics(v, refs.mmse.predict(beams))["rmse"],
+        }
         out[name]["ablation_gap"] = out[name]["ablation_rmse"] / rmse
     return out
 
@@ -143,8 +149,11 @@ def main() -> None:
             runs[t.seed] = run_variant(m, t, windows)
             val = runs[t.seed]["val"]
             ratio = np.mean([val[p]["rmse"] / val[p]["linear_rmse"] for p in val])
-            print(f"{name:18s} seed {t.seed} {runs[t.seed]['seconds']:6.0f} s  mean val RMSE / linear {ratio:.3f}  "
-                  + " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val), flush=True)
+            print(
+                f"{name:18s} seed {t.seed} {runs[t.seed]['seconds']:6.0f} s  mean val RMSE / linear {ratio:.3f}  "
+                + " ".join(f"{p[8:]}:{val[p]['rmse']:.3f}/{val[p]['linear_rmse']:.3f}" for p in val),
+                flush=True,
+            )
         entry = {"model": dataclasses.asdict(m), "train": dataclasses.asdict(t)}  # with --seeds: the last seed's
         if a.seeds:
             entry.update(seeds=runs, val=median_over_seeds([r["val"] for r in runs.values()]))
@@ -152,7 +161,8 @@ def main() -> None:
             entry.update(runs[t.seed])
         results["variants"][name] = entry
         results["command"] = "python bench/recipe_ablation.py " + " ".join(
-            f"--{k} {v}" for k, v in (("windows", a.windows), ("epochs", a.epochs), ("seeds", a.seeds)) if v)
+            f"--{k} {v}" for k, v in (("windows", a.windows), ("epochs", a.epochs), ("seeds", a.seeds)) if v
+        )
         write_json(a.out, results)
 
 
@@ -164,8 +174,9 @@ def run_variant(m: ModelConfig, t: TrainConfig, windows: Path) -> dict:
         seconds = time.perf_counter() - t0
         val = score(windows, Path(tmp), list(PATTERN_NAMES))
     for p in val:
-        val[p].update(dead_last=tm[p]["dead_fraction_last_layer"], best_epoch=tm[p]["best_epoch"],
-                      epochs_run=tm[p]["epochs_run"])
+        val[p].update(
+            dead_last=tm[p]["dead_fraction_last_layer"], best_epoch=tm[p]["best_epoch"], epochs_run=tm[p]["epochs_run"]
+        )
     return {"seconds": round(seconds, 1), "val": val}
 
 

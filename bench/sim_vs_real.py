@@ -26,6 +26,7 @@ AXES = [f"{s}_{a}" for s in ("acc", "gyro") for a in "xyz"]
 
 # ---------------------------------------------------------------- data
 
+
 def load_akit(shared: Path) -> list[dict]:
     """Per run: IMU windows (n, 100, 6) starting at each DVL time, and the forward DVL speed (n,)."""
     runs = []
@@ -57,10 +58,18 @@ def cruise(runs: list[dict]) -> list[dict]:
 
 # ---------------------------------------------------------------- statistics
 
+
 def speed_stats(x: np.ndarray) -> dict:
     p = np.percentile(x, [5, 25, 50, 75, 95])
-    return {"mean": float(x.mean()), "std": float(x.std()), "p5": p[0], "p25": p[1], "p50": p[2],
-            "p75": p[3], "p95": p[4]}
+    return {
+        "mean": float(x.mean()),
+        "std": float(x.std()),
+        "p5": p[0],
+        "p25": p[1],
+        "p50": p[2],
+        "p75": p[3],
+        "p95": p[4],
+    }
 
 
 def imu_stats(runs: list[dict]) -> dict:
@@ -95,11 +104,18 @@ def cv_r2(runs: list[dict], vibration_band: bool) -> dict:
     """Leave-one-mission-out ridge regression of the forward speed on per-window IMU features."""
     x = [features(r["win"], vibration_band) for r in runs]
     y = [r["fwd"] for r in runs]
-    pred = [ridge_fit_predict(np.concatenate(x[:i] + x[i + 1:]), np.concatenate(y[:i] + y[i + 1:]), x[i])
-            for i in range(len(runs))]
+    pred = [
+        ridge_fit_predict(np.concatenate(x[:i] + x[i + 1 :]), np.concatenate(y[:i] + y[i + 1 :]), x[i])
+        for i in range(len(runs))
+    ]
     yy, pp = np.concatenate(y), np.concatenate(pred)
-    return {"r2": r2(yy, pp), "rmse": float(np.sqrt(np.mean((yy - pp) ** 2))), "windows": int(len(yy)),
-            "missions": len(runs), "target_std": float(yy.std())}
+    return {
+        "r2": r2(yy, pp),
+        "rmse": float(np.sqrt(np.mean((yy - pp) ** 2))),
+        "windows": int(len(yy)),
+        "missions": len(runs),
+        "target_std": float(yy.std()),
+    }
 
 
 def cross_day_r2(train: list[dict], test: list[dict], vibration_band: bool) -> dict | None:
@@ -114,38 +130,64 @@ def cross_day_r2(train: list[dict], test: list[dict], vibration_band: bool) -> d
 
 # ---------------------------------------------------------------- report
 
+
 def fmt(x, nd=3):
     return "n/a" if x is None else f"{x:.{nd}f}"
 
 
 def markdown(res: dict) -> str:
     s = res["speed"]
-    lines = [f"# Simulator vs real data (`{res['command']}`)", "",
-             f"Simulation of the full-size dataset: {res['simulate_seconds']:.2f} s ({res['sim_config']['days']['train']['seconds']}"
-             f" + {res['sim_config']['days']['test']['seconds']} s of data).", "",
-             "## Speed [m/s] (BeamsNet V files vs simulated V; DVL frame, forward = (x - y)/sqrt 2)", "",
-             "| data | mean | std | p5 | p25 | p50 | p75 | p95 |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Simulator vs real data (`{res['command']}`)",
+        "",
+        f"Simulation of the full-size dataset: {res['simulate_seconds']:.2f} s ({res['sim_config']['days']['train']['seconds']}"
+        f" + {res['sim_config']['days']['test']['seconds']} s of data).",
+        "",
+        "## Speed [m/s] (BeamsNet V files vs simulated V; DVL frame, forward = (x - y)/sqrt 2)",
+        "",
+        "| data | mean | std | p5 | p25 | p50 | p75 | p95 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for key, d in s.items():
-        lines.append(f"| {key} | " + " | ".join(fmt(d[k], 2) for k in ("mean", "std", "p5", "p25", "p50", "p75", "p95")) + " |")
-    lines += ["", f"Validation quarter (last 25 % of TrainAndValidation) mean speed: real "
-                  f"{res['val_quarter_speed']['real']:.3f}, simulated {res['val_quarter_speed']['sim']:.3f}.", "",
-              "## IMU std per axis (A-KIT runs 1-9 vs simulated cruise windows, forward >= "
-              f"{CRUISE_MPS} m/s)", "", "| statistic | data | " + " | ".join(AXES) + " |",
-              "|---|---|" + "---|" * len(AXES)]
+        lines.append(
+            f"| {key} | " + " | ".join(fmt(d[k], 2) for k in ("mean", "std", "p5", "p25", "p50", "p75", "p95")) + " |"
+        )
+    lines += [
+        "",
+        f"Validation quarter (last 25 % of TrainAndValidation) mean speed: real "
+        f"{res['val_quarter_speed']['real']:.3f}, simulated {res['val_quarter_speed']['sim']:.3f}.",
+        "",
+        f"## IMU std per axis (A-KIT runs 1-9 vs simulated cruise windows, forward >= {CRUISE_MPS} m/s)",
+        "",
+        "| statistic | data | " + " | ".join(AXES) + " |",
+        "|---|---|" + "---|" * len(AXES),
+    ]
     for stat in ("within_window_std", "run_std"):
         for key in ("akit", "sim_cruise", "sim_all"):
             d = res["imu"][key][stat]
             lines.append(f"| {stat} | {key} | " + " | ".join(fmt(d[a], 4) for a in AXES) + " |")
-    lines += ["", "## Speed cue: leave-one-mission-out ridge R^2 of forward speed from per-window IMU features",
-              "", "features: per-axis mean and std of the 1 s window (12); `+vib`: plus the 18-32 Hz accelerometer rms (15)",
-              "", "| data | windows | missions | target std | R^2 | RMSE | R^2 +vib |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Speed cue: leave-one-mission-out ridge R^2 of forward speed from per-window IMU features",
+        "",
+        "features: per-axis mean and std of the 1 s window (12); `+vib`: plus the 18-32 Hz accelerometer rms (15)",
+        "",
+        "| data | windows | missions | target std | R^2 | RMSE | R^2 +vib |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for key, d in res["regression"].items():
         v = res["regression_vib"][key]
-        lines.append(f"| {key} | {d['windows']} | {d['missions']} | {d['target_std']:.3f} | {d['r2']:.3f} | "
-                     f"{d['rmse']:.3f} | {v['r2']:.3f} |")
+        lines.append(
+            f"| {key} | {d['windows']} | {d['missions']} | {d['target_std']:.3f} | {d['r2']:.3f} | "
+            f"{d['rmse']:.3f} | {v['r2']:.3f} |"
+        )
     cd = res["cross_day"]
-    lines += ["", f"Simulated train/validation day -> test day (cruise windows): R^2 {fmt(cd['plain'] and cd['plain']['r2'])}"
-                  f", +vib {fmt(cd['vib'] and cd['vib']['r2'])}.", ""]
+    lines += [
+        "",
+        f"Simulated train/validation day -> test day (cruise windows): R^2 {fmt(cd['plain'] and cd['plain']['r2'])}"
+        f", +vib {fmt(cd['vib'] and cd['vib']['r2'])}.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -154,13 +196,20 @@ def main():
     p.add_argument("--shared", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "sim_vs_real"))
-    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="simulator overrides (YAML values, dotted keys), e.g. speed_cues=false vibration.freq_hz=20")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="simulator overrides (YAML values, dotted keys), e.g. speed_cues=false vibration.freq_hz=20",
+    )
     a = p.parse_args()
     shared = Path(a.shared)
 
     import yaml
+
     from libeamsnet.config import build
+
     data: dict = {"seed": a.seed}
     for kv in a.set:  # dotted keys into the nested section, as `dvc exp run -S simulator.<key>=...`
         keys, value = kv.split("=", 1)[0].split("."), yaml.safe_load(kv.split("=", 1)[1])
@@ -186,8 +235,9 @@ def main():
 
     n_real, n_sim = real_v.shape[1], tv[1].shape[1]
     res = {
-        "command": "python bench/sim_vs_real.py" + (f" --seed {a.seed}" if a.seed else "")
-                   + (" --set " + " ".join(a.set) if a.set else ""),
+        "command": "python bench/sim_vs_real.py"
+        + (f" --seed {a.seed}" if a.seed else "")
+        + (" --set " + " ".join(a.set) if a.set else ""),
         "simulate_seconds": t_sim,
         "sim_config": dataclasses.asdict(cfg),
         "speed": {
@@ -207,15 +257,19 @@ def main():
             "sim test vertical, slow (|v| < 0.8)": speed_stats(te[1][2][speeds(te[1]) < 0.8]),
             "real A-KIT forward": speed_stats(np.concatenate([r["fwd"] for r in akit])),
         },
-        "val_quarter_speed": {"real": float(speeds(real_v)[-(n_real // 4):].mean()),
-                              "sim": float(speeds(tv[1])[-(n_sim // 4):].mean())},
+        "val_quarter_speed": {
+            "real": float(speeds(real_v)[-(n_real // 4) :].mean()),
+            "sim": float(speeds(tv[1])[-(n_sim // 4) :].mean()),
+        },
         "imu": {"akit": imu_stats(akit), "sim_cruise": imu_stats(cruise(sim_tv)), "sim_all": imu_stats(sim_tv)},
     }
     sets = {"real A-KIT (cruise)": akit, "sim train/val cruise": cruise(sim_tv), "sim train/val all": sim_tv}
     res["regression"] = {k: cv_r2(v, False) for k, v in sets.items()}
     res["regression_vib"] = {k: cv_r2(v, True) for k, v in sets.items()}
-    res["cross_day"] = {"plain": cross_day_r2(cruise(sim_tv), cruise(sim_te), False),
-                        "vib": cross_day_r2(cruise(sim_tv), cruise(sim_te), True)}
+    res["cross_day"] = {
+        "plain": cross_day_r2(cruise(sim_tv), cruise(sim_te), False),
+        "vib": cross_day_r2(cruise(sim_tv), cruise(sim_te), True),
+    }
     out = Path(a.out)
     write_json(out.with_suffix(".json"), res)
     md = markdown(res)

@@ -64,6 +64,7 @@ def steps(recipe: str, windows: Path, batch: int, rounds: int) -> dict:
             loss.backward()
             clip_per_network(list(stack.parameters()), 1.0)
             opt.step()
+
         return step
 
     fns = {"plain": plain, "vmap": stacked(stack.forward_vmap), "fused": stacked(stack.forward)}
@@ -77,9 +78,14 @@ def steps(recipe: str, windows: Path, batch: int, rounds: int) -> dict:
                 f()
             times[k].append((time.perf_counter() - t) * 10)  # ms per step
     ms = {k: round(statistics.median(v), 3) for k, v in times.items()}
-    return {"ms_per_step": ms, "rounds_ms": times, "networks": len(PAIRS), "batch": batch,
-            "fused_vs_vmap": round(ms["vmap"] / ms["fused"], 2),
-            "stack_work_per_s_vs_plain": round(len(PAIRS) * ms["plain"] / ms["fused"], 2)}
+    return {
+        "ms_per_step": ms,
+        "rounds_ms": times,
+        "networks": len(PAIRS),
+        "batch": batch,
+        "fused_vs_vmap": round(ms["vmap"] / ms["fused"], 2),
+        "stack_work_per_s_vs_plain": round(len(PAIRS) * ms["plain"] / ms["fused"], 2),
+    }
 
 
 def subnormal_adamw() -> dict:
@@ -110,11 +116,23 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--out", default=str(ROOT / "bench/results/stack_step.json"))
     a = ap.parse_args()
-    res = {"command": "python bench/stack_step.py", "threads": torch.get_num_threads(), "torch": torch.__version__,
-           **{r: steps(r, Path(a.windows), a.batch, a.rounds) for r in ("default", "paper")}, "adamw": subnormal_adamw()}
+    res = {
+        "command": "python bench/stack_step.py",
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        **{r: steps(r, Path(a.windows), a.batch, a.rounds) for r in ("default", "paper")},
+        "adamw": subnormal_adamw(),
+    }
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
     for r in ("default", "paper"):
-        print(r, res[r]["ms_per_step"], "fused/vmap", res[r]["fused_vs_vmap"], "work vs plain", res[r]["stack_work_per_s_vs_plain"])
+        print(
+            r,
+            res[r]["ms_per_step"],
+            "fused/vmap",
+            res[r]["fused_vs_vmap"],
+            "work vs plain",
+            res[r]["stack_work_per_s_vs_plain"],
+        )
     print("adamw", res["adamw"])
 
 

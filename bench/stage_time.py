@@ -40,8 +40,13 @@ def one_round(recipe: str) -> dict[str, float]:
         env["LIBEAMSNET_MLFLOW_DIR"] = str(repo)
         for stage in STAGES:
             t = time.perf_counter()
-            r = subprocess.run([sys.executable, "-m", "dvc", "repro", "--single-item", stage], cwd=repo, env=env,
-                               capture_output=True, text=True)
+            r = subprocess.run(
+                [sys.executable, "-m", "dvc", "repro", "--single-item", stage],
+                cwd=repo,
+                env=env,
+                capture_output=True,
+                text=True,
+            )
             out[stage] = round(time.perf_counter() - t, 1)
             if r.returncode != 0:
                 sys.exit(f"stage {stage} failed:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
@@ -57,9 +62,14 @@ def main() -> None:
     a = ap.parse_args()
     rounds = [one_round(a.recipe) for _ in range(a.rounds)]
     med = {s: statistics.median(r[s] for r in rounds) for s in STAGES}
-    result = {"command": " ".join(["python", "bench/stage_time.py", *sys.argv[1:]]), "recipe": a.recipe,
-              "seconds": med, "total_s": round(sum(med.values()), 1), "rounds": rounds,
-              "loadavg_end": os.getloadavg()}
+    result = {
+        "command": " ".join(["python", "bench/stage_time.py", *sys.argv[1:]]),
+        "recipe": a.recipe,
+        "seconds": med,
+        "total_s": round(sum(med.values()), 1),
+        "rounds": rounds,
+        "loadavg_end": os.getloadavg(),
+    }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)  # temp file, then rename

@@ -48,8 +48,16 @@ def make_windows(path: Path, n_train: int, n_val: int, window: int = 100, seed: 
         v = (0.5 * acc.mean(2) + rng.normal(0, 0.1, (n, 3))).astype(np.float32)
         ref = v @ h.T
         meas = (1.01 * ref + 0.01 + rng.normal(0, 0.01, ref.shape)).astype(np.float32)
-        save_npz(path / f"{split}.npz", acc=acc, gyro=gyro, v=v, beams_ref=ref, beams_meas=meas,
-                 time=np.arange(n, dtype=np.float64), mission=np.zeros(n, np.int64))
+        save_npz(
+            path / f"{split}.npz",
+            acc=acc,
+            gyro=gyro,
+            v=v,
+            beams_ref=ref,
+            beams_meas=meas,
+            time=np.arange(n, dtype=np.float64),
+            mission=np.zeros(n, np.int64),
+        )
 
 
 def worker_plain(windows: Path, epochs: int, threads: int = 0) -> dict:
@@ -76,7 +84,7 @@ def worker_plain(windows: Path, epochs: int, threads: int = 0) -> dict:
         t, c = time.perf_counter(), time.process_time()
         perm = torch.randperm(n)
         for i in range(0, n, 32):
-            idx = perm[i:i + 32]
+            idx = perm[i : i + 32]
             loss = torch.nn.functional.mse_loss(model(acc[idx], gyro[idx], x_beams[idx]), y[idx])
             opt.zero_grad()
             loss.backward()
@@ -92,8 +100,7 @@ def worker_lightning(windows: Path, epochs: int, overrides: list[str]) -> dict:
     import torch
 
     from libeamsnet.config import build
-    from libeamsnet.models.config import ModelConfig
-    from libeamsnet.models.config import TrainConfig
+    from libeamsnet.models.config import ModelConfig, TrainConfig
     from libeamsnet.models.training import train
 
     t_imported = time.perf_counter()
@@ -121,15 +128,31 @@ def worker_lightning(windows: Path, epochs: int, overrides: list[str]) -> dict:
         metrics = train(PATTERN, ModelConfig(), cfg, windows, out, callbacks=[clock])
         hist = torch.load(Path(out) / "model.ckpt", weights_only=True)["libeamsnet_history"]
     epoch_s = [b - a for a, b in zip([t0] + clock.ends[:-1], clock.ends)]
-    return {"n_train": metrics["n_train"], "train_s": [h["train_time_s"] for h in hist], "epoch_s": epoch_s,
-            "train_cpu_s": clock.cpu,
-            "import_s": t_imported - t_import, "train_call_s": metrics["wall_time_s"],
-            "threads": torch.get_num_threads(), "config": {k: getattr(cfg, k) for k in kv}}
+    return {
+        "n_train": metrics["n_train"],
+        "train_s": [h["train_time_s"] for h in hist],
+        "epoch_s": epoch_s,
+        "train_cpu_s": clock.cpu,
+        "import_s": t_imported - t_import,
+        "train_call_s": metrics["wall_time_s"],
+        "threads": torch.get_num_threads(),
+        "config": {k: getattr(cfg, k) for k in kv},
+    }
 
 
 def run_worker(kind: str, windows: Path, epochs: int, overrides: list[str], threads: int) -> dict:
-    cmd = [sys.executable, __file__, "--worker", kind, "--windows", str(windows), "--epochs", str(epochs),
-           "--threads", str(threads)]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--worker",
+        kind,
+        "--windows",
+        str(windows),
+        "--epochs",
+        str(epochs),
+        "--threads",
+        str(threads),
+    ]
     for o in overrides:
         cmd += ["--set", o]
     t = time.perf_counter()
@@ -148,25 +171,38 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=4, help="per run, the first one is warm-up")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--set", action="append", default=[], help="train.<field>=<value> for the lightning run")
-    ap.add_argument("--threads", type=int, default=0,
-                    help="torch threads for both runs (0: torch's default; 1 is steadier on a busy machine)")
-    ap.add_argument("--data", help="train on an existing windows folder (e.g. data/windows, the pipeline's"
-                    " data) instead of synthetic windows; with --epochs 50 this is a whole paper-settings run")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch threads for both runs (0: torch's default; 1 is steadier on a busy machine)",
+    )
+    ap.add_argument(
+        "--data",
+        help="train on an existing windows folder (e.g. data/windows, the pipeline's"
+        " data) instead of synthetic windows; with --epochs 50 this is a whole paper-settings run",
+    )
     ap.add_argument("--out", default=str(ROOT / "bench/results/train_throughput.json"))
     ap.add_argument("--worker", choices=["plain", "lightning"], help=argparse.SUPPRESS)
     ap.add_argument("--windows", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
         overrides = a.set + ([f"train.num_threads={a.threads}"] if a.threads > 0 else [])
-        fn = (lambda w, e: worker_plain(w, e, a.threads)) if a.worker == "plain" else \
-            (lambda w, e: worker_lightning(w, e, overrides))
+        fn = (
+            (lambda w, e: worker_plain(w, e, a.threads))
+            if a.worker == "plain"
+            else (lambda w, e: worker_lightning(w, e, overrides))
+        )
         print(json.dumps(fn(Path(a.windows), a.epochs)))
         return
 
     load0 = os.getloadavg()
     if load0[0] > 0.5 * (os.cpu_count() or 1):
-        print(f"note: load average {load0[0]:.1f} on {os.cpu_count()} CPUs: other processes share the CPU;"
-              " compare the ratios, not the absolute figures", flush=True)
+        print(
+            f"note: load average {load0[0]:.1f} on {os.cpu_count()} CPUs: other processes share the CPU;"
+            " compare the ratios, not the absolute figures",
+            flush=True,
+        )
     runs = {"plain": [], "lightning": []}
     with tempfile.TemporaryDirectory() as tmp:
         windows = Path(a.data).resolve() if a.data else Path(tmp)
@@ -198,7 +234,11 @@ def main() -> None:
     stage_50_s = overhead_s + first_epoch_s + 49 * epoch_s
     result = {
         "command": " ".join([Path(sys.executable).name, "bench/train_throughput.py", *sys.argv[1:]]),
-        "n_train": n, "n_val": None if a.data else a.n_val, "epochs_per_run": a.epochs, "rounds": a.rounds, "overrides": a.set,
+        "n_train": n,
+        "n_val": None if a.data else a.n_val,
+        "epochs_per_run": a.epochs,
+        "rounds": a.rounds,
+        "overrides": a.set,
         "threads": a.threads,
         "plain_samples_per_s": round(sps["plain"], 1),
         "lightning_samples_per_s": round(sps["lightning"], 1),
@@ -219,21 +259,36 @@ def main() -> None:
         "estimate_stage_50_epochs_s": round(stage_50_s, 1),
         "estimate_10_patterns_x_50_epochs_min": round(10 * stage_50_s / 60, 2),
         "runs": runs,
-        "host": {"python": platform.python_version(), "cpus": os.cpu_count(), "loadavg_start": load0,
-                 "loadavg_end": os.getloadavg(), "torch": __import__("torch").__version__},
+        "host": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "loadavg_start": load0,
+            "loadavg_end": os.getloadavg(),
+            "torch": __import__("torch").__version__,
+        },
     }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"plain loop  {result['plain_samples_per_s']:8.0f} samples/s (median epoch; best {result['plain_samples_per_s_best_epoch']:.0f})")
-    print(f"lightning   {result['lightning_samples_per_s']:8.0f} samples/s (median epoch; best {result['lightning_samples_per_s_best_epoch']:.0f})")
-    print(f"ratio       {result['ratio']:8.2f}x (best-epoch ratio {result['ratio_best_epoch']:.2f}x,"
-          f" CPU-time ratio {result['ratio_cpu_time']:.2f}x: {sps_cpu['plain']:.0f} vs {sps_cpu['lightning']:.0f}"
-          " samples per CPU-second)")
-    print(f"whole runs  {result['ratio_whole_run']:8.2f}x ({whole['plain']:.0f} vs {whole['lightning']:.0f} samples/s over"
-          f" all {a.epochs} epochs, warm-up included)")
-    print(f"full epoch ({n} windows, incl. validation + checkpoints): {epoch_s:.2f} s; first epoch {first_epoch_s:.2f} s;"
-          f" per-process overhead {overhead_s:.1f} s")
+    print(
+        f"plain loop  {result['plain_samples_per_s']:8.0f} samples/s (median epoch; best {result['plain_samples_per_s_best_epoch']:.0f})"
+    )
+    print(
+        f"lightning   {result['lightning_samples_per_s']:8.0f} samples/s (median epoch; best {result['lightning_samples_per_s_best_epoch']:.0f})"
+    )
+    print(
+        f"ratio       {result['ratio']:8.2f}x (best-epoch ratio {result['ratio_best_epoch']:.2f}x,"
+        f" CPU-time ratio {result['ratio_cpu_time']:.2f}x: {sps_cpu['plain']:.0f} vs {sps_cpu['lightning']:.0f}"
+        " samples per CPU-second)"
+    )
+    print(
+        f"whole runs  {result['ratio_whole_run']:8.2f}x ({whole['plain']:.0f} vs {whole['lightning']:.0f} samples/s over"
+        f" all {a.epochs} epochs, warm-up included)"
+    )
+    print(
+        f"full epoch ({n} windows, incl. validation + checkpoints): {epoch_s:.2f} s; first epoch {first_epoch_s:.2f} s;"
+        f" per-process overhead {overhead_s:.1f} s"
+    )
     print(f"estimate: one 50-epoch stage {stage_50_s:.0f} s; 10 patterns {10 * stage_50_s / 60:.1f} min  -> {out}")
 
 

@@ -21,14 +21,27 @@ from pathlib import Path
 
 from libeamsnet.io import write_json
 
-OBSERVABLE = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-3-4", "missing-1-2-3", "missing-1-3-4"]
+OBSERVABLE = [
+    "missing-1-2",
+    "missing-1-3",
+    "missing-1-4",
+    "missing-2-3",
+    "missing-3-4",
+    "missing-1-2-3",
+    "missing-1-3-4",
+]
 FORE_AFT = ["missing-2-4", "missing-1-2-4", "missing-2-3-4"]
 REAL_SIX = ["missing-1-3", "missing-2-4", "missing-1-2-3", "missing-1-2-4", "missing-1-3-4", "missing-2-3-4"]
 
 
 def val_metrics(folder: Path, seed: str, pattern: str) -> dict:
     m = json.loads((folder / seed / "eval" / pattern / "metrics.json").read_text())["val"]
-    return {"rmse": m["model"]["rmse"], "linear": m["linear"]["rmse"], "mmse": m["mmse"]["rmse"], "gap": m["imu_ablation_gap"]}
+    return {
+        "rmse": m["model"]["rmse"],
+        "linear": m["linear"]["rmse"],
+        "mmse": m["mmse"]["rmse"],
+        "gap": m["imu_ablation_gap"],
+    }
 
 
 def meets(p: str, m: dict, linear: float, real: bool) -> bool:
@@ -45,11 +58,14 @@ def compare_seed(base: Path, var: Path, seed: str, real: bool) -> dict:
     mean = lambda d, ps, den: statistics.fmean(d[p]["rmse"] / den(p) for p in ps)  # noqa: E731
     met_b = [p for p in b if meets(p, b[p], b[p]["linear"], real)]
     met_v = [p for p in v if meets(p, v[p], b[p]["linear"], real)]
-    return {"seven_over_base_linear": [round(mean(d, OBSERVABLE, lambda p: b[p]["linear"]), 3) for d in (b, v)],
-            "seven_over_mmse": [round(mean(d, OBSERVABLE, lambda p: b[p]["mmse"]), 3) for d in (b, v)],
-            "fore_aft_over_mmse": [round(mean(d, FORE_AFT, lambda p: b[p]["mmse"]), 3) for d in (b, v)],
-            "marks_met": [len(met_b), len(met_v)], "broken": [p for p in met_b if p not in met_v],
-            "rmse": {p: [round(b[p]["rmse"], 4), round(v[p]["rmse"], 4)] for p in b}}
+    return {
+        "seven_over_base_linear": [round(mean(d, OBSERVABLE, lambda p: b[p]["linear"]), 3) for d in (b, v)],
+        "seven_over_mmse": [round(mean(d, OBSERVABLE, lambda p: b[p]["mmse"]), 3) for d in (b, v)],
+        "fore_aft_over_mmse": [round(mean(d, FORE_AFT, lambda p: b[p]["mmse"]), 3) for d in (b, v)],
+        "marks_met": [len(met_b), len(met_v)],
+        "broken": [p for p in met_b if p not in met_v],
+        "rmse": {p: [round(b[p]["rmse"], 4), round(v[p]["rmse"], 4)] for p in b},
+    }
 
 
 def main(argv=None) -> None:
@@ -66,7 +82,13 @@ def main(argv=None) -> None:
     out["rule"] = {"seven_lower_every_seed": lower, "no_mark_broken": not any(out[s]["broken"] for s in seeds)}
     out["rule"]["adopt"] = lower and out["rule"]["no_mark_broken"]
     for s in seeds:
-        print(s, {k: out[s][k] for k in ("seven_over_base_linear", "seven_over_mmse", "fore_aft_over_mmse", "marks_met", "broken")})
+        print(
+            s,
+            {
+                k: out[s][k]
+                for k in ("seven_over_base_linear", "seven_over_mmse", "fore_aft_over_mmse", "marks_met", "broken")
+            },
+        )
     print("rule:", out["rule"])
     if a.out:
         write_json(a.out, out)

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from libeamsnet.io import write_json
 from libeamsnet.data.rawdata import from_beamsnet_arrays
 from libeamsnet.data.windowing import WindowConfig, make_windows
+from libeamsnet.io import write_json
 
 
 def reference_loop(imu_in: np.ndarray, v: np.ndarray, beams: np.ndarray):
@@ -25,8 +25,8 @@ def reference_loop(imu_in: np.ndarray, v: np.ndarray, beams: np.ndarray):
     Y, Z = np.zeros((n_win, 4)), np.zeros((n_win, 3))
     n = 0
     for t in range(0, imu_in.shape[1] - 1, T):
-        X_acc[n] = imu_in[:, t:t + T, 0]
-        X_gyro[n] = imu_in[:, t:t + T, 1]
+        X_acc[n] = imu_in[:, t : t + T, 0]
+        X_gyro[n] = imu_in[:, t : t + T, 1]
         Y[n] = beams[n]
         Z[n] = v[:, n]
         n += 1
@@ -59,9 +59,13 @@ def main():
     np.testing.assert_array_equal(w["acc"], acc)  # same windows, both ways
     np.testing.assert_array_equal(w["gyro"], gyro)
     res = {
-        "imu_samples": 100 * n, "dvl_samples": n, "repeats": a.repeats,
-        "vectorised_s": round(t_vec, 4), "reference_loop_s": round(t_loop, 4),
-        "speedup": round(t_loop / t_vec, 2), "machine": f"{platform.machine()} {platform.processor()}",
+        "imu_samples": 100 * n,
+        "dvl_samples": n,
+        "repeats": a.repeats,
+        "vectorised_s": round(t_vec, 4),
+        "reference_loop_s": round(t_loop, 4),
+        "speedup": round(t_loop / t_vec, 2),
+        "machine": f"{platform.machine()} {platform.processor()}",
     }
     write_json(a.out, res)
     print(json.dumps(res, indent=2))

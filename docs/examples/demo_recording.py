@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from libeamsnet.deploy import predict
 from libeamsnet.data import rawdata
+from libeamsnet.data.windowing import WindowConfig, gather_windows, window_starts
+from libeamsnet.deploy import predict
 from libeamsnet.mlops import flavor
 from libeamsnet.patterns import get_pattern
-from libeamsnet.data.windowing import WindowConfig, gather_windows, window_starts
 
 
 def main(out: Path) -> None:

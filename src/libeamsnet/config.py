@@ -127,7 +127,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         return key.split("."), yaml.safe_load(raw)
     except yaml.YAMLError as e:  # e.g. an unclosed quote or bracket
         # the parser's snippet may cut a URI before its user:password@, so mask the value's secrets by text
-        raise ConfigError("override", key, f"the value is not valid YAML: {mask(' '.join(str(e).split()), raw)}") from None
+        raise ConfigError(
+            "override", key, f"the value is not valid YAML: {mask(' '.join(str(e).split()), raw)}"
+        ) from None
 
 
 def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None, missing_ok: bool = False) -> dict:
@@ -149,8 +151,11 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
         for i, k in enumerate(keys[:-1]):
             node = node.setdefault(k, {})
             if not isinstance(node, dict):
-                raise ConfigError(f"{path} (--set {redact(text)})", ".".join(keys[:i + 1]),
-                                  f"is a value ({redact(repr(node))}), not a section: it has no key {keys[i + 1]!r}")
+                raise ConfigError(
+                    f"{path} (--set {redact(text)})",
+                    ".".join(keys[: i + 1]),
+                    f"is a value ({redact(repr(node))}), not a section: it has no key {keys[i + 1]!r}",
+                )
         node[keys[-1]] = value
     unknown = sorted(set(raw) - set(SECTIONS) - TOP_LEVEL_KEYS)
     if unknown:
@@ -158,8 +163,9 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
     return raw
 
 
-def load_section(name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None,
-                 missing_ok: bool = False):
+def load_section(
+    name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None, missing_ok: bool = False
+):
     """The dataclass of one section of params.yaml (its defaults where the section is absent)."""
     raw = read_params(path, overrides, missing_ok)
     return build(section_class(name), raw.get(name), f"{path} [{name}]", "")

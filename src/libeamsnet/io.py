@@ -13,8 +13,8 @@ import math
 import os
 import re
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -34,7 +34,9 @@ def make_dir(path: str | os.PathLike) -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
         blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), path)
-        raise errors.DataError(blocker, "folder", f"is a file, so the output folder {path} cannot be made there") from None
+        raise errors.DataError(
+            blocker, "folder", f"is a file, so the output folder {path} cannot be made there"
+        ) from None
     return path
 
 
@@ -92,7 +94,9 @@ def load_json(path: str | os.PathLike):
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise errors.DataError(path, "file", "does not exist (run the earlier pipeline stage first: dvc repro)") from None
+        raise errors.DataError(
+            path, "file", "does not exist (run the earlier pipeline stage first: dvc repro)"
+        ) from None
     except (OSError, ValueError) as e:
         raise errors.DataError(path, "file", f"is not valid JSON ({e})") from None
 
@@ -143,8 +147,9 @@ def load_npy(path: str | os.PathLike, name: str, ndim: int, kind: str = "float")
         arr = np.load(path, allow_pickle=False)
     except ValueError as e:
         if "allow_pickle" in str(e):  # an object array: loading it would run arbitrary pickled code
-            raise errors.DataError(path, name, "holds Python objects (object dtype); refusing to unpickle, "
-                                        "expected a float array") from None
+            raise errors.DataError(
+                path, name, "holds Python objects (object dtype); refusing to unpickle, expected a float array"
+            ) from None
         raise errors.DataError(path, name, f"cannot be read as .npy, truncated or corrupt ({e})") from None
     except (OSError, EOFError) as e:
         raise errors.DataError(path, name, f"cannot be read as .npy, truncated or corrupt ({e})") from None
@@ -183,7 +188,7 @@ def _matches(wanted: str, header: str) -> bool:
     return wb == hb and (wu is None or wu == hu)
 
 
-def _first_bad_cell(path: Path, columns: tuple[str, ...], idx: list[int], allow_nan: bool) -> "errors.DataError | None":
+def _first_bad_cell(path: Path, columns: tuple[str, ...], idx: list[int], allow_nan: bool) -> errors.DataError | None:
     """Slow, exact scan (only after the fast parser failed): the first missing/non-numeric/non-finite cell."""
     with open(path, newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
@@ -194,7 +199,9 @@ def _first_bad_cell(path: Path, columns: tuple[str, ...], idx: list[int], allow_
             for col, j in zip(columns, idx):
                 cell = row[j].strip() if j < len(row) else ""
                 if cell == "" and not allow_nan:
-                    return errors.DataError(path, col, f"line {reader.line_num}: missing value (the row has {len(row)} fields)")
+                    return errors.DataError(
+                        path, col, f"line {reader.line_num}: missing value (the row has {len(row)} fields)"
+                    )
                 if cell == "":
                     continue
                 try:
@@ -221,8 +228,11 @@ def _column_indices(path: Path, header: list[str], columns: tuple[str, ...]) -> 
         hits = [j for j, h in enumerate(header) if _matches(col, h)]
         if len(hits) != 1:
             problem = "missing column" if not hits else f"column appears {len(hits)} times"
-            raise errors.DataError(path, col, f"{problem} in the header (line 1 is {header}; expected the columns "
-                                       f"{list(columns)}, in any order)")
+            raise errors.DataError(
+                path,
+                col,
+                f"{problem} in the header (line 1 is {header}; expected the columns {list(columns)}, in any order)",
+            )
         idx.append(hits[0])
     return idx
 
@@ -248,12 +258,21 @@ def _check_units(path: Path, header: list[str], columns: tuple[str, ...], idx: l
         unit = _key(header[j])[1]
         allowed = units.get(col)
         if unit is not None and allowed and unit not in {"".join(u.split()).lower() for u in allowed}:
-            raise errors.DataError(path, header[j], f"unit [{unit}], but {col} is read in [{allowed[0]}] (convert the "
-                                                    "column, or name it without a unit if it already is in that unit)")
+            raise errors.DataError(
+                path,
+                header[j],
+                f"unit [{unit}], but {col} is read in [{allowed[0]}] (convert the "
+                "column, or name it without a unit if it already is in that unit)",
+            )
 
 
-def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_nan: bool = False,
-                     increasing: str | None = None, units: dict[str, tuple[str, ...]] | None = None) -> np.ndarray:
+def read_csv_columns(
+    path: str | os.PathLike,
+    columns: tuple[str, ...],
+    allow_nan: bool = False,
+    increasing: str | None = None,
+    units: dict[str, tuple[str, ...]] | None = None,
+) -> np.ndarray:
     """(rows, len(columns)) float64. Empty cells and ``nan`` are NaN, allowed only with ``allow_nan``;
     ``increasing``: a column that must increase strictly (a time stamp); ``units``: column -> the unit
     spellings it may carry in its header (a header without a unit is taken as in the first)."""
@@ -266,10 +285,19 @@ def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_na
     idx = _column_indices(path, header, columns)
     _check_units(path, header, columns, idx, units or {})
     try:  # pandas' C parser: ~0.1 s for 40,000 rows
-        frame = pd.read_csv(path, usecols=idx, encoding="utf-8-sig", dtype=np.float64,
-                            keep_default_na=False, na_values=["", "nan", "NaN"], skip_blank_lines=True)
+        frame = pd.read_csv(
+            path,
+            usecols=idx,
+            encoding="utf-8-sig",
+            dtype=np.float64,
+            keep_default_na=False,
+            na_values=["", "nan", "NaN"],
+            skip_blank_lines=True,
+        )
     except (ValueError, pd.errors.ParserError) as e:
-        raise (_first_bad_cell(path, columns, idx, allow_nan) or errors.DataError(path, "file", f"cannot be parsed: {e}")) from None
+        raise (
+            _first_bad_cell(path, columns, idx, allow_nan) or errors.DataError(path, "file", f"cannot be parsed: {e}")
+        ) from None
     data = frame[[frame.columns[sorted(idx).index(j)] for j in idx]].to_numpy(dtype=np.float64)
     if len(data) == 0:
         raise errors.DataError(path, "file", "has no data rows")
@@ -282,6 +310,7 @@ def read_csv_columns(path: str | os.PathLike, columns: tuple[str, ...], allow_na
         step = np.diff(t)
         if np.any(~(step > 0)):
             k = int(np.argmax(~(step > 0))) + 1
-            raise errors.DataError(path, increasing, f"line {_data_line(path, k)}: time {t[k]} s does not increase "
-                                                     f"(previous {t[k - 1]} s)")
+            raise errors.DataError(
+                path, increasing, f"line {_data_line(path, k)}: time {t[k]} s does not increase (previous {t[k - 1]} s)"
+            )
     return data

@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import combinations
+from typing import TYPE_CHECKING
 
 from .errors import ConfigError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(frozen=True)
@@ -34,9 +38,7 @@ class Pattern:
         return [b - 1 for b in self.available]
 
 
-ALL_PATTERNS: tuple[Pattern, ...] = tuple(
-    Pattern(m) for k in (2, 3) for m in combinations((1, 2, 3, 4), k)
-)
+ALL_PATTERNS: tuple[Pattern, ...] = tuple(Pattern(m) for k in (2, 3) for m in combinations((1, 2, 3, 4), k))
 PATTERN_NAMES: tuple[str, ...] = tuple(p.name for p in ALL_PATTERNS)
 
 
@@ -48,11 +50,13 @@ def get_pattern(name: str) -> Pattern:
 
 
 # every name ``labels`` gives: no beam missing, one, the ten patterns, all four
-LABELS = ("missing-none", *("missing-" + "-".join(str(i) for i in c) for k in range(1, 5)
-                            for c in combinations(range(1, 5), k)))
+LABELS = (
+    "missing-none",
+    *("missing-" + "-".join(str(i) for i in c) for k in range(1, 5) for c in combinations(range(1, 5), k)),
+)
 
 
-def labels(beams) -> "np.ndarray":
+def labels(beams) -> np.ndarray:
     """Per ping of ``beams`` (N, 4), NaN = absent, the name of the beams it lacks: ``missing-none``,
     ``missing-2``, ``missing-2-4``, ... (the ten patterns' names where they apply)."""
     import numpy as np

@@ -23,14 +23,29 @@ def write_windows(d: Path, n_train=200, n_val=60, window=100, seed=0, corrupt=No
         gyro = rng.normal(0, 0.1, (n, 3, window)).astype(np.float32)
         v = (0.5 * acc.mean(2) + rng.normal(0, 0.05, (n, 3))).astype(np.float32)
         ref = (v @ h.T).astype(np.float32)
-        arrays = dict(acc=acc, gyro=gyro, v=v, beams_ref=ref,
-                      beams_meas=(1.01 * ref + 0.01 + rng.normal(0, 0.01, ref.shape)).astype(np.float32),
-                      time=np.arange(n, dtype=np.float64), mission=np.zeros(n, np.int64))
+        arrays = dict(
+            acc=acc,
+            gyro=gyro,
+            v=v,
+            beams_ref=ref,
+            beams_meas=(1.01 * ref + 0.01 + rng.normal(0, 0.01, ref.shape)).astype(np.float32),
+            time=np.arange(n, dtype=np.float64),
+            mission=np.zeros(n, np.int64),
+        )
         if corrupt:
             corrupt(split, arrays)
         save_npz(d / f"{split}.npz", **arrays)
-    write_json(d / "norm.json", {"acc_mean": [0, 0, 0], "acc_std": [1, 1, 1], "gyro_mean": [0, 0, 0],
-                                 "gyro_std": [0.1] * 3, "beams_mean": [0] * 4, "beams_std": [1] * 4})
+    write_json(
+        d / "norm.json",
+        {
+            "acc_mean": [0, 0, 0],
+            "acc_std": [1, 1, 1],
+            "gyro_mean": [0, 0, 0],
+            "gyro_std": [0.1] * 3,
+            "beams_mean": [0] * 4,
+            "beams_std": [1] * 4,
+        },
+    )
     return d
 
 

@@ -28,10 +28,10 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 
@@ -88,8 +88,12 @@ def _handler(server: Server):
             if n < f.fail_first:
                 return self._reply(req, f.fail_status, b"injected failure\n")
             if n < f.html_first:
-                return self._reply(req, 200, b"<!DOCTYPE html><html><body>Please log in</body></html>\n",
-                                   {"Content-Type": "text/html; charset=utf-8"})
+                return self._reply(
+                    req,
+                    200,
+                    b"<!DOCTYPE html><html><body>Please log in</body></html>\n",
+                    {"Content-Type": "text/html; charset=utf-8"},
+                )
             path = (server.root / rel).resolve()
             if server.root not in path.parents or not path.is_file():
                 return self._reply(req, 404, b"not found\n")
@@ -164,8 +168,9 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def server_process(cmd: list[str], health_url: str, log: Path, what: str, timeout_s: float,
-                   **popen_kwargs) -> Iterator[subprocess.Popen]:
+def server_process(
+    cmd: list[str], health_url: str, log: Path, what: str, timeout_s: float, **popen_kwargs
+) -> Iterator[subprocess.Popen]:
     """Start ``cmd`` (a server, own session, output to ``log``), wait until ``health_url`` answers 200,
     fail the test with the log's tail if it exits or is not up within ``timeout_s``; always stopped
     (SIGTERM to its process group, then SIGKILL) at the end."""

@@ -11,8 +11,8 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 
@@ -81,19 +81,43 @@ def fake_metrics(pattern: str, vaf: float, rmse: float = 0.05) -> dict:
     from libeamsnet.patterns import get_pattern
 
     p = get_pattern(pattern)
-    block = lambda v, r: {"rmse": r, "mae": r * 0.8, "rmse_pct": r * 100, "mae_pct": r * 80, "r2": 0.9,
-                          "vaf": v, "n": 50}
-    split = lambda: {"model": block(vaf, rmse), "ls4": block(99.5, 0.01), "mmse": block(80.0, 0.2),
-                     "imu_ablation": block(vaf - 5, rmse * 2),
-                     "missing_beam_rmse": {"model": 0.03, "ls4": 0.01, "mmse": 0.1, "imu_ablation": 0.06}}
-    return {"pattern": pattern, "available": list(p.available), "missing": list(p.missing), "plot_split": "test",
-            "mmse_error_model": True, "val": split(), "test": split()}
+    block = lambda v, r: {
+        "rmse": r,
+        "mae": r * 0.8,
+        "rmse_pct": r * 100,
+        "mae_pct": r * 80,
+        "r2": 0.9,
+        "vaf": v,
+        "n": 50,
+    }
+    split = lambda: {
+        "model": block(vaf, rmse),
+        "ls4": block(99.5, 0.01),
+        "mmse": block(80.0, 0.2),
+        "imu_ablation": block(vaf - 5, rmse * 2),
+        "missing_beam_rmse": {"model": 0.03, "ls4": 0.01, "mmse": 0.1, "imu_ablation": 0.06},
+    }
+    return {
+        "pattern": pattern,
+        "available": list(p.available),
+        "missing": list(p.missing),
+        "plot_split": "test",
+        "mmse_error_model": True,
+        "val": split(),
+        "test": split(),
+    }
 
 
 def run_python(code: str, *args: str, timeout: float = 180, env: dict | None = None) -> subprocess.CompletedProcess:
     """Run ``code`` in a fresh interpreter (this venv), from the repository root."""
-    return subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout, env=_quiet_env(env if env is not None else os.environ))
+    return subprocess.run(
+        [sys.executable, "-c", code, *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=_quiet_env(env if env is not None else os.environ),
+    )
 
 
 def register_champions(uri, patterns, source="simulated", seed0=0, tilt=20.0):
@@ -105,7 +129,13 @@ def register_champions(uri, patterns, source="simulated", seed0=0, tilt=20.0):
     parent = t.get_or_create_parent(f"predict-test-{seed0}", {"data_source": source})
     for i, p in enumerate(patterns):
         run_id = t.start_child_run(p, parent, {"window.alignment": "forward", "synthesize.tilt_deg": tilt})
-        publish.log_evaluation(t, run_id, fake_metrics(p, 90.0), [], tiny_model(p, seed=seed0 + i),
-                               publish.ModelSource(p, source, tilt_deg=tilt))
+        publish.log_evaluation(
+            t,
+            run_id,
+            fake_metrics(p, 90.0),
+            [],
+            tiny_model(p, seed=seed0 + i),
+            publish.ModelSource(p, source, tilt_deg=tilt),
+        )
     registry.promote(list(patterns), source, t.client)
     return t

@@ -18,8 +18,13 @@ TINY = {
     "simulator": {"days": {"train": {"seconds": 240}, "test": {"seconds": 60}}},
     "train": {"epochs": 1, "warmup_epochs": 0, "progress_bar": False},
     "patterns": ["missing-2-4", "missing-1-2-3"],
-    "outage": {"durations_s": [5, 10], "lead_s": 10.0, "gap_s": 5.0, "min_outages": 2,  # 60-s val: 2-3 outages
-               "hybrid_adapt_s": 10.0},  # <= lead_s (the lead window must not reach the previous outage)
+    "outage": {
+        "durations_s": [5, 10],
+        "lead_s": 10.0,
+        "gap_s": 5.0,
+        "min_outages": 2,  # 60-s val: 2-3 outages
+        "hybrid_adapt_s": 10.0,
+    },  # <= lead_s (the lead window must not reach the previous outage)
     "history": {"epochs": 2, "lead_s": 10.0, "max_outage_s": 10.0},
     "tracking": {"enabled": False},  # the MLflow tests turn it on with their own store
 }
@@ -45,7 +50,9 @@ def make_pipeline_repo(dest: Path, params: dict) -> Path:
         shutil.copytree(REPO / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=dest, check=True, env=dvc_env())
-    subprocess.run([sys.executable, "-m", "dvc", "config", "core.analytics", "false"], cwd=dest, check=True, env=dvc_env())
+    subprocess.run(
+        [sys.executable, "-m", "dvc", "config", "core.analytics", "false"], cwd=dest, check=True, env=dvc_env()
+    )
     shutil.copytree(REPO / ".dvc/plots", dest / ".dvc/plots", dirs_exist_ok=True)  # the custom plot templates
     return dest
 

@@ -29,11 +29,10 @@ import pytest
 import yaml
 from optuna.trial import TrialState
 
-from helpers.mlflow_store import _quiet_env
-
-from helpers.paths import REPO
-from helpers.httpserver import free_port
 from helpers.data import write_windows
+from helpers.httpserver import free_port
+from helpers.mlflow_store import _quiet_env
+from helpers.paths import REPO
 
 pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")]
 PATTERN = "missing-2-4"
@@ -42,7 +41,9 @@ optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 def _pg_bin() -> Path | None:
     found = shutil.which("pg_ctl")
-    candidates = ([Path(found).parent] if found else []) + sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True)
+    candidates = ([Path(found).parent] if found else []) + sorted(
+        Path("/usr/lib/postgresql").glob("*/bin"), reverse=True
+    )
     for d in candidates:
         if (d / "initdb").is_file() and (d / "pg_ctl").is_file() and (d / "postgres").is_file():
             return d
@@ -71,11 +72,32 @@ def postgres():
     port = free_port()
     started = False
     try:
-        subprocess.run([str(bin_dir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8",
-                        "--no-sync"], check=True, capture_output=True, timeout=120, **kw)
-        subprocess.run([str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(log), "-w", "-t", "60", "-o",
-                        f"-p {port} -c listen_addresses=127.0.0.1 -k {sock} -c fsync=off -c max_connections=50",
-                        "start"], check=True, capture_output=True, timeout=90, **kw)
+        subprocess.run(
+            [str(bin_dir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8", "--no-sync"],
+            check=True,
+            capture_output=True,
+            timeout=120,
+            **kw,
+        )
+        subprocess.run(
+            [
+                str(bin_dir / "pg_ctl"),
+                "-D",
+                str(data),
+                "-l",
+                str(log),
+                "-w",
+                "-t",
+                "60",
+                "-o",
+                f"-p {port} -c listen_addresses=127.0.0.1 -k {sock} -c fsync=off -c max_connections=50",
+                "start",
+            ],
+            check=True,
+            capture_output=True,
+            timeout=90,
+            **kw,
+        )
         started = True
         import psycopg2
 
@@ -86,8 +108,12 @@ def postgres():
         yield f"postgresql+psycopg2://postgres@127.0.0.1:{port}/optuna"
     finally:
         if started:
-            subprocess.run([str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
-                           capture_output=True, timeout=60, **kw)
+            subprocess.run(
+                [str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
+                capture_output=True,
+                timeout=60,
+                **kw,
+            )
         shutil.rmtree(base, ignore_errors=True)
 
 
@@ -101,10 +127,15 @@ def write_params(tmp: Path, mlflow_db: Path | None = None, **optuna_kw) -> Path:
         "model": {"hidden": [16, 8], "conv_filters": 2},
         "train": {"progress_bar": False, "compile_optimizer": False},
         "tracking": {"enabled": mlflow_db is not None, "uri": f"sqlite:///{mlflow_db}" if mlflow_db else ""},
-        "optuna": {"epochs": 2, "pruner": "none", "heartbeat_s": 1, "plots": False,
-                   "best_params_out": str(tmp / "best-{pattern}.yaml"),
-                   "space": {"hidden": [[8, 16], [8]], "batch_size": [32, 64], "conv_filters": [2]},
-                   **optuna_kw},
+        "optuna": {
+            "epochs": 2,
+            "pruner": "none",
+            "heartbeat_s": 1,
+            "plots": False,
+            "best_params_out": str(tmp / "best-{pattern}.yaml"),
+            "space": {"hidden": [[8, 16], [8]], "batch_size": [32, 64], "conv_filters": [2]},
+            **optuna_kw,
+        },
     }
     path = tmp / "params.yaml"
     path.write_text(yaml.safe_dump(params))
@@ -113,8 +144,19 @@ def write_params(tmp: Path, mlflow_db: Path | None = None, **optuna_kw) -> Path:
 
 def start_worker(tmp: Path, name: str, params: Path, windows: Path, *args: str) -> subprocess.Popen:
     out = open(tmp / f"{name}.log", "w")
-    cmd = [sys.executable, "-m", "libeamsnet.cli", "tune", "--params", str(params), "--windows", str(windows),
-           "--pattern", PATTERN, *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "libeamsnet.cli",
+        "tune",
+        "--params",
+        str(params),
+        "--windows",
+        str(windows),
+        "--pattern",
+        PATTERN,
+        *args,
+    ]
     return subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env=_quiet_env(os.environ))
 
 
@@ -164,8 +206,9 @@ def _kill_mid_trial(tmp_path, params, windows, storage_args, load) -> tuple[int,
             assert victim.poll() is None, (tmp_path / "victim.log").read_text()[-4000:]
             assert time.monotonic() < deadline, "the worker never started a trial"
             try:
-                running = [t for t in load().get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-                           if t.intermediate_values]
+                running = [
+                    t for t in load().get_trials(deepcopy=False, states=(TrialState.RUNNING,)) if t.intermediate_values
+                ]
             except KeyError:  # the study does not exist yet
                 running = []
             if running:
@@ -199,22 +242,26 @@ def test_sigkilled_worker_on_postgres_trial_fails_by_heartbeat_and_a_restart_con
     assert [t.number for t in trials] == list(range(len(trials)))  # no number repeats, no gap
     assert trials[number].state == TrialState.FAIL
     assert sum(t.state == TrialState.COMPLETE for t in trials) == 2 and len(trials) == number + 3
-    assert workers_of(trials[number + 1:]) == {(socket.gethostname(), restarted.pid)}
+    assert workers_of(trials[number + 1 :]) == {(socket.gethostname(), restarted.pid)}
 
 
 def test_sigkilled_worker_on_the_journal_file_is_failed_by_the_restarted_worker(windows, tmp_path):
     journal = tmp_path / "optuna" / "journal.log"
     journal.parent.mkdir()
     params = write_params(tmp_path, storage=f"journal:{journal}")
-    load = lambda: optuna.load_study(study_name=f"libeamsnet-{PATTERN}", storage=optuna.storages.JournalStorage(
-        optuna.storages.journal.JournalFileBackend(str(journal))))
+    load = lambda: optuna.load_study(
+        study_name=f"libeamsnet-{PATTERN}",
+        storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(journal))),
+    )
     number, victim = _kill_mid_trial(tmp_path, params, windows, (), load)
     assert load().trials[number].state == TrialState.RUNNING
 
     restarted = start_worker(tmp_path, "restarted", params, windows, "--trials", "1")
     wait_ok(restarted, tmp_path, "restarted")
     log = (tmp_path / "restarted.log").read_text()
-    assert f"trial {number} of libeamsnet-{PATTERN} failed: its worker {socket.gethostname()}:{victim.pid} is gone" in log
+    assert (
+        f"trial {number} of libeamsnet-{PATTERN} failed: its worker {socket.gethostname()}:{victim.pid} is gone" in log
+    )
     trials = load().get_trials()
     assert [t.number for t in trials] == list(range(len(trials)))
     assert trials[number].state == TrialState.FAIL and trials[-1].state == TrialState.COMPLETE

@@ -21,16 +21,40 @@ def fresh_venv(tmp_path_factory) -> Path:
     install's own .pth in that folder is not processed."""
     tmp = tmp_path_factory.mktemp("install")
     wheels = tmp / "wheels"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(wheels),
-                    str(REPO)], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(REPO)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
-    site = Path(subprocess.run([str(venv / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                               check=True, capture_output=True, text=True).stdout.strip())
+    site = Path(
+        subprocess.run(
+            [str(venv / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    )
     (site / "borrowed_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     wheel = next(wheels.glob("libeamsnet-*.whl"))
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "-q",
-                    "--no-deps", str(wheel)], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            str(venv / "bin" / "python"),
+            "install",
+            "-q",
+            "--no-deps",
+            str(wheel),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return venv
 
 
@@ -42,8 +66,13 @@ def run_in(venv: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_installed_command_works_outside_the_checkout(fresh_venv, tmp_path):
-    where = run_in(fresh_venv, str(fresh_venv / "bin" / "python"), "-c", "import libeamsnet; print(libeamsnet.__file__)",
-                   cwd=tmp_path)
+    where = run_in(
+        fresh_venv,
+        str(fresh_venv / "bin" / "python"),
+        "-c",
+        "import libeamsnet; print(libeamsnet.__file__)",
+        cwd=tmp_path,
+    )
     assert where.returncode == 0, where.stderr
     assert str(fresh_venv) in where.stdout and str(REPO) not in where.stdout  # the installed copy, not the checkout
     top = run_in(fresh_venv, str(fresh_venv / "bin" / "libeamsnet"), "--help", cwd=tmp_path)

@@ -14,19 +14,27 @@ from pathlib import Path
 
 import pytest
 
-from libeamsnet.mlops import publish, registry
-from libeamsnet.mlops import runs
-from libeamsnet.mlops import store as st
-
 from helpers.httpserver import free_port, server_process
 from helpers.mlflow_store import copied_store, fake_metrics, tiny_model
+from libeamsnet.mlops import publish, registry, runs
+from libeamsnet.mlops import store as st
 
 pytestmark = pytest.mark.slow
 
 PATTERNS = {"missing-2-4": (94.0, 96.5), "missing-1-2-3": (88.0, 85.0)}  # VAF of version 1, version 2
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--disable-dev-shm-usage", "--hide-scrollbars", "--window-size=1500,1000"]
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--hide-scrollbars",
+    "--window-size=1500,1000",
+]
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +51,14 @@ def ui_store(tmp_path_factory, template_db):
                 child = t.start_child_run(pattern, parent, {"seed": i, "train.epochs": 1})
                 t.log_dataset(child, "data/windows", f"sha256:{i:064d}")
                 t.log_metrics(child, {"val_loss": 0.1 / (i + 1)})
-                res = publish.log_evaluation(t, child, fake_metrics(pattern, vafs[i]), [], tiny_model(pattern, seed=i),
-                                             publish.ModelSource(pattern, "simulated"))
+                res = publish.log_evaluation(
+                    t,
+                    child,
+                    fake_metrics(pattern, vafs[i]),
+                    [],
+                    tiny_model(pattern, seed=i),
+                    publish.ModelSource(pattern, "simulated"),
+                )
                 assert res["version"] is not None
                 children.setdefault(parent, []).append(child)
             rows = registry.promote(list(PATTERNS), "simulated", t.client)
@@ -59,16 +73,36 @@ def server(ui_store, tmp_path_factory):
     exe = Path(sys.executable).with_name("mlflow")
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     base = f"http://127.0.0.1:{port}"
-    with server_process([str(exe), "server", "--backend-store-uri", ui_store["uri"], "--host", "127.0.0.1",
-                         "--port", str(port), "--workers", "1"], f"{base}/health",
-                        tmp_path_factory.mktemp("server") / "server.log", "mlflow server", 120, env=env):
+    with server_process(
+        [
+            str(exe),
+            "server",
+            "--backend-store-uri",
+            ui_store["uri"],
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
+        f"{base}/health",
+        tmp_path_factory.mktemp("server") / "server.log",
+        "mlflow server",
+        120,
+        env=env,
+    ):
         yield base
 
 
 def api(base: str, path: str, body: dict | None = None) -> dict:
     data = json.dumps(body).encode() if body is not None else None
-    req = urllib.request.Request(f"{base}/api/2.0/mlflow/{path}", data=data,
-                                 headers={"Content-Type": "application/json"}, method="POST" if body else "GET")
+    req = urllib.request.Request(
+        f"{base}/api/2.0/mlflow/{path}",
+        data=data,
+        headers={"Content-Type": "application/json"},
+        method="POST" if body else "GET",
+    )
     with urllib.request.urlopen(req, timeout=30) as r:
         return json.loads(r.read())
 
@@ -78,8 +112,11 @@ def test_rest_api_shows_experiment_children_and_champions(server, ui_store):
     assert exp["experiment_id"] == ui_store["experiment_id"]
     assert exp["artifact_location"].endswith("/mlruns/artifacts")
     for parent in ui_store["parents"]:
-        runs = api(server, "runs/search", {"experiment_ids": [exp["experiment_id"]],
-                                           "filter": f"tags.`mlflow.parentRunId` = '{parent}'"})["runs"]
+        runs = api(
+            server,
+            "runs/search",
+            {"experiment_ids": [exp["experiment_id"]], "filter": f"tags.`mlflow.parentRunId` = '{parent}'"},
+        )["runs"]
         assert sorted(r["info"]["run_id"] for r in runs) == sorted(ui_store["children"][parent])
         for r in runs:
             tags = {t["key"]: t["value"] for t in r["data"]["tags"]}
@@ -111,10 +148,14 @@ def render(url: str, profile: Path, screenshot: Path | None = None) -> str:
     exe = chromium()
     base = [exe, *CHROMIUM_FLAGS, "--virtual-time-budget=20000"]
     if screenshot is not None:
-        subprocess.run([*base, f"--user-data-dir={profile}-shot", f"--screenshot={screenshot}", url],
-                       capture_output=True, timeout=180)
-    r = subprocess.run([*base, f"--user-data-dir={profile}-dom", "--dump-dom", url], capture_output=True,
-                       text=True, timeout=180)
+        subprocess.run(
+            [*base, f"--user-data-dir={profile}-shot", f"--screenshot={screenshot}", url],
+            capture_output=True,
+            timeout=180,
+        )
+    r = subprocess.run(
+        [*base, f"--user-data-dir={profile}-dom", "--dump-dom", url], capture_output=True, text=True, timeout=180
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout
 
@@ -144,9 +185,14 @@ def test_experiment_runs_page_shows_the_training_runs_with_their_dataset(server,
     assert "Dataset" in text and "windows" in text  # the Dataset column, filled
     # MLflow 3.18's UI ignores the kind tag and lays every experiment out by its workflow type (GenAI unless
     # the URL or the browser's stored choice says otherwise): the link the docs give says machine learning.
-    dom = render(f"{server}/#/experiments/{ui_store['experiment_id']}?workflowType=machine_learning",
-                 tmp_path / "p4", tmp_path / "experiment.png")
+    dom = render(
+        f"{server}/#/experiments/{ui_store['experiment_id']}?workflowType=machine_learning",
+        tmp_path / "p4",
+        tmp_path / "experiment.png",
+    )
     text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", re.sub(r"<style.*?</style>", " ", dom, flags=re.S)))
     assert "Send your first trace" not in text and "pipeline-simulated-pipeline" in text and "windows" in text
-    mv = api(server, f"registered-models/alias?name={registry.model_name('missing-2-4')}&alias=champion")["model_version"]
+    mv = api(server, f"registered-models/alias?name={registry.model_name('missing-2-4')}&alias=champion")[
+        "model_version"
+    ]
     assert "LiBeamsNet" in mv["description"] and "MMSE" in mv["description"]

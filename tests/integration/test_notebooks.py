@@ -10,19 +10,15 @@ from __future__ import annotations
 import json
 import os
 import re
-import runpy
 import shutil
 from pathlib import Path
 
 import pytest
-
-from libeamsnet.cli import command_main
 import yaml
 
 from helpers.paths import REPO, SHARED_DATA
-
 from helpers.pipeline import tiny_params_dict
-
+from libeamsnet.cli import command_main
 
 NOTEBOOKS = ("01-data.ipynb", "02-results.ipynb")
 PATTERNS = ["missing-2-4", "missing-1-2-3"]
@@ -43,8 +39,9 @@ def tiny_pipeline(tmp_path_factory, template_db):
     repo = tmp_path_factory.mktemp("nb") / "repo"
     repo.mkdir()
     shutil.copy(REPO / "dvc.yaml", repo / "dvc.yaml")
-    params = tiny_params_dict({"patterns": PATTERNS, "tracking": {"enabled": True},
-                               "train": {"compile_optimizer": False, "batch_size": 32}})
+    params = tiny_params_dict(
+        {"patterns": PATTERNS, "tracking": {"enabled": True}, "train": {"compile_optimizer": False, "batch_size": 32}}
+    )
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     (repo / "mlruns").mkdir()
     shutil.copy(template_db, repo / "mlruns" / "mlflow.db")
@@ -72,10 +69,10 @@ def tiny_pipeline(tmp_path_factory, template_db):
 
 
 def execute(name: str, env: dict, cwd: Path):
+    from unittest import mock
+
     import nbformat
     from nbclient import NotebookClient
-
-    from unittest import mock
 
     nb = nbformat.read(REPO / "notebooks" / name, as_version=4)
     with mock.patch.dict(os.environ, env):  # the kernel inherits this process's environment
@@ -84,24 +81,35 @@ def execute(name: str, env: dict, cwd: Path):
 
 
 def images(nb) -> int:
-    return sum(1 for c in nb.cells if c.cell_type == "code" for o in c.outputs
-               if o.get("output_type") == "display_data" and "image/png" in o.get("data", {}))
+    return sum(
+        1
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.outputs
+        if o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
+    )
 
 
 def text(nb) -> str:
     out = []
     for c in nb.cells:
         for o in c.get("outputs", []):
-            out.append(o.get("text", "") if o.get("output_type") == "stream" else str(o.get("data", {}).get("text/plain", "")))
+            out.append(
+                o.get("text", "") if o.get("output_type") == "stream" else str(o.get("data", {}).get("text/plain", ""))
+            )
     return "\n".join(out)
 
 
 @pytest.mark.slow
 def test_notebooks_run_top_to_bottom_on_a_tiny_pipeline(tiny_pipeline, tmp_path):
     repo = tiny_pipeline["repo"]
-    env = {"LIBEAMSNET_REPO": str(repo), "MLFLOW_TRACKING_URI": tiny_pipeline["uri"],
-           "LIBEAMSNET_PATTERN": "missing-2-4", "PYTHONWARNINGS": "ignore",
-           "LIBEAMSNET_SHARED_DATA": str(SHARED_DATA if SHARED_DATA.is_dir() else tmp_path / "no-shared-data")}
+    env = {
+        "LIBEAMSNET_REPO": str(repo),
+        "MLFLOW_TRACKING_URI": tiny_pipeline["uri"],
+        "LIBEAMSNET_PATTERN": "missing-2-4",
+        "PYTHONWARNINGS": "ignore",
+        "LIBEAMSNET_SHARED_DATA": str(SHARED_DATA if SHARED_DATA.is_dir() else tmp_path / "no-shared-data"),
+    }
     data = execute("01-data.ipynb", env, tmp_path)
     real = SHARED_DATA.is_dir()
     assert images(data) == 5 + (2 if real else 0)
@@ -134,7 +142,9 @@ def test_committed_notebooks_have_no_outputs(name):
     assert nb["nbformat"] == 4
     for c in nb["cells"]:
         if c["cell_type"] == "code":
-            assert c["outputs"] == [] and c["execution_count"] is None, f"{name}: a code cell has outputs (run nbstripout)"
+            assert c["outputs"] == [] and c["execution_count"] is None, (
+                f"{name}: a code cell has outputs (run nbstripout)"
+            )
     assert "widgets" not in nb["metadata"] and nb["metadata"].get("kernelspec", {}).get("name") == "python3"
 
 
@@ -147,4 +157,4 @@ def test_notebooks_define_no_model_or_metric_code(name):
     for banned in ("def ", "class ", "nn.Module", "import torch", "lambda"):
         assert banned not in code, f"{name} defines its own code ({banned!r})"
     first = "".join(cells[0]["source"])
-    assert "from libeamsnet" in code and "os.environ.get(\"LIBEAMSNET_REPO\")" in first
+    assert "from libeamsnet" in code and 'os.environ.get("LIBEAMSNET_REPO")' in first

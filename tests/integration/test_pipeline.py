@@ -74,8 +74,10 @@ def expected_akit_windows(run_dir, n, correction):
     """Independent count from the CSV rows, on the correction's clock (IMU row i at i / rate, DVL row k at
     k / rate + offset, GT likewise): DVL rows inside the GT and IMU records are kept, and a kept row has a
     window when 100 IMU rows exist from the first IMU row at or after its time (the forward rule)."""
-    rows = {kind: len(np.loadtxt(run_dir / f"{kind}_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0))
-            for kind in ("IMU", "DVL", "GT")}
+    rows = {
+        kind: len(np.loadtxt(run_dir / f"{kind}_trajectory{n}.csv", delimiter=",", skiprows=1, usecols=0))
+        for kind in ("IMU", "DVL", "GT")
+    }
     imu_t = np.arange(rows["IMU"]) / correction.imu_rate_hz
     dvl_t = correction.dvl_time_offset_s + np.arange(rows["DVL"]) / correction.dvl_rate_hz
     gt_t = dict(correction.gt_time_offsets_s)[n] + np.arange(rows["GT"]) / correction.gt_rate_hz
@@ -86,14 +88,20 @@ def expected_akit_windows(run_dir, n, correction):
 
 def test_akit_pipeline_over_local_server_counts_match_csv_rows(tmp_path, shared_data):
     from helpers.httpserver import serve
-
     from libeamsnet.data.frames import AKIT_FIRST_UPLOAD
 
     akit = shared_data / "akit"
     train, val, test = [1, 2, 3, 4, 5, 6, 7], [9], [8]
     with serve(akit) as srv:
-        params = tiny_params_dict({"download": {"source": "akit", "progress": False, "akit": {
-            "base_url": srv.url, "train": train, "val": val, "test": test}}})
+        params = tiny_params_dict(
+            {
+                "download": {
+                    "source": "akit",
+                    "progress": False,
+                    "akit": {"base_url": srv.url, "train": train, "val": val, "test": test},
+                }
+            }
+        )
         repo = make_pipeline_repo(tmp_path / "akit", params)
         dvc(repo, "repro", *FRONT)
     summary = json.loads((repo / "metrics/window_summary.json").read_text())
@@ -146,8 +154,13 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
         if cal["scale"] is None:
             assert outage["hybrid"][p] == outage["ekf"][p]
     # fewer validation outages than outage.min_outages: nothing is chosen on them, the hybrid is the filter
-    few = subprocess.run([sys.executable, *OUTAGE_ARGS, "--out", str(tmp_path / "few"), "--set", "outage.min_outages=100"],
-                         cwd=repo, env=dvc_env(), capture_output=True, text=True)
+    few = subprocess.run(
+        [sys.executable, *OUTAGE_ARGS, "--out", str(tmp_path / "few"), "--set", "outage.min_outages=100"],
+        cwd=repo,
+        env=dvc_env(),
+        capture_output=True,
+        text=True,
+    )
     assert few.returncode == 0, few.stderr
     assert "WARNING" in few.stdout and "outage.min_outages = 100: none" in few.stdout
     few_summary = json.loads((tmp_path / "few/summary.json").read_text())
@@ -163,9 +176,14 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
         return sum(leaves(v) for v in d.values()) if isinstance(d, dict) else 1
 
     columns = {f: leaves(v["data"]) for f, v in shown.items()}
-    assert set(columns) == {"metrics/window_summary.json", "metrics/train.json", "metrics/eval_test.json",
-                            "metrics/history_train.json", "metrics/outage/headline.json",
-                            "metrics/outage/health.json"}, columns
+    assert set(columns) == {
+        "metrics/window_summary.json",
+        "metrics/train.json",
+        "metrics/eval_test.json",
+        "metrics/history_train.json",
+        "metrics/outage/headline.json",
+        "metrics/outage/health.json",
+    }, columns
     assert sum(columns.values()) < 400, columns  # the full tables (~4,700 numbers) stay plain outputs
     plots = dvc(repo, "plots", "show", "--json")
     assert "summary_bars.csv" in plots.stdout and "missing-2-4.csv" in plots.stdout
@@ -181,6 +199,8 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
     shown = json.loads(dvc(repo, "plots", "show", "--json").stdout)["data"]
     speed = [k for k in shown if "plots/speed" in k]
     assert sorted(speed) == sorted(f"metrics/plots/speed/{p}.csv" for p in params["patterns"]), sorted(shown)
-    assert sorted(p.name for p in (repo / "metrics/plots/speed").iterdir()) == sorted(f"{p}.csv" for p in params["patterns"])
+    assert sorted(p.name for p in (repo / "metrics/plots/speed").iterdir()) == sorted(
+        f"{p}.csv" for p in params["patterns"]
+    )
     spec = json.dumps(shown[speed[0]])
     assert "speed [m/s]" in spec

@@ -18,8 +18,9 @@ def test_tracked_pipeline_parent_children_registry(tmp_path):
     uri = f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}"
     (tmp_path / "store").mkdir()
     # guard off: 1-epoch networks may lose to MMSE (the guard has its own tests in unit/test_registry.py)
-    params = tiny_params_dict({"tracking": {"enabled": True, "uri": uri, "experiment": "tiny"},
-                               "promote": {"guard": False}})
+    params = tiny_params_dict(
+        {"tracking": {"enabled": True, "uri": uri, "experiment": "tiny"}, "promote": {"guard": False}}
+    )
     repo = make_pipeline_repo(tmp_path / "repo", params)
     dvc(repo, "repro")
 

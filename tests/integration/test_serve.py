@@ -12,15 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers.data import make_recording
+from helpers.httpserver import free_port, server_process
+from helpers.mlflow_store import copied_store, register_champions
+from libeamsnet.data.windowing import WindowConfig, gather_windows, window_starts
 from libeamsnet.deploy import predict
 from libeamsnet.mlops import flavor
 from libeamsnet.patterns import get_pattern
-from libeamsnet.data.windowing import WindowConfig, gather_windows, window_starts
-
-from helpers.httpserver import free_port, server_process
-from helpers.mlflow_store import copied_store
-from helpers.data import make_recording
-from helpers.mlflow_store import register_champions
 
 pytestmark = pytest.mark.slow
 PATTERN = "missing-2-4"
@@ -37,18 +35,46 @@ def served(tmp_path_factory, template_db):
         exe = Path(sys.executable).with_name("mlflow")
         # mlflow serve execs `uvicorn` by name: the venv's bin must be on PATH even when pytest runs as
         # .venv/bin/python without an activated venv.
-        env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "PYTHONWARNINGS": "ignore",
-               "PATH": f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+        env = {
+            **os.environ,
+            "MLFLOW_TRACKING_URI": uri,
+            "PYTHONWARNINGS": "ignore",
+            "PATH": f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}",
+        }
         base = f"http://127.0.0.1:{port}"
-        with server_process([str(exe), "models", "serve", "-m", f"models:/libeamsnet-{PATTERN}@champion",
-                             "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port), "-w", "1"],
-                            f"{base}/ping", d / "serve.log", "mlflow models serve", UP_TIMEOUT_S, env=env, cwd=d):
+        with server_process(
+            [
+                str(exe),
+                "models",
+                "serve",
+                "-m",
+                f"models:/libeamsnet-{PATTERN}@champion",
+                "--env-manager",
+                "local",
+                "-h",
+                "127.0.0.1",
+                "-p",
+                str(port),
+                "-w",
+                "1",
+            ],
+            f"{base}/ping",
+            d / "serve.log",
+            "mlflow models serve",
+            UP_TIMEOUT_S,
+            env=env,
+            cwd=d,
+        ):
             yield {"base": base, "uri": uri}
 
 
 def invoke(base: str, body: dict) -> dict:
-    req = urllib.request.Request(f"{base}/invocations", data=json.dumps(body).encode(),
-                                 headers={"Content-Type": "application/json"}, method="POST")
+    req = urllib.request.Request(
+        f"{base}/invocations",
+        data=json.dumps(body).encode(),
+        headers={"Content-Type": "application/json"},
+        method="POST",
+    )
     with urllib.request.urlopen(req, timeout=60) as r:
         return json.loads(r.read())
 

@@ -10,8 +10,19 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[2] / "src" / "libeamsnet"
 # core -> physics -> simulator -> data -> models -> nav -> evaluation -> mlops -> hpo -> deploy -> cli
-LAYERS = {"core": 0, "physics": 1, "simulator": 2, "data": 3, "models": 4, "nav": 5, "evaluation": 6,
-          "mlops": 7, "hpo": 8, "deploy": 9, "cli": 10}
+LAYERS = {
+    "core": 0,
+    "physics": 1,
+    "simulator": 2,
+    "data": 3,
+    "models": 4,
+    "nav": 5,
+    "evaluation": 6,
+    "mlops": 7,
+    "hpo": 8,
+    "deploy": 9,
+    "cli": 10,
+}
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80
 
@@ -68,7 +79,7 @@ def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
         for n in sorted(edges[m]):
             # a package's __init__ importing its own submodules is not a cycle of the design
             if state.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in state:
                 found = visit(n)
                 if found:
@@ -127,8 +138,16 @@ def test_modules_and_functions_are_small():
     assert not long_functions, f"functions over {MAX_FUNCTION_LINES} lines: {long_functions}"
 
 
-@pytest.mark.parametrize("module", ["libeamsnet.config", "libeamsnet.models.config", "libeamsnet.hpo.config",
-                                    "libeamsnet.simulator.config", "libeamsnet.data.sources"])
+@pytest.mark.parametrize(
+    "module",
+    [
+        "libeamsnet.config",
+        "libeamsnet.models.config",
+        "libeamsnet.hpo.config",
+        "libeamsnet.simulator.config",
+        "libeamsnet.data.sources",
+    ],
+)
 def test_config_modules_do_not_import_torch(module):
     """Loading params must stay cheap: a config section never imports torch, Lightning or MLflow."""
     import subprocess
@@ -170,10 +189,13 @@ def test_every_stage_depends_on_the_code_it_runs_and_only_on_it():
         cli = re.search(r"pipelines/(\w+)\.py", st["cmd"]).group(1)
         need = stage_sources(f"libeamsnet.cli.{cli}", edges)
         deps = [d.rstrip("/") for d in st.get("deps", []) if d.startswith("src/")]
-        covered = lambda f: any(f == d or f.startswith(d + "/") for d in deps)
+        covered = lambda f: any(f == d or f.startswith(d + "/") for d in deps)  # noqa: B023
         missing = sorted(f for f in need if not covered(f))
         assert not missing, f"stage {name}: add to its deps {missing}"
         for d in deps:
-            inside = {p.relative_to(SRC.parents[1]).as_posix() for p in (SRC.parents[1] / d).rglob("*.py")} \
-                if (SRC.parents[1] / d).is_dir() else {d}
+            inside = (
+                {p.relative_to(SRC.parents[1]).as_posix() for p in (SRC.parents[1] / d).rglob("*.py")}
+                if (SRC.parents[1] / d).is_dir()
+                else {d}
+            )
             assert inside <= need, f"stage {name}: dep {d} holds {sorted(inside - need)}, which the stage never imports"

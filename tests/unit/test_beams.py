@@ -2,9 +2,15 @@ import numpy as np
 import pytest
 
 from libeamsnet.config import build
-from libeamsnet.physics.beams import (PRESETS, SynthesizeConfig, beam_matrix, least_squares, noise_covariance,
-                                   synthesize_beams)
 from libeamsnet.errors import ConfigError
+from libeamsnet.physics.beams import (
+    PRESETS,
+    SynthesizeConfig,
+    beam_matrix,
+    least_squares,
+    noise_covariance,
+    synthesize_beams,
+)
 
 
 def test_beam_geometry_janus_x():
@@ -62,13 +68,16 @@ def test_presets_and_values():
     np.testing.assert_allclose(noise_covariance(SynthesizeConfig(), [0, 2]), np.eye(2) * 0.042**2)
 
 
-@pytest.mark.parametrize("data, field", [
-    ({"tilt_deg": 95}, "tilt_deg"),
-    ({"noise_std": -1}, "noise_std"),
-    ({"preset": "magic"}, "preset"),
-    ({"noise": 0.1}, "noise"),
-    ({"seed": "one"}, "seed"),
-])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"tilt_deg": 95}, "tilt_deg"),
+        ({"noise_std": -1}, "noise_std"),
+        ({"preset": "magic"}, "preset"),
+        ({"noise": 0.1}, "noise"),
+        ({"seed": "one"}, "seed"),
+    ],
+)
 def test_bad_config_names_file_and_field(data, field):
     with pytest.raises(ConfigError) as e:
         build(SynthesizeConfig, data, "params.yaml [synthesize]")
@@ -111,18 +120,36 @@ def test_the_beams_tilt_and_error_model_travel_to_the_windows_and_are_checked(tm
     rng = np.random.default_rng(0)
     raw, beams, wins = tmp_path / "raw", tmp_path / "beams", tmp_path / "windows"
     for name in ("train", "val", "test"):
-        save_split(raw / f"{name}.npz", from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5))))
+        save_split(
+            raw / f"{name}.npz", from_beamsnet_arrays(rng.normal(0, 0.1, (3, 500, 2)), rng.normal(1, 0.1, (3, 5)))
+        )
     params = tmp_path / "params.yaml"
     params.write_text("synthesize:\n  tilt_deg: 20.0\n  preset: beamsnet-code\n")
     synthesize.main(["--params", str(params), "--raw", str(raw), "--out", str(beams)])
-    window.main(["--params", str(params), "--raw", str(raw), "--beams", str(beams), "--out", str(wins),
-                 "--summary", str(tmp_path / "s.json")])
+    window.main(
+        [
+            "--params",
+            str(params),
+            "--raw",
+            str(raw),
+            "--beams",
+            str(beams),
+            "--out",
+            str(wins),
+            "--summary",
+            str(tmp_path / "s.json"),
+        ]
+    )
     made = SynthesizeConfig(tilt_deg=20.0, preset="beamsnet-code")
     assert beam_error_model(beams) == beam_error_model(wins) == error_model(made)
     assert json.loads((wins / "norm.json").read_text())["beam_error_model"]["tilt_deg"] == 20.0
     check_error_model(beam_error_model(wins), made, "w")  # the same section: no error
     check_error_model(None, SynthesizeConfig(tilt_deg=25.0), "w")  # data from before the record: not checked
-    with pytest.raises(DataError, match=r"norm.json: tilt_deg: the beams were synthesized with tilt_deg = 20.0, .* says 25.0"):
-        check_error_model(beam_error_model(wins), SynthesizeConfig(tilt_deg=25.0, preset="beamsnet-code"), str(wins / "norm.json"))
+    with pytest.raises(
+        DataError, match=r"norm.json: tilt_deg: the beams were synthesized with tilt_deg = 20.0, .* says 25.0"
+    ):
+        check_error_model(
+            beam_error_model(wins), SynthesizeConfig(tilt_deg=25.0, preset="beamsnet-code"), str(wins / "norm.json")
+        )
     with pytest.raises(DataError, match=r"bias: the beams were synthesized with bias = 0.001,"):
         check_error_model(beam_error_model(beams), SynthesizeConfig(tilt_deg=20.0), "b")  # preset none: another bias

@@ -8,9 +8,8 @@ import time
 
 import pytest
 
-from libeamsnet.cli.common import EXIT_TERMINATED, run
-
 from helpers.data import write_windows
+from libeamsnet.cli.common import EXIT_TERMINATED, run
 
 
 def test_sigterm_in_a_command_exits_143(capsys):
@@ -47,12 +46,32 @@ def test_help_still_exits_0():
 def test_sigterm_during_training_leaves_no_finished_outputs(tmp_path):
     windows = write_windows(tmp_path / "w", n_train=2000, n_val=100)
     params = tmp_path / "params.yaml"
-    params.write_text("model:\n  hidden: [32, 16]\ntrain:\n  epochs: 200\n  patience: 0\n  progress_bar: false\n"
-                      "  compile_optimizer: false\ntracking:\n  enabled: false\n")
+    params.write_text(
+        "model:\n  hidden: [32, 16]\ntrain:\n  epochs: 200\n  patience: 0\n  progress_bar: false\n"
+        "  compile_optimizer: false\ntracking:\n  enabled: false\n"
+    )
     out, metrics = tmp_path / "models", tmp_path / "train.json"
-    proc = subprocess.Popen([sys.executable, "-m", "libeamsnet.cli", "train", "--params", str(params), "--pattern",
-                             "missing-2-4", "--windows", str(windows), "--out", str(out), "--metrics", str(metrics)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "libeamsnet.cli",
+            "train",
+            "--params",
+            str(params),
+            "--pattern",
+            "missing-2-4",
+            "--windows",
+            str(windows),
+            "--out",
+            str(out),
+            "--metrics",
+            str(metrics),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while not (out / "stack" / "last.ckpt").exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)  # until the first epoch has been checkpointed: training is under way

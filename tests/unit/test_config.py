@@ -1,8 +1,8 @@
 import pytest
 
 from libeamsnet.config import flatten, load_section, read_params
-from libeamsnet.errors import ConfigError
 from libeamsnet.data.windowing import WindowConfig
+from libeamsnet.errors import ConfigError
 
 
 def write(tmp_path, text):
@@ -24,12 +24,15 @@ def test_override_like_dvc_exp_run_set(tmp_path):
     assert load_section("window", p, ["window.length=50"]).length == 50
 
 
-@pytest.mark.parametrize("text, field", [
-    ("window:\n  alignment: sideways\n", "alignment"),
-    ("window:\n  lenght: 100\n", "lenght"),
-    ("window:\n  length: ten\n", "length"),
-    ("windw:\n  length: 10\n", "windw"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("window:\n  alignment: sideways\n", "alignment"),
+        ("window:\n  lenght: 100\n", "lenght"),
+        ("window:\n  length: ten\n", "length"),
+        ("windw:\n  length: 10\n", "windw"),
+    ],
+)
 def test_bad_values_name_file_section_and_field(tmp_path, text, field):
     p = write(tmp_path, text)
     with pytest.raises(ConfigError) as e:

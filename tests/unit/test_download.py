@@ -8,8 +8,8 @@ import urllib.error
 
 import numpy as np
 import pytest
-from helpers.httpserver import etag, free_port, serve
 
+from helpers.httpserver import etag, free_port, serve
 from libeamsnet.data import download
 from libeamsnet.data.download import fetch
 from libeamsnet.errors import DownloadError
@@ -129,7 +129,10 @@ def test_cut_connection_is_retried_and_resumed(blob, tmp_path):
     with serve(root, cut_first=2, cut_after=30_000) as srv:
         _get(srv, dest, retries=2, sha256=hashlib.sha256(data).hexdigest())
     assert [(r.range, r.sent) for r in srv.requests] == [
-        (None, 30_000), ("bytes=30000-", 30_000), ("bytes=60000-", SIZE - 60_000)]
+        (None, 30_000),
+        ("bytes=30000-", 30_000),
+        ("bytes=60000-", SIZE - 60_000),
+    ]
     assert dest.read_bytes() == data
 
 
@@ -321,7 +324,9 @@ def test_a_user_and_password_in_the_url_go_in_a_basic_auth_header(blob, tmp_path
     monkeypatch.setattr(download, "_open", spy)
     root, data = blob
     with serve(root) as srv:
-        fetch(f"{srv.url}/blob.bin".replace("http://", "http://me:p%40ss@"), tmp_path / "f.bin", retries=0, progress=False)
+        fetch(
+            f"{srv.url}/blob.bin".replace("http://", "http://me:p%40ss@"), tmp_path / "f.bin", retries=0, progress=False
+        )
     assert (tmp_path / "f.bin").read_bytes() == data
     assert seen[0] == (f"{srv.url}/blob.bin", "Basic " + base64.b64encode(b"me:p@ss").decode())
     with pytest.raises(DownloadError, match=r"not a valid URL \(Invalid IPv6 URL\)") as e:

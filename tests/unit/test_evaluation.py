@@ -6,10 +6,7 @@ Tiny synthetic window files in tmp_path; models are LiBeamsNet instances built d
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -17,22 +14,32 @@ import pytest
 import torch
 import yaml
 
-from libeamsnet.physics.baselines import (fit_gaussian_prior, ls_velocity, mmse_estimator, mmse_from_config,
-                                  mmse_velocity)
 from libeamsnet.cli import command_main
 from libeamsnet.cli.common import run as cli_run
 from libeamsnet.config import build, load_section
-from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix, synthesize_beams
 from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.evaluation.evaluate import (METHODS, EvaluateConfig, evaluate, imu_mean_windows,
-                                   model_velocity, predict_missing)
+from libeamsnet.evaluation.evaluate import (
+    METHODS,
+    EvaluateConfig,
+    evaluate,
+    imu_mean_windows,
+    model_velocity,
+    predict_missing,
+)
+from libeamsnet.evaluation.summary import load_metrics, write_summary
 from libeamsnet.io import load_npz, save_npz
 from libeamsnet.models.config import ModelConfig
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
-from libeamsnet.evaluation.summary import load_metrics, write_summary
+from libeamsnet.physics.baselines import (
+    fit_gaussian_prior,
+    ls_velocity,
+    mmse_estimator,
+    mmse_from_config,
+    mmse_velocity,
+)
+from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix, synthesize_beams
 
-from helpers.paths import REPO
 WINDOW = 20
 SIZES = {"train": 64, "val": 24, "test": 16}
 H = beam_matrix(20.0)
@@ -44,18 +51,23 @@ def small_model(pattern: str = "missing-2-4", seed: int = 0, cls=LiBeamsNet) -> 
     return cls(ModelConfig(hidden=[16, 8], window=WINDOW), get_pattern(pattern))
 
 
-def write_windows(d: Path, synth: SynthesizeConfig = SynthesizeConfig(), window: int = WINDOW, seed: int = 0,
-                  sizes=SIZES) -> Path:
+def write_windows(
+    d: Path, synth: SynthesizeConfig = SynthesizeConfig(), window: int = WINDOW, seed: int = 0, sizes=SIZES
+) -> Path:
     rng = np.random.default_rng(seed)
     for k, (split, n) in enumerate(sizes.items()):
         v = rng.normal([1.2, 0.3, 0.1], [0.3, 0.2, 0.05], (n, 3))
         beams_ref, beams_meas = synthesize_beams(v, synth, rng)
-        save_npz(d / f"{split}.npz",
-                 acc=rng.normal(0.0, 1.0, (n, 3, window)).astype(np.float32),
-                 gyro=rng.normal(0.0, 0.2, (n, 3, window)).astype(np.float32),
-                 v=v.astype(np.float32), beams_ref=beams_ref.astype(np.float32),
-                 beams_meas=beams_meas.astype(np.float32),
-                 time=np.arange(n, dtype=np.float64) + 1000.0 * k, mission=np.full(n, k, dtype=np.int64))
+        save_npz(
+            d / f"{split}.npz",
+            acc=rng.normal(0.0, 1.0, (n, 3, window)).astype(np.float32),
+            gyro=rng.normal(0.0, 0.2, (n, 3, window)).astype(np.float32),
+            v=v.astype(np.float32),
+            beams_ref=beams_ref.astype(np.float32),
+            beams_meas=beams_meas.astype(np.float32),
+            time=np.arange(n, dtype=np.float64) + 1000.0 * k,
+            mission=np.full(n, k, dtype=np.int64),
+        )
     return d
 
 
@@ -170,9 +182,9 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["sample", "time", "mission", "method", "speed"]  # long: one plot line per method
     methods = ["reference", "libeamsnet", "linear", "linear_trainval", "mmse", "ls4", "imu_ablation"]
-    assert [r["method"] for r in rows[::SIZES["test"]]] == methods and len(rows) == SIZES["test"] * len(methods)
+    assert [r["method"] for r in rows[:: SIZES["test"]]] == methods and len(rows) == SIZES["test"] * len(methods)
     test = load_npz(windows / "test.npz")
-    ref = rows[:SIZES["test"]]
+    ref = rows[: SIZES["test"]]
     np.testing.assert_allclose([float(r["speed"]) for r in ref], np.linalg.norm(test["v"], axis=1), atol=1e-5)
     assert [float(r["time"]) for r in ref] == pytest.approx(test["time"].tolist())
 
@@ -181,7 +193,9 @@ def test_outputs_exist_with_the_right_keys(windows, tmp_path):
     for k in ("v_model", "v_ls4", "v_mmse", "v_imu_ablation", "v_ref"):
         assert est[k].shape == (SIZES["test"], 3)
     assert est["missing_model"].shape == (SIZES["test"], 2)
-    np.testing.assert_allclose(est["speed_model"], [float(r["speed"]) for r in rows if r["method"] == "libeamsnet"], atol=1e-5)
+    np.testing.assert_allclose(
+        est["speed_model"], [float(r["speed"]) for r in rows if r["method"] == "libeamsnet"], atol=1e-5
+    )
 
 
 def test_model_method_is_ls_on_measured_plus_regressed_beams(windows, tmp_path):
@@ -194,12 +208,20 @@ def test_model_method_is_ls_on_measured_plus_regressed_beams(windows, tmp_path):
     full[:, [1, 3]] = pred
     np.testing.assert_allclose(est["v_model"], full @ np.linalg.pinv(H).T, atol=1e-9)
     # with the true missing beams, the same completion recovers v
-    np.testing.assert_allclose(model_velocity(H, p, test["beams_ref"], test["beams_ref"][:, [1, 3]]), test["v"], atol=1e-5)
+    np.testing.assert_allclose(
+        model_velocity(H, p, test["beams_ref"], test["beams_ref"][:, [1, 3]]), test["v"], atol=1e-5
+    )
 
 
 def test_ls4_on_error_free_beams_recovers_v(clean_windows, tmp_path):
-    res = evaluate(get_pattern("missing-1-2-3"), small_model("missing-1-2-3"), clean_windows, ERROR_FREE,
-                   tmp_path / "o", EvaluateConfig())
+    res = evaluate(
+        get_pattern("missing-1-2-3"),
+        small_model("missing-1-2-3"),
+        clean_windows,
+        ERROR_FREE,
+        tmp_path / "o",
+        EvaluateConfig(),
+    )
     for split in ("val", "test"):
         assert res[split]["ls4"]["rmse"] < 1e-5
         assert res[split]["ls4"]["vaf"] == pytest.approx(100.0, abs=1e-3)
@@ -234,14 +256,13 @@ class SpyNet(LiBeamsNet):
 
 def test_imu_ablation_feeds_the_training_mean_windows(windows):
     model = small_model(cls=SpyNet)
-    res = evaluate(get_pattern("missing-2-4"), model, windows, SynthesizeConfig(), None,
-                   EvaluateConfig(batch_size=10))
+    res = evaluate(get_pattern("missing-2-4"), model, windows, SynthesizeConfig(), None, EvaluateConfig(batch_size=10))
     train = load_npz(windows / "train.npz")
     acc_mean, gyro_mean = train["acc"].mean(axis=0), train["gyro"].mean(axis=0)
     np.testing.assert_allclose(imu_mean_windows(train)[0], acc_mean, atol=1e-6)
     real = {s: load_npz(windows / f"{s}.npz") for s in ("val", "test")}
     ablated_rows, real_acc, real_gyro = 0, [], []
-    for acc, gyro, beams in model.calls:
+    for acc, gyro, _beams in model.calls:
         if np.allclose(acc, acc_mean[None], atol=1e-6):
             assert np.allclose(gyro, gyro_mean[None], atol=1e-6)  # both sensors replaced
             ablated_rows += len(acc)
@@ -251,7 +272,9 @@ def test_imu_ablation_feeds_the_training_mean_windows(windows):
     n = SIZES["val"] + SIZES["test"]
     assert ablated_rows == n
     np.testing.assert_array_equal(np.concatenate(real_acc), np.concatenate([real["val"]["acc"], real["test"]["acc"]]))
-    np.testing.assert_array_equal(np.concatenate(real_gyro), np.concatenate([real["val"]["gyro"], real["test"]["gyro"]]))
+    np.testing.assert_array_equal(
+        np.concatenate(real_gyro), np.concatenate([real["val"]["gyro"], real["test"]["gyro"]])
+    )
     # an IMU-dependent model scores differently once its IMU is ablated
     assert res["test"]["imu_ablation"]["rmse"] != pytest.approx(res["test"]["model"]["rmse"], rel=1e-3)
 
@@ -278,14 +301,17 @@ def test_mmse_prior_comes_from_the_train_split(windows, tmp_path):
     assert b["test"]["ls4"] == a["test"]["ls4"]
 
 
-@pytest.mark.parametrize("break_it, field", [
-    (lambda d: d.update(acc=d["acc"][:, :, :-1]), "acc"),  # window shorter than the model's
-    (lambda d: d.update(beams_meas=d["beams_meas"][:, :3]), "beams_meas"),
-    (lambda d: d.update(v=d["v"][:-1]), "v"),
-    (lambda d: d["gyro"].__setitem__((3, 1, 7), np.nan), "gyro"),
-    (lambda d: d["beams_meas"].__setitem__((0, 0), np.inf), "beams_meas"),
-    (lambda d: d.pop("time"), "time"),
-])
+@pytest.mark.parametrize(
+    "break_it, field",
+    [
+        (lambda d: d.update(acc=d["acc"][:, :, :-1]), "acc"),  # window shorter than the model's
+        (lambda d: d.update(beams_meas=d["beams_meas"][:, :3]), "beams_meas"),
+        (lambda d: d.update(v=d["v"][:-1]), "v"),
+        (lambda d: d["gyro"].__setitem__((3, 1, 7), np.nan), "gyro"),
+        (lambda d: d["beams_meas"].__setitem__((0, 0), np.inf), "beams_meas"),
+        (lambda d: d.pop("time"), "time"),
+    ],
+)
 def test_bad_window_file_rejected_before_writing(windows, tmp_path, break_it, field):
     d = load_npz(windows / "test.npz")
     break_it(d)
@@ -313,24 +339,31 @@ def test_missing_split_file(windows):
 
 def test_evaluate_config_checks():
     assert build(EvaluateConfig, {"splits": ["test"], "plot_split": "test"}, "p [evaluate]").splits == ["test"]
-    for bad, field in (({"plot_split": "train"}, "plot_split"), ({"splits": []}, "splits"),
-                       ({"splits": ["val", "val"]}, "splits"), ({"splits": ["dev"]}, "splits"),
-                       ({"batch_size": 0}, "batch_size"), ({"batchsize": 4}, "batchsize")):
+    for bad, field in (
+        ({"plot_split": "train"}, "plot_split"),
+        ({"splits": []}, "splits"),
+        ({"splits": ["val", "val"]}, "splits"),
+        ({"splits": ["dev"]}, "splits"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"batchsize": 4}, "batchsize"),
+    ):
         with pytest.raises(ConfigError) as e:
             build(EvaluateConfig, bad, "p [evaluate]")
         assert e.value.field == field
 
 
 def test_only_the_requested_splits(windows):
-    res = evaluate(get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), None,
-                   EvaluateConfig(splits=["test"]))
+    res = evaluate(
+        get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), None, EvaluateConfig(splits=["test"])
+    )
     assert "test" in res and "val" not in res
 
 
 def test_val_plot_leaves_out_the_ridge_fitted_on_val(windows, tmp_path):
     out = tmp_path / "o"
-    evaluate(get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), out,
-             EvaluateConfig(plot_split="val"))
+    evaluate(
+        get_pattern("missing-2-4"), small_model(), windows, SynthesizeConfig(), out, EvaluateConfig(plot_split="val")
+    )
     with open(out / "speed.csv") as f:
         plotted = {r["method"] for r in csv.DictReader(f)}
     assert "linear_trainval" not in plotted and {"libeamsnet", "linear", "mmse"} <= plotted
@@ -359,7 +392,9 @@ def test_summary_table(windows, tmp_path):
     assert rows[0]["pattern"] == "missing-2-4"  # PATTERN_NAMES order: 2-missing before 3-missing
     assert all(None not in r and None not in r.values() for r in rows)  # no row longer or shorter than the header
     tv = next(r for r in rows if r["pattern"] == "missing-2-4" and r["method"] == "Linear (ridge, train + val)")
-    assert tv["split"] == "test" and float(tv["rmse"]) == pytest.approx(m24["test"]["linear_trainval"]["rmse"], abs=1e-5)
+    assert tv["split"] == "test" and float(tv["rmse"]) == pytest.approx(
+        m24["test"]["linear_trainval"]["rmse"], abs=1e-5
+    )
 
     md = paths["md"].read_text()
     assert "| Pattern | Method | RMSE [m/s] | RMSE % | MAE [m/s] | MAE % | R² | VAF % |" in md
@@ -369,8 +404,12 @@ def test_summary_table(windows, tmp_path):
 
     with open(paths["bars"]) as f:
         bars = list(csv.DictReader(f))
-    assert [b["variant"] for b in bars[:4]] == ["missing-2-4/LiBeamsNet", "missing-2-4/LS-4", "missing-2-4/MMSE",
-                                               "missing-2-4/IMU-ablation"]
+    assert [b["variant"] for b in bars[:4]] == [
+        "missing-2-4/LiBeamsNet",
+        "missing-2-4/LS-4",
+        "missing-2-4/MMSE",
+        "missing-2-4/IMU-ablation",
+    ]
     assert float(bars[0]["test_vaf"]) == pytest.approx(t["vaf"], abs=1e-5)
     assert float(bars[0]["test_rmse_pct"]) == pytest.approx(t["rmse_pct"], abs=1e-5)
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -387,8 +426,11 @@ def test_summary_leaves_undefined_metrics_empty(windows, tmp_path):
     p.write_text(json.dumps(m))
     paths = write_summary(root, root / "summary", png=False)
     with open(paths["csv"]) as f:
-        r = next(r for r in csv.DictReader(f) if r["pattern"] == "missing-2-4" and r["method"] == "LiBeamsNet"
-                 and r["split"] == "test")
+        r = next(
+            r
+            for r in csv.DictReader(f)
+            if r["pattern"] == "missing-2-4" and r["method"] == "LiBeamsNet" and r["split"] == "test"
+        )
     assert r["vaf"] == "" and r["r2"] == "" and float(r["rmse"]) == pytest.approx(m["test"]["model"]["rmse"], abs=1e-5)
     del m["test"]["model"]["rmse"]
     p.write_text(json.dumps(m))
@@ -407,8 +449,10 @@ def test_summary_rejects_bad_metrics(tmp_path):
     (tmp_path / "a" / "metrics.json").write_text("{not json")
     with pytest.raises(DataError, match="JSON"):
         load_metrics(tmp_path)
-    for text, field in (('{"pattern": "missing-2-4", "test": {"model": null}}', "test.model"),
-                        ('{"pattern": "missing-2-4", "test": {}, "val": 5}', "val")):  # hand-edited shapes
+    for text, field in (
+        ('{"pattern": "missing-2-4", "test": {"model": null}}', "test.model"),
+        ('{"pattern": "missing-2-4", "test": {}, "val": 5}', "val"),
+    ):  # hand-edited shapes
         (tmp_path / "a" / "metrics.json").write_text(text)
         with pytest.raises(DataError, match=rf"metrics.json: {field}: expected a mapping"):
             load_metrics(tmp_path)
@@ -443,23 +487,51 @@ def test_evaluate_script(windows, tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(checkpoint, "load_model", load_model)
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"synthesize": {"tilt_deg": 20.0}, "evaluate": {"splits": ["val", "test"]},
-                                      "tracking": {"enabled": False}}))
+    params.write_text(
+        yaml.safe_dump(
+            {"synthesize": {"tilt_deg": 20.0}, "evaluate": {"splits": ["val", "test"]}, "tracking": {"enabled": False}}
+        )
+    )
     ckpt = tmp_path / "models" / "missing-2-4" / "model.ckpt"
     ckpt.parent.mkdir(parents=True)
     ckpt.write_bytes(b"x")
     main = command_main("evaluate")
     out = tmp_path / "m"
-    argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--models",
-            str(tmp_path / "models"), "--out", str(out), "--plots", str(tmp_path / "plots"), "--estimates",
-            str(tmp_path / "est"), "--set", "evaluate.batch_size=7", "--headline", str(tmp_path / "head.json")]
+    argv = [
+        "--pattern",
+        "missing-2-4",
+        "--params",
+        str(params),
+        "--windows",
+        str(windows),
+        "--models",
+        str(tmp_path / "models"),
+        "--out",
+        str(out),
+        "--plots",
+        str(tmp_path / "plots"),
+        "--estimates",
+        str(tmp_path / "est"),
+        "--set",
+        "evaluate.batch_size=7",
+        "--headline",
+        str(tmp_path / "head.json"),
+    ]
     assert cli_run(main, argv) == 0
     assert seen["args"] == (ckpt, "missing-2-4")
     full = json.loads((out / "missing-2-4" / "metrics.json").read_text())
     shown = json.loads((tmp_path / "head.json").read_text())["missing-2-4"]  # what `dvc metrics show` lists
     assert shown["rmse"] == full["test"]["model"]["rmse"] and shown["mmse_rmse"] == full["test"]["mmse"]["rmse"]
-    assert set(shown) == {"rmse", "vaf", "ls4_rmse", "mmse_rmse", "linear_rmse", "linear_trainval_rmse",
-                          "imu_ablation_rmse", "imu_ablation_gap"}
+    assert set(shown) == {
+        "rmse",
+        "vaf",
+        "ls4_rmse",
+        "mmse_rmse",
+        "linear_rmse",
+        "linear_trainval_rmse",
+        "imu_ablation_rmse",
+        "imu_ablation_gap",
+    }
     assert (tmp_path / "plots" / "missing-2-4.csv").is_file() and (tmp_path / "est" / "missing-2-4.npz").is_file()
     assert load_section("evaluate", params, ["evaluate.batch_size=7"]).batch_size == 7
 
@@ -508,12 +580,28 @@ def test_evaluate_script_scores_val_with_the_held_out_network(windows, tmp_path,
     ckpt.parent.mkdir(parents=True)
     ckpt.write_bytes(b"x")
     out = tmp_path / "m"
-    argv = ["--pattern", "missing-2-4", "--params", str(params), "--windows", str(windows), "--models",
-            str(tmp_path / "models"), "--out", str(out), "--plots", str(tmp_path / "plots"), "--estimates", str(tmp_path / "est")]
+    argv = [
+        "--pattern",
+        "missing-2-4",
+        "--params",
+        str(params),
+        "--windows",
+        str(windows),
+        "--models",
+        str(tmp_path / "models"),
+        "--out",
+        str(out),
+        "--plots",
+        str(tmp_path / "plots"),
+        "--estimates",
+        str(tmp_path / "est"),
+    ]
     assert cli_run(command_main("evaluate"), argv) == 0
     got = json.loads((out / "missing-2-4" / "metrics.json").read_text())
-    alone = {n: evaluate(get_pattern("missing-2-4"), net, windows, SynthesizeConfig(), None) for n, net in
-             (("held", held), ("final", final))}
+    alone = {
+        n: evaluate(get_pattern("missing-2-4"), net, windows, SynthesizeConfig(), None)
+        for n, net in (("held", held), ("final", final))
+    }
     assert calls == [False, True] and got["refitted"] == 1
     assert got["val"]["model"]["rmse"] == pytest.approx(alone["held"]["val"]["model"]["rmse"], rel=1e-12)
     assert got["test"]["model"]["rmse"] == pytest.approx(alone["final"]["test"]["model"]["rmse"], rel=1e-12)
@@ -531,8 +619,21 @@ def test_summarize_script(windows, tmp_path, capsys):
     # --params with files named: each file stands for its pattern; a file of a pattern not listed is left out
     (tmp_path / "p24.yaml").write_text("patterns: [missing-2-4]\n")
     both = files + [str(root / "missing-1-2-3" / "metrics.json")]
-    assert cli_run(main, ["--params", str(tmp_path / "p24.yaml"), "--metrics", *both, "--out", str(tmp_path / "two" / "s"),
-                          "--no-png"]) == 0
+    assert (
+        cli_run(
+            main,
+            [
+                "--params",
+                str(tmp_path / "p24.yaml"),
+                "--metrics",
+                *both,
+                "--out",
+                str(tmp_path / "two" / "s"),
+                "--no-png",
+            ],
+        )
+        == 0
+    )
     with open(tmp_path / "two" / "s.csv") as f:
         assert {r["pattern"] for r in csv.DictReader(f)} == {"missing-2-4"}
     capsys.readouterr()
@@ -563,8 +664,11 @@ def test_ridge_reference_against_a_hand_computed_least_squares():
     p = get_pattern("missing-2-4")
 
     def split(n):
-        d = {"acc": rng.normal(0, 1, (n, 3, 100)), "gyro": rng.normal(0, 0.1, (n, 3, 100)),
-             "beams_meas": rng.normal(0, 1, (n, 4))}
+        d = {
+            "acc": rng.normal(0, 1, (n, 3, 100)),
+            "gyro": rng.normal(0, 0.1, (n, 3, 100)),
+            "beams_meas": rng.normal(0, 1, (n, 4)),
+        }
         x = design(p, d)
         d["beams_meas"][:, p.missing_idx] = x[:, :2] @ [[0.5, -0.2], [0.1, 0.3]] + 0.7 * x[:, 2:3] + 0.05
         d["v"] = d["beams_meas"] @ np.linalg.pinv(beam_matrix(20.0)).T  # the truth: LS on the true beams
@@ -592,8 +696,11 @@ def test_linear_trainval_is_the_ridge_refitted_on_train_and_val_at_the_chosen_st
     p = get_pattern("missing-1-2")
 
     def split(n, shift):
-        d = {"acc": rng.normal(shift, 1, (n, 3, 100)), "gyro": rng.normal(0, 0.1, (n, 3, 100)),
-             "beams_meas": rng.normal(shift, 1, (n, 4))}
+        d = {
+            "acc": rng.normal(shift, 1, (n, 3, 100)),
+            "gyro": rng.normal(0, 0.1, (n, 3, 100)),
+            "beams_meas": rng.normal(shift, 1, (n, 4)),
+        }
         d["v"] = d["beams_meas"] @ np.linalg.pinv(beam_matrix(20.0)).T
         return d
 

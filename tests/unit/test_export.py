@@ -3,40 +3,41 @@
 from __future__ import annotations
 
 import json
-import runpy
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from libeamsnet.cli import command_main
 import torch
 
+from helpers.mlflow_store import fake_metrics
+from helpers.paths import REPO
+from libeamsnet.cli import command_main
 from libeamsnet.deploy import export
-from libeamsnet.mlops import publish, registry
-from libeamsnet.mlops import flavor
-from libeamsnet.mlops import runs
+from libeamsnet.deploy.predict import PredictError
+from libeamsnet.mlops import flavor, publish, registry, runs
 from libeamsnet.mlops import store as st
-from libeamsnet.physics.beams import beam_matrix
 from libeamsnet.models.config import ModelConfig
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
-from libeamsnet.deploy.predict import PredictError
+from libeamsnet.physics.beams import beam_matrix
 
-from helpers.mlflow_store import fake_metrics
-
-from helpers.paths import REPO
-
-NORM = {"acc_mean": [0.08, -0.25, -9.81], "acc_std": [0.3, 0.25, 0.06],
-        "gyro_mean": [0.001, -0.002, 0.0005], "gyro_std": [0.02, 0.015, 0.03],
-        "beams_mean": [0.9, -0.4, -0.9, 0.4], "beams_std": [0.5, 0.45, 0.5, 0.45]}
+NORM = {
+    "acc_mean": [0.08, -0.25, -9.81],
+    "acc_std": [0.3, 0.25, 0.06],
+    "gyro_mean": [0.001, -0.002, 0.0005],
+    "gyro_std": [0.02, 0.015, 0.03],
+    "beams_mean": [0.9, -0.4, -0.9, 0.4],
+    "beams_std": [0.5, 0.45, 0.5, 0.45],
+}
 
 
 def normalized_model(pattern: str, seed: int = 0, **cfg) -> LiBeamsNet:
     torch.manual_seed(seed)
-    m = LiBeamsNet(ModelConfig(**{"conv_filters": 3, "hidden": [16, 8], "normalize": True, **cfg}), get_pattern(pattern))
+    m = LiBeamsNet(
+        ModelConfig(**{"conv_filters": 3, "hidden": [16, 8], "normalize": True, **cfg}), get_pattern(pattern)
+    )
     m.set_normalization(NORM)
     return m.eval()
 
@@ -54,7 +55,9 @@ def register(uri, model, pattern, vaf=91.0):
     t = runs.Tracker.open(st.TrackingConfig(), uri=uri)
     parent = t.get_or_create_parent("export-test", {"data_source": "simulated"})
     run_id = t.start_child_run(pattern, parent, {"window.alignment": "forward"})
-    publish.log_evaluation(t, run_id, fake_metrics(pattern, vaf), [], model, publish.ModelSource(pattern, "simulated", tilt_deg=20.0))
+    publish.log_evaluation(
+        t, run_id, fake_metrics(pattern, vaf), [], model, publish.ModelSource(pattern, "simulated", tilt_deg=20.0)
+    )
     registry.promote([pattern], "simulated", t.client)
     return t
 
@@ -90,8 +93,18 @@ def test_export_runs_without_the_project_and_equals_the_mlflow_model(store, tmp_
     register(store, normalized_model(pattern, seed=4), pattern)
     main = command_main("export")
     (tmp_path / "empty.yaml").write_text("{}\n")
-    paths = main(["--params", str(tmp_path / "empty.yaml"), "--pattern", pattern, "--out", str(tmp_path / "exp"),
-                  "--tracking-uri", store])[pattern]
+    paths = main(
+        [
+            "--params",
+            str(tmp_path / "empty.yaml"),
+            "--pattern",
+            pattern,
+            "--out",
+            str(tmp_path / "exp"),
+            "--tracking-uri",
+            store,
+        ]
+    )[pattern]
     assert paths.model == tmp_path / "exp" / "model.pt" and paths.spec == tmp_path / "exp" / "model.json"
 
     spec = json.loads(paths.spec.read_text())
@@ -107,9 +120,23 @@ def test_export_runs_without_the_project_and_equals_the_mlflow_model(store, tmp_
 
     x = inputs(pattern, 9)
     (tmp_path / "x.json").write_text(json.dumps(x.tolist()))
-    r = subprocess.run([sys.executable, "-I", "-c", FRESH, str(paths.model), str(paths.spec), str(tmp_path / "x.json"),
-                        str(tmp_path / "y.json")], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-                       env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-I",
+            "-c",
+            FRESH,
+            str(paths.model),
+            str(paths.spec),
+            str(tmp_path / "x.json"),
+            str(tmp_path / "y.json"),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+    )
     assert r.returncode == 0, r.stderr
     got = json.loads((tmp_path / "y.json").read_text())
     assert got["modules"] == [] and str(REPO / "src") not in got["path"]
@@ -117,8 +144,11 @@ def test_export_runs_without_the_project_and_equals_the_mlflow_model(store, tmp_
     assert got["self_test_err"] < 1e-5 * (1 + max(abs(v) for v in spec["self_test"]["output"]))
 
     pf = mlflow.pyfunc.load_model(f"models:/libeamsnet-{pattern}@champion")
-    want = pf.predict(flavor.input_frame(x[:, :300].reshape(-1, 3, 100), x[:, 300:600].reshape(-1, 3, 100),
-                                          x[:, 600:], get_pattern(pattern))).to_numpy()
+    want = pf.predict(
+        flavor.input_frame(
+            x[:, :300].reshape(-1, 3, 100), x[:, 300:600].reshape(-1, 3, 100), x[:, 600:], get_pattern(pattern)
+        )
+    ).to_numpy()
     np.testing.assert_allclose(np.array(got["y"]), want, atol=1e-5, rtol=1e-5)
     np.testing.assert_allclose(np.array(got["y1"]), want[:1], atol=1e-5, rtol=1e-5)
     # normalisation is really inside: a model without it gives other numbers
@@ -129,11 +159,22 @@ def test_export_runs_without_the_project_and_equals_the_mlflow_model(store, tmp_
     assert np.abs(other - want).max() > 1e-2
 
 
-@pytest.mark.parametrize("pattern,cfg", [
-    ("missing-1-2-3", {}),
-    ("missing-1-4", {"kernel_size": 3, "conv_filters": 4, "conv_activation": "relu", "activation": "gelu",
-                     "hidden": [12, 6, 5]}),
-])
+@pytest.mark.parametrize(
+    "pattern,cfg",
+    [
+        ("missing-1-2-3", {}),
+        (
+            "missing-1-4",
+            {
+                "kernel_size": 3,
+                "conv_filters": 4,
+                "conv_activation": "relu",
+                "activation": "gelu",
+                "hidden": [12, 6, 5],
+            },
+        ),
+    ],
+)
 def test_rearranged_module_equals_the_serving_wrapper(pattern, cfg, tmp_path):
     sv = flavor.serving_from_model(normalized_model(pattern, seed=2, **cfg), 20.0)
     x = torch.from_numpy(inputs(pattern, 33, seed=3))
@@ -141,8 +182,9 @@ def test_rearranged_module_equals_the_serving_wrapper(pattern, cfg, tmp_path):
         want = sv(x).numpy()
         np.testing.assert_allclose(export.LiBeamsNetExport(sv)(x).numpy(), want, atol=1e-5, rtol=1e-5)
     for optimize in (False, True):
-        paths = export.export_serving(sv, tmp_path / str(optimize), optimize=optimize,
-                                      source={"registered_model": "none"})
+        paths = export.export_serving(
+            sv, tmp_path / str(optimize), optimize=optimize, source={"registered_model": "none"}
+        )
         m, spec = export.load_exported(paths.spec.parent)
         with torch.inference_mode():
             np.testing.assert_allclose(m(x).numpy(), want, atol=1e-5, rtol=1e-5)
@@ -155,8 +197,11 @@ def test_a_mixed_or_broken_export_is_refused(tmp_path):
     hashes (an export interrupted between the two) must not load as if it were."""
     sv = flavor.serving_from_model(normalized_model("missing-2-4", seed=2), 20.0)
     paths = export.export_serving(sv, tmp_path / "a", source={"registered_model": "none"})
-    other = export.export_serving(flavor.serving_from_model(normalized_model("missing-2-4", seed=5), 20.0),
-                                  tmp_path / "b", source={"registered_model": "none"})
+    other = export.export_serving(
+        flavor.serving_from_model(normalized_model("missing-2-4", seed=5), 20.0),
+        tmp_path / "b",
+        source={"registered_model": "none"},
+    )
     other.model.replace(paths.model)  # the new model.pt beside the old model.json
     with pytest.raises(export.ExportError, match="sha256 differs"):
         export.load_exported(paths.spec.parent)
@@ -169,14 +214,26 @@ def test_a_mixed_or_broken_export_is_refused(tmp_path):
 
 def test_export_without_champion_is_a_clear_error(store, tmp_path):
     register(store, normalized_model("missing-2-4"), "missing-2-4")
-    with pytest.raises(PredictError, match=r"no 'champion' model for pattern\(s\) missing-1-3.*libeamsnet-missing-2-4") as e:
+    with pytest.raises(
+        PredictError, match=r"no 'champion' model for pattern\(s\) missing-1-3.*libeamsnet-missing-2-4"
+    ) as e:
         export.export_champion("missing-1-3", tmp_path / "x", tracking_uri=store)
     assert "--fallback" not in str(e.value)  # predict's option; export has none
     assert not (tmp_path / "x").exists()
     main = command_main("export")
     (tmp_path / "empty.yaml").write_text("{}\n")
-    out = main(["--params", str(tmp_path / "empty.yaml"), "--pattern", "all", "--out", str(tmp_path / "all"),
-                "--tracking-uri", store])
+    out = main(
+        [
+            "--params",
+            str(tmp_path / "empty.yaml"),
+            "--pattern",
+            "all",
+            "--out",
+            str(tmp_path / "all"),
+            "--tracking-uri",
+            store,
+        ]
+    )
     assert list(out) == ["missing-2-4"] and (tmp_path / "all" / "missing-2-4" / "model.pt").is_file()
 
 
@@ -192,5 +249,7 @@ def test_a_gravity_free_network_says_so_in_its_metadata_and_its_export(tmp_path)
         assert sv.metadata()["acc_gravity_removed_mps2"] == g
         acc_z = flavor.make_input_example(sv)[[f"acc_z_{t}" for t in range(100)]].to_numpy()
         assert abs(acc_z.mean() - (-9.81 if g == 0 else 0.0)) < 0.05
-        spec = json.loads(export.export_serving(sv, tmp_path / str(g), source={"registered_model": "none"}).spec.read_text())
+        spec = json.loads(
+            export.export_serving(sv, tmp_path / str(g), source={"registered_model": "none"}).spec.read_text()
+        )
         assert spec["window"]["gravity_removed_mps2"] == g

@@ -8,7 +8,6 @@ workers, SIGKILL and PostgreSQL are in tests/test_hpo_postgres.py (slow).
 from __future__ import annotations
 
 import dataclasses
-import runpy
 import shlex
 import subprocess
 import time
@@ -20,36 +19,45 @@ import pytest
 import yaml
 from optuna.trial import TrialState
 
+from helpers.data import write_windows
+from helpers.httpserver import free_port
+from helpers.paths import REPO
 from libeamsnet import config
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.hpo import config as hcfg
 from libeamsnet.hpo import objective, space
 from libeamsnet.hpo import storage as hstorage
 from libeamsnet.hpo import study as hstudy
-from libeamsnet.hpo import config as hcfg
-from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.hpo.storage import HPOError, Worker
 from libeamsnet.hpo.config import OptunaConfig
-from libeamsnet.models.config import ModelConfig
+from libeamsnet.hpo.storage import HPOError, Worker
 from libeamsnet.mlops.store import TrackingConfig
-from libeamsnet.models.config import TrainConfig
+from libeamsnet.models.config import ModelConfig, TrainConfig
 from libeamsnet.patterns import get_pattern
-
-from helpers.paths import REPO
-from helpers.httpserver import free_port
-from helpers.data import write_windows
 
 PATTERN = "missing-2-4"
 pytestmark = pytest.mark.filterwarnings("ignore:.*log_every_n_steps")  # 200 windows: one batch per epoch
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
-SMALL_SPACE = {"hidden": [[16, 32], [8]], "batch_size": [32, 64], "conv_filters": [2, 4],
-               "lr": {"low": 1e-3, "high": 5e-3, "log": True}}
+SMALL_SPACE = {
+    "hidden": [[16, 32], [8]],
+    "batch_size": [32, 64],
+    "conv_filters": [2, 4],
+    "lr": {"low": 1e-3, "high": 5e-3, "log": True},
+}
 
 
 def optuna_cfg(tmp_path: Path, **kw) -> OptunaConfig:
     """Built through the loader (as params.yaml's optuna section would be)."""
-    data = {"epochs": 2, "trials": 2, "storage": f"journal:{tmp_path / 'journal.log'}",
-            "best_params_out": str(tmp_path / "best-{pattern}.yaml"), "plots_dir": str(tmp_path / "plots/{study}"),
-            "plots": False, "space": SMALL_SPACE, **kw}
+    data = {
+        "epochs": 2,
+        "trials": 2,
+        "storage": f"journal:{tmp_path / 'journal.log'}",
+        "best_params_out": str(tmp_path / "best-{pattern}.yaml"),
+        "plots_dir": str(tmp_path / "plots/{study}"),
+        "plots": False,
+        "space": SMALL_SPACE,
+        **kw,
+    }
     return config.build(OptunaConfig, data, "params.yaml [optuna]")
 
 
@@ -94,31 +102,37 @@ def fail_train_on_call(monkeypatch, calls: dict[int, BaseException]):
 
 # --- config ----------------------------------------------------------------------------------------
 
+
 def test_defaults_are_valid_and_the_section_is_registered():
-    from libeamsnet.models import training
 
     cfg = OptunaConfig()
     cfg.check()
-    assert cfg.direction == "maximize" and config.build(OptunaConfig, {"objective": "val_rmse"}, "x").direction == "minimize"
+    assert (
+        cfg.direction == "maximize"
+        and config.build(OptunaConfig, {"objective": "val_rmse"}, "x").direction == "minimize"
+    )
     assert config.SECTIONS["optuna"].split(":")[1] == "OptunaConfig"
     assert cfg.study_for("missing-1-3") == "libeamsnet-missing-1-3"
 
 
-@pytest.mark.parametrize("data, field, words", [
-    ({"patterns": ["missing-9-9"]}, "patterns", "unknown pattern 'missing-9-9'"),
-    ({"space": {"lr": {"low": 0.1, "high": 0.01, "log": True}}}, "space.lr.low/high", "low 0.1 > high 0.01"),
-    ({"space": {"lr": {"low": 0.0, "high": 0.01, "log": True}}}, "space.lr.low", "> 0 for a log-scale"),
-    ({"space": {"dropout": {"low": 0.2}}}, "space.dropout.low/high", "both are required"),
-    ({"space": {"batch_size": []}}, "space.batch_size", "empty list of choices"),
-    ({"space": {"hidden": [[64], []]}}, "space.hidden[1]", "empty list of width choices"),
-    ({"space": {"optimizer": ["adam", "lbfgs"]}}, "space.optimizer", "unknown optimizer 'lbfgs'"),
-    ({"space": {"dropout": {"low": 0.1, "high": 1.0}}}, "space.dropout", "[0, 1)"),
-    ({"pruner": "sometimes"}, "pruner", "must be one of ['median', 'hyperband', 'none']"),
-    ({"objective": "test_vaf"}, "objective", "must be one of ['val_vaf', 'val_rmse']"),
-    ({"storage": "redis://127.0.0.1"}, "storage", "journal:PATH, sqlite:///PATH, postgresql://"),
-    ({"patterns": ["missing-1-2", "missing-2-4"], "study_name": "one"}, "study_name", "must contain {pattern}"),
-    ({"space": {"typo": 1}}, "space.typo", "unknown key"),
-])
+@pytest.mark.parametrize(
+    "data, field, words",
+    [
+        ({"patterns": ["missing-9-9"]}, "patterns", "unknown pattern 'missing-9-9'"),
+        ({"space": {"lr": {"low": 0.1, "high": 0.01, "log": True}}}, "space.lr.low/high", "low 0.1 > high 0.01"),
+        ({"space": {"lr": {"low": 0.0, "high": 0.01, "log": True}}}, "space.lr.low", "> 0 for a log-scale"),
+        ({"space": {"dropout": {"low": 0.2}}}, "space.dropout.low/high", "both are required"),
+        ({"space": {"batch_size": []}}, "space.batch_size", "empty list of choices"),
+        ({"space": {"hidden": [[64], []]}}, "space.hidden[1]", "empty list of width choices"),
+        ({"space": {"optimizer": ["adam", "lbfgs"]}}, "space.optimizer", "unknown optimizer 'lbfgs'"),
+        ({"space": {"dropout": {"low": 0.1, "high": 1.0}}}, "space.dropout", "[0, 1)"),
+        ({"pruner": "sometimes"}, "pruner", "must be one of ['median', 'hyperband', 'none']"),
+        ({"objective": "test_vaf"}, "objective", "must be one of ['val_vaf', 'val_rmse']"),
+        ({"storage": "redis://127.0.0.1"}, "storage", "journal:PATH, sqlite:///PATH, postgresql://"),
+        ({"patterns": ["missing-1-2", "missing-2-4"], "study_name": "one"}, "study_name", "must contain {pattern}"),
+        ({"space": {"typo": 1}}, "space.typo", "unknown key"),
+    ],
+)
 def test_bad_config_names_the_field(data, field, words):
     with pytest.raises(ConfigError) as e:
         config.build(OptunaConfig, data, "params.yaml [optuna]")
@@ -138,29 +152,56 @@ def test_null_keeps_the_params_value_and_params_file_section_loads(tmp_path):
     assert t.lr == 0.004 and t.optimizer == "adam" and t.epochs == 3 and m.normalize is True
 
 
-
 def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
     sp = hcfg.SearchSpace()
     assert sp.normalize == [True, False] and sp.stats == [True, False] and sp.skip == [True, False]
     assert sp.pool == [1, 5, 10] and sp.scheduler == ["none", "cosine"] and sp.norm == ["none", "layer"]
-    fixed = {"model.norm": "layer", "train.lr": 1e-3, "train.weight_decay": 1e-5, "model.dropout": 0.1, "train.batch_size": 64,
-             "model.conv_filters": 6, "train.optimizer": "adamw", "model.normalize": True, "model.stats": True,
-             "model.skip": False, "model.pool": 10, "train.scheduler": "cosine", "model.stats_log": True,
-             "model.hidden.0": 256, "model.hidden.1": 128, "model.hidden.2": 64}
+    fixed = {
+        "model.norm": "layer",
+        "train.lr": 1e-3,
+        "train.weight_decay": 1e-5,
+        "model.dropout": 0.1,
+        "train.batch_size": 64,
+        "model.conv_filters": 6,
+        "train.optimizer": "adamw",
+        "model.normalize": True,
+        "model.stats": True,
+        "model.skip": False,
+        "model.pool": 10,
+        "train.scheduler": "cosine",
+        "model.stats_log": True,
+        "model.hidden.0": 256,
+        "model.hidden.1": 128,
+        "model.hidden.2": 64,
+    }
     sample = space.suggest(optuna.trial.FixedTrial(fixed), sp)
     assert sample["train.skip_init"] == "default" and sample["model.pool"] == 10
     # no skip path: no ridge start and no refit, even over a recipe with both (its check would refuse the refit)
     m, t = space.apply_sample(sample, ModelConfig(), TrainConfig(skip_init="ridge", refit_skip=True), epochs=3)
-    assert not m.skip and t.skip_init == "default" and not t.refit_skip and t.scheduler == "cosine" and m.stats and m.norm == "layer"
+    assert (
+        not m.skip
+        and t.skip_init == "default"
+        and not t.refit_skip
+        and t.scheduler == "cosine"
+        and m.stats
+        and m.norm == "layer"
+    )
     assert sp.stats_log is None and "model.stats_log" not in sample  # needs model.stats: tuned where asked
     logs = hcfg.SearchSpace(stats_log=[True, False])
     m = space.apply_sample(space.suggest(optuna.trial.FixedTrial(fixed), logs), ModelConfig(), TrainConfig())[0]
     assert m.stats_log and m.stats  # sampled with the statistics branch; off without it
     no_stats = space.suggest(optuna.trial.FixedTrial({**fixed, "model.stats": False}), logs)
-    assert no_stats["model.stats_log"] is False and not space.apply_sample(no_stats, ModelConfig(), TrainConfig())[0].stats_log
+    assert (
+        no_stats["model.stats_log"] is False
+        and not space.apply_sample(no_stats, ModelConfig(), TrainConfig())[0].stats_log
+    )
     # the best-parameters file (from Optuna's raw trial.params) implies the same values as the trial
     best = space.sample_from_params({**fixed, "model.stats": False})
-    assert best["model.stats_log"] is False and best["train.skip_init"] == "default" and best["model.hidden"] == [256, 128, 64]
+    assert (
+        best["model.stats_log"] is False
+        and best["train.skip_init"] == "default"
+        and best["model.hidden"] == [256, 128, 64]
+    )
     assert best["train.refit_skip"] is False  # tune --apply of it under the default recipe must train
     with pytest.raises(ConfigError, match="norm"):
         hcfg.SearchSpace(norm=["none", "batch"]).check()
@@ -177,13 +218,20 @@ def test_default_space_has_the_recipe_knobs_and_no_ridge_start_without_skip():
 
 def test_trials_never_refit_on_the_validation_split_they_are_judged_on(tmp_path):
     """train.refit_skip in params.yaml does not reach a trial: its objective is the validation split."""
-    runner = objective.TrialRunner(get_pattern(PATTERN), optuna_cfg(tmp_path), MODEL,
-                                   dataclasses.replace(TRAIN, skip_init="ridge", refit_skip=True), tmp_path, None)
+    runner = objective.TrialRunner(
+        get_pattern(PATTERN),
+        optuna_cfg(tmp_path),
+        MODEL,
+        dataclasses.replace(TRAIN, skip_init="ridge", refit_skip=True),
+        tmp_path,
+        None,
+    )
     m_cfg, t_cfg = runner.configs({"train.lr": 2e-3})
     assert t_cfg.refit_skip is False and t_cfg.skip_init == "ridge" and t_cfg.lr == 2e-3
 
 
 # --- bad inputs fail before any training ------------------------------------------------------------
+
 
 def test_unreachable_postgres_fails_fast_naming_the_uri(tmp_path, windows, monkeypatch):
     import lightning.pytorch as pl
@@ -215,14 +263,19 @@ def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
     no_train = tmp_path / "no-train"
     no_train.mkdir()
     (no_train / "val.npz").write_bytes((windows / "val.npz").read_bytes())
-    cases = [(["--pattern", "missing-5"], "patterns: unknown pattern 'missing-5'"),
-             (["--set", "optuna.space.optimizer=[adam, lbfgs]"], "space.optimizer: unknown optimizer 'lbfgs'"),
-             (["--set", "optuna.pruner=sometimes"], "pruner: must be one of"),
-             (["--storage", f"postgresql://127.0.0.1:{free_port()}/x"], "is not reachable"),
-             (["--windows", str(tmp_path / "nowhere")], "val.npz: file: does not exist"),
-             (["--windows", str(no_train)], "train.npz: file: does not exist"),
-             # the default recipe's 3 warm-up epochs under a 1-epoch cap: refused before a study opens
-             (["--set", "train.recipe=default", "--epochs", "1"], "optuna.epochs=1: warmup_epochs: must be in [0, epochs=1)")]
+    cases = [
+        (["--pattern", "missing-5"], "patterns: unknown pattern 'missing-5'"),
+        (["--set", "optuna.space.optimizer=[adam, lbfgs]"], "space.optimizer: unknown optimizer 'lbfgs'"),
+        (["--set", "optuna.pruner=sometimes"], "pruner: must be one of"),
+        (["--storage", f"postgresql://127.0.0.1:{free_port()}/x"], "is not reachable"),
+        (["--windows", str(tmp_path / "nowhere")], "val.npz: file: does not exist"),
+        (["--windows", str(no_train)], "train.npz: file: does not exist"),
+        # the default recipe's 3 warm-up epochs under a 1-epoch cap: refused before a study opens
+        (
+            ["--set", "train.recipe=default", "--epochs", "1"],
+            "optuna.epochs=1: warmup_epochs: must be in [0, epochs=1)",
+        ),
+    ]
     for extra, words in cases:
         rc, out, err = _tune(base + extra, capsys)
         assert rc == 2, (extra, out, err)
@@ -233,6 +286,7 @@ def test_cli_bad_inputs_are_one_clean_line(tmp_path, windows, capsys):
 
 # --- studies -----------------------------------------------------------------------------------------
 
+
 def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windows, store, monkeypatch):
     from mlflow import MlflowClient
 
@@ -240,8 +294,12 @@ def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windo
 
     fail_train_on_call(monkeypatch, {2: TrainingDiverged("training loss became nan in epoch 1")})
     cfg = optuna_cfg(tmp_path, trials=4, plots=True)
-    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(uri=store)),
-                           pruner=PruneTrials({1}))
+    res = hstudy.run_study(
+        PATTERN,
+        cfg,
+        hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(uri=store)),
+        pruner=PruneTrials({1}),
+    )
     study = study_of(cfg)
     states = [t.state for t in study.trials]
     assert states == [TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.COMPLETE]
@@ -266,8 +324,12 @@ def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windo
     assert parent.data.params["optuna.epochs"] == "2"
     arts = {a.path for a in c.list_artifacts(parent.info.run_id, "plots")}
     assert "plots/optimization_history.png" in arts and "plots/intermediate_values.png" in arts
-    assert [a.path for a in c.list_artifacts(parent.info.run_id, "best_params")] == ["best_params/best-missing-2-4.yaml"]
-    children = {int(r.data.tags["optuna.trial_number"]): r for r in runs if r.data.tags.get("libeamsnet.role") == "trial"}
+    assert [a.path for a in c.list_artifacts(parent.info.run_id, "best_params")] == [
+        "best_params/best-missing-2-4.yaml"
+    ]
+    children = {
+        int(r.data.tags["optuna.trial_number"]): r for r in runs if r.data.tags.get("libeamsnet.role") == "trial"
+    }
     assert sorted(children) == [0, 1, 2, 3]
     expect = {0: ("COMPLETE", "FINISHED"), 1: ("PRUNED", "KILLED"), 2: ("FAIL", "FAILED"), 3: ("COMPLETE", "FINISHED")}
     for n, (state, status) in expect.items():
@@ -284,7 +346,10 @@ def test_pruned_failed_and_complete_trials_and_their_mlflow_runs(tmp_path, windo
         assert children[n].data.metrics["objective"] == pytest.approx(study.trials[n].value)
     assert len(c.get_metric_history(children[1].info.run_id, "val_vaf")) == 1
     assert all(Path(p).is_file() for p in res.plots) and {Path(p).name for p in res.plots} >= {
-        "optimization_history.png", "param_importances.png", "intermediate_values.png"}
+        "optimization_history.png",
+        "param_importances.png",
+        "intermediate_values.png",
+    }
 
 
 def test_interrupted_study_resumes_with_the_same_name(tmp_path, windows, store, monkeypatch):
@@ -301,7 +366,9 @@ def test_interrupted_study_resumes_with_the_same_name(tmp_path, windows, store, 
     [parent] = [r for r in c.search_runs([exp.experiment_id]) if r.data.tags["libeamsnet.role"] == "study"]
     assert parent.info.status == "KILLED"
 
-    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track))  # the same command again
+    res = hstudy.run_study(
+        PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track)
+    )  # the same command again
     res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=track))
     trials = study_of(cfg).trials
     assert [t.number for t in trials] == [0, 1, 2, 3, 4, 5] and res.trials_this_run == [4, 5]
@@ -325,11 +392,14 @@ def test_a_study_resumed_with_another_search_space_is_refused_before_a_trial(tmp
     hstudy.run_study(PATTERN, cfg, setup)
     monkeypatch.setattr(pl.Trainer, "fit", lambda *a, **k: pytest.fail("Trainer.fit was reached"))
     edited = optuna_cfg(tmp_path, trials=1, pruner="none", space={**SMALL_SPACE, "batch_size": [16, 32]})
-    with pytest.raises(HPOError, match=r"was created with another search space \(optuna.space: .*use another --study-name"):
+    with pytest.raises(
+        HPOError, match=r"was created with another search space \(optuna.space: .*use another --study-name"
+    ):
         hstudy.run_study(PATTERN, edited, setup)
     assert [t.state for t in study_of(cfg).trials] == [TrialState.COMPLETE]
-    runs = MlflowClient(store).search_runs([r.experiment_id for r in MlflowClient(store).search_experiments()],
-                                           "tags.`libeamsnet.role` = 'study'")
+    runs = MlflowClient(store).search_runs(
+        [r.experiment_id for r in MlflowClient(store).search_experiments()], "tags.`libeamsnet.role` = 'study'"
+    )
     assert runs and all(r.info.status != "RUNNING" for r in runs)
 
 
@@ -344,7 +414,9 @@ def test_a_dead_local_workers_trial_is_failed_and_the_study_continues(tmp_path, 
     orphan.set_user_attr("worker", {**me.as_attr(), "pid": dead.pid, "start": 1})
     elsewhere = study.ask()  # a live worker on another host must not be touched
     elsewhere.set_user_attr("worker", {**me.as_attr(), "host": "other-host"})
-    res = hstudy.run_study(PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(enabled=False)))
+    res = hstudy.run_study(
+        PATTERN, cfg, hstudy.StudySetup(MODEL, TRAIN, windows, tracking_cfg=TrackingConfig(enabled=False))
+    )
     states = [t.state for t in study_of(cfg).trials]
     assert states == [TrialState.FAIL, TrialState.RUNNING, TrialState.COMPLETE]
     assert res.reaped == [0] and res.trials_this_run == [2]
@@ -367,19 +439,25 @@ def test_test_split_is_never_read(tmp_path, windows, monkeypatch):
 
 
 def test_validation_metric_is_the_evaluation_stages_val_metric(windows):
-    from libeamsnet.physics.beams import SynthesizeConfig
+    import torch
+
     from libeamsnet.evaluation.evaluate import EvaluateConfig, evaluate
     from libeamsnet.models.net import LiBeamsNet
     from libeamsnet.patterns import get_pattern
-
-    import torch
+    from libeamsnet.physics.beams import SynthesizeConfig
 
     torch.manual_seed(0)
     model = LiBeamsNet(MODEL, get_pattern(PATTERN)).eval()
     val = objective.ValData.load(windows, get_pattern(PATTERN), 100, tilt_deg=20.0)
     ours = objective.val_speed_metrics(model, val)
-    ref = evaluate(get_pattern(PATTERN), model, windows, SynthesizeConfig(tilt_deg=20.0), None,
-                   EvaluateConfig(splits=["val"], plot_split="val"))["val"]["model"]
+    ref = evaluate(
+        get_pattern(PATTERN),
+        model,
+        windows,
+        SynthesizeConfig(tilt_deg=20.0),
+        None,
+        EvaluateConfig(splits=["val"], plot_split="val"),
+    )["val"]["model"]
     assert ours == pytest.approx(ref)
     assert objective.objective_value(ours, "val_vaf") == pytest.approx(ref["vaf"])
     assert objective.objective_value(ours, "val_rmse") == pytest.approx(ref["rmse"])
@@ -402,8 +480,11 @@ def test_per_trial_seeds_are_reproducible_across_workers():
 
 # --- best parameters -----------------------------------------------------------------------------------
 
+
 def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, windows, capsys):
-    res = hstudy.run_study(PATTERN, optuna_cfg(tmp_path, trials=2, pruner="none"), hstudy.StudySetup(MODEL, TRAIN, windows))
+    res = hstudy.run_study(
+        PATTERN, optuna_cfg(tmp_path, trials=2, pruner="none"), hstudy.StudySetup(MODEL, TRAIN, windows)
+    )
     path = Path(res.best_params_path)
     assert path == tmp_path / "best-missing-2-4.yaml"
     values = space.read_best_params(path)
@@ -453,11 +534,33 @@ def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows,
     from libeamsnet.models.checkpoint import load_model
     from libeamsnet.models.training import train
 
-    fixed = {k: None for k in ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats",
-                               "skip", "pool", "scheduler", "norm")}
-    cfg = optuna_cfg(tmp_path, trials=4, batch_trials=4, pruner="none",
-                     space={**fixed, "lr": {"low": 1e-3, "high": 5e-3, "log": True},
-                            "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True}})
+    fixed = {
+        k: None
+        for k in (
+            "dropout",
+            "batch_size",
+            "conv_filters",
+            "hidden",
+            "optimizer",
+            "normalize",
+            "stats",
+            "skip",
+            "pool",
+            "scheduler",
+            "norm",
+        )
+    }
+    cfg = optuna_cfg(
+        tmp_path,
+        trials=4,
+        batch_trials=4,
+        pruner="none",
+        space={
+            **fixed,
+            "lr": {"low": 1e-3, "high": 5e-3, "log": True},
+            "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True},
+        },
+    )
     train_cfg = dataclasses.replace(TRAIN, optimizer="adamw")
     setup = hstudy.StudySetup(MODEL, train_cfg, windows, tracking_cfg=TrackingConfig(uri=store))
     res = hstudy.run_study(PATTERN, cfg, setup)
@@ -465,12 +568,20 @@ def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows,
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 4 and res.n_complete == 4
     assert {t.user_attrs["batched"] for t in study.trials} == {4}
     t = study.trials[2]
-    m_cfg, t_cfg = space.apply_sample(space.sample_from_params(t.params), MODEL, train_cfg, epochs=2, progress_bar=False,
-                                      resume=False, compile_optimizer=False)
+    m_cfg, t_cfg = space.apply_sample(
+        space.sample_from_params(t.params),
+        MODEL,
+        train_cfg,
+        epochs=2,
+        progress_bar=False,
+        resume=False,
+        compile_optimizer=False,
+    )
     train(PATTERN, m_cfg, t_cfg, windows, tmp_path / "alone")
     val = objective.ValData.load(windows, get_pattern(PATTERN), 100, 20.0)
-    alone = objective.objective_value(objective.val_speed_metrics(load_model(tmp_path / "alone" / "model.ckpt", PATTERN),
-                                                                  val), cfg.objective)
+    alone = objective.objective_value(
+        objective.val_speed_metrics(load_model(tmp_path / "alone" / "model.ckpt", PATTERN), val), cfg.objective
+    )
     assert t.value == pytest.approx(alone, rel=1e-4)
     c = MlflowClient(store)
     exp = c.get_experiment_by_name("libeamsnet-optuna")
@@ -483,10 +594,32 @@ def test_batched_trials_train_as_one_stack_and_score_as_alone(tmp_path, windows,
 
 
 def _stackable_cfg(tmp_path, **kw):
-    fixed = {k: None for k in ("dropout", "batch_size", "conv_filters", "hidden", "optimizer", "normalize", "stats",
-                               "skip", "pool", "scheduler", "norm")}
-    return optuna_cfg(tmp_path, pruner="none", space={**fixed, "lr": {"low": 1e-3, "high": 5e-3, "log": True},
-                                                      "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True}}, **kw)
+    fixed = {
+        k: None
+        for k in (
+            "dropout",
+            "batch_size",
+            "conv_filters",
+            "hidden",
+            "optimizer",
+            "normalize",
+            "stats",
+            "skip",
+            "pool",
+            "scheduler",
+            "norm",
+        )
+    }
+    return optuna_cfg(
+        tmp_path,
+        pruner="none",
+        space={
+            **fixed,
+            "lr": {"low": 1e-3, "high": 5e-3, "log": True},
+            "weight_decay": {"low": 1e-6, "high": 1e-3, "log": True},
+        },
+        **kw,
+    )
 
 
 def test_one_undefined_score_in_a_stack_fails_that_trial_only(tmp_path, windows, monkeypatch):

@@ -79,12 +79,15 @@ def test_undefined_ratios_are_none_and_json_safe():
     assert z["rmse_pct"] is None and z["mae_pct"] is None
 
 
-@pytest.mark.parametrize("a, b, field", [
-    (np.ones((4, 3)), np.ones((5, 3)), "v_est"),
-    (np.ones((4, 2)), np.ones((4, 2)), "v_true"),
-    (np.ones((4, 3)), np.ones((4,)), "v_est"),
-    (np.zeros((0, 3)), np.zeros((0, 3)), "v_true"),
-])
+@pytest.mark.parametrize(
+    "a, b, field",
+    [
+        (np.ones((4, 3)), np.ones((5, 3)), "v_est"),
+        (np.ones((4, 2)), np.ones((4, 2)), "v_true"),
+        (np.ones((4, 3)), np.ones((4,)), "v_est"),
+        (np.zeros((0, 3)), np.zeros((0, 3)), "v_true"),
+    ],
+)
 def test_bad_shapes(a, b, field):
     with pytest.raises(DataError) as e:
         speed_metrics(a, b)

@@ -4,8 +4,17 @@ import numpy as np
 import pytest
 
 from libeamsnet.errors import ConfigError
-from libeamsnet.evaluation.outage import (OutageConfig, cell_metrics, curve, drift, headline, hold_velocity, masked,
-                                          missing_of, place_outages)
+from libeamsnet.evaluation.outage import (
+    OutageConfig,
+    cell_metrics,
+    curve,
+    drift,
+    headline,
+    hold_velocity,
+    masked,
+    missing_of,
+    place_outages,
+)
 from libeamsnet.physics.beams import beam_matrix
 
 
@@ -84,10 +93,21 @@ def test_curve_is_the_rms_per_bin():
     assert np.allclose(centers, [0.5, 1.5]) and np.allclose(rms, [np.sqrt(12.5), 1.0])
 
 
-@pytest.mark.parametrize("field,value", [("durations_s", []), ("lead_s", 0.0), ("splits", ["holdout"]),
-                                         ("hybrid_scales", [10.0, 0.0]), ("hybrid_adapt_s", -1.0), ("hybrid_adapt_s", 61.0), ("hybrid_debias_s", 61.0),
-                                         ("hybrid_error_taus_s", [10.0, 0.0]), ("auto_alpha", 0.0),
-                                         ("min_outages", 1)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("durations_s", []),
+        ("lead_s", 0.0),
+        ("splits", ["holdout"]),
+        ("hybrid_scales", [10.0, 0.0]),
+        ("hybrid_adapt_s", -1.0),
+        ("hybrid_adapt_s", 61.0),
+        ("hybrid_debias_s", 61.0),
+        ("hybrid_error_taus_s", [10.0, 0.0]),
+        ("auto_alpha", 0.0),
+        ("min_outages", 1),
+    ],
+)
 def test_bad_outage_config_names_the_field(field, value):
     from libeamsnet.config import build
 
@@ -97,13 +117,18 @@ def test_bad_outage_config_names_the_field(field, value):
 
 def test_headline_keeps_the_filter_per_duration_and_the_others_at_the_longest():
     cell = lambda r: {"rmse": r, "vaf": 90.0, "n": 3, "drift_m": 1.0}
-    summary = {"ekf": {"missing-2-4": {"5": cell(0.1), "30": cell(0.2), "120": cell(0.3)}},
-               "mmse": {"missing-2-4": {"5": cell(1.0), "30": cell(1.1), "120": cell(1.2)}},
-               "ins": {"missing-2-4": {"30": cell(0.5), "120": {"rmse": None, "n": 0}}, "none": {"all": cell(0.4)}},
-               "splits": {"test": {}}, "seconds": 3.0}
-    assert headline(summary) == {"ekf": {"missing-2-4": {"5s_rmse": 0.1, "30s_rmse": 0.2, "120s_rmse": 0.3}},
-                                 "mmse": {"missing-2-4": {"120s_rmse": 1.2}},
-                                 "ins": {"missing-2-4": {}, "none": {"all_rmse": 0.4}}}
+    summary = {
+        "ekf": {"missing-2-4": {"5": cell(0.1), "30": cell(0.2), "120": cell(0.3)}},
+        "mmse": {"missing-2-4": {"5": cell(1.0), "30": cell(1.1), "120": cell(1.2)}},
+        "ins": {"missing-2-4": {"30": cell(0.5), "120": {"rmse": None, "n": 0}}, "none": {"all": cell(0.4)}},
+        "splits": {"test": {}},
+        "seconds": 3.0,
+    }
+    assert headline(summary) == {
+        "ekf": {"missing-2-4": {"5s_rmse": 0.1, "30s_rmse": 0.2, "120s_rmse": 0.3}},
+        "mmse": {"missing-2-4": {"120s_rmse": 1.2}},
+        "ins": {"missing-2-4": {}, "none": {"all_rmse": 0.4}},
+    }
 
 
 def test_outage_runs_in_mlflow(tmp_path, store):
@@ -114,17 +139,23 @@ def test_outage_runs_in_mlflow(tmp_path, store):
     from libeamsnet.mlops.outage_runs import log_outage
 
     cell = {"rmse": 0.02, "vaf": 99.0, "n": 30, "drift_m": 0.5}
-    summary = {"ekf": {"missing-2-4": {"30": cell}, "none": {"all": {"rmse": 0.017, "n": 9}}},
-               "mmse": {"missing-2-4": {"30": {**cell, "rmse": 1.2}}}}
+    summary = {
+        "ekf": {"missing-2-4": {"30": cell}, "none": {"all": {"rmse": 0.017, "n": 9}}},
+        "mmse": {"missing-2-4": {"30": {**cell, "rmse": 1.2}}},
+    }
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"tracking": {"uri": store, "experiment": "t"}, "outage": {"seed": 3}}))
     parent = log_outage(summary, {"nis_beam_1": 1.01, "within_3sigma": 0.99}, [], params, windows_dir=tmp_path)
     client = MlflowClient(store)
     runs = client.search_runs([client.get_experiment_by_name("t-outage").experiment_id])
-    cells = {(r.data.tags["estimator"], r.data.tags["pattern"]): r.data.metrics for r in runs if r.info.run_id != parent}
-    assert cells == {("ekf", "missing-2-4"): {"30s_rmse": 0.02, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5},
-                     ("ekf", "none"): {"all_rmse": 0.017, "all_n": 9.0},
-                     ("mmse", "missing-2-4"): {"30s_rmse": 1.2, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5}}
+    cells = {
+        (r.data.tags["estimator"], r.data.tags["pattern"]): r.data.metrics for r in runs if r.info.run_id != parent
+    }
+    assert cells == {
+        ("ekf", "missing-2-4"): {"30s_rmse": 0.02, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5},
+        ("ekf", "none"): {"all_rmse": 0.017, "all_n": 9.0},
+        ("mmse", "missing-2-4"): {"30s_rmse": 1.2, "30s_vaf": 99.0, "30s_n": 30.0, "30s_drift_m": 0.5},
+    }
     assert client.get_run(parent).data.metrics["nis_beam_1"] == 1.01
 
 
@@ -146,11 +177,15 @@ def test_the_validation_outages_get_the_networks_fitted_without_them(tmp_path):
     cfg = ModelConfig(hidden=[8], stats=True, skip=True, init="torch")
     for name, refit in (("missing-2-4", True), ("missing-1-3", False)):
         net = LiBeamsNet(cfg, get_pattern(name))
-        ckpt = {"hyper_parameters": {"pattern": name, "model": dataclasses.asdict(cfg), "train": {"refit_skip": refit}},
-                "state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}}
+        ckpt = {
+            "hyper_parameters": {"pattern": name, "model": dataclasses.asdict(cfg), "train": {"refit_skip": refit}},
+            "state_dict": {f"model.{k}": v for k, v in net.state_dict().items()},
+        }
         if refit:
-            ckpt[HELD_OUT_KEY] = {"model.skip.weight": torch.full_like(net.skip.weight, 0.5),
-                                  "model.skip.bias": torch.full_like(net.skip.bias, -1.0)}
+            ckpt[HELD_OUT_KEY] = {
+                "model.skip.weight": torch.full_like(net.skip.weight, 0.5),
+                "model.skip.bias": torch.full_like(net.skip.bias, -1.0),
+            }
         (tmp_path / name).mkdir()
         torch_save(ckpt, tmp_path / name / "model.ckpt")
     held, final = networks(tmp_path)
@@ -206,14 +241,20 @@ def test_dead_reckoning_never_takes_an_outage_ping_for_a_fix(monkeypatch):
     monkeypatch.setattr(history, "features", lambda raw, b, fix, pings, *a: seen.update(b=b, fix=fix) or (None, None))
     outage_run.dead_reckoned(None, beams, outages, 60.0, types.SimpleNamespace(geometry=None))
     inside = np.r_[5:10, 21:30]
-    assert np.isnan(seen["b"][inside]).all() and np.array_equal(np.delete(seen["b"], inside, 0), np.delete(beams, inside, 0))
-    assert set(seen["fix"]) == {4, 20} and not np.isnan(beams).any()  # the fixes keep their beams; the input is untouched
+    assert np.isnan(seen["b"][inside]).all() and np.array_equal(
+        np.delete(seen["b"], inside, 0), np.delete(beams, inside, 0)
+    )
+    assert (
+        set(seen["fix"]) == {4, 20} and not np.isnan(beams).any()
+    )  # the fixes keep their beams; the input is untouched
 
 
 def test_the_console_table_labels_the_no_outage_cell_all(capsys):
     from libeamsnet.cli import outage as stage
 
-    stage._print_table({"ekf": {"none": {"all": {"rmse": 0.017, "n": 9}}, "missing-2-4": {"30": {"rmse": 0.5, "n": 3}}}})
+    stage._print_table(
+        {"ekf": {"none": {"all": {"rmse": 0.017, "n": 9}}, "missing-2-4": {"30": {"rmse": 0.5, "n": 3}}}}
+    )
     out = capsys.readouterr().out
     assert "speed RMSE [m/s]: all 0.017" in out and "speed RMSE [m/s]: 30s 0.500" in out and "alls" not in out
 
@@ -227,13 +268,33 @@ def test_the_stage_refuses_beams_made_with_another_tilt(tmp_path):
 
     raw, beams = tmp_path / "raw", tmp_path / "beams"
     raw.mkdir(), beams.mkdir()
-    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
-               "gravity_mps2": 9.81, "earth_rate": True}
+    vehicle = {
+        "dvl_mounting_yaw_deg": 45.0,
+        "dvl_lever_arm_m": [0, 0, 0],
+        "latitude_deg": 32.8,
+        "gravity_mps2": 9.81,
+        "earth_rate": True,
+    }
     (raw / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
-    (beams / "error_model.json").write_text(json.dumps({"tilt_deg": 25.0, "scale_factor": 0.007, "bias": 0.0001,
-                                                        "noise_std": 0.042}))
+    (beams / "error_model.json").write_text(
+        json.dumps({"tilt_deg": 25.0, "scale_factor": 0.007, "bias": 0.0001, "noise_std": 0.042})
+    )
     (tmp_path / "params.yaml").write_text("synthesize:\n  tilt_deg: 20.0\n")
     with pytest.raises(DataError, match=r"error_model.json: tilt_deg: the beams were synthesized with tilt_deg = 25.0"):
-        stage.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(raw), "--beams", str(beams),
-                    "--windows", str(tmp_path / "w"), "--models", str(tmp_path / "m"), "--out", str(tmp_path / "o")])
+        stage.main(
+            [
+                "--params",
+                str(tmp_path / "params.yaml"),
+                "--raw",
+                str(raw),
+                "--beams",
+                str(beams),
+                "--windows",
+                str(tmp_path / "w"),
+                "--models",
+                str(tmp_path / "m"),
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
     assert not (tmp_path / "o").exists()

@@ -2,29 +2,21 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import re
-import runpy
 
 import numpy as np
 import pytest
 
-from libeamsnet.cli import command_main
-
-from libeamsnet.deploy import predict
-from libeamsnet.mlops import registry
-from libeamsnet.mlops import runs
-from libeamsnet.mlops import store as st
-from libeamsnet.physics.beams import SynthesizeConfig
-from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.patterns import PATTERN_NAMES
-from libeamsnet.deploy.predict import PredictError, Recording
-
 from helpers.data import H_by_hand, make_recording
-from helpers.mlflow_store import copied_store, fake_metrics, register_champions, run_python, tiny_model
-
-from helpers.paths import REPO
+from helpers.mlflow_store import copied_store, register_champions, run_python, tiny_model
+from libeamsnet.cli import command_main
+from libeamsnet.deploy import predict
+from libeamsnet.deploy.predict import PredictError, Recording
+from libeamsnet.errors import ConfigError, DataError
+from libeamsnet.mlops import registry
+from libeamsnet.patterns import PATTERN_NAMES
+from libeamsnet.physics.beams import SynthesizeConfig
 
 TILT = 20.0
 
@@ -46,10 +38,17 @@ def direct_model(uri, pattern_name, imu, ping, beams_row):
 
     net = mlflow.pytorch.load_model(f"models:/libeamsnet-{pattern_name}@champion")
     p = get_pattern(pattern_name)
-    win = imu[100 * ping: 100 * ping + 100].T.astype(np.float32)  # (6, 100)
+    win = imu[100 * ping : 100 * ping + 100].T.astype(np.float32)  # (6, 100)
     with torch.no_grad():
-        missing = net.model(torch.from_numpy(win[None, :3].copy()), torch.from_numpy(win[None, 3:].copy()),
-                            torch.tensor(beams_row[p.available_idx][None], dtype=torch.float32)).double().numpy()[0]
+        missing = (
+            net.model(
+                torch.from_numpy(win[None, :3].copy()),
+                torch.from_numpy(win[None, 3:].copy()),
+                torch.tensor(beams_row[p.available_idx][None], dtype=torch.float32),
+            )
+            .double()
+            .numpy()[0]
+        )
     full = beams_row.copy()
     full[p.missing_idx] = missing
     return np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], full
@@ -99,7 +98,9 @@ def test_every_path_matches_a_direct_computation(champions):
 def test_model_runs_batched_once_per_pattern(champions, monkeypatch):
     calls = []
     real = predict.predict_missing
-    monkeypatch.setattr(predict, "predict_missing", lambda m, a, g, b, bs=4096: calls.append(len(b)) or real(m, a, g, b, bs))
+    monkeypatch.setattr(
+        predict, "predict_missing", lambda m, a, g, b, bs=4096: calls.append(len(b)) or real(m, a, g, b, bs)
+    )
     rec, _ = make_recording(n_cycles=3, extra=False)
     predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=champions))
     assert len(calls) == 10 and all(c == 3 * 2 for c in calls)  # one batched call per pattern
@@ -109,8 +110,15 @@ def test_files_npz_and_csv_and_the_cli(champions, tmp_path, monkeypatch):
     rec, _ = make_recording(n_cycles=1)
     predict.save_recording(rec, tmp_path / "rec.npz")
     predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
-    a = predict.predict_file(tmp_path / "rec.npz", tmp_path / "out.csv", opts=predict.PredictOptions(tracking_uri=champions))
-    b = predict.predict_file(tmp_path / "imu.csv", tmp_path / "out.npz", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions))
+    a = predict.predict_file(
+        tmp_path / "rec.npz", tmp_path / "out.csv", opts=predict.PredictOptions(tracking_uri=champions)
+    )
+    b = predict.predict_file(
+        tmp_path / "imu.csv",
+        tmp_path / "out.npz",
+        dvl_path=tmp_path / "dvl.csv",
+        opts=predict.PredictOptions(tracking_uri=champions),
+    )
     np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-6, equal_nan=True)
     assert (a.path == b.path).all() and (a.flag == b.flag).all()
 
@@ -127,17 +135,29 @@ def test_files_npz_and_csv_and_the_cli(champions, tmp_path, monkeypatch):
 
     # A-KIT-style column names (units in brackets, any case) are accepted
     imu = pd.read_csv(tmp_path / "imu.csv")
-    imu.columns = ["Time [s]", "ACC X [m/s^2]", "ACC Y [m/s^2]", "ACC Z [m/s^2]", "GYRO X [rad/s]",
-                   "GYRO Y [rad/s]", "GYRO Z [rad/s]"]
+    imu.columns = [
+        "Time [s]",
+        "ACC X [m/s^2]",
+        "ACC Y [m/s^2]",
+        "ACC Z [m/s^2]",
+        "GYRO X [rad/s]",
+        "GYRO Y [rad/s]",
+        "GYRO Z [rad/s]",
+    ]
     imu[imu.columns[::-1]].to_csv(tmp_path / "imu_akit.csv", index=False)
-    c = predict.predict_file(tmp_path / "imu_akit.csv", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions))
+    c = predict.predict_file(
+        tmp_path / "imu_akit.csv", dvl_path=tmp_path / "dvl.csv", opts=predict.PredictOptions(tracking_uri=champions)
+    )
     np.testing.assert_allclose(c.velocity, b.velocity, equal_nan=True)
     # ... but a unit the reader would misread is refused: acc in g, gyro in deg/s (the numbers are not converted)
     for col, unit in (("ACC X [m/s^2]", "g"), ("GYRO Z [rad/s]", "deg/s")):
         wrong = imu.rename(columns={col: col.split(" [")[0] + f" [{unit}]"})
         wrong.to_csv(tmp_path / "imu_unit.csv", index=False)
-        with pytest.raises(DataError, match=rf"imu_unit.csv: {re.escape(col.split(' [')[0])} \[{re.escape(unit)}\]: unit "
-                                            rf"\[{re.escape(unit)}\], but .* is read in \["):
+        with pytest.raises(
+            DataError,
+            match=rf"imu_unit.csv: {re.escape(col.split(' [')[0])} \[{re.escape(unit)}\]: unit "
+            rf"\[{re.escape(unit)}\], but .* is read in \[",
+        ):
             predict.read_recording(tmp_path / "imu_unit.csv", tmp_path / "dvl.csv")
 
     main = command_main("predict")
@@ -213,7 +233,9 @@ def test_per_sample_flags_never_a_silent_number(champions):
     beams[two[0], subset[two[0]][0]] = -np.inf
     imu[100 * two[1] + 37, 4] = np.nan  # NaN inside a model sample's IMU window
     imu[100 * four[1] + 5, 0] = np.nan  # ... and inside an LS sample's window: irrelevant to LS
-    pred = predict.predict_recording(Recording(imu, rec.imu_time, beams, rec.dvl_time), opts=predict.PredictOptions(tracking_uri=champions))
+    pred = predict.predict_recording(
+        Recording(imu, rec.imu_time, beams, rec.dvl_time), opts=predict.PredictOptions(tracking_uri=champions)
+    )
     for i, fl in ((four[0], "beam_out_of_range"), (two[0], "beam_out_of_range"), (two[1], "imu_nan")):
         assert pred.flag[i] == fl and pred.path[i] == "none" and np.isnan(pred.velocity[i]).all()
     assert pred.path[four[1]] == "ls4" and np.isfinite(pred.velocity[four[1]]).all()
@@ -236,11 +258,15 @@ def test_no_champion_is_an_error_listing_the_registry(champions, store):
     assert "no 'champion-akit' model for pattern(s) missing-1-2" in msg and "libeamsnet-missing-2-4 (champion v1" in msg
     assert "--fallback mmse" in msg
     register_champions(store, ["missing-2-4"])  # a store with one champion only
-    with pytest.raises(PredictError, match=r"missing-1-2, missing-1-3.*registered: libeamsnet-missing-2-4 \(champion v1"):
+    with pytest.raises(
+        PredictError, match=r"missing-1-2, missing-1-3.*registered: libeamsnet-missing-2-4 \(champion v1"
+    ):
         predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store))
     # only LS samples: no model is needed, nothing is opened
     only_ls = Recording(rec.imu, rec.imu_time, np.nan_to_num(rec.beams, nan=0.3), rec.dvl_time)
-    assert set(predict.predict_recording(only_ls, opts=predict.PredictOptions(tracking_uri="sqlite:////nonexistent/x.db")).path) == {"ls4"}
+    assert set(
+        predict.predict_recording(only_ls, opts=predict.PredictOptions(tracking_uri="sqlite:////nonexistent/x.db")).path
+    ) == {"ls4"}
     with pytest.raises(PredictError, match="no MLflow store at /nonexistent/x.db"):
         predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri="sqlite:////nonexistent/x.db"))
 
@@ -252,9 +278,13 @@ def test_mmse_fallback_by_hand(champions, store, tmp_path):
     v_train = rng.normal([1.0, -0.2, 0.0], [0.4, 0.3, 0.05], (500, 3))
     np.savez(tmp_path / "train.npz", v=v_train)
     with pytest.raises(PredictError, match="no MMSE prior"):
-        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "absent.npz"))
+        predict.predict_recording(
+            rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "absent.npz")
+        )
     cfg = SynthesizeConfig()
-    pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "train.npz", synth=cfg))
+    pred = predict.predict_recording(
+        rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "train.npz", synth=cfg)
+    )
     mu, S = v_train.mean(0), np.cov(v_train.T)
     H = H_by_hand()
     for i, s in enumerate(subset):
@@ -264,7 +294,7 @@ def test_mmse_fallback_by_hand(champions, store, tmp_path):
             assert pred.path[i] == "model" and pred.flag[i] == ""
             continue
         A = (1 + cfg.scale_factor) * H[list(s)]
-        R = np.eye(len(s)) * cfg.noise_std ** 2
+        R = np.eye(len(s)) * cfg.noise_std**2
         want = mu + S @ A.T @ np.linalg.solve(A @ S @ A.T + R, rec.beams[i, list(s)] - cfg.bias - A @ mu)
         assert pred.path[i] == "mmse" and pred.flag[i] == "no_champion"
         np.testing.assert_allclose(pred.velocity[i], want, atol=1e-10)
@@ -272,13 +302,19 @@ def test_mmse_fallback_by_hand(champions, store, tmp_path):
     from libeamsnet.physics.baselines import fit_gaussian_prior
 
     predict.save_prior(tmp_path / "prior.json", fit_gaussian_prior(v_train))
-    p2 = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "prior.json"))
+    p2 = predict.predict_recording(
+        rec, opts=predict.PredictOptions(tracking_uri=store, fallback="mmse", prior=tmp_path / "prior.json")
+    )
     np.testing.assert_allclose(p2.velocity, pred.velocity, atol=1e-12, equal_nan=True)
     assert "mmse" in pred.summary()
     # a JSON prior that is no covariance, or a bad n, is refused naming the field (not silent MMSE numbers)
     good = json.loads((tmp_path / "prior.json").read_text())
-    for field, change in (("cov", {"cov": (-np.eye(3)).tolist()}), ("cov", {"cov": [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]}),
-                          ("n", {"n": "many"}), ("n", {"n": -3})):
+    for field, change in (
+        ("cov", {"cov": (-np.eye(3)).tolist()}),
+        ("cov", {"cov": [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]}),
+        ("n", {"n": "many"}),
+        ("n", {"n": -3}),
+    ):
         (tmp_path / "bad_prior.json").write_text(json.dumps({**good, **change}))
         with pytest.raises(DataError, match=rf"bad_prior.json: {field}: "):
             predict.load_prior(tmp_path / "bad_prior.json")
@@ -288,9 +324,20 @@ def test_cli_error_is_one_line(champions, tmp_path):
     rec, _ = make_recording(n_cycles=1, extra=False)
     predict.save_recording(rec, tmp_path / "rec.npz")
     (tmp_path / "empty.yaml").write_text("{}\n")
-    r = run_python("import sys; from libeamsnet.cli import main; sys.argv[0] = 'libeamsnet'; sys.exit(main())",
-                   "predict", "--params", str(tmp_path / "empty.yaml"), "--input", str(tmp_path / "rec.npz"),
-                   "--out", str(tmp_path / "o.csv"), "--tracking-uri", champions, "--alias", "nope")
+    r = run_python(
+        "import sys; from libeamsnet.cli import main; sys.argv[0] = 'libeamsnet'; sys.exit(main())",
+        "predict",
+        "--params",
+        str(tmp_path / "empty.yaml"),
+        "--input",
+        str(tmp_path / "rec.npz"),
+        "--out",
+        str(tmp_path / "o.csv"),
+        "--tracking-uri",
+        champions,
+        "--alias",
+        "nope",
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("error: no 'nope' model for pattern(s)")
     assert not (tmp_path / "o.csv").exists()
@@ -306,17 +353,28 @@ def test_static_models_and_mmse_for_pings_without_imu_window(tmp_path):
     rec = Recording(rec.imu, rec.imu_time, rec.beams[keep], rec.dvl_time[keep])
     net = tiny_model("missing-2-4", seed=11)
     np.savez(tmp_path / "train.npz", v=np.random.default_rng(2).normal(1.0, 0.3, (100, 3)))
-    pred = predict.predict_recording(rec, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions(fallback="mmse", prior=tmp_path / "train.npz"))
+    pred = predict.predict_recording(
+        rec,
+        models=predict.StaticModels({"missing-2-4": net}),
+        opts=predict.PredictOptions(fallback="mmse", prior=tmp_path / "train.npz"),
+    )
     kinds = [subset[i] for i in keep]
     for j, s in enumerate(kinds):
         ping = int(rec.dvl_time[j])
         if s != (0, 2):
             assert pred.path[j] == ("ls4" if len(s) == 4 else "ls3")
         elif 100 * ping + 100 <= len(rec.imu):
-            win = rec.imu[100 * ping: 100 * ping + 100].T.astype(np.float32)
+            win = rec.imu[100 * ping : 100 * ping + 100].T.astype(np.float32)
             with torch.no_grad():
-                miss = net(torch.from_numpy(win[None, :3].copy()), torch.from_numpy(win[None, 3:].copy()),
-                           torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32)).double().numpy()[0]
+                miss = (
+                    net(
+                        torch.from_numpy(win[None, :3].copy()),
+                        torch.from_numpy(win[None, 3:].copy()),
+                        torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32),
+                    )
+                    .double()
+                    .numpy()[0]
+                )
             full = rec.beams[j].copy()
             full[[1, 3]] = miss
             np.testing.assert_allclose(pred.velocity[j], np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], atol=1e-5)
@@ -341,9 +399,18 @@ def test_cli_in_a_fresh_process_uses_only_the_given_store(champions, tmp_path):
     exe = str(Path(sys.executable).with_name("libeamsnet"))
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
     env["PYTHONWARNINGS"] = "ignore"
-    for cmd in (["predict", "--input", "rec.npz", "--out", "out.npz"], ["export", "--pattern", "missing-2-4", "--out", "exp"]):
-        r = subprocess.run([exe, *cmd, "--tracking-uri", champions], cwd=tmp_path,  # no params.yaml there
-                           capture_output=True, text=True, timeout=300, env=env)
+    for cmd in (
+        ["predict", "--input", "rec.npz", "--out", "out.npz"],
+        ["export", "--pattern", "missing-2-4", "--out", "exp"],
+    ):
+        r = subprocess.run(
+            [exe, *cmd, "--tracking-uri", champions],
+            cwd=tmp_path,  # no params.yaml there
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+        )
         assert r.returncode == 0, r.stderr[-3000:]
     assert not (tmp_path / "mlflow.db").exists()
     z = np.load(tmp_path / "out.npz")
@@ -354,20 +421,24 @@ def test_the_attitude_channel_round_trips_through_npz_and_csv(tmp_path):
     """A recording's attitude (roll, pitch, yaw per DVL sample) is written and read back by both formats;
     the CSV columns are found by the reader's name rules (units in brackets, case)."""
     rec, _ = make_recording(n_cycles=1, extra=False)
-    att = np.column_stack([np.linspace(-0.1, 0.1, len(rec.dvl_time)), np.zeros(len(rec.dvl_time)),
-                           np.linspace(0, 3, len(rec.dvl_time))])
+    att = np.column_stack(
+        [np.linspace(-0.1, 0.1, len(rec.dvl_time)), np.zeros(len(rec.dvl_time)), np.linspace(0, 3, len(rec.dvl_time))]
+    )
     rec = predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time, attitude=att)
     predict.save_recording(rec, tmp_path / "rec.npz")
     np.testing.assert_array_equal(predict.read_recording(tmp_path / "rec.npz").attitude, att)
     predict.write_recording_csv(rec, tmp_path / "imu.csv", tmp_path / "dvl.csv")
-    np.testing.assert_allclose(predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl.csv").attitude, att,
-                               rtol=1e-8)
+    np.testing.assert_allclose(
+        predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl.csv").attitude, att, rtol=1e-8
+    )
     text = (tmp_path / "dvl.csv").read_text().split("\n", 1)
     (tmp_path / "dvl2.csv").write_text(text[0].replace("roll", "Roll [rad]").replace("yaw", "YAW") + "\n" + text[1])
-    np.testing.assert_allclose(predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl2.csv").attitude, att,
-                               rtol=1e-8)
-    predict.write_recording_csv(predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time),
-                                tmp_path / "i3.csv", tmp_path / "d3.csv")
+    np.testing.assert_allclose(
+        predict.read_recording(tmp_path / "imu.csv", tmp_path / "dvl2.csv").attitude, att, rtol=1e-8
+    )
+    predict.write_recording_csv(
+        predict.Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time), tmp_path / "i3.csv", tmp_path / "d3.csv"
+    )
     assert predict.read_recording(tmp_path / "i3.csv", tmp_path / "d3.csv").attitude is None
 
 
@@ -392,25 +463,38 @@ def test_a_network_trained_without_gravity_gets_it_removed_with_the_attitude_cha
     rec = Recording(rec.imu, rec.imu_time, rec.beams[keep], rec.dvl_time[keep], attitude=att).validate()
     net = tiny_model("missing-2-4", seed=3)
     net.cfg = replace(net.cfg, input_gravity=9.81)
-    pred = predict.predict_recording(rec, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions())
+    pred = predict.predict_recording(
+        rec, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions()
+    )
     j = two[0]
     ping = int(rec.dvl_time[j])
-    win = rec.imu[100 * ping: 100 * ping + 100].T.astype(np.float32)
+    win = rec.imu[100 * ping : 100 * ping + 100].T.astype(np.float32)
     acc = (win[:3] - gravity_body(att[j][None], 9.81).T).astype(np.float32)
     with torch.no_grad():
-        miss = net(torch.from_numpy(acc[None]), torch.from_numpy(win[None, 3:].copy()),
-                   torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32)).double().numpy()[0]
+        miss = (
+            net(
+                torch.from_numpy(acc[None]),
+                torch.from_numpy(win[None, 3:].copy()),
+                torch.tensor(rec.beams[j, [0, 2]][None], dtype=torch.float32),
+            )
+            .double()
+            .numpy()[0]
+        )
     full = rec.beams[j].copy()
     full[[1, 3]] = miss
     np.testing.assert_allclose(pred.velocity[j], np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], atol=1e-5)
     assert pred.path[j] == "model"
     assert pred.flag[two[1]] == "no_attitude" and not np.isfinite(pred.velocity[two[1]]).any()
     seg = Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams, att)
-    got = network_beams(seg, Learned(beam_matrix(TILT), networks={"missing-2-4": net}), "missing-2-4", np.array(two[:2]))
+    got = network_beams(
+        seg, Learned(beam_matrix(TILT), networks={"missing-2-4": net}), "missing-2-4", np.array(two[:2])
+    )
     np.testing.assert_allclose(got[0], miss, atol=1e-5)
     assert np.isnan(got[1]).all()
     bare = Recording(rec.imu, rec.imu_time, rec.beams, rec.dvl_time).validate()  # no attitude channel at all
-    pred = predict.predict_recording(bare, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions())
+    pred = predict.predict_recording(
+        bare, models=predict.StaticModels({"missing-2-4": net}), opts=predict.PredictOptions()
+    )
     assert set(pred.flag[two]) == {"no_attitude"}
 
 
@@ -434,8 +518,18 @@ def test_the_segment_path_uses_the_champions_window_rule_and_says_when_attitude_
     seg = Segment(rec.imu, rec.imu_time, rec.dvl_time, rec.beams)
     causal = WindowConfig(alignment="causal")
     got = predict_segment(rec, "libeamsnet", seg_models, TILT, champions=champions, window=causal)
-    want = run_method("libeamsnet", seg, None, Learned(beam_matrix(TILT), causal, {"missing-2-4": champions.get("missing-2-4").serving.model}))
-    forward = run_method("libeamsnet", seg, None, Learned(beam_matrix(TILT), WindowConfig(), {"missing-2-4": champions.get("missing-2-4").serving.model}))
+    want = run_method(
+        "libeamsnet",
+        seg,
+        None,
+        Learned(beam_matrix(TILT), causal, {"missing-2-4": champions.get("missing-2-4").serving.model}),
+    )
+    forward = run_method(
+        "libeamsnet",
+        seg,
+        None,
+        Learned(beam_matrix(TILT), WindowConfig(), {"missing-2-4": champions.get("missing-2-4").serving.model}),
+    )
     np.testing.assert_allclose(got.velocity, want, atol=1e-6)
     assert not np.allclose(np.nan_to_num(want), np.nan_to_num(forward))  # the rule matters on these pings
     assert not any("window.gravity" in n for n in got.notes)

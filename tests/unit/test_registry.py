@@ -10,18 +10,15 @@ import pytest
 import torch
 import yaml
 
-from libeamsnet.mlops import registry
-from libeamsnet.mlops import flavor
-from libeamsnet.mlops import runs
+from helpers.mlflow_store import copied_store, run_python, tiny_model
+from helpers.paths import REPO
+from libeamsnet.mlops import flavor, registry, runs
 from libeamsnet.mlops import store as st
-from libeamsnet.physics.beams import beam_matrix
+from libeamsnet.mlops.promotion_table import format_table
+from libeamsnet.mlops.registry import RegistryError
 from libeamsnet.models.inference import model_velocity, predict_missing
 from libeamsnet.patterns import get_pattern
-from libeamsnet.mlops.registry import RegistryError
-
-from helpers.mlflow_store import copied_store, run_python, tiny_model
-
-from helpers.paths import REPO
+from libeamsnet.physics.beams import beam_matrix
 
 
 def imu_batch(n: int, pattern: str, seed: int = 1):
@@ -72,8 +69,9 @@ def test_model_has_signature_example_and_loads_with_pyfunc_and_pytorch(store):
     # the wrapper computes what the evaluation computes: regressed beams + LS on all four beams
     missing = predict_missing(model, acc, gyro, beams[:, avail])
     np.testing.assert_allclose(direct[:, :2], missing, atol=1e-5)
-    np.testing.assert_allclose(direct[:, 2:], model_velocity(beam_matrix(20.0), get_pattern(pattern), beams, missing),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        direct[:, 2:], model_velocity(beam_matrix(20.0), get_pattern(pattern), beams, missing), atol=1e-4
+    )
 
     pf = mlflow.pyfunc.load_model(info.model_uri)
     out = pf.predict(frame)
@@ -90,11 +88,16 @@ def test_model_has_signature_example_and_loads_with_pyfunc_and_pytorch(store):
     assert pt.pattern.name == pattern and pt.tilt_deg == 20.0
     with torch.no_grad():
         np.testing.assert_allclose(pt(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy(), direct, atol=1e-6)
-        np.testing.assert_allclose(pt.model(torch.from_numpy(acc), torch.from_numpy(gyro),
-                                            torch.from_numpy(beams[:, avail])).numpy(), missing, atol=1e-5)
+        np.testing.assert_allclose(
+            pt.model(torch.from_numpy(acc), torch.from_numpy(gyro), torch.from_numpy(beams[:, avail])).numpy(),
+            missing,
+            atol=1e-5,
+        )
     rebuilt = flavor.load_serving(info.model_uri)  # from the weights, no pickle
     with torch.no_grad():
-        np.testing.assert_allclose(rebuilt(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy(), direct, atol=1e-6)
+        np.testing.assert_allclose(
+            rebuilt(torch.from_numpy(frame.to_numpy(np.float32).copy())).numpy(), direct, atol=1e-6
+        )
     assert isinstance(pd.DataFrame(out), pd.DataFrame)
 
 
@@ -112,8 +115,9 @@ def reg(tmp_path_factory, template_db):
 def add(reg, pattern, vaf, source="simulated", run=None):
     t, model_uri = reg
     n = len(registry.versions(t.client, registry.model_name(pattern)))
-    return registry.register_version(run or f"run-{pattern}-{source}-{n}", model_uri, pattern, vaf, source,
-                                     client=t.client)
+    return registry.register_version(
+        run or f"run-{pattern}-{source}-{n}", model_uri, pattern, vaf, source, client=t.client
+    )
 
 
 def aliases(reg, pattern) -> dict:
@@ -126,15 +130,21 @@ def test_registration_tags_and_refusal_of_another_pattern(reg):
     mv = add(reg, "missing-1-2", 93.25, run="run-a")
     assert mv.name == "libeamsnet-missing-1-2"
     assert {k: mv.tags[k] for k in registry.VERSION_TAGS if k in mv.tags} == {
-        "test_vaf": "93.25", "data_source": "simulated", "run_id": "run-a", "pattern": "missing-1-2", "split": "test"}
+        "test_vaf": "93.25",
+        "data_source": "simulated",
+        "run_id": "run-a",
+        "pattern": "missing-1-2",
+        "split": "test",
+    }
     assert t.client.get_registered_model("libeamsnet-missing-1-2").tags["pattern"] == "missing-1-2"
     # the same run again: no second version
     assert add(reg, "missing-1-2", 93.25, run="run-a").version == mv.version
     assert len(registry.versions(t.client, "libeamsnet-missing-1-2")) == 1
     # a name held by another pattern is refused, and nothing is added
     with pytest.raises(RegistryError, match="missing-1-2.*not 'missing-3-4'"):
-        registry.register_version("run-b", model_uri, "missing-3-4", 99.0, "simulated", client=t.client,
-                                  name="libeamsnet-missing-1-2")
+        registry.register_version(
+            "run-b", model_uri, "missing-3-4", 99.0, "simulated", client=t.client, name="libeamsnet-missing-1-2"
+        )
     t.client.create_registered_model("libeamsnet-missing-3-4", tags={"pattern": "missing-1-3"})
     with pytest.raises(RegistryError, match="refusing"):
         add(reg, "missing-3-4", 99.0)
@@ -172,7 +182,7 @@ def test_promotion_worse_better_tie_and_idempotence(reg):
     assert after.last_updated_timestamp == before.last_updated_timestamp
     assert len(registry.versions(t.client, registry.model_name(p))) == 4
 
-    table = registry.format_table(registry.promote([p, "missing-2-3"], "simulated", t.client))
+    table = format_table(registry.promote([p, "missing-2-3"], "simulated", t.client))
     assert "v4" in table and "95.500" in table and "no versions" in table
 
 
@@ -252,28 +262,48 @@ def test_promote_stage_writes_json_finishes_parents_and_is_idempotent(reg, tmp_p
     parent = t.get_or_create_parent("stage-key", {"data_source": "simulated"})
     child = t.start_child_run(p, parent, {})
     registry.register_version(child, model_uri, p, 88.0, "simulated", client=t.client)
-    rec = runs.RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=t.uri,
-                             experiment_id=t.experiment_id, experiment=t.experiment, pattern=p)
+    rec = runs.RunRecord(
+        enabled=True,
+        run_id=child,
+        parent_run_id=parent,
+        tracking_uri=t.uri,
+        experiment_id=t.experiment_id,
+        experiment=t.experiment,
+        pattern=p,
+    )
     rec.write(tmp_path / "models" / p / "mlflow_run.json")
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"patterns": [p, "missing-2-3"], "download": {"source": "simulated"}}))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
-    args = ["promote", "--params", str(params), "--models", str(tmp_path / "models"), "--out", str(tmp_path / "promotion.json")]
+    args = [
+        "promote",
+        "--params",
+        str(params),
+        "--models",
+        str(tmp_path / "models"),
+        "--out",
+        str(tmp_path / "promotion.json"),
+    ]
     # the configured store (here the default) is not the one the run records were logged into: refused,
     # nothing promoted or written, no store created at the records' path or the configured one
     with pytest.raises(SystemExit) as e:
         sys.exit(cli.main(args))
     assert e.value.code == 2 and not (tmp_path / "promotion.json").exists()
-    params.write_text(yaml.safe_dump({"patterns": [p, "missing-2-3"], "download": {"source": "simulated"},
-                                      "tracking": {"uri": t.uri}}))
+    params.write_text(
+        yaml.safe_dump(
+            {"patterns": [p, "missing-2-3"], "download": {"source": "simulated"}, "tracking": {"uri": t.uri}}
+        )
+    )
     assert cli.main(args) == 0  # = `libeamsnet promote ...`
     out = json.loads((tmp_path / "promotion.json").read_text())
     assert out["patterns"][p]["champion_version"] == 1 and out["patterns"][p]["action"] == "first champion"
     assert out["patterns"]["missing-2-3"]["action"] == "no versions" and out["parents_finished"] == [parent]
     run = t.client.get_run(parent)
     assert run.info.status == "FINISHED" and run.data.tags["libeamsnet.promoted"] == "true"
-    assert {a.path for a in t.client.list_artifacts(parent, "promotion")} == {"promotion/promotion.json",
-                                                                             "promotion/promotion.txt"}
+    assert {a.path for a in t.client.list_artifacts(parent, "promotion")} == {
+        "promotion/promotion.json",
+        "promotion/promotion.txt",
+    }
     assert cli.main(args) == 0
     again = json.loads((tmp_path / "promotion.json").read_text())
     assert again["patterns"][p]["action"] == "unchanged" and again["parents_finished"] == []
@@ -289,8 +319,15 @@ def test_a_failing_promotion_still_closes_the_parent_run(reg, tmp_path, monkeypa
     t, _ = reg
     parent = t.get_or_create_parent("failing-key", {"data_source": "simulated"})
     child = t.start_child_run("missing-1-2", parent, {})
-    runs.RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=t.uri, experiment_id=t.experiment_id,
-                   experiment=t.experiment, pattern="missing-1-2").write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
+    runs.RunRecord(
+        enabled=True,
+        run_id=child,
+        parent_run_id=parent,
+        tracking_uri=t.uri,
+        experiment_id=t.experiment_id,
+        experiment=t.experiment,
+        pattern="missing-1-2",
+    ).write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
 
     def broken(*a, **k):
         raise RuntimeError("registry down")
@@ -325,7 +362,9 @@ def test_no_alias_stays_on_a_rejected_version_and_another_sources_champion_is_na
     t.client.set_model_version_tag(registry.model_name(p), v.version, "test_rmse", "0.9")  # re-scored: worse than MMSE
     (row,) = registry.promote([p], "simulated", t.client)
     assert row.action == "blocked" and row.champion_version is None and row.previous_champion == "1"
-    assert aliases(reg, p) == {} and row.note == "removed champion-simulated and champion from v1 (every version blocked)"
+    assert (
+        aliases(reg, p) == {} and row.note == "removed champion-simulated and champion from v1 (every version blocked)"
+    )
 
 
 def test_guard_refuses_a_higher_vaf_with_a_worse_rmse(guard_reg):
@@ -354,7 +393,11 @@ def test_guard_never_makes_a_version_worse_than_mmse_champion(guard_reg):
     p = "missing-1-2-4"
     v = add(reg, p, {"test_vaf": 50.0, "test_rmse": 0.8, "test_mmse_rmse": 0.7})
     (row,) = registry.promote([p], "simulated", t.client)
-    assert row.action == "blocked" and row.champion_version is None and "worse than the MMSE" in row.blocked[str(v.version)]
+    assert (
+        row.action == "blocked"
+        and row.champion_version is None
+        and "worse than the MMSE" in row.blocked[str(v.version)]
+    )
     assert "champion" not in aliases(reg, p)
     good = add(reg, p, {"test_vaf": 10.0, "test_rmse": 0.65, "test_mmse_rmse": 0.7})
     (row,) = registry.promote([p], "simulated", t.client)
@@ -424,7 +467,6 @@ def test_an_evaluation_without_the_test_split_leaves_the_registered_version_alon
     """evaluate.splits: [val] rerun on a registered model: its run gets the val metrics, but the version keeps
     its test scores, its promotion_blocked verdict and its description (no all-NaN scores to promote on)."""
     from helpers.mlflow_store import fake_metrics
-
     from libeamsnet.mlops import publish
 
     t = runs.Tracker.open(st.TrackingConfig(), uri=store)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from libeamsnet.config import build
-from libeamsnet.physics.beams import beam_matrix
-from libeamsnet.errors import ConfigError
-from libeamsnet.simulator.motion import Plan, Steps, dcm, fly
 from libeamsnet.data.rawdata import from_beamsnet_arrays
+from libeamsnet.errors import ConfigError
+from libeamsnet.physics.beams import beam_matrix
 from libeamsnet.simulator import SimulatorConfig, simulate, simulate_mission
 from libeamsnet.simulator.missions import mission_seconds
+from libeamsnet.simulator.motion import Plan, Steps, dcm, fly
 from libeamsnet.simulator.sensors import dvl_velocity, imu_readings, mounting_matrix
 
 TINY = {"days": {"train": {"seconds": 120}, "test": {"seconds": 60}}}
@@ -29,11 +29,18 @@ FILES = {
 }
 # everything that is not the vehicle's motion: sensor errors, disturbances, waves, currents, cues
 QUIET_DAY = dict(sea_state_hs_m=0.0, current_mps=0.0, surface_current_mps=0.0)
-QUIET = {"days": {"train": QUIET_DAY, "test": QUIET_DAY},
-         "motion": dict(attitude_jitter_deg=[0.0, 0.0, 0.0], velocity_jitter_mps=[0.0, 0.0, 0.0],
-                        static_roll_deg=[0.0, 0.0], trim_pitch_deg=[0.0, 0.0]),
-         "imu": dict(acc_noise_std=0.0, gyro_noise_std=0.0, acc_bias_std=0.0, gyro_bias_std=0.0),
-         "earth": {"earth_rate": False}, "vibration": {"acc_rms": [0.0, 0.0, 0.0]}}
+QUIET = {
+    "days": {"train": QUIET_DAY, "test": QUIET_DAY},
+    "motion": dict(
+        attitude_jitter_deg=[0.0, 0.0, 0.0],
+        velocity_jitter_mps=[0.0, 0.0, 0.0],
+        static_roll_deg=[0.0, 0.0],
+        trim_pitch_deg=[0.0, 0.0],
+    ),
+    "imu": dict(acc_noise_std=0.0, gyro_noise_std=0.0, acc_bias_std=0.0, gyro_bias_std=0.0),
+    "earth": {"earth_rate": False},
+    "vibration": {"acc_rms": [0.0, 0.0, 0.0]},
+}
 
 
 def merged(*dicts) -> dict:
@@ -121,8 +128,14 @@ def two_leg_plan(speeds=(1.5, 2.0)) -> Plan:
 def two_leg_imu(*groups):
     cfg = cfg_of(QUIET, *groups)
     rng = np.random.default_rng(0)
-    traj = fly(two_leg_plan(), 220, rng, cfg, waves=None,
-               trim_per_speed2=np.deg2rad(cfg.motion.trim_pitch_deg_per_mps2) if cfg.speed_cues else 0.0)
+    traj = fly(
+        two_leg_plan(),
+        220,
+        rng,
+        cfg,
+        waves=None,
+        trim_per_speed2=np.deg2rad(cfg.motion.trim_pitch_deg_per_mps2) if cfg.speed_cues else 0.0,
+    )
     acc, gyro = imu_readings(traj, rng, cfg)
     legs = (slice(1000, 9000), slice(13000, 21000))  # 10-90 s and 130-210 s: both steady
     return traj, acc, gyro, dvl_velocity(traj, cfg), legs
@@ -161,10 +174,21 @@ def test_speed_cues_switch_vibration_and_trim():
 def test_imu_is_consistent_with_the_motion():
     """Noise-free IMU of a full mission (turns, depth changes, waves, surface, currents, jitter):
     the accelerometers integrate to the ground velocity and the gyros match the attitude change."""
-    cfg = cfg_of({"imu": QUIET["imu"], "earth": {"earth_rate": False}, "vibration": {"acc_rms": [0.0, 0.0, 0.0]},
-                  "motion": dict(leg_seconds=[20.0, 30.0], depth_change_prob=1.0, slow_fraction_trend=0.0,
-                                 surface_block_seconds=[100.0, 120.0], survey_depth_m=[3.0, 6.0]),
-                  "days": {"train": dict(slow_fraction=0.4, sea_state_hs_m=1.0)}})
+    cfg = cfg_of(
+        {
+            "imu": QUIET["imu"],
+            "earth": {"earth_rate": False},
+            "vibration": {"acc_rms": [0.0, 0.0, 0.0]},
+            "motion": dict(
+                leg_seconds=[20.0, 30.0],
+                depth_change_prob=1.0,
+                slow_fraction_trend=0.0,
+                surface_block_seconds=[100.0, 120.0],
+                survey_depth_m=[3.0, 6.0],
+            ),
+            "days": {"train": dict(slow_fraction=0.4, sea_state_hs_m=1.0)},
+        }
+    )
     traj, acc, gyro, dvl = simulate_mission(cfg, "train_val", 0, 300)
     assert np.ptp(traj.euler[:, 2]) > np.pi / 2 and traj.depth.min() < 0.1 < 2.0 < traj.depth.max()
     assert traj.omega_b[:, 0].std() > 1e-3 and traj.f_b[:, 2].std() > 0.01  # the test has something to check
@@ -193,19 +217,22 @@ def test_test_day_differs_from_the_train_day():
     assert np.linalg.norm(slow.v_b, axis=1).mean() < np.linalg.norm(fast.v_b, axis=1).mean() - 0.5
 
 
-@pytest.mark.parametrize("override, field", [
-    ({"days": {"train": {"seconds": -5}}}, "days.train.seconds"),
-    ({"days": {"test": {"seconds": 0}}}, "days.test.seconds"),
-    ({"motion": {"leg_seconds": [300.0, 60.0]}}, "motion.leg_seconds"),
-    ({"days": {"train": {"survey_speed_weights": [1.0]}}}, "days.train.survey_speed_weights"),
-    ({"vibration": {"freq_hz": 60.0}}, "vibration.freq_hz"),
-    ({"imu": {"acc_noise_std": -0.1}}, "imu.acc_noise_std"),
-    ({"motion": {"attitude_jitter_deg": [0.1, 0.1]}}, "motion.attitude_jitter_deg"),
-    ({"days": {"test": {"slow_fraction": 1.0}}}, "days.test.slow_fraction"),
-    ({"days": {"train": {"secs": 100}}}, "days.train.secs"),
-    ({"speed_cues": "yes"}, "speed_cues"),
-    ({"ahrs": {"yaw_noise_deg": -1.0}}, "ahrs.yaw_noise_deg"),
-])
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ({"days": {"train": {"seconds": -5}}}, "days.train.seconds"),
+        ({"days": {"test": {"seconds": 0}}}, "days.test.seconds"),
+        ({"motion": {"leg_seconds": [300.0, 60.0]}}, "motion.leg_seconds"),
+        ({"days": {"train": {"survey_speed_weights": [1.0]}}}, "days.train.survey_speed_weights"),
+        ({"vibration": {"freq_hz": 60.0}}, "vibration.freq_hz"),
+        ({"imu": {"acc_noise_std": -0.1}}, "imu.acc_noise_std"),
+        ({"motion": {"attitude_jitter_deg": [0.1, 0.1]}}, "motion.attitude_jitter_deg"),
+        ({"days": {"test": {"slow_fraction": 1.0}}}, "days.test.slow_fraction"),
+        ({"days": {"train": {"secs": 100}}}, "days.train.secs"),
+        ({"speed_cues": "yes"}, "speed_cues"),
+        ({"ahrs": {"yaw_noise_deg": -1.0}}, "ahrs.yaw_noise_deg"),
+    ],
+)
 def test_bad_config_raises_config_error_naming_the_field(override, field):
     with pytest.raises(ConfigError) as e:
         build(SimulatorConfig, override, "params.yaml [simulator]")

@@ -16,20 +16,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
 from helpers.httpserver import serve
-
-from libeamsnet import config
-from libeamsnet.errors import ConfigError, DataError, DownloadError
-from libeamsnet.data.sources import (AkitConfig, BeamsnetConfig, DownloadConfig, load_beamsnet_dir, load_source,
-                                n_validation, paper_split, read_akit_run, read_csv_columns)
-
-pytestmark = pytest.mark.usefixtures("no_proxy")
 from helpers.paths import REPO
 from helpers.paths import SHARED_DATA as SHARED
+from libeamsnet import config
+from libeamsnet.data.sources import (
+    AkitConfig,
+    BeamsnetConfig,
+    DownloadConfig,
+    load_beamsnet_dir,
+    load_source,
+    n_validation,
+    paper_split,
+    read_akit_run,
+    read_csv_columns,
+)
+from libeamsnet.errors import ConfigError, DataError, DownloadError
+
+pytestmark = pytest.mark.usefixtures("no_proxy")
+
 IMU_HEADER = "Time [s],ACC X [m/s^2],ACC Y [m/s^2],ACC Z [m/s^2],GYRO X [rad/s],GYRO Y [rad/s],GYRO Z [rad/s]"
 DVL_HEADER = "Time [s],DVL X [m/s],DVL Y [m/s],DVL Z [m/s]"
-GT_HEADER = ("Time [s],Longitude [rad],Latitude [rad],Altitude [m],V North [m/s],V East [m/s],V Down [m/s],"
-             "Roll [rad],Pitch [rad],Yaw [rad]")
+GT_HEADER = (
+    "Time [s],Longitude [rad],Latitude [rad],Altitude [m],V North [m/s],V East [m/s],V Down [m/s],"
+    "Roll [rad],Pitch [rad],Yaw [rad]"
+)
 
 # The block proposed for params.yaml; test_yaml_block_gives_the_defaults keeps it in step with the code.
 YAML_BLOCK = """
@@ -79,6 +91,7 @@ def write_beamsnet(folder: Path, n_tv=10, n_test=6, missions=False, seed=0) -> d
 
 # ---------------------------------------------------------------- config
 
+
 def test_yaml_block_gives_the_defaults():
     built = config.build(DownloadConfig, yaml.safe_load(YAML_BLOCK)["download"], "params.yaml [download]")
     assert built == DownloadConfig()
@@ -94,19 +107,22 @@ def test_repo_params_download_section_loads():
         config.load_section("download", REPO / "params.yaml", sets[:2])
 
 
-@pytest.mark.parametrize("data, field, problem", [
-    ({"source": "kaggle"}, "source", "valid: simulated, beamsnet, akit"),
-    ({"akit": {"train": [0, 1]}}, "akit.train", "unknown trajectory id 0"),
-    ({"akit": {"test": [14]}}, "akit.test", "unknown trajectory id 14"),
-    ({"akit": {"val": [1]}}, "akit.val", "trajectory 1 is also in train"),
-    ({"akit": {"train": [2, 2]}}, "akit.train", "trajectory 2 is twice"),
-    ({"akit": {"val": []}}, "akit.val", "is empty"),
-    ({"beamsnet": {"val_fraction": 0.0}}, "beamsnet.val_fraction", "must be in (0, 1)"),
-    ({"beamsnet": {"val_fraction": 1.0}}, "beamsnet.val_fraction", "must be in (0, 1)"),
-    ({"retries": -1}, "retries", ">= 0"),
-    ({"timeout_s": 0}, "timeout_s", "> 0"),
-    ({"akit": {"tain": [1]}}, "akit.tain", "unknown key"),
-])
+@pytest.mark.parametrize(
+    "data, field, problem",
+    [
+        ({"source": "kaggle"}, "source", "valid: simulated, beamsnet, akit"),
+        ({"akit": {"train": [0, 1]}}, "akit.train", "unknown trajectory id 0"),
+        ({"akit": {"test": [14]}}, "akit.test", "unknown trajectory id 14"),
+        ({"akit": {"val": [1]}}, "akit.val", "trajectory 1 is also in train"),
+        ({"akit": {"train": [2, 2]}}, "akit.train", "trajectory 2 is twice"),
+        ({"akit": {"val": []}}, "akit.val", "is empty"),
+        ({"beamsnet": {"val_fraction": 0.0}}, "beamsnet.val_fraction", "must be in (0, 1)"),
+        ({"beamsnet": {"val_fraction": 1.0}}, "beamsnet.val_fraction", "must be in (0, 1)"),
+        ({"retries": -1}, "retries", ">= 0"),
+        ({"timeout_s": 0}, "timeout_s", "> 0"),
+        ({"akit": {"tain": [1]}}, "akit.tain", "unknown key"),
+    ],
+)
 def test_config_errors_name_the_field(data, field, problem):
     with pytest.raises(ConfigError) as e:
         config.build(DownloadConfig, data, "params.yaml [download]")
@@ -128,9 +144,10 @@ def test_load_source_checks_a_config_built_in_code(tmp_path):
 
 # ---------------------------------------------------------------- BeamsNet layout
 
+
 def test_validation_size_is_the_reference_codes():
     for n in (13886, 10, 12, 13, 1):
-        assert n_validation(n, 0.25) == len(range(n)[-n // 4:])  # the reference code's X[-N // 4:]
+        assert n_validation(n, 0.25) == len(range(n)[-n // 4 :])  # the reference code's X[-N // 4:]
     assert n_validation(13886, 0.25) == 3472
     assert n_validation(30, 0.1) == 3
 
@@ -179,7 +196,10 @@ def test_simulated_source_with_the_real_simulator(tmp_path):
     from libeamsnet import simulator as sim
     from libeamsnet.config import build
 
-    splits = load_source(_cfg(tmp_path), build(sim.SimulatorConfig, {"days": {"train": {"seconds": 120}, "test": {"seconds": 60}}}, "test"))
+    splits = load_source(
+        _cfg(tmp_path),
+        build(sim.SimulatorConfig, {"days": {"train": {"seconds": 120}, "test": {"seconds": 60}}}, "test"),
+    )
     assert [len(splits[s].dvl_v) for s in ("train", "val", "test")] == [90, 30, 60]
     assert [len(splits[s].imu) for s in ("train", "val", "test")] == [9000, 3000, 6000]
     ids = np.load(tmp_path / "cache/simulated/TrainAndValidation/mission_ids.npy")
@@ -212,8 +232,13 @@ def test_beamsnet_source_over_http_with_real_v(tmp_path, shared_beamsnet):
         cfg.beamsnet.base_url = srv.url + "/"
         splits = load_source(cfg)
     assert sorted(r.path for r in srv.requests) == sorted(
-        ["dataset/Test/IMU_in_test.npy", "dataset/Test/V_test.npy",
-         "dataset/TrainAndValidation/IMU_in.npy", "dataset/TrainAndValidation/V.npy"])
+        [
+            "dataset/Test/IMU_in_test.npy",
+            "dataset/Test/V_test.npy",
+            "dataset/TrainAndValidation/IMU_in.npy",
+            "dataset/TrainAndValidation/V.npy",
+        ]
+    )
     train, val, test = splits["train"], splits["val"], splits["test"]
     assert (len(train.dvl_v), len(val.dvl_v), len(test.dvl_v)) == (13886 - 3472, 3472, 2001)
     assert np.linalg.norm(val.dvl_v, axis=1).mean() == pytest.approx(1.146, abs=5e-4)  # data README
@@ -274,21 +299,24 @@ def _inf(a):
     return a
 
 
-@pytest.mark.parametrize("name, corrupt, field, problem", [
-    ("V.npy", "delete", "V", "does not exist"),
-    ("V.npy", "truncate", "V", "truncated or corrupt"),
-    ("IMU_in.npy", "truncate", "IMU_in", "truncated or corrupt"),
-    ("V.npy", lambda v: np.vstack([v, v[:1]]), "V", "expected shape (3, N)"),
-    ("IMU_in.npy", lambda a: a[:, :, 0], "IMU_in", "expected 3 dimensions"),
-    ("IMU_in.npy", lambda a: a[:, :, :1], "IMU_in", "expected shape (3, N*100, 2)"),
-    ("V.npy", lambda v: (v * 100).astype(np.int64), "V", "expected a float dtype, got int64"),
-    ("V.npy", "object", "V", "object dtype"),
-    ("IMU_in.npy", lambda a: a[:, :-1], "IMU_in", "is not 100x the DVL length 10"),
-    ("V.npy", _nan, "V", "NaN/inf"),
-    ("IMU_in.npy", _inf, "IMU_in", "NaN/inf"),
-    ("mission_ids.npy", lambda m: m[:-1], "mission_ids", "one id per DVL sample"),
-    ("mission_ids.npy", lambda m: m + 0.5, "mission_ids", "integer ids"),
-])
+@pytest.mark.parametrize(
+    "name, corrupt, field, problem",
+    [
+        ("V.npy", "delete", "V", "does not exist"),
+        ("V.npy", "truncate", "V", "truncated or corrupt"),
+        ("IMU_in.npy", "truncate", "IMU_in", "truncated or corrupt"),
+        ("V.npy", lambda v: np.vstack([v, v[:1]]), "V", "expected shape (3, N)"),
+        ("IMU_in.npy", lambda a: a[:, :, 0], "IMU_in", "expected 3 dimensions"),
+        ("IMU_in.npy", lambda a: a[:, :, :1], "IMU_in", "expected shape (3, N*100, 2)"),
+        ("V.npy", lambda v: (v * 100).astype(np.int64), "V", "expected a float dtype, got int64"),
+        ("V.npy", "object", "V", "object dtype"),
+        ("IMU_in.npy", lambda a: a[:, :-1], "IMU_in", "is not 100x the DVL length 10"),
+        ("V.npy", _nan, "V", "NaN/inf"),
+        ("IMU_in.npy", _inf, "IMU_in", "NaN/inf"),
+        ("mission_ids.npy", lambda m: m[:-1], "mission_ids", "one id per DVL sample"),
+        ("mission_ids.npy", lambda m: m + 0.5, "mission_ids", "integer ids"),
+    ],
+)
 def test_bad_beamsnet_files_are_named(tmp_path, name, corrupt, field, problem):
     write_beamsnet(tmp_path, missions=True)
     path = tmp_path / "TrainAndValidation" / name
@@ -307,6 +335,7 @@ def test_bad_beamsnet_files_are_named(tmp_path, name, corrupt, field, problem):
 
 
 # ---------------------------------------------------------------- A-KIT
+
 
 @pytest.fixture
 def shared_akit():
@@ -354,9 +383,18 @@ def _write_run(folder: Path, n_imu=3000, n_dvl=30, imu_header=IMU_HEADER, dvl_he
     Longitude column); ``order`` permutes the columns of the IMU and DVL files."""
     rng = np.random.default_rng(1)
     folder.mkdir(parents=True, exist_ok=True)
-    gt = np.column_stack([np.arange(n_dvl) * 1.0025, np.full(n_dvl, np.deg2rad(32.8)), np.full(n_dvl, np.deg2rad(35.0)),
-                          rng.normal(size=(n_dvl, 4)), rng.normal(0, 0.01, (n_dvl, 3))])
-    (folder / "GT_trajectory1.csv").write_text(GT_HEADER + "\n" + "\n".join(",".join(repr(float(x)) for x in r) for r in gt) + "\n")
+    gt = np.column_stack(
+        [
+            np.arange(n_dvl) * 1.0025,
+            np.full(n_dvl, np.deg2rad(32.8)),
+            np.full(n_dvl, np.deg2rad(35.0)),
+            rng.normal(size=(n_dvl, 4)),
+            rng.normal(0, 0.01, (n_dvl, 3)),
+        ]
+    )
+    (folder / "GT_trajectory1.csv").write_text(
+        GT_HEADER + "\n" + "\n".join(",".join(repr(float(x)) for x in r) for r in gt) + "\n"
+    )
     paths = []
     for name, header, n, dt in (("IMU", imu_header, n_imu, 0.01), ("DVL", dvl_header, n_dvl, 1.0025)):
         cols = header.split(",")
@@ -385,16 +423,23 @@ def test_csv_reader_ignores_extra_columns_and_a_bom(tmp_path):
     assert out.tolist() == [[0, 1, 2, 3], [1, 4, 5, 6]]
 
 
-@pytest.mark.parametrize("which, edit, field, problem", [
-    ("IMU", lambda L: L[:3] + [",".join("n/a" if j == 2 else c for j, c in enumerate(L[3].split(",")))] + L[4:],
-     "ACC Y [m/s^2]", "line 4: non-numeric value 'n/a'"),
-    ("DVL", lambda L: [L[0].replace("DVL Y [m/s]", "DVL_Y")] + L[1:], "DVL Y [m/s]", "missing column"),
-    ("IMU", lambda L: [L[0].replace("Time [s]", "Time [ms]")] + L[1:], "Time [s]", "missing column"),
-    ("DVL", lambda L: L[:2] + [L[2].rsplit(",", 1)[0] + ",nan"] + L[3:], "DVL Z [m/s]", "line 3: non-finite"),
-    ("DVL", lambda L: L[:3] + [L[3].rsplit(",", 1)[0]], "DVL Z [m/s]", "line 4: missing value"),
-    ("IMU", lambda L: L[:5] + [L[4]] + L[6:], "Time [s]", "line 6: time"),
-    ("DVL", lambda L: L[:1], "file", "has no data rows"),
-])
+@pytest.mark.parametrize(
+    "which, edit, field, problem",
+    [
+        (
+            "IMU",
+            lambda L: L[:3] + [",".join("n/a" if j == 2 else c for j, c in enumerate(L[3].split(",")))] + L[4:],
+            "ACC Y [m/s^2]",
+            "line 4: non-numeric value 'n/a'",
+        ),
+        ("DVL", lambda L: [L[0].replace("DVL Y [m/s]", "DVL_Y")] + L[1:], "DVL Y [m/s]", "missing column"),
+        ("IMU", lambda L: [L[0].replace("Time [s]", "Time [ms]")] + L[1:], "Time [s]", "missing column"),
+        ("DVL", lambda L: L[:2] + [L[2].rsplit(",", 1)[0] + ",nan"] + L[3:], "DVL Z [m/s]", "line 3: non-finite"),
+        ("DVL", lambda L: L[:3] + [L[3].rsplit(",", 1)[0]], "DVL Z [m/s]", "line 4: missing value"),
+        ("IMU", lambda L: L[:5] + [L[4]] + L[6:], "Time [s]", "line 6: time"),
+        ("DVL", lambda L: L[:1], "file", "has no data rows"),
+    ],
+)
 def test_bad_akit_csv_is_named(tmp_path, which, edit, field, problem):
     imu, dvl = _write_run(tmp_path)
     path = imu if which == "IMU" else dvl
@@ -433,7 +478,10 @@ def test_akit_missing_trajectory_on_the_server_is_a_404(tmp_path):
     cfg = _cfg(tmp_path, source="akit")
     cfg.akit.train, cfg.akit.val, cfg.akit.test = [1], [12], [13]
     cfg.akit.correction = "none"  # the first upload's preset has clock offsets for runs 1-9 only
-    with serve(tmp_path / "www") as srv, pytest.raises(DownloadError, match=r"Trajectory12/IMU_traject\w+.csv: HTTP 404"):
+    with (
+        serve(tmp_path / "www") as srv,
+        pytest.raises(DownloadError, match=r"Trajectory12/IMU_traject\w+.csv: HTTP 404"),
+    ):
         cfg.akit.base_url = srv.url
         load_source(cfg)
 
@@ -474,6 +522,8 @@ def test_meta_json_errors_name_the_file_and_key(tmp_path):
 
 def test_akit_runs_without_a_measured_clock_offset_are_refused_before_downloading():
     cfg = AkitConfig(train=[1, 2], val=[11], test=[3])
-    with pytest.raises(ConfigError, match=r"val: trajectory 11 has no measured clock offset in correction 'akit-first-upload'"):
+    with pytest.raises(
+        ConfigError, match=r"val: trajectory 11 has no measured clock offset in correction 'akit-first-upload'"
+    ):
         cfg.check()
     AkitConfig(train=[1, 2], val=[11], test=[3], correction="none").check()  # no offsets to need

@@ -9,20 +9,19 @@ import pytest
 import torch
 import yaml
 
+from helpers.data import write_windows
 from libeamsnet.errors import ConfigError
+from libeamsnet.models import stack_forward
 from libeamsnet.models.checkpoint import load_model
+from libeamsnet.models.components.dropout import use_fast_dropout
+from libeamsnet.models.components.numerics import flush_subnormal_state
 from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig, load_model_config, load_train_config
 from libeamsnet.models.health import dead_fractions, last_layer_dead
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.schedule import lr_factor
-from libeamsnet.models import stack_forward
-from libeamsnet.models.components.dropout import use_fast_dropout
-from libeamsnet.models.components.numerics import flush_subnormal_state
 from libeamsnet.models.stack import StackedNets, clip_per_network, group_patterns, move_optimizer_state
 from libeamsnet.models.training import TrainOutputs, train, train_patterns
 from libeamsnet.patterns import get_pattern
-
-from helpers.data import write_windows
 
 PATTERNS = ["missing-2-4", "missing-1-3", "missing-1-2-3"]  # two pairs (one stack) + a three-missing (another)
 SMALL = ModelConfig(hidden=[32, 16], conv_filters=2)
@@ -42,24 +41,45 @@ def val_predictions(model_ckpt, pattern: str, windows) -> np.ndarray:
     z = np.load(windows / "val.npz")
     p = get_pattern(pattern)
     with torch.no_grad():
-        return load_model(model_ckpt, pattern)(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
-                                               torch.from_numpy(z["beams_meas"][:, p.available_idx])).numpy()
+        return load_model(model_ckpt, pattern)(
+            torch.from_numpy(z["acc"]),
+            torch.from_numpy(z["gyro"]),
+            torch.from_numpy(z["beams_meas"][:, p.available_idx]),
+        ).numpy()
 
 
-@pytest.mark.parametrize("model_cfg, train_cfg", [
-    (SMALL, fast()),  # the paper's recipe, narrow
-    (TINY_DEFAULT, fast(optimizer="adamw", weight_decay=1e-4, scheduler="cosine", warmup_epochs=1.0, grad_clip=0.5,
-                        batch_size=64)),  # the default recipe's mechanics
-], ids=["paper", "default"])
+@pytest.mark.parametrize(
+    "model_cfg, train_cfg",
+    [
+        (SMALL, fast()),  # the paper's recipe, narrow
+        (
+            TINY_DEFAULT,
+            fast(
+                optimizer="adamw",
+                weight_decay=1e-4,
+                scheduler="cosine",
+                warmup_epochs=1.0,
+                grad_clip=0.5,
+                batch_size=64,
+            ),
+        ),  # the default recipe's mechanics
+    ],
+    ids=["paper", "default"],
+)
 def test_a_network_trained_in_the_stack_equals_it_trained_alone(windows, tmp_path, model_cfg, train_cfg):
-    together = train_patterns(PATTERNS, model_cfg, train_cfg, windows, TrainOutputs.in_root(tmp_path / "stack", PATTERNS))
+    together = train_patterns(
+        PATTERNS, model_cfg, train_cfg, windows, TrainOutputs.in_root(tmp_path / "stack", PATTERNS)
+    )
     for p in PATTERNS:
         alone = train(p, model_cfg, train_cfg, windows, tmp_path / f"alone-{p}")
         assert together[p]["best_epoch"] == alone["best_epoch"]
         assert together[p]["best_val_loss"] == pytest.approx(alone["best_val_loss"], rel=1e-4)
-        np.testing.assert_allclose(val_predictions(tmp_path / "stack" / p / "model.ckpt", p, windows),
-                                   val_predictions(tmp_path / f"alone-{p}" / "model.ckpt", p, windows),
-                                   rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            val_predictions(tmp_path / "stack" / p / "model.ckpt", p, windows),
+            val_predictions(tmp_path / f"alone-{p}" / "model.ckpt", p, windows),
+            rtol=1e-4,
+            atol=1e-5,
+        )
 
 
 def test_networks_of_other_shapes_go_to_other_stacks_and_keep_their_order():
@@ -128,8 +148,14 @@ def test_stacked_forward_and_gradients_are_each_networks(cfg, fast_dropout):
 
 def test_networks_with_their_own_imu_standardisation_take_the_vmap_path():
     cfg = dataclasses.replace(TINY_DEFAULT, normalize=True)
-    norm = {"acc_mean": [0.1, 0.2, 9.8], "acc_std": [0.5, 0.4, 0.3], "gyro_mean": [0.0, 0.01, 0.0],
-            "gyro_std": [0.02, 0.03, 0.04], "beams_mean": [1.0, -1.0, 1.0, -1.0], "beams_std": [0.5, 0.5, 0.6, 0.6]}
+    norm = {
+        "acc_mean": [0.1, 0.2, 9.8],
+        "acc_std": [0.5, 0.4, 0.3],
+        "gyro_mean": [0.0, 0.01, 0.0],
+        "gyro_std": [0.02, 0.03, 0.04],
+        "beams_mean": [1.0, -1.0, 1.0, -1.0],
+        "beams_std": [0.5, 0.5, 0.6, 0.6],
+    }
     other = {**norm, "acc_std": [1.0, 1.0, 1.0]}
     nets, stack = stacked_pair(cfg, norm=(norm, other))
     assert not stack_forward.applies(stack.base, stack.buffer_views())
@@ -160,8 +186,13 @@ def test_gradient_clipping_is_per_network():
 
 
 def test_early_stopping_ends_one_network_and_keeps_its_best_weights(windows, tmp_path):
-    res = train_patterns(PATTERNS[:2], SMALL, fast(epochs=6, lr=0.05, optimizer="sgd", patience=1), windows,
-                         TrainOutputs.in_root(tmp_path, PATTERNS[:2]))
+    res = train_patterns(
+        PATTERNS[:2],
+        SMALL,
+        fast(epochs=6, lr=0.05, optimizer="sgd", patience=1),
+        windows,
+        TrainOutputs.in_root(tmp_path, PATTERNS[:2]),
+    )
     for p in PATTERNS[:2]:
         m = res[p]
         assert m["best_epoch"] <= m["epochs_run"] <= 6
@@ -249,8 +280,11 @@ def test_trainer_test_and_predict_work_on_the_stack(windows, tmp_path):
         pat = get_pattern(p)
         net = module.net(p)
         with torch.no_grad():
-            want = net(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
-                       torch.from_numpy(z["beams_meas"][:, pat.available_idx])).numpy()
+            want = net(
+                torch.from_numpy(z["acc"]),
+                torch.from_numpy(z["gyro"]),
+                torch.from_numpy(z["beams_meas"][:, pat.available_idx]),
+            ).numpy()
         mse = float(np.mean((want - z["beams_meas"][:, pat.missing_idx]) ** 2))
         assert scores[f"test_loss/{p}"] == pytest.approx(mse, rel=1e-5)
         (batch,) = trainer.predict(module, dm)
@@ -270,9 +304,11 @@ def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows
     """Batched Optuna trials: several networks of one pattern, each with its learning rate and weight
     decay, in one stack equal each trained alone with those values (default recipe mechanics)."""
     cfg = fast(optimizer=optimizer, scheduler="cosine", warmup_epochs=1.0, grad_clip=0.5, batch_size=64)
-    members = [{"key": "t0", "pattern": "missing-2-4", "lr": 1e-3, "weight_decay": 1e-4},
-               {"key": "t1", "pattern": "missing-2-4", "lr": 3e-3, "weight_decay": 1e-2},
-               {"key": "t2", "pattern": "missing-1-2-3", "lr": 2e-3, "weight_decay": 0.0}]
+    members = [
+        {"key": "t0", "pattern": "missing-2-4", "lr": 1e-3, "weight_decay": 1e-4},
+        {"key": "t1", "pattern": "missing-2-4", "lr": 3e-3, "weight_decay": 1e-2},
+        {"key": "t2", "pattern": "missing-1-2-3", "lr": 2e-3, "weight_decay": 0.0},
+    ]
     out = TrainOutputs({m["key"]: tmp_path / "batch" / m["key"] for m in members}, tmp_path / "batch")
     together = train_patterns([], TINY_DEFAULT, cfg, windows, out, members=members)
     for m in members:
@@ -281,9 +317,12 @@ def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows
         assert together[m["key"]]["pattern"] == m["pattern"]
         assert together[m["key"]]["best_epoch"] == alone["best_epoch"]
         assert together[m["key"]]["best_val_loss"] == pytest.approx(alone["best_val_loss"], rel=1e-4)
-        np.testing.assert_allclose(val_predictions(tmp_path / "batch" / m["key"] / "model.ckpt", m["pattern"], windows),
-                                   val_predictions(tmp_path / f"alone-{m['key']}" / "model.ckpt", m["pattern"], windows),
-                                   rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            val_predictions(tmp_path / "batch" / m["key"] / "model.ckpt", m["pattern"], windows),
+            val_predictions(tmp_path / f"alone-{m['key']}" / "model.ckpt", m["pattern"], windows),
+            rtol=1e-4,
+            atol=1e-5,
+        )
     ckpt = torch.load(tmp_path / "batch" / "t1" / "model.ckpt", weights_only=False)
     assert ckpt["hyper_parameters"]["train"]["lr"] == 3e-3 and ckpt["hyper_parameters"]["pattern"] == "missing-2-4"
     from libeamsnet.errors import DataError
@@ -292,8 +331,14 @@ def test_networks_with_their_own_learning_rates_equal_them_trained_alone(windows
     with pytest.raises(DataError, match="not a network of this stack checkpoint"):  # two trials of one pattern
         read_checkpoint(tmp_path / "batch" / "last.ckpt", "missing-2-4")
     with pytest.raises(ConfigError, match="adam or adamw"):
-        train_patterns([], TINY_DEFAULT, dataclasses.replace(cfg, optimizer="rmsprop"), windows,
-                       TrainOutputs({m["key"]: tmp_path / "r" / m["key"] for m in members}, tmp_path / "r"), members=members)
+        train_patterns(
+            [],
+            TINY_DEFAULT,
+            dataclasses.replace(cfg, optimizer="rmsprop"),
+            windows,
+            TrainOutputs({m["key"]: tmp_path / "r" / m["key"] for m in members}, tmp_path / "r"),
+            members=members,
+        )
 
 
 def test_a_stack_keeps_selected_networks_with_their_optimizer_rows():
@@ -325,8 +370,9 @@ RESTACK = ["missing-2-4", "missing-1-3", "missing-1-2", "missing-1-2-3", "missin
 
 
 def stopping(**kw) -> TrainConfig:  # networks that stop at different epochs (seen on these windows)
-    return fast(**{"epochs": 10, "optimizer": "adamw", "lr": 0.02, "patience": 1, "batch_size": 64, "grad_clip": 0.5,
-                   **kw})
+    return fast(
+        **{"epochs": 10, "optimizer": "adamw", "lr": 0.02, "patience": 1, "batch_size": 64, "grad_clip": 0.5, **kw}
+    )
 
 
 @pytest.mark.parametrize("lr", [0.01, 0.02], ids=["two-stay", "a-stack-empties"])
@@ -334,16 +380,28 @@ def test_networks_that_stopped_leave_the_stack_and_nothing_else_changes(windows,
     """lr 0.01: one pair network leaves, two stay (their rows must keep their optimizer state); lr 0.02:
     the three-missing stack empties while a pair network trains on."""
     cfg = dataclasses.replace(TINY_DEFAULT, dropout=0.0)
-    runs = {r: train_patterns(RESTACK, cfg, stopping(restack=r, lr=lr), windows,
-                              TrainOutputs.in_root(tmp_path / str(r), RESTACK)) for r in (True, False)}
+    runs = {
+        r: train_patterns(
+            RESTACK, cfg, stopping(restack=r, lr=lr), windows, TrainOutputs.in_root(tmp_path / str(r), RESTACK)
+        )
+        for r in (True, False)
+    }
     ran = sorted({m["epochs_run"] for m in runs[True].values()})
     assert len(ran) >= 3 and ran[0] < ran[-1]  # networks left at different epochs, in both stacks' groups
     for p in RESTACK:
         a, b = runs[True][p], runs[False][p]
-        assert (a["best_epoch"], a["epochs_run"], a["early_stopped"]) == (b["best_epoch"], b["epochs_run"], b["early_stopped"])
+        assert (a["best_epoch"], a["epochs_run"], a["early_stopped"]) == (
+            b["best_epoch"],
+            b["epochs_run"],
+            b["early_stopped"],
+        )
         assert a["best_val_loss"] == pytest.approx(b["best_val_loss"], rel=1e-4)
-        np.testing.assert_allclose(val_predictions(tmp_path / "True" / p / "model.ckpt", p, windows),
-                                   val_predictions(tmp_path / "False" / p / "model.ckpt", p, windows), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            val_predictions(tmp_path / "True" / p / "model.ckpt", p, windows),
+            val_predictions(tmp_path / "False" / p / "model.ckpt", p, windows),
+            rtol=1e-4,
+            atol=1e-5,
+        )
         hist = torch.load(tmp_path / "True" / p / "model.ckpt", weights_only=False)["libeamsnet_history"]
         assert [h["epoch"] for h in hist] == list(range(1, a["epochs_run"] + 1))  # none after it left
 
@@ -357,9 +415,16 @@ def test_a_run_resumed_after_networks_left_the_stack_equals_the_uninterrupted_ru
     assert any(m["early_stopped"] for m in first.values()) and not all(m["early_stopped"] for m in first.values())
     resumed = train_patterns(RESTACK, cfg, stopping(resume=True), windows, out)
     for p in RESTACK:
-        assert resumed[p]["epochs_run"] == straight[p]["epochs_run"] and resumed[p]["best_epoch"] == straight[p]["best_epoch"]
-        np.testing.assert_allclose(val_predictions(tmp_path / "r" / p / "model.ckpt", p, windows),
-                                   val_predictions(tmp_path / "s" / p / "model.ckpt", p, windows), rtol=1e-4, atol=1e-5)
+        assert (
+            resumed[p]["epochs_run"] == straight[p]["epochs_run"]
+            and resumed[p]["best_epoch"] == straight[p]["best_epoch"]
+        )
+        np.testing.assert_allclose(
+            val_predictions(tmp_path / "r" / p / "model.ckpt", p, windows),
+            val_predictions(tmp_path / "s" / p / "model.ckpt", p, windows),
+            rtol=1e-4,
+            atol=1e-5,
+        )
 
 
 def test_one_network_out_of_a_restacked_last_checkpoint(windows, tmp_path):
@@ -379,8 +444,11 @@ def test_one_network_out_of_a_restacked_last_checkpoint(windows, tmp_path):
         net.load_state_dict({k.removeprefix("model."): v for k, v in ckpt["state_dict"].items()})
         pat = get_pattern(p)
         with torch.no_grad():
-            pred = net.eval()(torch.from_numpy(z["acc"]), torch.from_numpy(z["gyro"]),
-                              torch.from_numpy(z["beams_meas"][:, pat.available_idx])).numpy()
+            pred = net.eval()(
+                torch.from_numpy(z["acc"]),
+                torch.from_numpy(z["gyro"]),
+                torch.from_numpy(z["beams_meas"][:, pat.available_idx]),
+            ).numpy()
         mse = float(np.mean((pred - z["beams_meas"][:, pat.missing_idx]).astype(np.float64) ** 2))
         assert mse == pytest.approx(ckpt["libeamsnet_history"][-1]["val_loss"], rel=1e-5), p
 
@@ -398,13 +466,16 @@ def test_flush_to_zero_holds_during_fit_only_and_changes_no_weight(windows, tmp_
         probe = _Subnormal()
         cfg = fast(epochs=2, flush_denormal=flush, optimizer="adamw")
         out = tmp_path / str(flush)
-        runs[flush] = train_patterns(PATTERNS[:1], SMALL, cfg, windows, TrainOutputs.in_root(out, PATTERNS[:1]),
-                                     callbacks=[probe])[PATTERNS[0]]
+        runs[flush] = train_patterns(
+            PATTERNS[:1], SMALL, cfg, windows, TrainOutputs.in_root(out, PATTERNS[:1]), callbacks=[probe]
+        )[PATTERNS[0]]
         assert (probe.value == 0.0) is flush  # flushed while training when asked
         assert float(torch.tensor([1e-30]) * 1e-10) > 0  # and the process default is back afterwards
     assert runs[True]["best_val_loss"] == runs[False]["best_val_loss"]
-    np.testing.assert_array_equal(val_predictions(tmp_path / "True" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows),
-                                  val_predictions(tmp_path / "False" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows))
+    np.testing.assert_array_equal(
+        val_predictions(tmp_path / "True" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows),
+        val_predictions(tmp_path / "False" / PATTERNS[0] / "model.ckpt", PATTERNS[0], windows),
+    )
 
 
 def test_subnormal_optimizer_moments_are_flushed_and_normal_ones_kept():

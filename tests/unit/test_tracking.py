@@ -12,23 +12,22 @@ import numpy as np
 import pytest
 import yaml
 
-from libeamsnet.mlops import publish
-from libeamsnet.models.config import ModelConfig, TrainConfig
-from libeamsnet.mlops import runs
-from libeamsnet.mlops import store as st
-from libeamsnet.errors import ConfigError
-from libeamsnet.mlops.store import TrackingConfig, TrackingError
-
 from helpers.data import write_windows
 from helpers.httpserver import free_port
 from helpers.mlflow_store import fake_metrics, tiny_model
+from libeamsnet.errors import ConfigError
+from libeamsnet.mlops import publish, runs
+from libeamsnet.mlops import store as st
+from libeamsnet.mlops.store import TrackingConfig, TrackingError
+from libeamsnet.models.config import ModelConfig, TrainConfig
 
 
 def make_repo(root: Path, params: dict | None = None) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     (root / "dvc.yaml").write_text("stages: {}\n")
-    (root / "params.yaml").write_text(yaml.safe_dump(params or {"download": {"source": "simulated"},
-                                                               "synthesize": {"tilt_deg": 20.0}}))
+    (root / "params.yaml").write_text(
+        yaml.safe_dump(params or {"download": {"source": "simulated"}, "synthesize": {"tilt_deg": 20.0}})
+    )
     w = root / "data" / "windows"
     w.mkdir(parents=True, exist_ok=True)
     np.savez(w / "train.npz", v=np.arange(6.0).reshape(2, 3))
@@ -151,20 +150,32 @@ def test_planted_passwords_reach_no_param_tag_description_or_line(store, tmp_pat
     from libeamsnet.models.training import TrainOutputs, train_patterns
 
     secret = "PLANTED-pw-123"
-    params = {"download": {"source": "simulated", "akit": {"base_url": f"https://bob:{secret}@mirror.example/akit"}},
-              "optuna": {"storage": f"postgresql://hpo:{secret}@db.example/optuna"},
-              "tracking": {"enabled": True, "uri": ""}, "synthesize": {"tilt_deg": 20.0}}
+    params = {
+        "download": {"source": "simulated", "akit": {"base_url": f"https://bob:{secret}@mirror.example/akit"}},
+        "optuna": {"storage": f"postgresql://hpo:{secret}@db.example/optuna"},
+        "tracking": {"enabled": True, "uri": ""},
+        "synthesize": {"tilt_deg": 20.0},
+    }
     repo = make_repo(tmp_path / "repo", params)
     write_windows(repo / "data" / "windows")
     monkeypatch.chdir(repo)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
-    model_cfg, train_cfg = ModelConfig(hidden=[16, 8], conv_filters=2), TrainConfig(epochs=1, progress_bar=False,
-                                                                                    compile_optimizer=False)
+    model_cfg, train_cfg = (
+        ModelConfig(hidden=[16, 8], conv_filters=2),
+        TrainConfig(epochs=1, progress_bar=False, compile_optimizer=False),
+    )
     out = TrainOutputs.in_root(repo / "models", ["missing-2-4"])
     with publish.training_runs(["missing-2-4"], model_cfg, train_cfg, "params.yaml", out=out.model_dirs) as tr:
-        tr.log_results(train_patterns(["missing-2-4"], model_cfg, train_cfg, "data/windows", out, callbacks=tr.callbacks))
-    publish.log_evaluation_stage(repo / "models" / "missing-2-4" / "mlflow_run.json",
-                                 fake_metrics("missing-2-4", 96.0), [], tiny_model(), "params.yaml")
+        tr.log_results(
+            train_patterns(["missing-2-4"], model_cfg, train_cfg, "data/windows", out, callbacks=tr.callbacks)
+        )
+    publish.log_evaluation_stage(
+        repo / "models" / "missing-2-4" / "mlflow_run.json",
+        fake_metrics("missing-2-4", 96.0),
+        [],
+        tiny_model(),
+        "params.yaml",
+    )
     c = MlflowClient(store)
     seen = [capsys.readouterr()]
     for r in c.search_runs([e.experiment_id for e in c.search_experiments()]):
@@ -233,12 +244,20 @@ def test_data_hash_prefers_dvc_lock(tmp_path, monkeypatch):
     assert h1.startswith("sha256:")
     np.savez(repo / "data" / "windows" / "train.npz", v=np.zeros((2, 3)))
     assert runs.data_hash("data/windows", root=repo) != h1
-    (repo / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": {"window": {
-        "outs": [{"path": "data/windows", "hash": "md5", "md5": "0123abcd.dir"}]}}}))
+    (repo / "dvc.lock").write_text(
+        yaml.safe_dump(
+            {
+                "schema": "2.0",
+                "stages": {"window": {"outs": [{"path": "data/windows", "hash": "md5", "md5": "0123abcd.dir"}]}},
+            }
+        )
+    )
     assert runs.data_hash("data/windows", root=repo) == "dvc:0123abcd.dir"
     p = {"train": {"epochs": 3}, "patterns": ["missing-2-4"]}
     k = runs.pipeline_key(p, "dvc:0123abcd.dir")
-    assert runs.pipeline_key({**p, "patterns": ["missing-1-2"], "tracking": {"experiment": "x"}}, "dvc:0123abcd.dir") == k
+    assert (
+        runs.pipeline_key({**p, "patterns": ["missing-1-2"], "tracking": {"experiment": "x"}}, "dvc:0123abcd.dir") == k
+    )
     assert runs.pipeline_key({**p, "train": {"epochs": 4}}, "dvc:0123abcd.dir") != k
     assert runs.pipeline_key(p, "dvc:other.dir") != k
 
@@ -254,8 +273,10 @@ def test_training_runs_log_params_epochs_and_write_the_run_records(store, tmp_pa
     monkeypatch.chdir(repo)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
     patterns = ["missing-2-4", "missing-1-2-3"]
-    model_cfg, train_cfg = ModelConfig(hidden=[16, 8], conv_filters=2), TrainConfig(epochs=2, seed=3, progress_bar=False,
-                                                                                    compile_optimizer=False)
+    model_cfg, train_cfg = (
+        ModelConfig(hidden=[16, 8], conv_filters=2),
+        TrainConfig(epochs=2, seed=3, progress_bar=False, compile_optimizer=False),
+    )
     out = TrainOutputs.in_root(repo / "models", patterns)
     with publish.training_runs(patterns, model_cfg, train_cfg, "params.yaml", out=out.model_dirs) as tr:
         metrics = train_patterns(patterns, model_cfg, train_cfg, "data/windows", out, callbacks=tr.callbacks)
@@ -291,21 +312,36 @@ def test_training_runs_log_params_epochs_and_write_the_run_records(store, tmp_pa
     out.mkdir(parents=True)
     (out / "metrics.json").write_text(json.dumps(fake_metrics("missing-2-4", 96.0)))
     (out / "speed.csv").write_text("sample,reference\n0,1.0\n")
-    res = publish.log_evaluation_stage(repo / "models" / "missing-2-4" / "mlflow_run.json",
-                                        fake_metrics("missing-2-4", 96.0), [out], tiny_model(), "params.yaml")
+    res = publish.log_evaluation_stage(
+        repo / "models" / "missing-2-4" / "mlflow_run.json",
+        fake_metrics("missing-2-4", 96.0),
+        [out],
+        tiny_model(),
+        "params.yaml",
+    )
     run = c.get_run(rec.run_id)
     assert run.data.metrics["test_vaf"] == 96.0 and run.data.metrics["test_ls4_vaf"] == 99.5
     assert run.data.metrics["val_imu_ablation_vaf"] == 91.0 and run.info.status == "FINISHED"
-    assert {a.path for a in c.list_artifacts(rec.run_id, "evaluation")} == {"evaluation/metrics.json", "evaluation/speed.csv"}
+    assert {a.path for a in c.list_artifacts(rec.run_id, "evaluation")} == {
+        "evaluation/metrics.json",
+        "evaluation/speed.csv",
+    }
     mv = c.get_model_version("libeamsnet-missing-2-4", res["version"])
     assert mv.tags["run_id"] == rec.run_id and mv.tags["test_vaf"] == "96.0" and mv.tags["data_source"] == "simulated"
     assert "| LiBeamsNet | 0.0500 | 96.00 |" in mv.description and "| MMSE | 0.2000 | 80.00 |" in mv.description
     # the UI opens the experiment on its runs, whose Dataset column shows the windows
     assert c.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
     (ds,) = run.inputs.dataset_inputs
-    assert ds.dataset.name == "windows" and parent.data.tags[runs.TAG_DATA_HASH].removeprefix("sha256:").startswith(ds.dataset.digest)
-    again = publish.log_evaluation_stage(repo / "models" / "missing-2-4" / "mlflow_run.json",
-                                          fake_metrics("missing-2-4", 96.0), [], tiny_model(), "params.yaml")
+    assert ds.dataset.name == "windows" and parent.data.tags[runs.TAG_DATA_HASH].removeprefix("sha256:").startswith(
+        ds.dataset.digest
+    )
+    again = publish.log_evaluation_stage(
+        repo / "models" / "missing-2-4" / "mlflow_run.json",
+        fake_metrics("missing-2-4", 96.0),
+        [],
+        tiny_model(),
+        "params.yaml",
+    )
     assert again["version"] == res["version"]
     assert len(c.search_model_versions("name = 'libeamsnet-missing-2-4'")) == 1
 
@@ -355,8 +391,16 @@ def test_two_pipelines_at_once_on_one_new_sqlite_store(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
     go = tmp_path / "go"
     env = {k: v for k, v in __import__("os").environ.items() if k != "MLFLOW_TRACKING_URI"}
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, uri, name, str(go)], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=env) for name in ("a", "b")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER, uri, name, str(go)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for name in ("a", "b")
+    ]
     time.sleep(2.0)  # both interpreters are importing; start them together
     go.write_text("go")
     results = []
@@ -387,8 +431,12 @@ def test_a_hand_edited_run_record_of_the_wrong_shape_is_a_data_error(tmp_path):
     from libeamsnet.errors import DataError
 
     path = tmp_path / "mlflow_run.json"
-    for text, field in (("[]", "file"), ('{"enabled": true, "tracking_uri": 7}', "tracking_uri"),
-                        ('{"run_id": "x"}', "enabled"), ("{nope", "file")):
+    for text, field in (
+        ("[]", "file"),
+        ('{"enabled": true, "tracking_uri": 7}', "tracking_uri"),
+        ('{"run_id": "x"}', "enabled"),
+        ("{nope", "file"),
+    ):
         path.write_text(text)
         with pytest.raises(DataError, match=rf"mlflow_run.json: {field}: "):
             runs.RunRecord.read(path)
@@ -408,17 +456,50 @@ def test_evaluate_checks_every_run_record_before_writing_or_logging(store, tmp_p
     for p in ("missing-1-2", "missing-2-4"):
         (tmp_path / "models" / p).mkdir(parents=True)
         (tmp_path / "models" / p / "model.ckpt").write_bytes(b"x")
-        runs.RunRecord(enabled=True, run_id="0" * 32, tracking_uri=store, experiment="libeamsnet",
-                       pattern=p).write(tmp_path / "models" / p / "mlflow_run.json")
+        runs.RunRecord(enabled=True, run_id="0" * 32, tracking_uri=store, experiment="libeamsnet", pattern=p).write(
+            tmp_path / "models" / p / "mlflow_run.json"
+        )
     out = tmp_path / "out"
-    rc = run(command_main("evaluate"), ["--params", str(params), "--pattern", "missing-1-2", "--pattern", "missing-2-4",
-                                        "--windows", str(windows), "--models", str(tmp_path / "models"),
-                                        "--out", str(out / "m"), "--plots", str(out / "p"), "--estimates", str(out / "e")])
+    rc = run(
+        command_main("evaluate"),
+        [
+            "--params",
+            str(params),
+            "--pattern",
+            "missing-1-2",
+            "--pattern",
+            "missing-2-4",
+            "--windows",
+            str(windows),
+            "--models",
+            str(tmp_path / "models"),
+            "--out",
+            str(out / "m"),
+            "--plots",
+            str(out / "p"),
+            "--estimates",
+            str(out / "e"),
+        ],
+    )
     assert rc == 2 and "run 00000000000000000000000000000000 is not in" in capsys.readouterr().err
     assert not out.exists()
     gone = f"sqlite:///{tmp_path / 'elsewhere' / 'mlflow.db'}"  # a record of a store that is not there: not created
-    runs.RunRecord(enabled=True, run_id="0" * 32, tracking_uri=gone, experiment="libeamsnet",
-                   pattern="missing-1-2").write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
-    rc = run(command_main("evaluate"), ["--params", str(params), "--pattern", "missing-1-2", "--windows", str(windows),
-                                        "--models", str(tmp_path / "models"), "--out", str(out / "m")])
+    runs.RunRecord(
+        enabled=True, run_id="0" * 32, tracking_uri=gone, experiment="libeamsnet", pattern="missing-1-2"
+    ).write(tmp_path / "models" / "missing-1-2" / "mlflow_run.json")
+    rc = run(
+        command_main("evaluate"),
+        [
+            "--params",
+            str(params),
+            "--pattern",
+            "missing-1-2",
+            "--windows",
+            str(windows),
+            "--models",
+            str(tmp_path / "models"),
+            "--out",
+            str(out / "m"),
+        ],
+    )
     assert rc == 2 and "its run's store" in capsys.readouterr().err and not (tmp_path / "elsewhere").exists()

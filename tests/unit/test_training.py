@@ -14,17 +14,14 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.data import write_windows
 from libeamsnet.config import load_section
 from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.io import save_npz, write_json
-from libeamsnet.models.config import ModelConfig
-from libeamsnet.models.net import LiBeamsNet
-from libeamsnet.patterns import ALL_PATTERNS, PATTERN_NAMES, get_pattern
 from libeamsnet.models.checkpoint import load_model
-from libeamsnet.models.config import TrainConfig
+from libeamsnet.models.config import ModelConfig, TrainConfig
+from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.training import train
-
-from helpers.data import write_windows
+from libeamsnet.patterns import ALL_PATTERNS, PATTERN_NAMES, get_pattern
 
 PATTERN = "missing-2-4"
 SMALL_MODEL = ModelConfig(hidden=[32, 16])  # same architecture, narrower: fast tests
@@ -62,6 +59,7 @@ def no_fit(monkeypatch):
 
 
 # --- model / module shapes -------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", PATTERN_NAMES)
 def test_output_shape_per_pattern(name):
@@ -177,25 +175,37 @@ def test_train_refit_skip_refits_the_best_weights_on_train_and_val(windows, tmp_
     plain = train(PATTERN, model, cfg(epochs=4, skip_init="ridge"), windows, tmp_path / "plain")
     refit = train(PATTERN, model, cfg(epochs=4, skip_init="ridge", refit_skip=True), windows, tmp_path / "refit")
     assert plain["ridge_alpha"] == refit["ridge_alpha"] and plain["best_epoch"] == refit["best_epoch"]
-    assert 0 < plain["best_epoch"] < plain["epochs_run"]  # the best weights are not the last: which one is refitted shows
+    assert (
+        0 < plain["best_epoch"] < plain["epochs_run"]
+    )  # the best weights are not the last: which one is refitted shows
     assert refit["refit_skip"] == 1 and "refit_skip" not in plain
-    net, got = load_model(tmp_path / "plain" / "model.ckpt", PATTERN), load_model(tmp_path / "refit" / "model.ckpt", PATTERN)
+    net, got = (
+        load_model(tmp_path / "plain" / "model.ckpt", PATTERN),
+        load_model(tmp_path / "refit" / "model.ckpt", PATTERN),
+    )
     p = get_pattern(PATTERN)
     tr, va = load_windows(windows / "train.npz", 100), load_windows(windows / "val.npz", 100)
     both = {k: torch.cat([torch.as_tensor(tr[k]), torch.as_tensor(va[k])]) for k in ("acc", "gyro", "beams_meas")}
-    refit_skip(net, (both["acc"], both["gyro"], both["beams_meas"][:, p.available_idx],
-                     both["beams_meas"][:, p.missing_idx]), plain["ridge_alpha"])
+    refit_skip(
+        net,
+        (both["acc"], both["gyro"], both["beams_meas"][:, p.available_idx], both["beams_meas"][:, p.missing_idx]),
+        plain["ridge_alpha"],
+    )
     for k, v in got.state_dict().items():
         torch.testing.assert_close(v, net.state_dict()[k], rtol=1e-5, atol=1e-6)
     assert not torch.equal(got.skip.weight, load_model(tmp_path / "plain" / "model.ckpt", PATTERN).skip.weight)
     assert got.train_hp["refit_skip"] is True and net.train_hp["refit_skip"] is False
     # the checkpoint keeps the network as fitted without val: exactly the plain run's weights
-    held, plain_net = load_model(tmp_path / "refit" / "model.ckpt", PATTERN, held_out=True), load_model(tmp_path / "plain" / "model.ckpt", PATTERN)
+    held, plain_net = (
+        load_model(tmp_path / "refit" / "model.ckpt", PATTERN, held_out=True),
+        load_model(tmp_path / "plain" / "model.ckpt", PATTERN),
+    )
     assert got.refitted and held.refitted and not plain_net.refitted
     for k, v in held.state_dict().items():
         torch.testing.assert_close(v, plain_net.state_dict()[k], rtol=1e-5, atol=1e-6)
-    assert torch.equal(load_model(tmp_path / "plain" / "model.ckpt", PATTERN, held_out=True).skip.weight,
-                       plain_net.skip.weight)  # nothing refitted: held_out is the same network
+    assert torch.equal(
+        load_model(tmp_path / "plain" / "model.ckpt", PATTERN, held_out=True).skip.weight, plain_net.skip.weight
+    )  # nothing refitted: held_out is the same network
     # a run resumed with the refit on (it acts after fit) ends as the uninterrupted refitted run
     train(PATTERN, model, cfg(epochs=2, skip_init="ridge"), windows, tmp_path / "resumed")
     train(PATTERN, model, cfg(epochs=4, skip_init="ridge", refit_skip=True, resume=True), windows, tmp_path / "resumed")
@@ -224,6 +234,7 @@ def stack_history(path, pattern=PATTERN) -> list[dict]:
 
 
 # --- training outputs -----------------------------------------------------------------------------
+
 
 def test_train_writes_checkpoints_and_metrics(windows, tmp_path):
     out = tmp_path / "m"
@@ -262,11 +273,14 @@ def test_resume_accepts_a_checkpoint_that_predates_new_options(tmp_path):
     default; a real difference is still refused."""
     from dataclasses import asdict
 
-    from libeamsnet.models.training import check_resume
+    from libeamsnet.models.resume import check_resume
 
     model, train_cfg = asdict(SMALL_MODEL), asdict(cfg(epochs=2))
-    old = {"patterns": [PATTERN], "model": {k: v for k, v in model.items() if k != "stats_log"},
-           "train": {k: v for k, v in train_cfg.items() if k != "refit_skip"}}
+    old = {
+        "patterns": [PATTERN],
+        "model": {k: v for k, v in model.items() if k != "stats_log"},
+        "train": {k: v for k, v in train_cfg.items() if k != "refit_skip"},
+    }
     torch.save({"hyper_parameters": old}, tmp_path / "last.ckpt")
     check_resume(tmp_path / "last.ckpt", [PATTERN], model, train_cfg)  # no error
     with pytest.raises(ConfigError, match="stats_log"):
@@ -326,6 +340,7 @@ def test_divergence_is_a_clean_error(tmp_path):
 
 # --- checkpoints ----------------------------------------------------------------------------------
 
+
 def test_load_model_rejects_other_pattern_and_bad_files(windows, tmp_path, one_epoch):
     out = one_epoch[0]
     with pytest.raises(DataError, match=r"missing-2-4.*missing-1-3|missing-1-3.*missing-2-4") as e:
@@ -343,6 +358,7 @@ def test_load_model_rejects_other_pattern_and_bad_files(windows, tmp_path, one_e
 
 
 # --- bad inputs fail before any training step -----------------------------------------------------
+
 
 def test_unknown_pattern(windows, tmp_path, monkeypatch):
     no_fit(monkeypatch)
@@ -368,10 +384,13 @@ def _short_beams(split, arrays):
         arrays["beams_meas"] = arrays["beams_meas"][:-1]
 
 
-@pytest.mark.parametrize("corrupt, message", [
-    (_nan_gyro, r"val\.npz: gyro: holds 1 NaN/inf values \(first in row 3\)"),
-    (_short_beams, r"train\.npz: beams_meas: expected shape \(N, 4\) with N=20"),
-])
+@pytest.mark.parametrize(
+    "corrupt, message",
+    [
+        (_nan_gyro, r"val\.npz: gyro: holds 1 NaN/inf values \(first in row 3\)"),
+        (_short_beams, r"train\.npz: beams_meas: expected shape \(N, 4\) with N=20"),
+    ],
+)
 def test_bad_window_arrays_fail_before_training(tmp_path, monkeypatch, corrupt, message):
     d = write_windows(tmp_path / "bad", n_train=20, n_val=10, corrupt=corrupt)
     no_fit(monkeypatch)
@@ -379,12 +398,19 @@ def test_bad_window_arrays_fail_before_training(tmp_path, monkeypatch, corrupt, 
         train(PATTERN, SMALL_MODEL, cfg(), d, tmp_path / "o")
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("lr", 0, "lr: must be a positive number"), ("lr", -0.1, "lr: must be a positive number"),
-    ("batch_size", 0, "batch_size: must be >= 1"), ("epochs", 0, "epochs: must be >= 1"),
-    ("optimizer", "adagrad", "optimizer: must be one of"), ("target", "truth", "target: must be one of"),
-    ("accelerator", "quantum", "accelerator: must be one of"), ("precision", "8-bit", "precision: must be one of"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("lr", 0, "lr: must be a positive number"),
+        ("lr", -0.1, "lr: must be a positive number"),
+        ("batch_size", 0, "batch_size: must be >= 1"),
+        ("epochs", 0, "epochs: must be >= 1"),
+        ("optimizer", "adagrad", "optimizer: must be one of"),
+        ("target", "truth", "target: must be one of"),
+        ("accelerator", "quantum", "accelerator: must be one of"),
+        ("precision", "8-bit", "precision: must be one of"),
+    ],
+)
 def test_bad_train_config(windows, tmp_path, monkeypatch, field, value, message):
     params = tmp_path / "params.yaml"
     params.write_text(f"model:\n  hidden: [32, 16]\ntrain:\n  {field}: {value}\n")
@@ -397,6 +423,7 @@ def test_bad_train_config(windows, tmp_path, monkeypatch, field, value, message)
 
 
 # --- the optimizer ----------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("compiled, weight_decay", [(False, 0.0), (False, 0.01), (True, 0.0)])
 def test_fast_rmsprop_matches_torch(compiled, weight_decay):
@@ -476,24 +503,43 @@ def test_fast_dropout_statistics():
 
 # --- the entry point ------------------------------------------------------------------------------
 
+
 def test_pipeline_cli(windows, tmp_path, capsys, monkeypatch):
     from libeamsnet.cli import command_main
     from libeamsnet.cli.common import run as cli_run
+
     params = tmp_path / "params.yaml"
-    params.write_text("model:\n  hidden: [32, 16]\ntrain:\n  epochs: 3\n  progress_bar: false\n"
-                      "  compile_optimizer: false\ntracking:\n  enabled: false\n")
+    params.write_text(
+        "model:\n  hidden: [32, 16]\ntrain:\n  epochs: 3\n  progress_bar: false\n"
+        "  compile_optimizer: false\ntracking:\n  enabled: false\n"
+    )
     out = tmp_path / "models"
 
     def run(*argv):  # the script's __main__: errors -> one line on stderr, exit code 2
         return cli_run(command_main("train"), list(argv))
 
-    rc = run("--pattern", PATTERN, "--pattern", "missing-1-2-3", "--params", str(params), "--set", "train.epochs=1",
-             "--windows", str(windows), "--out", str(out), "--metrics", str(tmp_path / "train.json"))
+    rc = run(
+        "--pattern",
+        PATTERN,
+        "--pattern",
+        "missing-1-2-3",
+        "--params",
+        str(params),
+        "--set",
+        "train.epochs=1",
+        "--windows",
+        str(windows),
+        "--out",
+        str(out),
+        "--metrics",
+        str(tmp_path / "train.json"),
+    )
     metrics = json.loads((tmp_path / "train.json").read_text())
     assert rc == 0 and set(metrics) == {PATTERN, "missing-1-2-3"} and metrics[PATTERN]["epochs_run"] == 1
     assert all(isinstance(v, (int, float)) for m in metrics.values() for v in m.values())  # DVC metrics: numbers
     assert (out / PATTERN / "model.ckpt").is_file() and (out / "stack" / "last.ckpt").is_file()
     from libeamsnet.models.checkpoint import read_checkpoint  # the stack's last.ckpt, one network out of it
+
     for p in (PATTERN, "missing-1-2-3"):  # 1 epoch, no ridge start: best == last
         solo, stacked = read_checkpoint(out / p / "model.ckpt", p), read_checkpoint(out / "stack" / "last.ckpt", p)
         assert stacked["state_dict"].keys() == solo["state_dict"].keys()
@@ -504,15 +550,35 @@ def test_pipeline_cli(windows, tmp_path, capsys, monkeypatch):
     rc = run("--pattern", "missing-9", "--params", str(params), "--windows", str(windows), "--out", str(out))
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and "missing-9" in err and "missing-1-2-3" in err
-    rc = run("--pattern", PATTERN, "--params", str(params), "--set", "train.lr=0", "--windows", str(windows),
-             "--out", str(out))
+    rc = run(
+        "--pattern",
+        PATTERN,
+        "--params",
+        str(params),
+        "--set",
+        "train.lr=0",
+        "--windows",
+        str(windows),
+        "--out",
+        str(out),
+    )
     assert rc == 2 and "lr: must be a positive number" in capsys.readouterr().err
     # a typo in --windows, or a tracking store that is down: refused before the trained networks are removed
     rc = run("--pattern", PATTERN, "--params", str(params), "--windows", str(tmp_path / "nope"), "--out", str(out))
     assert rc == 2 and "nope/train.npz: file: does not exist" in capsys.readouterr().err
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9/")  # (the test session's own store is set there)
-    rc = run("--pattern", PATTERN, "--params", str(params), "--windows", str(windows), "--out", str(out),
-             "--set", "tracking.enabled=true")
+    rc = run(
+        "--pattern",
+        PATTERN,
+        "--params",
+        str(params),
+        "--windows",
+        str(windows),
+        "--out",
+        str(out),
+        "--set",
+        "tracking.enabled=true",
+    )
     assert rc == 2 and "not reachable" in capsys.readouterr().err
     assert (out / PATTERN / "model.ckpt").is_file() and (out / "missing-1-2-3" / "model.ckpt").is_file()
 

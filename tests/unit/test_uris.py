@@ -7,18 +7,24 @@ import pytest
 from libeamsnet.uris import mask, redact
 
 
-@pytest.mark.parametrize("uri, shown", [
-    ("postgresql://u:sec@h/db", "postgresql://u:***@h/db"),
-    ("postgresql://u:se/cret@h:5432/db", "postgresql://u:***@h:5432/db"),  # "/" in the password (SQLAlchemy takes it)
-    ("postgresql://u:p@ss#w?d@h/db", "postgresql://u:***@h/db"),
-    ("postgresql://u:sec@[h/db", "postgresql://u:***@[h/db"),  # urllib refuses to parse this one
-    ("mysql://h/db?password=x&charset=utf8", "mysql://h/db?password=***&charset=utf8"),
-    ("https://h/f?sig=abc&token=t&api_key=k&se=2", "https://h/f?sig=***&token=***&api_key=***&se=2"),
-    ("sqlite:///mlruns/mlflow.db", "sqlite:///mlruns/mlflow.db"),
-    ("http://127.0.0.1:5000", "http://127.0.0.1:5000"),
-    ("postgresql://user@h/db", "postgresql://user@h/db"),
-    ("journal:/tmp/journal.log", "journal:/tmp/journal.log"),
-])
+@pytest.mark.parametrize(
+    "uri, shown",
+    [
+        ("postgresql://u:sec@h/db", "postgresql://u:***@h/db"),
+        (
+            "postgresql://u:se/cret@h:5432/db",
+            "postgresql://u:***@h:5432/db",
+        ),  # "/" in the password (SQLAlchemy takes it)
+        ("postgresql://u:p@ss#w?d@h/db", "postgresql://u:***@h/db"),
+        ("postgresql://u:sec@[h/db", "postgresql://u:***@[h/db"),  # urllib refuses to parse this one
+        ("mysql://h/db?password=x&charset=utf8", "mysql://h/db?password=***&charset=utf8"),
+        ("https://h/f?sig=abc&token=t&api_key=k&se=2", "https://h/f?sig=***&token=***&api_key=***&se=2"),
+        ("sqlite:///mlruns/mlflow.db", "sqlite:///mlruns/mlflow.db"),
+        ("http://127.0.0.1:5000", "http://127.0.0.1:5000"),
+        ("postgresql://user@h/db", "postgresql://user@h/db"),
+        ("journal:/tmp/journal.log", "journal:/tmp/journal.log"),
+    ],
+)
 def test_redact(uri, shown):
     assert redact(uri) == shown
 

@@ -116,8 +116,14 @@ def test_norm_stats_from_train_only():
 
 def test_a_mission_without_imu_samples_is_dropped_not_a_crash():
     t = np.arange(1000) / 100.0
-    raw = RawSplit(np.zeros((1000, 6)), t, np.zeros(1000, np.int64), np.ones((12, 3)),
-                   np.r_[np.arange(1.0, 9.0), np.arange(4.0)], np.r_[np.zeros(8, np.int64), np.ones(4, np.int64)]).validate()
+    raw = RawSplit(
+        np.zeros((1000, 6)),
+        t,
+        np.zeros(1000, np.int64),
+        np.ones((12, 3)),
+        np.r_[np.arange(1.0, 9.0), np.arange(4.0)],
+        np.r_[np.zeros(8, np.int64), np.ones(4, np.int64)],
+    ).validate()
     w, dropped = make_windows(raw, np.zeros((12, 4)), np.zeros((12, 4)), WindowConfig())
     assert len(w["v"]) == 8 and dropped == 4 and set(w["mission"]) == {0}
 
@@ -131,8 +137,15 @@ def still_split(attitudes, g=9.81):
     n = len(att)
     acc = np.repeat(gravity_body(att, g), 100, axis=0)
     imu = np.column_stack([acc, np.zeros((100 * n, 3))])
-    return RawSplit(imu, np.arange(100 * n) / 100.0, np.zeros(100 * n, np.int64), np.zeros((n, 3)),
-                    np.arange(n, dtype=np.float64), np.zeros(n, np.int64), att).validate()
+    return RawSplit(
+        imu,
+        np.arange(100 * n) / 100.0,
+        np.zeros(100 * n, np.int64),
+        np.zeros((n, 3)),
+        np.arange(n, dtype=np.float64),
+        np.zeros(n, np.int64),
+        att,
+    ).validate()
 
 
 def test_gravity_body_by_hand_and_in_the_frames_convention():
@@ -142,7 +155,9 @@ def test_gravity_body_by_hand_and_in_the_frames_convention():
     # level: -g on z; 30 deg nose up: +g/2 forward (what A-KIT's climbs show); rolled 90 deg: -g on y
     att = np.array([[0, 0, 1.0], [0, np.pi / 6, 2.0], [np.pi / 2, 0, 0], [0.3, -0.4, -2.0]])
     got = gravity_body(att, 9.81)
-    np.testing.assert_allclose(got[:3], [[0, 0, -9.81], [9.81 / 2, 0, -9.81 * np.cos(np.pi / 6)], [0, -9.81, 0]], atol=1e-12)
+    np.testing.assert_allclose(
+        got[:3], [[0, 0, -9.81], [9.81 / 2, 0, -9.81 * np.cos(np.pi / 6)], [0, -9.81, 0]], atol=1e-12
+    )
     # f_b = C_bn (a_n - g_n) at rest, with C_nb = attitude_rotation (NED, z down; the simulator's IMU model)
     np.testing.assert_allclose(got, -attitude_rotation(att).inv().apply([0.0, 0.0, 9.81]), atol=1e-12)
 
@@ -172,8 +187,13 @@ def test_the_window_stage_removes_the_vehicles_gravity_and_records_it(tmp_path):
     from libeamsnet.io import save_npz
 
     raw_dir, beams_dir = tmp_path / "raw", tmp_path / "beams"
-    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
-               "gravity_mps2": 9.795, "earth_rate": True}
+    vehicle = {
+        "dvl_mounting_yaw_deg": 45.0,
+        "dvl_lever_arm_m": [0, 0, 0],
+        "latitude_deg": 32.8,
+        "gravity_mps2": 9.795,
+        "earth_rate": True,
+    }
     raw_dir.mkdir()
     (raw_dir / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
     for name in ("train", "val", "test"):
@@ -186,5 +206,8 @@ def test_the_window_stage_removes_the_vehicles_gravity_and_records_it(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "w" / "train.npz")["acc"], 0.0, atol=1e-5)
     assert json.loads((tmp_path / "w" / "norm.json").read_text())["input_gravity"] == 9.795
     assert json.loads((tmp_path / "s.json").read_text())["gravity_removed_mps2"] == 9.795
-    main(args + ["--out", str(tmp_path / "w2"), "--summary", str(tmp_path / "s2.json"), "--set", "window.gravity_mps2=9.81"])
+    main(
+        args
+        + ["--out", str(tmp_path / "w2"), "--summary", str(tmp_path / "s2.json"), "--set", "window.gravity_mps2=9.81"]
+    )
     assert np.abs(np.load(tmp_path / "w2" / "train.npz")["acc"]).max() > 1e-3  # 9.81 leaves 0.015 m/s^2 of the 9.795

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from .common import run
 
@@ -32,8 +32,11 @@ COMMANDS = {
 
 def usage() -> str:
     width = max(map(len, COMMANDS))
-    lines = ["usage: libeamsnet <command> [args]   (libeamsnet <command> --help for a command's options)", "",
-             "commands:"]
+    lines = [
+        "usage: libeamsnet <command> [args]   (libeamsnet <command> --help for a command's options)",
+        "",
+        "commands:",
+    ]
     lines += [f"  {name.ljust(width)}  {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
 

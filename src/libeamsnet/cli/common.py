@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from ..errors import ConfigError, LibeamsnetError
 from ..patterns import PATTERN_NAMES, get_pattern
@@ -16,8 +16,14 @@ def base_parser(description: str, prog: str | None = None) -> argparse.ArgumentP
     """--params and --set, shared by every command."""
     p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("--params", default="params.yaml", help="the params file (default: params.yaml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a params value, e.g. --set download.source=akit (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a params value, e.g. --set download.source=akit (repeatable)",
+    )
     return p
 
 
@@ -75,7 +81,9 @@ def selected_patterns(params: dict, given: list[str] | None, where: str) -> list
     """--pattern values, else params.yaml's ``patterns`` (a non-empty list of pattern names)."""
     names = given if given else params.get("patterns", list(PATTERN_NAMES))
     if not isinstance(names, list) or not names:
-        raise ConfigError(where, "patterns", f"expected a non-empty list of patterns (e.g. [missing-2-4]), got {names!r}")
+        raise ConfigError(
+            where, "patterns", f"expected a non-empty list of patterns (e.g. [missing-2-4]), got {names!r}"
+        )
     out = [get_pattern(str(n)).name for n in names]
     if len(set(out)) != len(out):
         raise ConfigError(where, "patterns", f"lists a pattern twice: {out}")

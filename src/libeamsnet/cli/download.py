@@ -5,11 +5,11 @@ Usage: libeamsnet download [--params params.yaml] [--set download.source=akit] [
 
 from pathlib import Path
 
-from .common import base_parser
 from ..config import load_section
-from ..io import write_json
 from ..data.rawdata import SPLITS, save_split
 from ..data.sources import load_source, vehicle
+from ..io import write_json
+from .common import base_parser
 
 
 def main(argv=None):
@@ -27,4 +27,3 @@ def main(argv=None):
         meta["splits"][name] = {"dvl_samples": len(s.dvl_v), "imu_samples": len(s.imu), "missions": s.missions()}
         print(f"{name:5s}: {len(s.dvl_v):6d} DVL samples, {len(s.imu):8d} IMU samples, missions {s.missions()}")
     write_json(out / "meta.json", meta)
-

@@ -26,14 +26,18 @@ def _report(name: str, res: dict, split: str) -> None:
     for m in ("model", "ls4", "mmse", "imu_ablation", "linear", "linear_trainval"):
         if m not in r:  # not scored on this split (linear_trainval on the splits it was fitted on)
             continue
-        print(f"{name} {split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s ({fmt(r[m]['rmse_pct'], 2)} %), "
-              f"VAF {fmt(r[m]['vaf'], 2)} %")
+        print(
+            f"{name} {split} {m:12s}: RMSE {fmt(r[m]['rmse'], 4)} m/s ({fmt(r[m]['rmse_pct'], 2)} %), "
+            f"VAF {fmt(r[m]['vaf'], 2)} %"
+        )
     print(f"{name} {split} IMU ablation gap (ablation RMSE / model RMSE): {fmt(r['imu_ablation_gap'], 3)}")
 
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
+    p.add_argument(
+        "--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)"
+    )
     p.add_argument("--windows", default="data/windows", help="folder with {train,val,test}.npz")
     p.add_argument("--models", default="models", help="folder with <pattern>/model.ckpt and mlflow_run.json")
     p.add_argument("--out", default="metrics/eval", help="metrics: <out>/<pattern>/metrics.json")
@@ -48,7 +52,9 @@ def main(argv=None):
     check_error_model(beam_error_model(a.windows), synth_cfg, str(Path(a.windows) / "norm.json"))
     for name in names:
         if not (Path(a.models) / name / "model.ckpt").is_file():
-            raise DataError(Path(a.models) / name / "model.ckpt", "file", "does not exist (train it first: dvc repro train)")
+            raise DataError(
+                Path(a.models) / name / "model.ckpt", "file", "does not exist (train it first: dvc repro train)"
+            )
 
     from ..evaluation.evaluate import EvalOutputs, evaluate
     from ..mlops import publish  # log into the train stage's MLflow run, register the model version
@@ -63,11 +69,15 @@ def main(argv=None):
         model = load_model(model_path, expected_pattern=name)
         check_windows_gravity(model, model_path, a.windows)
         held = load_model(model_path, name, held_out=True) if model.refitted else None  # val stays held out
-        outs = EvalOutputs(metrics=Path(a.out) / name / "metrics.json", plot=Path(a.plots) / f"{name}.csv",
-                           estimates=Path(a.estimates) / f"{name}.npz")
+        outs = EvalOutputs(
+            metrics=Path(a.out) / name / "metrics.json",
+            plot=Path(a.plots) / f"{name}.csv",
+            estimates=Path(a.estimates) / f"{name}.npz",
+        )
         res = evaluate(get_pattern(name), model, a.windows, synth_cfg, outs, eval_cfg, held)
-        publish.log_evaluation_stage(model_path.parent / publish.RUN_FILE, res, [outs.metrics, outs.plot], model,
-                                     a.params, a.overrides, trackers)
+        publish.log_evaluation_stage(
+            model_path.parent / publish.RUN_FILE, res, [outs.metrics, outs.plot], model, a.params, a.overrides, trackers
+        )
         _report(name, res, eval_cfg.plot_split)
         results[name] = res
     if a.headline:

@@ -9,22 +9,35 @@ Usage: libeamsnet export --pattern missing-2-4 [--out exports/missing-2-4] [--al
 
 from pathlib import Path
 
-from .common import base_parser, require_named_params
 from ..config import read_params
 from ..uris import redact
+from .common import base_parser, require_named_params
 
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", required=True, action="append",
-                   help="missing-beam pattern, e.g. missing-2-4 (repeatable; 'all' = every pattern with a champion)")
-    p.add_argument("--out", default=None, help="output folder (default exports/<pattern>; with several patterns or "
-                                               "'all': <out>/<pattern>)")
+    p.add_argument(
+        "--pattern",
+        required=True,
+        action="append",
+        help="missing-beam pattern, e.g. missing-2-4 (repeatable; 'all' = every pattern with a champion)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default exports/<pattern>; with several patterns or 'all': <out>/<pattern>)",
+    )
     p.add_argument("--alias", default="champion", help="registry alias (default champion)")
-    p.add_argument("--optimize", action="store_true",
-                   help="also torch.jit.optimize_for_inference (x86 oneDNN rewrites; less portable)")
-    p.add_argument("--tracking-uri", default=None,
-                   help="MLflow store (default: $MLFLOW_TRACKING_URI, else tracking.uri, else <repo>/mlruns/mlflow.db)")
+    p.add_argument(
+        "--optimize",
+        action="store_true",
+        help="also torch.jit.optimize_for_inference (x86 oneDNN rewrites; less portable)",
+    )
+    p.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow store (default: $MLFLOW_TRACKING_URI, else tracking.uri, else <repo>/mlruns/mlflow.db)",
+    )
     a = p.parse_args(argv)
     require_named_params(p, a)
     raw = read_params(a.params, a.overrides, missing_ok=True)  # no params.yaml: the defaults, --set on top
@@ -47,10 +60,10 @@ def main(argv=None):
     out = {}
     for name in names:
         folder = Path(a.out) / name if a.out and multi else Path(a.out or Path("exports") / name)
-        paths = export.export_champion(name, folder, alias=a.alias, tracking_uri=uri, optimize=a.optimize,
-                                       alignment=alignment)
+        paths = export.export_champion(
+            name, folder, alias=a.alias, tracking_uri=uri, optimize=a.optimize, alignment=alignment
+        )
         spec = export.load_exported(paths.model)[1]
         print(f"export: {spec['model']['model_uri']} ({a.alias}) -> {paths.model} + {paths.spec.name}")
         out[name] = paths
     return out
-

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_section, read_params
-from ..errors import ConfigError
 from ..data.rawdata import VEHICLE_KEYS, load_split, load_vehicle
+from ..errors import ConfigError
 from ..evaluation.outage import headline
 from ..io import load_npz, write_json, write_text
 from ..patterns import PATTERN_NAMES, get_pattern
@@ -44,10 +44,15 @@ def networks(models_dir: Path) -> tuple[dict, dict]:
     train.refit_skip runs as fitted without them (load_model(held_out=True)); the test split gets the final one."""
     from ..models.checkpoint import load_model
 
-    final = {p: load_model(models_dir / p / "model.ckpt", p) for p in PATTERN_NAMES
-             if (models_dir / p / "model.ckpt").is_file()}
-    held = {p: load_model(models_dir / p / "model.ckpt", p, held_out=True) if net.refitted else net
-            for p, net in final.items()}
+    final = {
+        p: load_model(models_dir / p / "model.ckpt", p)
+        for p in PATTERN_NAMES
+        if (models_dir / p / "model.ckpt").is_file()
+    }
+    held = {
+        p: load_model(models_dir / p / "model.ckpt", p, held_out=True) if net.refitted else net
+        for p, net in final.items()
+    }
     return held, final
 
 
@@ -62,10 +67,14 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
 
     synth = load_section("synthesize", a.params, a.overrides)
     check_error_model(beam_error_model(a.beams), synth, str(Path(a.beams) / ERROR_MODEL_FILE))
-    given = set((read_params(a.params, a.overrides).get("ekf") or {})) & set(FROM_DATA)
+    given = set(read_params(a.params, a.overrides).get("ekf") or {}) & set(FROM_DATA)
     if given:
-        raise ConfigError(f"{a.params} [ekf]", sorted(given)[0], "comes from the data (data/raw/meta.json's vehicle, "
-                          "the synthesize section's error model); set it there, not in ekf")
+        raise ConfigError(
+            f"{a.params} [ekf]",
+            sorted(given)[0],
+            "comes from the data (data/raw/meta.json's vehicle, "
+            "the synthesize section's error model); set it there, not in ekf",
+        )
     fcfg = with_error_model(load_section("ekf", a.params, a.overrides), synth)
     fcfg = dataclasses.replace(fcfg, **{k: vehicle[k] for k in VEHICLE_KEYS})
     prior = fit_gaussian_prior(load_windows(windows / "train.npz", 100, ("v",))["v"])
@@ -77,14 +86,25 @@ def _context(a, windows: Path, models_dir: Path, vehicle: dict):
     val = load_windows(windows / "val.npz", window.length, ("acc", "gyro", "beams_meas")) if models else {}
     pseudo = {p: pseudo_variance(net, p, val) for p, net in held.items()}  # the hybrid's calibration
     if pseudo:
-        print("outage: hybrid pseudo-measurement 1-sigma (validation RMSE of the regressed beams) [m/s]: "
-              + ", ".join(f"{p} {np.sqrt(v).round(3).tolist()}" for p, v in pseudo.items()))
+        print(
+            "outage: hybrid pseudo-measurement 1-sigma (validation RMSE of the regressed beams) [m/s]: "
+            + ", ".join(f"{p} {np.sqrt(v).round(3).tolist()}" for p, v in pseudo.items())
+        )
     from ..models.history import geometry, load_history
 
     hist_dir = Path(a.history)
     history = {p: load_history(hist_dir / f"{p}.pt", p) for p in PATTERN_NAMES if (hist_dir / f"{p}.pt").is_file()}
-    ctx = Context(fcfg, beam_matrix(synth.tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]), mmse,
-                  held, window, pseudo, history=history, geometry=geometry(vehicle, synth.tilt_deg))
+    ctx = Context(
+        fcfg,
+        beam_matrix(synth.tilt_deg),
+        mounting_matrix(vehicle["dvl_mounting_yaw_deg"]),
+        mmse,
+        held,
+        window,
+        pseudo,
+        history=history,
+        geometry=geometry(vehicle, synth.tilt_deg),
+    )
     return ctx, models
 
 
@@ -102,8 +122,14 @@ def _curves_csv(curves: dict) -> dict[str, str]:
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("windows", "data/windows"),
-                          ("models", "models"), ("history", "history_models"), ("out", "metrics/outage")):
+    for name, default in (
+        ("raw", "data/raw"),
+        ("beams", "data/beams"),
+        ("windows", "data/windows"),
+        ("models", "models"),
+        ("history", "history_models"),
+        ("out", "metrics/outage"),
+    ):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args(argv)
     cfg = load_section("outage", a.params, a.overrides)
@@ -116,8 +142,10 @@ def main(argv=None):
 
     @functools.cache
     def split_data(split: str):  # val serves the hybrid's calibration and its own benchmark: read once
-        return (load_split(Path(a.raw) / f"{split}.npz"),
-                load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"])
+        return (
+            load_split(Path(a.raw) / f"{split}.npz"),
+            load_npz(Path(a.beams) / f"{split}.npz", {"beams_meas": 2})["beams_meas"],
+        )
 
     calibration, rule, results = choose_then_score(split_data, cfg, ctx, final)
     rule.save(out / "auto_rule.json")
@@ -129,23 +157,39 @@ def main(argv=None):
                 write_text(out / "curves" / f"{pattern}.csv", text)
             e = res.envelope
             if e:
-                rows = [f"{s:g}," + ",".join(f"{x:.6f}" for x in (*err, *sig))
-                        for s, err, sig in zip(e["seconds"], e["error"], e["three_sigma"])]
-                write_text(out / "envelope.csv", "seconds,error_x,error_y,error_z,three_sigma_x,three_sigma_y,"
-                                                 "three_sigma_z\n" + "\n".join(rows) + "\n")
-        print(f"outage: {split}: {len(raw.missions())} mission(s), filter NIS per beam "
-              + ", ".join(f"{res.health[f'nis_beam_{b}']:.2f}" for b in range(1, 5)))
+                rows = [
+                    f"{s:g}," + ",".join(f"{x:.6f}" for x in (*err, *sig))
+                    for s, err, sig in zip(e["seconds"], e["error"], e["three_sigma"])
+                ]
+                write_text(
+                    out / "envelope.csv",
+                    "seconds,error_x,error_y,error_z,three_sigma_x,three_sigma_y,"
+                    "three_sigma_z\n" + "\n".join(rows) + "\n",
+                )
+        print(
+            f"outage: {split}: {len(raw.missions())} mission(s), filter NIS per beam "
+            + ", ".join(f"{res.health[f'nis_beam_{b}']:.2f}" for b in range(1, 5))
+        )
     top = summary.get("test") or summary[cfg.splits[0]]
-    write_json(out / "summary.json", {**top, "splits": summary, "hybrid_calibration": calibration,
-                                      "seconds": round(time.perf_counter() - t0, 2)})
+    write_json(
+        out / "summary.json",
+        {**top, "splits": summary, "hybrid_calibration": calibration, "seconds": round(time.perf_counter() - t0, 2)},
+    )
     write_json(out / "health.json", health)
     write_json(out / "headline.json", headline(top))
     _print_table(top)
     from ..mlops.outage_runs import log_outage
 
-    log_outage(top, health.get("test") or next(iter(health.values())),
-               [out / "curves", out / "envelope.csv", out / "auto_rule.json"], a.params, a.overrides, a.windows,
-               ctx=ctx, guard=load_section("promote", a.params, a.overrides))
+    log_outage(
+        top,
+        health.get("test") or next(iter(health.values())),
+        [out / "curves", out / "envelope.csv", out / "auto_rule.json"],
+        a.params,
+        a.overrides,
+        a.windows,
+        ctx=ctx,
+        guard=load_section("promote", a.params, a.overrides),
+    )
     return summary
 
 
@@ -165,9 +209,15 @@ def choose_then_score(split_data, cfg, ctx, final: dict) -> tuple[dict, object, 
     # hybrid is <= the filter by construction, and the rule's test against it would be biased)
     val = run_split(*split_data("val"), dataclasses.replace(cfg, seed=cfg.seed + RULE_SEED_OFFSET), ctx)
     guard = Guard.of(cfg)
-    rule = derive_rule(val.curves, val.summary, cfg.durations_s, "validation split, longest outages "
-                       f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),
-                       val.per_outage, guard)
+    rule = derive_rule(
+        val.curves,
+        val.summary,
+        cfg.durations_s,
+        "validation split, longest outages "
+        f"({max(cfg.durations_s):g} s), RMS speed error per interval" + guard.describe(),
+        val.per_outage,
+        guard,
+    )
     print(rule.explain())
     ctx.models = final  # the choices are made: the other splits get the final networks
     return calibration, rule, {s: val if s == "val" else run_split(*split_data(s), cfg, ctx, rule) for s in cfg.splits}
@@ -184,11 +234,16 @@ def _calibrate(split_data, cfg, ctx) -> dict:
     ctx.hybrid_scale = {p: r["scale"] for p, r in cal.items()}
     ctx.hybrid_debias = {p: r["debias_s"] for p, r in cal.items()}
     ctx.hybrid_tau = {p: r["tau_s"] for p, r in cal.items()}
-    print("outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement; "
-          "tau: the error state's correlation time; +debias: outage.hybrid_debias_s): " + ", ".join(
-              f"{p} {'none' if s is None else f'{s:g}'}"
-              + (f' tau {ctx.hybrid_tau[p]:g}s' if ctx.hybrid_tau[p] is not None and s is not None else '')
-              + ('+debias' if ctx.hybrid_debias[p] else '') for p, s in ctx.hybrid_scale.items()))
+    print(
+        "outage: hybrid variance scale per pattern (validation, longest outages; none = no pseudo-measurement; "
+        "tau: the error state's correlation time; +debias: outage.hybrid_debias_s): "
+        + ", ".join(
+            f"{p} {'none' if s is None else f'{s:g}'}"
+            + (f" tau {ctx.hybrid_tau[p]:g}s" if ctx.hybrid_tau[p] is not None and s is not None else "")
+            + ("+debias" if ctx.hybrid_debias[p] else "")
+            for p, s in ctx.hybrid_scale.items()
+        )
+    )
     notes = {r["note"] for r in cal.values() if "note" in r}
     if notes:
         print(f"outage: WARNING: {notes.pop()} (hybrid = ekf; lower outage.min_outages to calibrate on them)")

@@ -22,7 +22,9 @@ def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--models", default="models", help="folder with <pattern>/mlflow_run.json (default models)")
     p.add_argument("--out", default="metrics/promotion.json", help="output JSON (default metrics/promotion.json)")
-    p.add_argument("--split", default="test", choices=SPLITS, help="the split whose VAF ranks the versions (default test)")
+    p.add_argument(
+        "--split", default="test", choices=SPLITS, help="the split whose VAF ranks the versions (default test)"
+    )
     a = p.parse_args(argv)
     params = read_params(a.params, a.overrides)
     patterns = selected_patterns(params, None, str(a.params))  # [] or null is an error, not "all ten"

@@ -13,15 +13,19 @@ from pathlib import Path
 
 from ..config import read_params
 from ..errors import DataError
-from .common import selected_patterns
 from ..evaluation.summary import read_metrics, write_summary
+from .common import selected_patterns
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--params", default=None, help="summarise only the `patterns` listed in this file")
-    p.add_argument("--metrics", nargs="+", default=["metrics/eval"],
-                   help="metrics.json files and/or folders holding <pattern>/metrics.json")
+    p.add_argument(
+        "--metrics",
+        nargs="+",
+        default=["metrics/eval"],
+        help="metrics.json files and/or folders holding <pattern>/metrics.json",
+    )
     p.add_argument("--out", default="metrics/summary", help="output prefix (default metrics/summary)")
     p.add_argument("--no-png", action="store_true", help="skip the matplotlib bar chart")
     a = p.parse_args(argv)
@@ -34,14 +38,19 @@ def main(argv=None):
             given.setdefault(read_metrics(f)["pattern"], f)
         inputs = []
         for name in patterns:
-            found = [given[name]] if name in given else [
-                f / name / "metrics.json" for f in folders if (f / name / "metrics.json").is_file()]
+            found = (
+                [given[name]]
+                if name in given
+                else [f / name / "metrics.json" for f in folders if (f / name / "metrics.json").is_file()]
+            )
             if not found:
-                raise DataError(folders[0] / name / "metrics.json" if folders else name, "file",
-                                f"no metrics for pattern {name} (run evaluate@{name} first)")
+                raise DataError(
+                    folders[0] / name / "metrics.json" if folders else name,
+                    "file",
+                    f"no metrics for pattern {name} (run evaluate@{name} first)",
+                )
             inputs += found[:1]
     paths = write_summary(inputs, a.out, png=not a.no_png)
     print("summarize: wrote " + ", ".join(str(x) for x in paths.values()))
     print(Path(paths["md"]).read_text())
     return paths
-

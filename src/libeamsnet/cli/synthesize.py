@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import base_parser
 from ..config import load_section
-from ..physics.beams import ERROR_MODEL_FILE, error_model, synthesize_beams
-from ..io import save_npz, write_json
 from ..data.rawdata import SPLITS, load_split
+from ..io import save_npz, write_json
+from ..physics.beams import ERROR_MODEL_FILE, error_model, synthesize_beams
+from .common import base_parser
 
 
 def main(argv=None):
@@ -33,4 +33,3 @@ def main(argv=None):
         save_npz(Path(a.out) / f"{name}.npz", beams_ref=ref, beams_meas=meas)
         print(f"{name:5s}: {len(ref)} beam samples, error model {cfg.values()}")
     write_json(Path(a.out) / ERROR_MODEL_FILE, error_model(cfg))
-

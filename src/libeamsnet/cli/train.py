@@ -33,7 +33,9 @@ def numbers_only(d: dict) -> dict:
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
+    p.add_argument(
+        "--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)"
+    )
     p.add_argument("--windows", default="data/windows", help="folder with train.npz, val.npz, norm.json")
     p.add_argument("--out", default="models", help="output folder: <out>/<pattern>/ and <out>/stack/")
     p.add_argument("--metrics", default=None, help="write the per-pattern train metrics (JSON) here")
@@ -51,7 +53,9 @@ def main(argv=None):
     model_cfg = with_windows_gravity(model_cfg, a.windows)  # logged as trained (window.gravity: remove)
     for split in ("train", "val"):  # checked before the old outputs go (a typo in --windows must not cost them)
         if not (Path(a.windows) / f"{split}.npz").is_file():
-            raise DataError(Path(a.windows) / f"{split}.npz", "file", "does not exist (run the window stage first: dvc repro)")
+            raise DataError(
+                Path(a.windows) / f"{split}.npz", "file", "does not exist (run the window stage first: dvc repro)"
+            )
     out = TrainOutputs.in_root(a.out, patterns)
     # The tracking store is checked (a dead server fails here, before any training step and before the
     # old outputs are removed).

@@ -37,16 +37,27 @@ def _memoryless_nets(models: Path, names: list[str]) -> dict:
 
     missing = [n for n in names if not (models / n / "model.ckpt").is_file()]
     if missing:
-        raise DataError(models / missing[0] / "model.ckpt", "file", "missing: history.memoryless needs the pattern's "
-                        "trained LiBeamsNet (stage train), or set history.memoryless: false")
+        raise DataError(
+            models / missing[0] / "model.ckpt",
+            "file",
+            "missing: history.memoryless needs the pattern's "
+            "trained LiBeamsNet (stage train), or set history.memoryless: false",
+        )
     return {n: load_model(models / n / "model.ckpt", n) for n in names}
 
 
 def main(argv=None):
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)")
-    for name, default in (("raw", "data/raw"), ("beams", "data/beams"), ("models", "models"), ("out", "history_models"),
-                          ("metrics", "metrics/history_train.json")):
+    p.add_argument(
+        "--pattern", action="append", default=None, help="e.g. missing-2-4 (repeatable; default: params.yaml)"
+    )
+    for name, default in (
+        ("raw", "data/raw"),
+        ("beams", "data/beams"),
+        ("models", "models"),
+        ("out", "history_models"),
+        ("metrics", "metrics/history_train.json"),
+    ):
         p.add_argument(f"--{name}", default=default)
     a = p.parse_args(argv)
     names = selected_patterns(read_params(a.params, a.overrides), a.pattern, a.params)
@@ -74,8 +85,11 @@ def main(argv=None):
         info["best_over_dead_reckoning"] = info["val_loss"] / info["val_loss_dead_reckoning"]
         fits[name] = info
         metrics[name] = {k: v for k, v in info.items() if k != "curve"}  # seconds: of its (stack's) fit
-        print(f"train_history {name}: validation MSE {info['val_loss']:.5f} (dead reckoning alone "
-              f"{info['val_loss_dead_reckoning']:.5f}), {info['n_train']} training samples", flush=True)
+        print(
+            f"train_history {name}: validation MSE {info['val_loss']:.5f} (dead reckoning alone "
+            f"{info['val_loss_dead_reckoning']:.5f}), {info['n_train']} training samples",
+            flush=True,
+        )
     print(f"train_history: {len(names)} networks in {time.perf_counter() - t0:.1f} s", flush=True)
     write_json(a.metrics, metrics)
     from ..mlops.history_runs import log_history

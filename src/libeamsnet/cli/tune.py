@@ -26,24 +26,54 @@ from pathlib import Path
 from .common import base_parser
 
 
-def main(argv=None):
+def _parser():
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--pattern", dest="patterns", action="extend", nargs="+", default=None, metavar="PATTERN",
-                   help="pattern(s) to tune, e.g. missing-2-4 (default: optuna.patterns)")
+    p.add_argument(
+        "--pattern",
+        dest="patterns",
+        action="extend",
+        nargs="+",
+        default=None,
+        metavar="PATTERN",
+        help="pattern(s) to tune, e.g. missing-2-4 (default: optuna.patterns)",
+    )
     p.add_argument("--trials", type=int, help="trials to run in this process (default: optuna.trials)")
     p.add_argument("--timeout", type=float, help="stop starting trials after S seconds (default: optuna.timeout_s)")
     p.add_argument("--study-name", help="study name; {pattern} is replaced (default: optuna.study_name)")
     p.add_argument("--storage", help="journal:PATH | sqlite:///PATH | postgresql://... (default: optuna.storage)")
     p.add_argument("--seed", type=int, help="sampler seed (default: optuna.sampler_seed)")
     p.add_argument("--epochs", type=int, help="epochs cap of a trial (default: optuna.epochs)")
-    p.add_argument("--batch-trials", type=int, help="trials asked at once; those differing only in lr / weight decay "
-                                                    "train as one stack (default: optuna.batch_trials)")
+    p.add_argument(
+        "--batch-trials",
+        type=int,
+        help="trials asked at once; those differing only in lr / weight decay "
+        "train as one stack (default: optuna.batch_trials)",
+    )
     p.add_argument("--windows", default="data/windows", help="folder with train.npz, val.npz (norm.json)")
-    p.add_argument("--apply", metavar="BEST_YAML",
-                   help="print the `dvc exp run` -S flags of a best-parameters file and exit")
-    p.add_argument("--apply-as", choices=("dvc", "set"), default="dvc",
-                   help="with --apply: `dvc exp run` -S flags (default) or --set flags for a pipelines/ script")
-    a = p.parse_args(argv)
+    p.add_argument(
+        "--apply", metavar="BEST_YAML", help="print the `dvc exp run` -S flags of a best-parameters file and exit"
+    )
+    p.add_argument(
+        "--apply-as",
+        choices=("dvc", "set"),
+        default="dvc",
+        help="with --apply: `dvc exp run` -S flags (default) or --set flags for a pipelines/ script",
+    )
+    return p
+
+
+def _quiet_lightning() -> None:
+    import warnings
+
+    import lightning.pytorch  # noqa: F401 - sets its loggers to INFO on import; quieten them after that
+
+    for name in ("lightning.pytorch", "lightning.fabric"):  # per-trial "GPU available: False ..." lines
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*log_every_n_steps.*")
+
+
+def main(argv=None):
+    a = _parser().parse_args(argv)
 
     from ..hpo import space
 
@@ -62,8 +92,16 @@ def main(argv=None):
 
     raw = read_params(a.params, a.overrides)
     cfg = load_config(raw)
-    flags = {"patterns": a.patterns, "trials": a.trials, "timeout_s": a.timeout, "study_name": a.study_name,
-             "storage": a.storage, "sampler_seed": a.seed, "epochs": a.epochs, "batch_trials": a.batch_trials}
+    flags = {
+        "patterns": a.patterns,
+        "trials": a.trials,
+        "timeout_s": a.timeout,
+        "study_name": a.study_name,
+        "storage": a.storage,
+        "sampler_seed": a.seed,
+        "epochs": a.epochs,
+        "batch_trials": a.batch_trials,
+    }
     given = {k: v for k, v in flags.items() if v is not None}
     if given:  # through the loader again: the same checks and messages as params.yaml values
         cfg = build(OptunaConfig, {**dataclasses.asdict(cfg), **given}, "command line [optuna]")
@@ -77,15 +115,8 @@ def main(argv=None):
     track_cfg = tracking_config(raw)
     patterns = [get_pattern(name) for name in cfg.patterns]
 
-    import warnings
-
-    import lightning.pytorch  # noqa: F401 - sets its loggers to INFO on import; quieten them after that
-
-    for name in ("lightning.pytorch", "lightning.fabric"):  # per-trial "GPU available: False ..." lines
-        logging.getLogger(name).setLevel(logging.WARNING)
-    warnings.filterwarnings("ignore", message=".*log_every_n_steps.*")
+    _quiet_lightning()
     from ..hpo.study import StudySetup, run_study
-
     from ..models.training import with_windows_gravity
 
     model_cfg = with_windows_gravity(model_cfg, a.windows)  # the trials' logged config as trained
@@ -95,14 +126,17 @@ def main(argv=None):
         try:
             res = run_study(pattern, cfg, setup)
         except KeyboardInterrupt:
-            print(f"interrupted: study {cfg.study_for(pattern.name)} is kept; run the same command to continue",
-                  file=sys.stderr)
+            print(
+                f"interrupted: study {cfg.study_for(pattern.name)} is kept; run the same command to continue",
+                file=sys.stderr,
+            )
             raise SystemExit(130) from None
         print(res.summary())
         if res.best_params_path:
-            print(f"best parameters: {res.best_params_path}\n  retrain: eval \"dvc exp run "
-                  f"$(libeamsnet tune --apply {res.best_params_path})\"")
+            print(
+                f'best parameters: {res.best_params_path}\n  retrain: eval "dvc exp run '
+                f'$(libeamsnet tune --apply {res.best_params_path})"'
+            )
         results.append(dataclasses.asdict(res))
     print(json.dumps(results if len(results) > 1 else results[0]))
     return results
-

@@ -17,13 +17,28 @@ from ..io import read_csv_columns
 from ..physics.rotations import GyroPath, attitude_rotation, bridge, earth_turn, euler
 from .frames import AKIT_FIRST_UPLOAD, DvlMounting, FrameCorrection, apply_correction
 
-AKIT_IMU_COLUMNS = ("ACC X [m/s^2]", "ACC Y [m/s^2]", "ACC Z [m/s^2]",
-                    "GYRO X [rad/s]", "GYRO Y [rad/s]", "GYRO Z [rad/s]")
+AKIT_IMU_COLUMNS = (
+    "ACC X [m/s^2]",
+    "ACC Y [m/s^2]",
+    "ACC Z [m/s^2]",
+    "GYRO X [rad/s]",
+    "GYRO Y [rad/s]",
+    "GYRO Z [rad/s]",
+)
 AKIT_DVL_COLUMNS = ("DVL X [m/s]", "DVL Y [m/s]", "DVL Z [m/s]")
 TIME_COLUMN = "Time [s]"
 
-AKIT_GT_COLUMNS = ("Longitude [rad]", "Latitude [rad]", "Altitude [m]", "V North [m/s]", "V East [m/s]",
-                   "V Down [m/s]", "Roll [rad]", "Pitch [rad]", "Yaw [rad]")
+AKIT_GT_COLUMNS = (
+    "Longitude [rad]",
+    "Latitude [rad]",
+    "Altitude [m]",
+    "V North [m/s]",
+    "V East [m/s]",
+    "V Down [m/s]",
+    "Roll [rad]",
+    "Pitch [rad]",
+    "Yaw [rad]",
+)
 # Snapir's area off Haifa (~32.8 N, ~35.0 E): tells the two layouts apart (the first upload has the
 # latitude in the "Longitude [rad]" column; a later upstream commit swapped the columns).
 LATITUDE_RANGE_DEG = (31.8, 33.8)
@@ -60,16 +75,21 @@ class AkitRun:
 
 def _lat_lon(path: Path, lon_col: np.ndarray, lat_col: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """(latitude, longitude, layout) by value range, whichever column holds which."""
+
     def inside(x, rng):
         return bool(np.all((np.degrees(x) >= rng[0]) & (np.degrees(x) <= rng[1])))
+
     if inside(lat_col, LATITUDE_RANGE_DEG) and inside(lon_col, LONGITUDE_RANGE_DEG):
         return lat_col, lon_col, "later"
     if inside(lon_col, LATITUDE_RANGE_DEG) and inside(lat_col, LONGITUDE_RANGE_DEG):
         return lon_col, lat_col, "first-upload"
-    raise DataError(path, "Longitude [rad] / Latitude [rad]",
-                    f"cannot tell latitude from longitude: expected one column within {LATITUDE_RANGE_DEG} deg "
-                    f"(latitude off Haifa) and the other within {LONGITUDE_RANGE_DEG} deg, got medians "
-                    f"{np.degrees(np.median(lon_col)):.3f} and {np.degrees(np.median(lat_col)):.3f} deg")
+    raise DataError(
+        path,
+        "Longitude [rad] / Latitude [rad]",
+        f"cannot tell latitude from longitude: expected one column within {LATITUDE_RANGE_DEG} deg "
+        f"(latitude off Haifa) and the other within {LONGITUDE_RANGE_DEG} deg, got medians "
+        f"{np.degrees(np.median(lon_col)):.3f} and {np.degrees(np.median(lat_col)):.3f} deg",
+    )
 
 
 def _clock(file_time: np.ndarray, rate_hz: float | None, offset_s: float) -> np.ndarray:
@@ -82,9 +102,13 @@ def gt_time_offset(correction: FrameCorrection, run: int, path: Path) -> float:
         return 0.0
     offsets = dict(correction.gt_time_offsets_s)
     if run not in offsets:
-        raise DataError(path, TIME_COLUMN, f"correction {correction.name!r} has no measured GT clock offset for "
-                                           f"run {run} (it has runs {sorted(offsets)}): measure it with "
-                                           "bench/akit_frames.py and pass dataclasses.replace(correction, ...)")
+        raise DataError(
+            path,
+            TIME_COLUMN,
+            f"correction {correction.name!r} has no measured GT clock offset for "
+            f"run {run} (it has runs {sorted(offsets)}): measure it with "
+            "bench/akit_frames.py and pass dataclasses.replace(correction, ...)",
+        )
     return offsets[run]
 
 
@@ -92,8 +116,12 @@ def normal_gravity(latitude_rad: float, altitude_m: float) -> float:
     """WGS-84 Somigliana gravity with the linear height term: pyins.earth.gravity's model (the filter's)
     without importing pyins (4 s)."""
     s2 = np.sin(latitude_rad) ** 2
-    return float(9.7803253359 * (1 + 0.0019318526463962815 * s2) / np.sqrt(1 - 0.0066943799901413 * s2)
-                 * (1 - 2 * altitude_m / 6378137.0))
+    return float(
+        9.7803253359
+        * (1 + 0.0019318526463962815 * s2)
+        / np.sqrt(1 - 0.0066943799901413 * s2)
+        * (1 - 2 * altitude_m / 6378137.0)
+    )
 
 
 def _on_dvl_times(gt: GtTrack, dvl_time: np.ndarray, path: GyroPath, latitude: float):
@@ -113,8 +141,10 @@ def _on_dvl_times(gt: GtTrack, dvl_time: np.ndarray, path: GyroPath, latitude: f
 def _read(folder: Path, n: int):
     run = Path(folder) / f"Trajectory{n}"
     files = [run / f"{kind}_trajectory{n}.csv" for kind in ("IMU", "DVL", "GT")]
-    return files, [read_csv_columns(f, (TIME_COLUMN, *cols), increasing=TIME_COLUMN)
-                   for f, cols in zip(files, (AKIT_IMU_COLUMNS, AKIT_DVL_COLUMNS, AKIT_GT_COLUMNS))]
+    return files, [
+        read_csv_columns(f, (TIME_COLUMN, *cols), increasing=TIME_COLUMN)
+        for f, cols in zip(files, (AKIT_IMU_COLUMNS, AKIT_DVL_COLUMNS, AKIT_GT_COLUMNS))
+    ]
 
 
 def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOAD) -> AkitRun:
@@ -123,12 +153,15 @@ def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOA
     (imu_f, dvl_f, gt_f), (imu, dvl, gt) = _read(folder, n)
     lat, lon, layout = _lat_lon(gt_f, gt[:, 1], gt[:, 2])
     if correction.gt_layout is not None and layout != correction.gt_layout:
-        raise DataError(gt_f, "Longitude [rad] / Latitude [rad]",
-                        f"these GT columns have the {layout!r} layout, but correction {correction.name!r} was measured "
-                        f"on {correction.gt_layout!r} files (the later upstream commit 42af1b1 also negated the GT "
-                        "pitch and rotated the DVL, so this correction would apply twice): download the first upload "
-                        "(download.akit.base_url at commit c2168ed, the default) or measure a correction for these "
-                        "files (bench/akit_frames.py, docs/frames.md)")
+        raise DataError(
+            gt_f,
+            "Longitude [rad] / Latitude [rad]",
+            f"these GT columns have the {layout!r} layout, but correction {correction.name!r} was measured "
+            f"on {correction.gt_layout!r} files (the later upstream commit 42af1b1 also negated the GT "
+            "pitch and rotated the DVL, so this correction would apply twice): download the first upload "
+            "(download.akit.base_url at commit c2168ed, the default) or measure a correction for these "
+            "files (bench/akit_frames.py, docs/frames.md)",
+        )
     imu_v, gt_att, dvl_v = apply_correction(imu[:, 1:], gt[:, 7:10], dvl[:, 1:], correction)
     imu_time = _clock(imu[:, 0], correction.imu_rate_hz, 0.0)
     dvl_time = _clock(dvl[:, 0], correction.dvl_rate_hz, correction.dvl_time_offset_s)
@@ -136,18 +169,34 @@ def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOA
     track = GtTrack(gt_time, np.stack([lat, lon, gt[:, 3]], 1), gt[:, 4:7], gt_att)
     keep = (dvl_time >= max(gt_time[0], imu_time[0])) & (dvl_time <= min(gt_time[-1], imu_time[-1]))
     if keep.sum() < 20:
-        raise DataError(dvl_f, TIME_COLUMN, f"only {keep.sum()} DVL samples lie within the GT record "
-                                            f"[{gt_time[0]:.3f}, {gt_time[-1]:.3f}] s: check the clock model")
+        raise DataError(
+            dvl_f,
+            TIME_COLUMN,
+            f"only {keep.sum()} DVL samples lie within the GT record "
+            f"[{gt_time[0]:.3f}, {gt_time[-1]:.3f}] s: check the clock model",
+        )
     latitude = float(np.mean(lat))
     attitude, gt_v = _on_dvl_times(track, dvl_time[keep], GyroPath.integrate(imu_v[:, 3:], imu_time), latitude)
-    return AkitRun(run=n, correction=correction.name, imu=imu_v, imu_time=imu_time, dvl_v=dvl_v[keep],
-                   dvl_time=dvl_time[keep], attitude=attitude, gt_v_ned=gt_v, latitude=latitude,
-                   gravity=normal_gravity(latitude, float(np.mean(gt[:, 3]))),
-                   mounting=DvlMounting(0.0, correction.dvl_lever_arm_m),
-                   gt_lever_arm_m=correction.gt_lever_arm_m, gt_layout=layout, gt=track)
+    return AkitRun(
+        run=n,
+        correction=correction.name,
+        imu=imu_v,
+        imu_time=imu_time,
+        dvl_v=dvl_v[keep],
+        dvl_time=dvl_time[keep],
+        attitude=attitude,
+        gt_v_ned=gt_v,
+        latitude=latitude,
+        gravity=normal_gravity(latitude, float(np.mean(gt[:, 3]))),
+        mounting=DvlMounting(0.0, correction.dvl_lever_arm_m),
+        gt_lever_arm_m=correction.gt_lever_arm_m,
+        gt_layout=layout,
+        gt=track,
+    )
 
 
 # ---------------------------------------------------------------- analyses (bench/akit_frames.py)
+
 
 def _rms(x) -> list[float]:
     return [float(v) for v in np.atleast_1d(np.sqrt(np.mean(np.asarray(x) ** 2, 0)))]
@@ -163,11 +212,18 @@ def gyro_window_error(run: AkitRun, seconds: float, gyro_signs=(1.0, 1.0, 1.0), 
     a = np.flatnonzero((gt.time >= run.imu_time[0]) & (np.roll(gt.time, -m) <= run.imu_time[-1]))
     a = a[(a + m < len(gt.time))][::5]
     c = attitude_rotation(att)
-    pred = earth_turn(gt.time[a + m] - gt.time[a], run.latitude) * c[a] * path.at(gt.time[a]).inv() \
+    pred = (
+        earth_turn(gt.time[a + m] - gt.time[a], run.latitude)
+        * c[a]
+        * path.at(gt.time[a]).inv()
         * path.at(gt.time[a + m])
+    )
     d_euler = np.angle(np.exp(1j * (euler(pred) - att[a + m])))  # wrapped to (-pi, pi]
-    return {"angle_deg": float(np.degrees(_rms((pred.inv() * c[a + m]).magnitude())[0])),
-            "roll_pitch_yaw_deg": [float(np.degrees(v)) for v in _rms(d_euler)], "windows": int(len(a))}
+    return {
+        "angle_deg": float(np.degrees(_rms((pred.inv() * c[a + m]).magnitude())[0])),
+        "roll_pitch_yaw_deg": [float(np.degrees(v)) for v in _rms(d_euler)],
+        "windows": int(len(a)),
+    }
 
 
 def dvl_vs_gt(run: AkitRun, min_turn_dps: float = 3.0) -> dict:
@@ -187,6 +243,12 @@ def dvl_vs_gt(run: AkitRun, min_turn_dps: float = 3.0) -> dict:
     lateral = after[turns, 1] - offset[1]
     turn_v = np.cross([0.0, 0.0, 1.0], v_gt)  # d(Rz(a) v)/da at a = 0
     yaw = float(np.sum(after * turn_v) / np.sum(turn_v * turn_v))
-    return {"raw_rms_mps": _rms(d), "lever_arm_m": [float(v) for v in lever], "offset_mps": [float(v) for v in offset],
-            "turn_samples": int(turns.sum()), "lateral_var_explained": float(1 - np.var(lateral) / np.var(d[turns, 1])),
-            "after_rms_mps": _rms(after - offset), "yaw_dvl_from_gt_deg": float(np.degrees(yaw))}
+    return {
+        "raw_rms_mps": _rms(d),
+        "lever_arm_m": [float(v) for v in lever],
+        "offset_mps": [float(v) for v in offset],
+        "turn_samples": int(turns.sum()),
+        "lateral_var_explained": float(1 - np.var(lateral) / np.var(d[turns, 1])),
+        "after_rms_mps": _rms(after - offset),
+        "yaw_dvl_from_gt_deg": float(np.degrees(yaw)),
+    }

@@ -58,7 +58,7 @@ class EpochBatchSampler(Sampler):
         else:
             order = torch.arange(self.n)
         for i in range(len(self)):
-            yield order[i * self.batch_size:(i + 1) * self.batch_size]
+            yield order[i * self.batch_size : (i + 1) * self.batch_size]
 
 
 class TensorBatches(Dataset):
@@ -88,8 +88,18 @@ class WindowDataModule(LightningDataModule):
     the measured ones.
     """
 
-    def __init__(self, windows_dir: str | Path, pattern: Pattern | None, batch_size: int, target: str = "measured",
-                 seed: int = 0, *, window: int = 100, val_batch_size: int = 1024, steps_per_batch: int = 1):
+    def __init__(
+        self,
+        windows_dir: str | Path,
+        pattern: Pattern | None,
+        batch_size: int,
+        target: str = "measured",
+        seed: int = 0,
+        *,
+        window: int = 100,
+        val_batch_size: int = 1024,
+        steps_per_batch: int = 1,
+    ):
         super().__init__()
         if target not in TARGETS:
             raise ValueError(f"target must be one of {sorted(TARGETS)}, got {target!r}")
@@ -129,8 +139,14 @@ class WindowDataModule(LightningDataModule):
         # batch_size=None: the sampler's index tensor *is* the batch; _identity skips default_convert.
         # Own generator: creating an iterator draws a worker base seed, which must not come from the
         # global RNG that dropout uses (it would make a resumed run differ from an uninterrupted one).
-        return DataLoader(ds, sampler=sampler, batch_size=None, collate_fn=_identity, num_workers=0,
-                          generator=torch.Generator().manual_seed(self.seed))
+        return DataLoader(
+            ds,
+            sampler=sampler,
+            batch_size=None,
+            collate_fn=_identity,
+            num_workers=0,
+            generator=torch.Generator().manual_seed(self.seed),
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", self.batch_size * self.steps_per_batch, shuffle=True)

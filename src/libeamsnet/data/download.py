@@ -24,8 +24,8 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from tqdm import tqdm
 
@@ -56,11 +56,13 @@ class _Unreachable(Exception):
 
 def offline_message(url: str, reason: object, base_url_key: str) -> str:
     host = urllib.parse.urlsplit(url).netloc or url
-    return (f"cannot reach {host} to download {url} ({reason}): this machine seems to be offline "
-            f"(or the host is down). To proceed, use the embedded data with download.source=simulated "
-            f"(the default; e.g. dvc exp run -S download.source=simulated), or point {base_url_key} at a "
-            f"mirror or at a local `python -m http.server` serving a copy of the files "
-            f"(e.g. -S {base_url_key}=http://127.0.0.1:8000).")
+    return (
+        f"cannot reach {host} to download {url} ({reason}): this machine seems to be offline "
+        f"(or the host is down). To proceed, use the embedded data with download.source=simulated "
+        f"(the default; e.g. dvc exp run -S download.source=simulated), or point {base_url_key} at a "
+        f"mirror or at a local `python -m http.server` serving a copy of the files "
+        f"(e.g. -S {base_url_key}=http://127.0.0.1:8000)."
+    )
 
 
 def basic_auth(url: str, headers: dict[str, str]) -> tuple[str, dict[str, str]]:
@@ -121,28 +123,37 @@ def _check_not_a_page(url: str, resp) -> None:
     """A 200 with an HTML page (a login, error or proxy page) is not the file: never cache it."""
     ctype = (resp.headers.get("Content-Type") or "").lower()
     if "text/html" in ctype and not urllib.parse.urlsplit(url).path.lower().endswith((".html", ".htm")):
-        raise DownloadError(f"{url}: the server sent an HTML page (Content-Type {ctype!r}), not the file: a "
-                            "login, error or proxy page? Nothing was cached; check the base_url")
+        raise DownloadError(
+            f"{url}: the server sent an HTML page (Content-Type {ctype!r}), not the file: a "
+            "login, error or proxy page? Nothing was cached; check the base_url"
+        )
 
 
-def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, progress: bool,
-             sha256: str | None = None) -> None:
+def _attempt(
+    url: str, part: Path, expected_size: int | None, timeout: float, progress: bool, sha256: str | None = None
+) -> None:
     """One request: append to (or restart) ``part``. Returns when the server sent the whole body."""
-    headers = {"User-Agent": USER_AGENT, "Accept-Encoding": "identity",
-               **_resume_headers(part, expected_size, sha256)}
+    headers = {"User-Agent": USER_AGENT, "Accept-Encoding": "identity", **_resume_headers(part, expected_size, sha256)}
     have = part.stat().st_size if "Range" in headers else 0
+    resp = _request(url, headers, part, have, expected_size, timeout)
+    if resp is not None:
+        _receive(resp, url, part, have, expected_size, progress)
+
+
+def _request(url: str, headers: dict, part: Path, have: int, expected_size: int | None, timeout: float):
+    """The response to one request; None when a resume finds ``part`` already complete (HTTP 416)."""
     try:
-        resp = _open(*basic_auth(url, headers), timeout)
+        return _open(*basic_auth(url, headers), timeout)
     except urllib.error.HTTPError as e:
         e.close()
         if e.code == 416 and have:  # nothing left after `have`: the partial may already be complete
             _, total = _content_range(e.headers.get("Content-Range"))
             if have == (total if total is not None else expected_size):
-                return
+                return None
             part.unlink()
-            raise _Transient(f"HTTP 416 when resuming at byte {have}; restarting from zero", reached=True)
+            raise _Transient(f"HTTP 416 when resuming at byte {have}; restarting from zero", reached=True) from e
         if e.code in RETRY_STATUS or e.code >= 500:
-            raise _Transient(f"HTTP {e.code} {e.reason}", reached=True)
+            raise _Transient(f"HTTP {e.code} {e.reason}", reached=True) from e
         hint = " (no such file: check the base_url and the file name)" if e.code in (404, 410) else ""
         raise DownloadError(f"{url}: HTTP {e.code} {e.reason}{hint}") from None
     except urllib.error.URLError as e:
@@ -158,6 +169,9 @@ def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, pr
             raise _Unreachable(e) from None
         raise _Transient(f"connection failed: {type(e).__name__}: {e}", reached=False) from None
 
+
+def _receive(resp, url: str, part: Path, have: int, expected_size: int | None, progress: bool) -> None:
+    """The response's body appended to ``part`` (206 at ``have``) or written afresh (200)."""
     with resp:
         status = resp.status or 200  # file:// responses have no status
         _check_not_a_page(url, resp)
@@ -183,14 +197,26 @@ def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, pr
             else:
                 _validator_path(part).unlink(missing_ok=True)
         got = 0
-        with open(part, mode) as f, tqdm(total=total, initial=have, unit="B", unit_scale=True, unit_divisor=1024,
-                                         desc=part.name[:-5], disable=not progress, leave=False) as bar:
+        with (
+            open(part, mode) as f,
+            tqdm(
+                total=total,
+                initial=have,
+                unit="B",
+                unit_scale=True,
+                unit_divisor=1024,
+                desc=part.name[:-5],
+                disable=not progress,
+                leave=False,
+            ) as bar,
+        ):
             while True:
                 try:
                     chunk = resp.read(CHUNK)
                 except (TimeoutError, OSError, http.client.HTTPException) as e:
-                    raise _Transient(f"connection lost after {have + got} bytes ({type(e).__name__}: {e})",
-                                     reached=True) from None
+                    raise _Transient(
+                        f"connection lost after {have + got} bytes ({type(e).__name__}: {e})", reached=True
+                    ) from None
                 if not chunk:
                     break
                 f.write(chunk)
@@ -200,8 +226,9 @@ def _attempt(url: str, part: Path, expected_size: int | None, timeout: float, pr
             raise _Transient(f"short read: got {got} of {length} bytes", reached=True)
 
 
-def _check_file(path: Path, expected_size: int | None, sha256: str | None,
-                verify: Callable[[Path], None] | None) -> str | None:
+def _check_file(
+    path: Path, expected_size: int | None, sha256: str | None, verify: Callable[[Path], None] | None
+) -> str | None:
     """None if ``path`` passes every given check, else what is wrong."""
     size = path.stat().st_size
     if expected_size is not None and size != expected_size:
@@ -221,12 +248,14 @@ def _check_file(path: Path, expected_size: int | None, sha256: str | None,
 def _masked(f):
     """Every DownloadError out of ``f(url, ...)`` with the URL's secrets masked (messages quote the URL,
     its host and urllib's reasons)."""
+
     @functools.wraps(f)
     def wrapper(url: str, *args, **kwargs):
         try:
             return f(url, *args, **kwargs)
         except DownloadError as e:
             raise DownloadError(mask(str(e), url)) from None
+
     return wrapper
 
 
@@ -248,10 +277,19 @@ def _drop_other_source(dest: Path, part: Path, url: str) -> None:
 
 
 @_masked
-def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None, sha256: str | None = None,
-          retries: int = 3, timeout: float = 30.0, progress: bool = True, backoff: float = 0.5,
-          verify: Callable[[Path], None] | None = None,
-          base_url_key: str = "download.<source>.base_url") -> Path:
+def fetch(
+    url: str,
+    dest: str | os.PathLike,
+    *,
+    expected_size: int | None = None,
+    sha256: str | None = None,
+    retries: int = 3,
+    timeout: float = 30.0,
+    progress: bool = True,
+    backoff: float = 0.5,
+    verify: Callable[[Path], None] | None = None,
+    base_url_key: str = "download.<source>.base_url",
+) -> Path:
     """Download ``url`` to ``dest`` (skipped when ``dest`` already passes the checks) and return ``dest``.
 
     ``retries``: extra attempts after transient failures (5xx, 429, timeouts, resets, short reads),
@@ -298,8 +336,9 @@ def fetch(url: str, dest: str | os.PathLike, *, expected_size: int | None = None
     problem = _check_file(part, expected_size, sha256, verify)
     if problem is not None:
         part.unlink()
-        raise DownloadError(f"{url} -> {dest}: {problem} (the download was deleted; if the source changed, "
-                            f"check the base_url)")
+        raise DownloadError(
+            f"{url} -> {dest}: {problem} (the download was deleted; if the source changed, check the base_url)"
+        )
     os.replace(part, dest)  # atomic on one file system: dest is either absent or complete
     write_text(_source_record(dest), _url_digest(url) + "\n")
     return dest

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..physics.rotations import rz
 
+
 @dataclass(frozen=True)
 class FrameCorrection:
     """What to change in a data set before fusion; every field defaults to "leave as is".
@@ -66,10 +67,21 @@ AKIT_FIRST_UPLOAD = FrameCorrection(
     dvl_yaw_deg=-0.2,
     dvl_lever_arm_m=(-0.08, -0.02, 0.21),
     gt_lever_arm_m=(1.76, 0.01, 0.11),
-    imu_rate_hz=100.0, dvl_rate_hz=1.0, gt_rate_hz=1.0,
+    imu_rate_hz=100.0,
+    dvl_rate_hz=1.0,
+    gt_rate_hz=1.0,
     dvl_time_offset_s=1.030,
-    gt_time_offsets_s=((1, -0.415), (2, -0.455), (3, -0.465), (4, -0.425), (5, 0.495), (6, 0.435),
-                       (7, -0.435), (8, -0.415), (9, -0.405)),
+    gt_time_offsets_s=(
+        (1, -0.415),
+        (2, -0.455),
+        (3, -0.465),
+        (4, -0.425),
+        (5, 0.495),
+        (6, 0.435),
+        (7, -0.435),
+        (8, -0.415),
+        (9, -0.405),
+    ),
     gt_layout="first-upload",
 )
 
@@ -80,8 +92,6 @@ class DvlMounting:
 
     yaw_deg: float = 0.0
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
 
 
 def apply_correction(imu, attitude, dvl_v, correction: FrameCorrection):

@@ -32,7 +32,7 @@ class RawSplit:
     dvl_mission: np.ndarray  # (N,) int64
     dvl_attitude: np.ndarray | None = None  # (N, 3) roll, pitch, yaw [rad] at the DVL times, or absent
 
-    def validate(self, where: str = "<memory>") -> "RawSplit":
+    def validate(self, where: str = "<memory>") -> RawSplit:
         """Shapes, dtypes, finiteness, monotonic time within each mission. Raises DataError."""
         m, n = len(self.imu), len(self.dvl_v)
         checks = [
@@ -55,7 +55,10 @@ class RawSplit:
                 raise DataError(where, name, f"holds NaN/inf (first at index {tuple(int(i) for i in bad)})")
         if n == 0 or m == 0:
             raise DataError(where, "dvl_v" if n == 0 else "imu", "is empty")
-        for name, t, mis in (("imu_time", self.imu_time, self.imu_mission), ("dvl_time", self.dvl_time, self.dvl_mission)):
+        for name, t, mis in (
+            ("imu_time", self.imu_time, self.imu_mission),
+            ("dvl_time", self.dvl_time, self.dvl_mission),
+        ):
             same = mis[1:] == mis[:-1]
             if np.any(np.diff(t)[same] <= 0):
                 raise DataError(where, name, "time stamps must increase strictly within a mission")
@@ -107,8 +110,14 @@ def load_vehicle(raw_dir: str | Path) -> dict:
     return vehicle
 
 
-def from_beamsnet_arrays(imu_in: np.ndarray, v: np.ndarray, mission: int | np.ndarray = 0, t0: float = 0.0,
-                         where: str = "<memory>", attitude: np.ndarray | None = None) -> RawSplit:
+def from_beamsnet_arrays(
+    imu_in: np.ndarray,
+    v: np.ndarray,
+    mission: int | np.ndarray = 0,
+    t0: float = 0.0,
+    where: str = "<memory>",
+    attitude: np.ndarray | None = None,
+) -> RawSplit:
     """BeamsNet on-disk arrays -> RawSplit. ``imu_in`` is (3, N*100, 2) (axis, sample, sensor 0=acc
     1=gyro), ``v`` is (3, N), ``attitude`` (3, N) if the folder has one. DVL sample n gets time t0+n and IMU sample k time t0+k/100, so the
     paper's pairing (n <-> IMU 100n..100n+99) is the ``forward`` window rule of windowing.py."""
@@ -118,8 +127,9 @@ def from_beamsnet_arrays(imu_in: np.ndarray, v: np.ndarray, mission: int | np.nd
         raise DataError(where, "V", f"expected shape (3, N), got {v.shape}")
     n = v.shape[1]
     if imu_in.shape[1] != 100 * n:
-        raise DataError(where, "IMU_in", f"IMU length {imu_in.shape[1]} is not 100x the DVL length {n} "
-                                         f"(expected {100 * n} samples)")
+        raise DataError(
+            where, "IMU_in", f"IMU length {imu_in.shape[1]} is not 100x the DVL length {n} (expected {100 * n} samples)"
+        )
     imu = np.concatenate([imu_in[:, :, 0].T, imu_in[:, :, 1].T], axis=1).astype(np.float64)
     mis = np.broadcast_to(np.asarray(mission, dtype=np.int64), (n,)).copy()
     return RawSplit(

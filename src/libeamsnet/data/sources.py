@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import require
+from ..errors import ConfigError, DataError
 from ..io import load_npy, read_csv_columns
 from .akit import AKIT_DVL_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, load_akit_run
 from .download import fetch
 from .frames import PRESETS
-from ..errors import ConfigError, DataError
 from .rawdata import SPLITS, RawSplit, from_beamsnet_arrays
 
 SOURCES = ("simulated", "beamsnet", "akit")
@@ -71,18 +71,24 @@ class AkitConfig:
             ids = getattr(self, split)
             require(len(ids) > 0, split, "is empty: every split needs at least one trajectory")
             for i in ids:
-                require(isinstance(i, int) and not isinstance(i, bool) and i in AKIT_TRAJECTORIES, split,
-                        f"unknown trajectory id {i!r} (A-KIT has trajectories 1..13)")
+                require(
+                    isinstance(i, int) and not isinstance(i, bool) and i in AKIT_TRAJECTORIES,
+                    split,
+                    f"unknown trajectory id {i!r} (A-KIT has trajectories 1..13)",
+                )
                 if i in seen:
                     where = "twice in this split" if seen[i] == split else f"also in {seen[i]}"
                     require(False, split, f"trajectory {i} is {where}: the splits must not overlap")
                 seen[i] = split
         measured = dict(PRESETS[self.correction].gt_time_offsets_s)
         unmeasured = sorted(i for i in seen if measured and i not in measured)
-        require(not unmeasured, seen[unmeasured[0]] if unmeasured else "train",
-                f"trajectory {unmeasured[0] if unmeasured else ''} has no measured clock offset in correction "
-                f"{self.correction!r} (runs {sorted(measured)}; docs/frames.md): choose among those runs "
-                "(checked before anything is downloaded)")
+        require(
+            not unmeasured,
+            seen[unmeasured[0]] if unmeasured else "train",
+            f"trajectory {unmeasured[0] if unmeasured else ''} has no measured clock offset in correction "
+            f"{self.correction!r} (runs {sorted(measured)}; docs/frames.md): choose among those runs "
+            "(checked before anything is downloaded)",
+        )
 
 
 @dataclass
@@ -115,11 +121,19 @@ def _url(base_url: str, rel: str) -> str:
 
 def _fetch(cfg: DownloadConfig, source: str, rel: str, **kw) -> Path:
     base = getattr(cfg, source).base_url
-    return fetch(_url(base, rel), Path(cfg.cache_dir) / source / rel, retries=cfg.retries, timeout=cfg.timeout_s,
-                 progress=cfg.progress, base_url_key=f"download.{source}.base_url", **kw)
+    return fetch(
+        _url(base, rel),
+        Path(cfg.cache_dir) / source / rel,
+        retries=cfg.retries,
+        timeout=cfg.timeout_s,
+        progress=cfg.progress,
+        base_url_key=f"download.{source}.base_url",
+        **kw,
+    )
 
 
 # ---------------------------------------------------------------- file readers
+
 
 def concat_splits(parts: list[RawSplit]) -> RawSplit:
     """Missions one after another; the attitude channel only if every part has one."""
@@ -129,14 +143,16 @@ def concat_splits(parts: list[RawSplit]) -> RawSplit:
 
 # ---------------------------------------------------------------- BeamsNet layout (beamsnet, simulated)
 
+
 def check_beamsnet_imu(path: Path) -> None:
     """Header-only check of a downloaded IMU_in file: float (3, N*100, 2), and the file size the
     header implies (catches a truncated download without a published hash)."""
     with open(path, "rb") as f:
         try:
             version = np.lib.format.read_magic(f)
-            read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                    else np.lib.format.read_array_header_2_0)  # 2.0 and 3.0 share the layout
+            read = (
+                np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            )  # 2.0 and 3.0 share the layout
             shape, _, dtype = read(f)
         except (ValueError, EOFError, OSError) as e:
             raise DataError(path, "IMU_in", f"is not a .npy file ({e})") from None
@@ -148,8 +164,9 @@ def check_beamsnet_imu(path: Path) -> None:
         raise DataError(path, "IMU_in", f"file is {path.stat().st_size} bytes, its header implies {want} (truncated?)")
 
 
-def load_beamsnet_dir(folder: str | Path, imu_name: str, v_name: str, missions_name: str | None = None,
-                      mission: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def load_beamsnet_dir(
+    folder: str | Path, imu_name: str, v_name: str, missions_name: str | None = None, mission: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read a BeamsNet-layout folder -> (imu_in (3, N*100, 2), v (3, N), mission (N,) int64), checked.
 
     Mission ids come from ``missions_name`` (N integers) when that file exists, else ``mission``.
@@ -164,8 +181,11 @@ def load_beamsnet_dir(folder: str | Path, imu_name: str, v_name: str, missions_n
     if imu.shape[0] != 3 or imu.shape[2] != 2:
         raise DataError(imu_path, "IMU_in", f"expected shape (3, N*100, 2), got {imu.shape}")
     if imu.shape[1] != 100 * n:
-        raise DataError(imu_path, "IMU_in", f"IMU length {imu.shape[1]} is not 100x the DVL length {n} of "
-                                            f"{v_path.name} (expected {100 * n} samples)")
+        raise DataError(
+            imu_path,
+            "IMU_in",
+            f"IMU length {imu.shape[1]} is not 100x the DVL length {n} of {v_path.name} (expected {100 * n} samples)",
+        )
     mis = np.full(n, mission, dtype=np.int64)
     if missions_name is not None and (folder / missions_name).is_file():
         m_path = folder / missions_name
@@ -193,8 +213,14 @@ def n_validation(n: int, fraction: float) -> int:
     return math.ceil(round(n * fraction, 9))  # round: 0.1 * 30 must not become 4 through float error
 
 
-def paper_split(imu_in: np.ndarray, v: np.ndarray, mission: np.ndarray, val_fraction: float,
-                where: str = "<memory>", attitude: np.ndarray | None = None) -> tuple[RawSplit, RawSplit]:
+def paper_split(
+    imu_in: np.ndarray,
+    v: np.ndarray,
+    mission: np.ndarray,
+    val_fraction: float,
+    where: str = "<memory>",
+    attitude: np.ndarray | None = None,
+) -> tuple[RawSplit, RawSplit]:
     """TrainAndValidation -> (train, val): val = the last ``n_validation`` DVL samples and their 100x IMU
     samples; its times continue those of train (t0 = number of training samples)."""
     n = v.shape[1]
@@ -213,8 +239,9 @@ def _beamsnet_splits(root: Path, val_fraction: float, missions: bool) -> dict[st
     tv, te = root / "TrainAndValidation", root / "Test"
     imu, v, mis = load_beamsnet_dir(tv, "IMU_in.npy", "V.npy", "mission_ids.npy" if missions else None)
     train, val = paper_split(imu, v, mis, val_fraction, str(tv), load_attitude(tv / "attitude.npy", v.shape[1]))
-    imu, v, mis = load_beamsnet_dir(te, "IMU_in_test.npy", "V_test.npy",
-                                    "mission_ids_test.npy" if missions else None, mission=BEAMSNET_TEST_MISSION)
+    imu, v, mis = load_beamsnet_dir(
+        te, "IMU_in_test.npy", "V_test.npy", "mission_ids_test.npy" if missions else None, mission=BEAMSNET_TEST_MISSION
+    )
     att = load_attitude(te / "attitude_test.npy", v.shape[1])
     return {"train": train, "val": val, "test": from_beamsnet_arrays(imu, v, mis, 0.0, str(te), att)}
 
@@ -235,14 +262,19 @@ def load_simulated(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSpli
 
 # ---------------------------------------------------------------- A-KIT
 
+
 def read_akit_run(imu_csv: str | Path, dvl_csv: str | Path, mission: int) -> RawSplit:
     """One A-KIT trajectory's IMU and DVL files as they are (file times, file signs): no GT needed.
     The pipeline uses ``akit_split`` (the measured frame and clock correction, docs/frames.md)."""
     imu = read_csv_columns(imu_csv, (TIME_COLUMN, *AKIT_IMU_COLUMNS), increasing=TIME_COLUMN)
     dvl = read_csv_columns(dvl_csv, (TIME_COLUMN, *AKIT_DVL_COLUMNS), increasing=TIME_COLUMN)
     return RawSplit(
-        imu=imu[:, 1:], imu_time=imu[:, 0], imu_mission=np.full(len(imu), mission, dtype=np.int64),
-        dvl_v=dvl[:, 1:], dvl_time=dvl[:, 0], dvl_mission=np.full(len(dvl), mission, dtype=np.int64),
+        imu=imu[:, 1:],
+        imu_time=imu[:, 0],
+        imu_mission=np.full(len(imu), mission, dtype=np.int64),
+        dvl_v=dvl[:, 1:],
+        dvl_time=dvl[:, 0],
+        dvl_mission=np.full(len(dvl), mission, dtype=np.int64),
     ).validate(f"{imu_csv} + {dvl_csv}")
 
 
@@ -254,10 +286,15 @@ def akit_split(data_dir: Path, run: int, cfg: AkitConfig) -> RawSplit:
     r = load_akit_run(data_dir, run, PRESETS[cfg.correction])
     c, s_ = np.cos(np.deg2rad(cfg.dvl_mounting_yaw_deg)), np.sin(np.deg2rad(cfg.dvl_mounting_yaw_deg))
     body_to_dvl = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # columns: DVL axes in the body
-    return RawSplit(imu=r.imu, imu_time=r.imu_time, imu_mission=np.full(len(r.imu), run, dtype=np.int64),
-                    dvl_v=r.dvl_v @ body_to_dvl, dvl_time=r.dvl_time,
-                    dvl_mission=np.full(len(r.dvl_v), run, dtype=np.int64),
-                    dvl_attitude=r.attitude).validate(f"A-KIT run {run} ({cfg.correction})")
+    return RawSplit(
+        imu=r.imu,
+        imu_time=r.imu_time,
+        imu_mission=np.full(len(r.imu), run, dtype=np.int64),
+        dvl_v=r.dvl_v @ body_to_dvl,
+        dvl_time=r.dvl_time,
+        dvl_mission=np.full(len(r.dvl_v), run, dtype=np.int64),
+        dvl_attitude=r.attitude,
+    ).validate(f"A-KIT run {run} ({cfg.correction})")
 
 
 def load_akit(cfg: DownloadConfig) -> dict[str, RawSplit]:
@@ -266,26 +303,42 @@ def load_akit(cfg: DownloadConfig) -> dict[str, RawSplit]:
             for kind in ("IMU", "DVL", "GT"):
                 _fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv")
     data_dir = Path(cfg.cache_dir) / "akit" / "Data"
-    return {split: concat_splits([akit_split(data_dir, n, cfg.akit) for n in getattr(cfg.akit, split)])
-            for split in SPLITS}
+    return {
+        split: concat_splits([akit_split(data_dir, n, cfg.akit) for n in getattr(cfg.akit, split)]) for split in SPLITS
+    }
 
 
 def vehicle(cfg: DownloadConfig, simulator_cfg=None) -> dict:
     """What an INS/DVL filter must know of the vehicle the data come from (data/raw/meta.json)."""
     if cfg.source == "akit":
         c = PRESETS[cfg.akit.correction]
-        return {"dvl_mounting_yaw_deg": cfg.akit.dvl_mounting_yaw_deg, "dvl_lever_arm_m": list(c.dvl_lever_arm_m),
-                "latitude_deg": 32.8, "gravity_mps2": 9.795, "earth_rate": True}
+        return {
+            "dvl_mounting_yaw_deg": cfg.akit.dvl_mounting_yaw_deg,
+            "dvl_lever_arm_m": list(c.dvl_lever_arm_m),
+            "latitude_deg": 32.8,
+            "gravity_mps2": 9.795,
+            "earth_rate": True,
+        }
     if cfg.source == "simulated" and simulator_cfg is not None:
         sim = simulator_cfg
-        return {"dvl_mounting_yaw_deg": sim.dvl.mounting_yaw_deg, "dvl_lever_arm_m": list(sim.dvl.lever_arm_m),
-                "latitude_deg": sim.earth.latitude_deg, "gravity_mps2": sim.earth.gravity_mps2,
-                "earth_rate": sim.earth.earth_rate}
-    return {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "latitude_deg": 32.8,
-            "gravity_mps2": 9.81, "earth_rate": True}
+        return {
+            "dvl_mounting_yaw_deg": sim.dvl.mounting_yaw_deg,
+            "dvl_lever_arm_m": list(sim.dvl.lever_arm_m),
+            "latitude_deg": sim.earth.latitude_deg,
+            "gravity_mps2": sim.earth.gravity_mps2,
+            "earth_rate": sim.earth.earth_rate,
+        }
+    return {
+        "dvl_mounting_yaw_deg": 45.0,
+        "dvl_lever_arm_m": [0.0, 0.0, 0.0],
+        "latitude_deg": 32.8,
+        "gravity_mps2": 9.81,
+        "earth_rate": True,
+    }
 
 
 # ---------------------------------------------------------------- entry point
+
 
 def load_source(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSplit]:
     """The configured source's {"train", "val", "test"} splits, each validated."""

@@ -45,8 +45,11 @@ class WindowConfig:
     def check(self) -> None:
         require(self.alignment in ALIGNMENTS, "alignment", f"must be one of {list(ALIGNMENTS)}, got {self.alignment!r}")
         require(self.gravity in GRAVITY, "gravity", f"must be one of {list(GRAVITY)}, got {self.gravity!r}")
-        require(self.gravity_mps2 is None or is_earth_gravity(self.gravity_mps2), "gravity_mps2",
-                f"must be null (the vehicle's, data/raw/meta.json) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}")
+        require(
+            self.gravity_mps2 is None or is_earth_gravity(self.gravity_mps2),
+            "gravity_mps2",
+            f"must be null (the vehicle's, data/raw/meta.json) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.gravity_mps2}",
+        )
         require(self.length >= 2, "length", f"must be >= 2 samples, got {self.length}")
         require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
         require(0 <= self.max_jitter < 1, "max_jitter", f"must be in [0, 1), got {self.max_jitter}")
@@ -87,8 +90,9 @@ def removed_gravity(cfg: WindowConfig) -> float:
     return float(cfg.gravity_mps2)
 
 
-def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, cfg: WindowConfig,
-                 where: str = "raw split") -> tuple[dict, int]:
+def make_windows(
+    raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, cfg: WindowConfig, where: str = "raw split"
+) -> tuple[dict, int]:
     """RawSplit + its synthesized beams -> (dict of window arrays as in docs/architecture.md, dropped count)."""
     assert_contiguous_missions(raw, where)
     L = cfg.length
@@ -106,8 +110,12 @@ def make_windows(raw: RawSplit, beams_ref: np.ndarray, beams_meas: np.ndarray, c
     if cfg.gravity == "remove":
         att = None if raw.dvl_attitude is None else raw.dvl_attitude[rows_a]
         if att is None or not np.isfinite(att[:, :2]).all():
-            raise DataError(where, "dvl_attitude", "window.gravity: remove needs roll and pitch at every windowed DVL "
-                                                   "ping (this source has no attitude channel or gaps in it); use keep")
+            raise DataError(
+                where,
+                "dvl_attitude",
+                "window.gravity: remove needs roll and pitch at every windowed DVL "
+                "ping (this source has no attitude channel or gaps in it); use keep",
+            )
         acc = remove_gravity(acc, att, removed_gravity(cfg))
     out = {
         "acc": acc,
@@ -146,9 +154,12 @@ def norm_stats(train: dict) -> dict:
     f = lambda a, axes: [float(x) for x in a.astype(np.float64).mean(axis=axes)]
     g = lambda a, axes: [float(max(x, 1e-8)) for x in a.astype(np.float64).std(axis=axes)]
     return {
-        "acc_mean": f(train["acc"], (0, 2)), "acc_std": g(train["acc"], (0, 2)),
-        "gyro_mean": f(train["gyro"], (0, 2)), "gyro_std": g(train["gyro"], (0, 2)),
-        "beams_mean": f(train["beams_meas"], 0), "beams_std": g(train["beams_meas"], 0),
+        "acc_mean": f(train["acc"], (0, 2)),
+        "acc_std": g(train["acc"], (0, 2)),
+        "gyro_mean": f(train["gyro"], (0, 2)),
+        "gyro_std": g(train["gyro"], (0, 2)),
+        "beams_mean": f(train["beams_meas"], 0),
+        "beams_std": g(train["beams_meas"], 0),
         "n": int(len(train["v"])),
     }
 

@@ -27,8 +27,15 @@ TARGETS = {"measured": "beams_meas", "reference": "beams_ref"}  # train.target -
 
 
 def _tail(key: str, window: int) -> tuple[int, ...]:
-    return {"acc": (3, window), "gyro": (3, window), "v": (3,), "beams_ref": (4,), "beams_meas": (4,),
-            "time": (), "mission": ()}[key]
+    return {
+        "acc": (3, window),
+        "gyro": (3, window),
+        "v": (3,),
+        "beams_ref": (4,),
+        "beams_meas": (4,),
+        "time": (),
+        "mission": (),
+    }[key]
 
 
 def _check_array(path: Path, key: str, a: np.ndarray, n: int, window: int, first: str) -> None:
@@ -77,6 +84,11 @@ def beam_error_model(folder: str | os.PathLike) -> dict | None:
             return None
     else:
         return None
-    if not (isinstance(record, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in record.values())):
-        raise DataError(path, "beam_error_model", f"expected a mapping of numbers (tilt_deg, scale_factor, ...), got {record!r}")
+    if not (
+        isinstance(record, dict)
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in record.values())
+    ):
+        raise DataError(
+            path, "beam_error_model", f"expected a mapping of numbers (tilt_deg, scale_factor, ...), got {record!r}"
+        )
     return record

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from ..errors import LibeamsnetError
 from ..mlops import flavor, registry
@@ -47,8 +47,10 @@ class ChampionModels:
         self.alias = alias
         db = sqlite_path(self.uri)
         if db is not None and not db.is_file():
-            raise PredictError(f"no MLflow store at {db} ({redact(self.uri)}): train, evaluate and promote models first "
-                               "(dvc repro), or point MLFLOW_TRACKING_URI / --tracking-uri at a store")
+            raise PredictError(
+                f"no MLflow store at {db} ({redact(self.uri)}): train, evaluate and promote models first "
+                "(dvc repro), or point MLFLOW_TRACKING_URI / --tracking-uri at a store"
+            )
         if db is None:
             check_reachable(self.uri)
         from mlflow import MlflowClient
@@ -77,8 +79,10 @@ class ChampionModels:
             source = self.client.get_model_version_download_uri(name, mv.version)
             local = mlflow.artifacts.download_artifacts(artifact_uri=source, tracking_uri=self.uri)
         except MlflowException as e:
-            raise PredictError(f"models:/{name}/{mv.version} ({self.alias}) in {redact(self.uri)}: its files cannot be read "
-                               f"({mask(str(e), self.uri).splitlines()[0][:300]})") from None
+            raise PredictError(
+                f"models:/{name}/{mv.version} ({self.alias}) in {redact(self.uri)}: its files cannot be read "
+                f"({mask(str(e), self.uri).splitlines()[0][:300]})"
+            ) from None
         sv = flavor.build_from_dir(Path(local) / flavor.DATA_DIR)
         if sv.pattern.name != pattern:
             raise PredictError(f"{name} version {mv.version} holds a {sv.pattern.name} model, not {pattern}")
@@ -110,7 +114,9 @@ class ChampionModels:
         return PredictError(
             f"no '{self.alias}' model for pattern(s) {', '.join(patterns)} ({names}) in {redact(self.uri)}; registered: "
             f"{listing}. Train + promote those patterns (add them to params.yaml patterns, dvc repro), pick "
-            f"another alias (--alias)" + (", or fall back to the MMSE baseline for them (--fallback mmse)" if fallback else ""))
+            f"another alias (--alias)"
+            + (", or fall back to the MMSE baseline for them (--fallback mmse)" if fallback else "")
+        )
 
 
 class StaticModels:

@@ -108,7 +108,7 @@ class LiBeamsNetExport(nn.Module):
         imu = (x[:, : 6 * w].reshape(b, 2, 3, w) - self.imu_mean) / self.imu_std
         u = imu.reshape(2 * b, 3, w).unfold(2, self.k, 1).permute(0, 2, 1, 3).reshape(2 * b, self.lout, 3 * self.k)
         z = self.conv_act(torch.matmul(u, self.conv_w) + self.conv_b).reshape(b, -1)
-        beams = x[:, 6 * w:]
+        beams = x[:, 6 * w :]
         return self.out(torch.cat([self.fc(z), beams], 1))
 
 
@@ -141,8 +141,15 @@ class ExportPaths:
     spec: Path
 
 
-def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None = None, optimize: bool = False,
-                   alignment: str | None = None, example=None) -> ExportPaths:
+def export_serving(
+    serving,
+    out_dir: str | os.PathLike,
+    *,
+    source: dict | None = None,
+    optimize: bool = False,
+    alignment: str | None = None,
+    example=None,
+) -> ExportPaths:
     """Write ``model.pt`` + ``model.json`` for a ``LiBeamsNetServing``; the scripted module is checked
     against the eager one on ``example`` (default: serving.make_input_example + random rows) first."""
     serving = serving.eval()
@@ -157,23 +164,32 @@ def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None =
         got1 = scripted(x[:1]).numpy()
     # float32 sums of ~1,200 terms, summed in another order by the frozen graph: the bound is
     # |got - want| <= TOLERANCE * (1 + |want|) (np.allclose with atol = rtol = 1e-5).
-    err = max(float(np.max(np.abs(got - want) / (1 + np.abs(want)))),
-              float(np.max(np.abs(got1 - want[:1]) / (1 + np.abs(want[:1])))))
+    err = max(
+        float(np.max(np.abs(got - want) / (1 + np.abs(want)))),
+        float(np.max(np.abs(got1 - want[:1]) / (1 + np.abs(want[:1])))),
+    )
     if err > TOLERANCE:
-        raise ExportError(f"the TorchScript export differs from the model by {err:.3g} x (1 + |output|)"
-                          f" (> {TOLERANCE})")
+        raise ExportError(
+            f"the TorchScript export differs from the model by {err:.3g} x (1 + |output|) (> {TOLERANCE})"
+        )
 
     out_dir = make_dir(out_dir)
     model_path, spec_path = out_dir / MODEL_FILE, out_dir / SPEC_FILE
     with atomic_path(model_path, suffix=".pt") as tmp:
         torch.jit.save(scripted, str(tmp))
+    write_json(spec_path, _spec(serving, sha256_file(model_path), x, want, alignment, source, optimize))
+    return ExportPaths(model_path, spec_path)
+
+
+def _spec(serving, sha256: str, x, want, alignment: str | None, source: dict | None, optimize: bool) -> dict:
+    """model.json: what a vehicle computer needs to run model.pt without the project."""
     meta = serving.metadata()
     p = serving.pattern
     H = beam_matrix(serving.tilt_deg)
-    spec = {
+    return {
         "format": FORMAT,
         "file": MODEL_FILE,
-        "sha256": sha256_file(model_path),
+        "sha256": sha256,
         "pattern": p.name,
         "available_beams": list(p.available),
         "missing_beams": list(p.missing),
@@ -184,33 +200,56 @@ def export_serving(serving, out_dir: str | os.PathLike, *, source: dict | None =
             "ls_matrix": np.linalg.pinv(H).T.tolist(),
             "note": "beam i (1..4) unit vector = row i of H in the DVL frame; y = H v; v = y @ ls_matrix",
         },
-        "window": {"length": serving.window, "rate_hz": 100.0, "alignment": alignment,
-                   "rule": "forward: the IMU samples starting at the first one at or after the DVL ping; "
-                           "causal: the samples ending at the last one at or before it",
-                   "gravity_removed_mps2": meta["acc_gravity_removed_mps2"],
-                   "gravity_rule": "0: acc is the raw specific force; g > 0: acc minus g (sin pitch, -sin roll cos "
-                                   "pitch, -cos roll cos pitch) with the roll and pitch at the DVL ping"},
-        "input": {"shape": [-1, serving.n_inputs], "dtype": "float32", "columns": serving.input_columns,
-                  "layout": meta["input_layout"],
-                  "units": {"acc": "m/s^2", "gyro": "rad/s", "beam": "m/s"}, "frame": "IMU body frame; beams: DVL"},
-        "output": {"shape": [-1, len(serving.output_columns)], "dtype": "float32", "columns": serving.output_columns,
-                   "units": "m/s", "velocity_frame": "DVL"},
+        "window": {
+            "length": serving.window,
+            "rate_hz": 100.0,
+            "alignment": alignment,
+            "rule": "forward: the IMU samples starting at the first one at or after the DVL ping; "
+            "causal: the samples ending at the last one at or before it",
+            "gravity_removed_mps2": meta["acc_gravity_removed_mps2"],
+            "gravity_rule": "0: acc is the raw specific force; g > 0: acc minus g (sin pitch, -sin roll cos "
+            "pitch, -cos roll cos pitch) with the roll and pitch at the DVL ping",
+        },
+        "input": {
+            "shape": [-1, serving.n_inputs],
+            "dtype": "float32",
+            "columns": serving.input_columns,
+            "layout": meta["input_layout"],
+            "units": {"acc": "m/s^2", "gyro": "rad/s", "beam": "m/s"},
+            "frame": "IMU body frame; beams: DVL",
+        },
+        "output": {
+            "shape": [-1, len(serving.output_columns)],
+            "dtype": "float32",
+            "columns": serving.output_columns,
+            "units": "m/s",
+            "velocity_frame": "DVL",
+        },
         "normalization": "inside the model (training-split statistics as buffers, frozen)",
         "model": {**(source or {}), "model_config": meta["model_config"]},
         "torch_version": torch.__version__,
         "libeamsnet_version": meta["libeamsnet_version"],
         "optimized_for_inference": optimize,
-        "self_test": {"input": [float(v) for v in x[0].tolist()], "output": [float(v) for v in want[0].tolist()],
-                      "tolerance": TOLERANCE, "tolerance_rule": "|y - output| <= tolerance * (1 + |output|)"},
+        "self_test": {
+            "input": [float(v) for v in x[0].tolist()],
+            "output": [float(v) for v in want[0].tolist()],
+            "tolerance": TOLERANCE,
+            "tolerance_rule": "|y - output| <= tolerance * (1 + |output|)",
+        },
         "usage": "m = torch.jit.load('model.pt'); y = m(torch.tensor(x, dtype=torch.float32).reshape(-1, "
-                 f"{serving.n_inputs}))",
+        f"{serving.n_inputs}))",
     }
-    write_json(spec_path, spec)
-    return ExportPaths(model_path, spec_path)
 
 
-def export_champion(pattern: str, out_dir: str | os.PathLike | None = None, *, alias: str = "champion",
-                    tracking_uri: str | None = None, optimize: bool = False, alignment: str | None = None) -> ExportPaths:
+def export_champion(
+    pattern: str,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    alias: str = "champion",
+    tracking_uri: str | None = None,
+    optimize: bool = False,
+    alignment: str | None = None,
+) -> ExportPaths:
     """Export ``models:/libeamsnet-<pattern>@<alias>`` (default folder ``exports/<pattern>``).
     ``alignment``: recorded in the JSON when the model's training run did not log ``window.alignment``."""
     from ..patterns import get_pattern
@@ -222,12 +261,24 @@ def export_champion(pattern: str, out_dir: str | os.PathLike | None = None, *, a
     if lm is None:
         raise models.missing_error([name], fallback=False)
     mv = models.client.get_model_version(lm.name, lm.version)
-    source = {"registered_model": lm.name, "version": lm.version, "alias": alias, "model_uri": lm.uri,
-              "run_id": lm.run_id, "data_source": mv.tags.get("data_source"), "test_vaf": mv.tags.get("test_vaf"),
-              "tracking_uri": redact(models.uri)}
+    source = {
+        "registered_model": lm.name,
+        "version": lm.version,
+        "alias": alias,
+        "model_uri": lm.uri,
+        "run_id": lm.run_id,
+        "data_source": mv.tags.get("data_source"),
+        "test_vaf": mv.tags.get("test_vaf"),
+        "tracking_uri": redact(models.uri),
+    }
     # the alignment the model was trained with (its run's window.alignment), else the caller's default
-    return export_serving(lm.serving, out_dir or Path("exports") / name, source=source, optimize=optimize,
-                          alignment=lm.alignment or alignment or "forward")
+    return export_serving(
+        lm.serving,
+        out_dir or Path("exports") / name,
+        source=source,
+        optimize=optimize,
+        alignment=lm.alignment or alignment or "forward",
+    )
 
 
 def load_exported(path: str | os.PathLike):
@@ -245,6 +296,8 @@ def load_exported(path: str | os.PathLike):
     # model.pt and model.json are renamed into place one after the other: a crash in between leaves a
     # new model beside the old spec, which the hash tells
     if not model_path.is_file() or sha256_file(model_path) != spec.get("sha256"):
-        raise ExportError(f"{model_path}: missing or not the file {spec_path.name} describes (sha256 differs): "
-                          "an interrupted or mixed export; export again")
+        raise ExportError(
+            f"{model_path}: missing or not the file {spec_path.name} describes (sha256 differs): "
+            "an interrupted or mixed export; export again"
+        )
     return torch.jit.load(str(model_path), map_location="cpu"), spec

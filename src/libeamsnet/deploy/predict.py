@@ -47,8 +47,6 @@ The samples are grouped by pattern; each champion is loaded once and runs batche
 
 from __future__ import annotations
 
-import json
-import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,24 +54,45 @@ from pathlib import Path
 import numpy as np
 
 from ..data.windowing import WindowConfig, gather_windows, window_starts
-from ..errors import DataError
-from ..io import load_npz, write_json
 from ..models.inference import model_acc, network_gravity, predict_missing
 from ..patterns import PATTERN_NAMES, get_pattern, labels
-from ..physics.baselines import GaussianPrior, fit_gaussian_prior, mmse_from_config
+from ..physics.baselines import GaussianPrior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
-from .prediction import MAX_BEAM_MPS  # noqa: F401 - re-exported: docs/usage.md names predict.MAX_BEAM_MPS
-from .prediction import FLAGS, OUTPUT_COLUMNS, PATHS, Prediction, check_output_path, out_of_range
+from .prediction import (
+    FLAGS,
+    MAX_BEAM_MPS,  # noqa: F401 - re-exported: docs/usage.md names predict.MAX_BEAM_MPS
+    OUTPUT_COLUMNS,
+    PATHS,
+    Prediction,
+    check_output_path,
+    out_of_range,
+)
+from .prior import DEFAULT_PRIOR, load_prior, save_prior
 from .recording import Recording, read_recording, recording_from_split, save_recording, write_recording_csv
 
 # the user-facing names of `from libeamsnet.deploy import predict`
-__all__ = ["FLAGS", "OUTPUT_COLUMNS", "PATHS", "ChampionModels", "PredictError", "PredictOptions", "Prediction",
-           "Recording", "StaticModels", "load_prior", "predict_file", "predict_recording", "read_recording",
-           "recording_from_split", "save_prior", "save_recording", "write_recording_csv"]
+__all__ = [
+    "FLAGS",
+    "OUTPUT_COLUMNS",
+    "PATHS",
+    "ChampionModels",
+    "PredictError",
+    "PredictOptions",
+    "Prediction",
+    "Recording",
+    "StaticModels",
+    "load_prior",
+    "predict_file",
+    "predict_recording",
+    "read_recording",
+    "recording_from_split",
+    "save_prior",
+    "save_recording",
+    "write_recording_csv",
+]
 
 FALLBACKS = ("error", "mmse")
-DEFAULT_PRIOR = Path("data") / "windows" / "train.npz"
 DEFAULT_RULE = Path("metrics") / "outage" / "auto_rule.json"
 
 
@@ -100,46 +119,6 @@ class PredictOptions:
     rule: object = None  # --method auto: a nav.rule.Rule or its file (default metrics/outage/auto_rule.json)
 
 
-def load_prior(path: str | os.PathLike):
-    """The MMSE prior: a JSON ``{"mean": [3], "cov": [[3 x 3]], "n": int}`` (``save_prior``) or a
-    windows ``.npz`` with ``v`` (N, 3) (data/windows/train.npz: mean / covariance of the training
-    split's reference velocity, as the evaluation's MMSE)."""
-    path = Path(path)
-    if not path.is_file():
-        raise PredictError(f"{path}: no MMSE prior there (--fallback mmse needs one: the training windows "
-                           f"{DEFAULT_PRIOR} of the pipeline, or a JSON written by libeamsnet.deploy.predict.save_prior; "
-                           "give it with --prior)")
-    if path.suffix.lower() == ".json":
-        try:
-            d = json.loads(path.read_text())
-            mean, cov = np.asarray(d["mean"], np.float64), np.asarray(d["cov"], np.float64)
-        except (ValueError, KeyError, TypeError) as e:
-            raise DataError(path, "file", f"not a prior JSON with mean (3) and cov (3 x 3): {e}") from None
-        if mean.shape != (3,) or cov.shape != (3, 3) or not (np.isfinite(mean).all() and np.isfinite(cov).all()):
-            raise DataError(path, "mean/cov", f"expected finite mean (3,) and cov (3, 3), got {mean.shape}, {cov.shape}")
-        _check_cov(path, cov)
-        n = d.get("n", 0)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise DataError(path, "n", f"expected a non-negative integer (the samples behind the prior), got {n!r}")
-        return GaussianPrior(mean=mean, cov=cov, n=n)
-    return fit_gaussian_prior(load_npz(path, {"v": 2})["v"])
-
-
-def _check_cov(path: Path, cov: np.ndarray) -> None:
-    """A covariance: symmetric and positive semi-definite (else the MMSE gain is silently wrong)."""
-    scale = max(float(np.abs(cov).max()), 1e-300)
-    if not np.allclose(cov, cov.T, rtol=0.0, atol=1e-9 * scale):
-        raise DataError(path, "cov", f"must be symmetric, got {cov.tolist()}")
-    low = float(np.linalg.eigvalsh(cov).min())
-    if low < -1e-9 * scale:
-        raise DataError(path, "cov", f"must be positive semi-definite (a covariance), smallest eigenvalue {low:.3g}")
-
-
-def save_prior(path: str | os.PathLike, prior) -> None:
-    write_json(path, {"mean": [float(x) for x in prior.mean], "cov": [[float(x) for x in r] for r in prior.cov],
-                      "n": int(prior.n)})
-
-
 @dataclass
 class _Work:
     """The per-sample arrays ``predict_recording`` fills in, shared by its steps."""
@@ -157,12 +136,21 @@ class _Work:
     notes: list = field(default_factory=list)
 
     @classmethod
-    def start(cls, rec: Recording, H: np.ndarray) -> "_Work":
+    def start(cls, rec: Recording, H: np.ndarray) -> _Work:
         n = len(rec.beams)
         present = ~np.isnan(rec.beams)
-        return cls(rec, H, present, labels(rec.beams),
-                   np.full((n, 3), np.nan), np.full((n, 4), np.nan), np.full(n, "none", dtype="<U5"),
-                   np.full(n, "", dtype="<U21"), np.full(n, "", dtype="<U16"), np.full(n, "", dtype="<U128"))
+        return cls(
+            rec,
+            H,
+            present,
+            labels(rec.beams),
+            np.full((n, 3), np.nan),
+            np.full((n, 4), np.nan),
+            np.full(n, "none", dtype="<U5"),
+            np.full(n, "", dtype="<U21"),
+            np.full(n, "", dtype="<U16"),
+            np.full(n, "", dtype="<U128"),
+        )
 
 
 def _least_squares_rows(w: _Work, ok: np.ndarray) -> None:
@@ -179,14 +167,19 @@ def _least_squares_rows(w: _Work, ok: np.ndarray) -> None:
 
 def _check_model(lm: LoadedModel, opts: PredictOptions, notes: list) -> None:
     if abs(lm.serving.tilt_deg - opts.synth.tilt_deg) > 1e-9:
-        raise PredictError(f"{lm.uri} was trained with beam tilt {lm.serving.tilt_deg} deg, the recording's "
-                           f"geometry is {opts.synth.tilt_deg} deg (synthesize.tilt_deg)")
+        raise PredictError(
+            f"{lm.uri} was trained with beam tilt {lm.serving.tilt_deg} deg, the recording's "
+            f"geometry is {opts.synth.tilt_deg} deg (synthesize.tilt_deg)"
+        )
     if lm.serving.window != opts.window.length:
-        raise PredictError(f"{lm.uri} takes {lm.serving.window}-sample IMU windows, window.length is "
-                           f"{opts.window.length}")
+        raise PredictError(
+            f"{lm.uri} takes {lm.serving.window}-sample IMU windows, window.length is {opts.window.length}"
+        )
     if lm.alignment and lm.alignment != opts.window.alignment:
-        notes.append(f"warning: {lm.uri} was trained with window.alignment={lm.alignment}, "
-                     f"predicting with {opts.window.alignment}")
+        notes.append(
+            f"warning: {lm.uri} was trained with window.alignment={lm.alignment}, "
+            f"predicting with {opts.window.alignment}"
+        )
 
 
 def _model_rows(w: _Work, rows: np.ndarray, lm: LoadedModel, opts: PredictOptions, windows) -> np.ndarray:
@@ -210,8 +203,13 @@ def _model_rows(w: _Work, rows: np.ndarray, lm: LoadedModel, opts: PredictOption
     good = good[finite]
     if len(good):
         beams = w.rec.beams
-        pred = predict_missing(lm.serving.model, acc[finite], gyro[finite],
-                               beams[np.ix_(good, pat.available_idx)].astype(np.float32), opts.batch_size)
+        pred = predict_missing(
+            lm.serving.model,
+            acc[finite],
+            gyro[finite],
+            beams[np.ix_(good, pat.available_idx)].astype(np.float32),
+            opts.batch_size,
+        )
         full = beams[good].copy()
         full[:, pat.missing_idx] = pred
         w.velocity[good] = least_squares(w.H, full)
@@ -288,12 +286,26 @@ def predict_recording(rec: Recording, models=None, opts: PredictOptions | None =
     ok = (n_beams > 0) & ~bad_beam
     _least_squares_rows(w, ok)
     loaded = _few_beam_rows(w, ok & (n_beams <= 2), models, opts)
-    info = {p: {"registered_model": lm.name, "version": lm.version, "uri": lm.uri, "alias": lm.alias,
-                "run_id": lm.run_id} for p, lm in loaded.items() if lm is not None}
-    return Prediction(time=rec.dvl_time.copy(), n_beams=n_beams.astype(np.int64), pattern=w.label, path=w.path,
-                      velocity=w.velocity, beams=w.used, model_version=w.version, model_uri=w.uri, flag=w.flag,
-                      alignment=opts.window.alignment, tilt_deg=float(opts.synth.tilt_deg), models=info,
-                      notes=w.notes)
+    info = {
+        p: {"registered_model": lm.name, "version": lm.version, "uri": lm.uri, "alias": lm.alias, "run_id": lm.run_id}
+        for p, lm in loaded.items()
+        if lm is not None
+    }
+    return Prediction(
+        time=rec.dvl_time.copy(),
+        n_beams=n_beams.astype(np.int64),
+        pattern=w.label,
+        path=w.path,
+        velocity=w.velocity,
+        beams=w.used,
+        model_version=w.version,
+        model_uri=w.uri,
+        flag=w.flag,
+        alignment=opts.window.alignment,
+        tilt_deg=float(opts.synth.tilt_deg),
+        models=info,
+        notes=w.notes,
+    )
 
 
 def load_auto_rule(rule):
@@ -328,7 +340,9 @@ def _predict_segment(rec: Recording, models, opts: PredictOptions) -> Prediction
     return predict_segment(rec, opts.method, seg_models, opts.synth.tilt_deg, rule, models, opts.window)
 
 
-def predict_file(input_path, out_path=None, dvl_path=None, models=None, opts: PredictOptions | None = None) -> Prediction:
+def predict_file(
+    input_path, out_path=None, dvl_path=None, models=None, opts: PredictOptions | None = None
+) -> Prediction:
     """``read_recording`` + ``predict_recording`` (+ ``Prediction.save`` when ``out_path``)."""
     if out_path is not None:
         check_output_path(out_path)

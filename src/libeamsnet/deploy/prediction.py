@@ -12,8 +12,19 @@ import numpy as np
 from ..errors import DataError
 from ..io import atomic_path
 
-PATHS = ("ls4", "ls3", "model", "mmse", "ekf", "hybrid", "history", "ekf+hybrid", "ekf+history", "ekf+libeamsnet",
-         "none")
+PATHS = (
+    "ls4",
+    "ls3",
+    "model",
+    "mmse",
+    "ekf",
+    "hybrid",
+    "history",
+    "ekf+hybrid",
+    "ekf+history",
+    "ekf+libeamsnet",
+    "none",
+)
 MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
 
 
@@ -28,9 +39,33 @@ def out_of_range(beams: np.ndarray) -> np.ndarray:
     return ~np.isnan(beams) & ~(np.isfinite(beams) & (np.abs(beams) <= MAX_BEAM_MPS))
 
 
-FLAGS = ("no_beams", "beam_out_of_range", "imu_window_incomplete", "imu_nan", "no_attitude", "no_champion", "no_estimate")
-OUTPUT_COLUMNS = ("sample", "time", "n_beams", "pattern", "path", "vx", "vy", "vz", "speed",
-                  "beam_1", "beam_2", "beam_3", "beam_4", "model_version", "model_uri", "flag")
+FLAGS = (
+    "no_beams",
+    "beam_out_of_range",
+    "imu_window_incomplete",
+    "imu_nan",
+    "no_attitude",
+    "no_champion",
+    "no_estimate",
+)
+OUTPUT_COLUMNS = (
+    "sample",
+    "time",
+    "n_beams",
+    "pattern",
+    "path",
+    "vx",
+    "vy",
+    "vz",
+    "speed",
+    "beam_1",
+    "beam_2",
+    "beam_3",
+    "beam_4",
+    "model_version",
+    "model_uri",
+    "flag",
+)
 
 
 @dataclass
@@ -59,11 +94,21 @@ class Prediction:
         return np.linalg.norm(self.velocity, axis=1)
 
     def columns(self) -> dict[str, np.ndarray]:
-        return {"sample": np.arange(len(self.time)), "time": self.time, "n_beams": self.n_beams,
-                "pattern": self.pattern, "path": self.path, "vx": self.velocity[:, 0], "vy": self.velocity[:, 1],
-                "vz": self.velocity[:, 2], "speed": self.speed,
-                **{f"beam_{i + 1}": self.beams[:, i] for i in range(4)},
-                "model_version": self.model_version, "model_uri": self.model_uri, "flag": self.flag}
+        return {
+            "sample": np.arange(len(self.time)),
+            "time": self.time,
+            "n_beams": self.n_beams,
+            "pattern": self.pattern,
+            "path": self.path,
+            "vx": self.velocity[:, 0],
+            "vy": self.velocity[:, 1],
+            "vz": self.velocity[:, 2],
+            "speed": self.speed,
+            **{f"beam_{i + 1}": self.beams[:, i] for i in range(4)},
+            "model_version": self.model_version,
+            "model_uri": self.model_uri,
+            "flag": self.flag,
+        }
 
     def to_frame(self):
         import pandas as pd
@@ -71,8 +116,11 @@ class Prediction:
         return pd.DataFrame(self.columns())
 
     def counts(self) -> dict[str, dict[str, int]]:
-        paths = {p: int((self.path == p).sum()) for p in PATHS
-                 if p in ("ls4", "ls3", "model", "mmse", "none") or (self.path == p).any()}  # others when used
+        paths = {
+            p: int((self.path == p).sum())
+            for p in PATHS
+            if p in ("ls4", "ls3", "model", "mmse", "none") or (self.path == p).any()
+        }  # others when used
         flags = {f: int((self.flag == f).sum()) for f in FLAGS if (self.flag == f).any()}
         return {"path": paths, "flag": flags}
 
@@ -91,8 +139,11 @@ class Prediction:
         path = Path(path)
         if path.suffix.lower() == ".npz":
             cols = {k: np.asarray(v) for k, v in self.columns().items()}
-            cols.update(alignment=np.array(self.alignment), tilt_deg=np.array(self.tilt_deg),
-                        models=np.array(json.dumps(self.models)))
+            cols.update(
+                alignment=np.array(self.alignment),
+                tilt_deg=np.array(self.tilt_deg),
+                models=np.array(json.dumps(self.models)),
+            )
             with atomic_path(path, suffix=".npz") as tmp:  # not io.save_npz: a column is named "path"
                 with open(tmp, "wb") as f:
                     np.savez(f, **cols)

@@ -22,9 +22,13 @@ IMU_COLUMNS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
 BEAM_COLUMNS = ("beam_1", "beam_2", "beam_3", "beam_4")
 ATTITUDE_COLUMNS = ("roll", "pitch", "yaw")
 # the units a CSV header may name in brackets (``acc_x [m/s^2]``); another (``[g]``, ``[deg/s]``) is refused
-UNITS = {"time": ("s",), **{c: ("m/s^2", "m/s2", "m/s²", "ms^-2") for c in IMU_COLUMNS[:3]},
-         **{c: ("rad/s",) for c in IMU_COLUMNS[3:]}, **{c: ("m/s",) for c in BEAM_COLUMNS},
-         **{c: ("rad",) for c in ATTITUDE_COLUMNS}}
+UNITS = {
+    "time": ("s",),
+    **{c: ("m/s^2", "m/s2", "m/s²", "ms^-2") for c in IMU_COLUMNS[:3]},
+    **{c: ("rad/s",) for c in IMU_COLUMNS[3:]},
+    **{c: ("m/s",) for c in BEAM_COLUMNS},
+    **{c: ("rad",) for c in ATTITUDE_COLUMNS},
+}
 
 
 @dataclass
@@ -39,7 +43,7 @@ class Recording:
     source: str = "<memory>"
     attitude: np.ndarray | None = None  # (N, 3) roll, pitch, yaw [rad] at the DVL samples; NaN row = none
 
-    def validate(self, rate_hz: float = 100.0, max_jitter: float = 0.05) -> "Recording":
+    def validate(self, rate_hz: float = 100.0, max_jitter: float = 0.05) -> Recording:
         """Structural checks (DataError naming the source and the field); per-sample problems (NaN
         IMU values, out-of-range beams) are left for the flags."""
         where = self.source
@@ -65,16 +69,23 @@ class Recording:
         if self.attitude is not None:
             att = np.asarray(self.attitude, dtype=np.float64)
             if att.shape != (len(beams), 3):
-                raise DataError(where, "attitude", f"expected shape ({len(beams)}, 3) = roll, pitch, yaw [rad] per DVL "
-                                                   f"sample, got {att.shape}")
+                raise DataError(
+                    where,
+                    "attitude",
+                    f"expected shape ({len(beams)}, 3) = roll, pitch, yaw [rad] per DVL sample, got {att.shape}",
+                )
             if np.isinf(att).any():
                 raise DataError(where, "attitude", "holds inf (NaN marks a DVL sample without attitude)")
             for k, (name, limit) in enumerate((("roll", np.pi), ("pitch", np.pi / 2))):  # yaw may be unwrapped
                 over = np.abs(att[:, k]) > limit + 1e-6
                 if over.any():
                     i = int(np.argmax(over))
-                    raise DataError(where, f"attitude {name}", f"{att[i, k]:g} at DVL sample {i} is beyond +-{limit:.4g} "
-                                                             "rad: the attitude must be in radians (degrees?)")
+                    raise DataError(
+                        where,
+                        f"attitude {name}",
+                        f"{att[i, k]:g} at DVL sample {i} is beyond +-{limit:.4g} "
+                        "rad: the attitude must be in radians (degrees?)",
+                    )
             self.attitude = None if np.isnan(att).all() else att
         for name, t in (("imu_time", imu_t), ("dvl_time", dvl_t)):
             if not np.isfinite(t).all():
@@ -88,8 +99,11 @@ class Recording:
         if len(d):
             dt = float(np.median(d))
             if abs(dt * rate_hz - 1.0) > max_jitter:
-                raise DataError(where, "imu_time", f"the IMU must be at {rate_hz:g} Hz: median sample interval is "
-                                                   f"{dt:.6g} s ({1 / dt:.4g} Hz)")
+                raise DataError(
+                    where,
+                    "imu_time",
+                    f"the IMU must be at {rate_hz:g} Hz: median sample interval is {dt:.6g} s ({1 / dt:.4g} Hz)",
+                )
         self.imu, self.imu_time, self.beams, self.dvl_time = imu, imu_t, beams, dvl_t
         return self
 
@@ -111,19 +125,29 @@ def read_recording(path: str | os.PathLike, dvl_path: str | os.PathLike | None =
             z["imu"] = np.concatenate([acc, gyro], axis=1)
         missing = [k for k in ("imu", "imu_time", "beams", "dvl_time") if k not in z]
         if missing:
-            raise DataError(path, missing[0], f"missing array (the file has {sorted(z)}; a recording needs imu "
-                                              "(M, 6), imu_time (M,), beams (N, 4), dvl_time (N,))")
+            raise DataError(
+                path,
+                missing[0],
+                f"missing array (the file has {sorted(z)}; a recording needs imu "
+                "(M, 6), imu_time (M,), beams (N, 4), dvl_time (N,))",
+            )
         return Recording(z["imu"], z["imu_time"], z["beams"], z["dvl_time"], str(path), z.get("attitude")).validate()
     if path.suffix.lower() == ".csv":
         if dvl_path is None:
-            raise DataError(path, "dvl", "a CSV recording is two files: the IMU CSV and the DVL (beams) CSV "
-                                         "(libeamsnet predict --input imu.csv --dvl dvl.csv)")
+            raise DataError(
+                path,
+                "dvl",
+                "a CSV recording is two files: the IMU CSV and the DVL (beams) CSV "
+                "(libeamsnet predict --input imu.csv --dvl dvl.csv)",
+            )
         imu = read_csv_columns(path, ("time", *IMU_COLUMNS), allow_nan=True, units=UNITS)
         with_att = csv_has_columns(dvl_path, ATTITUDE_COLUMNS)
-        dvl = read_csv_columns(Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * with_att]), allow_nan=True,
-                               units=UNITS)
-        return Recording(imu[:, 1:], imu[:, 0], dvl[:, 1:5], dvl[:, 0], f"{path} + {dvl_path}",
-                         dvl[:, 5:8] if with_att else None).validate()
+        dvl = read_csv_columns(
+            Path(dvl_path), ("time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[: 3 * with_att]), allow_nan=True, units=UNITS
+        )
+        return Recording(
+            imu[:, 1:], imu[:, 0], dvl[:, 1:5], dvl[:, 0], f"{path} + {dvl_path}", dvl[:, 5:8] if with_att else None
+        ).validate()
     raise DataError(path, "file", "expected a .npz recording or an IMU .csv with a DVL .csv (docs/usage.md)")
 
 
@@ -133,8 +157,10 @@ def write_recording_csv(rec: Recording, imu_path: str | os.PathLike, dvl_path: s
 
     imu = pd.DataFrame(np.column_stack([rec.imu_time, rec.imu]), columns=["time", *IMU_COLUMNS])
     att = [] if rec.attitude is None else [rec.attitude]
-    dvl = pd.DataFrame(np.column_stack([rec.dvl_time, rec.beams, *att]),
-                       columns=["time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[:3 * len(att)]])
+    dvl = pd.DataFrame(
+        np.column_stack([rec.dvl_time, rec.beams, *att]),
+        columns=["time", *BEAM_COLUMNS, *ATTITUDE_COLUMNS[: 3 * len(att)]],
+    )
     for frame, p in ((imu, imu_path), (dvl, dvl_path)):
         with atomic_path(p, suffix=".csv") as tmp:
             frame.to_csv(tmp, index=False, float_format="%.9g")
@@ -142,8 +168,14 @@ def write_recording_csv(rec: Recording, imu_path: str | os.PathLike, dvl_path: s
 
 def save_recording(rec: Recording, path: str | os.PathLike) -> None:
     att = {} if rec.attitude is None else {"attitude": np.asarray(rec.attitude, np.float64)}
-    save_npz(path, imu=np.asarray(rec.imu, np.float64), imu_time=np.asarray(rec.imu_time, np.float64),
-             beams=np.asarray(rec.beams, np.float64), dvl_time=np.asarray(rec.dvl_time, np.float64), **att)
+    save_npz(
+        path,
+        imu=np.asarray(rec.imu, np.float64),
+        imu_time=np.asarray(rec.imu_time, np.float64),
+        beams=np.asarray(rec.beams, np.float64),
+        dvl_time=np.asarray(rec.dvl_time, np.float64),
+        **att,
+    )
 
 
 def recording_from_split(raw, beams_meas: np.ndarray, mission: int | None = None) -> Recording:
@@ -154,5 +186,11 @@ def recording_from_split(raw, beams_meas: np.ndarray, mission: int | None = None
     if not dvl_sel.any():
         raise DataError("<split>", "mission", f"mission {mission} not in the split (has {raw.missions()})")
     att = None if raw.dvl_attitude is None else raw.dvl_attitude[dvl_sel]
-    return Recording(raw.imu[imu_sel], raw.imu_time[imu_sel], np.asarray(beams_meas, np.float64)[dvl_sel],
-                     raw.dvl_time[dvl_sel], f"mission {mission}", att).validate()
+    return Recording(
+        raw.imu[imu_sel],
+        raw.imu_time[imu_sel],
+        np.asarray(beams_meas, np.float64)[dvl_sel],
+        raw.dvl_time[dvl_sel],
+        f"mission {mission}",
+        att,
+    ).validate()

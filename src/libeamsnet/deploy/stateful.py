@@ -50,7 +50,6 @@ class SegmentModels:
         return self._cache[key]
 
     def _load(self, key: str):
-        import mlflow.artifacts
         from mlflow.exceptions import MlflowException
 
         from ..mlops.registry import model_name
@@ -76,8 +75,10 @@ def _segment(rec) -> tuple[Segment, np.ndarray]:
 def _need(method: str, key: str, models: SegmentModels, tilt: float):
     bundle, uri = models.get(key)
     if bundle is None:
-        raise PredictError(f"the {method} method needs the registry model libeamsnet-{key} under alias "
-                           f"'{models.alias}' in {redact(models.uri)}: run the outage stage (dvc repro) with tracking on")
+        raise PredictError(
+            f"the {method} method needs the registry model libeamsnet-{key} under alias "
+            f"'{models.alias}' in {redact(models.uri)}: run the outage stage (dvc repro) with tracking on"
+        )
     if abs(bundle.tilt_deg - tilt) > 1e-9:
         raise PredictError(f"{uri} assumes beam tilt {bundle.tilt_deg} deg, the recording's geometry is {tilt} deg")
     return bundle, uri
@@ -94,9 +95,11 @@ def _history(seg: Segment, models: SegmentModels, tilt: float):
             learned.networks.update(bundle.learned.networks)  # history.memoryless: its input network
             learned.geometry, uris[p] = bundle.learned.geometry, uri
     if patterns and not uris:  # not one of the recording's outage patterns has a history network
-        raise PredictError(f"the history method needs registry models libeamsnet-history-<pattern> under alias "
-                           f"'{models.alias}' in {redact(models.uri)} for {', '.join(patterns)}; none is there (train "
-                           "them: dvc repro train_history outage, with tracking on)")
+        raise PredictError(
+            f"the history method needs registry models libeamsnet-history-<pattern> under alias "
+            f"'{models.alias}' in {redact(models.uri)} for {', '.join(patterns)}; none is there (train "
+            "them: dvc repro train_history outage, with tracking on)"
+        )
     return learned, uris
 
 
@@ -143,8 +146,9 @@ def _gravity_free_networks(used: set, seg: Segment, models: SegmentModels, champ
     return any(network_gravity(n) for n in nets)
 
 
-def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None,
-                    champions=None, window=None) -> Prediction:
+def predict_segment(
+    rec, method: str, models: SegmentModels, tilt: float, rule: Rule | None = None, champions=None, window=None
+) -> Prediction:
     """One row per DVL sample of ``rec`` (a validated deploy.recording.Recording) by ``method``."""
     seg, bad_beam = _segment(rec)
     lab = labels(seg.beams)
@@ -180,19 +184,36 @@ def predict_segment(rec, method: str, models: SegmentModels, tilt: float, rule: 
         by_history = np.array(["history" in split_method(str(m)) for m in chosen], dtype=bool)
         absent = [p for p in PATTERN_NAMES if p in set(lab[by_history]) and models.get(f"history-{p}")[0] is None]
         if absent:
-            notes.append(f"history: no libeamsnet-history model under alias '{models.alias}' for {', '.join(absent)}: "
-                         "their rows have no history estimate (flag no_estimate)")
+            notes.append(
+                f"history: no libeamsnet-history model under alias '{models.alias}' for {', '.join(absent)}: "
+                "their rows have no history estimate (flag no_estimate)"
+            )
     if (seg.attitude is None or not np.isfinite(seg.attitude[:, :2]).all()) and _gravity_free_networks(
-            used, seg, models, champions):
-        notes.append("attitude: a network in use was trained with window.gravity: remove and needs roll and pitch "
-                     "at each ping; pings without them have no network estimate (libeamsnet: flag no_estimate; "
-                     "hybrid: the filter alone there)")
+        used, seg, models, champions
+    ):
+        notes.append(
+            "attitude: a network in use was trained with window.gravity: remove and needs roll and pitch "
+            "at each ping; pings without them have no network estimate (libeamsnet: flag no_estimate; "
+            "hybrid: the filter alone there)"
+        )
     if seg.attitude is None and used & {"ekf", "hybrid", "history"}:
-        notes.append("attitude: the recording has no attitude channel (npz key attitude, DVL CSV columns roll, pitch, "
-                     "yaw): the filter levels from the accelerometer and holds the heading"
-                     + ("; history has no estimate (its rows are NaN, flag no_estimate)" if "history" in used else ""))
-    return Prediction(time=seg.dvl_time.copy(), n_beams=n_beams.astype(np.int64), pattern=lab, path=path, velocity=v,
-                      beams=np.where(np.isfinite(seg.beams), seg.beams, np.nan), model_version=version,
-                      model_uri=uri, flag=flag, alignment=getattr(window, "alignment", "forward"),
-                      tilt_deg=float(tilt), notes=notes,
-                      models={u.split("/")[1]: {"uri": u, "alias": models.alias} for u in sorted(set(uri) - {""})})
+        notes.append(
+            "attitude: the recording has no attitude channel (npz key attitude, DVL CSV columns roll, pitch, "
+            "yaw): the filter levels from the accelerometer and holds the heading"
+            + ("; history has no estimate (its rows are NaN, flag no_estimate)" if "history" in used else "")
+        )
+    return Prediction(
+        time=seg.dvl_time.copy(),
+        n_beams=n_beams.astype(np.int64),
+        pattern=lab,
+        path=path,
+        velocity=v,
+        beams=np.where(np.isfinite(seg.beams), seg.beams, np.nan),
+        model_version=version,
+        model_uri=uri,
+        flag=flag,
+        alignment=getattr(window, "alignment", "forward"),
+        tilt_deg=float(tilt),
+        notes=notes,
+        models={u.split("/")[1]: {"uri": u, "alias": models.alias} for u in sorted(set(uri) - {""})},
+    )

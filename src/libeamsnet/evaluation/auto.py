@@ -80,14 +80,15 @@ class Guard:
     hedge: bool = False  # not shown better: the mean of it and the filter, instead of the filter
 
     @classmethod
-    def of(cls, cfg) -> "Guard":
+    def of(cls, cfg) -> Guard:
         return cls(cfg.auto_alpha, cfg.min_outages, cfg.auto_hedge)
 
     def describe(self) -> str:
         if self.alpha >= 1.0:
             return ""
-        return (f"; not ekf only if better at p <= {self.alpha:g} (paired t-test over >= {self.min_outages} outages)"
-                + (", else the mean of it and ekf" if self.hedge else ""))
+        return f"; not ekf only if better at p <= {self.alpha:g} (paired t-test over >= {self.min_outages} outages)" + (
+            ", else the mean of it and ekf" if self.hedge else ""
+        )
 
 
 def _guarded(step: dict, j: int, evidence: dict | None, guard: Guard) -> dict:
@@ -106,8 +107,14 @@ def _guarded(step: dict, j: int, evidence: dict | None, guard: Guard) -> dict:
     return step
 
 
-def derive_rule(curves: dict, summary: dict, durations: list[float], chosen_on: str, evidence: dict | None = None,
-                guard: Guard = Guard()) -> Rule:
+def derive_rule(
+    curves: dict,
+    summary: dict,
+    durations: list[float],
+    chosen_on: str,
+    evidence: dict | None = None,
+    guard: Guard = Guard(),
+) -> Rule:
     """``curves`` {pattern: {estimator: (seconds, rms)}}, ``summary`` (for the no-outage pings) and
     ``evidence`` {pattern: per_outage} of the validation split -> the rule (``guard.alpha`` < 1: a method
     other than ekf needs p <= alpha, _guarded)."""

@@ -50,11 +50,11 @@ from ..data.rawdata import SPLITS
 from ..data.windows import load_windows
 from ..io import save_npz, write_json, write_text
 from ..models.inference import check_model, imu_mean_windows, model_velocity, predict_missing
-from .linear import RidgeReference, fit_ridge_reference, refit_ridge_reference
 from ..patterns import Pattern
 from ..physics.baselines import fit_gaussian_prior, ls_velocity, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix
 from ..physics.metrics import speed_metrics
+from .linear import RidgeReference, fit_ridge_reference, refit_ridge_reference
 
 METHODS = ("model", "ls4", "mmse", "imu_ablation", "linear", "linear_trainval")
 REFIT_SPLITS = ("train", "val")  # what train.refit_skip fits on: scored with the held-out weights
@@ -69,10 +69,16 @@ class EvaluateConfig:
 
     def check(self) -> None:
         require(len(self.splits) >= 1, "splits", "must name at least one split")
-        require(all(s in SPLITS for s in self.splits), "splits", f"each must be one of {list(SPLITS)}, got {self.splits}")
+        require(
+            all(s in SPLITS for s in self.splits), "splits", f"each must be one of {list(SPLITS)}, got {self.splits}"
+        )
         require(len(set(self.splits)) == len(self.splits), "splits", f"has duplicates: {self.splits}")
         require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
-        require(self.plot_split in self.splits, "plot_split", f"must be one of splits {self.splits}, got {self.plot_split!r}")
+        require(
+            self.plot_split in self.splits,
+            "plot_split",
+            f"must be one of splits {self.splits}, got {self.plot_split!r}",
+        )
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ class EvalOutputs:
     estimates: Path
 
     @classmethod
-    def in_dir(cls, out_dir: str | os.PathLike) -> "EvalOutputs":
+    def in_dir(cls, out_dir: str | os.PathLike) -> EvalOutputs:
         d = Path(out_dir)
         return cls(metrics=d / "metrics.json", plot=d / "speed.csv", estimates=d / "estimates.npz")
 
@@ -102,16 +108,19 @@ class References:
     linear_trainval: RidgeReference | None  # None: not scored (a split it was fitted on)
 
     @classmethod
-    def fit(cls, pattern: Pattern, train: dict, val: dict, H: np.ndarray, synth_cfg: SynthesizeConfig,
-            use_error_model: bool) -> "References":
-        mmse = mmse_from_config(fit_gaussian_prior(train["v"]), synth_cfg, pattern.available_idx,
-                                use_error_model=use_error_model)
+    def fit(
+        cls, pattern: Pattern, train: dict, val: dict, H: np.ndarray, synth_cfg: SynthesizeConfig, use_error_model: bool
+    ) -> References:
+        mmse = mmse_from_config(
+            fit_gaussian_prior(train["v"]), synth_cfg, pattern.available_idx, use_error_model=use_error_model
+        )
         linear = fit_ridge_reference(pattern, train, val, H)
         return cls(mmse, imu_mean_windows(train), linear, refit_ridge_reference(linear, train, val))
 
 
-def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, refs: References,
-                   batch_size: int) -> tuple[dict, dict[str, np.ndarray]]:
+def evaluate_split(
+    pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndarray, refs: References, batch_size: int
+) -> tuple[dict, dict[str, np.ndarray]]:
     """Metrics and per-sample estimates of one (validated) split (of every method ``refs`` has)."""
     avail, miss = pattern.available_idx, pattern.missing_idx
     beams_meas = d["beams_meas"].astype(np.float64)
@@ -149,8 +158,15 @@ def evaluate_split(pattern: Pattern, model, d: dict[str, np.ndarray], H: np.ndar
     return out, est
 
 
-PLOT_COLUMNS = {"reference": None, "libeamsnet": "model", "linear": "linear", "linear_trainval": "linear_trainval",
-                "mmse": "mmse", "ls4": "ls4", "imu_ablation": "imu_ablation"}  # plot name -> method (None: the reference speed)
+PLOT_COLUMNS = {
+    "reference": None,
+    "libeamsnet": "model",
+    "linear": "linear",
+    "linear_trainval": "linear_trainval",
+    "mmse": "mmse",
+    "ls4": "ls4",
+    "imu_ablation": "imu_ablation",
+}  # plot name -> method (None: the reference speed)
 
 
 def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
@@ -161,8 +177,9 @@ def _plot_csv(d: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> str:
         if method is not None and method not in est:  # not scored on this split (linear_trainval on train/val)
             continue
         values = speed(d["v"] if method is None else est[method])
-        lines += [f"{i},{float(d['time'][i]):.6f},{int(d['mission'][i])},{label},{values[i]:.6f}"
-                  for i in range(len(values))]
+        lines += [
+            f"{i},{float(d['time'][i]):.6f},{int(d['mission'][i])},{label},{values[i]:.6f}" for i in range(len(values))
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -185,14 +202,22 @@ def headline(result: dict, split: str = "test") -> dict:
     metrics.json, a plain output): the network's speed RMSE and VAF beside the references' RMSE."""
     r = result[split]
     out = {"rmse": r["model"]["rmse"], "vaf": r["model"]["vaf"]}
-    out.update({f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "linear_trainval", "imu_ablation") if m in r})
+    out.update(
+        {f"{m}_rmse": r[m]["rmse"] for m in ("ls4", "mmse", "linear", "linear_trainval", "imu_ablation") if m in r}
+    )
     out["imu_ablation_gap"] = r["imu_ablation_gap"]
     return numbers_only(out)
 
 
-def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg: SynthesizeConfig,
-             out: str | os.PathLike | EvalOutputs | None, eval_cfg: EvaluateConfig | None = None,
-             held_out_model=None) -> dict:
+def evaluate(
+    pattern: Pattern,
+    model,
+    windows_dir: str | os.PathLike,
+    synth_cfg: SynthesizeConfig,
+    out: str | os.PathLike | EvalOutputs | None,
+    eval_cfg: EvaluateConfig | None = None,
+    held_out_model=None,
+) -> dict:
     """Evaluate ``model`` (a LiBeamsNet of ``pattern``) on ``eval_cfg.splits`` of ``windows_dir``;
     ``held_out_model`` (load_model(held_out=True) of a refitted model): scores ``REFIT_SPLITS`` instead.
 
@@ -208,15 +233,24 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
     windows_dir = Path(windows_dir)
     train = load_windows(windows_dir / "train.npz", window, ("acc", "gyro", "v", "beams_meas"))
     data = {s: load_windows(windows_dir / f"{s}.npz", window) for s in eval_cfg.splits}
-    val = data["val"] if "val" in data else load_windows(windows_dir / "val.npz", window, ("acc", "gyro", "v", "beams_meas"))
+    val = (
+        data["val"]
+        if "val" in data
+        else load_windows(windows_dir / "val.npz", window, ("acc", "gyro", "v", "beams_meas"))
+    )
 
     H = beam_matrix(synth_cfg.tilt_deg)
     refs = References.fit(pattern, train, val, H, synth_cfg, eval_cfg.mmse_error_model)
     del train
 
-    result: dict = {"pattern": pattern.name, "available": list(pattern.available), "missing": list(pattern.missing),
-                    "plot_split": eval_cfg.plot_split, "mmse_error_model": eval_cfg.mmse_error_model,
-                    "refitted": held_out_model is not None}
+    result: dict = {
+        "pattern": pattern.name,
+        "available": list(pattern.available),
+        "missing": list(pattern.missing),
+        "plot_split": eval_cfg.plot_split,
+        "mmse_error_model": eval_cfg.mmse_error_model,
+        "refitted": held_out_model is not None,
+    }
     plot_est = None
     for s in eval_cfg.splits:
         net = held_out_model if held_out_model is not None and s in REFIT_SPLITS else model
@@ -232,12 +266,22 @@ def evaluate(pattern: Pattern, model, windows_dir: str | os.PathLike, synth_cfg:
         speed = lambda a: np.linalg.norm(np.asarray(a, np.float64), axis=1)
         shown = [m for m in METHODS if m in plot_est]
         per_method = {f"v_{m}": plot_est[m] for m in shown} | {f"speed_{m}": speed(plot_est[m]) for m in shown}
-        save_npz(paths.estimates, split=np.array(eval_cfg.plot_split), pattern=np.array(pattern.name),
-                 available=np.array(pattern.available, dtype=np.int64),
-                 missing=np.array(pattern.missing, dtype=np.int64),
-                 time=d["time"], mission=d["mission"], v_ref=d["v"].astype(np.float64), speed_ref=speed(d["v"]),
-                 missing_model=plot_est["missing_model"], missing_imu_ablation=plot_est["missing_imu_ablation"],
-                 beams_ref=d["beams_ref"], beams_meas=d["beams_meas"], **per_method)
+        save_npz(
+            paths.estimates,
+            split=np.array(eval_cfg.plot_split),
+            pattern=np.array(pattern.name),
+            available=np.array(pattern.available, dtype=np.int64),
+            missing=np.array(pattern.missing, dtype=np.int64),
+            time=d["time"],
+            mission=d["mission"],
+            v_ref=d["v"].astype(np.float64),
+            speed_ref=speed(d["v"]),
+            missing_model=plot_est["missing_model"],
+            missing_imu_ablation=plot_est["missing_imu_ablation"],
+            beams_ref=d["beams_ref"],
+            beams_meas=d["beams_meas"],
+            **per_method,
+        )
         write_text(paths.plot, _plot_csv(d, plot_est))
         write_json(paths.metrics, numbers_only(result))  # last: metrics.json present => the others are too
     return result

@@ -20,16 +20,19 @@ def lead_errors(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, c
         return []
     miss = get_pattern(pattern).missing_idx
     t, full = raw.dvl_time, np.isfinite(beams).all(axis=1)
-    leads = [np.flatnonzero((raw.dvl_mission == raw.dvl_mission[o[0]]) & full & (t >= t[o[0]] - seconds) & (t < t[o[0]]))
-             for o in outages]
+    leads = [
+        np.flatnonzero((raw.dvl_mission == raw.dvl_mission[o[0]]) & full & (t >= t[o[0]] - seconds) & (t < t[o[0]]))
+        for o in outages
+    ]
     idx = np.concatenate(leads)
     err = network_beams(raw, beams, idx, pattern, ctx) - beams[np.ix_(idx, miss)]  # one network call for all
     parts = np.split(err, np.cumsum([len(x) for x in leads])[:-1])
     return [e[np.isfinite(e).all(axis=1)] for e in parts]
 
 
-def debiased(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, pred: np.ndarray, ctx: Context,
-             seconds: float) -> np.ndarray:
+def debiased(
+    raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, pred: np.ndarray, ctx: Context, seconds: float
+) -> np.ndarray:
     """``pred`` (network_beams at the concatenated outage pings) minus, per outage, the network's mean
     error on the missing beams over the full pings of the ``seconds`` before it (lead_errors); an outage
     without such pings keeps its prediction."""
@@ -38,7 +41,7 @@ def debiased(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, pred
     out, start = pred.copy(), 0
     for o, err in zip(outages, lead_errors(raw, beams, outages, pattern, ctx, seconds)):
         if len(err):
-            out[start:start + len(o)] -= err.mean(axis=0)
+            out[start : start + len(o)] -= err.mean(axis=0)
         start += len(o)
     return out
 
@@ -55,7 +58,7 @@ def adapted(raw: RawSplit, beams: np.ndarray, outages: list, pattern: str, ctx: 
     start = 0
     for o, err in zip(outages, lead_errors(raw, beams, outages, pattern, ctx, seconds)):
         if len(err) >= MIN_LEAD_PINGS:
-            out[start:start + len(o)] = np.mean(err**2, axis=0) / ctx.pseudo_var[pattern]
+            out[start : start + len(o)] = np.mean(err**2, axis=0) / ctx.pseudo_var[pattern]
         start += len(o)
     return out
 
@@ -121,10 +124,15 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
     raw_pred = {p: network_beams(raw, beams, pings, p, ctx) for p in names}  # once per pattern, for every scale
     pred = {(p, b): debiased(raw, beams, outages, p, raw_pred[p], ctx, b) for p in names for b in debias}
     factor = {p: adapted(raw, beams, outages, p, ctx, ctx.adapt_s) for p in names}
-    keys = [(p, None, 0.0, np.inf) for p in names] + [(p, s, b, t) for p in names for s in cfg.hybrid_scales
-                                                      for b in debias for t in taus]
-    cells = [hybrid_scenario(beams, outages, p, pred[(p, b)], _pseudo_var(ctx, p, s, factor[p]),
-                             _bias_var(ctx, p, factor[p]), t) for p, s, b, t in keys]
+    keys = [(p, None, 0.0, np.inf) for p in names] + [
+        (p, s, b, t) for p in names for s in cfg.hybrid_scales for b in debias for t in taus
+    ]
+    cells = [
+        hybrid_scenario(
+            beams, outages, p, pred[(p, b)], _pseudo_var(ctx, p, s, factor[p]), _bias_var(ctx, p, factor[p]), t
+        )
+        for p, s, b, t in keys
+    ]
     v, _, _ = run_hybrid(raw, cells, ctx)
     truth = np.linalg.norm(split_arrays(raw)["v"][pings], axis=1)
     out: dict = {}
@@ -134,7 +142,7 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
         out.setdefault(p, {"rmse": {}, "_keys": {}})["rmse"][key] = float(np.sqrt(np.nanmean(err**2)))
         out[p]["_keys"][key] = (s, b, t)
     few = len(outages) < cfg.min_outages  # a choice on so few outages is noise: no pseudo-measurements
-    for p, r in out.items():
+    for r in out.values():
         s, b, t = r.pop("_keys")["None" if few else min(r["rmse"], key=r["rmse"].get)]
         r["scale"], r["debias_s"] = (None if s is None else float(s)), float(b)
         r["tau_s"] = float(t) if np.isfinite(t) else None
@@ -146,6 +154,15 @@ def calibrate_hybrid(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: C
 def hybrid_cells(beams, outages, ctx, learned: dict) -> tuple[list, list]:
     """[(pattern, duration)] and [(beams, beam_var)] of the hybrid scenarios: patterns with a network."""
     keys = [(p, d) for d, o in outages.items() for p in PATTERN_NAMES if o and p in ctx.hybrid_scale]
-    return keys, [hybrid_scenario(beams, outages[d], p, learned[d].pseudo[p],
-                                  _pseudo_var(ctx, p, ctx.hybrid_scale[p], learned[d].factor[p]),
-                                  _bias_var(ctx, p, learned[d].factor[p]), _tau(ctx, p)) for p, d in keys]
+    return keys, [
+        hybrid_scenario(
+            beams,
+            outages[d],
+            p,
+            learned[d].pseudo[p],
+            _pseudo_var(ctx, p, ctx.hybrid_scale[p], learned[d].factor[p]),
+            _bias_var(ctx, p, learned[d].factor[p]),
+            _tau(ctx, p),
+        )
+        for p, d in keys
+    ]

@@ -87,8 +87,9 @@ def ridge(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.nd
     return coef, ym - xm @ coef
 
 
-def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray, target: str = "beams_meas",
-                        alphas=ALPHAS) -> RidgeReference:
+def fit_ridge_reference(
+    pattern: Pattern, train: dict, val: dict, H: np.ndarray, target: str = "beams_meas", alphas=ALPHAS
+) -> RidgeReference:
     """Fit on ``train`` for every alpha; keep the one with the lowest validation speed RMSE after LS."""
     x = design(pattern, train)
     mu, sd = standardizer(x)
@@ -108,7 +109,9 @@ def fit_ridge_reference(pattern: Pattern, train: dict, val: dict, H: np.ndarray,
 def refit_ridge_reference(ref: RidgeReference, train: dict, val: dict, target: str = "beams_meas") -> RidgeReference:
     """``ref`` refitted on ``train`` and ``val`` together at its strength (standardised with their joint
     statistics): the like-for-like reference of a network trained with train.refit_skip."""
-    both = {k: np.concatenate([np.asarray(train[k]), np.asarray(val[k])]) for k in ("acc", "gyro", "beams_meas", target)}
+    both = {
+        k: np.concatenate([np.asarray(train[k]), np.asarray(val[k])]) for k in ("acc", "gyro", "beams_meas", target)
+    }
     x = design(ref.pattern, both, ref.n_sub)
     mu, sd = standardizer(x)
     coef, b = ridge((x - mu) / sd, np.asarray(both[target], np.float64)[:, ref.pattern.missing_idx], ref.alpha)

@@ -79,27 +79,53 @@ class OutageConfig:
     auto_hedge: bool = True
 
     def check(self) -> None:
-        require(len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s), "durations_s",
-                f"must be a non-empty list of durations > 0 s, got {self.durations_s}")
-        require(self.lead_s > 0 and self.gap_s >= 0, "lead_s", f"lead_s must be > 0 and gap_s >= 0, got "
-                                                              f"{self.lead_s}, {self.gap_s}")
-        require(set(self.splits) <= {"train", "val", "test"} and self.splits, "splits",
-                f"each must be train, val or test, got {self.splits}")
+        require(
+            len(self.durations_s) >= 1 and all(d > 0 for d in self.durations_s),
+            "durations_s",
+            f"must be a non-empty list of durations > 0 s, got {self.durations_s}",
+        )
+        require(
+            self.lead_s > 0 and self.gap_s >= 0,
+            "lead_s",
+            f"lead_s must be > 0 and gap_s >= 0, got {self.lead_s}, {self.gap_s}",
+        )
+        require(
+            set(self.splits) <= {"train", "val", "test"} and self.splits,
+            "splits",
+            f"each must be train, val or test, got {self.splits}",
+        )
         require(self.curve_step_s > 0, "curve_step_s", f"must be > 0 s, got {self.curve_step_s}")
         # the lead errors are measured on the full pings before an outage: beyond lead_s they would reach
         # the previous outage, whose beams the benchmark still holds
-        require(0 <= self.hybrid_debias_s <= self.lead_s, "hybrid_debias_s",
-                f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_debias_s}")
-        require(0 <= self.hybrid_adapt_s <= self.lead_s, "hybrid_adapt_s",
-                f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_adapt_s}")
-        require(all(x > 0 for x in self.hybrid_error_taus_s), "hybrid_error_taus_s",
-                f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
-                f"{self.hybrid_error_taus_s}")
-        require(0 < self.auto_alpha <= 1, "auto_alpha", f"must be a significance level in (0, 1], got {self.auto_alpha}")
-        require(isinstance(self.min_outages, int) and self.min_outages >= 2, "min_outages",
-                f"must be an integer >= 2 (a paired t-test needs two pairs), got {self.min_outages!r}")
-        require(all(x > 0 for x in self.hybrid_scales), "hybrid_scales",
-                f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}")
+        require(
+            0 <= self.hybrid_debias_s <= self.lead_s,
+            "hybrid_debias_s",
+            f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_debias_s}",
+        )
+        require(
+            0 <= self.hybrid_adapt_s <= self.lead_s,
+            "hybrid_adapt_s",
+            f"must be seconds in [0, lead_s = {self.lead_s}], got {self.hybrid_adapt_s}",
+        )
+        require(
+            all(x > 0 for x in self.hybrid_error_taus_s),
+            "hybrid_error_taus_s",
+            f"must be a list of correlation times > 0 s (may be empty: a constant error), got "
+            f"{self.hybrid_error_taus_s}",
+        )
+        require(
+            0 < self.auto_alpha <= 1, "auto_alpha", f"must be a significance level in (0, 1], got {self.auto_alpha}"
+        )
+        require(
+            isinstance(self.min_outages, int) and self.min_outages >= 2,
+            "min_outages",
+            f"must be an integer >= 2 (a paired t-test needs two pairs), got {self.min_outages!r}",
+        )
+        require(
+            all(x > 0 for x in self.hybrid_scales),
+            "hybrid_scales",
+            f"must be a list of variance scales > 0 (may be empty: no pseudo-measurements), got {self.hybrid_scales}",
+        )
 
 
 def place_outages(time: np.ndarray, mission: np.ndarray, duration: float, cfg: OutageConfig) -> list[np.ndarray]:
@@ -145,7 +171,7 @@ def hold_velocity(beams: np.ndarray, H: np.ndarray, outages: list[np.ndarray]) -
     rows = []
     for pings in outages:
         last = max(int(pings[0]) - 1, 0)
-        rows.append(np.repeat(least_squares(H, beams[last:last + 1]), len(pings), axis=0))
+        rows.append(np.repeat(least_squares(H, beams[last : last + 1]), len(pings), axis=0))
     return np.concatenate(rows)
 
 
@@ -186,8 +212,11 @@ def split_arrays(raw: RawSplit) -> dict:
     if raw.dvl_attitude is None:
         from ..errors import DataError
 
-        raise DataError("data/raw", "dvl_attitude", "the outage benchmark needs the attitude channel of the "
-                                                    "data source (the simulator and A-KIT provide one)")
+        raise DataError(
+            "data/raw",
+            "dvl_attitude",
+            "the outage benchmark needs the attitude channel of the data source (the simulator and A-KIT provide one)",
+        )
     return {"time": raw.dvl_time, "mission": raw.dvl_mission, "v": raw.dvl_v, "attitude": raw.dvl_attitude}
 
 
@@ -205,6 +234,9 @@ def headline(summary: dict) -> dict:
         out[est] = {}
         for pattern, cells in per_pattern.items():
             durations = sorted(cells, key=_seconds) if est == "ekf" else [max(cells, key=_seconds)]
-            out[est][pattern] = {f"{d}{'s' * math.isfinite(_seconds(d))}_rmse": cells[d]["rmse"] for d in durations
-                                 if cells[d].get("rmse") is not None}
+            out[est][pattern] = {
+                f"{d}{'s' * math.isfinite(_seconds(d))}_rmse": cells[d]["rmse"]
+                for d in durations
+                if cells[d].get("rmse") is not None
+            }
     return out

@@ -12,7 +12,9 @@ from ..data.rawdata import RawSplit
 from ..data.windowing import WindowConfig
 from ..models.inference import model_velocity, predict_missing
 from ..nav.ekf import run_filter
-from ..nav.segment import Learned as SegmentLearned, Segment, network_beams as segment_beams
+from ..nav.segment import Learned as SegmentLearned
+from ..nav.segment import Segment
+from ..nav.segment import network_beams as segment_beams
 from ..patterns import get_pattern
 
 
@@ -31,14 +33,20 @@ class Context:
     hybrid_debias: dict = field(default_factory=dict)  # pattern -> debias seconds (calibrate_hybrid); 0: off
     error_state: bool = False  # outage.hybrid_error_state: the regression's error also a state per outage
     hybrid_tau: dict = field(default_factory=dict)  # pattern -> that error's correlation time [s] (calibrate_hybrid;
-                                                    # inf or absent: a constant)
+    # inf or absent: a constant)
     adapt_s: float = 0.0  # outage.hybrid_adapt_s: variances scaled per outage by the network's recent MSE (adapted)
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig) of train_history
     geometry: object = None  # models.history.Geometry (the history networks' dead reckoning)
 
 
-def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray | None = None,
-            bias_var: np.ndarray | None = None, bias_tau: np.ndarray | None = None):
+def run_ekf(
+    raw: RawSplit,
+    beams: np.ndarray,
+    ctx: Context,
+    beam_var: np.ndarray | None = None,
+    bias_var: np.ndarray | None = None,
+    bias_tau: np.ndarray | None = None,
+):
     """(v (S, N, 3), 1-sigma (S, N, 3), NIS (S, N, 4)) of the scenarios' beams (S, N, 4) (``beam_var``: the
     variances of the pseudo-measurements among them, NaN elsewhere; ``bias_var`` / ``bias_tau``: the prior
     variances and correlation times of their errors), mission by mission."""
@@ -47,10 +55,16 @@ def run_ekf(raw: RawSplit, beams: np.ndarray, ctx: Context, beam_var: np.ndarray
     var = np.full(beams.shape, np.nan) if beam_var is None else beam_var
     for m in raw.missions():
         dvl_sel = np.flatnonzero(raw.dvl_mission == m)
-        res = run_filter(*raw.mission_imu(m), raw.dvl_time[dvl_sel], beams[:, dvl_sel],
-                         raw.dvl_attitude[dvl_sel], ctx.filter_cfg, beam_var=var[:, dvl_sel],
-                         bias_var=None if bias_var is None else bias_var[:, dvl_sel],
-                         bias_tau=None if bias_tau is None else bias_tau[:, dvl_sel])
+        res = run_filter(
+            *raw.mission_imu(m),
+            raw.dvl_time[dvl_sel],
+            beams[:, dvl_sel],
+            raw.dvl_attitude[dvl_sel],
+            ctx.filter_cfg,
+            beam_var=var[:, dvl_sel],
+            bias_var=None if bias_var is None else bias_var[:, dvl_sel],
+            bias_tau=None if bias_tau is None else bias_tau[:, dvl_sel],
+        )
         v[:, dvl_sel], std[:, dvl_sel], nis[:, dvl_sel] = res.v_dvl, res.v_dvl_std, res.nis
     return v, std, nis
 

@@ -12,12 +12,24 @@ from ..models.inference import model_velocity
 from ..patterns import PATTERN_NAMES, get_pattern
 from ..physics.beams import least_squares
 from .hybrid import adapted, debiased, hybrid_cells, run_hybrid
-from .outage import (NO_OUTAGE, OUTAGE_PATTERNS, TOTAL_LOSS, OutageConfig, cell_metrics, curve, hold_velocity, masked,
-                     place_outages, split_arrays)
+from .outage import (
+    NO_OUTAGE,
+    OUTAGE_PATTERNS,
+    TOTAL_LOSS,
+    OutageConfig,
+    cell_metrics,
+    curve,
+    hold_velocity,
+    masked,
+    place_outages,
+    split_arrays,
+)
 from .outage_context import Context, network_beams, network_velocity, run_ekf
 
 
-def dead_reckoned(raw, beams, outages, lead_s: float, ctx, histories: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def dead_reckoned(
+    raw, beams, outages, lead_s: float, ctx, histories: dict | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams, seconds since the fix) at the outage pings, the fix being the ping before
     each outage: the history networks' inputs, the same for every pattern (``histories``: see features;
     one dict per placement of ``outages``, whose pings it treats as without beams)."""
@@ -57,27 +69,40 @@ class Learned:
 def learned_inputs(raw, beams, outages, ctx, histories: dict | None = None) -> Learned:
     pings = np.concatenate(outages)
     leads = {cfg.lead_s for _, cfg in ctx.history.values()}
-    previous = {p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items()
-                if cfg.memoryless}  # the available beams there are measured (the fix, or the outage's own)
+    previous = {
+        p: network_beams(raw, beams, pings - 1, p, ctx) for p, (_, cfg) in ctx.history.items() if cfg.memoryless
+    }  # the available beams there are measured (the fix, or the outage's own)
     regressed = {p: network_beams(raw, beams, pings, p, ctx) for p in ctx.models}
     pseudo = {p: debiased(raw, beams, outages, p, r, ctx, ctx.hybrid_debias.get(p, 0.0)) for p, r in regressed.items()}
     factor = {p: adapted(raw, beams, outages, p, ctx, ctx.adapt_s) for p in regressed if p in ctx.hybrid_scale}
-    return Learned(regressed, {lead: dead_reckoned(raw, beams, outages, lead, ctx, histories) for lead in leads}, previous,
-                   pseudo, factor)
+    return Learned(
+        regressed,
+        {lead: dead_reckoned(raw, beams, outages, lead, ctx, histories) for lead in leads},
+        previous,
+        pseudo,
+        factor,
+    )
 
 
 def estimates(beams, outages, v_ekf, v_ins, pattern, ctx, learned: Learned) -> dict[str, np.ndarray]:
     pings = np.concatenate(outages)
     meas = beams[pings]
-    est = {"ekf": v_ekf[pings], "ins": v_ins[pings], "hold": hold_velocity(beams, ctx.H, outages),
-           "ls4": least_squares(ctx.H, meas)}
+    est = {
+        "ekf": v_ekf[pings],
+        "ins": v_ins[pings],
+        "hold": hold_velocity(beams, ctx.H, outages),
+        "ls4": least_squares(ctx.H, meas),
+    }
     if pattern in PATTERN_NAMES:
         est["mmse"] = ctx.mmse[pattern].predict(meas)
         pred = learned.regressed.get(pattern)
-        est["libeamsnet"] = np.full((len(pings), 3), np.nan) if pred is None else network_velocity(ctx.H, pattern, meas, pred)
+        est["libeamsnet"] = (
+            np.full((len(pings), 3), np.nan) if pred is None else network_velocity(ctx.H, pattern, meas, pred)
+        )
     if pattern in ctx.history:
-        est["history"] = history_velocity(meas, pattern, ctx, learned.reckoned[ctx.history[pattern][1].lead_s],
-                                          learned.previous.get(pattern))
+        est["history"] = history_velocity(
+            meas, pattern, ctx, learned.reckoned[ctx.history[pattern][1].lead_s], learned.previous.get(pattern)
+        )
     return est
 
 
@@ -93,8 +118,9 @@ class SplitResult:
 def _scenarios(raw, beams, cfg) -> tuple[list, dict]:
     """[(pattern, duration, beams)] (first: all beams present) and {duration: outages}."""
     outages = {d: place_outages(raw.dvl_time, raw.dvl_mission, d, cfg) for d in cfg.durations_s}
-    cells = [(None, None, beams)] + [(p, d, masked(beams, outages[d], p)) for d in cfg.durations_s
-                                     for p in OUTAGE_PATTERNS if outages[d]]
+    cells = [(None, None, beams)] + [
+        (p, d, masked(beams, outages[d], p)) for d in cfg.durations_s for p in OUTAGE_PATTERNS if outages[d]
+    ]
     return cells, outages
 
 
@@ -133,13 +159,17 @@ def run_split(raw: RawSplit, beams: np.ndarray, cfg: OutageConfig, ctx: Context,
         if rule is not None:
             est["auto"] = auto_velocity(rule, p, since, est)
         for name, ve in est.items():
-            summary.setdefault(name, {}).setdefault(p, {})[str(int(d) if float(d).is_integer() else d)] = \
-                cell_metrics(truth, ve, att, ctx.mounting, t, groups)
+            summary.setdefault(name, {}).setdefault(p, {})[str(int(d) if float(d).is_integer() else d)] = cell_metrics(
+                truth, ve, att, ctx.mounting, t, groups
+            )
         if d == longest:
             speed_err = {k: np.linalg.norm(ve, axis=1) - np.linalg.norm(truth, axis=1) for k, ve in est.items()}
-            curves[p] = {k: curve(e[np.isfinite(e)], since[np.isfinite(e)], cfg.curve_step_s) for k, e in speed_err.items()}
-            evidence[p] = per_outage({k: e for k, e in speed_err.items() if k in CANDIDATES}, since, groups,
-                                     cfg.durations_s)
+            curves[p] = {
+                k: curve(e[np.isfinite(e)], since[np.isfinite(e)], cfg.curve_step_s) for k, e in speed_err.items()
+            }
+            evidence[p] = per_outage(
+                {k: e for k, e in speed_err.items() if k in CANDIDATES}, since, groups, cfg.durations_s
+            )
     full = {"ekf": v[index[(None, None)]], "ls4": least_squares(ctx.H, beams)}
     if rule is not None:
         full["auto"] = full["ls4" if rule.method_at("missing-none", 0.0) == "ls" else "ekf"]

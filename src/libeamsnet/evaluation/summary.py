@@ -79,7 +79,9 @@ def load_metrics(paths) -> list[dict]:
     for p in find_metrics(paths):
         m = read_metrics(p)
         if m["pattern"] not in PATTERN_NAMES:  # metrics/eval/<pattern>/metrics.json
-            raise DataError(p, "pattern", f"the folder {p.parent.name!r} is not a pattern (expected one of {PATTERN_NAMES})")
+            raise DataError(
+                p, "pattern", f"the folder {p.parent.name!r} is not a pattern (expected one of {PATTERN_NAMES})"
+            )
         if "test" not in m or not isinstance(m["test"], dict):
             raise DataError(p, "test", "missing: the summary needs the test split")
         for split in ("val", "test"):
@@ -109,8 +111,15 @@ def summary_rows(metrics: list[dict], splits=("val", "test")) -> list[dict]:
                 r = m.get(split, {}).get(key)
                 if r is None:
                     continue
-                rows.append({"pattern": m["pattern"], "method": label, "split": split, "n": r.get("n"),
-                             **{c: r.get(c) for c in METRIC_COLUMNS}})
+                rows.append(
+                    {
+                        "pattern": m["pattern"],
+                        "method": label,
+                        "split": split,
+                        "n": r.get("n"),
+                        **{c: r.get(c) for c in METRIC_COLUMNS},
+                    }
+                )
     return rows
 
 
@@ -120,8 +129,16 @@ def bar_rows(metrics: list[dict]) -> list[dict]:
         for key, (_, short) in METHOD_LABELS.items():
             r = m["test"].get(key)
             if r is not None:
-                rows.append({"variant": f"{m['pattern']}/{short}", "pattern": m["pattern"], "method": short,
-                             "test_vaf": r.get("vaf"), "test_rmse_pct": r.get("rmse_pct"), "test_rmse": r["rmse"]})
+                rows.append(
+                    {
+                        "variant": f"{m['pattern']}/{short}",
+                        "pattern": m["pattern"],
+                        "method": short,
+                        "test_vaf": r.get("vaf"),
+                        "test_rmse_pct": r.get("rmse_pct"),
+                        "test_rmse": r["rmse"],
+                    }
+                )
     return rows
 
 
@@ -144,9 +161,12 @@ def to_csv(rows: list[dict], digits: int = 6) -> str:
 
 def to_markdown(metrics: list[dict], split: str = "test") -> str:
     digits = (4, 2, 4, 2, 3, 2)
-    lines = [f"Speed metrics, {split} split (against the reference DVL speed)", "",
-             "| Pattern | Method | " + " | ".join(MD_HEADERS) + " |",
-             "|---|---|" + "---:|" * len(MD_HEADERS)]
+    lines = [
+        f"Speed metrics, {split} split (against the reference DVL speed)",
+        "",
+        "| Pattern | Method | " + " | ".join(MD_HEADERS) + " |",
+        "|---|---|" + "---:|" * len(MD_HEADERS),
+    ]
     for r in summary_rows(metrics, (split,)):
         cells = [_fmt(r[c], dg) for c, dg in zip(METRIC_COLUMNS, digits)]
         lines.append(f"| {r['pattern']} | {r['method']} | " + " | ".join(cells) + " |")
@@ -184,8 +204,11 @@ def write_summary(metrics_paths, out_prefix: str | os.PathLike, png: bool = True
     metrics = load_metrics(metrics_paths)
     prefix = Path(out_prefix)
     stem = prefix.name
-    paths = {"csv": prefix.with_name(stem + ".csv"), "md": prefix.with_name(stem + ".md"),
-             "bars": prefix.with_name(stem + "_bars.csv")}
+    paths = {
+        "csv": prefix.with_name(stem + ".csv"),
+        "md": prefix.with_name(stem + ".md"),
+        "bars": prefix.with_name(stem + "_bars.csv"),
+    }
     bars = bar_rows(metrics)
     write_text(paths["csv"], to_csv(summary_rows(metrics)))
     write_text(paths["md"], to_markdown(metrics, "test"))

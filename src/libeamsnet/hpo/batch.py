@@ -70,8 +70,9 @@ def run_stacked(runner, study, trials: list, samples: list) -> None:
         key = f"trial-{trial.number}"
         members.append({"key": key, "pattern": runner.pattern.name, "lr": tc.lr, "weight_decay": tc.weight_decay})
         if runner.tracking is not None:
-            runs[key] = runner.tracking.start_trial(trial.number, runner.pattern.name, sample, m_cfg, tc,
-                                                    runner.worker.label)
+            runs[key] = runner.tracking.start_trial(
+                trial.number, runner.pattern.name, sample, m_cfg, tc, runner.worker.label
+            )
             trial.set_user_attr("mlflow_run_id", runs[key])
     out = Path(tempfile.mkdtemp(prefix="trials-", dir=runner.trial_dir))
     callbacks = []
@@ -81,9 +82,15 @@ def run_stacked(runner, study, trials: list, samples: list) -> None:
         callbacks.append(epoch_logger(runner.tracking.tracker, runs))
     told: set[int] = set()
     try:
-        results = train_patterns([], m_cfg, t_cfg, runner.windows_dir,
-                                 TrainOutputs({m["key"]: out / m["key"] for m in members}, out),
-                                 callbacks=callbacks, members=members)
+        results = train_patterns(
+            [],
+            m_cfg,
+            t_cfg,
+            runner.windows_dir,
+            TrainOutputs({m["key"]: out / m["key"] for m in members}, out),
+            callbacks=callbacks,
+            members=members,
+        )
         for trial, m in zip(trials, members):
             res, key = results[m["key"]], m["key"]
             outcome = {"state": "FAIL", "result": res, "final": {}, "error": None}
@@ -92,8 +99,9 @@ def run_stacked(runner, study, trials: list, samples: list) -> None:
                 study.tell(trial, state=TrialState.FAIL)
             else:
                 try:  # one network's undefined score fails its trial only, as a trial run alone
-                    outcome["final"] = val_speed_metrics(load_model(out / key / "model.ckpt", runner.pattern.name),
-                                                         runner.val)
+                    outcome["final"] = val_speed_metrics(
+                        load_model(out / key / "model.ckpt", runner.pattern.name), runner.val
+                    )
                     value = objective_value(outcome["final"], runner.cfg.objective)
                 except TrialFailed as e:
                     outcome["error"] = str(e)
@@ -109,8 +117,10 @@ def run_stacked(runner, study, trials: list, samples: list) -> None:
         for trial, m in zip(trials, members):
             if trial.number not in told:
                 study.tell(trial, state=TrialState.FAIL)
-                runner._end(runs.get(m["key"]), {"state": "FAIL", "result": {}, "final": {},
-                                                 "error": f"{type(e).__name__}: {e}"})
+                runner._end(
+                    runs.get(m["key"]),
+                    {"state": "FAIL", "result": {}, "final": {}, "error": f"{type(e).__name__}: {e}"},
+                )
         raise
     finally:
         shutil.rmtree(out, ignore_errors=True)
@@ -160,7 +170,7 @@ def _run_batch(study, runner, trials: list) -> None:
     for idx in groups.values():
         if len(idx) == 1:
             i = idx[0]
-            _tell(study, trials[i], lambda: runner.run(trials[i], samples[i]))
+            _tell(study, trials[i], lambda: runner.run(trials[i], samples[i]))  # noqa: B023 (called at once)
         else:
             run_stacked(runner, study, [trials[i] for i in idx], [samples[i] for i in idx])
 

@@ -31,10 +31,16 @@ class FloatRange:
     log: bool = False
 
     def check(self) -> None:
-        require(not (math.isnan(self.low) or math.isnan(self.high)), "low/high",
-                "both are required, e.g. {low: 0.0001, high: 0.01, log: true}")
-        require(math.isfinite(self.low) and math.isfinite(self.high), "low/high",
-                f"must be finite numbers, got [{self.low}, {self.high}]")
+        require(
+            not (math.isnan(self.low) or math.isnan(self.high)),
+            "low/high",
+            "both are required, e.g. {low: 0.0001, high: 0.01, log: true}",
+        )
+        require(
+            math.isfinite(self.low) and math.isfinite(self.high),
+            "low/high",
+            f"must be finite numbers, got [{self.low}, {self.high}]",
+        )
         require(self.low <= self.high, "low/high", f"empty range: low {self.low} > high {self.high}")
         require(not self.log or self.low > 0, "low", f"must be > 0 for a log-scale range, got {self.low}")
 
@@ -54,7 +60,9 @@ class SearchSpace:
     # the default recipe's knobs (docs/training.md); null: as params.yaml / the recipe
     normalize: list[bool] | None = field(default_factory=lambda: [True, False])  # model.normalize (paper: false)
     stats: list[bool] | None = field(default_factory=lambda: [True, False])  # model.stats: per-window IMU statistics
-    skip: list[bool] | None = field(default_factory=lambda: [True, False])  # model.skip (false: train.skip_init default)
+    skip: list[bool] | None = field(
+        default_factory=lambda: [True, False]
+    )  # model.skip (false: train.skip_init default)
     pool: list[int] | None = field(default_factory=lambda: [1, 5, 10])  # model.pool
     scheduler: list[str] | None = field(default_factory=lambda: ["none", "cosine"])  # train.scheduler
     norm: list[str] | None = field(default_factory=lambda: ["none", "layer"])  # model.norm (LayerNorm)
@@ -77,10 +85,24 @@ class SearchSpace:
         if self.weight_decay is not None:
             require(self.weight_decay.low >= 0, "weight_decay.low", f"must be >= 0, got {self.weight_decay.low}")
         if self.dropout is not None:
-            require(0.0 <= self.dropout.low and self.dropout.high < 1.0, "dropout",
-                    f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]")
-        for name in ("batch_size", "conv_filters", "optimizer", "normalize", "stats", "skip", "pool", "scheduler", "norm",
-                     "stats_clip", "stats_log"):
+            require(
+                0.0 <= self.dropout.low and self.dropout.high < 1.0,
+                "dropout",
+                f"must lie in [0, 1), got [{self.dropout.low}, {self.dropout.high}]",
+            )
+        for name in (
+            "batch_size",
+            "conv_filters",
+            "optimizer",
+            "normalize",
+            "stats",
+            "skip",
+            "pool",
+            "scheduler",
+            "norm",
+            "stats_clip",
+            "stats_log",
+        ):
             choices = getattr(self, name)
             if choices is not None:
                 require(len(choices) >= 1, name, "empty list of choices (use null to keep the params.yaml value)")
@@ -90,8 +112,11 @@ class SearchSpace:
             if choices is not None:
                 require(all(c >= 1 for c in choices), name, f"every choice must be >= 1, got {choices}")
         if self.stats_clip is not None:
-            require(all(0.0 <= c < 0.5 for c in self.stats_clip), "stats_clip",
-                    f"every choice must be a quantile in [0, 0.5), got {self.stats_clip}")
+            require(
+                all(0.0 <= c < 0.5 for c in self.stats_clip),
+                "stats_clip",
+                f"every choice must be a quantile in [0, 0.5), got {self.stats_clip}",
+            )
         for name, known in (("optimizer", OPTIMIZERS), ("norm", NORMS)):
             bad = [c for c in getattr(self, name) or [] if c not in known]
             require(not bad, name, f"unknown {name} {bad[0]!r} (known: {list(known)})" if bad else "")
@@ -142,28 +167,47 @@ class OptunaConfig:
             require(p in PATTERN_NAMES, "patterns", f"unknown pattern {p!r} (known: {list(PATTERN_NAMES)})")
         require(len(set(self.patterns)) == len(self.patterns), "patterns", f"has duplicates: {self.patterns}")
         require(self.trials >= 0, "trials", f"must be >= 0, got {self.trials}")
-        require(self.batch_trials >= 1, "batch_trials", f"must be >= 1 (1: one trial at a time), got {self.batch_trials}")
-        require(math.isfinite(self.timeout_s) and self.timeout_s >= 0, "timeout_s", f"must be >= 0, got {self.timeout_s}")
+        require(
+            self.batch_trials >= 1, "batch_trials", f"must be >= 1 (1: one trial at a time), got {self.batch_trials}"
+        )
+        require(
+            math.isfinite(self.timeout_s) and self.timeout_s >= 0, "timeout_s", f"must be >= 0, got {self.timeout_s}"
+        )
         require(self.trials > 0 or self.timeout_s > 0, "trials", "trials: 0 (unbounded) needs a timeout_s > 0")
         require(self.epochs >= 1, "epochs", f"must be >= 1, got {self.epochs}")
         require(self.objective in OBJECTIVES, "objective", f"must be one of {list(OBJECTIVES)}, got {self.objective!r}")
         require(bool(self.study_name.strip()), "study_name", "must not be empty")
-        require(len(self.patterns) == 1 or "{pattern}" in self.study_name, "study_name",
-                f"must contain {{pattern}} when several patterns are tuned (one study each), got {self.study_name!r}")
+        require(
+            len(self.patterns) == 1 or "{pattern}" in self.study_name,
+            "study_name",
+            f"must contain {{pattern}} when several patterns are tuned (one study each), got {self.study_name!r}",
+        )
         require(self.tpe_startup_trials >= 0, "tpe_startup_trials", f"must be >= 0, got {self.tpe_startup_trials}")
         require(self.pruner in PRUNERS, "pruner", f"must be one of {list(PRUNERS)}, got {self.pruner!r}")
         for name in ("n_startup_trials", "n_warmup_steps"):
             require(getattr(self, name) >= 0, name, f"must be >= 0, got {getattr(self, name)}")
         require(self.interval_steps >= 1, "interval_steps", f"must be >= 1, got {self.interval_steps}")
-        require(self.hyperband_min_resource >= 1, "hyperband_min_resource",
-                f"must be >= 1, got {self.hyperband_min_resource}")
-        require(self.hyperband_min_resource <= self.epochs, "hyperband_min_resource",
-                f"must be <= epochs ({self.epochs}), got {self.hyperband_min_resource}")
-        require(self.hyperband_reduction_factor >= 2, "hyperband_reduction_factor",
-                f"must be >= 2, got {self.hyperband_reduction_factor}")
+        require(
+            self.hyperband_min_resource >= 1,
+            "hyperband_min_resource",
+            f"must be >= 1, got {self.hyperband_min_resource}",
+        )
+        require(
+            self.hyperband_min_resource <= self.epochs,
+            "hyperband_min_resource",
+            f"must be <= epochs ({self.epochs}), got {self.hyperband_min_resource}",
+        )
+        require(
+            self.hyperband_reduction_factor >= 2,
+            "hyperband_reduction_factor",
+            f"must be >= 2, got {self.hyperband_reduction_factor}",
+        )
         require(self.heartbeat_s >= 1, "heartbeat_s", f"must be >= 1, got {self.heartbeat_s}")
-        require("{pattern}" in self.best_params_out or len(self.patterns) == 1, "best_params_out",
-                "must contain {pattern} when several patterns are tuned")
+        require(
+            "{pattern}" in self.best_params_out or len(self.patterns) == 1,
+            "best_params_out",
+            "must contain {pattern} when several patterns are tuned",
+        )
         try:
             self.space.check()
         except ConfigError as e:
@@ -178,11 +222,16 @@ def _check_storage_syntax(storage: str) -> None:
     s = storage.strip()
     if not s:
         return
-    require(scheme(s) in ("journal", "sqlite", "postgresql", "mysql"), "storage",
-            f"must be empty (the journal file optuna/journal.log), journal:PATH, sqlite:///PATH, "
-            f"postgresql://... or mysql://..., got {redact(s)!r}")
+    require(
+        scheme(s) in ("journal", "sqlite", "postgresql", "mysql"),
+        "storage",
+        f"must be empty (the journal file optuna/journal.log), journal:PATH, sqlite:///PATH, "
+        f"postgresql://... or mysql://..., got {redact(s)!r}",
+    )
     if scheme(s) == "journal":
-        require(bool(s.split(":", 1)[1].strip()), "storage", "journal: needs a file path, e.g. journal:optuna/journal.log")
+        require(
+            bool(s.split(":", 1)[1].strip()), "storage", "journal: needs a file path, e.g. journal:optuna/journal.log"
+        )
 
 
 def load_config(params: str | Path | dict = "params.yaml", overrides: list[str] | None = None) -> OptunaConfig:

@@ -47,7 +47,7 @@ class ValData:
     H: Any
 
     @classmethod
-    def load(cls, windows_dir: str | os.PathLike, pattern: Pattern, window: int, tilt_deg: float) -> "ValData":
+    def load(cls, windows_dir: str | os.PathLike, pattern: Pattern, window: int, tilt_deg: float) -> ValData:
         d = load_windows(Path(windows_dir) / "val.npz", window, ("acc", "gyro", "v", "beams_meas"))
         return cls(pattern, d["acc"], d["gyro"], d["v"], d["beams_meas"], beam_matrix(tilt_deg))
 
@@ -92,8 +92,14 @@ def val_metric_callback(val: ValData, objective: str, log_epoch=None):
                     pl_module.log(name, float(v), on_step=False, on_epoch=True)
             self.history.append({"epoch": trainer.current_epoch + 1, objective: value})
             if log_epoch is not None:
-                log_epoch({k: float(m[k.removeprefix("val_")]) for k in OBJECTIVES if m.get(k.removeprefix("val_")) is not None},
-                          trainer.current_epoch + 1)
+                log_epoch(
+                    {
+                        k: float(m[k.removeprefix("val_")])
+                        for k in OBJECTIVES
+                        if m.get(k.removeprefix("val_")) is not None
+                    },
+                    trainer.current_epoch + 1,
+                )
 
     return ValSpeedMetric()
 
@@ -120,8 +126,16 @@ class TrialRunner:
     def configs(self, sample: dict):
         """(model_cfg, train_cfg) of a trial's sample (the trials' fixed settings applied)."""
         # refit_skip off: a trial is judged on the validation split, which the refit would fit
-        return apply_sample(sample, self.model_cfg, self.train_cfg, epochs=self.cfg.epochs, progress_bar=False,
-                            resume=False, compile_optimizer=self.cfg.compile_optimizer, refit_skip=False)
+        return apply_sample(
+            sample,
+            self.model_cfg,
+            self.train_cfg,
+            epochs=self.cfg.epochs,
+            progress_bar=False,
+            resume=False,
+            compile_optimizer=self.cfg.compile_optimizer,
+            refit_skip=False,
+        )
 
     def run(self, trial, sample: dict) -> float:
         """Train and score one trial alone (with pruning)."""

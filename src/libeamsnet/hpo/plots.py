@@ -20,10 +20,15 @@ def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path
     done = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
     written: list[Path] = []
     evaluator = lambda: optuna.importance.FanovaImportanceEvaluator(seed=0)
-    specs = [("optimization_history", True, lambda v: v.plot_optimization_history(study, target_name=target_name)),
-             ("param_importances", len(done) >= 2,
-              lambda v: v.plot_param_importances(study, evaluator=evaluator(), target_name=target_name)),
-             ("intermediate_values", True, lambda v: v.plot_intermediate_values(study))]
+    specs = [
+        ("optimization_history", True, lambda v: v.plot_optimization_history(study, target_name=target_name)),
+        (
+            "param_importances",
+            len(done) >= 2,
+            lambda v: v.plot_param_importances(study, evaluator=evaluator(), target_name=target_name),
+        ),
+        ("intermediate_values", True, lambda v: v.plot_intermediate_values(study)),
+    ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ExperimentalWarning of the matplotlib backend, empty-plot notes
         import matplotlib
@@ -44,7 +49,7 @@ def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path
             fig = (ax.flat[0] if hasattr(ax, "flat") else ax).figure
             fig.set_size_inches(9, 5)
             fig.tight_layout()
-            path = _save_atomic(out / f"{name}.png", lambda p: fig.savefig(p, dpi=100, format="png"))
+            path = _save_atomic(out / f"{name}.png", lambda p: fig.savefig(p, dpi=100, format="png"))  # noqa: B023
             plt.close(fig)
             written.append(path)
         try:
@@ -55,7 +60,7 @@ def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path
         from optuna import visualization as vp
 
         parts = []
-        for name, ok, make in specs:
+        for _name, ok, make in specs:
             if not ok:
                 continue
             try:
@@ -64,8 +69,10 @@ def save_plots(study, out_dir: str | os.PathLike, target_name: str) -> list[Path
                 continue
             parts.append(fig.to_html(full_html=False, include_plotlyjs=not parts))
         if parts:
-            html = (f"<!doctype html><html><head><meta charset='utf-8'><title>{study.study_name}</title></head>"
-                    f"<body><h1>Optuna study {study.study_name}</h1>" + "\n".join(parts) + "</body></html>")
+            html = (
+                f"<!doctype html><html><head><meta charset='utf-8'><title>{study.study_name}</title></head>"
+                f"<body><h1>Optuna study {study.study_name}</h1>" + "\n".join(parts) + "</body></html>"
+            )
             written.append(_save_atomic(out / "study.html", lambda p: Path(p).write_text(html)))
     return written
 

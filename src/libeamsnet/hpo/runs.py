@@ -23,8 +23,9 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from ..config import flatten
 from ..mlops.runs import PARENT_TAG, TAG_ROLE, Tracker
@@ -50,16 +51,31 @@ class StudyTracking:
         return self.tracker.uri
 
     @classmethod
-    def open(cls, tracking_cfg, experiment: str, study_name: str, storage_display: str, pattern: str,
-             direction: str, objective: str, config_flat: dict[str, Any]) -> "StudyTracking":
+    def open(
+        cls,
+        tracking_cfg,
+        experiment: str,
+        study_name: str,
+        storage_display: str,
+        pattern: str,
+        direction: str,
+        objective: str,
+        config_flat: dict[str, Any],
+    ) -> StudyTracking:
         """Check the store (fast failure naming the URI), then find or create the study's parent run."""
         from dataclasses import replace
 
         tracker = Tracker.open(replace(tracking_cfg, experiment=experiment))
         key = study_key(storage_display, study_name)
-        tags = {TAG_ROLE: "study", TAG_STUDY_KEY: key, "optuna.study_name": study_name,
-                "optuna.storage": storage_display, "pattern": pattern, "optuna.direction": direction,
-                "optuna.objective": objective}
+        tags = {
+            TAG_ROLE: "study",
+            TAG_STUDY_KEY: key,
+            "optuna.study_name": study_name,
+            "optuna.storage": storage_display,
+            "pattern": pattern,
+            "optuna.direction": direction,
+            "optuna.objective": objective,
+        }
         c = tracker.client
         flt = f"tags.`{TAG_STUDY_KEY}` = '{key}' and tags.`{TAG_ROLE}` = 'study'"
         run_id = tracker.find_or_create_run(flt, tags, f"study-{study_name}")
@@ -77,15 +93,22 @@ class StudyTracking:
         existing = existing or {}
         params = [Param(str(k)[:250], str(v)[:6000]) for k, v in values.items() if str(k)[:250] not in existing]
         for i in range(0, len(params), 100):
-            self.tracker.write(self.tracker.client.log_batch, run_id, params=params[i:i + 100])
+            self.tracker.write(self.tracker.client.log_batch, run_id, params=params[i : i + 100])
 
-    def start_trial(self, number: int, pattern: str, sample: dict[str, Any], model_cfg, train_cfg,
-                    worker: str) -> str:
-        tags = {PARENT_TAG: self.parent_id, TAG_ROLE: "trial", "pattern": pattern, "optuna.study_name": self.study_name,
-                "optuna.trial_number": str(number), "optuna.worker": worker, TAG_STATE: "RUNNING"}
+    def start_trial(self, number: int, pattern: str, sample: dict[str, Any], model_cfg, train_cfg, worker: str) -> str:
+        tags = {
+            PARENT_TAG: self.parent_id,
+            TAG_ROLE: "trial",
+            "pattern": pattern,
+            "optuna.study_name": self.study_name,
+            "optuna.trial_number": str(number),
+            "optuna.worker": worker,
+            TAG_STATE: "RUNNING",
+        }
         c = self.tracker.client
-        run = self.tracker.write(c.create_run, self.tracker.experiment_id, tags=tags,
-                                 run_name=f"{self.study_name}-trial-{number}")
+        run = self.tracker.write(
+            c.create_run, self.tracker.experiment_id, tags=tags, run_name=f"{self.study_name}-trial-{number}"
+        )
         params = {**sample, **flatten({"model": model_cfg, "train": train_cfg}), "optuna.trial_number": number}
         self.log_params(run.info.run_id, params)
         return run.info.run_id
@@ -95,15 +118,21 @@ class StudyTracking:
         a function logging extra per-epoch metrics]: both into the trial's run with step = epoch."""
         from ..mlops.publish import epoch_logger
 
-        return [epoch_logger(self.tracker, {pattern: run_id}),
-                lambda metrics, epoch: self.tracker.log_metrics(run_id, metrics, step=epoch)]
+        return [
+            epoch_logger(self.tracker, {pattern: run_id}),
+            lambda metrics, epoch: self.tracker.log_metrics(run_id, metrics, step=epoch),
+        ]
 
-    def end_trial(self, run_id: str | None, state: str, metrics: dict[str, Any] | None = None,
-                  error: str | None = None) -> None:
+    def end_trial(
+        self, run_id: str | None, state: str, metrics: dict[str, Any] | None = None, error: str | None = None
+    ) -> None:
         if not run_id:
             return
-        nums = {k: float(v) for k, v in (metrics or {}).items()
-                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
+        nums = {
+            k: float(v)
+            for k, v in (metrics or {}).items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+        }
         if nums:
             self.tracker.log_metrics(run_id, nums)
         c = self.tracker.client
@@ -123,8 +152,13 @@ class StudyTracking:
         self.end_trial(run_id, "FAIL", error=reason)
         return True
 
-    def finish(self, metrics: dict[str, Any], artifacts: Iterable[tuple[str | os.PathLike, str]],
-               study_still_running: bool, best_trial: int | None) -> None:
+    def finish(
+        self,
+        metrics: dict[str, Any],
+        artifacts: Iterable[tuple[str | os.PathLike, str]],
+        study_still_running: bool,
+        best_trial: int | None,
+    ) -> None:
         """Summary metrics and artifacts on the parent; FINISHED unless other workers still run trials."""
         self.end_metrics = {k: v for k, v in metrics.items() if v is not None}
         nums = {k: float(v) for k, v in self.end_metrics.items() if isinstance(v, (int, float)) and math.isfinite(v)}

@@ -25,19 +25,32 @@ def suggest(trial, space: SearchSpace) -> dict[str, Any]:
     Optuna parameter names are the dotted keys too (``model.hidden.0`` for the first hidden layer),
     so the study's plots and the dashboard name params.yaml keys."""
     out: dict[str, Any] = {}
-    for key, r in (("train.lr", space.lr), ("train.weight_decay", space.weight_decay), ("model.dropout", space.dropout)):
+    for key, r in (
+        ("train.lr", space.lr),
+        ("train.weight_decay", space.weight_decay),
+        ("model.dropout", space.dropout),
+    ):
         if r is not None:
             out[key] = float(trial.suggest_float(key, r.low, r.high, log=r.log))
-    for key, choices in (("train.batch_size", space.batch_size), ("model.conv_filters", space.conv_filters),
-                         ("train.optimizer", space.optimizer), ("model.normalize", space.normalize),
-                         ("model.stats", space.stats), ("model.skip", space.skip), ("model.pool", space.pool),
-                         ("train.scheduler", space.scheduler), ("model.norm", space.norm),
-                         ("model.stats_clip", space.stats_clip), ("model.stats_log", space.stats_log)):
+    for key, choices in (
+        ("train.batch_size", space.batch_size),
+        ("model.conv_filters", space.conv_filters),
+        ("train.optimizer", space.optimizer),
+        ("model.normalize", space.normalize),
+        ("model.stats", space.stats),
+        ("model.skip", space.skip),
+        ("model.pool", space.pool),
+        ("train.scheduler", space.scheduler),
+        ("model.norm", space.norm),
+        ("model.stats_clip", space.stats_clip),
+        ("model.stats_log", space.stats_log),
+    ):
         if choices is not None:
             out[key] = trial.suggest_categorical(key, list(choices))
     if space.hidden is not None:
-        out["model.hidden"] = [int(trial.suggest_categorical(f"model.hidden.{i}", list(c)))
-                               for i, c in enumerate(space.hidden)]
+        out["model.hidden"] = [
+            int(trial.suggest_categorical(f"model.hidden.{i}", list(c))) for i, c in enumerate(space.hidden)
+        ]
     return consistent(out)
 
 

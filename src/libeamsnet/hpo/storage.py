@@ -66,7 +66,7 @@ class Worker:
     start: int | None = None
 
     @classmethod
-    def current(cls) -> "Worker":
+    def current(cls) -> Worker:
         return cls(socket.gethostname(), os.getpid(), _boot_id(), _start_ticks(os.getpid()))
 
     @property
@@ -76,7 +76,7 @@ class Worker:
     def as_attr(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def is_dead_local(self, me: "Worker") -> bool:
+    def is_dead_local(self, me: Worker) -> bool:
         """True only when this worker ran on ``me``'s machine (same host and boot) and its process is gone."""
         if self.host != me.host or not self.boot or self.boot != me.boot:
             return False
@@ -124,9 +124,11 @@ def check_storage(storage: str, root: str | os.PathLike, timeout_s: float = 5.0)
 
     problem = database_unreachable(where, timeout_s)
     if problem:
-        raise HPOError(f"optuna storage {redact(where)} is not reachable ({problem}); "
-                       "start the database or pass another --storage (empty: the journal file "
-                       f"{DEFAULT_JOURNAL})")
+        raise HPOError(
+            f"optuna storage {redact(where)} is not reachable ({problem}); "
+            "start the database or pass another --storage (empty: the journal file "
+            f"{DEFAULT_JOURNAL})"
+        )
     return redact(where)
 
 
@@ -147,15 +149,20 @@ def open_storage(storage: str, root: str | os.PathLike, heartbeat_s: int = 30, o
         try:
             with warnings.catch_warnings():  # heartbeat_interval is "experimental" since Optuna 2.9
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                return optuna.storages.RDBStorage(where, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_s,
-                                                  grace_period=2 * heartbeat_s,
-                                                  heartbeat_stale_trial_callback=on_stale)
+                return optuna.storages.RDBStorage(
+                    where,
+                    engine_kwargs=engine_kwargs,
+                    heartbeat_interval=heartbeat_s,
+                    grace_period=2 * heartbeat_s,
+                    heartbeat_stale_trial_callback=on_stale,
+                )
         except Exception as e:  # noqa: BLE001 - workers starting at once on an empty database race to
             import sqlalchemy.exc  # create Optuna's tables; the loser finds them on the next try
 
             if attempt == 4 or not isinstance(e, sqlalchemy.exc.SQLAlchemyError):
-                raise HPOError(f"optuna storage {redact(where)}: {type(e).__name__}: "
-                               f"{(str(e).splitlines() or [''])[0][:300]}") from e
+                raise HPOError(
+                    f"optuna storage {redact(where)}: {type(e).__name__}: {(str(e).splitlines() or [''])[0][:300]}"
+                ) from e
             time.sleep(0.5 + attempt)
 
 
@@ -174,7 +181,8 @@ def make_sampler(cfg: OptunaConfig):
             if s is None:
                 seed = (self.seed * 1_000_003 + trial.number) % (2**32)
                 s = self._by_trial[trial.number] = optuna.samplers.TPESampler(
-                    seed=seed, n_startup_trials=self.n_startup_trials, constant_liar=True)
+                    seed=seed, n_startup_trials=self.n_startup_trials, constant_liar=True
+                )
             return s
 
         def infer_relative_search_space(self, study, trial):
@@ -204,13 +212,16 @@ def make_pruner(cfg: OptunaConfig):
     import optuna
 
     if cfg.pruner == "median":
-        return optuna.pruners.MedianPruner(n_startup_trials=cfg.n_startup_trials, n_warmup_steps=cfg.n_warmup_steps,
-                                           interval_steps=cfg.interval_steps)
+        return optuna.pruners.MedianPruner(
+            n_startup_trials=cfg.n_startup_trials, n_warmup_steps=cfg.n_warmup_steps, interval_steps=cfg.interval_steps
+        )
     if cfg.pruner == "hyperband":
-        return optuna.pruners.HyperbandPruner(min_resource=cfg.hyperband_min_resource, max_resource=cfg.epochs,
-                                              reduction_factor=cfg.hyperband_reduction_factor)
+        return optuna.pruners.HyperbandPruner(
+            min_resource=cfg.hyperband_min_resource,
+            max_resource=cfg.epochs,
+            reduction_factor=cfg.hyperband_reduction_factor,
+        )
     return optuna.pruners.NopPruner()
-
 
 
 def fail_dead_local_trials(study, me: Worker, tracking=None) -> list[int]:

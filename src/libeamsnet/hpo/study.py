@@ -27,11 +27,19 @@ from ..config import flatten
 from ..data.windows import load_windows
 from ..models.config import ModelConfig, TrainConfig
 from ..patterns import Pattern, get_pattern
+from ..uris import redact
 from .config import OptunaConfig, SearchSpace
 from .objective import TrialRunner, ValData
 from .space import apply_sample, sample_from_params, write_best_params
-from ..uris import redact
-from .storage import HPOError, TrialFailed, Worker, check_storage, fail_dead_local_trials, make_pruner, make_sampler, open_storage
+from .storage import (
+    HPOError,
+    TrialFailed,
+    check_storage,
+    fail_dead_local_trials,
+    make_pruner,
+    make_sampler,
+    open_storage,
+)
 
 
 @dataclass
@@ -73,9 +81,11 @@ class StudyResult:
 
     def summary(self) -> str:
         best = "none" if self.best_value is None else f"{self.best_value:.4f} (trial {self.best_trial})"
-        return (f"{self.study_name}: {len(self.trials_this_run)} trials this run, {self.n_trials} in the study "
-                f"({self.n_complete} complete, {self.n_pruned} pruned, {self.n_fail} failed); "
-                f"best {self.objective} {best}; {self.wall_time_s:.1f} s")
+        return (
+            f"{self.study_name}: {len(self.trials_this_run)} trials this run, {self.n_trials} in the study "
+            f"({self.n_complete} complete, {self.n_pruned} pruned, {self.n_fail} failed); "
+            f"best {self.objective} {best}; {self.wall_time_s:.1f} s"
+        )
 
 
 def _counts(study) -> dict[str, int]:
@@ -83,8 +93,13 @@ def _counts(study) -> dict[str, int]:
 
     trials = study.get_trials(deepcopy=False)
     n = lambda s: sum(t.state == s for t in trials)
-    return {"n_trials": len(trials), "n_complete": n(TrialState.COMPLETE), "n_pruned": n(TrialState.PRUNED),
-            "n_fail": n(TrialState.FAIL), "n_running": n(TrialState.RUNNING)}
+    return {
+        "n_trials": len(trials),
+        "n_complete": n(TrialState.COMPLETE),
+        "n_pruned": n(TrialState.PRUNED),
+        "n_fail": n(TrialState.FAIL),
+        "n_running": n(TrialState.RUNNING),
+    }
 
 
 def reconcile_runs(study, tracking) -> None:
@@ -109,9 +124,14 @@ def _open_study(pattern: Pattern, cfg: OptunaConfig, storage_display: str, root:
             tracking.mark_failed_if_running(trial.user_attrs["mlflow_run_id"], "no heartbeat from its worker")
 
     storage = open_storage(cfg.storage, root, cfg.heartbeat_s, on_stale)
-    study = optuna.create_study(storage=storage, study_name=name, direction=cfg.direction,
-                                sampler=sampler or make_sampler(cfg), pruner=pruner or make_pruner(cfg),
-                                load_if_exists=True)
+    study = optuna.create_study(
+        storage=storage,
+        study_name=name,
+        direction=cfg.direction,
+        sampler=sampler or make_sampler(cfg),
+        pruner=pruner or make_pruner(cfg),
+        load_if_exists=True,
+    )
     # the search space too: Optuna refuses another distribution under a parameter's name only inside a trial
     # (a traceback, a failed trial), and a study's sampler assumes one space
     space = json.dumps(dataclasses.asdict(cfg.space), sort_keys=True)
@@ -120,14 +140,19 @@ def _open_study(pattern: Pattern, cfg: OptunaConfig, storage_display: str, root:
         if old is None:
             study.set_user_attr(key, value)
         elif old != value and key == "space":
-            raise HPOError(f"study {name!r} in {storage_display} was created with another search space (optuna.space: "
-                           f"{old}); use another --study-name for this one")
+            raise HPOError(
+                f"study {name!r} in {storage_display} was created with another search space (optuna.space: "
+                f"{old}); use another --study-name for this one"
+            )
         elif old != value:
-            raise HPOError(f"study {name!r} in {storage_display} is for {key} {old!r}, not {value!r}; "
-                           "use another --study-name")
+            raise HPOError(
+                f"study {name!r} in {storage_display} is for {key} {old!r}, not {value!r}; use another --study-name"
+            )
     if study.direction.name.lower() != cfg.direction:
-        raise HPOError(f"study {name!r} in {storage_display} was created to {study.direction.name.lower()}; "
-                       f"objective {cfg.objective} must {cfg.direction}: use another --study-name")
+        raise HPOError(
+            f"study {name!r} in {storage_display} was created to {study.direction.name.lower()}; "
+            f"objective {cfg.objective} must {cfg.direction}: use another --study-name"
+        )
     return study
 
 
@@ -137,8 +162,16 @@ def _open_tracking(pattern: Pattern, cfg: OptunaConfig, tracking_cfg, storage_di
     from .runs import StudyTracking
 
     experiment = cfg.experiment or f"{tracking_cfg.experiment}-optuna"
-    return StudyTracking.open(tracking_cfg, experiment, cfg.study_for(pattern.name), storage_display, pattern.name,
-                              cfg.direction, cfg.objective, _shown_params(cfg))
+    return StudyTracking.open(
+        tracking_cfg,
+        experiment,
+        cfg.study_for(pattern.name),
+        storage_display,
+        pattern.name,
+        cfg.direction,
+        cfg.objective,
+        _shown_params(cfg),
+    )
 
 
 def _shown_params(cfg: OptunaConfig) -> dict:
@@ -146,7 +179,9 @@ def _shown_params(cfg: OptunaConfig) -> dict:
     return {k: redact(v) if isinstance(v, str) else v for k, v in flatten({"optuna": cfg}).items()}
 
 
-def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, sampler=None, pruner=None) -> StudyResult:
+def run_study(
+    pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, sampler=None, pruner=None
+) -> StudyResult:
     """Run (or continue) the study of ``pattern``; returns a StudyResult. Everything that can be
     wrong with the inputs (config, storage, tracking store, validation data) fails before trial 1.
     ``sampler`` / ``pruner``: Optuna objects instead of the configured ones (tests, experiments)."""
@@ -158,8 +193,15 @@ def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, s
     storage_display = check_storage(cfg.storage, root)
     val = ValData.load(setup.windows_dir, pattern, setup.model_cfg.window, setup.tilt_deg)
     _check_training_inputs(setup.windows_dir, setup.model_cfg, cfg.space)
-    runner = TrialRunner(pattern, cfg, setup.model_cfg, setup.train_cfg, Path(setup.windows_dir), val,
-                         trial_dir=Path(setup.trial_dir) if setup.trial_dir is not None else None)
+    runner = TrialRunner(
+        pattern,
+        cfg,
+        setup.model_cfg,
+        setup.train_cfg,
+        Path(setup.windows_dir),
+        val,
+        trial_dir=Path(setup.trial_dir) if setup.trial_dir is not None else None,
+    )
     runner.tracking = tracking = _open_tracking(pattern, cfg, setup.tracking_cfg, storage_display)
     try:
         study = _open_study(pattern, cfg, storage_display, root, tracking, sampler, pruner)
@@ -178,14 +220,28 @@ def run_study(pattern: Pattern | str, cfg: OptunaConfig, setup: StudySetup, *, s
 
             optimize_batched(study, runner, cfg.trials, cfg.timeout_s, cfg.batch_trials)
         else:
-            study.optimize(runner, n_trials=cfg.trials or None, timeout=cfg.timeout_s or None, catch=(TrialFailed,),
-                           gc_after_trial=True)
+            study.optimize(
+                runner,
+                n_trials=cfg.trials or None,
+                timeout=cfg.timeout_s or None,
+                catch=(TrialFailed,),
+                gc_after_trial=True,
+            )
     except KeyboardInterrupt:
         if tracking is not None:
             tracking.kill()
         raise
-    res = StudyResult(pattern.name, study.study_name, storage_display, cfg.objective, cfg.direction, runner.ran,
-                      reaped=reaped, parent_run_id=tracking.parent_id if tracking else None, **_counts(study))
+    res = StudyResult(
+        pattern.name,
+        study.study_name,
+        storage_display,
+        cfg.objective,
+        cfg.direction,
+        runner.ran,
+        reaped=reaped,
+        parent_run_id=tracking.parent_id if tracking else None,
+        **_counts(study),
+    )
     _finish(study, cfg, res, root, tracking)
     res.wall_time_s = round(time.perf_counter() - t0, 3)
     return res
@@ -204,11 +260,13 @@ def _finish(study, cfg: OptunaConfig, res: StudyResult, root: Path, tracking) ->
         res.best_trial, res.best_value = best.number, float(best.value)
         res.best_params = sample_from_params(best.params)
         out_path = _resolve(cfg.best_params_out.replace("{pattern}", res.pattern).replace("{study}", name), root)
-        header = [f"best trial {best.number} of Optuna study {name} ({res.storage})",
-                  f"{cfg.objective} = {best.value:.6g} on the validation split, trained {cfg.epochs} epochs at most "
-                  f"({res.n_complete} complete / {res.n_trials} trials)",
-                  "retrain through the pipeline (train.epochs stays as in params.yaml):",
-                  f"  eval \"dvc exp run $(libeamsnet tune --apply {out_path})\""]
+        header = [
+            f"best trial {best.number} of Optuna study {name} ({res.storage})",
+            f"{cfg.objective} = {best.value:.6g} on the validation split, trained {cfg.epochs} epochs at most "
+            f"({res.n_complete} complete / {res.n_trials} trials)",
+            "retrain through the pipeline (train.epochs stays as in params.yaml):",
+            f'  eval "dvc exp run $(libeamsnet tune --apply {out_path})"',
+        ]
         res.best_params_path = str(write_best_params(out_path, res.best_params, header))
         artifacts.append((out_path, "best_params"))
     if cfg.plots and res.n_trials:
@@ -216,9 +274,18 @@ def _finish(study, cfg: OptunaConfig, res: StudyResult, root: Path, tracking) ->
         res.plots = [str(p) for p in save_plots(study, plots_dir, cfg.objective)]
         artifacts += [(p, "plots") for p in res.plots]
     if tracking is not None:
-        tracking.finish({f"best_{cfg.objective}": res.best_value, "n_trials": res.n_trials,
-                         "n_complete": res.n_complete, "n_pruned": res.n_pruned, "n_fail": res.n_fail},
-                        artifacts, study_still_running=_counts(study)["n_running"] > 0, best_trial=res.best_trial)
+        tracking.finish(
+            {
+                f"best_{cfg.objective}": res.best_value,
+                "n_trials": res.n_trials,
+                "n_complete": res.n_complete,
+                "n_pruned": res.n_pruned,
+                "n_fail": res.n_fail,
+            },
+            artifacts,
+            study_still_running=_counts(study)["n_running"] > 0,
+            best_trial=res.best_trial,
+        )
 
 
 def _repo_root() -> Path:

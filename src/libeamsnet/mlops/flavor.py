@@ -75,8 +75,11 @@ def flat_input(acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray) -> np
     acc, gyro, beams = (np.asarray(a, dtype=np.float32) for a in (acc, gyro, beams_avail))
     n = len(beams)
     if acc.ndim != 3 or acc.shape[:2] != (n, 3) or gyro.shape != acc.shape or beams.ndim != 2:
-        raise DataError("<input>", "shape", f"expected acc, gyro (N, 3, W) and beams (N, k), got "
-                                            f"{acc.shape}, {gyro.shape}, {beams.shape}")
+        raise DataError(
+            "<input>",
+            "shape",
+            f"expected acc, gyro (N, 3, W) and beams (N, k), got {acc.shape}, {gyro.shape}, {beams.shape}",
+        )
     return np.concatenate([acc.reshape(n, -1), gyro.reshape(n, -1), beams], axis=1)
 
 
@@ -129,8 +132,8 @@ class LiBeamsNetServing(nn.Module):
         w, b = self.window, x.shape[0]
         x = x.to(self.ls_matrix.dtype)
         acc = x[:, : 3 * w].reshape(b, 3, w)
-        gyro = x[:, 3 * w: 6 * w].reshape(b, 3, w)
-        beams = x[:, 6 * w:]
+        gyro = x[:, 3 * w : 6 * w].reshape(b, 3, w)
+        beams = x[:, 6 * w :]
         missing = self.model(acc, gyro, beams)
         full = torch.cat([beams, missing], dim=1).index_select(1, self.beam_order)
         return torch.cat([missing, full @ self.ls_matrix], dim=1)
@@ -148,7 +151,7 @@ class LiBeamsNetServing(nn.Module):
             "tilt_deg": self.tilt_deg,
             "window": self.window,
             "input_layout": f"acc_{{x,y,z}}_{{0..{self.window - 1}}}, gyro_{{x,y,z}}_{{0..{self.window - 1}}}, "
-                            + ", ".join(f"beam_{b}" for b in self.pattern.available),
+            + ", ".join(f"beam_{b}" for b in self.pattern.available),
             "output_columns": self.output_columns,
             "model_config": dataclasses.asdict(self.model.cfg),
             # > 0: trained with window.gravity: remove; the acc columns must then be the specific force minus
@@ -194,26 +197,42 @@ def default_requirements() -> list[str]:
 
 
 # -------------------------------------------------------------------- the flavor (save / load)
-def save_model(path, mlflow_model=None, *, serving: LiBeamsNetServing, signature=None, input_example=None,
-               pip_requirements=None, metadata: dict | None = None, **_ignored) -> None:
+def save_model(
+    path,
+    mlflow_model=None,
+    *,
+    serving: LiBeamsNetServing,
+    signature=None,
+    input_example=None,
+    pip_requirements=None,
+    metadata: dict | None = None,
+    **_ignored,
+) -> None:
     """Write the MLflow model folder (both flavors). Used through ``log_model`` (``Model.log``)."""
     import mlflow.pytorch
     from mlflow import pyfunc
     from mlflow.models import Model
 
     serving = serving.eval()
-    meta = {**serving.metadata(), **((mlflow_model.metadata or {}) if mlflow_model is not None else {}),
-            **(metadata or {})}
+    meta = {
+        **serving.metadata(),
+        **((mlflow_model.metadata or {}) if mlflow_model is not None else {}),
+        **(metadata or {}),
+    }
     # pickle on purpose (see the module docstring); MLflow's warning about it is silenced here only
     pt_log = logging.getLogger("mlflow.pytorch")
     level = pt_log.level
     pt_log.setLevel(logging.ERROR)
     try:
         mlflow.pytorch.save_model(
-            serving, path, mlflow_model=mlflow_model, serialization_format="pickle",
+            serving,
+            path,
+            mlflow_model=mlflow_model,
+            serialization_format="pickle",
             signature=signature if signature is not None else make_signature(serving),
             input_example=input_example if input_example is not None else make_input_example(serving),
-            pip_requirements=pip_requirements or default_requirements(), metadata=meta,
+            pip_requirements=pip_requirements or default_requirements(),
+            metadata=meta,
         )
     finally:
         pt_log.setLevel(level)
@@ -223,8 +242,9 @@ def save_model(path, mlflow_model=None, *, serving: LiBeamsNetServing, signature
     (data / SPEC_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     model = mlflow_model if mlflow_model is not None else Model.load(path / "MLmodel")
     # Replace the pytorch flavor's pickle-based pyfunc with ours (named columns, no pickle).
-    pyfunc.add_to_model(model, loader_module=__name__, data=DATA_DIR, conda_env="conda.yaml",
-                        python_env="python_env.yaml")
+    pyfunc.add_to_model(
+        model, loader_module=__name__, data=DATA_DIR, conda_env="conda.yaml", python_env="python_env.yaml"
+    )
     model.save(path / "MLmodel")
 
 
@@ -232,7 +252,9 @@ def build_from_dir(data_path: str | Path) -> LiBeamsNetServing:
     data_path = Path(data_path)
     spec_path = data_path / SPEC_FILE
     if not spec_path.is_file():
-        raise DataError(spec_path, "file", "missing: not a libeamsnet MLflow model (log it with libeamsnet.serving.log_model)")
+        raise DataError(
+            spec_path, "file", "missing: not a libeamsnet MLflow model (log it with libeamsnet.serving.log_model)"
+        )
     spec = json.loads(spec_path.read_text())
     cfg = ModelConfig(**spec["model_config"])
     model = LiBeamsNet(cfg, get_pattern(spec["pattern"]))
@@ -260,10 +282,13 @@ class LiBeamsNetPyfunc:
                 have = set(names)
                 missing = [c for c in cols if c not in have]
                 if missing:
-                    raise DataError("<input>", "columns",
-                                    f"missing {len(missing)} of the {len(cols)} input columns of "
-                                    f"{self.serving.pattern.name} (first: {missing[:4]}); expected "
-                                    f"{self.serving.metadata()['input_layout']}")
+                    raise DataError(
+                        "<input>",
+                        "columns",
+                        f"missing {len(missing)} of the {len(cols)} input columns of "
+                        f"{self.serving.pattern.name} (first: {missing[:4]}); expected "
+                        f"{self.serving.metadata()['input_layout']}",
+                    )
                 data = data[cols]
             x = data.to_numpy(dtype=np.float32)
         else:
@@ -271,7 +296,9 @@ class LiBeamsNetPyfunc:
         if x.ndim == 1:
             x = x[None, :]
         if x.ndim != 2 or x.shape[1] != len(cols):
-            raise DataError("<input>", "shape", f"expected (N, {len(cols)}) for {self.serving.pattern.name}, got {x.shape}")
+            raise DataError(
+                "<input>", "shape", f"expected (N, {len(cols)}) for {self.serving.pattern.name}, got {x.shape}"
+            )
         if not (x.flags.writeable and x.flags.c_contiguous):
             x = np.array(x, dtype=np.float32, order="C")
         return x
@@ -299,10 +326,25 @@ def load_serving(model_uri: str) -> LiBeamsNetServing:
     return build_from_dir(Path(local) / DATA_DIR)
 
 
-def log_model(serving: LiBeamsNetServing, *, run_id: str, name: str = "model", metadata: dict | None = None,
-              tags: dict | None = None, pip_requirements: list[str] | None = None):
+def log_model(
+    serving: LiBeamsNetServing,
+    *,
+    run_id: str,
+    name: str = "model",
+    metadata: dict | None = None,
+    tags: dict | None = None,
+    pip_requirements: list[str] | None = None,
+):
     """Log ``serving`` into run ``run_id`` (the global tracking URI must be the run's). -> ModelInfo."""
     from mlflow.models import Model
 
-    return Model.log(artifact_path=None, name=name, flavor=sys.modules[__name__], run_id=run_id,
-                     metadata=metadata, tags=tags, serving=serving.eval(), pip_requirements=pip_requirements)
+    return Model.log(
+        artifact_path=None,
+        name=name,
+        flavor=sys.modules[__name__],
+        run_id=run_id,
+        metadata=metadata,
+        tags=tags,
+        serving=serving.eval(),
+        pip_requirements=pip_requirements,
+    )

@@ -13,8 +13,13 @@ from ..uris import redact
 from .side_runs import side_runs
 
 
-def log_history(fits: dict, model_dir: str | os.PathLike, params_path: str | os.PathLike = "params.yaml",
-                overrides: list[str] | None = None, data_dir: str | os.PathLike = "data/beams") -> str | None:
+def log_history(
+    fits: dict,
+    model_dir: str | os.PathLike,
+    params_path: str | os.PathLike = "params.yaml",
+    overrides: list[str] | None = None,
+    data_dir: str | os.PathLike = "data/beams",
+) -> str | None:
     """``fits`` = {pattern: fit_history's info}; returns the parent run id (None when tracking is off)."""
     from mlflow.entities import Metric
 
@@ -26,14 +31,25 @@ def log_history(fits: dict, model_dir: str | os.PathLike, params_path: str | os.
         t = side.tracker
         for pattern, info in fits.items():
             run = side.child(f"history {pattern}", "history-model", pattern, flat)
-            curve = [Metric(k, float(row[k]), 0, int(row["epoch"])) for row in info["curve"]
-                     for k in ("train_loss", "val_loss") if k in row]
+            curve = [
+                Metric(k, float(row[k]), 0, int(row["epoch"]))
+                for row in info["curve"]
+                for k in ("train_loss", "val_loss")
+                if k in row
+            ]
             for i in range(0, len(curve), 1000):  # MLflow's batch limit
-                t.write(t.client.log_batch, run, metrics=curve[i:i + 1000])
-            t.log_metrics(run, {f"best_{k}" if k == "val_loss" else k: float(v) for k, v in info.items()
-                                if isinstance(v, (int, float))})
+                t.write(t.client.log_batch, run, metrics=curve[i : i + 1000])
+            t.log_metrics(
+                run,
+                {
+                    f"best_{k}" if k == "val_loss" else k: float(v)
+                    for k, v in info.items()
+                    if isinstance(v, (int, float))
+                },
+            )
             t.log_artifacts(run, [Path(model_dir) / f"{pattern}.pt"], "model")
             t.finish_run(run)
-    print(f"mlflow: history run {side.parent} with {len(fits)} child runs in {redact(t.uri)}, "
-          f"experiment {t.experiment}")
+    print(
+        f"mlflow: history run {side.parent} with {len(fits)} child runs in {redact(t.uri)}, experiment {t.experiment}"
+    )
     return side.parent

@@ -12,8 +12,8 @@ registered and promoted here, scored on the test outages (segment_registry.py).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from ..config import flatten, read_params
 from ..uris import redact
@@ -24,13 +24,24 @@ TAG_ESTIMATOR = "estimator"
 
 def cell_metrics(by_duration: dict) -> dict[str, float]:
     """{duration: {rmse, vaf, drift_m, n}} -> flat numeric metrics (undefined values left out)."""
-    return {f"{d}{'' if d == 'all' else 's'}_{k}": float(v) for d, cell in by_duration.items()
-            for k, v in cell.items() if isinstance(v, (int, float)) and v == v}
+    return {
+        f"{d}{'' if d == 'all' else 's'}_{k}": float(v)
+        for d, cell in by_duration.items()
+        for k, v in cell.items()
+        if isinstance(v, (int, float)) and v == v
+    }
 
 
-def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLike],
-               params_path: str | os.PathLike = "params.yaml", overrides: list[str] | None = None,
-               windows_dir: str | os.PathLike = "data/windows", ctx=None, guard=None) -> str | None:
+def log_outage(
+    summary: dict,
+    health: dict,
+    artifacts: Iterable[str | os.PathLike],
+    params_path: str | os.PathLike = "params.yaml",
+    overrides: list[str] | None = None,
+    windows_dir: str | os.PathLike = "data/windows",
+    ctx=None,
+    guard=None,
+) -> str | None:
     """Log the test summary ``{estimator: {pattern: {duration: metrics}}}``; with ``ctx`` (the stage's
     evaluation.outage_context.Context) also register and promote its segment models (segment_registry.py)
     with ``guard`` (registry.PromoteConfig). Returns the parent run id (None when tracking is off)."""
@@ -56,6 +67,8 @@ def log_outage(summary: dict, health: dict, artifacts: Iterable[str | os.PathLik
 
             source = str((params.get("download") or {}).get("source", "simulated"))
             register_and_promote(side, ctx, summary, source, guard, flat)
-    print(f"mlflow: outage run {side.parent} with {n} child runs (estimator x pattern) in {redact(t.uri)}, "
-          f"experiment {t.experiment}")
+    print(
+        f"mlflow: outage run {side.parent} with {n} child runs (estimator x pattern) in {redact(t.uri)}, "
+        f"experiment {t.experiment}"
+    )
     return side.parent

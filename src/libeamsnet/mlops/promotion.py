@@ -8,9 +8,10 @@ import tempfile
 from pathlib import Path
 
 from ..io import write_json
-from . import registry
-from .runs import RUN_FILE, RunRecord, Tracker
 from ..uris import redact
+from . import registry
+from .promotion_table import format_table
+from .runs import RUN_FILE, RunRecord, Tracker
 from .store import TrackingConfig, TrackingError, resolve_uri, with_retry
 
 
@@ -33,9 +34,11 @@ def promotion_store(cfg: TrackingConfig, records: list[RunRecord], models_dir: P
     uri = resolve_uri(cfg)
     logged = sorted({r.tracking_uri for r in records if r.tracking_uri} - {uri})
     if logged:
-        raise TrackingError(f"{models_dir}: the models' run records were logged into {redact(logged[0])}, but the "
-                            f"configured store is {redact(uri)}: promote in the store they were evaluated in (set "
-                            "MLFLOW_TRACKING_URI or tracking.uri to it), or retrain into this one (dvc repro -f train)")
+        raise TrackingError(
+            f"{models_dir}: the models' run records were logged into {redact(logged[0])}, but the "
+            f"configured store is {redact(uri)}: promote in the store they were evaluated in (set "
+            "MLFLOW_TRACKING_URI or tracking.uri to it), or retrain into this one (dvc repro -f train)"
+        )
     return uri
 
 
@@ -60,8 +63,14 @@ def close_parents(tracker: Tracker, records: list[RunRecord], table: str, summar
     return finished
 
 
-def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, models_dir: Path,
-                  split: str = "test", guard: registry.PromoteConfig | None = None) -> dict:
+def promote_stage(
+    cfg: TrackingConfig,
+    patterns: list[str],
+    data_source: str,
+    models_dir: Path,
+    split: str = "test",
+    guard: registry.PromoteConfig | None = None,
+) -> dict:
     """Promote, print the table, close the parents; -> the summary written to metrics/promotion.json."""
     summary = {"enabled": cfg.enabled, "data_source": data_source, "split": split, "patterns": {}}
     if not cfg.enabled:
@@ -77,7 +86,7 @@ def promote_stage(cfg: TrackingConfig, patterns: list[str], data_source: str, mo
             with contextlib.suppress(Exception):
                 tracker.finish_run(pid, "FAILED", only_if_running=True)
         raise
-    table = registry.format_table(rows)
+    table = format_table(rows)
     print(f"promote: data source {data_source!r}, split {split}\n{table}")
     for r in rows:
         d = r.as_dict()

@@ -18,19 +18,26 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from ..config import flatten, read_params
 from ..errors import DataError
+from ..uris import redact, sqlite_path
 from . import flavor, registry
 from .runs import RUN_FILE, TAG_DATA_HASH, TAG_DATA_SOURCE, TAG_KEY, RunRecord, Tracker, data_hash, pipeline_tags
-from ..uris import redact, sqlite_path
 from .store import TrackingConfig, TrackingError, load_config, resolve_uri, store_lock, with_retry
 
-METHOD_PREFIX = {"model": "", "ls4": "ls4_", "mmse": "mmse_", "imu_ablation": "imu_ablation_", "linear": "linear_",
-                 "linear_trainval": "linear_trainval_"}
+METHOD_PREFIX = {
+    "model": "",
+    "ls4": "ls4_",
+    "mmse": "mmse_",
+    "imu_ablation": "imu_ablation_",
+    "linear": "linear_",
+    "linear_trainval": "linear_trainval_",
+}
 SCALARS = ("imu_ablation_gap", "linear_alpha")  # per split, beside the method blocks
 PER_EPOCH = ("train_loss", "val_loss", "epoch")  # logged every epoch by Lightning's MLFlowLogger
 
@@ -80,37 +87,50 @@ def register_model(tracker: Tracker, run_id: str, model, src: ModelSource, score
     tracker.write(registry.ensure_registered_model, tracker.client, name, src.pattern)
     sv = flavor.serving_from_model(model, src.tilt_deg)
     with store_lock(tracker.uri), tracker.active_run(run_id):
-        info = with_retry(flavor.log_model, sv, run_id=run_id,
-                          metadata={"data_source": src.data_source, "run_id": run_id})
-        mv = registry.register_version(run_id, info.model_uri, src.pattern, scores, src.data_source, src.split,
-                                       client=tracker.client)
+        info = with_retry(
+            flavor.log_model, sv, run_id=run_id, metadata={"data_source": src.data_source, "run_id": run_id}
+        )
+        mv = registry.register_version(
+            run_id, info.model_uri, src.pattern, scores, src.data_source, src.split, client=tracker.client
+        )
     return mv.version, info.model_uri
 
 
 def version_description(src: ModelSource, block: dict) -> str:
     """A registered version's description: its test speed metrics beside the references'."""
     rows = []
-    for key, label in (("model", "LiBeamsNet"), ("linear", "linear (ridge)"),
-                       ("linear_trainval", "linear (ridge, train + val)"), ("mmse", "MMSE"),
-                       ("imu_ablation", "IMU ablation"), ("ls4", "LS, 4 beams (floor)")):
+    for key, label in (
+        ("model", "LiBeamsNet"),
+        ("linear", "linear (ridge)"),
+        ("linear_trainval", "linear (ridge, train + val)"),
+        ("mmse", "MMSE"),
+        ("imu_ablation", "IMU ablation"),
+        ("ls4", "LS, 4 beams (floor)"),
+    ):
         r = block.get(key) or {}
         if r.get("rmse") is not None:
             rows.append(f"| {label} | {r['rmse']:.4f} | {r.get('vaf', float('nan')):.2f} |")
-    head = (f"{src.pattern}, trained on {src.data_source} data; {src.split} split, speed after LS "
-            f"({block.get('model', {}).get('n', '?')} samples):\n\n| method | RMSE [m/s] | VAF [%] |\n|---|---:|---:|")
+    head = (
+        f"{src.pattern}, trained on {src.data_source} data; {src.split} split, speed after LS "
+        f"({block.get('model', {}).get('n', '?')} samples):\n\n| method | RMSE [m/s] | VAF [%] |\n|---|---:|---:|"
+    )
     return "\n".join([head, *rows])
 
 
-def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iterable[str | os.PathLike], model,
-                   src: ModelSource) -> dict:
+def log_evaluation(
+    tracker: Tracker, run_id: str, metrics: dict, artifacts: Iterable[str | os.PathLike], model, src: ModelSource
+) -> dict:
     """Log one variant's evaluation into its (child) run: metrics, artifacts, the model (logged
     and registered as a version of ``libeamsnet-<pattern>``); the run ends FINISHED.
     Returns {run_id, metrics, model_uri, registered_model, version, <split>_vaf}."""
     flat = evaluation_metrics(metrics)
     block = metrics.get(src.split) or {}
     vaf = (block.get("model") or {}).get("vaf")
-    scores = {"test_vaf": vaf, "test_rmse": (block.get("model") or {}).get("rmse"),
-              "test_mmse_rmse": (block.get("mmse") or {}).get("rmse")}
+    scores = {
+        "test_vaf": vaf,
+        "test_rmse": (block.get("model") or {}).get("rmse"),
+        "test_mmse_rmse": (block.get("mmse") or {}).get("rmse"),
+    }
     with_retry(tracker.client.get_run, run_id)  # raises if the run is not in this store
     tracker.log_metrics(run_id, flat)
     tracker.log_artifacts(run_id, artifacts)
@@ -118,12 +138,22 @@ def log_evaluation(tracker: Tracker, run_id: str, metrics: dict, artifacts: Iter
     version = uri = None
     if src.split in metrics:  # the ranking split scored: register (or re-score) the version
         version, uri = register_model(tracker, run_id, model, src, scores)
-        tracker.write(tracker.client.update_model_version, registry.model_name(src.pattern), version,
-                      description=version_description(src, block))
+        tracker.write(
+            tracker.client.update_model_version,
+            registry.model_name(src.pattern),
+            version,
+            description=version_description(src, block),
+        )
     # else (evaluate.splits without it): a registered version keeps the scores, verdict and description it has
     tracker.finish_run(run_id, "FINISHED")
-    return {"run_id": run_id, "metrics": flat, "registered_model": registry.model_name(src.pattern),
-            "version": version, "model_uri": uri, f"{src.split}_vaf": vaf}
+    return {
+        "run_id": run_id,
+        "metrics": flat,
+        "registered_model": registry.model_name(src.pattern),
+        "version": version,
+        "model_uri": uri,
+        f"{src.split}_vaf": vaf,
+    }
 
 
 def shaping_params(params: dict, model_cfg, train_cfg) -> dict[str, Any]:
@@ -132,9 +162,13 @@ def shaping_params(params: dict, model_cfg, train_cfg) -> dict[str, Any]:
     patterns. The other sections (tracking, optuna, evaluate, ...) do not change the model."""
     from dataclasses import asdict
 
-    keep = {"model": asdict(model_cfg), "train": asdict(train_cfg), "window": params.get("window") or {},
-            "synthesize": params.get("synthesize") or {},
-            "download.source": (params.get("download") or {}).get("source", "simulated")}
+    keep = {
+        "model": asdict(model_cfg),
+        "train": asdict(train_cfg),
+        "window": params.get("window") or {},
+        "synthesize": params.get("synthesize") or {},
+        "download.source": (params.get("download") or {}).get("source", "simulated"),
+    }
     return {k: redact(str(v)) if isinstance(v, str) else v for k, v in flatten(keep).items()}
 
 
@@ -184,13 +218,20 @@ class TrainingRuns:
         """Numeric scalars of train_patterns' result per pattern as metrics of its run; a network whose
         last hidden layer is entirely dead gets the tag ``dead_units=true`` (and a warning line)."""
         for pattern, result in results.items():
-            nums = {str(k): float(v) for k, v in flatten(result).items()
-                    if k not in PER_EPOCH and isinstance(v, (int, float)) and not isinstance(v, bool)
-                    and math.isfinite(float(v))}
+            nums = {
+                str(k): float(v)
+                for k, v in flatten(result).items()
+                if k not in PER_EPOCH
+                and isinstance(v, (int, float))
+                and not isinstance(v, bool)
+                and math.isfinite(float(v))
+            }
             dead = (result.get("dead_fraction_last_layer") or 0.0) >= 1.0
             if dead:
-                print(f"warning: {pattern}: every unit of the last hidden layer is dead (zero on every validation "
-                      "sample): the network is a linear map of its inputs (docs/training.md)")
+                print(
+                    f"warning: {pattern}: every unit of the last hidden layer is dead (zero on every validation "
+                    "sample): the network is a linear map of its inputs (docs/training.md)"
+                )
             rec = self.records[pattern]
             if self.tracker is not None and rec.run_id:
                 if nums:
@@ -199,9 +240,15 @@ class TrainingRuns:
 
 
 @contextlib.contextmanager
-def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | os.PathLike = "params.yaml",
-                  overrides: list[str] | None = None, out: dict[str, Path] | None = None,
-                  windows_dir: str | os.PathLike = "data/windows") -> Iterator[TrainingRuns]:
+def training_runs(
+    patterns: list[str],
+    model_cfg,
+    train_cfg,
+    params_path: str | os.PathLike = "params.yaml",
+    overrides: list[str] | None = None,
+    out: dict[str, Path] | None = None,
+    windows_dir: str | os.PathLike = "data/windows",
+) -> Iterator[TrainingRuns]:
     """Around one training of ``patterns`` (the ``train`` stage): checks the store (a server that is
     down fails here, before any training step), finds or creates the pipeline's parent run and one
     child run per pattern (params: ``shaping_params``). After a successful block each pattern's
@@ -226,9 +273,17 @@ def training_runs(patterns: list[str], model_cfg, train_cfg, params_path: str | 
     for p in patterns:
         child = tracker.start_child_run(p, parent, flat)
         tracker.log_dataset(child, windows_dir, tags[TAG_DATA_HASH])
-        records[p] = RunRecord(enabled=True, run_id=child, parent_run_id=parent, tracking_uri=tracker.uri,
-                               experiment_id=tracker.experiment_id, experiment=tracker.experiment, pattern=p,
-                               pipeline_key=tags[TAG_KEY], data_source=tags[TAG_DATA_SOURCE])
+        records[p] = RunRecord(
+            enabled=True,
+            run_id=child,
+            parent_run_id=parent,
+            tracking_uri=tracker.uri,
+            experiment_id=tracker.experiment_id,
+            experiment=tracker.experiment,
+            pattern=p,
+            pipeline_key=tags[TAG_KEY],
+            data_source=tags[TAG_DATA_SOURCE],
+        )
     print(f"mlflow: parent run {parent}, {len(records)} child runs in {redact(tracker.uri)}")
     handle = TrainingRuns(records, tracker, [epoch_logger(tracker, {p: r.run_id for p, r in records.items()})])
     try:
@@ -256,8 +311,13 @@ def _evaluation_tracker(record: RunRecord, cfg, trackers: dict | None) -> Tracke
     return trackers[key]
 
 
-def evaluation_run(record_path: str | os.PathLike, params_path: str | os.PathLike = "params.yaml",
-                   overrides: list[str] | None = None, trackers: dict | None = None, quiet: bool = False):
+def evaluation_run(
+    record_path: str | os.PathLike,
+    params_path: str | os.PathLike = "params.yaml",
+    overrides: list[str] | None = None,
+    trackers: dict | None = None,
+    quiet: bool = False,
+):
     """(tracker, record, params) of the run an evaluation logs into, checked to exist; None when tracking
     is off (in params.yaml or at training). The evaluate stage asks it of every pattern before it
     evaluates any, so a stale record stops it before an output is written or a run logged."""
@@ -273,22 +333,32 @@ def evaluation_run(record_path: str | os.PathLike, params_path: str | os.PathLik
         return None
     db = sqlite_path(record.tracking_uri) if record.tracking_uri else None
     if db is not None and not db.is_file():  # opening it would create an empty store there
-        raise TrackingError(f"{record_path}: its run's store {redact(record.tracking_uri)} does not exist (a models/ "
-                            f"folder of another checkout?): retrain to log a new run (dvc repro -f train@{record.pattern}) "
-                            "or set tracking.enabled=false")
+        raise TrackingError(
+            f"{record_path}: its run's store {redact(record.tracking_uri)} does not exist (a models/ "
+            f"folder of another checkout?): retrain to log a new run (dvc repro -f train@{record.pattern}) "
+            "or set tracking.enabled=false"
+        )
     tracker = _evaluation_tracker(record, cfg, trackers)
     try:
         with_retry(tracker.client.get_run, record.run_id)
     except Exception as e:  # noqa: BLE001
-        raise TrackingError(f"{record_path}: run {record.run_id} is not in {redact(tracker.uri)} ({type(e).__name__}); "
-                            f"retrain to log a new run (dvc repro -f train@{record.pattern}) or set "
-                            "tracking.enabled=false") from None
+        raise TrackingError(
+            f"{record_path}: run {record.run_id} is not in {redact(tracker.uri)} ({type(e).__name__}); "
+            f"retrain to log a new run (dvc repro -f train@{record.pattern}) or set "
+            "tracking.enabled=false"
+        ) from None
     return tracker, record, params
 
 
-def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifacts: Iterable[str | os.PathLike],
-                         model, params_path: str | os.PathLike = "params.yaml",
-                         overrides: list[str] | None = None, trackers: dict | None = None) -> dict | None:
+def log_evaluation_stage(
+    record_path: str | os.PathLike,
+    metrics: dict,
+    artifacts: Iterable[str | os.PathLike],
+    model,
+    params_path: str | os.PathLike = "params.yaml",
+    overrides: list[str] | None = None,
+    trackers: dict | None = None,
+) -> dict | None:
     """For stage ``evaluate@<pattern>``: log into the run named by ``models/<pattern>/mlflow_run.json``.
     Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training).
     ``trackers``: a dict the caller keeps across patterns, so that each store is opened once."""
@@ -297,12 +367,22 @@ def log_evaluation_stage(record_path: str | os.PathLike, metrics: dict, artifact
         return None
     tracker, record, params = target
     if metrics.get("pattern") not in (None, record.pattern):
-        raise DataError(record_path, "pattern", f"the run record is for {record.pattern}, the metrics for "
-                                                f"{metrics.get('pattern')} (stale models/ folder? rerun dvc repro)")
+        raise DataError(
+            record_path,
+            "pattern",
+            f"the run record is for {record.pattern}, the metrics for "
+            f"{metrics.get('pattern')} (stale models/ folder? rerun dvc repro)",
+        )
     source = str((params.get("download") or {}).get("source", record.data_source or "unknown"))
     tilt = float((params.get("synthesize") or {}).get("tilt_deg", 20.0))
     src = ModelSource(record.pattern or metrics.get("pattern"), source, tilt_deg=tilt)
     res = log_evaluation(tracker, record.run_id, metrics, artifacts, model, src)
-    print(f"mlflow: logged run {record.run_id}; " + (f"{res['registered_model']} version {res['version']}"
-          if res["version"] else f"not registered: the {src.split} split was not evaluated (evaluate.splits)"))
+    print(
+        f"mlflow: logged run {record.run_id}; "
+        + (
+            f"{res['registered_model']} version {res['version']}"
+            if res["version"]
+            else f"not registered: the {src.split} split was not evaluated (evaluate.splits)"
+        )
+    )
     return res

@@ -33,11 +33,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Iterable
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 from ..config import require
 from ..errors import LibeamsnetError
+from .promotion_table import PromotionRow
 
 PREFIX = "libeamsnet-"
 CHAMPION = "champion"
@@ -54,8 +55,11 @@ class PromoteConfig:
     max_rmse_increase: float = 0.05  # a new champion's test RMSE may exceed the incumbent's by this fraction
 
     def check(self) -> None:
-        require(math.isfinite(self.max_rmse_increase) and self.max_rmse_increase >= 0, "max_rmse_increase",
-                f"must be a fraction >= 0, got {self.max_rmse_increase}")
+        require(
+            math.isfinite(self.max_rmse_increase) and self.max_rmse_increase >= 0,
+            "max_rmse_increase",
+            f"must be a fraction >= 0, got {self.max_rmse_increase}",
+        )
 
 
 class RegistryError(LibeamsnetError):
@@ -96,17 +100,22 @@ def ensure_registered_model(client, name: str, pattern: str, description: str | 
             raise
         try:
             rm = client.create_registered_model(
-                name, tags={"pattern": pattern, "libeamsnet": "true"},
-                description=description or f"LiBeamsNet for DVL pattern {pattern}: regresses the missing beams "
-                                           "from the available beams and 1 s of IMU; aliases champion / challenger "
-                                           "(docs/mlflow.md)")
+                name,
+                tags={"pattern": pattern, "libeamsnet": "true"},
+                description=description
+                or f"LiBeamsNet for DVL pattern {pattern}: regresses the missing beams "
+                "from the available beams and 1 s of IMU; aliases champion / challenger "
+                "(docs/mlflow.md)",
+            )
         except MlflowException:
             rm = client.get_registered_model(name)  # created meanwhile by another process
     have = rm.tags.get("pattern")
     if have != pattern:
-        raise RegistryError(f"registered model {name!r} exists for pattern {have!r}, not {pattern!r}: refusing to "
-                            f"add a {pattern} version to it (nothing was changed; rename that model or register "
-                            f"under {model_name(pattern)!r})")
+        raise RegistryError(
+            f"registered model {name!r} exists for pattern {have!r}, not {pattern!r}: refusing to "
+            f"add a {pattern} version to it (nothing was changed; rename that model or register "
+            f"under {model_name(pattern)!r})"
+        )
     return rm
 
 
@@ -127,8 +136,11 @@ def find_version(client, name: str, run_id: str, data_source: str | None = None,
     """The version of ``name`` registered from ``run_id`` (optionally for that source/split), or None."""
     for v in versions(client, name):
         t = v.tags
-        if t.get("run_id") == run_id and (data_source is None or t.get("data_source") == data_source) \
-                and (split is None or t.get("split") == split):
+        if (
+            t.get("run_id") == run_id
+            and (data_source is None or t.get("data_source") == data_source)
+            and (split is None or t.get("split") == split)
+        ):
             return v
     return None
 
@@ -158,8 +170,17 @@ def refresh_scores(client, name: str, v, scores: dict | float | None):
     return client.get_model_version(name, str(v.version)) if new else v
 
 
-def register_version(run_id: str, model_uri: str, pattern: str, scores: dict | float | None, data_source: str,
-                     split: str = "test", *, client=None, name: str | None = None):
+def register_version(
+    run_id: str,
+    model_uri: str,
+    pattern: str,
+    scores: dict | float | None,
+    data_source: str,
+    split: str = "test",
+    *,
+    client=None,
+    name: str | None = None,
+):
     """Register ``model_uri`` (e.g. ModelInfo.model_uri ``models:/m-...``) as a new version of
     ``libeamsnet-<pattern>`` -> the ModelVersion (``.version``). ``scores``: {"test_vaf", "test_rmse",
     "test_mmse_rmse"} (a bare number is the VAF), tagged on the version for the promotion rules. A
@@ -184,25 +205,6 @@ def register_version(run_id: str, model_uri: str, pattern: str, scores: dict | f
         finally:
             mlflow.set_tracking_uri(previous)
     return client.get_model_version(name, mv.version)
-
-
-# ------------------------------------------------------------------------------------ promotion
-@dataclass
-class PromotionRow:
-    pattern: str
-    registered_model: str
-    data_source: str
-    champion_version: str | None
-    champion_vaf: float | None
-    candidate_version: str | None
-    candidate_vaf: float | None
-    previous_champion: str | None
-    action: str  # first champion | promoted | kept | kept, newest blocked | unchanged | blocked | no versions
-    blocked: dict[str, str] = field(default_factory=dict)  # version -> why it may not be champion
-    note: str = ""  # an alias removed from a rejected version, or `champion` left on another source's
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 def _vaf(v) -> float:
@@ -262,8 +264,10 @@ def blocked_reason(v, incumbent, cfg: PromoteConfig) -> str | None:
     if incumbent is not None and str(incumbent.version) != str(v.version):
         inc = _tag(incumbent, "test_rmse")
         if rmse is not None and inc is not None and rmse > inc * (1 + cfg.max_rmse_increase):
-            return (f"test RMSE {rmse:.4f} m/s is more than {100 * cfg.max_rmse_increase:g} % worse than champion "
-                    f"v{incumbent.version}'s {inc:.4f} m/s")
+            return (
+                f"test RMSE {rmse:.4f} m/s is more than {100 * cfg.max_rmse_increase:g} % worse than champion "
+                f"v{incumbent.version}'s {inc:.4f} m/s"
+            )
     return None
 
 
@@ -299,16 +303,26 @@ def _choose(mine: list, incumbent, cfg: PromoteConfig) -> tuple[object | None, d
     return (incumbent if keep else tied[0]), blocked
 
 
-def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
-                    cfg: PromoteConfig | None = None) -> PromotionRow:
+def promote_pattern(
+    client, pattern: str, data_source: str, split: str = "test", cfg: PromoteConfig | None = None
+) -> PromotionRow:
     cfg = cfg or PromoteConfig()
     name = model_name(pattern)
-    mine = [v for v in versions(client, name)
-            if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split]
+    mine = [
+        v
+        for v in versions(client, name)
+        if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split
+    ]
     if not mine:
         other = _alias_version(client, name, CHAMPION)
-        note = (f"'{CHAMPION}' still points at v{other} of another data source (no {data_source} version): predict's "
-                f"default alias uses it; pin one with @{source_alias(CHAMPION, data_source)}") if other else ""
+        note = (
+            (
+                f"'{CHAMPION}' still points at v{other} of another data source (no {data_source} version): predict's "
+                f"default alias uses it; pin one with @{source_alias(CHAMPION, data_source)}"
+            )
+            if other
+            else ""
+        )
         return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions", note=note)
     by_version = {str(v.version): v for v in mine}
     champ_alias, chall_alias = source_alias(CHAMPION, data_source), source_alias(CHALLENGER, data_source)
@@ -321,8 +335,9 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
     if champion is None:  # every version is blocked: no champion, so no alias may stay on a rejected version
         dropped = [a for a in (champ_alias, CHAMPION) if _drop_alias_on(client, name, a, set(blocked))]
         note = f"removed {' and '.join(dropped)} from v{incumbent} (every version blocked)" if dropped else ""
-        return PromotionRow(pattern, name, data_source, None, None, newest_v, _fmt(_vaf(newest)), incumbent,
-                            "blocked", blocked, note)
+        return PromotionRow(
+            pattern, name, data_source, None, None, newest_v, _fmt(_vaf(newest)), incumbent, "blocked", blocked, note
+        )
     champ_v = str(champion.version)
     changed |= _set_alias(client, name, champ_alias, champ_v)
     changed |= _set_alias(client, name, CHAMPION, champ_v)
@@ -335,30 +350,30 @@ def promote_pattern(client, pattern: str, data_source: str, split: str = "test",
         action = "promoted"
     else:
         action = ("kept, newest blocked" if newest_v in blocked else "kept") if changed else "unchanged"
-    return PromotionRow(pattern, name, data_source, champ_v, _fmt(_vaf(champion)), newest_v,
-                        _fmt(_vaf(newest)), incumbent, action, blocked)
+    return PromotionRow(
+        pattern,
+        name,
+        data_source,
+        champ_v,
+        _fmt(_vaf(champion)),
+        newest_v,
+        _fmt(_vaf(newest)),
+        incumbent,
+        action,
+        blocked,
+    )
 
 
 def _fmt(x: float) -> float | None:
     return None if x == -math.inf else x
 
 
-def promote(patterns: Iterable[str], data_source: str, client=None, split: str = "test",
-            cfg: PromoteConfig | None = None) -> list[PromotionRow]:
+def promote(
+    patterns: Iterable[str], data_source: str, client=None, split: str = "test", cfg: PromoteConfig | None = None
+) -> list[PromotionRow]:
     """Move the aliases of every pattern's registered model (see the module docstring)."""
     from .store import store_lock
 
     client = _client(client)
     with store_lock(client.tracking_uri):
         return [promote_pattern(client, p, data_source, split, cfg) for p in patterns]
-
-
-def format_table(rows: list[PromotionRow]) -> str:
-    """pattern | champion | its test VAF | candidate (newest) | its VAF | action."""
-    f = lambda x: "-" if x is None else f"{x:.3f}"
-    head = ("pattern", "champion", "champion VAF %", "candidate", "candidate VAF %", "action")
-    body = [(r.pattern, f"v{r.champion_version}" if r.champion_version else "-", f(r.champion_vaf),
-             f"v{r.candidate_version}" if r.candidate_version else "-", f(r.candidate_vaf), r.action) for r in rows]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
-    return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, body)])

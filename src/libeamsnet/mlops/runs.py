@@ -15,15 +15,26 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 from ..errors import DataError
 from ..io import sha256_file, write_json
 from ..uris import mask, redact, sqlite_path
-from .store import (TrackingConfig, TrackingError, artifact_location, check_reachable, ensure_store, git,
-                    repo_root, resolve_uri, with_retry, write)
+from .store import (
+    TrackingConfig,
+    TrackingError,
+    artifact_location,
+    check_reachable,
+    ensure_store,
+    git,
+    repo_root,
+    resolve_uri,
+    with_retry,
+    write,
+)
 
 RUN_FILE = "mlflow_run.json"
 TAG_KEY = "libeamsnet.pipeline_key"
@@ -87,9 +98,14 @@ def pipeline_tags(params: dict, data: str, root: str | os.PathLike | None = None
     commit = git(root, "rev-parse", "HEAD")
     dirty = git(root, "status", "--porcelain", "--untracked-files=no")
     source = str((params.get("download") or {}).get("source", "unknown"))
-    tags = {TAG_KEY: pipeline_key(params, data), TAG_DATA_HASH: data, TAG_PARAMS_HASH: params_hash(params),
-            TAG_DATA_SOURCE: source, TAG_GIT_COMMIT: commit or "unknown",
-            TAG_GIT_DIRTY: "unknown" if dirty is None else str(bool(dirty)).lower()}
+    tags = {
+        TAG_KEY: pipeline_key(params, data),
+        TAG_DATA_HASH: data,
+        TAG_PARAMS_HASH: params_hash(params),
+        TAG_DATA_SOURCE: source,
+        TAG_GIT_COMMIT: commit or "unknown",
+        TAG_GIT_DIRTY: "unknown" if dirty is None else str(bool(dirty)).lower(),
+    }
     if commit:
         tags["mlflow.source.git.commit"] = commit
     return tags
@@ -114,7 +130,7 @@ class RunRecord:
         write_json(path, dataclasses.asdict(self))
 
     @classmethod
-    def read(cls, path: str | os.PathLike) -> "RunRecord":
+    def read(cls, path: str | os.PathLike) -> RunRecord:
         path = Path(path)
         if not path.is_file():
             raise DataError(path, "file", "does not exist (rerun the train stage: dvc repro train@<pattern>)")
@@ -143,8 +159,9 @@ class Tracker:
         self._experiment_id: str | None = None
 
     @classmethod
-    def open(cls, cfg: TrackingConfig | None = None, start: str | os.PathLike | None = None,
-             uri: str | None = None) -> "Tracker":
+    def open(
+        cls, cfg: TrackingConfig | None = None, start: str | os.PathLike | None = None, uri: str | None = None
+    ) -> Tracker:
         """Resolve the URI, check that it is reachable (fast, before any training) and make sure the
         store and the experiment exist."""
         cfg = cfg or TrackingConfig()
@@ -178,16 +195,23 @@ class Tracker:
             exp = c.get_experiment_by_name(self.experiment)
             if exp is None:
                 try:
-                    return c.create_experiment(self.experiment, artifact_location=artifact_location(self.uri),
-                                               tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
+                    return c.create_experiment(
+                        self.experiment,
+                        artifact_location=artifact_location(self.uri),
+                        tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND},
+                    )
                 except MlflowException as e:  # created meanwhile (a server, without our lock)
                     exp = c.get_experiment_by_name(self.experiment)
                     if exp is None:
-                        raise TrackingError(mask(f"{self.uri}: cannot create experiment {self.experiment!r}: {e}", self.uri)) from None
+                        raise TrackingError(
+                            mask(f"{self.uri}: cannot create experiment {self.experiment!r}: {e}", self.uri)
+                        ) from None
             if exp.lifecycle_stage == "deleted":
-                raise TrackingError(f"{redact(self.uri)}: experiment {self.experiment!r} is deleted; restore it "
-                                    f"(mlflow experiments restore --experiment-id {exp.experiment_id}) or "
-                                    "set tracking.experiment to another name")
+                raise TrackingError(
+                    f"{redact(self.uri)}: experiment {self.experiment!r} is deleted; restore it "
+                    f"(mlflow experiments restore --experiment-id {exp.experiment_id}) or "
+                    "set tracking.experiment to another name"
+                )
             if exp.tags.get(EXPERIMENT_KIND_TAG) is None:  # made by an older libeamsnet: tag it once
                 c.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
             return exp.experiment_id
@@ -198,16 +222,26 @@ class Tracker:
         """The windows as the run's MLflow dataset input (the UI's Dataset column and lineage)."""
         from mlflow.entities import Dataset, DatasetInput, InputTag
 
-        ds = Dataset(name=Path(windows_dir).name or "windows", digest=digest.removeprefix("sha256:")[:36],
-                     source_type="local", source=json.dumps({"uri": str(Path(windows_dir))}))
-        self.write(self.client.log_inputs, run_id,
-                   datasets=[DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])])
+        ds = Dataset(
+            name=Path(windows_dir).name or "windows",
+            digest=digest.removeprefix("sha256:")[:36],
+            source_type="local",
+            source=json.dumps({"uri": str(Path(windows_dir))}),
+        )
+        self.write(
+            self.client.log_inputs, run_id, datasets=[DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])]
+        )
 
     # ------------------------------------------------------------------------------ runs
     def find_runs(self, flt: str, experiment_id: str | None = None) -> list:
         """Runs matching the search filter ``flt``, oldest first (ties broken by run id)."""
-        runs = with_retry(self.client.search_runs, [experiment_id or self.experiment_id], flt, max_results=100,
-                          order_by=["attributes.start_time ASC"])
+        runs = with_retry(
+            self.client.search_runs,
+            [experiment_id or self.experiment_id],
+            flt,
+            max_results=100,
+            order_by=["attributes.start_time ASC"],
+        )
         return sorted(runs, key=lambda r: (r.info.start_time, r.info.run_id))
 
     def find_or_create_run(self, flt: str, tags: dict[str, str], run_name: str) -> str:
@@ -239,12 +273,16 @@ class Tracker:
         flt = f"tags.`{TAG_KEY}` = '{key}' and tags.`{TAG_ROLE}` = 'pipeline' and attributes.status = 'RUNNING'"
         return self.find_or_create_run(flt, tags, f"pipeline-{tags.get(TAG_DATA_SOURCE, 'unknown')}-{key[:8]}")
 
-    def start_child_run(self, pattern: str, parent_id: str, params_flat: dict[str, Any],
-                        tags: dict[str, str] | None = None) -> str:
+    def start_child_run(
+        self, pattern: str, parent_id: str, params_flat: dict[str, Any], tags: dict[str, str] | None = None
+    ) -> str:
         """A child run of ``parent_id`` for one variant, with the params logged; returns its id."""
         parent = with_retry(self.client.get_run, parent_id)
-        inherited = {k: v for k, v in parent.data.tags.items()
-                     if k.startswith("libeamsnet.") and k != TAG_ROLE or k in (TAG_DATA_SOURCE, "mlflow.source.git.commit")}
+        inherited = {
+            k: v
+            for k, v in parent.data.tags.items()
+            if k.startswith("libeamsnet.") and k != TAG_ROLE or k in (TAG_DATA_SOURCE, "mlflow.source.git.commit")
+        }
         run_tags = {**inherited, **(tags or {}), PARENT_TAG: parent_id, TAG_ROLE: "variant", TAG_PATTERN: pattern}
         run = self.write(self.client.create_run, self.experiment_id, tags=run_tags, run_name=pattern)
         run_id = run.info.run_id
@@ -257,7 +295,7 @@ class Tracker:
 
         params = [Param(str(k)[:250], str(v)[:6000]) for k, v in params_flat.items()]
         for i in range(0, len(params), 100):
-            self.write(self.client.log_batch, run_id, params=params[i:i + 100])
+            self.write(self.client.log_batch, run_id, params=params[i : i + 100])
 
     def finish_run(self, run_id: str, status: str = "FINISHED", only_if_running: bool = False) -> bool:
         if only_if_running and with_retry(self.client.get_run, run_id).info.status != "RUNNING":
@@ -271,9 +309,11 @@ class Tracker:
         ts = int(time.time() * 1000)
         items = [Metric(k, float(v), ts, step) for k, v in metrics.items()]
         for i in range(0, len(items), 500):
-            self.write(self.client.log_batch, run_id, metrics=items[i:i + 500])
+            self.write(self.client.log_batch, run_id, metrics=items[i : i + 500])
 
-    def log_artifacts(self, run_id: str, paths: Iterable[str | os.PathLike], artifact_path: str = "evaluation") -> list[str]:
+    def log_artifacts(
+        self, run_id: str, paths: Iterable[str | os.PathLike], artifact_path: str = "evaluation"
+    ) -> list[str]:
         logged = []
         for p in map(Path, paths):
             if p.is_dir():

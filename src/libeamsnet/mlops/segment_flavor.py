@@ -59,8 +59,17 @@ HYBRID_SECONDS = ("debias", "pseudo_tau", "adapt")  # the hybrid's per-pattern s
 HYBRID_ARRAYS = ("pseudo_bias", "pseudo_mse")  # and per-beam variances
 
 
-def make_bundle(method: str, tilt_deg: float, filter_cfg=None, window=None, networks=None, pseudo_var=None,
-                history=None, geometry=None, **hybrid) -> Bundle:
+def make_bundle(
+    method: str,
+    tilt_deg: float,
+    filter_cfg=None,
+    window=None,
+    networks=None,
+    pseudo_var=None,
+    history=None,
+    geometry=None,
+    **hybrid,
+) -> Bundle:
     """``hybrid``: the hybrid's other per-pattern settings, Learned's fields HYBRID_SECONDS + HYBRID_ARRAYS."""
     if method not in METHODS:
         raise DataError("<bundle>", "method", f"expected one of {list(METHODS)}, got {method!r}")
@@ -69,9 +78,15 @@ def make_bundle(method: str, tilt_deg: float, filter_cfg=None, window=None, netw
         raise DataError("<bundle>", sorted(unknown)[0], f"expected one of {list(HYBRID_SECONDS + HYBRID_ARRAYS)}")
     extra = {k: {p: float(v) for p, v in (hybrid.get(k) or {}).items()} for k in HYBRID_SECONDS}
     extra |= {k: {p: np.asarray(v, float) for p, v in (hybrid.get(k) or {}).items()} for k in HYBRID_ARRAYS}
-    learned = Learned(beam_matrix(tilt_deg), window or WindowConfig(), dict(networks or {}),
-                      {p: np.asarray(v, float) for p, v in (pseudo_var or {}).items()}, dict(history or {}), geometry,
-                      **extra)
+    learned = Learned(
+        beam_matrix(tilt_deg),
+        window or WindowConfig(),
+        dict(networks or {}),
+        {p: np.asarray(v, float) for p, v in (pseudo_var or {}).items()},
+        dict(history or {}),
+        geometry,
+        **extra,
+    )
     return Bundle(method, float(tilt_deg), filter_cfg, learned)
 
 
@@ -88,15 +103,20 @@ def save_bundle(path, b: Bundle) -> Path:
     for p, (net, cfg) in b.learned.history.items():
         save_history(path / "history" / f"{p}.pt", net, p, cfg, {})
     g = b.learned.geometry
-    spec = {"method": b.method, "tilt_deg": b.tilt_deg,
-            "filter_cfg": None if b.filter_cfg is None else dataclasses.asdict(b.filter_cfg),
-            "window": dataclasses.asdict(b.learned.window),
-            "pseudo_var": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_var.items()},
-            "networks": sorted(b.learned.networks), "history": sorted(b.learned.history),
-            **{k: getattr(b.learned, k) for k in HYBRID_SECONDS},
-            **{k: {p: np.asarray(v, float).tolist() for p, v in getattr(b.learned, k).items()} for k in HYBRID_ARRAYS},
-            "geometry": None if g is None else {"H": g.H.tolist(), "R": g.R.tolist(), "lever": g.lever.tolist(),
-                                                "gravity": g.gravity}}
+    spec = {
+        "method": b.method,
+        "tilt_deg": b.tilt_deg,
+        "filter_cfg": None if b.filter_cfg is None else dataclasses.asdict(b.filter_cfg),
+        "window": dataclasses.asdict(b.learned.window),
+        "pseudo_var": {p: np.asarray(v, float).tolist() for p, v in b.learned.pseudo_var.items()},
+        "networks": sorted(b.learned.networks),
+        "history": sorted(b.learned.history),
+        **{k: getattr(b.learned, k) for k in HYBRID_SECONDS},
+        **{k: {p: np.asarray(v, float).tolist() for p, v in getattr(b.learned, k).items()} for k in HYBRID_ARRAYS},
+        "geometry": None
+        if g is None
+        else {"H": g.H.tolist(), "R": g.R.tolist(), "lever": g.lever.tolist(), "gravity": g.gravity},
+    }
     (path / BUNDLE_FILE).write_text(json.dumps(spec, indent=2) + "\n")
     return path
 
@@ -125,10 +145,18 @@ def load_bundle(path) -> Bundle:
     g = s.get("geometry")
     geo = None if g is None else Geometry(np.asarray(g["H"]), np.asarray(g["R"]), np.asarray(g["lever"]), g["gravity"])
     # bundles saved before ekf.pseudo_error_frame existed had the per-beam error states only
-    fcfg = None if s["filter_cfg"] is None else FilterConfig(**{"pseudo_error_frame": "beam",
-                                                                  **s["filter_cfg"]})
-    return make_bundle(s["method"], s["tilt_deg"], fcfg, WindowConfig(**s["window"]), nets, s["pseudo_var"], history, geo,
-                       **{k: s.get(k, {}) for k in HYBRID_SECONDS + HYBRID_ARRAYS})
+    fcfg = None if s["filter_cfg"] is None else FilterConfig(**{"pseudo_error_frame": "beam", **s["filter_cfg"]})
+    return make_bundle(
+        s["method"],
+        s["tilt_deg"],
+        fcfg,
+        WindowConfig(**s["window"]),
+        nets,
+        s["pseudo_var"],
+        history,
+        geo,
+        **{k: s.get(k, {}) for k in HYBRID_SECONDS + HYBRID_ARRAYS},
+    )
 
 
 # ----------------------------------------------------------------------------- the long frame
@@ -156,8 +184,9 @@ def frame_segment(df) -> Segment:
         raise DataError("<input>", "type", f"expected a DataFrame with columns {list(INPUT_COLUMNS)}")
     need = [c for c in ("kind", "time", *IMU_COLUMNS, *BEAM_COLUMNS) if c not in df.columns]
     if need:
-        raise DataError("<input>", need[0], f"missing column (a segment has {list(INPUT_COLUMNS)}; roll, pitch, "
-                                            "yaw optional)")
+        raise DataError(
+            "<input>", need[0], f"missing column (a segment has {list(INPUT_COLUMNS)}; roll, pitch, yaw optional)"
+        )
     kind = df["kind"].astype(str).to_numpy()
     bad = sorted(set(kind) - {"imu", "dvl"})
     if bad:
@@ -175,11 +204,12 @@ def frame_segment(df) -> Segment:
     return Segment(num(imu_rows, IMU_COLUMNS)[io], imu_t[io], dvl_t[do], num(dvl_rows, BEAM_COLUMNS)[do], att)
 
 
-def output_frame(seg: Segment, v: np.ndarray, method) -> "object":
+def output_frame(seg: Segment, v: np.ndarray, method) -> object:
     import pandas as pd
 
-    out = pd.DataFrame({"time": seg.dvl_time, "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
-                        "speed": np.linalg.norm(v, axis=1)})
+    out = pd.DataFrame(
+        {"time": seg.dvl_time, "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2], "speed": np.linalg.norm(v, axis=1)}
+    )
     out["method"] = method
     return out
 
@@ -212,11 +242,11 @@ def signature():
 
 def log_segment_model(b: Bundle, *, run_id: str, name: str = "model", metadata: dict | None = None):
     """Log the bundle as a pyfunc model into run ``run_id`` (the global tracking URI must be the run's)."""
-    import mlflow.pyfunc
-    from mlflow.models import Model
-
     import logging
     import os
+
+    import mlflow.pyfunc
+    from mlflow.models import Model
 
     tmp = Path(tempfile.mkdtemp(prefix="libeamsnet-bundle-"))
     quiet = logging.getLogger("mlflow.pyfunc")
@@ -226,13 +256,26 @@ def log_segment_model(b: Bundle, *, run_id: str, name: str = "model", metadata: 
     quiet.setLevel(quiet_level)  # its cloudpickle note: SegmentModel holds no state, it is rebuilt from the bundle
     try:
         save_bundle(tmp / "bundle", b)
-        meta = {"method": b.method, "tilt_deg": b.tilt_deg, "input": "segment (docs/mlflow.md)",
-                "patterns": sorted(set(b.learned.networks) | set(b.learned.history)), **(metadata or {})}
+        meta = {
+            "method": b.method,
+            "tilt_deg": b.tilt_deg,
+            "input": "segment (docs/mlflow.md)",
+            "patterns": sorted(set(b.learned.networks) | set(b.learned.history)),
+            **(metadata or {}),
+        }
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*input example.*")
-            return Model.log(artifact_path=None, name=name, flavor=mlflow.pyfunc, run_id=run_id, metadata=meta,
-                             python_model=SegmentModel(), artifacts={"bundle": str(tmp / "bundle")},
-                             signature=signature(), pip_requirements=flavor.default_requirements())
+            return Model.log(
+                artifact_path=None,
+                name=name,
+                flavor=mlflow.pyfunc,
+                run_id=run_id,
+                metadata=meta,
+                python_model=SegmentModel(),
+                artifacts={"bundle": str(tmp / "bundle")},
+                signature=signature(),
+                pip_requirements=flavor.default_requirements(),
+            )
     finally:
         quiet.setLevel(level)
         if bar is None:
@@ -251,4 +294,3 @@ def bundle_from_uri(model_uri: str, tracking_uri: str | None = None) -> Bundle:
     if not found:
         raise DataError(model_uri, BUNDLE_FILE, "not found: not a libeamsnet segment model")
     return load_bundle(found[0].parent)
-

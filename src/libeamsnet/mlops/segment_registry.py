@@ -19,6 +19,7 @@ import numpy as np
 from ..evaluation.outage import _seconds
 from ..patterns import PATTERN_NAMES
 from . import registry
+from .promotion_table import format_table
 from .segment_flavor import Bundle, bundle_digest, log_segment_model, make_bundle
 from .store import store_lock, with_retry
 
@@ -35,16 +36,24 @@ def bundles(ctx) -> dict[str, Bundle]:
     var = {p: s * ctx.pseudo_var[p] for p, s in ctx.hybrid_scale.items() if s is not None}
     out = {"ekf": make_bundle("ekf", tilt, ctx.filter_cfg, ctx.window)}
     if ctx.models:
-        out["hybrid"] = make_bundle("hybrid", tilt, ctx.filter_cfg, ctx.window, {p: ctx.models[p] for p in var}, var,
-                                    debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var},
-                                    pseudo_bias={p: ctx.pseudo_var[p] for p in var} if ctx.error_state else None,
-                                    pseudo_tau={p: t for p, t in ctx.hybrid_tau.items()
-                                                if p in var and t is not None and ctx.error_state},
-                                    adapt={p: ctx.adapt_s for p in var} if ctx.adapt_s > 0 else None,
-                                    pseudo_mse={p: ctx.pseudo_var[p] for p in var} if ctx.adapt_s > 0 else None)
+        out["hybrid"] = make_bundle(
+            "hybrid",
+            tilt,
+            ctx.filter_cfg,
+            ctx.window,
+            {p: ctx.models[p] for p in var},
+            var,
+            debias={p: ctx.hybrid_debias.get(p, 0.0) for p in var},
+            pseudo_bias={p: ctx.pseudo_var[p] for p in var} if ctx.error_state else None,
+            pseudo_tau={p: t for p, t in ctx.hybrid_tau.items() if p in var and t is not None and ctx.error_state},
+            adapt={p: ctx.adapt_s for p in var} if ctx.adapt_s > 0 else None,
+            pseudo_mse={p: ctx.pseudo_var[p] for p in var} if ctx.adapt_s > 0 else None,
+        )
     for p, h in ctx.history.items():
         nets = {p: ctx.models[p]} if h[1].memoryless and p in ctx.models else {}  # its input: the memoryless network
-        out[f"history-{p}"] = make_bundle("history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry)
+        out[f"history-{p}"] = make_bundle(
+            "history", tilt, None, ctx.window, nets, history={p: h}, geometry=ctx.geometry
+        )
     return out
 
 
@@ -54,15 +63,21 @@ def _cell(summary: dict, est: str, pattern: str) -> dict:
 
 
 def scores(key: str, summary: dict) -> dict:
-    est, patterns = (("history", [key.removeprefix("history-")]) if key.startswith("history-")
-                     else (key, [p for p in PATTERN_NAMES if p in summary.get(key, {})]))
+    est, patterns = (
+        ("history", [key.removeprefix("history-")])
+        if key.startswith("history-")
+        else (key, [p for p in PATTERN_NAMES if p in summary.get(key, {})])
+    )
     rows = [(_cell(summary, est, p), _cell(summary, "mmse", p)) for p in patterns]
     rows = [(c, m) for c, m in rows if c.get("rmse") is not None and m.get("rmse") is not None]
     if not rows:
         return {"test_vaf": None, "test_rmse": None, "test_mmse_rmse": None}
     mean = lambda xs: float(np.mean(xs)) if all(x is not None and math.isfinite(x) for x in xs) else None
-    return {"test_vaf": mean([c.get("vaf") for c, _ in rows]), "test_rmse": mean([c["rmse"] for c, _ in rows]),
-            "test_mmse_rmse": mean([m["rmse"] for _, m in rows])}
+    return {
+        "test_vaf": mean([c.get("vaf") for c, _ in rows]),
+        "test_rmse": mean([c["rmse"] for c, _ in rows]),
+        "test_mmse_rmse": mean([m["rmse"] for _, m in rows]),
+    }
 
 
 DIGEST_TAG = "bundle_sha256"
@@ -73,7 +88,11 @@ def _same(client, name: str, data_source: str, digest: str, sc: dict):
     want = {k: registry._vaf_tag(sc.get(k)) for k in ("test_vaf", "test_rmse", "test_mmse_rmse")}
     for v in registry.versions(client, name):
         t = v.tags
-        if t.get(DIGEST_TAG) == digest and t.get("data_source") == data_source and all(t.get(k) == x for k, x in want.items()):
+        if (
+            t.get(DIGEST_TAG) == digest
+            and t.get("data_source") == data_source
+            and all(t.get(k) == x for k, x in want.items())
+        ):
             return v
     return None
 
@@ -108,5 +127,5 @@ def register_and_promote(side, ctx, summary: dict, data_source: str, guard, para
         register(side, key, b, summary, data_source, params_flat)
         keys.append(key)
     rows = registry.promote(keys, data_source, side.tracker.client, split="test", cfg=guard)
-    print("promote (outage models):\n" + registry.format_table(rows))
+    print("promote (outage models):\n" + format_table(rows))
     return rows

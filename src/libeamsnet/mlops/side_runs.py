@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 from .runs import PARENT_TAG, TAG_KEY, TAG_PATTERN, TAG_ROLE, Tracker, data_hash, pipeline_tags
 from .store import load_config
@@ -22,9 +22,12 @@ class SideRuns:
     def child(self, name: str, role: str, pattern: str, params_flat: dict, tags: dict | None = None) -> str:
         """A child run of the parent with its role, pattern and params; returns its id (finish it)."""
         t = self.tracker
-        run = t.write(t.client.create_run, t.experiment_id, run_name=name,
-                      tags={PARENT_TAG: self.parent, TAG_ROLE: role, TAG_PATTERN: pattern, TAG_KEY: self.key,
-                            **(tags or {})}).info.run_id
+        run = t.write(
+            t.client.create_run,
+            t.experiment_id,
+            run_name=name,
+            tags={PARENT_TAG: self.parent, TAG_ROLE: role, TAG_PATTERN: pattern, TAG_KEY: self.key, **(tags or {})},
+        ).info.run_id
         t.log_params(run, params_flat)
         return run
 
@@ -47,8 +50,12 @@ def side_runs(params: dict, suffix: str, data_dir: str | os.PathLike) -> Iterato
         return
     tracker = Tracker.open(cfg.__class__(enabled=True, uri=cfg.uri, experiment=f"{cfg.experiment}-{suffix}"))
     tags = pipeline_tags(params, data_hash(data_dir))
-    parent = tracker.write(tracker.client.create_run, tracker.experiment_id,
-                           tags={**tags, TAG_ROLE: suffix}, run_name=f"{suffix}-{tags[TAG_KEY][:8]}").info.run_id
+    parent = tracker.write(
+        tracker.client.create_run,
+        tracker.experiment_id,
+        tags={**tags, TAG_ROLE: suffix},
+        run_name=f"{suffix}-{tags[TAG_KEY][:8]}",
+    ).info.run_id
     try:
         yield SideRuns(tracker, parent, tags[TAG_KEY])
     except BaseException:

@@ -17,9 +17,9 @@ import os
 import random
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 from unittest import mock
 
 from ..config import build, read_params, require
@@ -29,8 +29,10 @@ from ..uris import DB_SCHEMES, REMOTE_SCHEMES, mask, redact, scheme, sqlite_path
 ENV_DIR = "LIBEAMSNET_MLFLOW_DIR"
 ENV_URI = "MLFLOW_TRACKING_URI"
 LOCK_WAIT_S = 600.0
-HINT = ("fix tracking.uri / $MLFLOW_TRACKING_URI, or run without tracking: "
-        "--set tracking.enabled=false (dvc exp run -S tracking.enabled=false)")
+HINT = (
+    "fix tracking.uri / $MLFLOW_TRACKING_URI, or run without tracking: "
+    "--set tracking.enabled=false (dvc exp run -S tracking.enabled=false)"
+)
 
 
 class TrackingError(LibeamsnetError):
@@ -46,9 +48,12 @@ class TrackingConfig:
     def check(self) -> None:
         require(bool(self.experiment.strip()), "experiment", "must be a non-empty experiment name")
         if self.uri.strip():
-            require(scheme(self.uri) in DB_SCHEMES + REMOTE_SCHEMES, "uri",
-                    f"must be empty (the embedded sqlite store) or a sqlite:///, postgresql://, mysql://, "
-                    f"http(s):// URI, got {redact(self.uri)!r} (MLflow 3 has no file store: use sqlite:///path.db)")
+            require(
+                scheme(self.uri) in DB_SCHEMES + REMOTE_SCHEMES,
+                "uri",
+                f"must be empty (the embedded sqlite store) or a sqlite:///, postgresql://, mysql://, "
+                f"http(s):// URI, got {redact(self.uri)!r} (MLflow 3 has no file store: use sqlite:///path.db)",
+            )
 
 
 def load_config(params: str | os.PathLike | dict = "params.yaml", overrides: list[str] | None = None) -> TrackingConfig:
@@ -111,8 +116,10 @@ def resolve_uri(cfg: TrackingConfig | None = None, start: str | os.PathLike | No
     env = os.environ.get(ENV_URI, "").strip()
     uri = env or cfg.uri.strip() or default_uri(start)
     if env and scheme(env) not in DB_SCHEMES + REMOTE_SCHEMES:
-        raise TrackingError(f"{ENV_URI}={redact(env)!r}: expected a sqlite:///, postgresql://, mysql:// or "
-                            "http(s):// URI (MLflow 3 has no file store)")
+        raise TrackingError(
+            f"{ENV_URI}={redact(env)!r}: expected a sqlite:///, postgresql://, mysql:// or "
+            "http(s):// URI (MLflow 3 has no file store)"
+        )
     if scheme(uri) == "sqlite":
         path = sqlite_path(uri)
         if path is not None and not path.is_absolute():
@@ -125,7 +132,9 @@ def artifact_location(uri: str, start: str | os.PathLike | None = None) -> str |
     if scheme(uri) in REMOTE_SCHEMES:
         return None
     db = sqlite_path(uri)
-    folder = db.parent / "artifacts" if db is not None and db.is_absolute() else store_root(start) / "mlruns" / "artifacts"
+    folder = (
+        db.parent / "artifacts" if db is not None and db.is_absolute() else store_root(start) / "mlruns" / "artifacts"
+    )
     return folder.resolve().as_uri()
 
 
@@ -178,7 +187,7 @@ def with_retry(fn: Callable, *args, attempts: int = 10, base_s: float = 0.05, ma
         except Exception as e:  # noqa: BLE001 - filtered just below
             if not is_locked_error(e) or i == attempts - 1:
                 raise
-            time.sleep(min(max_s, base_s * 2 ** i) * (0.5 + random.random()))
+            time.sleep(min(max_s, base_s * 2**i) * (0.5 + random.random()))
 
 
 def write(uri: str, fn: Callable, *args, **kwargs):
@@ -201,8 +210,10 @@ def database_unreachable(url: str, timeout_s: float = 5.0) -> str | None:
             pass
         engine.dispose()
     except ModuleNotFoundError as e:
-        return (f"the database driver {e.name!r} is not installed (pip install it, or name another driver "
-                f"in the URI, e.g. postgresql+psycopg2://)")
+        return (
+            f"the database driver {e.name!r} is not installed (pip install it, or name another driver "
+            f"in the URI, e.g. postgresql+psycopg2://)"
+        )
     except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
         message = (mask(str(e), url).splitlines() or [type(e).__name__])[0][:300]  # masked before it is cut
         return f"{type(e).__name__}: {message}"
@@ -212,16 +223,21 @@ def database_unreachable(url: str, timeout_s: float = 5.0) -> str | None:
 def _check_server(uri: str, timeout_s: float) -> None:
     from mlflow import MlflowClient
 
-    env = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", "MLFLOW_HTTP_REQUEST_TIMEOUT": str(max(1, int(timeout_s))),
-           "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "0"}
+    env = {
+        "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0",
+        "MLFLOW_HTTP_REQUEST_TIMEOUT": str(max(1, int(timeout_s))),
+        "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "0",
+    }
     with mock.patch.dict(os.environ, env):
         try:
             MlflowClient(uri).search_experiments(max_results=1)
         except Exception as e:  # noqa: BLE001 - any failure means "cannot use it"
             reason = mask(str(e), uri).splitlines()[0][:300] if str(e) else type(e).__name__
-            raise TrackingError(f"MLflow tracking server {redact(uri)} is not reachable ({type(e).__name__}: "
-                                f"{reason}); start it (mlflow server --host 127.0.0.1 "
-                                f"--port 5000 ...) or {HINT}") from None
+            raise TrackingError(
+                f"MLflow tracking server {redact(uri)} is not reachable ({type(e).__name__}: "
+                f"{reason}); start it (mlflow server --host 127.0.0.1 "
+                f"--port 5000 ...) or {HINT}"
+            ) from None
 
 
 def _check_sqlite(uri: str) -> None:

@@ -11,9 +11,9 @@ import math
 from pathlib import Path
 
 from ..errors import DataError
-from ..physics.gravity import is_earth_gravity
 from ..io import torch_save
 from ..patterns import PATTERN_NAMES, get_pattern
+from ..physics.gravity import is_earth_gravity
 from .config import ModelConfig
 
 # model.ckpt of a train.refit_skip run: the weights the refit replaced, as fitted on the training split
@@ -43,17 +43,24 @@ def _stack_to_single(ckpt: dict, path: Path, pattern: str | None) -> dict:
         state = {"model." + n: v for n, v in extra["frozen"][pattern].items()}
     elif in_stack is not None:
         if pattern not in in_stack[i]:
-            raise DataError(path, "pattern", f"{pattern} is not a network of this stack checkpoint ({in_stack[i]}: "
-                            "a batched-trial checkpoint? load a member's model.ckpt)")
+            raise DataError(
+                path,
+                "pattern",
+                f"{pattern} is not a network of this stack checkpoint ({in_stack[i]}: "
+                "a batched-trial checkpoint? load a member's model.ckpt)",
+            )
         k = in_stack[i].index(pattern)
     for key, t in ckpt["state_dict"].items() if not state else ():
         for prefix in (f"stacks.{i}.stacked.", f"stacks.{i}.stacked_t.", f"stacks.{i}.buf__"):
             if key.startswith(prefix):  # stacked_t: linear weights stored (K, in, out) (models.stack)
                 w = t[k].T.contiguous() if prefix.endswith("stacked_t.") else t[k]
-                state["model." + key[len(prefix):].replace("__", ".")] = w
+                state["model." + key[len(prefix) :].replace("__", ".")] = w
     history = (extra.get("history") or {}).get(pattern, [])
-    return {"hyper_parameters": {"pattern": pattern, "model": hp["model"], "train": hp.get("train")},
-            "state_dict": state, "libeamsnet_history": history}
+    return {
+        "hyper_parameters": {"pattern": pattern, "model": hp["model"], "train": hp.get("train")},
+        "state_dict": state,
+        "libeamsnet_history": history,
+    }
 
 
 def read_checkpoint(path: str | Path, expected_pattern: str | None = None) -> dict:
@@ -93,8 +100,12 @@ def load_model(ckpt_path: str | Path, expected_pattern: str | None = None, held_
     model = LiBeamsNet(ModelConfig(**hp["model"]), get_pattern(hp["pattern"]))
     refit = bool((hp.get("train") or {}).get("refit_skip"))
     if held_out and refit and not ckpt.get(HELD_OUT_KEY):
-        raise DataError(ckpt_path, HELD_OUT_KEY, "missing: trained with train.refit_skip before the weights fitted "
-                        "without the validation split were kept; retrain it (dvc repro train)")
+        raise DataError(
+            ckpt_path,
+            HELD_OUT_KEY,
+            "missing: trained with train.refit_skip before the weights fitted "
+            "without the validation split were kept; retrain it (dvc repro train)",
+        )
     weights = {**ckpt["state_dict"], **((ckpt.get(HELD_OUT_KEY) or {}) if held_out else {})}
     state = {k.removeprefix("model."): v for k, v in weights.items() if k.startswith("model.")}
     try:
@@ -129,10 +140,18 @@ def read_norm(windows_dir: str | Path) -> dict:
         norm = json.loads(path.read_text())
     except ValueError as e:
         raise DataError(path, "file", f"is not valid JSON: {e}") from e
-    for key, n in (("acc_mean", 3), ("acc_std", 3), ("gyro_mean", 3), ("gyro_std", 3),
-                   ("beams_mean", 4), ("beams_std", 4)):
+    for key, n in (
+        ("acc_mean", 3),
+        ("acc_std", 3),
+        ("gyro_mean", 3),
+        ("gyro_std", 3),
+        ("beams_mean", 4),
+        ("beams_std", 4),
+    ):
         v = norm.get(key)
-        if not (isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)):
+        if not (
+            isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+        ):
             raise DataError(path, key, f"expected a list of {n} finite numbers, got {v!r}")
         if key.endswith("_std") and min(v) <= 0:
             raise DataError(path, key, f"standard deviations must be > 0, got {v}")

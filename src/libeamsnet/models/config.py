@@ -71,19 +71,35 @@ class TrainConfig:
         require(self.recipe in RECIPES, "recipe", f"must be one of {list(RECIPES)}, got {self.recipe!r}")
         require(self.optimizer in OPTIMIZERS, "optimizer", f"must be one of {list(OPTIMIZERS)}, got {self.optimizer!r}")
         require(self.scheduler in SCHEDULERS, "scheduler", f"must be one of {list(SCHEDULERS)}, got {self.scheduler!r}")
-        require(math.isfinite(self.warmup_epochs) and 0 <= self.warmup_epochs < self.epochs, "warmup_epochs",
-                f"must be in [0, epochs={self.epochs}), got {self.warmup_epochs} (recipe {self.recipe!r} may set it: "
-                "train.warmup_epochs: 0 for a shorter run)")
-        require(math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}")
+        require(
+            math.isfinite(self.warmup_epochs) and 0 <= self.warmup_epochs < self.epochs,
+            "warmup_epochs",
+            f"must be in [0, epochs={self.epochs}), got {self.warmup_epochs} (recipe {self.recipe!r} may set it: "
+            "train.warmup_epochs: 0 for a shorter run)",
+        )
+        require(
+            math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}"
+        )
         require(self.patience >= 0, "patience", f"must be >= 0 (0 = no early stopping), got {self.patience}")
-        require(self.skip_init in ("default", "ridge"), "skip_init", f"must be default or ridge, got {self.skip_init!r}")
-        require(not self.refit_skip or self.skip_init == "ridge", "refit_skip",
-                "needs skip_init: ridge (the refit uses the ridge start's strength)")
-        require(math.isfinite(self.weight_decay) and self.weight_decay >= 0, "weight_decay",
-                f"must be >= 0, got {self.weight_decay}")
+        require(
+            self.skip_init in ("default", "ridge"), "skip_init", f"must be default or ridge, got {self.skip_init!r}"
+        )
+        require(
+            not self.refit_skip or self.skip_init == "ridge",
+            "refit_skip",
+            "needs skip_init: ridge (the refit uses the ridge start's strength)",
+        )
+        require(
+            math.isfinite(self.weight_decay) and self.weight_decay >= 0,
+            "weight_decay",
+            f"must be >= 0, got {self.weight_decay}",
+        )
         require(self.target in TARGETS, "target", f"must be one of {list(TARGETS)}, got {self.target!r}")
-        require(self.accelerator in ACCELERATORS, "accelerator",
-                f"must be one of {list(ACCELERATORS)}, got {self.accelerator!r}")
+        require(
+            self.accelerator in ACCELERATORS,
+            "accelerator",
+            f"must be one of {list(ACCELERATORS)}, got {self.accelerator!r}",
+        )
         require(self.precision in PRECISIONS, "precision", f"must be one of {list(PRECISIONS)}, got {self.precision!r}")
         require(self.devices >= 1, "devices", f"must be >= 1, got {self.devices}")
         require(self.num_threads >= 0, "num_threads", f"must be >= 0 (0 = torch default), got {self.num_threads}")
@@ -127,20 +143,34 @@ class ModelConfig:
     def check(self) -> None:
         require(self.norm in NORMS, "norm", f"must be one of {list(NORMS)}, got {self.norm!r}")
         require(self.init in INITS, "init", f"must be one of {list(INITS)}, got {self.init!r}")
-        require(1 <= self.pool <= self.window - self.kernel_size + 1, "pool",
-                f"must be in 1..{self.window - self.kernel_size + 1} (the conv output length), got {self.pool}")
+        require(
+            1 <= self.pool <= self.window - self.kernel_size + 1,
+            "pool",
+            f"must be in 1..{self.window - self.kernel_size + 1} (the conv output length), got {self.pool}",
+        )
         require(self.conv_filters >= 1, "conv_filters", f"must be >= 1, got {self.conv_filters}")
         require(1 <= self.kernel_size <= self.window, "kernel_size", f"must be in 1..window, got {self.kernel_size}")
         require(self.conv_activation in ACTIVATIONS, "conv_activation", f"must be one of {list(ACTIVATIONS)}")
         require(self.activation in ACTIVATIONS, "activation", f"must be one of {list(ACTIVATIONS)}")
-        require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden",
-                f"must be a non-empty list of positive widths, got {self.hidden}")
+        require(
+            len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+            "hidden",
+            f"must be a non-empty list of positive widths, got {self.hidden}",
+        )
         require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout}")
-        require(0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0), "stats_clip",
-                f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}")
-        require(self.stats or not self.stats_log, "stats_log", "needs stats: true (it transforms the statistics branch)")
-        require(self.input_gravity == 0.0 or is_earth_gravity(self.input_gravity), "input_gravity",
-                f"must be 0 (raw specific force) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.input_gravity}")
+        require(
+            0.0 <= self.stats_clip < 0.5 and (self.stats or self.stats_clip == 0.0),
+            "stats_clip",
+            f"must be a quantile in [0, 0.5) and needs stats: true, got {self.stats_clip}",
+        )
+        require(
+            self.stats or not self.stats_log, "stats_log", "needs stats: true (it transforms the statistics branch)"
+        )
+        require(
+            self.input_gravity == 0.0 or is_earth_gravity(self.input_gravity),
+            "input_gravity",
+            f"must be 0 (raw specific force) or Earth's gravity in [9.7, 9.9] m/s^2, got {self.input_gravity}",
+        )
 
 
 # train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the
@@ -148,11 +178,30 @@ class ModelConfig:
 RECIPES: dict[str, dict[str, dict]] = {
     "paper": {"model": {}, "train": {}},
     "default": {
-        "model": {"normalize": True, "init": "torch", "stats": True, "skip": True, "fuse_beams": True, "pool": 10,
-                  "activation": "relu", "hidden": [256, 128], "dropout": 0.0},
-        "train": {"optimizer": "adamw", "lr": 1.0e-3, "weight_decay": 1.0e-4, "batch_size": 64, "epochs": 40,
-                  "scheduler": "cosine", "warmup_epochs": 3.0, "grad_clip": 1.0, "patience": 8, "skip_init": "ridge",
-                  "refit_skip": True},
+        "model": {
+            "normalize": True,
+            "init": "torch",
+            "stats": True,
+            "skip": True,
+            "fuse_beams": True,
+            "pool": 10,
+            "activation": "relu",
+            "hidden": [256, 128],
+            "dropout": 0.0,
+        },
+        "train": {
+            "optimizer": "adamw",
+            "lr": 1.0e-3,
+            "weight_decay": 1.0e-4,
+            "batch_size": 64,
+            "epochs": 40,
+            "scheduler": "cosine",
+            "warmup_epochs": 3.0,
+            "grad_clip": 1.0,
+            "patience": 8,
+            "skip_init": "ridge",
+            "refit_skip": True,
+        },
     },
 }
 

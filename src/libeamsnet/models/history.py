@@ -23,7 +23,6 @@ from torch import nn
 from ..config import require
 from ..data.rawdata import RawSplit
 from ..patterns import get_pattern
-from .components.numerics import flush_to_zero
 from .dead_reckoning import dead_reckoned_beams, mission_history
 
 
@@ -43,13 +42,22 @@ class HistoryConfig:
     memoryless: bool = False  # the LiBeamsNet regression at the previous ping as an input (models/<pattern>)
 
     def check(self) -> None:
-        require(self.lead_s > 0 and self.max_outage_s > 1, "lead_s", f"lead_s must be > 0 and max_outage_s > 1 s, "
-                                                                    f"got {self.lead_s}, {self.max_outage_s}")
-        require(self.fix_every >= 1 and self.per_fix >= 1, "fix_every", f"fix_every and per_fix must be >= 1, got "
-                                                                        f"{self.fix_every}, {self.per_fix}")
+        require(
+            self.lead_s > 0 and self.max_outage_s > 1,
+            "lead_s",
+            f"lead_s must be > 0 and max_outage_s > 1 s, got {self.lead_s}, {self.max_outage_s}",
+        )
+        require(
+            self.fix_every >= 1 and self.per_fix >= 1,
+            "fix_every",
+            f"fix_every and per_fix must be >= 1, got {self.fix_every}, {self.per_fix}",
+        )
         require(all(h >= 1 for h in self.hidden), "hidden", f"must be layer widths >= 1, got {self.hidden}")
-        require(self.epochs >= 0 and self.batch_size >= 1 and self.lr > 0, "epochs",
-                f"epochs >= 0, batch_size >= 1 and lr > 0 expected, got {self.epochs}, {self.batch_size}, {self.lr}")
+        require(
+            self.epochs >= 0 and self.batch_size >= 1 and self.lr > 0,
+            "epochs",
+            f"epochs >= 0, batch_size >= 1 and lr > 0 expected, got {self.epochs}, {self.batch_size}, {self.lr}",
+        )
 
 
 @dataclass
@@ -60,8 +68,15 @@ class Geometry:
     gravity: float
 
 
-def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarray, geo: Geometry,
-             lead_s: float, histories: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+def features(
+    raw: RawSplit,
+    beams: np.ndarray,
+    fix: np.ndarray,
+    query: np.ndarray,
+    geo: Geometry,
+    lead_s: float,
+    histories: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(dead-reckoned beams (Q, 4), seconds since the fix (Q,)) for split-wide ping indices ``fix`` and
     ``query`` (same mission per pair, fix < query). ``histories``: mission -> its mission_history, filled
     as needed (pass one dict for several calls on the same split and beams)."""
@@ -70,12 +85,22 @@ def features(raw: RawSplit, beams: np.ndarray, fix: np.ndarray, query: np.ndarra
     for m in np.unique(raw.dvl_mission[query]):
         isel, dsel = raw.imu_mission == m, np.flatnonzero(raw.dvl_mission == m)
         if m not in histories:
-            histories[m] = mission_history(raw.imu[isel], raw.imu_time[isel], raw.dvl_time[dsel], beams[dsel],
-                                           raw.dvl_attitude[dsel], geo.H, geo.R, geo.lever, geo.gravity)
+            histories[m] = mission_history(
+                raw.imu[isel],
+                raw.imu_time[isel],
+                raw.dvl_time[dsel],
+                beams[dsel],
+                raw.dvl_attitude[dsel],
+                geo.H,
+                geo.R,
+                geo.lever,
+                geo.gravity,
+            )
         mh = histories[m]
         rows = np.flatnonzero(raw.dvl_mission[query] == m)
-        dr[rows] = dead_reckoned_beams(mh, np.searchsorted(dsel, fix[rows]), np.searchsorted(dsel, query[rows]),
-                                       lead_s, geo.H, geo.R, geo.lever)
+        dr[rows] = dead_reckoned_beams(
+            mh, np.searchsorted(dsel, fix[rows]), np.searchsorted(dsel, query[rows]), lead_s, geo.H, geo.R, geo.lever
+        )
     return dr, since
 
 
@@ -87,15 +112,21 @@ def draw_outages(raw: RawSplit, beams: np.ndarray, cfg: HistoryConfig) -> tuple[
     start = {m: t[mission == m].min() for m in np.unique(mission)}
     full = np.isfinite(beams).all(axis=1)
     ok = full & (t - np.array([start[m] for m in mission]) >= cfg.lead_s)
-    fixes = np.flatnonzero(ok)[::cfg.fix_every]
+    fixes = np.flatnonzero(ok)[:: cfg.fix_every]
     fix = np.repeat(fixes, cfg.per_fix)
     query = np.searchsorted(t, t[fix] + rng.uniform(1.0, cfg.max_outage_s, len(fix)))
     keep = (query < len(t)) & (mission[np.minimum(query, len(t) - 1)] == mission[fix])
     return fix[keep], query[keep]
 
 
-def inputs(avail: np.ndarray, dr: np.ndarray, since: np.ndarray, max_s: float, available: list[int],
-           lb: np.ndarray | None = None) -> np.ndarray:
+def inputs(
+    avail: np.ndarray,
+    dr: np.ndarray,
+    since: np.ndarray,
+    max_s: float,
+    available: list[int],
+    lb: np.ndarray | None = None,
+) -> np.ndarray:
     """[available beams, dead-reckoned beams (4), the available beams' innovation against the dead
     reckoning (how far it has drifted where the DVL still sees), since / max_s, log(1 + since)] and,
     with ``lb`` (the memoryless regression of the missing beams; NaN rows = none, taken as the dead
@@ -152,8 +183,8 @@ class HistoryNet(nn.Module):
         self.n_avail = n_avail
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        dr_missing = x[:, self.n_avail:self.n_avail + 4][:, self.missing]
-        grown = x[:, 2 * self.n_avail + 4:2 * self.n_avail + 5]  # since / max_s: dead reckoning drifts with time,
+        dr_missing = x[:, self.n_avail : self.n_avail + 4][:, self.missing]
+        grown = x[:, 2 * self.n_avail + 4 : 2 * self.n_avail + 5]  # since / max_s: dead reckoning drifts with time,
         return dr_missing + grown * self.mlp((x - self.mean) / self.std)  # so does the room for a correction
 
 
@@ -220,119 +251,15 @@ def history_dataset(d: Draw, pattern: str, cfg: HistoryConfig, net=None):
     return x[ok], y[ok], ok
 
 
-def _lit(net: HistoryNet, cfg: HistoryConfig):
-    import lightning.pytorch as pl
-
-    class LitHistory(pl.LightningModule):
-        def __init__(self):
-            super().__init__()
-            self.net, self.best, self.best_loss = net, None, float("inf")
-            self.curve, self._train = [], []  # per epoch (step = epoch: 0 = before training) for MLflow
-
-        def training_step(self, batch, _):
-            x, y = batch
-            loss = nn.functional.mse_loss(self.net(x), y)
-            self._train.append((float(loss.detach()) * len(x), len(x)))
-            return loss
-
-        def validation_step(self, batch, _):
-            x, y = batch
-            self.log("val_loss", nn.functional.mse_loss(self.net(x), y), prog_bar=False, reduce_fx="mean")
-
-        def on_validation_epoch_end(self):
-            loss = float(self.trainer.callback_metrics["val_loss"])
-            row = {"epoch": self.current_epoch + 1 if self._train else 0, "val_loss": loss}
-            if self._train:  # the epoch's mean training loss over its samples
-                row["train_loss"] = sum(a for a, _ in self._train) / sum(n for _, n in self._train)
-            self.curve.append(row)
-            self._train = []
-            if loss < self.best_loss:  # keep the best epoch's weights (the initial state competes too)
-                self.best_loss, self.best = loss, {k: v.clone() for k, v in self.net.state_dict().items()}
-
-        def configure_optimizers(self):
-            return torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=1e-4)
-
-    return LitHistory()
-
-
-class _IndexTensors:
-    """A batch sampler's index lists as tensors (what ``TensorBatches`` takes)."""
-
-    def __init__(self, batches):
-        self.batches = batches
-
-    def __iter__(self):
-        return (torch.as_tensor(b) for b in self.batches)
-
-    def __len__(self) -> int:
-        return len(self.batches)
-
-
-def _loader(x: np.ndarray, y: np.ndarray, batch_size: int, shuffle: bool):
-    """Whole batches by one index_select per tensor. The batches (and the random draws that shuffle
-    them) are those of ``DataLoader(TensorDataset(x, y), batch_size, shuffle)``, whose per-sample
-    indexing and collation took most of this stage's time."""
-    from torch.utils.data import BatchSampler, DataLoader, RandomSampler, SequentialSampler
-
-    from ..data.datamodule import TensorBatches, _identity
-
-    ds = TensorBatches(torch.from_numpy(x), torch.from_numpy(y))
-    order = RandomSampler(range(len(ds))) if shuffle else SequentialSampler(range(len(ds)))
-    return DataLoader(ds, sampler=_IndexTensors(BatchSampler(order, batch_size, drop_last=False)),
-                      batch_size=None, collate_fn=_identity)
-
-
-def new_history_net(pattern: str, xt: np.ndarray, cfg: HistoryConfig) -> HistoryNet:
-    """The untrained network of ``pattern``, its inputs standardised by the training inputs ``xt``. Seeded
-    here, so that a fit alone and a fit in a stack (history_stack.py) start from the same weights and
-    leave the random stream (which shuffles the batches) in the same state."""
-    p = get_pattern(pattern)
-    torch.manual_seed(cfg.seed)
-    net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
-    net.mean.copy_(torch.from_numpy(xt.mean(axis=0)))
-    net.std.copy_(torch.from_numpy(xt.std(axis=0) + 1e-6))
-    return net
-
-
-def history_trainer(cfg: HistoryConfig):
-    import lightning.pytorch as pl
-
-    return pl.Trainer(max_epochs=cfg.epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                      enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu", devices=1)
-
-
-def fit_info(best_loss: float, dead_reckoning: float, curve: list[dict], n_train: int, n_val: int) -> dict:
-    """What a fit returns beside the network (fit_history's docstring)."""
-    return {"val_loss": best_loss, "val_loss_dead_reckoning": dead_reckoning,
-            "best_epoch": min(curve, key=lambda r: r["val_loss"])["epoch"], "n_train": n_train, "n_val": n_val,
-            "curve": curve}
-
-
-def fit_history(pattern: str, train: Draw, val: Draw, cfg: HistoryConfig, net_lb=None) -> tuple[HistoryNet, dict]:
-    """Train the pattern's history network on the training split's outages ``train`` (draw), keep the
-    epoch with the lowest validation loss on the validation split's ``val``. Returns (net, {"val_loss", "val_loss_dead_reckoning",
-    "best_epoch", "n_train", "n_val", "curve": [{"epoch", "val_loss", "train_loss"}, ...]}) (epoch 0: before
-    training, no train_loss)."""
-    return fit_prepared(pattern, (*dataset(train, pattern, cfg, net_lb), *dataset(val, pattern, cfg, net_lb)), cfg)
-
-
-def fit_prepared(pattern: str, data: tuple, cfg: HistoryConfig) -> tuple[HistoryNet, dict]:
-    """``fit_history`` on its datasets ``data`` = (xt, yt, xv, yv) (``dataset`` of the two draws)."""
-    xt, yt, xv, yv = data
-    net = new_history_net(pattern, xt, cfg)
-    lit = _lit(net, cfg)
-    trainer = history_trainer(cfg)
-    val_loader = _loader(xv, yv, cfg.batch_size, False)
-    trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
-    dead_reckoning = lit.best_loss
-    with flush_to_zero():  # AdamW's moments of dead units go subnormal (components/numerics.py)
-        trainer.fit(lit, _loader(xt, yt, cfg.batch_size, True), val_loader)
-    net.load_state_dict(lit.best)
-    return net.eval(), fit_info(lit.best_loss, dead_reckoning, lit.curve, len(xt), len(xv))
-
-
-def predict_history(net: HistoryNet, avail: np.ndarray, dr: np.ndarray, since: np.ndarray, pattern: str,
-                    cfg: HistoryConfig, lb: np.ndarray | None = None) -> np.ndarray:
+def predict_history(
+    net: HistoryNet,
+    avail: np.ndarray,
+    dr: np.ndarray,
+    since: np.ndarray,
+    pattern: str,
+    cfg: HistoryConfig,
+    lb: np.ndarray | None = None,
+) -> np.ndarray:
     """(Q, n_missing) float64 regressed missing beams (``lb``: memoryless_beams, with cfg.memoryless)."""
     if cfg.memoryless and lb is None:
         lb = np.full((len(avail), len(get_pattern(pattern).missing)), np.nan)  # none: taken as dead reckoning
@@ -358,8 +285,12 @@ def load_history(path, pattern: str) -> tuple[HistoryNet, HistoryConfig]:
     except (OSError, RuntimeError, EOFError) as e:
         raise DataError(path, "file", f"is not a history model of train_history ({type(e).__name__}: {e})") from None
     if not isinstance(d, dict) or d.get("pattern") != pattern:
-        raise DataError(path, "pattern", f"expected a history model of {pattern}, got "
-                                         f"{d.get('pattern') if isinstance(d, dict) else type(d).__name__}")
+        raise DataError(
+            path,
+            "pattern",
+            f"expected a history model of {pattern}, got "
+            f"{d.get('pattern') if isinstance(d, dict) else type(d).__name__}",
+        )
     cfg = HistoryConfig(**d["config"])
     p = get_pattern(pattern)
     net = HistoryNet(len(p.available_idx), p.missing_idx, cfg.hidden, cfg.memoryless)
@@ -372,5 +303,9 @@ def geometry(vehicle: dict, tilt_deg: float) -> Geometry:
     from ..physics.beams import beam_matrix
     from ..simulator.sensors import mounting_matrix
 
-    return Geometry(beam_matrix(tilt_deg), mounting_matrix(vehicle["dvl_mounting_yaw_deg"]),
-                    np.asarray(vehicle["dvl_lever_arm_m"], dtype=np.float64), float(vehicle["gravity_mps2"]))
+    return Geometry(
+        beam_matrix(tilt_deg),
+        mounting_matrix(vehicle["dvl_mounting_yaw_deg"]),
+        np.asarray(vehicle["dvl_lever_arm_m"], dtype=np.float64),
+        float(vehicle["gravity_mps2"]),
+    )

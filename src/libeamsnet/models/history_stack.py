@@ -19,8 +19,8 @@ import torch
 from torch import nn
 
 from .components.numerics import flush_to_zero
-from .history import (Draw, HistoryConfig, HistoryNet, _loader, fit_info, fit_prepared, history_dataset,
-                      history_trainer, new_history_net)
+from .history import Draw, HistoryConfig, HistoryNet, history_dataset
+from .history_fit import fit_info, fit_prepared, history_trainer, loader, new_history_net
 
 
 class StackedHistory(nn.Module):
@@ -35,10 +35,18 @@ class StackedHistory(nn.Module):
         self.register_buffer("mean", torch.stack([n.mean for n in nets])[:, None])
         self.register_buffer("std", torch.stack([n.std for n in nets])[:, None])
         layers = [[n.mlp[i] for i in self.linear_idx] for n in nets]
-        self.weights = nn.ParameterList([nn.Parameter(torch.stack([ls[j].weight.detach().T for ls in layers]).contiguous())
-                                         for j in range(len(self.linear_idx))])  # (K, in, out)
-        self.biases = nn.ParameterList([nn.Parameter(torch.stack([ls[j].bias.detach() for ls in layers])[:, None].clone())
-                                        for j in range(len(self.linear_idx))])  # (K, 1, out)
+        self.weights = nn.ParameterList(
+            [
+                nn.Parameter(torch.stack([ls[j].weight.detach().T for ls in layers]).contiguous())
+                for j in range(len(self.linear_idx))
+            ]
+        )  # (K, in, out)
+        self.biases = nn.ParameterList(
+            [
+                nn.Parameter(torch.stack([ls[j].bias.detach() for ls in layers])[:, None].clone())
+                for j in range(len(self.linear_idx))
+            ]
+        )  # (K, 1, out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         z = (x - self.mean) / self.std
@@ -46,9 +54,9 @@ class StackedHistory(nn.Module):
             z = torch.baddbmm(b, z, w)
             if j < len(self.weights) - 1:
                 z = torch.relu(z)
-        dr = x[:, :, self.n_avail:self.n_avail + 4]
+        dr = x[:, :, self.n_avail : self.n_avail + 4]
         dr_missing = torch.gather(dr, 2, self.missing[:, None, :].expand(-1, x.shape[1], -1))
-        grown = x[:, :, 2 * self.n_avail + 4:2 * self.n_avail + 5]  # as HistoryNet.forward
+        grown = x[:, :, 2 * self.n_avail + 4 : 2 * self.n_avail + 5]  # as HistoryNet.forward
         return dr_missing + grown * z
 
     def state_of(self, k: int) -> dict[str, torch.Tensor]:
@@ -112,21 +120,24 @@ def _fit_stack(patterns: list[str], data: dict, cfg: HistoryConfig) -> dict:
     lit = _lit(StackedHistory(nets), cfg)
     stacked = [np.stack([data[p][i] for p in patterns], axis=1) for i in range(4)]  # xt, yt, xv, yv
     trainer = history_trainer(cfg)
-    val_loader = _loader(stacked[2], stacked[3], cfg.batch_size, False)
+    val_loader = loader(stacked[2], stacked[3], cfg.batch_size, False)
     trainer.validate(lit, val_loader, verbose=False)  # epoch 0: pure dead reckoning
     dead_reckoning = list(lit.best_loss)
     with flush_to_zero():  # AdamW's moments of dead units go subnormal (components/numerics.py)
-        trainer.fit(lit, _loader(stacked[0], stacked[1], cfg.batch_size, True), val_loader)
+        trainer.fit(lit, loader(stacked[0], stacked[1], cfg.batch_size, True), val_loader)
     out = {}
     for j, (p, net) in enumerate(zip(patterns, nets)):
         net.load_state_dict(lit.best[j])
-        out[p] = (net.eval(), fit_info(lit.best_loss[j], dead_reckoning[j], lit.curves[j], len(data[p][0]),
-                                       len(data[p][2])))
+        out[p] = (
+            net.eval(),
+            fit_info(lit.best_loss[j], dead_reckoning[j], lit.curves[j], len(data[p][0]), len(data[p][2])),
+        )
     return out
 
 
-def fit_histories(patterns: list[str], train: Draw, val: Draw, cfg: HistoryConfig, nets_lb: dict | None = None,
-                  stack: bool = True) -> dict:
+def fit_histories(
+    patterns: list[str], train: Draw, val: Draw, cfg: HistoryConfig, nets_lb: dict | None = None, stack: bool = True
+) -> dict:
     """{pattern: (net, info)}, each as ``fit_history(pattern, train, val, cfg, nets_lb[pattern])`` gives it
     plus ``seconds`` (the wall time of the fit that trained it: a stack's networks share theirs);
     patterns of one shape and the same rows are trained as one stack (``stack=False``: each alone)."""
@@ -143,7 +154,7 @@ def fit_histories(patterns: list[str], train: Draw, val: Draw, cfg: HistoryConfi
     for g in groups.values():
         t0 = time.perf_counter()
         fits = {g[0]: fit_prepared(g[0], data[g[0]], cfg)} if len(g) == 1 else _fit_stack(g, data, cfg)
-        for p, (_, info) in fits.items():
+        for _, info in fits.values():
             info["seconds"] = round(time.perf_counter() - t0, 2)
         out.update(fits)
     return {p: out[p] for p in patterns}

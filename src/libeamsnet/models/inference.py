@@ -46,12 +46,17 @@ def check_windows_gravity(model, ckpt_path, windows_dir) -> None:
 
     g_model, g_win = network_gravity(model), windows_gravity(windows_dir)
     if g_model != g_win:
-        raise DataError(ckpt_path, "model.input_gravity", f"is {g_model} m/s^2 but the windows in {windows_dir} "
-                        f"remove {g_win} (window.gravity): retrain, or window the data as the model was trained")
+        raise DataError(
+            ckpt_path,
+            "model.input_gravity",
+            f"is {g_model} m/s^2 but the windows in {windows_dir} "
+            f"remove {g_win} (window.gravity): retrain, or window the data as the model was trained",
+        )
 
 
-def predict_missing(model, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray,
-                    batch_size: int = 4096) -> np.ndarray:
+def predict_missing(
+    model, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray, batch_size: int = 4096
+) -> np.ndarray:
     """Regressed missing beams (N, n_missing) float64, batched, in eval mode under inference_mode.
 
     ``acc`` / ``gyro`` may be (N, 3, W) or a single (3, W) window broadcast to every sample (the IMU
@@ -93,5 +98,7 @@ def model_velocity(H: np.ndarray, pattern: Pattern, beams_meas: np.ndarray, miss
 
 def imu_mean_windows(train: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Training-set mean acc and gyro windows, (3, W) float32 each (mean over samples, float64 sum)."""
-    return (train["acc"].mean(axis=0, dtype=np.float64).astype(np.float32),
-            train["gyro"].mean(axis=0, dtype=np.float64).astype(np.float32))
+    return (
+        train["acc"].mean(axis=0, dtype=np.float64).astype(np.float32),
+        train["gyro"].mean(axis=0, dtype=np.float64).astype(np.float32),
+    )

@@ -33,9 +33,9 @@ from .components.dropout import use_fast_dropout
 from .components.numerics import flush_subnormal_state
 from .components.optimizers import build_optimizer
 from .config import ModelConfig
+from .membership import Membership
 from .net import LiBeamsNet
 from .schedule import lr_factor
-from .membership import Membership
 from .stack import StackedNets, clip_per_network
 
 
@@ -70,21 +70,25 @@ class StackModule(Membership, LightningModule):
     pattern, each with its own learning rate and weight decay - the batched Optuna trials). Saved in
     every checkpoint."""
 
-    def __init__(self, patterns: list[str], model: dict, train: dict, norm: dict | None = None,
-                 members: list[dict] | None = None):
+    def __init__(
+        self, patterns: list[str], model: dict, train: dict, norm: dict | None = None, members: list[dict] | None = None
+    ):
         super().__init__()
         self.save_hyperparameters()
         self.automatic_optimization = False
-        self.data_fingerprint: dict[str, str] = {}  # training.data_fingerprint of the windows (for a resume)
+        self.data_fingerprint: dict[str, str] = {}  # resume.data_fingerprint of the windows (for a resume)
         self.cfg, self.tc = ModelConfig(**model), dict(train)
         members = [{"key": p, "pattern": p} for p in patterns] if members is None else members
         members = [{"lr": self.tc["lr"], "weight_decay": self.tc["weight_decay"], **m} for m in members]
         self.pattern_of = {m["key"]: get_pattern(m["pattern"]) for m in members}
         grouped = group_members(members)
         self.groups = [[self.pattern_of[m["key"]] for m in g] for g in grouped]
-        self.stacks = nn.ModuleList([
-            StackedNets([make_net(self.cfg, p, self.tc["seed"], norm, self.tc["fast_dropout"]) for p in g])
-            for g in self.groups])
+        self.stacks = nn.ModuleList(
+            [
+                StackedNets([make_net(self.cfg, p, self.tc["seed"], norm, self.tc["fast_dropout"]) for p in g])
+                for g in self.groups
+            ]
+        )
         for i, g in enumerate(self.groups):
             self.register_buffer(f"avail_{i}", torch.tensor([p.available_idx for p in g]), persistent=False)
             self.register_buffer(f"missing_{i}", torch.tensor([p.missing_idx for p in g]), persistent=False)
@@ -134,18 +138,27 @@ class StackModule(Membership, LightningModule):
         tc = self.tc
         compile_ok = tc["compile_optimizer"] and tc["scheduler"] == "none"  # a compiled step bakes the lr in
         if compile_ok and tc["optimizer"] == "rmsprop":
-            print("train: the first optimizer step compiles the fused RMSprop kernel (torch.compile: a few seconds "
-                  "with a warm cache, 10-20 s the first time on a machine)", flush=True)
+            print(
+                "train: the first optimizer step compiles the fused RMSprop kernel (torch.compile: a few seconds "
+                "with a warm cache, 10-20 s the first time on a machine)",
+                flush=True,
+            )
         if self.per_member:  # the step at lr 1 without decay, then scaled per network (_member_step)
             if tc["optimizer"] not in ("adam", "adamw"):
-                raise ConfigError("[train]", "optimizer", f"networks with their own learning rates (batched trials) "
-                                  f"need adam or adamw, got {tc['optimizer']!r}")
+                raise ConfigError(
+                    "[train]",
+                    "optimizer",
+                    f"networks with their own learning rates (batched trials) "
+                    f"need adam or adamw, got {tc['optimizer']!r}",
+                )
             return build_optimizer(tc["optimizer"], self.parameters(), 1.0, 0.0, False)
         return build_optimizer(tc["optimizer"], self.parameters(), tc["lr"], tc["weight_decay"], compile_ok)
 
     def _set_lr(self, opt) -> float:
         steps = max(1, self.trainer.estimated_stepping_batches) * self.tc["steps_per_batch"]
-        factor = lr_factor(self.tc["scheduler"], self._step, steps, self.tc["warmup_epochs"] / max(self.tc["epochs"], 1))
+        factor = lr_factor(
+            self.tc["scheduler"], self._step, steps, self.tc["warmup_epochs"] / max(self.tc["epochs"], 1)
+        )
         self._factor = factor
         lr = self.tc["lr"] * factor
         for g in opt.param_groups:
@@ -232,7 +245,7 @@ class StackModule(Membership, LightningModule):
         if not self._sums:
             nan = [float("nan")] * len(self.computed())
             return nan, nan
-        losses = torch.stack([l for l, _, _ in self._sums]).double()
+        losses = torch.stack([loss for loss, _, _ in self._sums]).double()
         counts = torch.tensor([n for _, n, _ in self._sums], dtype=torch.float64)
         norms = torch.stack([g for _, _, g in self._sums]).double()
         return ((losses * counts[:, None]).sum(0) / counts.sum()).tolist(), norms.mean(0).tolist()
@@ -286,12 +299,20 @@ class StackModule(Membership, LightningModule):
         for j, p in enumerate(self.computed()):
             if not math.isfinite(losses[j]) and p not in self.stopped:
                 if not self.per_member:
-                    raise TrainingDiverged(f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)")
+                    raise TrainingDiverged(
+                        f"{p}: training loss became {losses[j]} in epoch {epoch} (try a lower train.lr)"
+                    )
                 # a batched trial's network: stopped alone (its NaNs stay in its own slices of the stack)
                 self.diverged[p] = self.stopped[p] = epoch
             lr = self.member_hp[p][0] * self._factor if self.per_member else self._lr
-            rec = {"epoch": epoch, "train_loss": losses[j], "val_loss": None if val is None else val[p],
-                   "train_time_s": round(self._train_time, 4), "lr": lr, "grad_norm": norms[j]}
+            rec = {
+                "epoch": epoch,
+                "train_loss": losses[j],
+                "val_loss": None if val is None else val[p],
+                "train_time_s": round(self._train_time, 4),
+                "lr": lr,
+                "grad_norm": norms[j],
+            }
             if val is not None and self._val_batch is not None and p not in self.diverged:
                 rec["dead_fraction"] = dead_fractions(self.net(p), *self._val_batch, self.pattern_of[p])
                 self._early_stopping(p, epoch, val[p])
@@ -357,10 +378,16 @@ class StackModule(Membership, LightningModule):
 
     # ------------------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["libeamsnet_stack"] = {"history": self.history, "best": self.best, "stopped": self.stopped,
-                                          "bad_epochs": self.bad_epochs, "in_stack": self.in_stack,
-                                          "frozen": self.frozen, "ridge_alpha": self.ridge_alpha,
-                                          "data": self.data_fingerprint}
+        checkpoint["libeamsnet_stack"] = {
+            "history": self.history,
+            "best": self.best,
+            "stopped": self.stopped,
+            "bad_epochs": self.bad_epochs,
+            "in_stack": self.in_stack,
+            "frozen": self.frozen,
+            "ridge_alpha": self.ridge_alpha,
+            "data": self.data_fingerprint,
+        }
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         state = checkpoint.get("libeamsnet_stack", {})

@@ -53,15 +53,19 @@ def window_stats(acc: torch.Tensor, gyro: torch.Tensor, n_sub: int = N_SUB, log_
     return torch.cat([mean, std, sub.flatten(1)], dim=1)
 
 
-def standardised(cfg: ModelConfig, buf: dict, acc: torch.Tensor, gyro: torch.Tensor,
-                 beams: torch.Tensor | None = None) -> tuple:
+def standardised(
+    cfg: ModelConfig, buf: dict, acc: torch.Tensor, gyro: torch.Tensor, beams: torch.Tensor | None = None
+) -> tuple:
     """The inputs in the units the layers see: standardised with the training statistics in ``buf``
     (acc_mean, ..., beams_std) under ``normalize``, otherwise as given (the buffers are 0 and 1 then:
     six no-op kernels per step saved). Shared by LiBeamsNet and the stacked forward (stack_forward.py)."""
     if not cfg.normalize:
         return acc, gyro, beams
-    return ((acc - buf["acc_mean"]) / buf["acc_std"], (gyro - buf["gyro_mean"]) / buf["gyro_std"],
-            None if beams is None else (beams - buf["beams_mean"]) / buf["beams_std"])
+    return (
+        (acc - buf["acc_mean"]) / buf["acc_std"],
+        (gyro - buf["gyro_mean"]) / buf["gyro_std"],
+        None if beams is None else (beams - buf["beams_mean"]) / buf["beams_std"],
+    )
 
 
 def scale_stats(cfg: ModelConfig, buf: dict, stats: torch.Tensor) -> torch.Tensor:
@@ -85,8 +89,11 @@ class LiBeamsNet(nn.Module):
         layers: list[nn.Module] = [nn.Flatten(), nn.Dropout(cfg.dropout)]
         width = flat
         for h in cfg.hidden:
-            layers += [nn.Linear(width, h), *([nn.LayerNorm(h)] if cfg.norm == "layer" else []),
-                       ACTIVATIONS[cfg.activation]()]
+            layers += [
+                nn.Linear(width, h),
+                *([nn.LayerNorm(h)] if cfg.norm == "layer" else []),
+                ACTIVATIONS[cfg.activation](),
+            ]
             width = h
         self.fc = nn.Sequential(*layers)
         self.head = nn.Linear(width + n_avail, n_missing)

@@ -60,8 +60,8 @@ def refit_skip(net, data: tuple, alpha: float) -> None:
     """Refit ``net.skip`` on ``data`` (acc, gyro, beams_available, targets) to what the rest of the
     network leaves (targets minus the MLP's part of the output), at ``alpha``; the MLP is kept."""
     net.eval()  # no dropout in the residual
-    x = torch.cat([skip_inputs(net, *(t[j:j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
-    out = torch.cat([net(*(t[j:j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
+    x = torch.cat([skip_inputs(net, *(t[j : j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
+    out = torch.cat([net(*(t[j : j + 4096] for t in data[:3])) for j in range(0, len(data[0]), 4096)])
     rest = out - net.skip(x)  # the head's part: the MLP's correction
     coef, b = _solve(x.double().numpy(), (data[3] - rest).double().numpy(), alpha)
     net.skip.weight.copy_(torch.as_tensor(coef.T, dtype=net.skip.weight.dtype))

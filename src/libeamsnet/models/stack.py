@@ -57,10 +57,12 @@ class StackedNets(nn.Module):
         # stored (K, out, in) the backward pass wrote dW through a transposing copy of the whole weight
         # (a third of the paper network's step time). parameter_views() hands functional_call W^T views.
         self.transposed = {n for n in self.names if n.endswith("weight") and params[n].ndim == 3}
-        self.stacked = nn.ParameterDict({_key(n): nn.Parameter(params[n]) for n in self.names
-                                         if n not in self.transposed})
-        self.stacked_t = nn.ParameterDict({_key(n): nn.Parameter(params[n].transpose(1, 2).contiguous())
-                                           for n in self.names if n in self.transposed})
+        self.stacked = nn.ParameterDict(
+            {_key(n): nn.Parameter(params[n]) for n in self.names if n not in self.transposed}
+        )
+        self.stacked_t = nn.ParameterDict(
+            {_key(n): nn.Parameter(params[n].transpose(1, 2).contiguous()) for n in self.names if n in self.transposed}
+        )
         for n in self.buffer_names:
             self.register_buffer(f"buf__{_key(n)}", buffers[n].clone())
         # the architecture without weights: functional_call supplies them
@@ -73,8 +75,10 @@ class StackedNets(nn.Module):
 
     def parameter_views(self) -> dict[str, torch.Tensor]:
         """name -> (K, *solo shape): views of the stored tensors (writable: load_state_of copies into them)."""
-        return {n: self.stacked_t[_key(n)].transpose(1, 2) if n in self.transposed else self.stacked[_key(n)]
-                for n in self.names}
+        return {
+            n: self.stacked_t[_key(n)].transpose(1, 2) if n in self.transposed else self.stacked[_key(n)]
+            for n in self.names
+        }
 
     def buffer_views(self) -> dict[str, torch.Tensor]:
         return {n: getattr(self, f"buf__{_key(n)}") for n in self.buffer_names}
@@ -147,8 +151,9 @@ def clip_per_network(params: list[torch.Tensor], max_norm: float) -> torch.Tenso
 
 
 @torch.no_grad()
-def move_optimizer_state(opt: torch.optim.Optimizer, pairs: list[tuple[nn.Parameter, nn.Parameter]],
-                         keep: list[int]) -> None:
+def move_optimizer_state(
+    opt: torch.optim.Optimizer, pairs: list[tuple[nn.Parameter, nn.Parameter]], keep: list[int]
+) -> None:
     """After ``StackedNets.select(keep)``: ``opt`` steps the new parameters, each with the rows ``keep``
     of the old one's state (the optimizers are elementwise, so those rows are the kept networks' state)."""
     new_of = {id(old): new for old, new in pairs}
@@ -157,5 +162,9 @@ def move_optimizer_state(opt: torch.optim.Optimizer, pairs: list[tuple[nn.Parame
     for old, new in pairs:
         state = opt.state.pop(old, None)
         if state:
-            opt.state[new] = {name: v.index_select(0, torch.as_tensor(keep, device=v.device))
-                              if torch.is_tensor(v) and v.shape == old.shape else v for name, v in state.items()}
+            opt.state[new] = {
+                name: v.index_select(0, torch.as_tensor(keep, device=v.device))
+                if torch.is_tensor(v) and v.shape == old.shape
+                else v
+                for name, v in state.items()
+            }

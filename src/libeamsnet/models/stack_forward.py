@@ -43,7 +43,7 @@ def _conv_features(base: LiBeamsNet, weight: torch.Tensor, bias: torch.Tensor, a
     x = torch.cat([acc, gyro], 0)  # (2B, 3, W): one conv for both sensors, as LiBeamsNet.forward
     pool = base.cfg.pool
     b2, steps = x.shape[0], (x.shape[2] - ks + 1) // pool  # avg_pool1d drops the remainder: not computed
-    patches = x.unfold(2, ks, 1)[:, :, :steps * pool].permute(0, 2, 1, 3).reshape(b2 * steps * pool, c_in * ks)
+    patches = x.unfold(2, ks, 1)[:, :, : steps * pool].permute(0, 2, 1, 3).reshape(b2 * steps * pool, c_in * ks)
     z = torch.addmm(bias.reshape(1, k * c), patches, weight.reshape(k * c, c_in * ks).t())
     z = base.conv_act(z).view(b2, steps, pool, k * c)
     z = z.mean(2) if pool > 1 else z.view(b2, steps, k * c)  # avg_pool1d: non-overlapping means
@@ -64,8 +64,15 @@ def _linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor) -> torc
     return torch.baddbmm(bias.unsqueeze(1), x, weight_t)
 
 
-def forward(base: LiBeamsNet, params: dict[str, torch.Tensor], weights_t: dict[str, torch.Tensor],
-            buffers: dict[str, torch.Tensor], acc, gyro, beams) -> torch.Tensor:
+def forward(
+    base: LiBeamsNet,
+    params: dict[str, torch.Tensor],
+    weights_t: dict[str, torch.Tensor],
+    buffers: dict[str, torch.Tensor],
+    acc,
+    gyro,
+    beams,
+) -> torch.Tensor:
     """``LiBeamsNet.forward`` of K networks: shared ``acc``, ``gyro`` (B, 3, W), per-network ``beams``
     (K, B, k) -> (K, B, m). ``params``: name -> (K, *solo shape) for all but the linear weights, which
     ``weights_t`` holds as (K, in, out); ``buffers`` as stacked (``applies`` must hold)."""
@@ -89,8 +96,9 @@ def forward(base: LiBeamsNet, params: dict[str, torch.Tensor], weights_t: dict[s
         elif isinstance(m, nn.Linear):
             x = _linear(x, weights_t[f"{name}.weight"], params[f"{name}.bias"])
         elif isinstance(m, nn.LayerNorm):
-            x = F.layer_norm(x, m.normalized_shape, eps=m.eps) * params[f"{name}.weight"].unsqueeze(1) \
-                + params[f"{name}.bias"].unsqueeze(1)
+            x = F.layer_norm(x, m.normalized_shape, eps=m.eps) * params[f"{name}.weight"].unsqueeze(1) + params[
+                f"{name}.bias"
+            ].unsqueeze(1)
         elif not isinstance(m, nn.Flatten):  # the activations (no parameters)
             x = m(x)
     out = _linear(torch.cat([x, beams], 2), weights_t["head.weight"], params["head.bias"])

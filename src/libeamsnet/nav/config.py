@@ -63,12 +63,24 @@ class FilterConfig:
 
     def check(self) -> None:
         require(self.imu_rate_hz > 0, "imu_rate_hz", f"must be > 0 Hz, got {self.imu_rate_hz}")
-        for name in ("acc_noise_std", "gyro_noise_std", "acc_bias_std", "gyro_bias_std", "acc_bias_walk",
-                     "gyro_bias_walk", "init_vel_std_mps", "leveling_std_deg", "gate_nis"):
+        for name in (
+            "acc_noise_std",
+            "gyro_noise_std",
+            "acc_bias_std",
+            "gyro_bias_std",
+            "acc_bias_walk",
+            "gyro_bias_walk",
+            "init_vel_std_mps",
+            "leveling_std_deg",
+            "gate_nis",
+        ):
             require(getattr(self, name) >= 0, name, f"must be >= 0, got {getattr(self, name)}")
         require(self.beam_noise_std > 0, "beam_noise_std", f"must be > 0 m/s, got {self.beam_noise_std}")
-        require(-0.5 < self.beam_scale_factor < 0.5, "beam_scale_factor",
-                f"must be a fraction in (-0.5, 0.5), got {self.beam_scale_factor}")
+        require(
+            -0.5 < self.beam_scale_factor < 0.5,
+            "beam_scale_factor",
+            f"must be a fraction in (-0.5, 0.5), got {self.beam_scale_factor}",
+        )
         require(0.0 < self.tilt_deg < 90.0, "tilt_deg", f"must be in (0, 90) degrees, got {self.tilt_deg}")
         for name in ("dvl_lever_arm_m", "attitude_std_deg", "init_attitude_std_deg"):
             val = getattr(self, name)
@@ -80,26 +92,46 @@ class FilterConfig:
         require(self.gravity_mps2 > 0, "gravity_mps2", f"must be > 0, got {self.gravity_mps2}")
         require(self.leveling_seconds > 0, "leveling_seconds", f"must be > 0 s, got {self.leveling_seconds}")
         require(self.cov_step_s > 0, "cov_step_s", f"must be > 0 s, got {self.cov_step_s}")
-        require(self.pseudo_error_frame in PSEUDO_FRAMES, "pseudo_error_frame",
-                f"must be one of {list(PSEUDO_FRAMES)}, got {self.pseudo_error_frame!r}")
-        require(self.gate_nis == 0 or self.gate_nis >= 1, "gate_nis",
-                f"must be 0 (off) or a chi-square threshold >= 1, got {self.gate_nis}")
-        require(self.max_imu_gap_s > 1.0 / self.imu_rate_hz, "max_imu_gap_s",
-                f"must exceed one IMU step ({1.0 / self.imu_rate_hz} s), got {self.max_imu_gap_s}")
-        require(0 < self.imu_rate_tolerance < 1, "imu_rate_tolerance",
-                f"must be in (0, 1), got {self.imu_rate_tolerance}")
+        require(
+            self.pseudo_error_frame in PSEUDO_FRAMES,
+            "pseudo_error_frame",
+            f"must be one of {list(PSEUDO_FRAMES)}, got {self.pseudo_error_frame!r}",
+        )
+        require(
+            self.gate_nis == 0 or self.gate_nis >= 1,
+            "gate_nis",
+            f"must be 0 (off) or a chi-square threshold >= 1, got {self.gate_nis}",
+        )
+        require(
+            self.max_imu_gap_s > 1.0 / self.imu_rate_hz,
+            "max_imu_gap_s",
+            f"must exceed one IMU step ({1.0 / self.imu_rate_hz} s), got {self.max_imu_gap_s}",
+        )
+        require(
+            0 < self.imu_rate_tolerance < 1, "imu_rate_tolerance", f"must be in (0, 1), got {self.imu_rate_tolerance}"
+        )
 
 
 def with_error_model(cfg: FilterConfig, synth) -> FilterConfig:
     """A copy of ``cfg`` with the beam error model of ``synth`` (errormodel.SynthesizeConfig)."""
     p = synth.values()
-    return dataclasses.replace(cfg, beam_noise_std=p["noise_std"], beam_scale_factor=p["scale_factor"],
-                               beam_bias=p["bias"], tilt_deg=synth.tilt_deg)
+    return dataclasses.replace(
+        cfg,
+        beam_noise_std=p["noise_std"],
+        beam_scale_factor=p["scale_factor"],
+        beam_bias=p["bias"],
+        tilt_deg=synth.tilt_deg,
+    )
 
 
 def with_vehicle(cfg: FilterConfig, sim) -> FilterConfig:
     """A copy of ``cfg`` with the mounting, lever arm, latitude, Earth rate and gravity of ``sim``
     (simulator.SimulatorConfig): the filter must assume the vehicle the data come from."""
-    return dataclasses.replace(cfg, dvl_mounting_yaw_deg=sim.dvl.mounting_yaw_deg,
-                               dvl_lever_arm_m=list(sim.dvl.lever_arm_m), latitude_deg=sim.earth.latitude_deg,
-                               earth_rate=sim.earth.earth_rate, gravity_mps2=sim.earth.gravity_mps2)
+    return dataclasses.replace(
+        cfg,
+        dvl_mounting_yaw_deg=sim.dvl.mounting_yaw_deg,
+        dvl_lever_arm_m=list(sim.dvl.lever_arm_m),
+        latitude_deg=sim.earth.latitude_deg,
+        earth_rate=sim.earth.earth_rate,
+        gravity_mps2=sim.earth.gravity_mps2,
+    )

@@ -11,8 +11,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from ..errors import DataError
 from ..data.frames import DvlMounting
+from ..errors import DataError
 from ..physics.rotations import GyroPath, attitude_rotation, bridge, earth_turn, rz
 
 LAG_GRID_S = np.arange(-2.0, 2.0001, 0.01)  # clock offsets searched by the lag estimates
@@ -54,8 +54,6 @@ class ConsistencyReport:
     dvl_lag_mps: float  # dvl_mps at that lag
 
 
-
-
 @dataclass(frozen=True)
 class _Data:
     imu: np.ndarray
@@ -77,8 +75,13 @@ class _Data:
 
 def _valid(where: str, imu, imu_time, dvl_v, dvl_time, attitude) -> list[np.ndarray]:
     arrs = [np.asarray(a, dtype=float) for a in (imu, imu_time, dvl_v, dvl_time, attitude)]
-    shapes = {"imu": (None, 6), "imu_time": (len(arrs[0]),), "dvl_v": (None, 3), "dvl_time": (len(arrs[2]),),
-              "attitude": (len(arrs[2]), 3)}
+    shapes = {
+        "imu": (None, 6),
+        "imu_time": (len(arrs[0]),),
+        "dvl_v": (None, 3),
+        "dvl_time": (len(arrs[2]),),
+        "attitude": (len(arrs[2]), 3),
+    }
     for (name, shape), a in zip(shapes.items(), arrs):
         if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
             raise DataError(where, name, f"expected shape {shape} (None: any), got {a.shape}")
@@ -100,10 +103,12 @@ def _cumulative(t, x):
 
 def _between(t, cum, t0, t1):
     """Integral over [t0, t1] (K,) from a cumulative integral (M, ...) sampled at t -> (K, ...)."""
+
     def at(x):  # linear interpolation of all columns at once (np.interp per column is 10x slower)
         i = np.clip(np.searchsorted(t, x), 1, len(t) - 1)
         w = ((x - t[i - 1]) / (t[i] - t[i - 1])).reshape(-1, *([1] * (cum.ndim - 1)))
         return cum[i - 1] + w * (cum[i] - cum[i - 1])
+
     return at(t1) - at(t0)
 
 
@@ -136,8 +141,10 @@ def _gravity(d: _Data, ints: _Integrals) -> tuple[float, dict[str, float]]:
     v_n = d.att.apply(d.v_body - np.cross(d.rate_at(d.t_dvl), d.lever))  # at the IMU
     expected = (v_n[k + 1] - v_n[k - 1]) / (t1 - t0)[:, None] - [0.0, 0.0, d.g]
     parts = _between(d.t_imu, ints.f_parts, t0, t1) / (t1 - t0)[:, None, None]
-    rms = {name: float(np.sqrt(np.mean(_angle_deg(parts @ np.asarray(s, dtype=float), expected) ** 2)))
-           for name, s in (("", [1, 1, 1]), ("acc-x", [-1, 1, 1]), ("acc-y", [1, -1, 1]), ("acc-z", [1, 1, -1]))}
+    rms = {
+        name: float(np.sqrt(np.mean(_angle_deg(parts @ np.asarray(s, dtype=float), expected) ** 2)))
+        for name, s in (("", [1, 1, 1]), ("acc-x", [-1, 1, 1]), ("acc-y", [1, -1, 1]), ("acc-z", [1, 1, -1]))
+    }
     return rms.pop(""), rms
 
 
@@ -154,8 +161,7 @@ def _best_lag(cost) -> float:
     coarse = LAG_GRID_S[::5]
     best = coarse[int(np.argmin([cost(x) for x in coarse]))]
     step = LAG_GRID_S[5] - LAG_GRID_S[0]
-    return float(minimize_scalar(cost, bounds=(best - step, best + step), method="bounded",
-                                 options={"xatol": 1e-3}).x)
+    return float(minimize_scalar(cost, bounds=(best - step, best + step), method="bounded", options={"xatol": 1e-3}).x)
 
 
 def _interior(d: _Data, span: int) -> np.ndarray:
@@ -178,8 +184,13 @@ def _gyro(d: _Data) -> dict:
         gyro[:, j] *= -1
         flips[name] = float(np.degrees(_rms(_gyro_residual(d, GyroPath.integrate(gyro, d.t_imu), 0.0, k)).max()))
     lag = _best_lag(lambda x: float(np.sum(_gyro_residual(d, d.path, x, k) ** 2)))
-    return dict(gyro_dps=float(axes.max()), gyro_axis_dps=tuple(float(a) for a in axes), gyro_flip_dps=flips,
-                attitude_lag_s=lag, attitude_lag_gyro_dps=float(np.degrees(_rms(_gyro_residual(d, d.path, lag, k)).max())))
+    return dict(
+        gyro_dps=float(axes.max()),
+        gyro_axis_dps=tuple(float(a) for a in axes),
+        gyro_flip_dps=flips,
+        attitude_lag_s=lag,
+        attitude_lag_gyro_dps=float(np.degrees(_rms(_gyro_residual(d, d.path, lag, k)).max())),
+    )
 
 
 def _dvl_fit(d: _Data, ints: _Integrals, lag: float, k: np.ndarray, m: int, lever: bool = False):
@@ -191,8 +202,7 @@ def _dvl_fit(d: _Data, ints: _Integrals, lag: float, k: np.ndarray, m: int, leve
     w = d.rate_at(t)
     v_n, turn_n = c.apply(d.v_body - np.cross(w, d.lever)), c.apply(np.cross([0.0, 0.0, 1.0], d.v_body))
     t0, t1 = t[k], t[k + m]
-    e = (_between(d.t_imu, ints.f_parts, t0, t1).sum(-1) + np.outer(t1 - t0, [0.0, 0.0, d.g])
-         - (v_n[k + m] - v_n[k]))
+    e = _between(d.t_imu, ints.f_parts, t0, t1).sum(-1) + np.outer(t1 - t0, [0.0, 0.0, d.g]) - (v_n[k + m] - v_n[k])
     # e(b, yaw, dl) = e - (integral of C_nb) b - (change of C_nb z x v) yaw + (change of C_nb [w x]) dl
     cols = [_between(d.t_imu, ints.c, t0, t1), (turn_n[k + m] - turn_n[k])[:, :, None]]
     if lever:
@@ -211,24 +221,44 @@ def _dvl(d: _Data, ints: _Integrals, horizon_s: float) -> dict:
     lever = _dvl_fit(d, ints, 0.0, k, m, lever=True)[3]
     lag = _best_lag(lambda x: float(np.sum(_dvl_fit(d, ints, x, k, m)[0] ** 2)))
     axes = _rms(r)
-    return dict(dvl_mps=float(axes.max()), dvl_axis_mps=tuple(float(a) for a in axes), dvl_horizon_s=m * step,
-                dvl_yaw_deg=float(np.degrees(yaw)), acc_bias_mps2=tuple(float(b) for b in bias),
-                dvl_lever_arm_fit_m=tuple(float(v) for v in lever), dvl_lag_s=lag,
-                dvl_lag_mps=float(_rms(_dvl_fit(d, ints, lag, k, m)[0]).max()))
+    return dict(
+        dvl_mps=float(axes.max()),
+        dvl_axis_mps=tuple(float(a) for a in axes),
+        dvl_horizon_s=m * step,
+        dvl_yaw_deg=float(np.degrees(yaw)),
+        acc_bias_mps2=tuple(float(b) for b in bias),
+        dvl_lever_arm_fit_m=tuple(float(v) for v in lever),
+        dvl_lag_s=lag,
+        dvl_lag_mps=float(_rms(_dvl_fit(d, ints, lag, k, m)[0]).max()),
+    )
 
 
-
-def check_consistency(imu, imu_time, dvl_v, dvl_time, attitude, where: str = "data",
-                      options: CheckOptions = CheckOptions()) -> ConsistencyReport:
+def check_consistency(
+    imu, imu_time, dvl_v, dvl_time, attitude, where: str = "data", options: CheckOptions = CheckOptions()
+) -> ConsistencyReport:
     """Measure how well IMU (M, 6), DVL velocity (N, 3, DVL frame) and attitude (N, 3, at the DVL times)
     agree in the conventions of ``data.frames``; nothing is corrected. ``options``: mounting, latitude,
     local gravity and horizon (``CheckOptions``)."""
     imu, imu_time, dvl_v, dvl_time, attitude = _valid(where, imu, imu_time, dvl_v, dvl_time, attitude)
     mounting = options.mounting
-    d = _Data(imu, imu_time, dvl_v @ rz(mounting.yaw_deg).T, dvl_time, attitude_rotation(attitude),
-              GyroPath.integrate(imu[:, 3:], imu_time), np.asarray(mounting.lever_arm_m, dtype=float),
-              options.latitude_rad, float(options.gravity))
+    d = _Data(
+        imu,
+        imu_time,
+        dvl_v @ rz(mounting.yaw_deg).T,
+        dvl_time,
+        attitude_rotation(attitude),
+        GyroPath.integrate(imu[:, 3:], imu_time),
+        np.asarray(mounting.lever_arm_m, dtype=float),
+        options.latitude_rad,
+        float(options.gravity),
+    )
     ints = _Integrals.of(d)
     grav, grav_flips = _gravity(d, ints)
-    return ConsistencyReport(where=where, n_dvl=len(dvl_time), gravity_deg=grav, gravity_flip_deg=grav_flips,
-                             **_gyro(d), **_dvl(d, ints, options.horizon_s))
+    return ConsistencyReport(
+        where=where,
+        n_dvl=len(dvl_time),
+        gravity_deg=grav,
+        gravity_flip_deg=grav_flips,
+        **_gyro(d),
+        **_dvl(d, ints, options.horizon_s),
+    )

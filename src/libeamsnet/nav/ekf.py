@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics.beams import beam_matrix
 from ..errors import ConfigError
+from ..physics.beams import beam_matrix
 from ..simulator.motion import dcm
 from ..simulator.sensors import mounting_matrix
 from . import kernel
@@ -54,23 +54,36 @@ def model(cfg: FilterConfig, leveling: bool) -> kernel.Model:
     R = mounting_matrix(cfg.dvl_mounting_yaw_deg)
     A = (1.0 + cfg.beam_scale_factor) * beam_matrix(cfg.tilt_deg) @ R.T
     w_ie = earth_rate_n(cfg.latitude_deg, horizontal=not leveling) if cfg.earth_rate else np.zeros(3)
-    qd = np.array([cfg.gyro_noise_std**2 / cfg.imu_rate_hz, cfg.acc_noise_std**2 / cfg.imu_rate_hz,
-                   cfg.acc_bias_walk**2, cfg.gyro_bias_walk**2])
-    return kernel.Model(A=np.ascontiguousarray(A), Rt=np.ascontiguousarray(R.T),
-                        lever=np.asarray(cfg.dvl_lever_arm_m, dtype=np.float64),
-                        err=np.array([cfg.beam_bias, cfg.beam_noise_std**2, cfg.gate_nis,
-                                      float(PSEUDO_FRAMES.index(cfg.pseudo_error_frame))]),
-                        att_var=np.deg2rad(np.asarray(cfg.attitude_std_deg, dtype=np.float64)) ** 2,
-                        w_ie=w_ie, g_n=np.array([0.0, 0.0, cfg.gravity_mps2]), qd=qd,
-                        cov_step=float(cfg.cov_step_s), n_nav=14 if leveling and cfg.earth_rate else 12)
+    qd = np.array(
+        [
+            cfg.gyro_noise_std**2 / cfg.imu_rate_hz,
+            cfg.acc_noise_std**2 / cfg.imu_rate_hz,
+            cfg.acc_bias_walk**2,
+            cfg.gyro_bias_walk**2,
+        ]
+    )
+    return kernel.Model(
+        A=np.ascontiguousarray(A),
+        Rt=np.ascontiguousarray(R.T),
+        lever=np.asarray(cfg.dvl_lever_arm_m, dtype=np.float64),
+        err=np.array(
+            [cfg.beam_bias, cfg.beam_noise_std**2, cfg.gate_nis, float(PSEUDO_FRAMES.index(cfg.pseudo_error_frame))]
+        ),
+        att_var=np.deg2rad(np.asarray(cfg.attitude_std_deg, dtype=np.float64)) ** 2,
+        w_ie=w_ie,
+        g_n=np.array([0.0, 0.0, cfg.gravity_mps2]),
+        qd=qd,
+        cov_step=float(cfg.cov_step_s),
+        n_nav=14 if leveling and cfg.earth_rate else 12,
+    )
 
 
 def euler_to_phi(euler: np.ndarray) -> np.ndarray:
     """M (3, 3): nav-frame attitude error phi = M [d roll, d pitch, d yaw] at ``euler``."""
     _, p, y = euler
-    return np.array([[np.cos(y) * np.cos(p), -np.sin(y), 0.0],
-                     [np.sin(y) * np.cos(p), np.cos(y), 0.0],
-                     [-np.sin(p), 0.0, 1.0]])
+    return np.array(
+        [[np.cos(y) * np.cos(p), -np.sin(y), 0.0], [np.sin(y) * np.cos(p), np.cos(y), 0.0], [-np.sin(p), 0.0, 1.0]]
+    )
 
 
 def n_states(inp: Inputs, cfg: FilterConfig) -> int:
@@ -90,7 +103,7 @@ def _initial_attitude(inp: Inputs, cfg: FilterConfig, p: int) -> tuple[np.ndarra
         return dcm(*e[:, None])[0], M @ np.diag(std**2) @ M.T
     k = int(inp.ping_k[p])
     n = max(1, int(round(cfg.leveling_seconds * cfg.imu_rate_hz)))
-    roll, pitch = level(inp.imu[max(0, k - n + 1):k + 1, 0:3].mean(axis=0))
+    roll, pitch = level(inp.imu[max(0, k - n + 1) : k + 1, 0:3].mean(axis=0))
     lev = np.deg2rad(cfg.leveling_std_deg) ** 2
     return dcm(np.array([roll]), np.array([pitch]), np.array([0.0]))[0], np.diag([lev, lev, 0.0])
 
@@ -127,8 +140,7 @@ def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[
     (``inp.restart``) the state has more (ekf.pseudo_error_frame), at variance 0 until an outage restarts them."""
     S = inp.beams.shape[0]
     n = n_states(inp, cfg) + (PSEUDO_STATES[cfg.pseudo_error_frame] if inp.restart is not None else 0)
-    init = kernel.Init(np.full(S, -1, dtype=np.int64), np.zeros((S, 3, 3)), np.zeros((S, 3)),
-                       np.zeros((S, n, n)))
+    init = kernel.Init(np.full(S, -1, dtype=np.int64), np.zeros((S, 3, 3)), np.zeros((S, 3)), np.zeros((S, n, n)))
     ok = (np.isfinite(inp.beams) & np.isnan(inp.beam_var)).sum(axis=2) >= 3
     if inp.attitude is not None:
         ok &= np.isfinite(inp.attitude).all(axis=1)[None]
@@ -141,26 +153,40 @@ def initial_states(inp: Inputs, cfg: FilterConfig, m: kernel.Model, notes: list[
         p = int(cand[0])
         init.ping[s] = p
         init.C[s], init.v[s], P = _initial_state(inp, cfg, m, s, p)
-        init.P[s, :len(P), :len(P)] = P
+        init.P[s, : len(P), : len(P)] = P
         if p > 0:
             late.append(f"{s}: ping {p}")
     if late:
-        notes.append("initialisation: outputs are NaN before the first ping with >= 3 beams"
-                     + (" and an attitude row" if inp.attitude is not None else "") + "; scenario "
-                     + ", ".join(late[:10]) + (f" (+{len(late) - 10} more)" if len(late) > 10 else ""))
+        notes.append(
+            "initialisation: outputs are NaN before the first ping with >= 3 beams"
+            + (" and an attitude row" if inp.attitude is not None else "")
+            + "; scenario "
+            + ", ".join(late[:10])
+            + (f" (+{len(late) - 10} more)" if len(late) > 10 else "")
+        )
     if never:
         notes.append(f"initialisation: scenario(s) {never[:10]} never have such a ping: all outputs NaN")
     return init
 
 
 def _unpack(out: np.ndarray, inp: Inputs, init: kernel.Init, source: str, notes: list[str]) -> FilterResult:
-    cov = out[..., COV:COV + 9].reshape(out.shape[:2] + (3, 3))
+    cov = out[..., COV : COV + 9].reshape(out.shape[:2] + (3, 3))
     return FilterResult(
-        time=inp.dvl_time, v_dvl=out[..., V:V + 3], v_dvl_std=np.sqrt(np.diagonal(cov, axis1=2, axis2=3)),
-        v_dvl_cov=cov, innovation=out[..., INNOV:INNOV + 4], nis=out[..., NIS:NIS + 4],
-        gated=out[..., GATED:GATED + 4] > 0, acc_bias=out[..., BA:BA + 3], gyro_bias=out[..., BG:BG + 3],
-        euler=out[..., EUL:EUL + 3], n_beams=np.isfinite(inp.beams).sum(axis=2), init_ping=init.ping,
-        attitude_source=source, notes=notes)
+        time=inp.dvl_time,
+        v_dvl=out[..., V : V + 3],
+        v_dvl_std=np.sqrt(np.diagonal(cov, axis1=2, axis2=3)),
+        v_dvl_cov=cov,
+        innovation=out[..., INNOV : INNOV + 4],
+        nis=out[..., NIS : NIS + 4],
+        gated=out[..., GATED : GATED + 4] > 0,
+        acc_bias=out[..., BA : BA + 3],
+        gyro_bias=out[..., BG : BG + 3],
+        euler=out[..., EUL : EUL + 3],
+        n_beams=np.isfinite(inp.beams).sum(axis=2),
+        init_ping=init.ping,
+        attitude_source=source,
+        notes=notes,
+    )
 
 
 def _checked(cfg: FilterConfig | None) -> FilterConfig:
@@ -172,8 +198,17 @@ def _checked(cfg: FilterConfig | None) -> FilterConfig:
     return cfg
 
 
-def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig | None = None,
-               beam_var=None, bias_var=None, bias_tau=None) -> FilterResult:
+def run_filter(
+    imu,
+    imu_time,
+    dvl_time,
+    beams,
+    attitude=None,
+    cfg: FilterConfig | None = None,
+    beam_var=None,
+    bias_var=None,
+    bias_tau=None,
+) -> FilterResult:
     """imu (M, 6) [acc m/s^2, gyro rad/s] body; imu_time (M,) s; dvl_time (N,) s on the same clock;
     beams (N, 4) or (S, N, 4) m/s, NaN = absent; attitude (N, 3) roll/pitch/yaw [rad] at the pings or
     None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
@@ -191,11 +226,16 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
         inp.attitude = None
     source = "channel" if inp.attitude is not None else "leveling"
     if source == "leveling":
-        notes.append(f"attitude: no attitude channel: roll/pitch leveled from the accelerometer "
-                     f"({cfg.leveling_seconds:g} s before the first ping), heading unobserved and held at 0 "
-                     "(outputs are DVL-frame, independent of it)"
-                     + ("; the horizontal Earth rate, whose azimuth is unknown, is estimated (2 extra states)"
-                        if cfg.earth_rate else ""))
+        notes.append(
+            f"attitude: no attitude channel: roll/pitch leveled from the accelerometer "
+            f"({cfg.leveling_seconds:g} s before the first ping), heading unobserved and held at 0 "
+            "(outputs are DVL-frame, independent of it)"
+            + (
+                "; the horizontal Earth rate, whose azimuth is unknown, is estimated (2 extra states)"
+                if cfg.earth_rate
+                else ""
+            )
+        )
     m = model(cfg, leveling=source == "leveling")
     init = initial_states(inp, cfg, m, notes)
     N = len(inp.dvl_time)
@@ -203,7 +243,7 @@ def run_filter(imu, imu_time, dvl_time, beams, attitude=None, cfg: FilterConfig 
     att_ok = np.zeros(N, dtype=np.bool_) if inp.attitude is None else np.isfinite(inp.attitude).all(axis=1)
     stream = kernel.Stream(increments(inp.imu, inp.imu_time), inp.ping_k, inp.ping_a, att, att_ok)
     out = np.full(inp.beams.shape[:2] + (OUT_WIDTH,), np.nan)
-    out[..., GATED:GATED + 4] = 0.0
+    out[..., GATED : GATED + 4] = 0.0
     restart = np.full(inp.beams.shape, np.nan) if inp.restart is None else inp.restart
     tau = np.full(inp.beams.shape, np.inf) if inp.restart_tau is None else inp.restart_tau
     kernel.run_all(stream, m, inp.beams, inp.beam_var, restart, tau, init, out)

@@ -64,16 +64,25 @@ def _imu(imu: np.ndarray, t: np.ndarray, cfg: FilterConfig, notes: list[str]) ->
     nominal = 1.0 / cfg.imu_rate_hz
     med = float(np.median(step))
     if abs(med - nominal) > cfg.imu_rate_tolerance * nominal:
-        raise DataError(WHERE, "imu_time", f"median step {med:.6g} s, expected {nominal:.6g} s "
-                        f"({cfg.imu_rate_hz:g} Hz +- {100 * cfg.imu_rate_tolerance:g} %)")
+        raise DataError(
+            WHERE,
+            "imu_time",
+            f"median step {med:.6g} s, expected {nominal:.6g} s "
+            f"({cfg.imu_rate_hz:g} Hz +- {100 * cfg.imu_rate_tolerance:g} %)",
+        )
     i = int(np.argmax(step))
     if step[i] > cfg.max_imu_gap_s:
-        raise DataError(WHERE, "imu_time", f"gap of {step[i]:.6g} s after t = {t[i]} s (index {i}) exceeds "
-                        f"max_imu_gap_s = {cfg.max_imu_gap_s} s")
+        raise DataError(
+            WHERE,
+            "imu_time",
+            f"gap of {step[i]:.6g} s after t = {t[i]} s (index {i}) exceeds max_imu_gap_s = {cfg.max_imu_gap_s} s",
+        )
     gaps = np.flatnonzero(step > 1.5 * nominal)
     if gaps.size:
-        notes.append(f"imu: {gaps.size} gap(s) longer than 1.5 IMU steps (longest {step[i]:.4g} s after "
-                     f"t = {t[i]} s), propagated over the true dt")
+        notes.append(
+            f"imu: {gaps.size} gap(s) longer than 1.5 IMU steps (longest {step[i]:.4g} s after "
+            f"t = {t[i]} s), propagated over the true dt"
+        )
 
 
 def _beams(beams, n: int) -> np.ndarray:
@@ -85,8 +94,9 @@ def _beams(beams, n: int) -> np.ndarray:
     inf = np.argwhere(np.isinf(b))
     if inf.size:
         s, p, i = inf[0]
-        raise DataError(WHERE, "beams", f"infinite value in scenario {s}, ping {p}, beam {i + 1} (NaN marks an "
-                        "absent beam)")
+        raise DataError(
+            WHERE, "beams", f"infinite value in scenario {s}, ping {p}, beam {i + 1} (NaN marks an absent beam)"
+        )
     return np.array(b, dtype=np.float64, order="C")  # a writeable copy: numba types read-only arrays apart
 
 
@@ -107,8 +117,12 @@ def _beam_var(beam_var, beams: np.ndarray) -> np.ndarray:
     bad = np.argwhere(~np.isnan(v) & ~(np.isfinite(v) & (v > 0)))
     if bad.size:
         s, p, i = bad[0]
-        raise DataError(WHERE, "beam_var", f"scenario {s}, ping {p}, beam {i + 1}: {v[s, p, i]} (expected a positive "
-                        "variance in m^2/s^2, or NaN for a measured beam)")
+        raise DataError(
+            WHERE,
+            "beam_var",
+            f"scenario {s}, ping {p}, beam {i + 1}: {v[s, p, i]} (expected a positive "
+            "variance in m^2/s^2, or NaN for a measured beam)",
+        )
     return np.array(v, order="C")
 
 
@@ -123,8 +137,12 @@ def pseudo_restarts(beams: np.ndarray, beam_var: np.ndarray, bias_var) -> np.nda
     bad = np.argwhere((~np.isnan(b) & ~(np.isfinite(b) & (b >= 0))) | (np.isfinite(b) & measured))
     if bad.size:
         s, p, i = bad[0]
-        raise DataError(WHERE, "bias_var", f"scenario {s}, ping {p}, beam {i + 1}: {b[s, p, i]} (expected a variance "
-                        ">= 0 in m^2/s^2 where the beam is not measured, NaN at a measured beam)")
+        raise DataError(
+            WHERE,
+            "bias_var",
+            f"scenario {s}, ping {p}, beam {i + 1}: {b[s, p, i]} (expected a variance "
+            ">= 0 in m^2/s^2 where the beam is not measured, NaN at a measured beam)",
+        )
     prev_b = np.concatenate([np.full_like(b[:, :1], np.nan), b[:, :-1]], axis=1)
     start = np.isfinite(b) & ~(prev_b == b)  # NaN before (no pseudo or no prior) or another prior
     return np.ascontiguousarray(np.where(start, b, np.nan))
@@ -142,8 +160,12 @@ def restart_taus(bias_tau, restart: np.ndarray | None) -> np.ndarray | None:
     bad = np.argwhere(np.isfinite(restart) & ~(t > 0))
     if bad.size:
         s, p, i = bad[0]
-        raise DataError(WHERE, "bias_tau", f"scenario {s}, ping {p}, beam {i + 1}: {t[s, p, i]} (expected a correlation "
-                        "time > 0 s, or inf for a constant error, where a pseudo-beam error restarts)")
+        raise DataError(
+            WHERE,
+            "bias_tau",
+            f"scenario {s}, ping {p}, beam {i + 1}: {t[s, p, i]} (expected a correlation "
+            "time > 0 s, or inf for a constant error, where a pseudo-beam error restarts)",
+        )
     return np.ascontiguousarray(t)
 
 
@@ -157,13 +179,16 @@ def _attitude(attitude, n: int, notes: list[str]) -> np.ndarray | None:
         notes.append("attitude: every row is NaN: treated as no attitude channel")
         return None
     if missing.any():
-        notes.append(f"attitude: {int(missing.sum())} of {n} pings have a NaN attitude row (first at ping "
-                     f"{int(np.argmax(missing))}): no attitude update there")
+        notes.append(
+            f"attitude: {int(missing.sum())} of {n} pings have a NaN attitude row (first at ping "
+            f"{int(np.argmax(missing))}): no attitude update there"
+        )
     return a
 
 
-def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None, bias_var=None,
-                 bias_tau=None) -> Inputs:
+def check_inputs(
+    imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, beam_var=None, bias_var=None, bias_tau=None
+) -> Inputs:
     notes: list[str] = []
     imu = np.ascontiguousarray(_float_array("imu", imu, (None, 6)))
     imu_time = _float_array("imu_time", imu_time, (len(imu),))
@@ -178,8 +203,11 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, be
     outside = np.flatnonzero((dvl_time < imu_time[0]) | (dvl_time > imu_time[-1]))
     if outside.size:
         i = outside[0]
-        raise DataError(WHERE, "dvl_time", f"ping {i} at t = {dvl_time[i]} s lies outside the IMU span "
-                        f"[{imu_time[0]}, {imu_time[-1]}] s")
+        raise DataError(
+            WHERE,
+            "dvl_time",
+            f"ping {i} at t = {dvl_time[i]} s lies outside the IMU span [{imu_time[0]}, {imu_time[-1]}] s",
+        )
     b = _beams(beams, len(dvl_time))
     att = None if attitude is None else _attitude(attitude, len(dvl_time), notes)
     k = np.searchsorted(imu_time, dvl_time, side="right") - 1
@@ -188,5 +216,6 @@ def check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg: FilterConfig, be
     a = np.where(nxt > k, (dvl_time - imu_time[k]) / np.where(span > 0, span, 1.0), 0.0)
     var = _beam_var(beam_var, b)
     restart = pseudo_restarts(b, var, bias_var)
-    return Inputs(imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, restart,
-                  restart_taus(bias_tau, restart))
+    return Inputs(
+        imu, imu_time, dvl_time, b, att, k.astype(np.int64), a, notes, var, restart, restart_taus(bias_tau, restart)
+    )

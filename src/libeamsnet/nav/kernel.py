@@ -197,8 +197,17 @@ def symmetrize(P: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray,
-                tau: np.ndarray, p: int, out: np.ndarray) -> None:
+def ping_update(
+    st: State,
+    stream: Stream,
+    m: Model,
+    beams: np.ndarray,
+    var: np.ndarray,
+    bias: np.ndarray,
+    tau: np.ndarray,
+    p: int,
+    out: np.ndarray,
+) -> None:
     """Everything that happens at ping p: propagate P, attitude update, beam updates, feed back, record.
     ``bias`` (4,): the prior variance that restarts a pseudo-beam's error (NaN: no restart), ``tau`` (4,)
     its correlation time there [s] (inf: constant)."""
@@ -218,8 +227,17 @@ def ping_update(st: State, stream: Stream, m: Model, beams: np.ndarray, var: np.
 
 
 @numba.njit(cache=True)
-def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, tau: np.ndarray,
-            init: Init, s: int, out: np.ndarray) -> None:
+def run_one(
+    stream: Stream,
+    m: Model,
+    beams: np.ndarray,
+    var: np.ndarray,
+    bias: np.ndarray,
+    tau: np.ndarray,
+    init: Init,
+    s: int,
+    out: np.ndarray,
+) -> None:
     """Scenario s from its initialisation ping to the last ping; beams / var / bias / tau (N, 4) and ``out``
     (N, OUT_WIDTH) are its rows."""
     p = init.ping[s]
@@ -249,8 +267,16 @@ def run_one(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: 
 
 
 @numba.njit(cache=True, parallel=True)
-def run_all(stream: Stream, m: Model, beams: np.ndarray, var: np.ndarray, bias: np.ndarray, tau: np.ndarray,
-            init: Init, out: np.ndarray) -> None:
+def run_all(
+    stream: Stream,
+    m: Model,
+    beams: np.ndarray,
+    var: np.ndarray,
+    bias: np.ndarray,
+    tau: np.ndarray,
+    init: Init,
+    out: np.ndarray,
+) -> None:
     """beams, var, bias, tau (S, N, 4) (var NaN: a measured beam; bias NaN: no restart of a pseudo-beam
     error; tau: its correlation time where it restarts, inf: constant),
     out (S, N, OUT_WIDTH) pre-filled with NaN (and 0 for the gated flags)."""

@@ -27,8 +27,11 @@ OUT_WIDTH = 33
 def dvl_velocity(st: State, omega: np.ndarray, lever: np.ndarray) -> None:
     """st.vb <- C_bn v + omega x l (the velocity at the DVL, body axes), st.J <- its Jacobian (3, 12)."""
     C, v = st.C, st.v
-    wxl = (omega[1] * lever[2] - omega[2] * lever[1], omega[2] * lever[0] - omega[0] * lever[2],
-           omega[0] * lever[1] - omega[1] * lever[0])
+    wxl = (
+        omega[1] * lever[2] - omega[2] * lever[1],
+        omega[2] * lever[0] - omega[0] * lever[2],
+        omega[0] * lever[1] - omega[1] * lever[0],
+    )
     for i in range(3):
         st.vb[i] = C[0, i] * v[0] + C[1, i] * v[1] + C[2, i] * v[2] + wxl[i]
         # row i of C_bn [v x], [v x] = [[0, -v2, v1], [v2, 0, -v0], [-v1, v0, 0]]
@@ -104,8 +107,9 @@ def ned_offset(frame: float) -> int:
 
 
 @numba.njit(cache=True)
-def restart_pseudo_errors(st: State, bias: np.ndarray, tau: np.ndarray, n_nav: int, A: np.ndarray,
-                          frame: float) -> None:
+def restart_pseudo_errors(
+    st: State, bias: np.ndarray, tau: np.ndarray, n_nav: int, A: np.ndarray, frame: float
+) -> None:
     """The error of beam i's pseudo-measurements restarts (estimate 0, variance bias[i], no correlation,
     correlation time tau[i]) where bias[i] is finite: at the first pseudo ping of an outage
     (inputs.pseudo_restarts). With ``frame`` ned / both the error also has (or is) one horizontal NED
@@ -139,8 +143,9 @@ def _restart_state(st: State, j: int, k: int, var: float, tau: float) -> None:
 
 
 @numba.njit(cache=True)
-def beam_updates(st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, err: np.ndarray, n_nav: int,
-                 out: np.ndarray) -> int:
+def beam_updates(
+    st: State, beams: np.ndarray, var: np.ndarray, A: np.ndarray, err: np.ndarray, n_nav: int, out: np.ndarray
+) -> int:
     """Scalar updates of the present (finite) beams of one ping; st.vb / st.J must be current.
     err = [beam bias, beam noise variance, gate]; var (4,): NaN for a measured beam (variance err[1]),
     else the variance of a pseudo-measurement (a regressed beam, which holds the bias like a measured
@@ -204,6 +209,6 @@ def record(st: State, Rt: np.ndarray, out: np.ndarray) -> None:
         out[V + i] = Rt[i, 0] * st.vb[0] + Rt[i, 1] * st.vb[1] + Rt[i, 2] * st.vb[2]
         for j in range(3):
             out[COV + 3 * i + j] = cov[i, j]
-    out[BA:BA + 3] = st.ba
-    out[BG:BG + 3] = st.bg
+    out[BA : BA + 3] = st.ba
+    out[BG : BG + 3] = st.bg
     out[EUL], out[EUL + 1], out[EUL + 2] = euler_from_dcm(st.C)

@@ -29,7 +29,6 @@ from ..io import write_json
 from ..patterns import LABELS
 from .segment import METHODS
 
-
 BLEND = "+"  # "ekf+hybrid": the mean of the two methods' estimates
 
 
@@ -84,7 +83,7 @@ class Rule:
 
 
 def _scores(step: dict) -> str:
-    """" (0.019 m/s)" for a method, " (ekf 0.029, hybrid 0.027 m/s)" for a blend (their validation RMS)."""
+    """ " (0.019 m/s)" for a method, " (ekf 0.029, hybrid 0.027 m/s)" for a blend (their validation RMS)."""
     rmse = step.get("rmse", {})
     names = [m for m in split_method(step["method"]) if m in rmse]
     if not names:
@@ -98,8 +97,12 @@ def load_rule(path: str | os.PathLike) -> Rule:
     """The rule file; DataError naming the file and the field when it is not one."""
     path = Path(path)
     if not path.is_file():
-        raise DataError(path, "file", "no auto rule there: the outage stage writes metrics/outage/auto_rule.json "
-                                      "(dvc repro), or give one with --rule")
+        raise DataError(
+            path,
+            "file",
+            "no auto rule there: the outage stage writes metrics/outage/auto_rule.json "
+            "(dvc repro), or give one with --rule",
+        )
     try:
         d = json.loads(path.read_text())
     except ValueError as e:
@@ -116,19 +119,26 @@ def load_rule(path: str | os.PathLike) -> Rule:
             raise DataError(path, f"rule.{pattern}", "expected a non-empty list of {until_s, method}")
         for s in steps:
             if not isinstance(s, dict) or not valid_method(s.get("method")):
-                raise DataError(path, f"rule.{pattern}.method", f"expected one of {list(METHODS)} or two of them "
-                                                                f"joined by {BLEND!r} (a blend), got "
-                                                                f"{s.get('method') if isinstance(s, dict) else s!r}")
+                raise DataError(
+                    path,
+                    f"rule.{pattern}.method",
+                    f"expected one of {list(METHODS)} or two of them "
+                    f"joined by {BLEND!r} (a blend), got "
+                    f"{s.get('method') if isinstance(s, dict) else s!r}",
+                )
             u = s.get("until_s")
             if u is not None and not (isinstance(u, (int, float)) and not isinstance(u, bool) and u > 0):
                 raise DataError(path, f"rule.{pattern}.until_s", f"expected seconds > 0 or null, got {u!r}")
             rmse = s.get("rmse", {})  # the validation RMS shown by --explain: {method: m/s}
-            if not (isinstance(rmse, dict) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                   for v in rmse.values())):
+            if not (
+                isinstance(rmse, dict)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rmse.values())
+            ):
                 raise DataError(path, f"rule.{pattern}.rmse", f"expected a mapping method -> m/s, got {rmse!r}")
         ends = [s.get("until_s") for s in steps]
         bounded = [u for u in ends if u is not None]
         if None in ends[:-1] or any(b >= c for b, c in zip(bounded, bounded[1:])):  # a step no outage would reach
-            raise DataError(path, f"rule.{pattern}.until_s", f"must increase from step to step, null only in the "
-                                                             f"last, got {ends}")
+            raise DataError(
+                path, f"rule.{pattern}.until_s", f"must increase from step to step, null only in the last, got {ends}"
+            )
     return Rule(d["rule"], default, str(d.get("chosen_on", "")))

@@ -65,12 +65,12 @@ class Learned:
     history: dict = field(default_factory=dict)  # pattern -> (HistoryNet, HistoryConfig)
     geometry: Geometry | None = None  # the history networks' dead reckoning (vehicle + tilt)
     debias: dict = field(default_factory=dict)  # pattern -> s: hybrid minus the network's error over the full pings
-                                                # this long before each outage (outage.hybrid_debias_s)
+    # this long before each outage (outage.hybrid_debias_s)
     pseudo_bias: dict = field(default_factory=dict)  # pattern -> (n_missing,) m^2/s^2: prior variance of the
-                                                     # regression's error per outage (outage.hybrid_error_state)
+    # regression's error per outage (outage.hybrid_error_state)
     pseudo_tau: dict = field(default_factory=dict)  # pattern -> s: that error's correlation time (absent: a constant)
     adapt: dict = field(default_factory=dict)  # pattern -> s: variances scaled per outage by the network's MSE over
-                                               # the full pings this long before it / pseudo_mse (outage.hybrid_adapt_s)
+    # the full pings this long before it / pseudo_mse (outage.hybrid_adapt_s)
     pseudo_mse: dict = field(default_factory=dict)  # pattern -> (n_missing,): the validation MSE behind the variances
 
 
@@ -144,10 +144,21 @@ def libeamsnet_velocity(seg: Segment, learned: Learned) -> np.ndarray:
     return out
 
 
-def ekf_velocity(seg: Segment, cfg: FilterConfig, beams=None, beam_var=None, bias_var=None, bias_tau=None) -> np.ndarray:
+def ekf_velocity(
+    seg: Segment, cfg: FilterConfig, beams=None, beam_var=None, bias_var=None, bias_tau=None
+) -> np.ndarray:
     beams = seg.beams if beams is None else beams
-    return run_filter(seg.imu, seg.imu_time, seg.dvl_time, beams, seg.attitude, cfg, beam_var=beam_var,
-                      bias_var=bias_var, bias_tau=bias_tau).v_dvl[0]
+    return run_filter(
+        seg.imu,
+        seg.imu_time,
+        seg.dvl_time,
+        beams,
+        seg.attitude,
+        cfg,
+        beam_var=beam_var,
+        bias_var=bias_var,
+        bias_tau=bias_tau,
+    ).v_dvl[0]
 
 
 def hybrid_inputs(seg: Segment, learned: Learned) -> tuple:
@@ -239,8 +250,9 @@ def history_velocity(seg: Segment, learned: Learned) -> np.ndarray:
         if not len(rows):
             continue
         if mh is None:  # once per recording: the IMU integral and the full pings' velocities
-            mh = mission_history(seg.imu, seg.imu_time, seg.dvl_time, seg.beams, seg.attitude, g.H, g.R, g.lever,
-                                 g.gravity)
+            mh = mission_history(
+                seg.imu, seg.imu_time, seg.dvl_time, seg.beams, seg.attitude, g.H, g.R, g.lever, g.gravity
+            )
         dr = dead_reckoned_beams(mh, fix[rows], rows, hcfg.lead_s, g.H, g.R, g.lever)
         since = seg.dvl_time[rows] - seg.dvl_time[fix[rows]]
         avail = seg.beams[np.ix_(rows, get_pattern(pattern).available_idx)]

@@ -47,10 +47,30 @@ def earth_rate_n(latitude_deg: float, horizontal: bool = True) -> np.ndarray:
 def new_state(C0: np.ndarray, v0: np.ndarray, P0: np.ndarray, w0: np.ndarray) -> State:
     n = P0.shape[0]
     z3 = np.zeros(3)
-    return State(C0.copy(), v0.copy(), z3.copy(), z3.copy(), w0.copy(), P0.copy(), np.zeros(n), np.zeros(13),
-                 np.zeros((3, 3)), np.zeros((3, 3)), z3.copy(), z3.copy(), np.zeros(n), np.zeros(n),
-                 np.zeros((3, n)), z3.copy(), np.zeros((n, n)), np.zeros((n, n)), np.zeros(6), np.zeros(6),
-                 np.full(6, np.inf), np.zeros((n, n + 1), dtype=np.int64))
+    return State(
+        C0.copy(),
+        v0.copy(),
+        z3.copy(),
+        z3.copy(),
+        w0.copy(),
+        P0.copy(),
+        np.zeros(n),
+        np.zeros(13),
+        np.zeros((3, 3)),
+        np.zeros((3, 3)),
+        z3.copy(),
+        z3.copy(),
+        np.zeros(n),
+        np.zeros(n),
+        np.zeros((3, n)),
+        z3.copy(),
+        np.zeros((n, n)),
+        np.zeros((n, n)),
+        np.zeros(6),
+        np.zeros(6),
+        np.full(6, np.inf),
+        np.zeros((n, n + 1), dtype=np.int64),
+    )
 
 
 @numba.njit(cache=True)

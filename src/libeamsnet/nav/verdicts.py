@@ -31,8 +31,14 @@ class ConsistencyLimits:
 DEFAULT_LIMITS = ConsistencyLimits()
 
 
-_AXIS_PARTNER = {"acc-x": "pitch", "acc-y": "roll", "acc-z": "gravity sign (z up?)",
-                 "gyro-x": "roll", "gyro-y": "pitch", "gyro-z": "yaw"}
+_AXIS_PARTNER = {
+    "acc-x": "pitch",
+    "acc-y": "roll",
+    "acc-z": "gravity sign (z up?)",
+    "gyro-x": "roll",
+    "gyro-y": "pitch",
+    "gyro-z": "yaw",
+}
 
 
 def _flip(value: float, flips: dict[str, float]) -> tuple[str, float] | None:
@@ -56,14 +62,20 @@ def _sign_hints(acc, gyr, grav_bad: bool, gyro_bad: bool) -> tuple[str, str]:
     gyro = "gyro and attitude disagree (attitude of another frame, gyro units?)"
     if acc:
         partner = _AXIS_PARTNER[acc[0]]
-        gravity = (f"{acc[0]} sign looks flipped (the gyro agrees with the attitude): {_flip_text(acc, 'deg')}"
-                   if not gyro_bad else f"the attitude's {partner} looks negated (the gyro disagrees with it "
-                   f"too) or {acc[0]} is flipped: {_flip_text(acc, 'deg')}")
+        gravity = (
+            f"{acc[0]} sign looks flipped (the gyro agrees with the attitude): {_flip_text(acc, 'deg')}"
+            if not gyro_bad
+            else f"the attitude's {partner} looks negated (the gyro disagrees with it "
+            f"too) or {acc[0]} is flipped: {_flip_text(acc, 'deg')}"
+        )
     if gyr:
         partner = _AXIS_PARTNER[gyr[0]]
-        gyro = (f"{gyr[0]} sign looks flipped (the accelerometers agree with the attitude): "
-                f"{_flip_text(gyr, 'deg/s')}" if not grav_bad else f"the attitude's {partner} looks negated "
-                f"(gravity fails too) or {gyr[0]} is flipped: {_flip_text(gyr, 'deg/s')}")
+        gyro = (
+            f"{gyr[0]} sign looks flipped (the accelerometers agree with the attitude): {_flip_text(gyr, 'deg/s')}"
+            if not grav_bad
+            else f"the attitude's {partner} looks negated "
+            f"(gravity fails too) or {gyr[0]} is flipped: {_flip_text(gyr, 'deg/s')}"
+        )
         if grav_bad and not acc:
             gravity = f"consistent with the attitude's {partner} negated (gyro_dps: {_flip_text(gyr, 'deg/s')})"
     return gravity, gyro
@@ -87,29 +99,44 @@ def _hints(r: ConsistencyReport, lim: ConsistencyLimits) -> dict[str, str]:
             gravity = "may follow from the DVL rotation (dvl_yaw_deg): this check's acceleration comes from the DVL"
         imu_bad = gyro_bad or (grav_bad and (acc is not None or not yaw_bad))
         upstream = "follows from the IMU/attitude failures: fix those first" if imu_bad else ""
-    dvl = upstream or (f"the DVL looks rotated: {r.dvl_yaw_deg:+.2f} deg about z fits" if yaw_bad
-                       else _lag_hint("DVL", r.dvl_lag_s) if abs(r.dvl_lag_s) > lim.dvl_lag_s
-                       else "DVL and integrated accelerometers disagree (lever arm, scale factor, attitude?)")
+    dvl = upstream or (
+        f"the DVL looks rotated: {r.dvl_yaw_deg:+.2f} deg about z fits"
+        if yaw_bad
+        else _lag_hint("DVL", r.dvl_lag_s)
+        if abs(r.dvl_lag_s) > lim.dvl_lag_s
+        else "DVL and integrated accelerometers disagree (lever arm, scale factor, attitude?)"
+    )
     return {
-        "gravity_deg": gravity, "gyro_dps": gyro, "attitude_lag_s": lag, "dvl_mps": dvl,
-        "dvl_yaw_deg": upstream or f"rotate the DVL velocity by {r.dvl_yaw_deg:+.2f} deg about z: pass the DVL "
-                                   "mounting (DvlMounting.yaw_deg; the simulator's DVL is at 45 deg)",
-        "acc_bias_mps2": upstream or "a constant accelerometer bias this large: a flipped accelerometer axis or "
-                                     "the wrong gravity magnitude?",
+        "gravity_deg": gravity,
+        "gyro_dps": gyro,
+        "attitude_lag_s": lag,
+        "dvl_mps": dvl,
+        "dvl_yaw_deg": upstream
+        or f"rotate the DVL velocity by {r.dvl_yaw_deg:+.2f} deg about z: pass the DVL "
+        "mounting (DvlMounting.yaw_deg; the simulator's DVL is at 45 deg)",
+        "acc_bias_mps2": upstream
+        or "a constant accelerometer bias this large: a flipped accelerometer axis or the wrong gravity magnitude?",
         "dvl_lag_s": upstream or _lag_hint("DVL", r.dvl_lag_s),
     }
 
 
 def failed_checks(report: ConsistencyReport, limits: ConsistencyLimits = DEFAULT_LIMITS) -> list[tuple[str, str]]:
     """[(check, "value > limit: likely cause"), ...] for every check over its limit, in report order."""
-    values = {"gravity_deg": (report.gravity_deg, "deg"), "gyro_dps": (report.gyro_dps, "deg/s"),
-              "attitude_lag_s": (report.attitude_lag_s, "s"), "dvl_mps": (report.dvl_mps, "m/s"),
-              "dvl_yaw_deg": (report.dvl_yaw_deg, "deg"),
-              "acc_bias_mps2": (float(np.linalg.norm(report.acc_bias_mps2)), "m/s^2"),
-              "dvl_lag_s": (report.dvl_lag_s, "s")}
+    values = {
+        "gravity_deg": (report.gravity_deg, "deg"),
+        "gyro_dps": (report.gyro_dps, "deg/s"),
+        "attitude_lag_s": (report.attitude_lag_s, "s"),
+        "dvl_mps": (report.dvl_mps, "m/s"),
+        "dvl_yaw_deg": (report.dvl_yaw_deg, "deg"),
+        "acc_bias_mps2": (float(np.linalg.norm(report.acc_bias_mps2)), "m/s^2"),
+        "dvl_lag_s": (report.dvl_lag_s, "s"),
+    }
     hints = _hints(report, limits)
-    return [(name, f"{value:.3g} {unit} exceeds the limit {getattr(limits, name):g} {unit}: {hints[name]}")
-            for name, (value, unit) in values.items() if abs(value) > getattr(limits, name)]
+    return [
+        (name, f"{value:.3g} {unit} exceeds the limit {getattr(limits, name):g} {unit}: {hints[name]}")
+        for name, (value, unit) in values.items()
+        if abs(value) > getattr(limits, name)
+    ]
 
 
 def require_consistent(report: ConsistencyReport, limits: ConsistencyLimits = DEFAULT_LIMITS) -> None:

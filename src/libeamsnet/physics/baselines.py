@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .beams import SynthesizeConfig, beam_matrix, least_squares, noise_covariance
 from ..errors import DataError
+from .beams import SynthesizeConfig, beam_matrix, least_squares, noise_covariance
 
 
 def _idx(idx, where: str) -> list[int]:
@@ -92,8 +92,9 @@ class MMSEEstimator:
         return self.mean + innov @ self.gain.T
 
 
-def mmse_estimator(prior: GaussianPrior, H: np.ndarray, idx, R: np.ndarray, bias: float = 0.0,
-                   scale_factor: float = 0.0) -> MMSEEstimator:
+def mmse_estimator(
+    prior: GaussianPrior, H: np.ndarray, idx, R: np.ndarray, bias: float = 0.0, scale_factor: float = 0.0
+) -> MMSEEstimator:
     """MMSE estimator from the beams ``idx`` with y_o = (1 + scale_factor) H_o v + bias + n, n ~ N(0, R)."""
     idx = _idx(idx, "mmse_estimator")
     H = np.asarray(H, dtype=np.float64)
@@ -109,8 +110,7 @@ def mmse_estimator(prior: GaussianPrior, H: np.ndarray, idx, R: np.ndarray, bias
         gain = np.linalg.solve(S, PA).T  # Sigma A^T S^-1 (S symmetric)
     except np.linalg.LinAlgError:  # singular S (R = 0 with a degenerate prior, or 4 beams with R = 0)
         gain = PA.T @ np.linalg.pinv(S)
-    return MMSEEstimator(idx=tuple(idx), mean=prior.mean.copy(), A=A,
-                         offset=np.full(len(idx), float(bias)), gain=gain)
+    return MMSEEstimator(idx=tuple(idx), mean=prior.mean.copy(), A=A, offset=np.full(len(idx), float(bias)), gain=gain)
 
 
 def mmse_from_config(prior: GaussianPrior, cfg: SynthesizeConfig, idx, use_error_model: bool = True) -> MMSEEstimator:
@@ -118,12 +118,18 @@ def mmse_from_config(prior: GaussianPrior, cfg: SynthesizeConfig, idx, use_error
     section; with ``use_error_model`` the known bias is subtracted and the known scale factor used."""
     idx = _idx(idx, "mmse_from_config")
     p = cfg.values()
-    return mmse_estimator(prior, beam_matrix(cfg.tilt_deg), idx, noise_covariance(cfg, idx),
-                          bias=p["bias"] if use_error_model else 0.0,
-                          scale_factor=p["scale_factor"] if use_error_model else 0.0)
+    return mmse_estimator(
+        prior,
+        beam_matrix(cfg.tilt_deg),
+        idx,
+        noise_covariance(cfg, idx),
+        bias=p["bias"] if use_error_model else 0.0,
+        scale_factor=p["scale_factor"] if use_error_model else 0.0,
+    )
 
 
-def mmse_velocity(prior: GaussianPrior, H: np.ndarray, beams, idx, R: np.ndarray, bias: float = 0.0,
-                  scale_factor: float = 0.0) -> np.ndarray:
+def mmse_velocity(
+    prior: GaussianPrior, H: np.ndarray, beams, idx, R: np.ndarray, bias: float = 0.0, scale_factor: float = 0.0
+) -> np.ndarray:
     """One-shot form of ``mmse_estimator(...).predict(beams)``."""
     return mmse_estimator(prior, H, idx, R, bias, scale_factor).predict(beams)

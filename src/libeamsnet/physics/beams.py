@@ -11,7 +11,7 @@ with scale factor s, bias b and white noise n per beam (s and b constant, as in 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -38,9 +38,15 @@ class SynthesizeConfig:
 
     def check(self) -> None:
         require(0.0 < self.tilt_deg < 90.0, "tilt_deg", f"must be in (0, 90) degrees, got {self.tilt_deg}")
-        require(self.preset in ("none", *PRESETS), "preset", f"must be one of {['none', *PRESETS]}, got {self.preset!r}")
+        require(
+            self.preset in ("none", *PRESETS), "preset", f"must be one of {['none', *PRESETS]}, got {self.preset!r}"
+        )
         require(self.noise_std >= 0.0, "noise_std", f"must be >= 0 m/s, got {self.noise_std}")
-        require(-0.5 < self.scale_factor < 0.5, "scale_factor", f"must be a fraction in (-0.5, 0.5), got {self.scale_factor}")
+        require(
+            -0.5 < self.scale_factor < 0.5,
+            "scale_factor",
+            f"must be a fraction in (-0.5, 0.5), got {self.scale_factor}",
+        )
         require(abs(self.bias) < 1.0, "bias", f"must be a beam bias in (-1, 1) m/s, got {self.bias}")
         require(self.noise_std < 1.0, "noise_std", f"must be < 1 m/s (a DVL beam's noise), got {self.noise_std}")
 
@@ -65,8 +71,12 @@ def check_error_model(recorded: dict | None, cfg: SynthesizeConfig, where: str) 
     for key, want in error_model(cfg).items():
         got = (recorded or {}).get(key, want)
         if not np.isclose(got, want, rtol=1e-12, atol=0.0):
-            raise DataError(where, key, f"the beams were synthesized with {key} = {got}, the synthesize section now "
-                                        f"says {want} (rerun synthesize and window: dvc repro, or set it back)")
+            raise DataError(
+                where,
+                key,
+                f"the beams were synthesized with {key} = {got}, the synthesize section now "
+                f"says {want} (rerun synthesize and window: dvc repro, or set it back)",
+            )
 
 
 def beam_matrix(tilt_deg: float = 20.0) -> np.ndarray:

@@ -10,7 +10,9 @@ EARTH_GRAVITY_MPS2 = (9.7, 9.9)  # the range a g setting must lie in (pole 9.83,
 
 
 def is_earth_gravity(g) -> bool:
-    return isinstance(g, (int, float)) and not isinstance(g, bool) and EARTH_GRAVITY_MPS2[0] <= g <= EARTH_GRAVITY_MPS2[1]
+    return (
+        isinstance(g, (int, float)) and not isinstance(g, bool) and EARTH_GRAVITY_MPS2[0] <= g <= EARTH_GRAVITY_MPS2[1]
+    )
 
 
 def gravity_body(attitude, g: float) -> np.ndarray:

@@ -1,15 +1,15 @@
 """params.yaml section ``simulator``: one dataclass per group (docs/simulator.md).
 
-    simulator:
-      seed, speed_cues
-      days:      {train: DayConfig, test: DayConfig}   what differs between the two recording days
-      dvl:       mounting yaw, lever arm
-      earth:     gravity, latitude, Earth rate
-      motion:    mission plans, turns, depth changes, attitude and velocity jitter
-      sea:       how the waves move the hull
-      imu:       accelerometer / gyroscope noise and bias
-      vibration: the thruster-vibration line (a speed cue when ``speed_cues``)
-      ahrs:      the attitude channel's noise (roll, pitch, heading)
+simulator:
+  seed, speed_cues
+  days:      {train: DayConfig, test: DayConfig}   what differs between the two recording days
+  dvl:       mounting yaw, lever arm
+  earth:     gravity, latitude, Earth rate
+  motion:    mission plans, turns, depth changes, attitude and velocity jitter
+  sea:       how the waves move the hull
+  imu:       accelerometer / gyroscope noise and bias
+  vibration: the thruster-vibration line (a speed cue when ``speed_cues``)
+  ahrs:      the attitude channel's noise (roll, pitch, heading)
 """
 
 from __future__ import annotations
@@ -58,8 +58,11 @@ class DayConfig:
         require(self.missions >= 1, "missions", f"must be >= 1, got {self.missions}")
         sp, wt = self.survey_speeds_mps, self.survey_speed_weights
         require(len(sp) >= 1 and min(sp) > 0, "survey_speeds_mps", f"must be >= 1 speeds > 0 m/s, got {sp}")
-        require(len(wt) == len(sp) and min(wt) >= 0 and sum(wt) > 0, "survey_speed_weights",
-                f"expected {len(sp)} weights >= 0 with a positive sum, got {wt}")
+        require(
+            len(wt) == len(sp) and min(wt) >= 0 and sum(wt) > 0,
+            "survey_speed_weights",
+            f"expected {len(sp)} weights >= 0 with a positive sum, got {wt}",
+        )
         require(0.0 <= self.slow_fraction < 1.0, "slow_fraction", f"must be in [0, 1), got {self.slow_fraction}")
         s = self.slow_surge_mps
         require(len(s) == 2 and s[0] <= s[1], "slow_surge_mps", f"expected a range [min, max], got {s}")
@@ -69,9 +72,19 @@ class DayConfig:
 
 
 def _test_day() -> DayConfig:
-    return DayConfig(seconds=2000, missions=1, survey_speeds_mps=[1.8, 2.05], survey_speed_weights=[0.3, 0.7],
-                     slow_fraction=0.75, slow_surge_mps=[-0.6, 0.1], sea_state_hs_m=0.6, wave_period_s=6.0,
-                     current_mps=0.15, surface_current_mps=0.3, bias_scale=2.0)
+    return DayConfig(
+        seconds=2000,
+        missions=1,
+        survey_speeds_mps=[1.8, 2.05],
+        survey_speed_weights=[0.3, 0.7],
+        slow_fraction=0.75,
+        slow_surge_mps=[-0.6, 0.1],
+        sea_state_hs_m=0.6,
+        wave_period_s=6.0,
+        current_mps=0.15,
+        surface_current_mps=0.3,
+        bias_scale=2.0,
+    )
 
 
 @dataclass
@@ -128,16 +141,34 @@ class MotionConfig:
         for name in ("attitude_jitter_deg", "velocity_jitter_mps"):
             val = getattr(self, name)
             require(len(val) == 3 and min(val) >= 0, name, f"expected 3 values >= 0 (x, y, z), got {val}")
-        for name in ("surface_block_seconds", "leg_seconds", "turn_rate_deg_s", "survey_depth_m",
-                     "static_roll_deg", "trim_pitch_deg"):
+        for name in (
+            "surface_block_seconds",
+            "leg_seconds",
+            "turn_rate_deg_s",
+            "survey_depth_m",
+            "static_roll_deg",
+            "trim_pitch_deg",
+        ):
             val = getattr(self, name)
             require(len(val) == 2 and val[0] <= val[1], name, f"expected a range [min, max], got {val}")
         for name in ("surface_block_seconds", "leg_seconds", "turn_rate_deg_s"):
             require(getattr(self, name)[0] > 0, name, f"must be > 0, got {getattr(self, name)}")
-        require(self.survey_depth_m[0] >= 1.0, "survey_depth_m", f"must be >= 1 m (below the surface), got {self.survey_depth_m}")
-        require(0 < self.turn_speed_factor <= 1.5, "turn_speed_factor", f"must be in (0, 1.5], got {self.turn_speed_factor}")
-        require(0 <= self.depth_change_prob <= 1, "depth_change_prob", f"must be in [0, 1], got {self.depth_change_prob}")
-        require(0 < self.max_flight_path_deg < 60, "max_flight_path_deg", f"must be in (0, 60) deg, got {self.max_flight_path_deg}")
+        require(
+            self.survey_depth_m[0] >= 1.0,
+            "survey_depth_m",
+            f"must be >= 1 m (below the surface), got {self.survey_depth_m}",
+        )
+        require(
+            0 < self.turn_speed_factor <= 1.5, "turn_speed_factor", f"must be in (0, 1.5], got {self.turn_speed_factor}"
+        )
+        require(
+            0 <= self.depth_change_prob <= 1, "depth_change_prob", f"must be in [0, 1], got {self.depth_change_prob}"
+        )
+        require(
+            0 < self.max_flight_path_deg < 60,
+            "max_flight_path_deg",
+            f"must be in (0, 60) deg, got {self.max_flight_path_deg}",
+        )
         require(self.slow_fraction_trend >= 0, "slow_fraction_trend", f"must be >= 0, got {self.slow_fraction_trend}")
 
 
@@ -175,10 +206,16 @@ class VibrationConfig:
     mission_spread: float = 0.3  # log-normal sigma of the per-mission amplitude
 
     def check(self) -> None:
-        require(len(self.acc_rms) == 3 and min(self.acc_rms) >= 0, "acc_rms",
-                f"expected 3 values >= 0 (x, y, z), got {self.acc_rms}")
-        require(0 < self.freq_hz < 50, "freq_hz",
-                f"must be in (0, 50) Hz (below the 100 Hz IMU's Nyquist frequency), got {self.freq_hz}")
+        require(
+            len(self.acc_rms) == 3 and min(self.acc_rms) >= 0,
+            "acc_rms",
+            f"expected 3 values >= 0 (x, y, z), got {self.acc_rms}",
+        )
+        require(
+            0 < self.freq_hz < 50,
+            "freq_hz",
+            f"must be in (0, 50) Hz (below the 100 Hz IMU's Nyquist frequency), got {self.freq_hz}",
+        )
         require(self.ref_speed_mps > 0, "ref_speed_mps", "must be > 0 m/s")
         for name in ("speed_exponent", "mission_spread"):
             require(getattr(self, name) >= 0, name, f"must be >= 0, got {getattr(self, name)}")

@@ -39,8 +39,13 @@ def simulate_mission(cfg: SimulatorConfig, part: str, index: int, seconds: int, 
     rng = np.random.default_rng([cfg.seed, 1 if part == "test" else 0, index])
     day = cfg.day(part)
     plan = plan_mission(rng, seconds, day, cfg.motion, slow_fraction)
-    waves = Waves.draw(rng, day.sea_state_hs_m * rng.uniform(0.7, 1.3), day.wave_period_s, g=cfg.earth.gravity_mps2,
-                       hull_length=cfg.sea.hull_length_m)
+    waves = Waves.draw(
+        rng,
+        day.sea_state_hs_m * rng.uniform(0.7, 1.3),
+        day.wave_period_s,
+        g=cfg.earth.gravity_mps2,
+        hull_length=cfg.sea.hull_length_m,
+    )
     trim = np.deg2rad(cfg.motion.trim_pitch_deg_per_mps2) if cfg.speed_cues else 0.0
     traj = fly(plan, seconds, rng, cfg, waves, trim_per_speed2=trim)
     acc, gyro = imu_readings(traj, rng, cfg, day.bias_scale)
@@ -70,16 +75,20 @@ def simulate_part(cfg: SimulatorConfig, part: str, first_id: int = 0):
     slow = slow_fractions(cfg.day(part).slow_fraction, len(secs), cfg.motion.slow_fraction_trend)
     for i, s in enumerate(secs):
         traj, acc, gyro, dvl = simulate_mission(cfg, part, i, s, float(slow[i]))
-        imu_in[:, 100 * n0:100 * (n0 + s), 0] = acc.T
-        imu_in[:, 100 * n0:100 * (n0 + s), 1] = gyro.T
-        v[:, n0:n0 + s] = dvl.T
-        ids[n0:n0 + s] = first_id + i
-        att[:, n0:n0 + s] = attitude_channel(traj, cfg, part, i).T
+        imu_in[:, 100 * n0 : 100 * (n0 + s), 0] = acc.T
+        imu_in[:, 100 * n0 : 100 * (n0 + s), 1] = gyro.T
+        v[:, n0 : n0 + s] = dvl.T
+        ids[n0 : n0 + s] = first_id + i
+        att[:, n0 : n0 + s] = attitude_channel(traj, cfg, part, i).T
         fwd.append(traj.v_b[::100, 0])
         n0 += s
     speed = np.linalg.norm(v, axis=0)
-    summary = {"seconds": total, "missions": len(secs), "mean_speed_mps": round(float(speed.mean()), 4),
-               "mean_forward_mps": round(float(np.concatenate(fwd).mean()), 4)}
+    summary = {
+        "seconds": total,
+        "missions": len(secs),
+        "mean_speed_mps": round(float(speed.mean()), 4),
+        "mean_forward_mps": round(float(np.concatenate(fwd).mean()), 4),
+    }
     return imu_in, v, ids, att, summary
 
 

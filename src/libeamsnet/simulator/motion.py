@@ -102,25 +102,32 @@ class Trajectory:
 
 # ---------------------------------------------------------------- rotations
 
+
 def dcm(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """C_nb (M, 3, 3): body -> NED, ZYX Euler angles (C = Rz(yaw) Ry(pitch) Rx(roll))."""
     cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1),
-    ], -2)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
 
 
 def body_rates(euler: np.ndarray, euler_dot: np.ndarray) -> np.ndarray:
     """Euler-angle rates -> body angular rate (p, q, r): omega = E(roll, pitch) [roll', pitch', yaw']."""
     r, p = euler[:, 0], euler[:, 1]
     dr, dp, dy = euler_dot.T
-    return np.stack([
-        dr - dy * np.sin(p),
-        dp * np.cos(r) + dy * np.sin(r) * np.cos(p),
-        -dp * np.sin(r) + dy * np.cos(r) * np.cos(p),
-    ], -1)
+    return np.stack(
+        [
+            dr - dy * np.sin(p),
+            dp * np.cos(r) + dy * np.sin(r) * np.cos(p),
+            -dp * np.sin(r) + dy * np.cos(r) * np.cos(p),
+        ],
+        -1,
+    )
 
 
 def to_body(C: np.ndarray, x_n: np.ndarray) -> np.ndarray:
@@ -132,6 +139,7 @@ def to_nav(C: np.ndarray, x_b: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- planning
+
 
 def _uniform(rng, lo_hi) -> float:
     return float(rng.uniform(lo_hi[0], lo_hi[1]))
@@ -209,7 +217,9 @@ def slow_fractions(mean: float, n: int, trend: float) -> np.ndarray:
     return np.minimum(mean * w / w.mean(), 0.9)
 
 
-def plan_mission(rng: np.random.Generator, seconds: float, day: DayConfig, cfg: MotionConfig, slow_fraction: float | None = None) -> Plan:
+def plan_mission(
+    rng: np.random.Generator, seconds: float, day: DayConfig, cfg: MotionConfig, slow_fraction: float | None = None
+) -> Plan:
     """The commands of one mission of ``seconds`` s: survey blocks (each at one survey speed drawn from
     the day's speeds) alternating with surface blocks (``slow_fraction`` of the time, default the day's)."""
     blocks = _blocks(rng, seconds, day.slow_fraction if slow_fraction is None else slow_fraction, cfg)
@@ -240,8 +250,10 @@ def plan_mission(rng: np.random.Generator, seconds: float, day: DayConfig, cfg: 
 
 # ---------------------------------------------------------------- flying the plan
 
-def fly(plan: Plan, seconds: int, rng: np.random.Generator, cfg, waves: Waves | None = None,
-        trim_per_speed2: float = 0.0) -> Trajectory:
+
+def fly(
+    plan: Plan, seconds: int, rng: np.random.Generator, cfg, waves: Waves | None = None, trim_per_speed2: float = 0.0
+) -> Trajectory:
     """The motion at 100 Hz over [0, seconds). ``trim_per_speed2`` [rad/(m/s)^2] is the optional
     speed-dependent hydrodynamic trim (a speed cue; simulator.py passes 0 when cues are off)."""
     g = cfg.earth.gravity_mps2
@@ -283,5 +295,6 @@ def fly(plan: Plan, seconds: int, rng: np.random.Generator, cfg, waves: Waves | 
     omega = body_rates(euler, np.gradient(euler, DT, axis=0, edge_order=2))
     a_n = np.gradient(v_n, DT, axis=0, edge_order=2)
     f_b = to_body(C, a_n - np.array([0.0, 0.0, g]))
-    return Trajectory(t=t, v_n=v_n, v_b=to_body(C, v_n), euler=euler, omega_b=omega, f_b=f_b,
-                      u_water=u, depth=depth, C_nb=C)
+    return Trajectory(
+        t=t, v_n=v_n, v_b=to_body(C, v_n), euler=euler, omega_b=omega, f_b=f_b, u_water=u, depth=depth, C_nb=C
+    )

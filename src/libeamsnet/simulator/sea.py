@@ -51,8 +51,9 @@ def upsample_cubic(y: np.ndarray, factor: int, n: int) -> np.ndarray:
     if y.ndim == 2:
         tau = tau[:, None]
     p0, p1, p2, p3 = y[i - 1], y[i], y[i + 1], y[np.minimum(i + 2, len(y) - 1)]
-    return 0.5 * (2 * p1 + (p2 - p0) * tau + (2 * p0 - 5 * p1 + 4 * p2 - p3) * tau**2
-                  + (3 * p1 - p0 - 3 * p2 + p3) * tau**3)
+    return 0.5 * (
+        2 * p1 + (p2 - p0) * tau + (2 * p0 - 5 * p1 + 4 * p2 - p3) * tau**2 + (3 * p1 - p0 - 3 * p2 + p3) * tau**3
+    )
 
 
 @dataclass
@@ -67,8 +68,9 @@ class Waves:
     response: np.ndarray  # hull response per component: a hull of length L averages shorter waves out
 
     @staticmethod
-    def draw(rng: np.random.Generator, hs: float, period: float, n: int = 16, g: float = 9.81,
-             hull_length: float = 0.0) -> "Waves":
+    def draw(
+        rng: np.random.Generator, hs: float, period: float, n: int = 16, g: float = 9.81, hull_length: float = 0.0
+    ) -> Waves:
         wp = 2 * np.pi / period
         edges = np.linspace(0.7 * wp, 2.5 * wp, n + 1)
         w = edges[:-1] + rng.random(n) * np.diff(edges)  # jittered: no exact repetition period
@@ -78,8 +80,7 @@ class Waves:
         mean_dir = rng.uniform(0, 2 * np.pi)
         k = w**2 / g
         response = np.abs(np.sinc(k * hull_length / (2 * np.pi)))  # |sin(kL/2) / (kL/2)|
-        return Waves(amp, w, k, mean_dir + rng.normal(0, np.deg2rad(30), n), rng.uniform(0, 2 * np.pi, n),
-                     response)
+        return Waves(amp, w, k, mean_dir + rng.normal(0, np.deg2rad(30), n), rng.uniform(0, 2 * np.pi, n), response)
 
     def at(self, t, pos_ne, depth, yaw):
         """Orbital velocity (M, 3) NED and the wave slopes along / across the heading at the vehicle."""

@@ -30,7 +30,7 @@ def vibration(rng: np.random.Generator, u_water: np.ndarray, cfg: SimulatorConfi
     phase0 = rng.uniform(0, 2 * np.pi, 3)
     ratio = np.clip(np.abs(u_water) / cfg.vibration.ref_speed_mps, 0.0, 1.5)
     if cfg.speed_cues:
-        amp = ratio ** cfg.vibration.speed_exponent
+        amp = ratio**cfg.vibration.speed_exponent
         freq = np.clip(f0 + wander + cfg.vibration.freq_per_mps * np.abs(u_water), 1.0, 49.0)
     else:  # same disturbance whatever the speed
         amp = np.ones_like(ratio)

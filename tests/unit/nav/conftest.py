@@ -10,14 +10,17 @@ import numpy as np
 import pytest
 
 from libeamsnet.config import build
-from libeamsnet.physics.beams import beam_matrix
 from libeamsnet.nav.config import FilterConfig, with_vehicle
+from libeamsnet.physics.beams import beam_matrix
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
 
 SCALE, BIAS, SIGMA = 0.007, 1.0e-4, 0.042  # the synthesize defaults
 ATTITUDE_STD_DEG = (0.05, 0.05, 0.5)  # roll, pitch, yaw: the FilterConfig defaults
-CLEAN_IMU = {"imu": dict(acc_noise_std=0.0, gyro_noise_std=0.0, acc_bias_std=0.0, gyro_bias_std=0.0),
-             "vibration": {"acc_rms": [0.0, 0.0, 0.0]}, "speed_cues": False}
+CLEAN_IMU = {
+    "imu": dict(acc_noise_std=0.0, gyro_noise_std=0.0, acc_bias_std=0.0, gyro_bias_std=0.0),
+    "vibration": {"acc_rms": [0.0, 0.0, 0.0]},
+    "speed_cues": False,
+}
 
 
 @dataclass(frozen=True)
@@ -48,8 +51,14 @@ def make_beams(dvl: np.ndarray, sigma: float, seed: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def mission(seconds: int, clean: bool = False, index: int = 0, sigma: float = SIGMA, att_scale: float = 1.0,
-            lever: tuple = (0.0, 0.0, 0.0)) -> Mission:
+def mission(
+    seconds: int,
+    clean: bool = False,
+    index: int = 0,
+    sigma: float = SIGMA,
+    att_scale: float = 1.0,
+    lever: tuple = (0.0, 0.0, 0.0),
+) -> Mission:
     """One simulated test-day mission with its measured beams and attitude channel (cached: treat
     the arrays as read-only)."""
     groups = {"dvl": {"lever_arm_m": list(lever)}, **(CLEAN_IMU if clean else {})}
@@ -58,8 +67,20 @@ def mission(seconds: int, clean: bool = False, index: int = 0, sigma: float = SI
     rng = np.random.default_rng([7, index, int(clean)])
     att_std = tuple(att_scale * s for s in ATTITUDE_STD_DEG)
     attitude = traj.euler[::100] + rng.normal(0.0, 1.0, (len(dvl), 3)) * np.deg2rad(att_std)
-    m = Mission(sim, traj.t, np.hstack([acc, gyro]), traj.euler, traj.omega_b, traj.v_b,
-                np.arange(len(dvl), dtype=float), dvl, make_beams(dvl, sigma, 11 + index), attitude, sigma, att_std)
+    m = Mission(
+        sim,
+        traj.t,
+        np.hstack([acc, gyro]),
+        traj.euler,
+        traj.omega_b,
+        traj.v_b,
+        np.arange(len(dvl), dtype=float),
+        dvl,
+        make_beams(dvl, sigma, 11 + index),
+        attitude,
+        sigma,
+        att_std,
+    )
     for a in (m.t, m.imu, m.euler, m.omega_b, m.v_b, m.dvl, m.beams, m.attitude):
         a.setflags(write=False)
     return m

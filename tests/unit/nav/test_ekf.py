@@ -11,15 +11,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
 from libeamsnet.errors import ConfigError, DataError
 from libeamsnet.nav import measurements, strapdown
 from libeamsnet.nav.config import FilterConfig, with_error_model
-from libeamsnet.simulator.motion import dcm
 from libeamsnet.nav.ekf import run_filter
+from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
+from libeamsnet.simulator.motion import dcm
 from libeamsnet.simulator.sensors import mounting_matrix
 
-from .conftest import make_beams, mission, speed_error, ls4
+from .conftest import ls4, make_beams, mission, speed_error
 
 FORWARD = np.array([1.0, -1.0, 0.0]) / np.sqrt(2)  # body x in the DVL frame (mounting yaw 45 deg)
 LATERAL = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)  # body y
@@ -53,8 +53,10 @@ def test_noise_free_mission_matches_truth(lever):
     m = mission(300, clean=True, sigma=1e-4, att_scale=0.01, lever=lever)
     r = run(m)
     err = np.abs(r.v_dvl[0, 5:] - m.dvl[5:])
-    print(f"lever {lever}: max |v - truth| {err.max(axis=0)} m/s, max |innovation| "
-          f"{np.nanmax(np.abs(r.innovation[0, 5:])):.2e} m/s")
+    print(
+        f"lever {lever}: max |v - truth| {err.max(axis=0)} m/s, max |innovation| "
+        f"{np.nanmax(np.abs(r.innovation[0, 5:])):.2e} m/s"
+    )
     assert err.max() < 0.01
     assert np.nanmax(np.abs(r.innovation[0, 5:])) < 2e-3
     assert r.attitude_source == "channel" and r.notes == []
@@ -100,8 +102,12 @@ def test_beams_1_3_observe_all_but_forward(noisy):
     axes = (("fwd", FORWARD), ("lat", LATERAL), ("up", UP))
     e = {d: rms(err[:, out] @ u, axis=1) for d, u in axes}
     sd = {d: np.sqrt(np.einsum("i,snij,j->sn", u, r.v_dvl_cov[:, out], u)).mean(axis=1) for d, u in axes}
-    print("rms error [full, 1+3 only]:", {k: v.round(4) for k, v in e.items()},
-          "mean sigma:", {k: v.round(4) for k, v in sd.items()})
+    print(
+        "rms error [full, 1+3 only]:",
+        {k: v.round(4) for k, v in e.items()},
+        "mean sigma:",
+        {k: v.round(4) for k, v in sd.items()},
+    )
     assert sd["fwd"][1] > 3 * sd["fwd"][0] and e["fwd"][1] > 1.5 * e["fwd"][0]
     assert sd["lat"][1] < 1.2 * sd["lat"][0] and e["lat"][1] < 1.1 * e["lat"][0]
     assert sd["up"][1] < 1.4 * sd["up"][0] and e["up"][1] < 2.0 * e["up"][0]
@@ -170,8 +176,13 @@ def test_gating_rejects_an_outlier(noisy):
 
 def test_batched_scenarios_equal_single_runs(short):
     rng = np.random.default_rng(5)
-    beams = np.stack([short.beams, with_outages(short.beams, [1, 3], [(50, 80)]),
-                      np.where(rng.random(short.beams.shape) < 0.3, np.nan, short.beams)])
+    beams = np.stack(
+        [
+            short.beams,
+            with_outages(short.beams, [1, 3], [(50, 80)]),
+            np.where(rng.random(short.beams.shape) < 0.3, np.nan, short.beams),
+        ]
+    )
     batch = run(short, beams)
     for s in range(3):
         one = run(short, beams[s])
@@ -256,21 +267,28 @@ def test_imu_gaps(short):
         run_filter(short.imu[keep], short.t[keep], short.dvl_time, short.beams, short.attitude, short.cfg())
 
 
-@pytest.mark.parametrize("change, match", [
-    (dict(imu=lambda m: m.imu[:, :5]), r"imu: expected shape \(n, 6\)"),
-    (dict(imu_time=lambda m: m.t[:-1]), r"imu_time: expected shape \(20000,\)"),
-    (dict(beams=lambda m: m.beams[:, :3]), r"beams: expected shape \(N, 4\) or \(S, N, 4\)"),
-    (dict(beams=lambda m: m.beams[:-1]), r"beams: expected shape"),
-    (dict(attitude=lambda m: m.attitude[:, :2]), r"attitude: expected shape \(200, 3\)"),
-    (dict(imu_time=lambda m: m.t[::-1]), r"imu_time: not strictly increasing at index 1"),
-    (dict(dvl_time=lambda m: m.dvl_time[[0, 2, 1] + list(range(3, 200))]), r"dvl_time: not strictly increasing"),
-    (dict(dvl_time=lambda m: m.dvl_time + 1.0), r"dvl_time: ping 199 at t = 200.0 s lies outside the IMU span"),
-    (dict(imu_time=lambda m: m.t * 2), r"imu_time: median step 0.02 s, expected 0.01 s"),
-    (dict(beams=lambda m: np.where(np.arange(200)[:, None] == 7, np.inf, m.beams)),
-     r"beams: infinite value in scenario 0, ping 7, beam 1"),
-    (dict(attitude=lambda m: np.where(np.arange(200)[:, None] == 3, -np.inf, m.attitude)),
-     r"attitude: infinite value at ping 3"),
-])
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(imu=lambda m: m.imu[:, :5]), r"imu: expected shape \(n, 6\)"),
+        (dict(imu_time=lambda m: m.t[:-1]), r"imu_time: expected shape \(20000,\)"),
+        (dict(beams=lambda m: m.beams[:, :3]), r"beams: expected shape \(N, 4\) or \(S, N, 4\)"),
+        (dict(beams=lambda m: m.beams[:-1]), r"beams: expected shape"),
+        (dict(attitude=lambda m: m.attitude[:, :2]), r"attitude: expected shape \(200, 3\)"),
+        (dict(imu_time=lambda m: m.t[::-1]), r"imu_time: not strictly increasing at index 1"),
+        (dict(dvl_time=lambda m: m.dvl_time[[0, 2, 1] + list(range(3, 200))]), r"dvl_time: not strictly increasing"),
+        (dict(dvl_time=lambda m: m.dvl_time + 1.0), r"dvl_time: ping 199 at t = 200.0 s lies outside the IMU span"),
+        (dict(imu_time=lambda m: m.t * 2), r"imu_time: median step 0.02 s, expected 0.01 s"),
+        (
+            dict(beams=lambda m: np.where(np.arange(200)[:, None] == 7, np.inf, m.beams)),
+            r"beams: infinite value in scenario 0, ping 7, beam 1",
+        ),
+        (
+            dict(attitude=lambda m: np.where(np.arange(200)[:, None] == 3, -np.inf, m.attitude)),
+            r"attitude: infinite value at ping 3",
+        ),
+    ],
+)
 def test_bad_inputs_are_data_errors(short, change, match):
     args = dict(imu=short.imu, imu_time=short.t, dvl_time=short.dvl_time, beams=short.beams, attitude=short.attitude)
     args.update({k: f(short) for k, f in change.items()})
@@ -281,10 +299,21 @@ def test_bad_inputs_are_data_errors(short, change, match):
 def test_config_checks_and_error_model():
     FilterConfig().check()
     with pytest.raises(ConfigError, match="ekf: attitude_std_deg: expected 3 values"):
-        run_filter(np.zeros((10, 6)), np.arange(10) / 100, [0.0], np.zeros((1, 4)), None,
-                   FilterConfig(attitude_std_deg=[0.1, 0.1]))
-    for bad in (dict(beam_noise_std=0.0), dict(tilt_deg=95.0), dict(max_imu_gap_s=0.005), dict(gate_nis=0.5),
-                dict(pseudo_error_frame="sky")):
+        run_filter(
+            np.zeros((10, 6)),
+            np.arange(10) / 100,
+            [0.0],
+            np.zeros((1, 4)),
+            None,
+            FilterConfig(attitude_std_deg=[0.1, 0.1]),
+        )
+    for bad in (
+        dict(beam_noise_std=0.0),
+        dict(tilt_deg=95.0),
+        dict(max_imu_gap_s=0.005),
+        dict(gate_nis=0.5),
+        dict(pseudo_error_frame="sky"),
+    ):
         with pytest.raises(ConfigError, match=list(bad)[0]):
             dataclasses.replace(FilterConfig(), **bad).check()
     cfg = with_error_model(FilterConfig(), SynthesizeConfig(preset="beamsnet-code", tilt_deg=25.0))
@@ -307,7 +336,10 @@ def test_a_perfect_pseudo_measurement_equals_the_all_beam_filter(short):
     """A regressed beam equal to the measured one, trusted as much: the same filter, bit for bit."""
     windows = [(50, 80), (120, 160)]
     b, var = pseudo(short.beams, [1, 3], windows, short.beams, short.sigma**2)
-    hybrid, full = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var), run(short)
+    hybrid, full = (
+        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var),
+        run(short),
+    )
     for f in ("v_dvl", "v_dvl_cov", "nis", "innovation"):
         np.testing.assert_array_equal(getattr(hybrid, f), getattr(full, f), err_msg=f)
 
@@ -342,8 +374,10 @@ def test_pseudo_measurements_never_initialise_and_bad_variances_are_named(short)
     b, var = pseudo(short.beams, [0, 1], [(0, 20)], short.beams, short.sigma**2)
     r = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var)
     assert r.init_ping[0] == 20 and np.isnan(r.v_dvl[0, :20]).all()  # two measured beams until ping 20
-    for bad, match in ((np.zeros((3, 4)), "beam_var: expected the beams' shape"),
-                       (np.where(np.isnan(var), np.nan, -1.0), "beam_var: scenario 0, ping 0, beam 1: -1.0")):
+    for bad, match in (
+        (np.zeros((3, 4)), "beam_var: expected the beams' shape"),
+        (np.where(np.isnan(var), np.nan, -1.0), "beam_var: scenario 0, ping 0, beam 1: -1.0"),
+    ):
         with pytest.raises(DataError, match=match):
             run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=bad)
 
@@ -356,8 +390,16 @@ def test_a_zero_prior_error_state_is_the_plain_hybrid(short):
     windows = [(50, 80), (120, 160)]
     b, var = pseudo(short.beams, [1, 3], windows, short.beams + 0.2, 0.05**2)
     plain = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var)
-    aug = run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
-                     bias_var=np.where(np.isfinite(var), 0.0, np.nan))
+    aug = run_filter(
+        short.imu,
+        short.t,
+        short.dvl_time,
+        b,
+        short.attitude,
+        short.cfg(),
+        beam_var=var,
+        bias_var=np.where(np.isfinite(var), 0.0, np.nan),
+    )
     np.testing.assert_allclose(aug.v_dvl, plain.v_dvl, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(aug.v_dvl_cov, plain.v_dvl_cov, rtol=1e-10, atol=1e-15)
 
@@ -369,12 +411,22 @@ def test_an_offset_regression_is_absorbed_by_its_error_state(noisy):
     windows = [(120, 180), (270, 330)]
     b, var = pseudo(noisy.beams, [1, 3], windows, make_beams(noisy.dvl, 0.0, seed=3) + 0.3, 0.02**2)
     plain = run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var)
-    aug = run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var,
-                     bias_var=np.where(np.isfinite(var), 1.0, np.nan))
+    aug = run_filter(
+        noisy.imu,
+        noisy.t,
+        noisy.dvl_time,
+        b,
+        noisy.attitude,
+        noisy.cfg(),
+        beam_var=var,
+        bias_var=np.where(np.isfinite(var), 1.0, np.nan),
+    )
     without, full = run(noisy, with_outages(noisy.beams, [1, 3], windows)), run(noisy)
     inside = np.concatenate([np.arange(a, e) for a, e in windows])
-    err = {k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
-           for k, r in (("plain", plain), ("error state", aug), ("without", without), ("all beams", full))}
+    err = {
+        k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
+        for k, r in (("plain", plain), ("error state", aug), ("without", without), ("all beams", full))
+    }
     print({k: round(v, 4) for k, v in err.items()})
     assert err["plain"] > 1.5 * err["without"]  # it follows the offset: worse than no pseudo-measurement
     assert err["error state"] < 1.5 * err["all beams"] and err["error state"] <= err["without"]
@@ -395,9 +447,20 @@ def test_pseudo_errors_restart_at_each_run_of_pseudo_measurements():
 
 def test_a_prior_error_at_a_measured_beam_is_named(short):
     b, var = pseudo(short.beams, [1], [(50, 60)], short.beams, short.sigma**2)
-    with pytest.raises(DataError, match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0 in m\^2/s\^2 where the beam is not measured"):
-        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var,
-                   bias_var=np.full(var.shape, 0.01))
+    with pytest.raises(
+        DataError,
+        match=r"bias_var: scenario 0, ping 0, beam 1: 0.01 \(expected a variance >= 0 in m\^2/s\^2 where the beam is not measured",
+    ):
+        run_filter(
+            short.imu,
+            short.t,
+            short.dvl_time,
+            b,
+            short.attitude,
+            short.cfg(),
+            beam_var=var,
+            bias_var=np.full(var.shape, 0.01),
+        )
 
 
 def test_a_current_the_network_cannot_see_needs_the_ned_error_state(noisy):
@@ -415,11 +478,27 @@ def test_a_current_the_network_cannot_see_needs_the_ned_error_state(noisy):
     values = make_beams(noisy.dvl + current_dvl, 0.0, seed=3)
     b, var = pseudo(noisy.beams, [0, 2], [(a, a + 60)], values, 0.02**2)
     bias = np.where(np.isfinite(var), 0.01, np.nan)
-    err = {f: rms(speed_error(run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude,
-                                         noisy.cfg(pseudo_error_frame=f), beam_var=var, bias_var=bias).v_dvl[0, inside],
-                              noisy.dvl[inside])) for f in ("beam", "ned", "both")}
-    without = rms(speed_error(run(noisy, with_outages(noisy.beams, [0, 2], [(a, a + 60)])).v_dvl[0, inside],
-                              noisy.dvl[inside]))
+    err = {
+        f: rms(
+            speed_error(
+                run_filter(
+                    noisy.imu,
+                    noisy.t,
+                    noisy.dvl_time,
+                    b,
+                    noisy.attitude,
+                    noisy.cfg(pseudo_error_frame=f),
+                    beam_var=var,
+                    bias_var=bias,
+                ).v_dvl[0, inside],
+                noisy.dvl[inside],
+            )
+        )
+        for f in ("beam", "ned", "both")
+    }
+    without = rms(
+        speed_error(run(noisy, with_outages(noisy.beams, [0, 2], [(a, a + 60)])).v_dvl[0, inside], noisy.dvl[inside])
+    )
     assert err["beam"] > without > 1.05 * err["ned"] and without > 1.05 * err["both"], (err, without)
 
 
@@ -441,13 +520,27 @@ def test_a_gauss_markov_error_state_follows_a_wandering_regression_error(noisy):
     values = make_beams(noisy.dvl, 0.0, seed=3) + gauss_markov(len(noisy.dvl), 10.0, 0.3, seed=4)
     b, var = pseudo(noisy.beams, [1, 3], windows, values, 0.02**2)
     prior = np.where(np.isfinite(var), 0.3**2, np.nan)
-    fit = {tau: run_filter(noisy.imu, noisy.t, noisy.dvl_time, b, noisy.attitude, noisy.cfg(), beam_var=var,
-                           bias_var=prior, bias_tau=tau) for tau in (None, np.inf, 10.0)}
+    fit = {
+        tau: run_filter(
+            noisy.imu,
+            noisy.t,
+            noisy.dvl_time,
+            b,
+            noisy.attitude,
+            noisy.cfg(),
+            beam_var=var,
+            bias_var=prior,
+            bias_tau=tau,
+        )
+        for tau in (None, np.inf, 10.0)
+    }
     np.testing.assert_array_equal(fit[np.inf].v_dvl, fit[None].v_dvl)
     without = run(noisy, with_outages(noisy.beams, [1, 3], windows))
     inside = np.concatenate([np.arange(a, e) for a, e in windows])
-    err = {k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
-           for k, r in (("constant", fit[None]), ("gauss-markov", fit[10.0]), ("without", without))}
+    err = {
+        k: rms(speed_error(r.v_dvl[0, inside], noisy.dvl[inside]))
+        for k, r in (("constant", fit[None]), ("gauss-markov", fit[10.0]), ("without", without))
+    }
     print({k: round(v, 4) for k, v in err.items()})
     assert err["gauss-markov"] < 0.7 * err["constant"] and err["gauss-markov"] <= 1.1 * err["without"]
 
@@ -455,9 +548,29 @@ def test_a_gauss_markov_error_state_follows_a_wandering_regression_error(noisy):
 def test_a_bad_correlation_time_is_named(short):
     b, var = pseudo(short.beams, [1], [(50, 60)], short.beams, short.sigma**2)
     prior = np.where(np.isfinite(var), 0.01, np.nan)
-    with pytest.raises(DataError, match=r"bias_tau: scenario 0, ping 50, beam 2: 0.0 \(expected a correlation time > 0 s"):
-        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var, bias_var=prior,
-                   bias_tau=0.0)
+    with pytest.raises(
+        DataError, match=r"bias_tau: scenario 0, ping 50, beam 2: 0.0 \(expected a correlation time > 0 s"
+    ):
+        run_filter(
+            short.imu,
+            short.t,
+            short.dvl_time,
+            b,
+            short.attitude,
+            short.cfg(),
+            beam_var=var,
+            bias_var=prior,
+            bias_tau=0.0,
+        )
     with pytest.raises(DataError, match="bias_tau: expected the beams' shape"):
-        run_filter(short.imu, short.t, short.dvl_time, b, short.attitude, short.cfg(), beam_var=var, bias_var=prior,
-                   bias_tau=np.ones((3, 4)))
+        run_filter(
+            short.imu,
+            short.t,
+            short.dvl_time,
+            b,
+            short.attitude,
+            short.cfg(),
+            beam_var=var,
+            bias_var=prior,
+            bias_tau=np.ones((3, 4)),
+        )

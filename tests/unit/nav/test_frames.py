@@ -10,23 +10,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from libeamsnet.errors import DataError
 from libeamsnet.data.akit import load_akit_run
-from libeamsnet.simulator.motion import dcm
-from libeamsnet.nav.consistency import CheckOptions, check_consistency
 from libeamsnet.data.frames import AKIT_FIRST_UPLOAD, NONE, DvlMounting, apply_correction
-from libeamsnet.physics.rotations import GyroPath, attitude_rotation, bridge, euler, rz
+from libeamsnet.errors import DataError
+from libeamsnet.nav.consistency import CheckOptions, check_consistency
 from libeamsnet.nav.verdicts import require_consistent
+from libeamsnet.physics.rotations import GyroPath, attitude_rotation, bridge, euler, rz
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
+from libeamsnet.simulator.motion import dcm
 
 AKIT = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "akit" / "Data"
-needs_akit = pytest.mark.skipif(not (AKIT / "Trajectory1").is_dir(),
-                                reason=f"the A-KIT runs (read-only copy of github.com/ansfl/A-KIT) are not at {AKIT}")
+needs_akit = pytest.mark.skipif(
+    not (AKIT / "Trajectory1").is_dir(),
+    reason=f"the A-KIT runs (read-only copy of github.com/ansfl/A-KIT) are not at {AKIT}",
+)
 
 
 def check(run, where="run"):
-    return check_consistency(run.imu, run.imu_time, run.dvl_v, run.dvl_time, run.attitude, where,
-                             CheckOptions(mounting=run.mounting, latitude_rad=run.latitude, gravity=run.gravity))
+    return check_consistency(
+        run.imu,
+        run.imu_time,
+        run.dvl_v,
+        run.dvl_time,
+        run.attitude,
+        where,
+        CheckOptions(mounting=run.mounting, latitude_rad=run.latitude, gravity=run.gravity),
+    )
 
 
 def failure(report) -> DataError:
@@ -38,17 +47,29 @@ def failure(report) -> DataError:
 @pytest.fixture(scope="module")
 def sim():
     traj, acc, gyro, dvl_v = simulate_mission(SimulatorConfig(), "test", 0, 300)
-    return {"imu": np.concatenate([acc, gyro], 1), "t": traj.t, "dvl": dvl_v, "dvl_t": traj.t[::100],
-            "att": traj.euler[::100]}
+    return {
+        "imu": np.concatenate([acc, gyro], 1),
+        "t": traj.t,
+        "dvl": dvl_v,
+        "dvl_t": traj.t[::100],
+        "att": traj.euler[::100],
+    }
 
 
 def check_sim(sim, imu=None, att=None, dvl=None, mounting=DvlMounting(45.0)):
-    return check_consistency(sim["imu"] if imu is None else imu, sim["t"], sim["dvl"] if dvl is None else dvl,
-                             sim["dvl_t"], sim["att"] if att is None else att, "sim",
-                             CheckOptions(mounting=mounting, latitude_rad=np.deg2rad(32.8), gravity=9.81))
+    return check_consistency(
+        sim["imu"] if imu is None else imu,
+        sim["t"],
+        sim["dvl"] if dvl is None else dvl,
+        sim["dvl_t"],
+        sim["att"] if att is None else att,
+        "sim",
+        CheckOptions(mounting=mounting, latitude_rad=np.deg2rad(32.8), gravity=9.81),
+    )
 
 
 # ---------------------------------------------------------------- pure parts
+
 
 def test_apply_correction_returns_new_arrays_and_none_is_identity():
     rng = np.random.default_rng(0)
@@ -83,11 +104,13 @@ def test_gyro_path_and_bridge_reproduce_a_constant_turn():
 
 def test_check_names_the_bad_input():
     with pytest.raises(DataError, match=r"where: attitude: expected shape \(30, 3\)"):
-        check_consistency(np.zeros((100, 6)), np.arange(100.0), np.zeros((30, 3)), np.arange(30.0),
-                          np.zeros((29, 3)), where="where")
+        check_consistency(
+            np.zeros((100, 6)), np.arange(100.0), np.zeros((30, 3)), np.arange(30.0), np.zeros((29, 3)), where="where"
+        )
 
 
 # ---------------------------------------------------------------- simulator and planted faults
+
 
 def test_simulator_passes(sim):
     r = check_sim(sim)
@@ -95,17 +118,22 @@ def test_simulator_passes(sim):
     assert r.gravity_deg < 0.2 and r.gyro_dps < 0.005 and r.dvl_mps < 0.005 and abs(r.dvl_yaw_deg) < 0.05
 
 
-@pytest.mark.parametrize("fault, field, text", [
-    ("acc-y flipped", "gravity_deg", "acc-y sign looks flipped"),
-    ("pitch negated", "gravity_deg, gyro_dps", "the attitude's pitch looks negated"),
-    ("DVL rotated 5 deg", "dvl_yaw_deg", "rotate the DVL velocity by -5.0"),
-    ("mounting not passed", "dvl_yaw_deg", "may follow from the DVL rotation"),
-])
+@pytest.mark.parametrize(
+    "fault, field, text",
+    [
+        ("acc-y flipped", "gravity_deg", "acc-y sign looks flipped"),
+        ("pitch negated", "gravity_deg, gyro_dps", "the attitude's pitch looks negated"),
+        ("DVL rotated 5 deg", "dvl_yaw_deg", "rotate the DVL velocity by -5.0"),
+        ("mounting not passed", "dvl_yaw_deg", "may follow from the DVL rotation"),
+    ],
+)
 def test_planted_fault_fails_naming_the_check(sim, fault, field, text):
-    kw = {"acc-y flipped": {"imu": sim["imu"] * [1, -1, 1, 1, 1, 1]},
-          "pitch negated": {"att": sim["att"] * [1, -1, 1]},
-          "DVL rotated 5 deg": {"dvl": sim["dvl"] @ rz(5.0).T},
-          "mounting not passed": {"mounting": DvlMounting()}}[fault]
+    kw = {
+        "acc-y flipped": {"imu": sim["imu"] * [1, -1, 1, 1, 1, 1]},
+        "pitch negated": {"att": sim["att"] * [1, -1, 1]},
+        "DVL rotated 5 deg": {"dvl": sim["dvl"] @ rz(5.0).T},
+        "mounting not passed": {"mounting": DvlMounting()},
+    }[fault]
     err = failure(check_sim(sim, **kw))
     assert field in err.field and text in str(err), str(err)
 
@@ -115,6 +143,7 @@ def test_a_dvl_rotation_is_measured(sim):
 
 
 # ---------------------------------------------------------------- real A-KIT runs
+
 
 @pytest.fixture(scope="module")
 def run1():
@@ -141,11 +170,14 @@ def test_uncorrected_first_upload_fails_on_the_clock_first():
 
 
 @needs_akit
-@pytest.mark.parametrize("part, field, text", [
-    ({"imu_signs": (1.0, 1.0, 1.0, 1.0, -1.0, 1.0)}, "gravity_deg", "acc-y sign looks flipped"),
-    ({"imu_signs": (1.0, -1.0, 1.0, 1.0, 1.0, 1.0)}, "gravity_deg, gyro_dps", "gyro-y is flipped"),
-    ({"attitude_signs": (1.0, 1.0, 1.0)}, "gravity_deg, gyro_dps", "the attitude's pitch looks negated"),
-])
+@pytest.mark.parametrize(
+    "part, field, text",
+    [
+        ({"imu_signs": (1.0, 1.0, 1.0, 1.0, -1.0, 1.0)}, "gravity_deg", "acc-y sign looks flipped"),
+        ({"imu_signs": (1.0, -1.0, 1.0, 1.0, 1.0, 1.0)}, "gravity_deg, gyro_dps", "gyro-y is flipped"),
+        ({"attitude_signs": (1.0, 1.0, 1.0)}, "gravity_deg, gyro_dps", "the attitude's pitch looks negated"),
+    ],
+)
 def test_each_part_of_the_correction_is_needed(part, field, text):
     r = check(load_akit_run(AKIT, 1, dataclasses.replace(AKIT_FIRST_UPLOAD, **part)))
     err = failure(r)
@@ -153,6 +185,7 @@ def test_each_part_of_the_correction_is_needed(part, field, text):
 
 
 # ---------------------------------------------------------------- loader: layouts and bad files
+
 
 def _copy_run(tmp_path: Path, n_from: int = 1, n_to: int = 1, edit=None) -> Path:
     """Trajectory folder in tmp_path: IMU/DVL symlinked to the real files, GT (or `edit`ed file) rewritten."""
@@ -197,8 +230,10 @@ def test_first_upload_correction_refuses_later_layout_files(tmp_path):
 @needs_akit
 def test_missing_column_names_file_and_column(tmp_path):
     def drop_dvl_y(text):
-        return "\n".join(",".join(c for j, c in enumerate(line.split(",")) if j != 2)
-                         for line in text.splitlines()) + "\n"
+        return (
+            "\n".join(",".join(c for j, c in enumerate(line.split(",")) if j != 2) for line in text.splitlines()) + "\n"
+        )
+
     folder = _copy_run(tmp_path, edit={"DVL": drop_dvl_y})
     with pytest.raises(DataError, match=r"DVL_trajectory1\.csv: DVL Y \[m/s\]: missing column") as e:
         load_akit_run(folder, 1)
@@ -209,8 +244,13 @@ def test_missing_column_names_file_and_column(tmp_path):
 def test_position_out_of_the_area_is_refused(tmp_path):
     def move_away(text):
         lines = text.splitlines()
-        return "\n".join([lines[0], *(",".join([r[0], "0.1", "0.2", *r[3:]]) for r in
-                                      (line.split(",") for line in lines[1:]))]) + "\n"
+        return (
+            "\n".join(
+                [lines[0], *(",".join([r[0], "0.1", "0.2", *r[3:]]) for r in (line.split(",") for line in lines[1:]))]
+            )
+            + "\n"
+        )
+
     with pytest.raises(DataError, match="cannot tell latitude from longitude") as e:
         load_akit_run(_copy_run(tmp_path, edit={"GT": move_away}), 1)
     assert e.value.path.endswith("GT_trajectory1.csv")
@@ -220,4 +260,3 @@ def test_position_out_of_the_area_is_refused(tmp_path):
 def test_run_without_a_measured_clock_offset_is_refused(tmp_path):
     with pytest.raises(DataError, match="no measured GT clock offset for run 10"):
         load_akit_run(_copy_run(tmp_path, 1, 10), 10)
-

@@ -11,11 +11,18 @@ import torch
 
 from libeamsnet.data.rawdata import RawSplit
 from libeamsnet.errors import ConfigError, DataError
-from libeamsnet.models.history import (HistoryConfig, dataset, draw, features, fit_history, geometry, load_history,
-                                       predict_history, save_history)
+from libeamsnet.models.history import (
+    HistoryConfig,
+    dataset,
+    draw,
+    features,
+    geometry,
+    load_history,
+    predict_history,
+    save_history,
+)
+from libeamsnet.models.history_fit import fit_history
 from libeamsnet.patterns import get_pattern
-
-from .conftest import mission
 
 VEHICLE = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0], "gravity_mps2": 9.81}
 GEO = geometry(VEHICLE, 20.0)
@@ -24,8 +31,15 @@ CFG = HistoryConfig(lead_s=30.0, max_outage_s=40.0, fix_every=3, per_fix=4, hidd
 
 def split(m) -> RawSplit:
     n, k = len(m.dvl_time), len(m.t)
-    return RawSplit(np.array(m.imu), np.array(m.t), np.zeros(k, dtype=np.int64), np.array(m.dvl), np.array(m.dvl_time),
-                    np.zeros(n, dtype=np.int64), np.array(m.attitude))
+    return RawSplit(
+        np.array(m.imu),
+        np.array(m.t),
+        np.zeros(k, dtype=np.int64),
+        np.array(m.dvl),
+        np.array(m.dvl_time),
+        np.zeros(n, dtype=np.int64),
+        np.array(m.attitude),
+    )
 
 
 def test_dead_reckoning_follows_the_truth_with_a_clean_imu(clean):
@@ -48,7 +62,7 @@ def test_dead_reckoning_estimates_a_body_frame_accelerometer_bias_through_turns(
     raw = split(clean)
     biased = dataclasses.replace(raw, imu=raw.imu + np.array([0.03, -0.02, 0.01, 0.0, 0.0, 0.0]))
     fix, query = np.full(40, 140), np.arange(141, 181)
-    turn = np.ptp(np.rad2deg(np.unwrap(raw.dvl_attitude[140 - int(CFG.lead_s):181, 2])))
+    turn = np.ptp(np.rad2deg(np.unwrap(raw.dvl_attitude[140 - int(CFG.lead_s) : 181, 2])))
     dr = [features(r, np.array(clean.beams), fix, query, GEO, CFG.lead_s)[0] for r in (raw, biased)]
     diff = np.abs(dr[1] - dr[0]).max()
     print(f"heading change {turn:.0f} deg; dead reckoning with - without the bias: max {diff:.5f} m/s")
@@ -61,8 +75,11 @@ def test_no_look_ahead(short):
     fix, query = np.array([80, 80, 80]), np.array([90, 100, 110])
     dr, _ = features(raw, beams, fix, query, GEO, CFG.lead_s)
     later = raw.imu_time > raw.dvl_time[110]
-    changed = dataclasses.replace(raw, imu=np.where(later[:, None], raw.imu + 0.5, raw.imu),
-                                  dvl_attitude=np.where(np.arange(len(beams))[:, None] > 110, 0.3, raw.dvl_attitude))
+    changed = dataclasses.replace(
+        raw,
+        imu=np.where(later[:, None], raw.imu + 0.5, raw.imu),
+        dvl_attitude=np.where(np.arange(len(beams))[:, None] > 110, 0.3, raw.dvl_attitude),
+    )
     beams2 = beams.copy()
     beams2[111:] += 1.0
     beams2[81:110] = np.nan  # the outage itself: nothing after the fix enters the line
@@ -72,7 +89,10 @@ def test_no_look_ahead(short):
 
 def test_an_untrained_network_is_dead_reckoning_and_training_keeps_the_best(short, noisy, tmp_path):
     p = get_pattern("missing-2-4")
-    train, val = draw(split(noisy), np.array(noisy.beams), GEO, CFG), draw(split(short), np.array(short.beams), GEO, CFG)
+    train, val = (
+        draw(split(noisy), np.array(noisy.beams), GEO, CFG),
+        draw(split(short), np.array(short.beams), GEO, CFG),
+    )
     x, y = dataset(val, p.name, CFG)
     assert x.shape[1] == 2 * 2 + 4 + 2 and y.shape == (len(x), 2)
     net, info = fit_history(p.name, train, val, CFG)
@@ -82,12 +102,18 @@ def test_an_untrained_network_is_dead_reckoning_and_training_keeps_the_best(shor
     raw, beams = split(short), np.array(short.beams)
     fix, query = np.full(20, 60), np.arange(61, 81)
     dr, since = features(raw, beams, fix, query, GEO, CFG.lead_s)
-    np.testing.assert_allclose(predict_history(net0, beams[query][:, p.available_idx], dr, since, p.name, CFG),
-                               dr[:, p.missing_idx], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        predict_history(net0, beams[query][:, p.available_idx], dr, since, p.name, CFG),
+        dr[:, p.missing_idx],
+        rtol=1e-6,
+        atol=1e-6,
+    )
     save_history(tmp_path / "h.pt", net, p.name, CFG, info)
     back, cfg = load_history(tmp_path / "h.pt", p.name)
     a = predict_history(net, beams[query][:, p.available_idx], dr, since, p.name, CFG)
-    assert cfg == CFG and np.array_equal(a, predict_history(back, beams[query][:, p.available_idx], dr, since, p.name, cfg))
+    assert cfg == CFG and np.array_equal(
+        a, predict_history(back, beams[query][:, p.available_idx], dr, since, p.name, cfg)
+    )
     with pytest.raises(DataError, match="expected a history model of missing-1-3"):
         load_history(tmp_path / "h.pt", "missing-1-3")
 
@@ -109,8 +135,12 @@ def test_history_runs_in_mlflow(noisy, short, tmp_path, store):
     from libeamsnet.mlops.history_runs import log_history
 
     cfg = dataclasses.replace(CFG, epochs=2)
-    net, info = fit_history("missing-1-3", draw(split(noisy), np.array(noisy.beams), GEO, cfg),
-                            draw(split(short), np.array(short.beams), GEO, cfg), cfg)
+    net, info = fit_history(
+        "missing-1-3",
+        draw(split(noisy), np.array(noisy.beams), GEO, cfg),
+        draw(split(short), np.array(short.beams), GEO, cfg),
+        cfg,
+    )
     save_history(tmp_path / "h" / "missing-1-3.pt", net, "missing-1-3", cfg, info)
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"tracking": {"uri": store, "experiment": "t"}, "history": {"epochs": 2}}))
@@ -153,17 +183,20 @@ def test_the_memoryless_input_adds_the_network_of_the_previous_ping(short, noisy
 
 @pytest.mark.parametrize("shuffle", [True, False])
 def test_the_batch_loader_gives_the_batches_of_a_tensor_dataset_loader(shuffle):
-    """Whole-batch indexing (models/history._loader) must not change what the network trains on: the same
+    """Whole-batch indexing (models/history_fit.loader) must not change what the network trains on: the same
     batches, in the same order, as DataLoader(TensorDataset, shuffle) from the same random state."""
     import torch
     from torch.utils.data import DataLoader, TensorDataset
 
-    from libeamsnet.models.history import _loader
+    from libeamsnet.models.history_fit import loader as _loader
 
     x, y = np.arange(70, dtype=np.float32).reshape(35, 2), np.arange(35, dtype=np.float32)[:, None]
     torch.manual_seed(5)
-    want = [b for _ in range(2) for b in DataLoader(TensorDataset(torch.from_numpy(x), torch.from_numpy(y)),
-                                                    batch_size=8, shuffle=shuffle)]
+    want = [
+        b
+        for _ in range(2)
+        for b in DataLoader(TensorDataset(torch.from_numpy(x), torch.from_numpy(y)), batch_size=8, shuffle=shuffle)
+    ]
     torch.manual_seed(5)
     got = [b for _ in range(2) for b in _loader(x, y, 8, shuffle)]
     assert len(got) == len(want) == 10
@@ -181,7 +214,10 @@ def test_history_networks_trained_as_one_stack_equal_them_trained_alone(short, n
     stacks, real = [], history_stack._fit_stack
     monkeypatch.setattr(history_stack, "_fit_stack", lambda g, *a: stacks.append(list(g)) or real(g, *a))
     cfg = dataclasses.replace(CFG, hidden=[16, 8], epochs=4)
-    train, val = draw(split(noisy), np.array(noisy.beams), GEO, cfg), draw(split(short), np.array(short.beams), GEO, cfg)
+    train, val = (
+        draw(split(noisy), np.array(noisy.beams), GEO, cfg),
+        draw(split(short), np.array(short.beams), GEO, cfg),
+    )
     names = ["missing-2-4", "missing-1-3", "missing-1-2", "missing-1-2-3"]
     together = history_stack.fit_histories(names, train, val, cfg)
     assert list(together) == names and stacks == [names[:3]]  # the three pairs as one stack
@@ -204,7 +240,6 @@ def test_the_memoryless_input_of_a_gravity_free_network_uses_the_previous_pings_
     """A LiBeamsNet trained with window.gravity: remove gets, as the history networks' input, the
     previous ping's window minus gravity at *that* ping's roll/pitch; without attitude: no input (NaN)."""
     from helpers.mlflow_store import tiny_model
-
     from libeamsnet.models.history import memoryless_beams
     from libeamsnet.models.inference import predict_missing
     from libeamsnet.physics.gravity import remove_gravity
@@ -240,8 +275,20 @@ def test_the_history_stage_refuses_beams_made_with_another_tilt(tmp_path):
     (beams / "error_model.json").write_text(json.dumps({"tilt_deg": 25.0}))
     (tmp_path / "params.yaml").write_text("synthesize:\n  tilt_deg: 20.0\npatterns: [missing-2-4]\n")
     with pytest.raises(DataError, match=r"error_model.json: tilt_deg: the beams were synthesized with tilt_deg = 25.0"):
-        stage.main(["--params", str(tmp_path / "params.yaml"), "--raw", str(tmp_path / "raw"), "--beams", str(beams),
-                    "--out", str(tmp_path / "h"), "--metrics", str(tmp_path / "m.json")])
+        stage.main(
+            [
+                "--params",
+                str(tmp_path / "params.yaml"),
+                "--raw",
+                str(tmp_path / "raw"),
+                "--beams",
+                str(beams),
+                "--out",
+                str(tmp_path / "h"),
+                "--metrics",
+                str(tmp_path / "m.json"),
+            ]
+        )
     assert not (tmp_path / "h").exists() and not (tmp_path / "m.json").exists()
 
 
@@ -257,8 +304,13 @@ def test_the_history_and_outage_stages_reach_the_store_before_any_work(tmp_path,
 
     raw = tmp_path / "raw"
     raw.mkdir()
-    vehicle = {"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0, 0, 0], "latitude_deg": 32.8,
-               "gravity_mps2": 9.81, "earth_rate": True}
+    vehicle = {
+        "dvl_mounting_yaw_deg": 45.0,
+        "dvl_lever_arm_m": [0, 0, 0],
+        "latitude_deg": 32.8,
+        "gravity_mps2": 9.81,
+        "earth_rate": True,
+    }
     (raw / "meta.json").write_text(json.dumps({"vehicle": vehicle}))
     (tmp_path / "params.yaml").write_text("patterns: [missing-2-4]\n")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9/")  # a server that is down

@@ -43,12 +43,12 @@ def dense_reference(st, P0, C, f, T, m):
         F[0:3, 12:14] = -np.eye(3)[:, :2]
     Phi = np.eye(n)
     Phi[:a, :a] += F * T + F @ F * T * T / 2
-    decay = np.exp(-T / st.ptau[:n - a])
+    decay = np.exp(-T / st.ptau[: n - a])
     Phi[a:, a:] = np.diag(decay)
     P = Phi @ P0 @ Phi.T
     q = np.repeat(m.qd[:4], 3) * T
     P[np.arange(12), np.arange(12)] += q
-    P[np.arange(a, n), np.arange(a, n)] += st.pq[:n - a] * (1 - decay ** 2)
+    P[np.arange(a, n), np.arange(a, n)] += st.pq[: n - a] * (1 - decay**2)
     return P
 
 
@@ -67,7 +67,7 @@ def dense_loop_reference(st, P0, T, m):
     version must reproduce to the last bit."""
     n, a = P0.shape[0], m.n_nav
     Phi = st.Phi.copy()
-    f = np.exp(-T / st.ptau[:n - a])
+    f = np.exp(-T / st.ptau[: n - a])
     Q = np.empty((n, n))
     mm(Phi[:a, :a].copy(), P0[:a].copy(), Q[:a])
     Q[a:] = P0[a:] * f[:, None]
@@ -76,7 +76,7 @@ def dense_loop_reference(st, P0, T, m):
     mm(Q[:, :a].copy(), Phi[:a, :a].T.copy(), right)
     P[:, :a] = right
     P[:, a:] = Q[:, a:] * f
-    P[np.arange(a, n), np.arange(a, n)] += st.pq[:n - a] * (1.0 - f * f)
+    P[np.arange(a, n), np.arange(a, n)] += st.pq[: n - a] * (1.0 - f * f)
     for i, q in enumerate(m.qd[:4]):
         P[np.arange(3 * i, 3 * i + 3), np.arange(3 * i, 3 * i + 3)] += q * T
     return P
@@ -94,5 +94,5 @@ def test_sparse_products_are_bit_for_bit_the_dense_loop(leveling, n_pseudo):
     n = st.P.shape[0]
     mask = np.zeros((n, n), dtype=bool)
     for i in range(n):
-        mask[i, st.nz[i, 1:1 + st.nz[i, 0]]] = True
+        mask[i, st.nz[i, 1 : 1 + st.nz[i, 0]]] = True
     assert not st.Phi[~mask].any()

@@ -10,8 +10,8 @@ import pytest
 
 from libeamsnet.errors import DataError
 from libeamsnet.evaluation.auto import Guard, auto_velocity, derive_rule, intervals
+from libeamsnet.mlops.segment_flavor import frame_segment, load_bundle, make_bundle, save_bundle, segment_frame
 from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
-from libeamsnet.mlops.segment_flavor import (frame_segment, load_bundle, make_bundle, save_bundle, segment_frame)
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.nav.rule import Rule, load_rule
 from libeamsnet.nav.segment import Learned, Segment, outage_clock, run_method
@@ -24,7 +24,7 @@ GEO = geometry({"dvl_mounting_yaw_deg": 45.0, "dvl_lever_arm_m": [0.0, 0.0, 0.0]
 
 def segment(m, lost=(1, 3), window=(80, 120)) -> Segment:
     beams = np.array(m.beams)
-    beams[window[0]:window[1], list(lost)] = np.nan
+    beams[window[0] : window[1], list(lost)] = np.nan
     return Segment(np.array(m.imu), np.array(m.t), np.array(m.dvl_time), beams, np.array(m.attitude))
 
 
@@ -71,17 +71,26 @@ def test_the_filter_and_history_do_not_look_ahead(short, memoryless):
     from helpers.mlflow_store import tiny_model
 
     seg = segment(short)
-    learned = Learned(H, networks={"missing-2-4": tiny_model("missing-2-4")}, geometry=GEO,
-                      history={"missing-2-4": untrained_history("missing-2-4", memoryless, seed=1)})
+    learned = Learned(
+        H,
+        networks={"missing-2-4": tiny_model("missing-2-4")},
+        geometry=GEO,
+        history={"missing-2-4": untrained_history("missing-2-4", memoryless, seed=1)},
+    )
     k = 100
     later = seg.imu_time > seg.dvl_time[k]
-    changed = Segment(np.where(later[:, None], seg.imu + 0.3, seg.imu), seg.imu_time, seg.dvl_time,
-                      np.where(np.arange(len(seg.beams))[:, None] > k, seg.beams + 1.0, seg.beams), seg.attitude.copy())
-    changed.attitude[k + 1:] += 0.2
+    changed = Segment(
+        np.where(later[:, None], seg.imu + 0.3, seg.imu),
+        seg.imu_time,
+        seg.dvl_time,
+        np.where(np.arange(len(seg.beams))[:, None] > k, seg.beams + 1.0, seg.beams),
+        seg.attitude.copy(),
+    )
+    changed.attitude[k + 1 :] += 0.2
     for method in ("ekf", "history"):
         a, b = run_method(method, seg, short.cfg(), learned), run_method(method, changed, short.cfg(), learned)
-        np.testing.assert_array_equal(a[:k + 1], b[:k + 1], err_msg=method)
-        assert not np.allclose(a[k + 1:], b[k + 1:])
+        np.testing.assert_array_equal(a[: k + 1], b[: k + 1], err_msg=method)
+        assert not np.allclose(a[k + 1 :], b[k + 1 :])
 
 
 def test_history_needs_a_fix_and_an_attitude_channel(short):
@@ -100,8 +109,15 @@ def test_bundle_round_trip_and_the_long_frame(short, tmp_path):
 
     seg = segment(short)
     net = tiny_model("missing-2-4")
-    b = make_bundle("hybrid", 20.0, short.cfg(), networks={"missing-2-4": net}, pseudo_var={"missing-2-4": [0.01, 0.02]},
-                    history={"missing-2-4": untrained_history("missing-2-4")}, geometry=GEO)
+    b = make_bundle(
+        "hybrid",
+        20.0,
+        short.cfg(),
+        networks={"missing-2-4": net},
+        pseudo_var={"missing-2-4": [0.01, 0.02]},
+        history={"missing-2-4": untrained_history("missing-2-4")},
+        geometry=GEO,
+    )
     back = load_bundle(save_bundle(tmp_path / "b", b))
     np.testing.assert_array_equal(back.run(seg), b.run(seg))
     assert not np.array_equal(b.run(seg), run_method("ekf", seg, short.cfg(), Learned(H)))  # the pseudo beams count
@@ -118,8 +134,13 @@ def test_bundle_round_trip_and_the_long_frame(short, tmp_path):
 
 def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
     sec = np.arange(0.5, 120, 1.0)
-    curves = {"missing-2-4": {"ekf": (sec, 0.01 + sec / 1000), "history": (sec, np.where(sec < 30, 0.005, 0.5)),
-                              "libeamsnet": (sec, np.full_like(sec, 0.2))}}
+    curves = {
+        "missing-2-4": {
+            "ekf": (sec, 0.01 + sec / 1000),
+            "history": (sec, np.where(sec < 30, 0.005, 0.5)),
+            "libeamsnet": (sec, np.full_like(sec, 0.2)),
+        }
+    }
     summary = {"ekf": {"none": {"all": {"rmse": 0.017}}}, "ls4": {"none": {"all": {"rmse": 0.08}}}}
     rule = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test")
     assert intervals([5, 10, 30, 60, 120])[-1] == (60.0, None)
@@ -137,14 +158,22 @@ def test_rule_from_curves_and_auto_picks_per_interval(tmp_path):
         load_rule(tmp_path / "bad.json")
     with pytest.raises(DataError, match="no auto rule"):
         load_rule(tmp_path / "absent.json")
-    for change, words in (({"missing-2-4x": bad["rule"].pop("missing-2-4")}, "rule.missing-2-4x: not a beam pattern"),
-                          ({"missing-2-4": [{"until_s": True, "method": "ekf"}]}, r"rule.missing-2-4.until_s: .* got True"),
-                          ({"missing-2-4": [{"until_s": 30, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
-                           r"rule.missing-2-4.until_s: must increase .* got \[30, 5\]"),
-                          ({"missing-2-4": [{"until_s": None, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
-                           "null only in the last"),
-                          ({"missing-2-4": [{"until_s": 5, "method": "ekf", "rmse": ["ekf"]}]},
-                           "rule.missing-2-4.rmse: expected a mapping")):
+    for change, words in (
+        ({"missing-2-4x": bad["rule"].pop("missing-2-4")}, "rule.missing-2-4x: not a beam pattern"),
+        ({"missing-2-4": [{"until_s": True, "method": "ekf"}]}, r"rule.missing-2-4.until_s: .* got True"),
+        (
+            {"missing-2-4": [{"until_s": 30, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
+            r"rule.missing-2-4.until_s: must increase .* got \[30, 5\]",
+        ),
+        (
+            {"missing-2-4": [{"until_s": None, "method": "ekf"}, {"until_s": 5, "method": "hybrid"}]},
+            "null only in the last",
+        ),
+        (
+            {"missing-2-4": [{"until_s": 5, "method": "ekf", "rmse": ["ekf"]}]},
+            "rule.missing-2-4.rmse: expected a mapping",
+        ),
+    ):
         (tmp_path / "bad2.json").write_text(json.dumps({**bad, "rule": {**bad["rule"], **change}}))
         with pytest.raises(DataError, match=words):  # a misspelt pattern, a boolean for seconds
             load_rule(tmp_path / "bad2.json")
@@ -162,15 +191,23 @@ def test_the_rule_keeps_the_filter_without_evidence_over_the_outages():
     ekf = np.full(1200, 0.02)
     steady = np.full(1200, 0.015)  # better in every outage
     lucky = np.where(since < 30, np.r_[np.full(120, 0.0), np.full(1080, 0.0205)], 0.03)  # one outage carries it
-    ev = per_outage({"ekf": ekf, "history": np.where(since < 30, steady, 0.03), "libeamsnet": lucky}, since, groups,
-                    [5, 10, 30, 60, 120])
+    ev = per_outage(
+        {"ekf": ekf, "history": np.where(since < 30, steady, 0.03), "libeamsnet": lucky},
+        since,
+        groups,
+        [5, 10, 30, 60, 120],
+    )
     assert ev["ekf"].shape == (10, 5) and np.allclose(ev["ekf"], 0.02**2)
     assert p_better(ev["history"][:, 0], ev["ekf"][:, 0])[0] == 0.0  # no spread: sure
     p_lucky, n = p_better(ev["libeamsnet"][:, 0], ev["ekf"][:, 0])
     assert n == 10 and 0.1 < p_lucky < 1.0 and p_better(np.array([1.0]), np.array([2.0])) == (1.0, 1)
-    curves = {"missing-1-2": {"ekf": (sec, np.full_like(sec, 0.02)), "history": (sec, np.where(sec < 30, 0.015, 0.03))},
-              "missing-1-3": {"ekf": (sec, np.full_like(sec, 0.02)),
-                              "libeamsnet": (sec, np.where(sec < 30, np.sqrt(0.9 * 0.0205**2), 0.03))}}
+    curves = {
+        "missing-1-2": {"ekf": (sec, np.full_like(sec, 0.02)), "history": (sec, np.where(sec < 30, 0.015, 0.03))},
+        "missing-1-3": {
+            "ekf": (sec, np.full_like(sec, 0.02)),
+            "libeamsnet": (sec, np.where(sec < 30, np.sqrt(0.9 * 0.0205**2), 0.03)),
+        },
+    }
     summary = {"ekf": {"none": {"all": {"rmse": 0.017}}}}
     evidence = {"missing-1-2": ev, "missing-1-3": ev}
     strict = derive_rule(curves, summary, [5, 10, 30, 60, 120], "test", evidence, Guard(alpha=0.05))
@@ -232,16 +269,25 @@ def test_hybrid_debias_subtracts_the_networks_error_before_the_outage(short):
     from libeamsnet.data.rawdata import RawSplit
     from libeamsnet.data.windowing import WindowConfig
     from libeamsnet.evaluation.hybrid import debiased
-    from libeamsnet.evaluation.outage_context import Context, network_beams as bench_beams
+    from libeamsnet.evaluation.outage_context import Context
+    from libeamsnet.evaluation.outage_context import network_beams as bench_beams
 
     n = len(seg.dvl_time)
-    split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
-                     np.zeros(n, dtype=np.int64), seg.attitude)
+    split = RawSplit(
+        seg.imu,
+        seg.imu_time,
+        np.zeros(len(seg.imu), dtype=np.int64),
+        np.zeros((n, 3)),
+        seg.dvl_time,
+        np.zeros(n, dtype=np.int64),
+        seg.attitude,
+    )
     ctx = Context(None, H, np.eye(3), {}, dict(learned.networks), WindowConfig())
     full_beams, outage = np.array(short.beams), [np.arange(80, 120)]
     pred = bench_beams(split, full_beams, outage[0], "missing-2-4", ctx)
-    np.testing.assert_allclose(debiased(split, full_beams, outage, "missing-2-4", pred, ctx, 20.0),
-                               deb[80:120][:, [1, 3]], atol=1e-12)
+    np.testing.assert_allclose(
+        debiased(split, full_beams, outage, "missing-2-4", pred, ctx, 20.0), deb[80:120][:, [1, 3]], atol=1e-12
+    )
 
 
 def test_the_hybrid_error_prior_reaches_the_filter_and_survives_the_bundle(short, tmp_path):
@@ -269,12 +315,23 @@ def test_hybrid_adapt_scales_the_variances_by_the_networks_recent_error(short, t
     from libeamsnet.nav.segment import MIN_LEAD_PINGS, hybrid_inputs, network_beams
 
     seg, mse = segment(short), np.array([0.01, 0.02])  # missing-2-4 over pings 80..119
-    b = make_bundle("hybrid", 20.0, short.cfg(), networks={"missing-2-4": tiny_model("missing-2-4")},
-                    pseudo_var={"missing-2-4": 3 * mse}, pseudo_bias={"missing-2-4": mse}, adapt={"missing-2-4": 20.0},
-                    pseudo_mse={"missing-2-4": mse}, pseudo_tau={"missing-2-4": 10.0})
+    b = make_bundle(
+        "hybrid",
+        20.0,
+        short.cfg(),
+        networks={"missing-2-4": tiny_model("missing-2-4")},
+        pseudo_var={"missing-2-4": 3 * mse},
+        pseudo_bias={"missing-2-4": mse},
+        adapt={"missing-2-4": 20.0},
+        pseudo_mse={"missing-2-4": mse},
+        pseudo_tau={"missing-2-4": 10.0},
+    )
     _, var, bias, tau = hybrid_inputs(seg, b.learned)
     lead = np.arange(60, 80)  # the pings of the 20 s before the outage
-    factor = np.mean((network_beams(seg, b.learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]) ** 2, axis=0) / mse
+    factor = (
+        np.mean((network_beams(seg, b.learned, "missing-2-4", lead) - seg.beams[np.ix_(lead, [1, 3])]) ** 2, axis=0)
+        / mse
+    )
     assert not np.allclose(factor, 1.0)
     np.testing.assert_allclose(var[80:120][:, [1, 3]], np.broadcast_to(3 * mse * factor, (40, 2)), rtol=1e-12)
     np.testing.assert_allclose(bias[80:120][:, [1, 3]], np.broadcast_to(mse * factor, (40, 2)), rtol=1e-12)
@@ -291,8 +348,15 @@ def test_hybrid_adapt_scales_the_variances_by_the_networks_recent_error(short, t
     from libeamsnet.evaluation.outage_context import Context
 
     n = len(seg.dvl_time)
-    split = RawSplit(seg.imu, seg.imu_time, np.zeros(len(seg.imu), dtype=np.int64), np.zeros((n, 3)), seg.dvl_time,
-                     np.zeros(n, dtype=np.int64), seg.attitude)
+    split = RawSplit(
+        seg.imu,
+        seg.imu_time,
+        np.zeros(len(seg.imu), dtype=np.int64),
+        np.zeros((n, 3)),
+        seg.dvl_time,
+        np.zeros(n, dtype=np.int64),
+        seg.attitude,
+    )
     ctx = Context(None, H, np.eye(3), {}, dict(b.learned.networks), WindowConfig(), {"missing-2-4": mse})
     got = adapted(split, np.array(short.beams), [np.arange(80, 120)], "missing-2-4", ctx, 20.0)
     np.testing.assert_allclose(got, np.broadcast_to(factor, (40, 2)), rtol=1e-10)

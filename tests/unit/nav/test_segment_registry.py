@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from libeamsnet.deploy import predict
-from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
 from libeamsnet.mlops import registry
 from libeamsnet.mlops.segment_flavor import make_bundle, segment_frame
 from libeamsnet.mlops.segment_registry import register, scores
+from libeamsnet.models.history import HistoryConfig, HistoryNet, geometry
 from libeamsnet.nav.rule import Rule
 from libeamsnet.nav.segment import Segment
 from libeamsnet.patterns import get_pattern
@@ -20,16 +20,19 @@ CELL = lambda rmse, vaf: {"120": {"rmse": rmse, "vaf": vaf, "n": 100}}
 
 
 def summary(ekf_rmse=0.05, ekf_vaf=99.0, hist_rmse=0.1, hist_vaf=90.0, mmse_rmse=1.0) -> dict:
-    return {"ekf": {"missing-2-4": CELL(ekf_rmse, ekf_vaf), "missing-1-3": CELL(ekf_rmse, ekf_vaf)},
-            "history": {"missing-2-4": CELL(hist_rmse, hist_vaf)},
-            "mmse": {"missing-2-4": CELL(mmse_rmse, 0.0), "missing-1-3": CELL(mmse_rmse, 0.0)}}
+    return {
+        "ekf": {"missing-2-4": CELL(ekf_rmse, ekf_vaf), "missing-1-3": CELL(ekf_rmse, ekf_vaf)},
+        "history": {"missing-2-4": CELL(hist_rmse, hist_vaf)},
+        "mmse": {"missing-2-4": CELL(mmse_rmse, 0.0), "missing-1-3": CELL(mmse_rmse, 0.0)},
+    }
 
 
 def recording(m, lost=(1, 3), window=(80, 120)) -> predict.Recording:
     beams = np.array(m.beams)
-    beams[window[0]:window[1], list(lost)] = np.nan
-    return predict.Recording(np.array(m.imu), np.array(m.t), beams, np.array(m.dvl_time), "sim",
-                             np.array(m.attitude)).validate()
+    beams[window[0] : window[1], list(lost)] = np.nan
+    return predict.Recording(
+        np.array(m.imu), np.array(m.t), beams, np.array(m.dvl_time), "sim", np.array(m.attitude)
+    ).validate()
 
 
 @pytest.fixture
@@ -141,9 +144,14 @@ def test_a_missing_segment_model_is_a_clear_error(short, store):
     rec = recording(short)
     with pytest.raises(predict.PredictError, match="libeamsnet-hybrid under alias 'champion'"):
         predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="hybrid"))
-    with pytest.raises(predict.PredictError, match=r"the history method needs registry models libeamsnet-history-"
-                                                   r"<pattern> under alias 'nosuch' .* for missing-2-4; none is there"):
-        predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="history", alias="nosuch"))
+    with pytest.raises(
+        predict.PredictError,
+        match=r"the history method needs registry models libeamsnet-history-"
+        r"<pattern> under alias 'nosuch' .* for missing-2-4; none is there",
+    ):
+        predict.predict_recording(
+            rec, opts=predict.PredictOptions(tracking_uri=store, method="history", alias="nosuch")
+        )
     ls = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=store, method="ls"))
     assert set(ls.path[80:120]) == {"none"} and set(ls.flag[80:120]) == {"no_estimate"} and set(ls.path[:80]) == {"ls4"}
 
@@ -154,7 +162,6 @@ def test_a_bundle_keeps_a_gravity_free_network_and_its_window_rule(short, tmp_pa
     import dataclasses
 
     from helpers.mlflow_store import tiny_model
-
     from libeamsnet.data.windowing import WindowConfig
     from libeamsnet.mlops.segment_flavor import load_bundle, save_bundle
 

@@ -71,9 +71,9 @@ def _rmsprop_update_blocked(params, grads, square_avgs, lr, alpha, eps, weight_d
             scratch = torch.empty(_BLOCK, dtype=s.dtype, device=s.device)
         pf, gf, sf = p.view(-1), g.view(-1), s.view(-1)
         for i in range(0, pf.numel(), _BLOCK):
-            pb, gb, sb = pf[i:i + _BLOCK], gf[i:i + _BLOCK], sf[i:i + _BLOCK]
+            pb, gb, sb = pf[i : i + _BLOCK], gf[i : i + _BLOCK], sf[i : i + _BLOCK]
             sb.mul_(alpha).addcmul_(gb, gb, value=1 - alpha)
-            t = torch.sqrt(sb, out=scratch[:sb.numel()])
+            t = torch.sqrt(sb, out=scratch[: sb.numel()])
             pb.addcdiv_(gb, t.add_(eps), value=-lr)
 
 
@@ -84,8 +84,15 @@ class FastRMSprop(torch.optim.RMSprop):
     ``compile=False`` (or a compile failure, e.g. no C++ compiler) selects the eager blocked update.
     """
 
-    def __init__(self, params, lr: float = 0.01, alpha: float = 0.99, eps: float = 1e-8,
-                 weight_decay: float = 0.0, compile: bool = True):
+    def __init__(
+        self,
+        params,
+        lr: float = 0.01,
+        alpha: float = 0.99,
+        eps: float = 1e-8,
+        weight_decay: float = 0.0,
+        compile: bool = True,
+    ):
         super().__init__(params, lr=lr, alpha=alpha, eps=eps, weight_decay=weight_decay, foreach=False)
         self.use_compile = compile
         self._scratch = torch.empty(_BLOCK)
@@ -120,8 +127,11 @@ class FastRMSprop(torch.optim.RMSprop):
                     _get_compiled_update()(params, grads, square_avgs, *hp)
                     continue
                 except Exception as e:  # compilation failed: nothing was updated yet
-                    log.warning("compiled RMSprop step unavailable (%s: %s); using the eager update",
-                                type(e).__name__, str(e).splitlines()[0] if str(e) else "")
+                    log.warning(
+                        "compiled RMSprop step unavailable (%s: %s); using the eager update",
+                        type(e).__name__,
+                        str(e).splitlines()[0] if str(e) else "",
+                    )
                     self.use_compile = False
             _rmsprop_update_blocked(params, grads, square_avgs, *hp, self._scratch)
         return loss
