@@ -132,31 +132,93 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         ) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML keeps the last of two equal keys without a word (``epochs: 1000000`` then ``epochs: 2``)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise DuplicateKeyError(key, seen[key], key_node.start_mark.line + 1)
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep)
+
+
+class DuplicateKeyError(yaml.YAMLError):
+    def __init__(self, key, first: int, second: int):
+        super().__init__(f"key {key!r} appears twice (lines {first} and {second})")
+        self.key, self.lines = key, (first, second)
+
+
+def read_yaml_text(path: Path) -> str:
+    """The file's text, refused with one line if it is not UTF-8 text (a binary, UTF-16, Latin-1)."""
+    data = path.read_bytes()
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise ConfigError(str(path), "file", "is UTF-16 text; save it as UTF-8")
+    if b"\0" in data:
+        raise ConfigError(str(path), "file", "is a binary file, not YAML text (it holds NUL bytes)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            str(path), "file", f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); save it as UTF-8"
+        ) from None
+
+
+def load_yaml(text: str, where: str):
+    """YAML with duplicate keys refused; errors are one line with the source's secrets masked."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except DuplicateKeyError as e:
+        raise ConfigError(where, str(e.key), f"appears twice (lines {e.lines[0]} and {e.lines[1]}); keep one") from None
+    except yaml.YAMLError as e:  # its snippet of the file may cut a URI before user:password@: mask by text
+        raise ConfigError(where, "file", f"is not valid YAML: {mask(' '.join(str(e).split()), text)}") from None
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def apply_override(raw: dict, text: str, where: str) -> None:
+    """One ``--set key=value`` into ``raw``; a mapping value merges into the section it names
+    (``--set 'train={epochs: 1}'`` changes epochs and keeps the file's other train keys)."""
+    keys, value = parse_override(text)
+    node = raw
+    for i, k in enumerate(keys[:-1]):
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise ConfigError(
+                f"{where} (--set {redact(text)})",
+                ".".join(keys[: i + 1]),
+                f"is a value ({redact(repr(node))}), not a section: it has no key {keys[i + 1]!r}",
+            )
+    old = node.get(keys[-1])
+    node[keys[-1]] = _merge(old, value) if isinstance(value, dict) and isinstance(old, dict) else value
+
+
 def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = None, missing_ok: bool = False) -> dict:
     """params.yaml with the ``--set`` overrides applied; ``missing_ok``: an absent file is the defaults
-    (predict and export outside a checkout), the overrides still applied and checked."""
+    (predict and export outside a checkout), the overrides still applied and checked. An empty file,
+    one that is not a mapping, not UTF-8 text, or that repeats a key is refused (a ConfigError)."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(str(path), "file", "is a directory, not a params file")
     if not path.is_file() and not missing_ok:
         raise ConfigError(str(path), "file", "does not exist")
-    text = path.read_text() if path.is_file() else "{}"
-    try:
-        raw = yaml.safe_load(text) or {}
-    except yaml.YAMLError as e:  # its snippet of the file may cut a URI before user:password@: mask by text
-        raise ConfigError(str(path), "file", f"is not valid YAML: {mask(' '.join(str(e).split()), text)}") from None
+    text = read_yaml_text(path) if path.is_file() else "{}"
+    raw = load_yaml(text, str(path))
+    if raw is None:  # an empty file would silently run every section on its defaults
+        raise ConfigError(
+            str(path), "file", "is empty (expected a mapping of sections, like the repository's params.yaml)"
+        )
     if not isinstance(raw, dict):
-        raise ConfigError(str(path), "file", "expected a mapping of sections")
+        raise ConfigError(str(path), "file", f"expected a mapping of sections, got a {type(raw).__name__}")
     for text in overrides or []:
-        keys, value = parse_override(text)
-        node = raw
-        for i, k in enumerate(keys[:-1]):
-            node = node.setdefault(k, {})
-            if not isinstance(node, dict):
-                raise ConfigError(
-                    f"{path} (--set {redact(text)})",
-                    ".".join(keys[: i + 1]),
-                    f"is a value ({redact(repr(node))}), not a section: it has no key {keys[i + 1]!r}",
-                )
-        node[keys[-1]] = value
+        apply_override(raw, text, str(path))
     unknown = sorted(set(raw) - set(SECTIONS) - TOP_LEVEL_KEYS)
     if unknown:
         raise ConfigError(str(path), unknown[0], f"unknown section (known: {sorted(set(SECTIONS) | TOP_LEVEL_KEYS)})")

@@ -7,7 +7,8 @@ support and can inject faults, counted over all GET requests in arrival order:
 - ``cut_first=K``: send only ``cut_after`` bytes of the next K bodies, then close the connection,
 - ``delay_first=K``: sleep ``delay_s`` before answering the next K requests (to trigger timeouts),
 - ``ignore_range=True``: always answer 200 with the whole file,
-- ``html_first=K``: answer the first K requests 200 with an HTML page (a login or error page).
+- ``html_first=K``: answer the first K requests 200 with an HTML page (a login or error page), sent as
+  ``html_type`` (text/html by default).
 
 Files carry a strong ``ETag`` (``etag(path)``) and a Range request with a non-matching ``If-Range``
 gets the whole file (200), as RFC 9110 says.
@@ -46,6 +47,7 @@ class Faults:
     delay_s: float = 0.0
     ignore_range: bool = False
     html_first: int = 0
+    html_type: str = "text/html; charset=utf-8"  # a mirror may send its page as text/plain
 
 
 @dataclass
@@ -92,7 +94,7 @@ def _handler(server: Server):
                     req,
                     200,
                     b"<!DOCTYPE html><html><body>Please log in</body></html>\n",
-                    {"Content-Type": "text/html; charset=utf-8"},
+                    {"Content-Type": f.html_type},
                 )
             path = (server.root / rel).resolve()
             if server.root not in path.parents or not path.is_file():

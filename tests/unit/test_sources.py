@@ -465,11 +465,12 @@ def test_akit_source_names_the_bad_downloaded_file(tmp_path):
     bad.write_text(bad.read_text().replace("DVL X [m/s]", "DVL North [m/s]"))
     cfg = _cfg(tmp_path, source="akit")
     cfg.akit.train, cfg.akit.val, cfg.akit.test, cfg.akit.correction = [1], [2], [3], "none"
-    with serve(tmp_path / "www") as srv, pytest.raises(DataError) as e:
+    with serve(tmp_path / "www") as srv, pytest.raises(DownloadError) as e:
         cfg.akit.base_url = srv.url
         load_source(cfg)
-    assert e.value.path == str(tmp_path / "cache/akit/Data/Trajectory3/DVL_trajectory3.csv")
-    assert e.value.field == "DVL X [m/s]" and "missing column" in e.value.problem
+    # refused at download (the content check parses it), so the bad file is never cached
+    assert "Data/Trajectory3/DVL_trajectory3.csv" in str(e.value) and "DVL X [m/s]: missing column" in str(e.value)
+    assert not (tmp_path / "cache/akit/Data/Trajectory3/DVL_trajectory3.csv").exists()
     assert _cache_parts(tmp_path) == []
 
 

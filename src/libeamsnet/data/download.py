@@ -6,8 +6,9 @@ interrupted or corrupt download never looks like a cached one. A ``.part`` left 
 is resumed with an HTTP Range request on the next attempt (or the next run), conditioned on the file
 not having changed meanwhile (If-Range with the validator kept in ``<dest>.part.validator``).
 An HTML page answered with 200 (a login or error page) is refused before anything is cached.
-``<dest>.source`` holds a hash of the URL a cached file came from: a file cached from another URL (a
-changed base_url) is fetched again. Error messages never show a password or token of the URL; a
+``<dest>.source`` records each cached file (its size and sha256, a hash of the URL and the URL without
+its user info and query, the time): a cached file is reused only when it still matches its record and
+came from the same URL; a truncated, edited or unrecorded one is fetched again. Error messages never show a password or token of the URL; a
 ``user:password@`` in it is sent as HTTP Basic authentication.
 """
 
@@ -15,11 +16,11 @@ from __future__ import annotations
 
 import errno
 import functools
-import hashlib
 import http.client
 import os
 import socket
 import ssl
+import sys
 import time
 import urllib.error
 import urllib.parse
@@ -30,8 +31,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..errors import DownloadError
-from ..io import make_dir, sha256_file, write_text
+from ..io import make_dir, sha256_file
 from ..uris import mask
+from .cache_record import cache_problem, record_path, url_digest, write_record
 
 USER_AGENT = "libeamsnet/0.1 (python-urllib)"
 CHUNK = 1 << 16
@@ -259,21 +261,22 @@ def _masked(f):
     return wrapper
 
 
-def _source_record(dest: Path) -> Path:
-    return dest.with_name(dest.name + ".source")
-
-
-def _url_digest(url: str) -> str:
-    return hashlib.sha256(url.encode()).hexdigest()  # hashed: a password in the URL never lands on disk
+def _drop_cached(dest: Path, part: Path) -> None:
+    for stale in (dest, part, _validator_path(part), record_path(dest)):
+        stale.unlink(missing_ok=True)
 
 
 def _drop_other_source(dest: Path, part: Path, url: str) -> None:
-    """Delete ``dest`` and any partial download of it when ``<dest>.source`` names another URL. A cache
-    without the record (written before it existed) is kept as it is."""
-    record = _source_record(dest)
-    if record.is_file() and record.read_text().strip() != _url_digest(url):
-        for stale in (dest, part, _validator_path(part), record):
-            stale.unlink(missing_ok=True)
+    """A partial download of another URL is not resumed (the bytes of two files would be spliced)."""
+    import json
+
+    try:
+        record = json.loads(record_path(dest).read_text())
+        other = isinstance(record, dict) and record.get("url_sha256") != url_digest(url)
+    except (OSError, ValueError):
+        other = False
+    if other:
+        _drop_cached(dest, part)
 
 
 @_masked
@@ -308,9 +311,11 @@ def fetch(
     part = dest.with_name(dest.name + ".part")
     _drop_other_source(dest, part, url)
     if dest.is_file():
-        if _check_file(dest, expected_size, sha256, verify) is None:
+        problem = cache_problem(dest, url) or _check_file(dest, expected_size, sha256, verify)
+        if problem is None:
             return dest
-        dest.unlink()  # a stale or corrupt copy: fetch it again
+        print(f"download: the cached {dest} is fetched again: {problem}", file=sys.stderr)
+        _drop_cached(dest, part)  # a stale or corrupt copy: fetch it again
     make_dir(dest.parent)
     reached, last = False, ""
     for attempt in range(retries + 1):
@@ -339,6 +344,7 @@ def fetch(
         raise DownloadError(
             f"{url} -> {dest}: {problem} (the download was deleted; if the source changed, check the base_url)"
         )
+    record_path(dest).unlink(missing_ok=True)  # no record of other bytes beside dest, ever
     os.replace(part, dest)  # atomic on one file system: dest is either absent or complete
-    write_text(_source_record(dest), _url_digest(url) + "\n")
+    write_record(dest, url)
     return dest

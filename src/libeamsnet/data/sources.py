@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import numpy as np
 from ..config import require
 from ..errors import ConfigError, DataError
 from ..io import load_npy, read_csv_columns
-from .akit import AKIT_DVL_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, load_akit_run
+from .akit import AKIT_DVL_COLUMNS, AKIT_GT_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, load_akit_run
 from .download import fetch
 from .frames import PRESETS
 from .rawdata import SPLITS, RawSplit, from_beamsnet_arrays
@@ -297,11 +298,23 @@ def akit_split(data_dir: Path, run: int, cfg: AkitConfig) -> RawSplit:
     ).validate(f"A-KIT run {run} ({cfg.correction})")
 
 
+def _akit_csv_check(kind: str) -> Callable[[Path], None]:
+    """``fetch``'s content check of one A-KIT CSV: it parses with the loader's columns. Run on a download
+    before it is cached and on a cached file before reuse, so an HTML page served as CSV, or a cut or
+    edited file, is fetched again instead of failing every later run."""
+    cols = {"IMU": AKIT_IMU_COLUMNS, "DVL": AKIT_DVL_COLUMNS, "GT": AKIT_GT_COLUMNS}[kind]
+
+    def check(path: Path) -> None:
+        read_csv_columns(path, (TIME_COLUMN, *cols), increasing=TIME_COLUMN)
+
+    return check
+
+
 def load_akit(cfg: DownloadConfig) -> dict[str, RawSplit]:
     for split in SPLITS:  # download everything first: network problems surface before parsing
         for n in getattr(cfg.akit, split):
             for kind in ("IMU", "DVL", "GT"):
-                _fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv")
+                _fetch(cfg, "akit", f"Data/Trajectory{n}/{kind}_trajectory{n}.csv", verify=_akit_csv_check(kind))
     data_dir = Path(cfg.cache_dir) / "akit" / "Data"
     return {
         split: concat_splits([akit_split(data_dir, n, cfg.akit) for n in getattr(cfg.akit, split)]) for split in SPLITS
