@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import json
 import math
 import os
@@ -52,10 +53,42 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
         yield tmp
         # mkstemp makes the file 0600; the output gets the mode a plain open() would give (umask).
         os.chmod(tmp, 0o666 & ~_umask())
+        if path.is_dir():  # os.replace would say IsADirectoryError about the temp file
+            raise IsADirectoryError(errno.EISDIR, "is a directory", str(path))
         os.replace(tmp, path)
+    except OSError as e:
+        if e.filename is None or Path(e.filename) == tmp:  # a full disk names no file: name the output
+            raise OSError(e.errno, e.strerror, str(path)) from e
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def check_writable_output(path: str | os.PathLike, option: str, inputs: dict | None = None) -> Path:
+    """Before any work: ``path`` (an output file) is none of the ``inputs`` ({option: path}, the same file
+    also through a link) and its folder can be written. -> ``path``; DataError naming the option."""
+    path = Path(path)
+    for name, given in (inputs or {}).items():
+        if given is not None and Path(given).exists() and path.exists() and os.path.samefile(path, given):
+            raise errors.DataError(path, option, f"is the input of {name}: the output would overwrite it")
+        if given is not None and Path(given).absolute() == path.absolute():
+            raise errors.DataError(path, option, f"is the input of {name}: the output would overwrite it")
+    if path.is_dir():
+        raise errors.DataError(path, option, "is a directory: give a file name")
+    folder = next((p for p in (path.parent, *path.parent.parents) if p.exists()), Path("."))
+    if not folder.is_dir():
+        raise errors.DataError(folder, option, f"is a file, so {path} cannot be written")
+    if not os.access(folder, os.W_OK | os.X_OK) or _read_only_fs(folder):
+        raise errors.DataError(folder, option, f"cannot be written (read-only or no permission), so {path} cannot")
+    return path
+
+
+def _read_only_fs(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..io import atomic_path
+from ..io import atomic_path, check_writable_output
 
 PATHS = (
     "ls4",
@@ -28,10 +28,12 @@ PATHS = (
 MAX_BEAM_MPS = 10.0  # |beam velocity| above this is not a physical AUV speed: flagged
 
 
-def check_output_path(path: str | os.PathLike) -> None:
-    """A prediction is written as .csv or .npz (checked before the work, not after it)."""
+def check_output_path(path: str | os.PathLike, inputs: dict | None = None) -> None:
+    """A prediction is written as .csv or .npz, into a writable folder, over none of the ``inputs``
+    ({option: path}: the recording, the DVL CSV) - all checked before the work, not after it."""
     if Path(path).suffix.lower() not in (".csv", ".npz"):
         raise DataError(path, "file", "output must be .csv or .npz")
+    check_writable_output(path, "--out", inputs)
 
 
 def out_of_range(beams: np.ndarray) -> np.ndarray:

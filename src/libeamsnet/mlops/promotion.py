@@ -12,7 +12,7 @@ from ..uris import redact
 from . import registry
 from .promotion_table import format_table
 from .runs import RUN_FILE, RunRecord, Tracker
-from .store import TrackingConfig, TrackingError, resolve_uri, with_retry
+from .store import TrackingConfig, TrackingError, require_existing_store, resolve_uri, with_retry
 
 
 def _records(models_dir: Path, patterns: list[str]) -> list[RunRecord]:
@@ -78,6 +78,7 @@ def promote_stage(
         return summary
     records = _records(models_dir, patterns)
     uri = promotion_store(cfg, records, models_dir)
+    require_existing_store(uri, "promote")
     tracker = Tracker.open(cfg, uri=uri)
     try:
         rows = registry.promote(patterns, data_source, tracker.client, split=split, cfg=guard)

@@ -250,9 +250,27 @@ def _check_sqlite(uri: str) -> None:
         raise TrackingError(f"tracking store {uri}: cannot create {db.parent} ({e}); {HINT}") from None
     if not os.access(db.parent, os.W_OK) or (db.exists() and not os.access(db, os.W_OK)):
         raise TrackingError(f"tracking store {uri}: {db} is not writable; {HINT}")
+    if db.is_dir() or (db.is_file() and db.stat().st_size and not is_sqlite_file(db)):
+        raise TrackingError(f"tracking store {uri}: {db} is not an SQLite database (another file is there); {HINT}")
     artifacts = db.parent / "artifacts"  # where artifact_location() puts them: fail before training, not after
     if artifacts.exists() and not (artifacts.is_dir() and os.access(artifacts, os.W_OK | os.X_OK)):
         raise TrackingError(f"tracking store {uri}: the artifacts folder {artifacts} is not a writable folder; {HINT}")
+
+
+def is_sqlite_file(path: Path) -> bool:
+    """Whether ``path`` starts with SQLite's 16-byte header (an empty file is a new database)."""
+    with open(path, "rb") as f:
+        return f.read(16) == b"SQLite format 3\x00"
+
+
+def require_existing_store(uri: str, what: str) -> None:
+    """A command that only reads a store (promote, predict, export) never creates an empty one."""
+    db = sqlite_path(uri)
+    if db is not None and not db.is_file():
+        raise TrackingError(
+            f"no MLflow store at {db} ({redact(uri)}): {what} needs the store the models were registered in "
+            "(dvc repro first, or point MLFLOW_TRACKING_URI / --tracking-uri / tracking.uri at it)"
+        )
 
 
 def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
