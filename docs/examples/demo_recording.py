@@ -3,9 +3,10 @@
 Usage: python docs/examples/demo_recording.py OUT_DIR   (after `dvc repro`; writes recording.npz, request.json)
 
 recording.npz: the first mission of the test split (data/raw/test.npz + data/beams/test.npz) whose DVL
-loses a different subset of beams every 10 pings, all 16 subsets in turn (NaN = missing beam).
-request.json: two of its pings that have beams 1 and 3 only, in the MLflow serving input format of the
-`libeamsnet-missing-2-4` model.
+loses a different subset of beams every 10 pings (fewer on a short mission, so that all 16 subsets
+occur), all 16 subsets in turn (NaN = missing beam).
+request.json: up to two of its pings that have beams 1 and 3 only and a complete IMU window, in the MLflow
+serving input format of the `libeamsnet-missing-2-4` model.
 """
 
 import itertools
@@ -28,13 +29,17 @@ def main(out: Path) -> None:
     with np.load("data/beams/test.npz") as z:
         rec = predict.recording_from_split(raw, z["beams_meas"])
     subsets = [s for k in range(5) for s in itertools.combinations(range(4), k)]  # all 16, empty first
+    run = max(1, min(10, len(rec.beams) // len(subsets)))  # a short test mission still shows every subset
     for i in range(len(rec.beams)):
-        present = subsets[(i // 10) % len(subsets)]
+        present = subsets[(i // run) % len(subsets)]
         rec.beams[i, [b for b in range(4) if b not in present]] = np.nan
     predict.save_recording(rec, out / "recording.npz")
 
-    rows = np.flatnonzero((~np.isnan(rec.beams) == [True, False, True, False]).all(1))[:2]
-    starts, _ = window_starts(rec.imu_time, rec.dvl_time, WindowConfig())
+    starts, valid = window_starts(rec.imu_time, rec.dvl_time, WindowConfig())
+    rows = np.flatnonzero((~np.isnan(rec.beams) == [True, False, True, False]).all(1) & valid)[:2]
+    if len(rows) == 0:  # the mission is too short for a beams-1-and-3 ping with a whole IMU window
+        print(f"{out / 'recording.npz'}: {len(rec.beams)} pings; no ping for request.json (mission too short)")
+        return
     acc, gyro = gather_windows(rec.imu, starts[rows], 100)
     frame = flavor.input_frame(acc, gyro, rec.beams[np.ix_(rows, [0, 2])], get_pattern("missing-2-4"))
     (out / "request.json").write_text(json.dumps({"dataframe_split": frame.to_dict(orient="split")}))
