@@ -23,6 +23,9 @@ LAYERS = {
     "deploy": 9,
     "cli": 10,
 }
+# the layers above data take recordings, never the simulator that writes them; their geometry (C_nb, the
+# DVL mounting) comes from physics.rotations, which the simulator uses too
+NO_SIMULATOR = ("models", "nav", "evaluation", "mlops", "hpo", "deploy")
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80
 
@@ -115,6 +118,27 @@ def test_the_checker_sees_a_planted_cycle_and_a_wrong_direction():
     assert find_cycle(edges) == ["libeamsnet.a", "libeamsnet.b", "libeamsnet.a"]
     assert LAYERS[layer("libeamsnet.cli.train")] > LAYERS[layer("libeamsnet.physics.beams")]
     assert layer("libeamsnet.io") == "core" and layer("libeamsnet.data") == "data"
+
+
+def simulator_imports(edges: dict[str, set[str]]) -> list[str]:
+    """Imports of the simulator from the packages in NO_SIMULATOR."""
+    return sorted(
+        f"{mod} imports {t}"
+        for mod, targets in edges.items()
+        if layer(mod) in NO_SIMULATOR
+        for t in targets
+        if layer(t) == "simulator"
+    )
+
+
+def test_no_layer_above_data_imports_the_simulator():
+    wrong = simulator_imports(graph())
+    assert not wrong, "take rotations and mountings from libeamsnet.physics.rotations:\n" + "\n".join(wrong)
+
+
+def test_the_simulator_rule_sees_a_planted_import():
+    edges = {"libeamsnet.nav.ekf": {"libeamsnet.simulator.motion"}, "libeamsnet.data.sources": {"libeamsnet.simulator"}}
+    assert simulator_imports(edges) == ["libeamsnet.nav.ekf imports libeamsnet.simulator.motion"]
 
 
 def test_every_subpackage_has_a_layer():

@@ -11,10 +11,11 @@ from libeamsnet.config import build
 from libeamsnet.data.rawdata import from_beamsnet_arrays
 from libeamsnet.errors import ConfigError
 from libeamsnet.physics.beams import beam_matrix
+from libeamsnet.physics.rotations import dcm, mounting_matrix
 from libeamsnet.simulator import SimulatorConfig, simulate, simulate_mission
 from libeamsnet.simulator.missions import mission_seconds
-from libeamsnet.simulator.motion import Plan, Steps, dcm, fly
-from libeamsnet.simulator.sensors import dvl_velocity, imu_readings, mounting_matrix
+from libeamsnet.simulator.motion import Plan, Steps, fly
+from libeamsnet.simulator.sensors import dvl_velocity, imu_readings
 
 TINY = {"days": {"train": {"seconds": 120}, "test": {"seconds": 60}}}
 FILES = {

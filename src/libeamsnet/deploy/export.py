@@ -150,8 +150,35 @@ def export_serving(
     alignment: str | None = None,
     example=None,
 ) -> ExportPaths:
-    """Write ``model.pt`` + ``model.json`` for a ``LiBeamsNetServing``; the scripted module is checked
-    against the eager one on ``example`` (default: serving.make_input_example + random rows) first."""
+    """Write ``model.pt`` + ``model.json`` for a ``LiBeamsNetServing``, after checking the scripted
+    module against the eager one.
+
+    Parameters
+    ----------
+    serving : LiBeamsNetServing
+        The model: (B, 6 W + k) float32 inputs (W IMU samples of acc m/s^2 and gyro rad/s, body frame;
+        the k measured beams, m/s) -> (B, m + 3): the m missing beams, then the LS velocity (DVL frame), m/s.
+    out_dir : str or PathLike
+        The folder written (created); each file is written through a temporary file and renamed.
+    source : dict, optional
+        Where the model came from (registered model, version, run, ...), recorded in model.json.
+    optimize : bool
+        Also ``torch.jit.optimize_for_inference`` (faster batches on x86, less portable).
+    alignment : str, optional
+        The IMU window's alignment recorded in model.json (``forward`` or ``causal``).
+    example : array_like, shape (B, 6 W + k), optional
+        Inputs for the check; default ``flavor.make_input_example(serving, 8)``.
+
+    Returns
+    -------
+    ExportPaths
+        The paths of model.pt and model.json.
+
+    Raises
+    ------
+    ExportError
+        The TorchScript module differs from the model by more than ``TOLERANCE`` x (1 + |output|).
+    """
     serving = serving.eval()
     if example is None:
         frame = flavor.make_input_example(serving, 8)
@@ -250,8 +277,38 @@ def export_champion(
     optimize: bool = False,
     alignment: str | None = None,
 ) -> ExportPaths:
-    """Export ``models:/libeamsnet-<pattern>@<alias>`` (default folder ``exports/<pattern>``).
-    ``alignment``: recorded in the JSON when the model's training run did not log ``window.alignment``."""
+    """Export ``models:/libeamsnet-<pattern>@<alias>`` with ``export_serving``.
+
+    Parameters
+    ----------
+    pattern : str
+        The beam pattern (``missing-2-4``, ...).
+    out_dir : str or PathLike, optional
+        The folder written; default ``exports/<pattern>``.
+    alias : str
+        The registry alias.
+    tracking_uri : str, optional
+        The MLflow store; default $MLFLOW_TRACKING_URI, else the repository's mlruns/mlflow.db.
+    optimize : bool
+        As in ``export_serving``.
+    alignment : str, optional
+        Recorded in model.json when the model's training run did not log ``window.alignment``
+        (then ``forward``).
+
+    Returns
+    -------
+    ExportPaths
+        The paths of model.pt and model.json.
+
+    Raises
+    ------
+    ConfigError
+        ``pattern`` is not one of the ten missing-beam patterns.
+    PredictError
+        No model of that pattern under the alias (the message lists what is registered), or no store.
+    ExportError
+        As ``export_serving``.
+    """
     from ..patterns import get_pattern
     from .champions import ChampionModels
 
@@ -282,7 +339,23 @@ def export_champion(
 
 
 def load_exported(path: str | os.PathLike):
-    """``(torch.jit.load(model.pt), spec dict)`` of an export folder (or the .pt path)."""
+    """Load an export.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The export folder, or its model.pt.
+
+    Returns
+    -------
+    tuple of (torch.jit.ScriptModule, dict)
+        The module ((B, 6 W + k) float32 -> (B, m + 3), m/s) and model.json's contents.
+
+    Raises
+    ------
+    ExportError
+        No or invalid model.json, or a model.pt missing or not matching its sha256.
+    """
     path = Path(path)
     folder = path if path.is_dir() else path.parent
     spec_path = folder / SPEC_FILE

@@ -270,7 +270,29 @@ def _few_beam_rows(w: _Work, need: np.ndarray, models, opts: PredictOptions) -> 
 def predict_recording(rec: Recording, models=None, opts: PredictOptions | None = None) -> Prediction:
     """Velocity of every DVL sample of ``rec`` (see the module docstring for the paths and flags).
 
-    ``models``: a ``ChampionModels`` / ``StaticModels`` (default: the registry's, see ``PredictOptions``)."""
+    Parameters
+    ----------
+    rec : Recording
+        One mission: ``imu`` (M, 6) m/s^2 and rad/s (body frame, 100 Hz), ``beams`` (N, 4) m/s along the beams
+        (NaN = missing), ``imu_time`` (M,) and ``dvl_time`` (N,) s on one clock, ``attitude`` (N, 3) rad or None.
+    models : ChampionModels or StaticModels, optional
+        The networks; default: the registry's (``opts.tracking_uri``, ``opts.alias``), opened only if needed.
+    opts : PredictOptions, optional
+        Method, fallback, geometry and windowing (default: the pipeline's).
+
+    Returns
+    -------
+    Prediction
+        Per DVL sample: ``velocity`` (N, 3) m/s in the DVL frame, ``path``, ``flag``, ``pattern``,
+        ``n_beams``, ``beams`` (N, 4) m/s that entered the final least squares, the model's version and URI.
+
+    Raises
+    ------
+    DataError
+        The recording is malformed (shapes, NaN or non-increasing times, an IMU not at 100 Hz).
+    PredictError
+        No model for a needed pattern (``fallback="error"``), a model's tilt or window unlike ``opts``, a bad method.
+    """
     opts = opts or PredictOptions()
     if opts.method != "libeamsnet":
         return _predict_segment(rec, models, opts)
@@ -343,7 +365,30 @@ def _predict_segment(rec: Recording, models, opts: PredictOptions) -> Prediction
 def predict_file(
     input_path, out_path=None, dvl_path=None, models=None, opts: PredictOptions | None = None
 ) -> Prediction:
-    """``read_recording`` + ``predict_recording`` (+ ``Prediction.save`` when ``out_path``)."""
+    """``read_recording`` + ``predict_recording`` (+ ``Prediction.save`` when ``out_path``).
+
+    Parameters
+    ----------
+    input_path : str or Path
+        A recording ``.npz`` (``imu`` (M, 6), ``imu_time`` (M,), ``beams`` (N, 4), ``dvl_time`` (N,),
+        optional ``attitude`` (N, 3)), or the IMU CSV (``time, acc_x .. gyro_z``; s, m/s^2, rad/s).
+    out_path : str or Path, optional
+        Where to write the prediction, ``.csv`` or ``.npz`` (atomically); checked before any work.
+    dvl_path : str or Path, optional
+        The DVL CSV (``time, beam_1 .. beam_4`` in m/s, empty or ``nan`` = missing) with an IMU CSV.
+    models, opts
+        As in ``predict_recording``.
+
+    Returns
+    -------
+    Prediction
+        As ``predict_recording``.
+
+    Raises
+    ------
+    DataError, PredictError
+        As ``predict_recording``; also a bad output suffix or an unreadable input file.
+    """
     if out_path is not None:
         check_output_path(out_path)
     with warnings.catch_warnings():

@@ -1,33 +1,18 @@
-"""The MLflow model registry: one registered model per pattern, champion/challenger aliases.
+"""The MLflow model registry: one registered model per pattern, champion/challenger aliases (docs/mlflow.md).
 
-* Name: ``libeamsnet-<pattern>`` (``model_name``), e.g. ``libeamsnet-missing-2-4``, with the
-  registered-model tag ``pattern=<pattern>``. A name that exists with another (or no) ``pattern`` tag
-  is refused (``RegistryError``), never overwritten.
-* ``register_version`` adds a version tagged ``test_vaf``, ``data_source``, ``run_id``, ``pattern``,
-  ``split``. One run gives at most one version per (data source, split).
-* ``promote`` compares only versions with the same ``data_source`` and ``split`` (VAF on different
-  data is not comparable):
-
-  - ``champion-<source>``: the version with the highest test VAF among that source's versions. A tie
-    keeps the incumbent; without an incumbent the lower version number wins.
-  - ``champion``: the champion of the data source of the pipeline that ran ``promote`` last, i.e.
-    ``champion`` == ``champion-<current source>`` after every promote. Loading
-    ``models:/libeamsnet-<pattern>@champion`` gives the best model for the current data;
-    ``@champion-akit`` pins a source.
-  - ``challenger`` / ``challenger-<source>``: the newest version of that source when it did not beat
-    the champion (left where it was when the newest version became champion).
-  - Versions whose VAF is missing/NaN rank below every number.
-  - The guard (``PromoteConfig``): a version whose test speed RMSE is worse than the MMSE reference's on
-    the same split, or worse than the incumbent champion's RMSE by more than ``max_rmse_increase``
-    (5 %), is not eligible, whatever its VAF; it gets the tag ``promotion_blocked`` with the reason.
-    VAF ignores a constant offset, so without the guard a biased model with a higher VAF could win.
-    Versions registered without RMSE tags (older ones) are judged by VAF only.
-
-  A block stands in later promotes (a version blocked against one champion does not come back
-  when a weaker one follows) until the version is evaluated again with other scores
-  (``refresh_scores`` then takes the tag back). Nothing else is deleted (versions, tags or aliases);
-  an alias that already points at the right version is not set again, so running promote twice
-  changes nothing.
+* ``libeamsnet-<pattern>`` (``model_name``) carries the registered-model tag ``pattern=<pattern>``; a name that
+  exists with another (or no) ``pattern`` tag is refused (``RegistryError``), never overwritten.
+* ``register_version``: one version per run, data source and split, tagged with its scores and provenance.
+* ``promote`` compares only versions with the same ``data_source`` and ``split`` (VAF on different data is not
+  comparable). ``champion-<source>``: the highest test VAF (a tie keeps the incumbent, else the lower version;
+  a missing VAF ranks last); ``champion``: that of the source promoted last (``@champion-akit`` pins one);
+  ``challenger`` / ``challenger-<source>``: the newest version when it did not beat the champion.
+* The guard (``PromoteConfig``): a version whose test speed RMSE is worse than the MMSE reference's on the same
+  split, or than the incumbent champion's by more than ``max_rmse_increase`` (5 %), is not eligible, whatever
+  its VAF (VAF ignores a constant offset); it gets the tag ``promotion_blocked`` with the reason, which stands
+  in later promotes until the version is evaluated again (``refresh_scores``). Versions without RMSE tags
+  (older ones) are judged by VAF only.
+* Nothing else is deleted; an alias already on the right version is not set again (promote twice: no change).
 """
 
 from __future__ import annotations
@@ -181,10 +166,30 @@ def register_version(
     client=None,
     name: str | None = None,
 ):
-    """Register ``model_uri`` (e.g. ModelInfo.model_uri ``models:/m-...``) as a new version of
-    ``libeamsnet-<pattern>`` -> the ModelVersion (``.version``). ``scores``: {"test_vaf", "test_rmse",
-    "test_mmse_rmse"} (a bare number is the VAF), tagged on the version for the promotion rules. A
-    version already registered from ``run_id`` for this source and split is returned instead."""
+    """Register ``model_uri`` as a version of ``libeamsnet-<pattern>``, tagged for the promotion rules.
+
+    Parameters
+    ----------
+    run_id, model_uri : str
+        The MLflow run and the model it logged (``ModelInfo.model_uri``, ``models:/m-...``).
+    pattern, data_source, split : str
+        The beam pattern; the data and split of the scores (promote compares only versions alike).
+    scores : dict or float or None
+        {"test_vaf": fraction, "test_rmse", "test_mmse_rmse": speed RMSE, m/s}; a bare number is the VAF.
+    client : mlflow.MlflowClient, optional
+    name : str, optional
+        Default ``libeamsnet-<pattern>``.
+
+    Returns
+    -------
+    ModelVersion
+        New, or the one registered before from ``run_id`` for this source and split (scores refreshed).
+
+    Raises
+    ------
+    RegistryError
+        ``name`` exists for another (or no) pattern; nothing is changed.
+    """
     import mlflow
 
     from .store import store_lock, with_retry
@@ -306,6 +311,7 @@ def _choose(mine: list, incumbent, cfg: PromoteConfig) -> tuple[object | None, d
 def promote_pattern(
     client, pattern: str, data_source: str, split: str = "test", cfg: PromoteConfig | None = None
 ) -> PromotionRow:
+    """``promote`` for one pattern (the caller holds the store lock): its PromotionRow."""
     cfg = cfg or PromoteConfig()
     name = model_name(pattern)
     mine = [
@@ -371,7 +377,22 @@ def _fmt(x: float) -> float | None:
 def promote(
     patterns: Iterable[str], data_source: str, client=None, split: str = "test", cfg: PromoteConfig | None = None
 ) -> list[PromotionRow]:
-    """Move the aliases of every pattern's registered model (see the module docstring)."""
+    """Move the champion / challenger aliases of each pattern's model (the rules: module docstring).
+
+    Parameters
+    ----------
+    patterns : iterable of str
+    data_source, split : str
+        Only versions tagged with these are compared.
+    client : mlflow.MlflowClient, optional
+    cfg : PromoteConfig, optional
+        The guard; default on, ``max_rmse_increase`` 5 %.
+
+    Returns
+    -------
+    list of PromotionRow
+        Per pattern (``promote_pattern``): champion and newest version, their test VAF, the action, the blocked.
+    """
     from .store import store_lock
 
     client = _client(client)

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..physics.beams import least_squares
-from ..simulator.motion import dcm
+from ..physics.rotations import dcm
 
 
 @dataclass

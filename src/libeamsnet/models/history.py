@@ -23,6 +23,8 @@ from torch import nn
 from ..config import require
 from ..data.rawdata import RawSplit
 from ..patterns import get_pattern
+from ..physics.beams import beam_matrix
+from ..physics.rotations import mounting_matrix
 from .dead_reckoning import dead_reckoned_beams, mission_history
 
 
@@ -300,9 +302,6 @@ def load_history(path, pattern: str) -> tuple[HistoryNet, HistoryConfig]:
 
 def geometry(vehicle: dict, tilt_deg: float) -> Geometry:
     """From data/raw/meta.json's vehicle and the synthesize section's tilt."""
-    from ..physics.beams import beam_matrix
-    from ..simulator.sensors import mounting_matrix
-
     return Geometry(
         beam_matrix(tilt_deg),
         mounting_matrix(vehicle["dvl_mounting_yaw_deg"]),

@@ -242,12 +242,32 @@ def train_patterns(
     logger=False,
     members: list[dict] | None = None,
 ) -> dict[str, dict]:
-    """Train the networks of ``patterns`` in one stack (see the module docstring); ``members``: instead,
-    several networks keyed by name, each {"key", "pattern", "lr", "weight_decay"} (batched Optuna trials;
-    ``out`` keyed by those names). -> {pattern or key: metrics}:
-    best_val_loss, best_epoch (1-based; the weights in model.ckpt), epochs_run, epochs_this_run,
-    resumed_from_epoch, early_stopped, train_loss / val_loss (last epoch), dead_fraction_last_layer,
-    samples_per_s (training samples per second, per network, this run), wall_time_s, n_train, n_val."""
+    """Train the networks of ``patterns`` in one stack (see the module docstring).
+
+    Parameters
+    ----------
+    patterns : list of Pattern or str
+        Beam patterns, one network each; ``members`` (list of dict, optional) replaces them with networks
+        {"key", "pattern", "lr", "weight_decay"} (batched Optuna trials; ``out`` keyed by "key").
+    model_cfg, train_cfg : ModelConfig, TrainConfig
+        The params sections ``model`` and ``train`` (checked here too).
+    windows_dir : str or Path
+        The window stage's output: IMU windows (m/s^2, rad/s, body frame), beams (m/s, DVL frame).
+    out : TrainOutputs
+        The folder of each pattern's (or member's) model.ckpt, and that of the stack's last.ckpt.
+    callbacks, logger : passed to the Lightning Trainer
+
+    Returns
+    -------
+    dict of str to dict
+        Per pattern (or key): best_val_loss ((m/s)^2), best_epoch (1-based), epochs_run, epochs_this_run,
+        resumed_from_epoch, early_stopped, train_loss / val_loss, samples_per_s, wall_time_s, n_train, n_val.
+
+    Raises
+    ------
+    ConfigError, DataError
+        Bad model/train values, a Trainer setting Lightning refuses, a mismatched resume; bad windows or last.ckpt.
+    """
     import lightning.pytorch as pl
     import torch
 
@@ -349,8 +369,21 @@ def train(
     callbacks=(),
     logger=False,
 ) -> dict:
-    """Train one pattern's network into ``out_dir`` (model.ckpt, last.ckpt, train_metrics.json); returns
-    the metrics of ``train_patterns``."""
+    """Train one pattern's network into ``out_dir`` (model.ckpt, last.ckpt, train_metrics.json).
+
+    Parameters
+    ----------
+    pattern : Pattern or str
+        The beam pattern.
+    out_dir : str or Path
+        The folder written.
+    model_cfg, train_cfg, windows_dir, callbacks, logger : as in ``train_patterns``, whose errors it raises
+
+    Returns
+    -------
+    dict
+        That pattern's metrics of ``train_patterns`` (also in train_metrics.json).
+    """
     name = get_pattern(pattern).name if isinstance(pattern, str) else pattern.name
     out_dir = Path(out_dir)
     metrics = train_patterns(

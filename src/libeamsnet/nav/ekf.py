@@ -17,8 +17,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..physics.beams import beam_matrix
-from ..simulator.motion import dcm
-from ..simulator.sensors import mounting_matrix
+from ..physics.rotations import dcm, mounting_matrix
 from . import kernel
 from .config import PSEUDO_FRAMES, PSEUDO_STATES, FilterConfig
 from .inputs import Inputs, check_inputs
@@ -198,6 +197,19 @@ def _checked(cfg: FilterConfig | None) -> FilterConfig:
     return cfg
 
 
+def _leveling_note(cfg: FilterConfig) -> str:
+    return (
+        f"attitude: no attitude channel: roll/pitch leveled from the accelerometer "
+        f"({cfg.leveling_seconds:g} s before the first ping), heading unobserved and held at 0 "
+        "(outputs are DVL-frame, independent of it)"
+        + (
+            "; the horizontal Earth rate, whose azimuth is unknown, is estimated (2 extra states)"
+            if cfg.earth_rate
+            else ""
+        )
+    )
+
+
 def run_filter(
     imu,
     imu_time,
@@ -209,15 +221,51 @@ def run_filter(
     bias_var=None,
     bias_tau=None,
 ) -> FilterResult:
-    """imu (M, 6) [acc m/s^2, gyro rad/s] body; imu_time (M,) s; dvl_time (N,) s on the same clock;
-    beams (N, 4) or (S, N, 4) m/s, NaN = absent; attitude (N, 3) roll/pitch/yaw [rad] at the pings or
-    None (leveling fallback); beam_var like beams or None: the variance [m^2/s^2] of each beam that is a
-    pseudo-measurement, NaN for a measured one; bias_var like beams or None: at pseudo-measurements, the
-    prior variance of a constant error of that beam's pseudo-measurements over a run of them (an outage),
-    estimated by the filter as more states (cfg.pseudo_error_frame: 4 per beam, 2 of a NED velocity shared
-    by the pseudo beams, or both; docs/ekf.md "Hybrid"); None: white errors only; bias_tau
-    a number or like beams (read where an error restarts) or None: that error's correlation time [s], a
-    first-order Gauss-Markov process (None or inf: a constant over the outage). One mission per call."""
+    """Run the INS/DVL filter over one mission, for S beam scenarios that share its IMU and attitude.
+
+    Parameters
+    ----------
+    imu : array_like, shape (M, 6)
+        Specific force (m/s^2) then angular rate (rad/s), body frame (x forward, y starboard, z down),
+        at ``cfg.imu_rate_hz``; finite everywhere.
+    imu_time : array_like, shape (M,), s
+        Strictly increasing sample times, M >= 2, no gap over ``cfg.max_imu_gap_s``.
+    dvl_time : array_like, shape (N,), s
+        Strictly increasing ping times on the IMU's clock, inside [imu_time[0], imu_time[-1]].
+    beams : array_like, shape (N, 4) or (S, N, 4), m/s
+        Velocity along each of the four beams (DVL frame, ``physics.beams.beam_matrix``); NaN = absent.
+    attitude : array_like, shape (N, 3), rad, optional
+        Roll, pitch, yaw (ZYX, body against NED) at the pings; a NaN row = missing. None: roll and
+        pitch leveled from the accelerometer, heading unobserved (``FilterResult.attitude_source``).
+    cfg : FilterConfig, optional
+        The filter (params section ``ekf``); None: the defaults, the simulator's vehicle.
+    beam_var : array_like, shape like ``beams``, m^2/s^2, optional
+        Variance of each beam that is a pseudo-measurement (a regressed beam); NaN = a measured beam
+        with ``cfg.beam_noise_std``. None: every beam is measured.
+    bias_var : array_like, shape like ``beams``, m^2/s^2, optional
+        At pseudo-measurements, the prior variance of a constant error of that beam over a run of them
+        (an outage), estimated as extra states (``cfg.pseudo_error_frame``: 4 per beam, 2 of a shared
+        NED velocity, or both; docs/ekf.md "Hybrid"). None: white errors only.
+    bias_tau : float or array_like shaped like ``beams``, s, optional
+        Correlation time of that error (first-order Gauss-Markov, read where an error restarts);
+        None or inf: constant over the outage.
+
+    Returns
+    -------
+    FilterResult
+        Per scenario and ping, arrays (S, N, ...) even for one (N, 4) scenario: the velocity over
+        ground at the DVL in the DVL frame (m/s) with its covariance, the innovations and NIS, the
+        biases, the attitude, and the notes of every fallback taken. NaN before a scenario's first
+        ping with >= 3 measured beams (and a finite attitude row).
+
+    Raises
+    ------
+    ConfigError
+        ``cfg`` fails its checks (reported under section ``ekf``).
+    DataError
+        An input of the wrong shape, non-finite or non-increasing times, a non-finite IMU reading,
+        an IMU rate off ``cfg.imu_rate_hz``, or a ping outside the IMU span.
+    """
     cfg = _checked(cfg)
     inp = check_inputs(imu, imu_time, dvl_time, beams, attitude, cfg, beam_var, bias_var, bias_tau)
     notes = inp.notes
@@ -226,16 +274,7 @@ def run_filter(
         inp.attitude = None
     source = "channel" if inp.attitude is not None else "leveling"
     if source == "leveling":
-        notes.append(
-            f"attitude: no attitude channel: roll/pitch leveled from the accelerometer "
-            f"({cfg.leveling_seconds:g} s before the first ping), heading unobserved and held at 0 "
-            "(outputs are DVL-frame, independent of it)"
-            + (
-                "; the horizontal Earth rate, whose azimuth is unknown, is estimated (2 extra states)"
-                if cfg.earth_rate
-                else ""
-            )
-        )
+        notes.append(_leveling_note(cfg))
     m = model(cfg, leveling=source == "leveling")
     init = initial_states(inp, cfg, m, notes)
     N = len(inp.dvl_time)

@@ -128,7 +128,7 @@ def orthonormalize(st: State) -> None:
 
 @numba.njit(cache=True)
 def euler_from_dcm(C: np.ndarray) -> tuple:
-    """ZYX roll, pitch, yaw [rad] of C_nb = Rz(yaw) Ry(pitch) Rx(roll) (motion.dcm's convention)."""
+    """ZYX roll, pitch, yaw [rad] of C_nb = Rz(yaw) Ry(pitch) Rx(roll) (physics.rotations.dcm's convention)."""
     pitch = -np.arcsin(min(1.0, max(-1.0, C[2, 0])))
     return np.arctan2(C[2, 1], C[2, 2]), pitch, np.arctan2(C[1, 0], C[0, 0])
 

@@ -80,14 +80,39 @@ def check_error_model(recorded: dict | None, cfg: SynthesizeConfig, where: str) 
 
 
 def beam_matrix(tilt_deg: float = 20.0) -> np.ndarray:
-    """H (4 x 3): row i is the unit vector of beam i+1 in the DVL frame."""
+    """The beam geometry H of the Janus "x" layout: beam velocities y = H v.
+
+    Parameters
+    ----------
+    tilt_deg : float, deg
+        Tilt of every beam from the DVL's z axis (the paper's DVL: 20).
+
+    Returns
+    -------
+    ndarray, shape (4, 3)
+        Row i: the unit vector of beam i+1 in the DVL frame, azimuth 45 + 90 i deg. With ``v`` of
+        shape (N, 3), m/s in the DVL frame, ``v @ H.T`` are the (N, 4) beam velocities, m/s.
+    """
     psi = np.deg2rad(45.0 + 90.0 * np.arange(4))
     th = np.deg2rad(tilt_deg)
     return np.stack([np.cos(psi) * np.sin(th), np.sin(psi) * np.sin(th), np.full(4, np.cos(th))], axis=1)
 
 
 def least_squares(H: np.ndarray, beams: np.ndarray) -> np.ndarray:
-    """v = pinv(H) y for each row of ``beams`` (N, k) with the k rows of H in use -> (N, 3)."""
+    """The least-squares velocity v = pinv(H) y of each ping (the LS baseline).
+
+    Parameters
+    ----------
+    H : ndarray, shape (k, 3)
+        The rows of ``beam_matrix`` of the k beams in use (k >= 3 for a unique solution).
+    beams : ndarray, shape (N, k), m/s
+        Those beams' velocities, in the order of H's rows; finite (no NaN handling).
+
+    Returns
+    -------
+    ndarray, shape (N, 3), m/s
+        The velocity in the DVL frame. With k < 3 it is the minimum-norm solution, not the velocity.
+    """
     return beams @ np.linalg.pinv(H).T
 
 

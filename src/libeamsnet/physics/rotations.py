@@ -1,6 +1,7 @@
-"""Rotation helpers in the conventions of ``data.frames`` (docs/frames.md): Rz, the ZYX attitude as a
-scipy Rotation and back, the Earth's turn of the NED frame, the integrated gyro (``GyroPath``) and
-attitude samples bridged to other times with it.
+"""Rotation helpers in the conventions of ``data.frames`` (docs/frames.md): Rz and the DVL mounting
+matrix, the ZYX direction cosine matrix C_nb (body -> NED) and the same attitude as a scipy Rotation
+and back, the Earth's turn of the NED frame, the integrated gyro (``GyroPath``) and attitude samples
+bridged to other times with it. The simulator, the filter and the history models share this geometry.
 """
 
 from __future__ import annotations
@@ -14,8 +15,62 @@ EARTH_RATE = 7.292115e-5  # rad/s (WGS-84)
 
 
 def rz(deg: float) -> np.ndarray:
+    """Rotation about z by ``deg`` degrees (right-handed, positive from x towards y).
+
+    Parameters
+    ----------
+    deg : float
+        Angle, deg.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        [[cos, -sin, 0], [sin, cos, 0], [0, 0, 1]].
+    """
     c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def mounting_matrix(yaw_deg: float) -> np.ndarray:
+    """The DVL's mounting rotation: a yaw about the body z axis (the DVL is mounted level).
+
+    Parameters
+    ----------
+    yaw_deg : float
+        Mounting yaw of the DVL frame against the body frame, deg (the simulator's DVL: 45).
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        R, whose columns are the DVL axes in body coordinates: ``v_dvl = R.T @ v_body`` and
+        ``v_body = R @ v_dvl`` (row vectors: ``v_dvl = v_body @ R``), m/s in both frames.
+    """
+    return rz(yaw_deg)
+
+
+def dcm(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Direction cosine matrices C_nb (body -> NED) of ZYX Euler angles: C = Rz(yaw) Ry(pitch) Rx(roll).
+
+    Parameters
+    ----------
+    roll, pitch, yaw : ndarray, shape (M,), rad
+        Euler angles of the body frame (x forward, y starboard, z down) against NED.
+
+    Returns
+    -------
+    ndarray, shape (M, 3, 3)
+        C_nb per sample: ``v_ned = C_nb @ v_body``. The same matrices as
+        ``attitude_rotation(np.stack([roll, pitch, yaw], -1)).as_matrix()``, without scipy's overhead.
+    """
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
 
 
 def attitude_rotation(attitude) -> Rotation:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..physics.rotations import dcm
 from .config import DT, DayConfig, MotionConfig
 from .sea import Waves, band_noise, upsample_cubic
 
@@ -101,19 +102,6 @@ class Trajectory:
 
 
 # ---------------------------------------------------------------- rotations
-
-
-def dcm(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """C_nb (M, 3, 3): body -> NED, ZYX Euler angles (C = Rz(yaw) Ry(pitch) Rx(roll))."""
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-            np.stack([-sp, cp * sr, cp * cr], -1),
-        ],
-        -2,
-    )
 
 
 def body_rates(euler: np.ndarray, euler_dot: np.ndarray) -> np.ndarray:

@@ -5,17 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..physics.rotations import EARTH_RATE, mounting_matrix
 from .config import DT, SimulatorConfig
 from .motion import Trajectory, to_body
 from .sea import band_noise
-
-EARTH_RATE = 7.292115e-5  # rad/s
-
-
-def mounting_matrix(yaw_deg: float) -> np.ndarray:
-    """R (3x3) whose columns are the DVL axes in body coordinates: v_dvl = R^T v_body."""
-    c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def vibration(rng: np.random.Generator, u_water: np.ndarray, cfg: SimulatorConfig) -> np.ndarray:

@@ -16,8 +16,7 @@ from libeamsnet.nav import measurements, strapdown
 from libeamsnet.nav.config import FilterConfig, with_error_model
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.physics.beams import SynthesizeConfig, beam_matrix
-from libeamsnet.simulator.motion import dcm
-from libeamsnet.simulator.sensors import mounting_matrix
+from libeamsnet.physics.rotations import dcm, mounting_matrix
 
 from .conftest import ls4, make_beams, mission, speed_error
 

@@ -15,9 +15,8 @@ from libeamsnet.data.frames import AKIT_FIRST_UPLOAD, NONE, DvlMounting, apply_c
 from libeamsnet.errors import DataError
 from libeamsnet.nav.consistency import CheckOptions, check_consistency
 from libeamsnet.nav.verdicts import require_consistent
-from libeamsnet.physics.rotations import GyroPath, attitude_rotation, bridge, euler, rz
+from libeamsnet.physics.rotations import GyroPath, attitude_rotation, bridge, dcm, euler, rz
 from libeamsnet.simulator import SimulatorConfig, simulate_mission
-from libeamsnet.simulator.motion import dcm
 
 AKIT = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "akit" / "Data"
 needs_akit = pytest.mark.skipif(
