@@ -1,11 +1,16 @@
 # Two commands do all the set-up on a fresh machine:
 #   make repro   create .venv if absent, install, run the whole DVC pipeline on the simulated data
 #   make test    create .venv if absent, install, run the tests
+# `make help` lists every target.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: repro test test-fast lint bench clean-venv
+.PHONY: help repro smoke test test-fast lint notebooks dashboard clean-venv
+.DEFAULT_GOAL := help
+
+help: ## list the targets
+	@awk -F':.*## ' '/^[a-z][a-z-]*:.*## / {printf "  make %-11s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
 # torch first, pinned to the CPU wheel on this machine's disk: an unpinned torch would pull a CUDA build.
 $(STAMP): pyproject.toml
@@ -15,18 +20,27 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-repro: $(STAMP)
+repro: $(STAMP) ## install if needed, then run the whole DVC pipeline (dvc repro)
 	. $(VENV)/bin/activate && dvc repro
 
-test: $(STAMP)
+smoke: $(STAMP) ## the whole pipeline, tiny (configs/smoke.yaml), in a temporary copy (under 3 min)
+	. $(VENV)/bin/activate && PYTHONPATH=tests python -m helpers.pipeline
+
+test: $(STAMP) ## install if needed, then run all the tests
 	. $(VENV)/bin/activate && python -m pytest
 
-test-fast: $(STAMP)
+test-fast: $(STAMP) ## the tests without the slow ones
 	. $(VENV)/bin/activate && python -m pytest -m "not slow"
 
-lint: $(STAMP)
+lint: $(STAMP) ## ruff check and ruff format --check
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-clean-venv:
+notebooks: $(STAMP) ## install the notebook extra (jupyter lab, jupyter nbconvert)
+	$(PY) -m pip install -q -e '.[notebooks]'
+
+dashboard: $(STAMP) ## install the dashboard extra (optuna-dashboard)
+	$(PY) -m pip install -q -e '.[dashboard]'
+
+clean-venv: ## remove the virtual environment
 	rm -rf $(VENV)

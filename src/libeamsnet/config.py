@@ -228,7 +228,8 @@ def read_params(path: str | Path = "params.yaml", overrides: list[str] | None = 
 def load_section(
     name: str, path: str | Path = "params.yaml", overrides: list[str] | None = None, missing_ok: bool = False
 ):
-    """The dataclass of one section of params.yaml (its defaults where the section is absent)."""
+    """The dataclass of one section of params.yaml (its defaults where the section is absent). Not for
+    ``model`` and ``train``, which sit on their recipe: models.config.load_model_config / load_train_config."""
     raw = read_params(path, overrides, missing_ok)
     return build(section_class(name), raw.get(name), f"{path} [{name}]", "")
 

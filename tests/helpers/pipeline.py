@@ -1,4 +1,8 @@
-"""Throwaway DVC pipelines: a copy of the project with a tiny params.yaml, and ``dvc`` run in it."""
+"""Throwaway DVC pipelines: a copy of the project with a tiny params.yaml, and ``dvc`` run in it.
+
+``python -m helpers.pipeline [DIR]`` (with tests/ on PYTHONPATH; ``make smoke``) runs the whole pipeline with
+configs/smoke.yaml on top of params.yaml in such a copy (DIR, default a new temporary folder) and keeps it.
+"""
 
 from __future__ import annotations
 
@@ -7,27 +11,18 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import yaml
 
 from .paths import REPO
 
-# Small enough for seconds-long pipeline runs, big enough for every split to have windows.
-TINY = {
-    "simulator": {"days": {"train": {"seconds": 240}, "test": {"seconds": 60}}},
-    "train": {"epochs": 1, "warmup_epochs": 0, "progress_bar": False},
-    "patterns": ["missing-2-4", "missing-1-2-3"],
-    "outage": {
-        "durations_s": [5, 10],
-        "lead_s": 10.0,
-        "gap_s": 5.0,
-        "min_outages": 2,  # 60-s val: 2-3 outages
-        "hybrid_adapt_s": 10.0,
-    },  # <= lead_s (the lead window must not reach the previous outage)
-    "history": {"epochs": 2, "lead_s": 10.0, "max_outage_s": 10.0},
-    "tracking": {"enabled": False},  # the MLflow tests turn it on with their own store
-}
+# Small enough for seconds-long pipeline runs, big enough for every split to have windows; `make smoke`
+# runs the same keys (one source for both).
+SMOKE = REPO / "configs" / "smoke.yaml"
+TINY = yaml.safe_load(SMOKE.read_text())
 
 
 def merge(base: dict, over: dict) -> dict:
@@ -43,11 +38,13 @@ def tiny_params_dict(extra: dict | None = None) -> dict:
 
 
 def make_pipeline_repo(dest: Path, params: dict) -> Path:
-    """A throwaway copy of the project (dvc.yaml, pipelines/, src/) with its own params.yaml."""
+    """A throwaway copy of the project (dvc.yaml, pipelines/, src/, the committed results/ the report stage
+    reads) with its own params.yaml."""
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy(REPO / "dvc.yaml", dest / "dvc.yaml")
-    for d in ("pipelines", "src"):
-        shutil.copytree(REPO / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    for d in ("pipelines", "src", "results"):
+        if (REPO / d).is_dir():
+            shutil.copytree(REPO / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     subprocess.run([sys.executable, "-m", "dvc", "init", "--no-scm", "-q"], cwd=dest, check=True, env=dvc_env())
     subprocess.run(
@@ -74,3 +71,21 @@ def dvc(repo: Path, *args: str, check: bool = True) -> subprocess.CompletedProce
     if check and r.returncode != 0:
         raise AssertionError(f"dvc {' '.join(args)} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
     return r
+
+
+def smoke(dest: Path | None = None) -> int:
+    """The whole pipeline on the tiny settings in a scratch copy; returns dvc repro's exit status."""
+    dest = dest or Path(tempfile.mkdtemp(prefix="libeamsnet-smoke-"))
+    if dest.exists() and any(dest.iterdir()):
+        print(f"smoke: {dest} is not empty; name a new folder", file=sys.stderr)
+        return 2
+    start = time.monotonic()
+    make_pipeline_repo(dest, tiny_params_dict())
+    rc = subprocess.run([sys.executable, "-m", "dvc", "repro", "--quiet"], cwd=dest, env=dvc_env()).returncode
+    status = "ran" if rc == 0 else f"FAILED (dvc repro exit {rc})"
+    print(f"smoke: the pipeline {status} in {time.monotonic() - start:.0f} s, in {dest} (metrics/, models/)")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(smoke(Path(sys.argv[1]) if len(sys.argv) > 1 else None))

@@ -31,7 +31,7 @@ from libeamsnet.hpo import study as hstudy
 from libeamsnet.hpo.config import OptunaConfig
 from libeamsnet.hpo.storage import HPOError, Worker
 from libeamsnet.mlops.store import TrackingConfig
-from libeamsnet.models.config import ModelConfig, TrainConfig
+from libeamsnet.models.config import ModelConfig, TrainConfig, load_model_config, load_train_config
 from libeamsnet.patterns import get_pattern
 
 PATTERN = "missing-2-4"
@@ -496,8 +496,8 @@ def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, window
     params = tmp_path / "params.yaml"
     params.write_text((REPO / "params.yaml").read_text())
     overrides = space.overrides_from(values)
-    train_cfg = config.load_section("train", params, overrides)
-    model_cfg = config.load_section("model", params, overrides)
+    train_cfg = load_train_config(params, overrides)  # params.yaml's null recipe keys: the recipe's values
+    model_cfg = load_model_config(params, overrides)
     for key, v in values.items():
         section, name = key.split(".")
         assert getattr({"train": train_cfg, "model": model_cfg}[section], name) == v, key
@@ -516,7 +516,7 @@ def test_best_params_file_round_trips_into_params_and_dvc_flags(tmp_path, window
     rc, out, err = _tune(["--apply", str(path), "--apply-as", "set"], capsys)
     words = shlex.split(out)
     assert rc == 0 and words[::2] == ["--set"] * len(values) and not err
-    assert config.load_section("train", params, words[1::2]).weight_decay == 1e-05
+    assert load_train_config(params, words[1::2]).weight_decay == 1e-05
 
     path.write_text("lr: 0.1\n")
     with pytest.raises(DataError, match="expected a dotted params key"):

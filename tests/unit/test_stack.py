@@ -15,7 +15,7 @@ from libeamsnet.models import stack_forward
 from libeamsnet.models.checkpoint import load_model
 from libeamsnet.models.components.dropout import use_fast_dropout
 from libeamsnet.models.components.numerics import flush_subnormal_state
-from libeamsnet.models.config import RECIPES, ModelConfig, TrainConfig, load_model_config, load_train_config
+from libeamsnet.models.config import ModelConfig, TrainConfig, load_model_config, load_recipe, load_train_config
 from libeamsnet.models.health import dead_fractions, last_layer_dead
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.models.schedule import lr_factor
@@ -232,12 +232,13 @@ def test_recipe_presets_and_explicit_values(tmp_path):
     params.write_text(yaml.safe_dump({"train": {"recipe": "default", "lr": 0.0123}, "model": {"dropout": 0.3}}))
     t, m = load_train_config(params), load_model_config(params)
     assert t.lr == 0.0123 and m.dropout == 0.3  # params.yaml wins over the recipe
-    for key, value in RECIPES["default"]["train"].items():
+    recipe = load_recipe("default")
+    for key, value in recipe["train"].items():
         if key != "lr":
             assert getattr(t, key) == value, key
-    assert m.stats == RECIPES["default"]["model"]["stats"] and m.window == 100
+    assert all(getattr(m, k) == v for k, v in recipe["model"].items() if k != "dropout") and m.window == 100
     params.write_text(yaml.safe_dump({"train": {"recipe": "fancy"}}))
-    with pytest.raises(ConfigError, match=r"\[train\]: recipe: must be one of \['paper', 'default'\]"):
+    with pytest.raises(ConfigError, match=r"\[train\]: recipe: must be one of \['default', 'paper'\]"):
         load_train_config(params)
 
 

@@ -1,7 +1,8 @@
 """How a trial's sample becomes model/train configs, and the best-parameters file.
 
 The best-parameters file (``optuna/best-<pattern>.yaml``) is a flat mapping of dotted params.yaml keys,
-so ``libeamsnet tune --apply`` turns it into ``dvc exp run -S`` flags.
+so ``libeamsnet tune --apply`` turns it into ``dvc exp run -S`` flags. DVC's ``-S`` only overrides a key
+that params.yaml has: every tuned key is a recipe key, which params.yaml lists (``null``: the recipe's value).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from ..config import SECTIONS
+from ..config import SECTIONS, section_class
 from ..errors import ConfigError, DataError
 from ..io import write_text
 from .config import SearchSpace
@@ -132,6 +133,10 @@ def read_best_params(path: str | Path) -> dict[str, Any]:
     for k in data:
         if not (isinstance(k, str) and k.count(".") >= 1 and k.split(".", 1)[0] in SECTIONS):
             raise DataError(path, str(k), "expected a dotted params key like train.lr or model.hidden")
+        section, name = k.split(".")[:2]
+        known = [f.name for f in dataclasses.fields(section_class(section))]
+        if name not in known:  # a typo would fail later in dvc exp run, far from this file
+            raise DataError(path, k, f"{section} has no key {name!r} (known: {known})")
     return data
 
 

@@ -1,15 +1,17 @@
 """params.yaml sections ``model`` and ``train`` (torch-free: loading params never imports torch).
 
-``train.recipe`` selects a preset of model and training values (``RECIPES``): ``paper`` is the
-LiBeamsNet paper's recipe (the dataclass defaults below, unchanged), ``default`` the project's, chosen
-by measurement on the validation split (docs/training.md). A key written in params.yaml (or set with
-``-S`` / ``--set``) overrides the recipe's value; ``load_model_config`` / ``load_train_config`` apply it.
+``train.recipe`` names a recipe file, ``recipes/<recipe>.yaml`` next to this module: every network value
+and every value of the training's mathematics (``RECIPE_KEYS``). ``paper`` is the LiBeamsNet paper's recipe
+(the dataclass defaults below), ``default`` the project's. A value written in params.yaml (or set with
+``-S`` / ``--set``) overrides the recipe's; ``null`` there means the recipe's value.
+``load_model_config`` / ``load_train_config`` apply both.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 from ..config import require
 from ..data.windows import TARGETS
@@ -28,7 +30,7 @@ NORMS = ("none", "layer")
 
 @dataclass
 class TrainConfig:
-    recipe: str = "paper"  # paper | default: the preset under the values of params.yaml (RECIPES)
+    recipe: str = "paper"  # the recipe file under the values of params.yaml: recipes/<recipe>.yaml
     epochs: int = 50
     batch_size: int = 32
     lr: float = 0.01
@@ -68,14 +70,15 @@ class TrainConfig:
         require(self.epochs >= 1, "epochs", f"must be >= 1, got {self.epochs}")
         require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
         require(math.isfinite(self.lr) and self.lr > 0, "lr", f"must be a positive number, got {self.lr}")
-        require(self.recipe in RECIPES, "recipe", f"must be one of {list(RECIPES)}, got {self.recipe!r}")
+        names = recipe_names()
+        require(self.recipe in names, "recipe", f"must be one of {names}, got {self.recipe!r}")
         require(self.optimizer in OPTIMIZERS, "optimizer", f"must be one of {list(OPTIMIZERS)}, got {self.optimizer!r}")
         require(self.scheduler in SCHEDULERS, "scheduler", f"must be one of {list(SCHEDULERS)}, got {self.scheduler!r}")
         require(
             math.isfinite(self.warmup_epochs) and 0 <= self.warmup_epochs < self.epochs,
             "warmup_epochs",
             f"must be in [0, epochs={self.epochs}), got {self.warmup_epochs} (recipe {self.recipe!r} may set it: "
-            "train.warmup_epochs: 0 for a shorter run)",
+            "for a shorter run set train.warmup_epochs too, e.g. -S train.warmup_epochs=0)",
         )
         require(
             math.isfinite(self.grad_clip) and self.grad_clip >= 0, "grad_clip", f"must be >= 0, got {self.grad_clip}"
@@ -173,46 +176,77 @@ class ModelConfig:
         )
 
 
-# train.recipe -> the values it sets (params.yaml keys override them). "paper" sets nothing: the
-# dataclass defaults are the paper's. "default" is chosen on the validation split (docs/training.md).
-RECIPES: dict[str, dict[str, dict]] = {
-    "paper": {"model": {}, "train": {}},
-    "default": {
-        "model": {
-            "normalize": True,
-            "init": "torch",
-            "stats": True,
-            "skip": True,
-            "fuse_beams": True,
-            "pool": 10,
-            "activation": "relu",
-            "hidden": [256, 128],
-            "dropout": 0.0,
-        },
-        "train": {
-            "optimizer": "adamw",
-            "lr": 1.0e-3,
-            "weight_decay": 1.0e-4,
-            "batch_size": 64,
-            "epochs": 40,
-            "scheduler": "cosine",
-            "warmup_epochs": 3.0,
-            "grad_clip": 1.0,
-            "patience": 8,
-            "skip_init": "ridge",
-            "refit_skip": True,
-        },
-    },
+# What a recipe sets: the whole network (but window, taken from window.length, and input_gravity, set by
+# training from the windows) and the mathematics of training. The run's settings (target, seed, devices,
+# speed knobs) are params.yaml's alone.
+RECIPE_KEYS: dict[str, tuple[str, ...]] = {
+    "model": tuple(f.name for f in fields(ModelConfig) if f.name not in ("window", "input_gravity")),
+    "train": (
+        "epochs",
+        "batch_size",
+        "lr",
+        "optimizer",
+        "weight_decay",
+        "scheduler",
+        "warmup_epochs",
+        "grad_clip",
+        "patience",
+        "skip_init",
+        "refit_skip",
+    ),
 }
+RECIPE_DIR = Path(__file__).with_name("recipes")  # package data: also in an installed wheel
+
+
+def recipe_names() -> list[str]:
+    """The recipes ``train.recipe`` may name: the files ``recipes/<name>.yaml``."""
+    return sorted(p.stem for p in RECIPE_DIR.glob("*.yaml"))
+
+
+def load_recipe(name: str) -> dict[str, dict]:
+    """``{"model": {...}, "train": {...}}`` of recipe ``name``: a value for every key of ``RECIPE_KEYS``,
+    type- and range-checked with the recipe's file named in the error."""
+    import yaml
+
+    from ..config import build
+    from ..errors import ConfigError
+
+    path = RECIPE_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(str(path), "file", f"does not exist (recipes: {recipe_names()})")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(str(path), "file", f"is not valid YAML: {' '.join(str(e).split())}") from None
+    if not isinstance(raw, dict) or sorted(raw) != sorted(RECIPE_KEYS):
+        got = sorted(raw) if isinstance(raw, dict) else raw
+        raise ConfigError(str(path), "file", f"expected the sections {list(RECIPE_KEYS)}, got {got!r}")
+    out: dict[str, dict] = {}
+    for section, keys in RECIPE_KEYS.items():
+        where, data = f"{path} [{section}]", raw[section]
+        if not isinstance(data, dict):
+            raise ConfigError(where, section, f"expected a mapping, got {data!r}")
+        unknown = sorted(set(data) - set(keys))
+        if unknown:
+            raise ConfigError(where, unknown[0], f"unknown key (a recipe sets: {list(keys)})")
+        missing = [k for k in keys if data.get(k) is None]
+        if missing:
+            raise ConfigError(where, missing[0], "has no value: a recipe gives every key of its section a value")
+        out[section] = dict(data)
+    build(TrainConfig, {**out["train"], "recipe": name}, f"{path} [train]")
+    # a window long enough for any pool/kernel: those two are checked against window.length at loading
+    build(ModelConfig, {**out["model"], "window": 1 << 30}, f"{path} [model]")
+    return out
 
 
 def _section(raw: dict, name: str, path) -> dict:
+    """params.yaml's section ``name``, its null recipe keys dropped (null: the recipe's value)."""
     from ..errors import ConfigError
 
     data = raw.get(name) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path} [{name}]", name, f"expected a mapping, got {data!r}")
-    return dict(data)
+    return {k: v for k, v in data.items() if v is not None or k not in RECIPE_KEYS[name]}
 
 
 def _recipe(raw: dict, path) -> str:
@@ -227,8 +261,8 @@ def load_train_config(path="params.yaml", overrides: list[str] | None = None) ->
     from ..config import build, read_params
 
     raw = read_params(path, overrides)
-    recipe = _recipe(raw, path)
-    return build(TrainConfig, {**RECIPES[recipe]["train"], **_section(raw, "train", path)}, f"{path} [train]")
+    recipe = load_recipe(_recipe(raw, path))
+    return build(TrainConfig, {**recipe["train"], **_section(raw, "train", path)}, f"{path} [train]")
 
 
 def load_model_config(path="params.yaml", overrides: list[str] | None = None) -> ModelConfig:
@@ -241,5 +275,6 @@ def load_model_config(path="params.yaml", overrides: list[str] | None = None) ->
     model = _section(raw, "model", path)
     if "window" in model:
         raise ConfigError(f"{path} [model]", "window", "is derived from window.length; set window.length instead")
-    data = {**RECIPES[_recipe(raw, path)]["model"], **model, "window": load_section("window", path, overrides).length}
+    recipe = load_recipe(_recipe(raw, path))
+    data = {**recipe["model"], **model, "window": load_section("window", path, overrides).length}
     return build(ModelConfig, data, f"{path} [model]")
