@@ -144,3 +144,12 @@ def test_promote_refuses_a_store_that_does_not_exist(tmp_path, capsys, monkeypat
     assert main(["promote", "--params", str(params), "--models", str(tmp_path / "models"), "--out", str(out)]) == 2
     assert "no MLflow store at" in capsys.readouterr().err
     assert not db.exists() and not out.exists()
+
+
+def test_a_checkpoint_temp_left_by_a_killed_save_is_removed_by_the_next(tmp_path):
+    from libeamsnet.models.checkpoint import atomic_checkpoint_io
+
+    (tmp_path / ".last.ckpt.abc123.tmp").write_bytes(b"")  # what a SIGKILL mid-write leaves
+    (tmp_path / ".other.ckpt.x.tmp").write_bytes(b"")  # another file's: not this save's business
+    atomic_checkpoint_io().save_checkpoint({"state": 1}, tmp_path / "last.ckpt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.ckpt.x.tmp", "last.ckpt"]

@@ -165,6 +165,17 @@ def atomic_checkpoint_io():
 
     class AtomicCheckpointIO(TorchCheckpointIO):
         def save_checkpoint(self, checkpoint, path, storage_options=None):
+            remove_stale_temps(path)
             torch_save(checkpoint, path)
 
     return AtomicCheckpointIO()
+
+
+def remove_stale_temps(path) -> list[Path]:
+    """Delete the temp files an earlier save of ``path`` left when its process was killed mid-write
+    (``.<name>.*.tmp`` beside it: only one trainer writes a state folder, so none is in flight)."""
+    path = Path(path)
+    stale = sorted(path.parent.glob(f".{path.name}.*.tmp")) if path.parent.is_dir() else []
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
