@@ -1,5 +1,6 @@
-# The libeamsnet pipeline: download -> synthesize -> window -> train -> evaluate -> summarize/promote, and outage.
-# Every stage reads its section of params.yaml; `dvc repro` reruns only what changed.
+# The libeamsnet pipeline: download -> synthesize -> window -> train -> evaluate -> summarize/promote, and outage,
+# then report. Every stage reads its section of params.yaml; `dvc repro` reruns only what changed.
+# `dvc metrics show` lists one small file, metrics/headline.json (report); every other number is in a plain output.
 stages:
   download:
     cmd: python pipelines/download.py --out data/raw
@@ -12,6 +13,7 @@ stages:
       - src/libeamsnet/config.py
       - src/libeamsnet/data/__init__.py
       - src/libeamsnet/data/akit.py
+      - src/libeamsnet/data/cache_record.py
       - src/libeamsnet/data/download.py
       - src/libeamsnet/data/frames.py
       - src/libeamsnet/data/rawdata.py
@@ -83,7 +85,6 @@ stages:
       - window
     outs:
       - data/windows
-    metrics:
       - metrics/window_summary.json:
           cache: false
 
@@ -120,6 +121,7 @@ stages:
       - src/libeamsnet/models/lit_stack.py
       - src/libeamsnet/models/membership.py
       - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/recipes      # the training recipes' values
       - src/libeamsnet/models/resume.py
       - src/libeamsnet/models/ridge_init.py
       - src/libeamsnet/models/schedule.py
@@ -141,7 +143,6 @@ stages:
     outs:
       - models:
           persist: true        # models/stack/last.ckpt for `train.resume: true` after an interrupted run
-    metrics:
       - metrics/train.json:
           cache: false
 
@@ -196,8 +197,7 @@ stages:
       - data/eval
       - metrics/eval:          # every number per pattern (summarize reads them): too many for `dvc exp show`
           cache: false
-    metrics:
-      - metrics/eval_test.json:   # per pattern: test speed RMSE, VAF, the references' RMSE
+      - metrics/eval_test.json:   # per pattern: test speed RMSE, VAF, the references' RMSE (report reads it)
           cache: false
     plots:
       - metrics/plots/speed:   # one plot per pattern (only the patterns of this run: the folder is rewritten)
@@ -310,11 +310,7 @@ stages:
       - src/libeamsnet/physics/__init__.py
       - src/libeamsnet/physics/beams.py
       - src/libeamsnet/physics/gravity.py
-      - src/libeamsnet/simulator/__init__.py
-      - src/libeamsnet/simulator/config.py
-      - src/libeamsnet/simulator/motion.py
-      - src/libeamsnet/simulator/sea.py
-      - src/libeamsnet/simulator/sensors.py
+      - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/uris.py
       - data/raw
       - data/beams
@@ -327,8 +323,7 @@ stages:
       - tracking
     outs:
       - history_models
-    metrics:                 # uncached: DVC's run cache never skips the MLflow logging
-      - metrics/history_train.json:
+      - metrics/history_train.json:   # uncached: DVC's run cache never skips the MLflow logging
           cache: false
 
   outage:                    # contiguous outages: the filter, hybrid, history, auto and the references (docs/ekf.md);
@@ -414,10 +409,9 @@ stages:
           cache: false
       - metrics/outage/auto_rule.json: # predict --method auto: which method per pattern and time since the outage began
           cache: false
-    metrics:
-      - metrics/outage/headline.json:
+      - metrics/outage/headline.json:  # the filter's RMSE per duration, the others' at the longest
           cache: false
-      - metrics/outage/health.json:
+      - metrics/outage/health.json:    # the filter's NIS per beam, its 3-sigma coverage
           cache: false
     plots:
       - metrics/outage/curves:   # per pattern: RMS speed error against the time since the outage began
@@ -429,6 +423,41 @@ stages:
       - metrics/outage/envelope.csv:
           cache: false
           x: seconds
+
+  report:                    # docs/results.md, the README's figure (the README's tables: libeamsnet report --readme)
+    cmd: python pipelines/report.py --metrics metrics --akit results/akit --out docs/results.md --headline metrics/headline.json --figure docs/figures/overview.png
+    deps:
+      - pipelines/report.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
+      - src/libeamsnet/cli/report.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/evaluation/__init__.py
+      - src/libeamsnet/evaluation/report.py
+      - src/libeamsnet/evaluation/report_figure.py
+      - src/libeamsnet/evaluation/report_files.py
+      - src/libeamsnet/evaluation/report_tables.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/uris.py
+      - metrics/eval_test.json
+      - metrics/promotion.json
+      - metrics/outage/summary.json
+      - metrics/train.json
+      - metrics/plots/speed
+      - results/akit           # a committed A-KIT run's metrics (results/akit/README.md)
+    params:
+      - patterns
+    outs:
+      - docs/results.md:
+          cache: false
+      - docs/figures/overview.png:
+          cache: false
+    metrics:
+      - metrics/headline.json:   # per pattern: test RMSE of LiBeamsNet and MMSE, VAF, the filter over 30-s outages
+          cache: false
 
 plots:
   - test VAF per variant:

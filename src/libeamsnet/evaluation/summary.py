@@ -65,7 +65,7 @@ def read_metrics(p: Path) -> dict:
         m = json.loads(p.read_text())
     except FileNotFoundError:
         raise DataError(p, "file", "does not exist") from None
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, ValueError) as e:  # ValueError: not JSON, or not UTF-8
         raise DataError(p, "file", f"is not valid JSON ({e})") from e
     if not isinstance(m, dict):
         raise DataError(p, "file", "is not a metrics mapping of evaluation.py")
