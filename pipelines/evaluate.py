@@ -1,4 +1,4 @@
-"""DVC stage `evaluate@<pattern>`: score one LiBeamsNet variant against LS-4, MMSE and an IMU ablation (libeamsnet.cli.evaluate; --help lists the options)."""
+"""DVC stage `evaluate`: score every pattern's network against LS-4, MMSE and an IMU ablation (libeamsnet.cli.evaluate; --help lists the options)."""
 
 import sys
 

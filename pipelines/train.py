@@ -1,4 +1,4 @@
-"""DVC stage `train@<pattern>`: train LiBeamsNet for one missing-beam pattern (libeamsnet.cli.train; --help lists the options)."""
+"""DVC stage `train`: train the networks of every pattern in params.yaml at once, as one stack (libeamsnet.cli.train; --help lists the options)."""
 
 import sys
 

@@ -176,15 +176,8 @@ def test_tiny_full_pipeline_two_variants(tmp_path):
         return sum(leaves(v) for v in d.values()) if isinstance(d, dict) else 1
 
     columns = {f: leaves(v["data"]) for f, v in shown.items()}
-    assert set(columns) == {
-        "metrics/window_summary.json",
-        "metrics/train.json",
-        "metrics/eval_test.json",
-        "metrics/history_train.json",
-        "metrics/outage/headline.json",
-        "metrics/outage/health.json",
-    }, columns
-    assert sum(columns.values()) < 400, columns  # the full tables (~4,700 numbers) stay plain outputs
+    assert set(columns) == {"metrics/headline.json"}, columns  # a few numbers per pattern, nothing wide
+    assert sum(columns.values()) < 20, columns  # the full tables stay plain outputs
     plots = dvc(repo, "plots", "show", "--json")
     assert "summary_bars.csv" in plots.stdout and "missing-2-4.csv" in plots.stdout
     again = dvc(repo, "repro")

@@ -79,7 +79,8 @@ def test_model_has_signature_example_and_loads_with_pyfunc_and_pytorch(store):
     np.testing.assert_allclose(out.to_numpy(), direct, atol=1e-6)
     shuffled = frame[frame.columns[::-1]]  # named columns: order does not matter
     np.testing.assert_allclose(pf.predict(shuffled).to_numpy(), direct, atol=1e-6)
-    np.testing.assert_allclose(pf.predict(frame.to_numpy(np.float64)).to_numpy(), direct, atol=1e-6)  # ndarray
+    with pytest.raises(Exception, match="no named input column"):  # named signature: rows need their names
+        pf.predict(frame.to_numpy(np.float64))
     with pytest.raises(Exception, match="beam_1"):
         pf.predict(frame.rename(columns={"beam_1": "beam_9"}))
 
@@ -217,14 +218,15 @@ def test_missing_vaf_ranks_below_any_number(reg):
 
 LOAD_CHAMPION = r"""
 import json, sys
-import mlflow, numpy as np, torch
+import mlflow, numpy as np, pandas as pd, torch
 mlflow.set_tracking_uri(sys.argv[1])
 x = np.load(sys.argv[2])
 pf = mlflow.pyfunc.load_model("models:/libeamsnet-missing-1-2-4@champion")
 pt = mlflow.pytorch.load_model("models:/libeamsnet-missing-1-2-4@champion")
 with torch.no_grad():
     y = pt(torch.from_numpy(x)).numpy()
-print(json.dumps({"pyfunc": pf.predict(x).to_numpy().tolist(), "pytorch": y.tolist(),
+named = pd.DataFrame(x, columns=pf.metadata.get_input_schema().input_names())
+print(json.dumps({"pyfunc": pf.predict(named).to_numpy().tolist(), "pytorch": y.tolist(),
                   "pattern": pf.metadata.metadata["pattern"], "cls": type(pt).__name__}))
 """
 

@@ -47,7 +47,7 @@ def main(argv=None):
                 raise DataError(
                     folders[0] / name / "metrics.json" if folders else name,
                     "file",
-                    f"no metrics for pattern {name} (run evaluate@{name} first)",
+                    f"no metrics for pattern {name} (run the evaluate stage first: dvc repro evaluate)",
                 )
             inputs += found[:1]
     paths = write_summary(inputs, a.out, png=not a.no_png)

@@ -9,7 +9,8 @@ Usage: libeamsnet train [--pattern missing-2-4 ...] [--params params.yaml] [--se
        [--windows data/windows] [--out models] [--metrics metrics/train.json] [--resume]
 """
 
-import json
+import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 
 from ..config import read_params
@@ -29,6 +30,39 @@ def numbers_only(d: dict) -> dict:
         elif isinstance(v, (int, float)):
             out[k] = v
     return out
+
+
+TABLE_COLUMNS = ("pattern", "epochs run", "best epoch", "best val loss", "early stopped", "wall s")
+
+
+def _fields(m) -> Mapping:
+    return dataclasses.asdict(m) if dataclasses.is_dataclass(m) else m
+
+
+def train_table(metrics: Mapping[str, Mapping]) -> str:
+    """What the stage prints: one row per pattern (the full record is in --metrics and MLflow). Best epoch
+    0 is the ridge start, before any training step; the wall time is the whole stack's."""
+
+    def cell(v, fmt: str = "{}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    rows = [
+        (
+            name,
+            cell(m.get("epochs_run")),
+            cell(m.get("best_epoch")),
+            cell(m.get("best_val_loss"), "{:.3g}"),
+            "yes" if m.get("early_stopped") else "no",
+            cell(m.get("wall_time_s"), "{:.1f}"),
+        )
+        for name, m in ((name, _fields(m)) for name, m in metrics.items())
+    ]
+    widths = [max(len(r[i]) for r in (TABLE_COLUMNS, *rows)) for i in range(len(TABLE_COLUMNS))]
+
+    def line(r) -> str:
+        return " | ".join(v.ljust(w) if i == 0 else v.rjust(w) for i, (v, w) in enumerate(zip(r, widths))).rstrip()
+
+    return "\n".join([line(TABLE_COLUMNS), "-|-".join("-" * w for w in widths), *map(line, rows)])
 
 
 def main(argv=None):
@@ -68,6 +102,6 @@ def main(argv=None):
         metrics = train_patterns(patterns, model_cfg, train_cfg, a.windows, out, callbacks=runs.callbacks)
         runs.log_results(metrics)
     if a.metrics:
-        write_json(a.metrics, {p: numbers_only(m) for p, m in metrics.items()})
-    print(json.dumps(metrics))
+        write_json(a.metrics, {p: numbers_only(_fields(m)) for p, m in metrics.items()})
+    print(train_table(metrics))
     return metrics

@@ -16,19 +16,21 @@ vx, vy, vz [m/s] from the measured available beams completed with the regressed 
                        (``.model`` is the LiBeamsNet, ``.pattern``, ``.tilt_deg``); pickle format, so
                        libeamsnet must be importable where it is loaded.
 * ``python_function``  ``mlflow.pyfunc.load_model(uri).predict(data)`` with ``data`` a DataFrame with
-                       the named columns above (any order, extra leading columns are not allowed) or
-                       a (B, 6 W + k) ndarray / unnamed DataFrame in that column order; returns a
-                       DataFrame with the named output columns. This flavor rebuilds the network from
-                       ``data/state_dict.pt`` (loaded with ``weights_only=True``) and
+                       the named columns above (any order; ``input_frame`` builds it, or
+                       ``pd.DataFrame(x, columns=input_columns(pattern))`` from a (B, 6 W + k) array);
+                       returns a DataFrame with the named output columns. This flavor rebuilds the
+                       network from ``data/state_dict.pt`` (loaded with ``weights_only=True``) and
                        ``data/libeamsnet.json``: no pickle is read.
 
 A network trained with ``window.gravity: remove`` (metadata ``acc_gravity_removed_mps2`` > 0) takes the
 acc columns with gravity at the ping's roll and pitch already subtracted (``physics.gravity.remove_gravity``);
 ``libeamsnet predict`` does that from the recording's attitude channel, a direct caller must do it.
 
-The signature's inputs are 6 W + k unnamed ``double`` columns (so an ndarray passes MLflow's schema
-check as well as a named DataFrame; the names are checked here), its outputs are named. The MLmodel
-``metadata`` holds the pattern, available/missing beams, tilt, window and column names.
+The signature names its 6 W + k ``double`` input columns and its output columns. A request that does
+not fit (a missing column, a value that is not a number, unnamed rows) is answered with one line naming
+what is wrong (an ``MlflowException``, INVALID_PARAMETER_VALUE: HTTP 400 from ``mlflow models serve``).
+The MLmodel ``metadata`` holds the pattern, available/missing beams, tilt, window and column layout.
+Models logged with an unnamed signature (602 columns by position) still load and take unnamed rows.
 See docs/mlflow.md.
 """
 
@@ -168,13 +170,51 @@ def serving_from_model(model: LiBeamsNet, tilt_deg: float) -> LiBeamsNetServing:
 
 # ----------------------------------------------------------------------------------- signature
 def make_signature(serving: LiBeamsNetServing):
+    """Named input and output columns. The inputs are declared optional although predict needs every one:
+    MLflow checks required columns before predict runs and answers a missing one with the whole schema
+    (602 columns) in its message; predict names what is missing in one line instead."""
     from mlflow.models import ModelSignature
     from mlflow.types import ColSpec, Schema
 
     return ModelSignature(
-        inputs=Schema([ColSpec("double") for _ in range(serving.n_inputs)]),
+        inputs=Schema([ColSpec("double", c, required=False) for c in serving.input_columns]),
         outputs=Schema([ColSpec("double", c) for c in serving.output_columns]),
     )
+
+
+def bad_request(serving: LiBeamsNetServing, problem: str):
+    """One line for a request the model cannot take (HTTP 400 from ``mlflow models serve``)."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE
+
+    return MlflowException(f"{serving.pattern.name}: {problem}", error_code=INVALID_PARAMETER_VALUE)
+
+
+def _names(cols: list[str]) -> str:
+    return ", ".join(cols) if len(cols) <= 4 else f"{', '.join(cols[:3])}, ... ({len(cols)} columns)"
+
+
+def check_frame(serving: LiBeamsNetServing, data) -> np.ndarray:
+    """A DataFrame with the named input columns (any order, extra ones ignored) -> (N, 6 W + k) float32;
+    raises ``bad_request`` naming the first problem."""
+    cols = serving.input_columns
+    names = [c for c in data.columns if isinstance(c, str)]
+    if not names:
+        raise bad_request(
+            serving,
+            f"no named input column: send the {len(cols)} columns {serving.metadata()['input_layout']} by name "
+            "(dataframe_split with its columns, or dataframe_records); unnamed rows are not matched to names",
+        )
+    missing = [c for c in cols if c not in set(names)]
+    if missing:
+        raise bad_request(serving, f"missing {len(missing)} of the {len(cols)} input columns: {_names(missing)}")
+    data = data[cols]
+    for c in cols:
+        dtype = data[c].dtype
+        if dtype.kind not in "fiu":
+            value = data[c].iloc[0] if len(data) else None
+            raise bad_request(serving, f"column {c} must hold numbers, got {dtype} (first value {value!r})")
+    return data.to_numpy(dtype=np.float32)
 
 
 def make_input_example(serving: LiBeamsNetServing, n: int = 2):
@@ -276,29 +316,18 @@ class LiBeamsNetPyfunc:
         import pandas as pd
 
         cols = self.serving.input_columns
-        if isinstance(data, pd.DataFrame):
-            names = list(data.columns)
-            if names and all(isinstance(c, str) for c in names):
-                have = set(names)
-                missing = [c for c in cols if c not in have]
-                if missing:
-                    raise DataError(
-                        "<input>",
-                        "columns",
-                        f"missing {len(missing)} of the {len(cols)} input columns of "
-                        f"{self.serving.pattern.name} (first: {missing[:4]}); expected "
-                        f"{self.serving.metadata()['input_layout']}",
-                    )
-                data = data[cols]
-            x = data.to_numpy(dtype=np.float32)
-        else:
-            x = np.asarray(data, dtype=np.float32)
+        named = isinstance(data, pd.DataFrame) and (data.columns.empty or isinstance(data.columns[0], str))
+        if named:  # what MLflow passes under a named signature
+            x = check_frame(self.serving, data)
+        else:  # a model logged with the earlier unnamed signature: rows in the column order
+            try:
+                x = np.asarray(data, dtype=np.float32)
+            except (TypeError, ValueError) as e:
+                raise bad_request(self.serving, f"the input rows must hold numbers ({e})") from None
         if x.ndim == 1:
             x = x[None, :]
         if x.ndim != 2 or x.shape[1] != len(cols):
-            raise DataError(
-                "<input>", "shape", f"expected (N, {len(cols)}) for {self.serving.pattern.name}, got {x.shape}"
-            )
+            raise bad_request(self.serving, f"expected (N, {len(cols)}) input values, got shape {x.shape}")
         if not (x.flags.writeable and x.flags.c_contiguous):
             x = np.array(x, dtype=np.float32, order="C")
         return x

@@ -5,8 +5,8 @@
   shapes the run), logs each network's epochs into its run (``train_loss``, ``val_loss``, ``lr``,
   ``grad_norm``, ``dead_fraction_layer<i>``; step = epoch) and writes
   ``models/<pattern>/mlflow_run.json`` - a DVC output, so a cached stage is not logged again and
-  ``evaluate@<pattern>`` knows its run.
-* ``evaluate@<pattern>`` (``log_evaluation_stage``) logs the metrics (``test_vaf``, ``test_rmse_pct``,
+  ``evaluate`` knows each pattern's run.
+* ``evaluate`` (``log_evaluation_stage``, once per pattern) logs the metrics (``test_vaf``, ``test_rmse_pct``,
   ``val_r2``, references as ``test_ls4_vaf``, ``test_mmse_rmse``, ...), the evaluation files, the
   model (``flavor``) and registers it as a version of ``libeamsnet-<pattern>`` (``registry``).
 * ``promote`` moves the ``champion`` aliases and marks the parent FINISHED, so the next ``dvc repro``
@@ -335,7 +335,7 @@ def evaluation_run(
     if db is not None and not db.is_file():  # opening it would create an empty store there
         raise TrackingError(
             f"{record_path}: its run's store {redact(record.tracking_uri)} does not exist (a models/ "
-            f"folder of another checkout?): retrain to log a new run (dvc repro -f train@{record.pattern}) "
+            f"folder of another checkout?): retrain to log a new run (dvc repro -f train) "
             "or set tracking.enabled=false"
         )
     tracker = _evaluation_tracker(record, cfg, trackers)
@@ -344,7 +344,7 @@ def evaluation_run(
     except Exception as e:  # noqa: BLE001
         raise TrackingError(
             f"{record_path}: run {record.run_id} is not in {redact(tracker.uri)} ({type(e).__name__}); "
-            f"retrain to log a new run (dvc repro -f train@{record.pattern}) or set "
+            f"retrain to log a new run (dvc repro -f train) or set "
             "tracking.enabled=false"
         ) from None
     return tracker, record, params
@@ -359,7 +359,7 @@ def log_evaluation_stage(
     overrides: list[str] | None = None,
     trackers: dict | None = None,
 ) -> dict | None:
-    """For stage ``evaluate@<pattern>``: log into the run named by ``models/<pattern>/mlflow_run.json``.
+    """For stage ``evaluate``, one pattern: log into the run named by ``models/<pattern>/mlflow_run.json``.
     Returns log_evaluation's dict, or None when tracking is off (in params.yaml or at training).
     ``trackers``: a dict the caller keeps across patterns, so that each store is opened once."""
     target = evaluation_run(record_path, params_path, overrides, trackers)

@@ -133,10 +133,10 @@ class RunRecord:
     def read(cls, path: str | os.PathLike) -> RunRecord:
         path = Path(path)
         if not path.is_file():
-            raise DataError(path, "file", "does not exist (rerun the train stage: dvc repro train@<pattern>)")
+            raise DataError(path, "file", "does not exist (rerun the train stage: dvc repro train)")
         try:
             data = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
+        except ValueError as e:  # not JSON, or not UTF-8 text
             raise DataError(path, "file", f"is not a run record ({e})") from None
         if not isinstance(data, dict):
             raise DataError(path, "file", f"is not a run record (expected a JSON object, got {type(data).__name__})")
