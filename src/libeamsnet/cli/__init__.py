@@ -32,8 +32,9 @@ COMMANDS = {
     "predict": "velocity for every DVL sample of a recording, whatever beams it lost",
     "export": "a pattern's champion as TorchScript + JSON for a vehicle computer",
     "tune": "Optuna hyperparameter study of one or more patterns",
+    "serve": "serve the registry's models over HTTP (strict JSON; checked model, alias and port)",
 }
-SERVE_HINT = "serve a model: mlflow models serve -m models:/libeamsnet-<pattern>@champion (docs/usage.md)"
+SERVE_HINT = "MLflow's own server works too: mlflow models serve -m models:/libeamsnet-<pattern>@champion (docs/usage.md)"
 VERBOSE_ENV = "LIBEAMSNET_VERBOSE"
 # Lightning's info lines go through lightning_utilities' shared rank-zero logger, which takes the name of
 # whichever of these packages was imported last (pytorch_lightning comes with some MLflow/Optuna code).
