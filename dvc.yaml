@@ -104,6 +104,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/guard.py
       - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/publish.py
       - src/libeamsnet/mlops/registry.py
@@ -165,6 +166,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/guard.py
       - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/publish.py
       - src/libeamsnet/mlops/registry.py
@@ -254,6 +256,7 @@ stages:
       - src/libeamsnet/errors.py
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
+      - src/libeamsnet/mlops/guard.py
       - src/libeamsnet/mlops/promotion.py
       - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/registry.py
@@ -350,6 +353,7 @@ stages:
       - src/libeamsnet/io.py
       - src/libeamsnet/mlops/__init__.py
       - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/guard.py
       - src/libeamsnet/mlops/outage_runs.py
       - src/libeamsnet/mlops/promotion_table.py
       - src/libeamsnet/mlops/registry.py

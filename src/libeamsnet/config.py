@@ -33,7 +33,7 @@ SECTIONS: dict[str, str] = {
     "evaluate": "libeamsnet.evaluation.evaluate:EvaluateConfig",
     "tracking": "libeamsnet.mlops.store:TrackingConfig",
     "optuna": "libeamsnet.hpo.config:OptunaConfig",
-    "promote": "libeamsnet.mlops.registry:PromoteConfig",
+    "promote": "libeamsnet.mlops.guard:PromoteConfig",
     "ekf": "libeamsnet.nav.config:FilterConfig",
     "outage": "libeamsnet.evaluation.outage:OutageConfig",
     "history": "libeamsnet.models.history:HistoryConfig",

@@ -387,6 +387,8 @@ def test_guard_refuses_a_higher_vaf_with_a_worse_rmse(guard_reg):
     # without the guard, the VAF rule alone would have promoted it
     (row,) = registry.promote([p], "simulated", t.client, cfg=registry.PromoteConfig(guard=False))
     assert row.champion_version == str(new.version)
+    # the champion's tags follow its alias: no promotion_blocked verdict left on the version now crowned
+    assert registry.BLOCKED_TAG not in t.client.get_model_version(registry.model_name(p), new.version).tags
 
 
 def test_guard_never_makes_a_version_worse_than_mmse_champion(guard_reg):

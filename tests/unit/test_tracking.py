@@ -503,3 +503,22 @@ def test_evaluate_checks_every_run_record_before_writing_or_logging(store, tmp_p
         ],
     )
     assert rc == 2 and "its run's store" in capsys.readouterr().err and not (tmp_path / "elsewhere").exists()
+
+
+@pytest.mark.parametrize(
+    "exc, status", [(KeyboardInterrupt, "KILLED"), (SystemExit, "KILLED"), (RuntimeError, "FAILED")]
+)
+def test_an_interrupted_training_closes_its_parent_run(store, tmp_path, monkeypatch, exc, status):
+    """P17: after SIGTERM the child runs were KILLED but the parent run stayed RUNNING forever."""
+    from mlflow import MlflowClient
+
+    repo = make_repo(tmp_path / "repo")
+    monkeypatch.chdir(repo)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
+    with pytest.raises(exc):
+        with publish.training_runs(["missing-2-4"], ModelConfig(), TrainConfig(), "params.yaml") as tr:
+            (rec,) = tr.records.values()
+            raise exc()
+    c = MlflowClient(store)
+    assert c.get_run(rec.run_id).info.status == status
+    assert c.get_run(rec.parent_run_id).info.status == status

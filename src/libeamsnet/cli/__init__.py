@@ -34,7 +34,9 @@ COMMANDS = {
     "tune": "Optuna hyperparameter study of one or more patterns",
     "serve": "serve the registry's models over HTTP (strict JSON; checked model, alias and port)",
 }
-SERVE_HINT = "MLflow's own server works too: mlflow models serve -m models:/libeamsnet-<pattern>@champion (docs/usage.md)"
+SERVE_HINT = (
+    "MLflow's own server works too: mlflow models serve -m models:/libeamsnet-<pattern>@champion (docs/usage.md)"
+)
 VERBOSE_ENV = "LIBEAMSNET_VERBOSE"
 # Lightning's info lines go through lightning_utilities' shared rank-zero logger, which takes the name of
 # whichever of these packages was imported last (pytorch_lightning comes with some MLflow/Optuna code).

@@ -253,8 +253,8 @@ def training_runs(
     down fails here, before any training step), finds or creates the pipeline's parent run and one
     child run per pattern (params: ``shaping_params``). After a successful block each pattern's
     ``<out[pattern]>/mlflow_run.json`` is written (also with tracking disabled: ``{"enabled": false}``,
-    so that the DVC output always exists). On an exception every child run is marked FAILED (KILLED
-    for an interrupt)."""
+    so that the DVC output always exists). On an exception every child run and the parent are marked
+    FAILED (KILLED for an interrupt)."""
     params = read_params(params_path, overrides)
     cfg = load_config(params)
     out = out or {p: Path("models") / p for p in patterns}
@@ -293,6 +293,8 @@ def training_runs(
         for rec in records.values():
             with contextlib.suppress(Exception):
                 tracker.finish_run(rec.run_id, status)
+        with contextlib.suppress(Exception):  # no later stage will close it: it would stay RUNNING forever
+            tracker.finish_run(parent, status, only_if_running=True)
         raise
     for p, rec in records.items():
         rec.write(Path(out[p]) / RUN_FILE)

@@ -19,32 +19,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
 
-from ..config import require
 from ..errors import LibeamsnetError
+from .guard import BLOCKED_TAG, PromoteConfig, choose, mark_blocked, vaf
 from .promotion_table import PromotionRow
 
 PREFIX = "libeamsnet-"
 CHAMPION = "champion"
 CHALLENGER = "challenger"
 VERSION_TAGS = ("test_vaf", "test_rmse", "test_mmse_rmse", "data_source", "run_id", "pattern", "split")
-BLOCKED_TAG = "promotion_blocked"
-
-
-@dataclass
-class PromoteConfig:
-    """params.yaml section ``promote`` (the guard of the module docstring)."""
-
-    guard: bool = True
-    max_rmse_increase: float = 0.05  # a new champion's test RMSE may exceed the incumbent's by this fraction
-
-    def check(self) -> None:
-        require(
-            math.isfinite(self.max_rmse_increase) and self.max_rmse_increase >= 0,
-            "max_rmse_increase",
-            f"must be a fraction >= 0, got {self.max_rmse_increase}",
-        )
 
 
 class RegistryError(LibeamsnetError):
@@ -74,8 +57,25 @@ def _not_found(e) -> bool:
 
 
 def ensure_registered_model(client, name: str, pattern: str, description: str | None = None):
-    """The registered model ``name`` for ``pattern``, created (with its ``pattern`` tag) if absent;
-    RegistryError if it exists for another pattern."""
+    """The registered model ``name`` for ``pattern``, created with its ``pattern`` tag if absent.
+
+    Parameters
+    ----------
+    client : mlflow.MlflowClient
+    name, pattern : str
+        The model's name (``libeamsnet-<pattern>``) and the beam pattern it must be for.
+    description : str, optional
+        The description of a model created here (default: what LiBeamsNet for the pattern does).
+
+    Returns
+    -------
+    RegisteredModel
+
+    Raises
+    ------
+    RegistryError
+        ``name`` exists for another (or no) pattern; nothing is changed.
+    """
     from mlflow.exceptions import MlflowException
 
     try:
@@ -212,14 +212,6 @@ def register_version(
     return client.get_model_version(name, mv.version)
 
 
-def _vaf(v) -> float:
-    try:
-        x = float(v.tags.get("test_vaf", "nan"))
-    except ValueError:
-        return -math.inf
-    return x if math.isfinite(x) else -math.inf
-
-
 def _alias_version(client, name: str, alias: str) -> str | None:
     from mlflow.exceptions import MlflowException
 
@@ -251,67 +243,45 @@ def _drop_alias_on(client, name: str, alias: str, rejected: set[str]) -> bool:
     return True
 
 
-def _tag(v, key: str) -> float | None:
-    try:
-        x = float(v.tags.get(key, "nan"))
-    except ValueError:
-        return None
-    return x if math.isfinite(x) else None
-
-
-def blocked_reason(v, incumbent, cfg: PromoteConfig) -> str | None:
-    """Why version ``v`` may not become champion (None: it may). ``incumbent``: the champion's version."""
-    if not cfg.guard:
-        return None
-    rmse, mmse = _tag(v, "test_rmse"), _tag(v, "test_mmse_rmse")
-    if rmse is not None and mmse is not None and rmse > mmse:
-        return f"test RMSE {rmse:.4f} m/s is worse than the MMSE reference's {mmse:.4f} m/s"
-    if incumbent is not None and str(incumbent.version) != str(v.version):
-        inc = _tag(incumbent, "test_rmse")
-        if rmse is not None and inc is not None and rmse > inc * (1 + cfg.max_rmse_increase):
-            return (
-                f"test RMSE {rmse:.4f} m/s is more than {100 * cfg.max_rmse_increase:g} % worse than champion "
-                f"v{incumbent.version}'s {inc:.4f} m/s"
-            )
-    return None
-
-
-def _mark_blocked(client, name: str, v, reason: str) -> bool:
-    from .store import with_retry
-
-    if v.tags.get(BLOCKED_TAG) == reason:
-        return False
-    with_retry(client.set_model_version_tag, name, str(v.version), BLOCKED_TAG, reason)
-    return True
-
-
-def _verdict(v, incumbent, cfg: PromoteConfig) -> str | None:
-    """blocked_reason, and a block recorded by an earlier promote stands: judged against the champion of
-    its time, a version must not come back once a weaker champion followed (promote stays idempotent and
-    the guard cannot be walked around in small steps). A re-evaluation takes the tag back (refresh_scores)."""
-    reason = blocked_reason(v, incumbent, cfg)
-    held = incumbent is not None and str(incumbent.version) == str(v.version)
-    if reason is None and cfg.guard and not held:
-        reason = v.tags.get(BLOCKED_TAG) or None
-    return reason
-
-
-def _choose(mine: list, incumbent, cfg: PromoteConfig) -> tuple[object | None, dict[str, str]]:
-    """(the champion among ``mine``, {version: reason} of the blocked ones)."""
-    blocked = {str(v.version): r for v in mine if (r := _verdict(v, incumbent, cfg))}
-    eligible = [v for v in mine if str(v.version) not in blocked]
-    if not eligible:
-        return None, blocked
-    best_vaf = max(_vaf(v) for v in eligible)
-    tied = [v for v in eligible if _vaf(v) == best_vaf]
-    keep = incumbent is not None and any(str(v.version) == str(incumbent.version) for v in tied)
-    return (incumbent if keep else tied[0]), blocked
+def _no_versions(client, pattern: str, name: str, data_source: str) -> PromotionRow:
+    """The row of a pattern without a version of ``data_source`` (``champion`` may be another source's)."""
+    other = _alias_version(client, name, CHAMPION)
+    note = (
+        (
+            f"'{CHAMPION}' still points at v{other} of another data source (no {data_source} version): predict's "
+            f"default alias uses it; pin one with @{source_alias(CHAMPION, data_source)}"
+        )
+        if other
+        else ""
+    )
+    return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions", note=note)
 
 
 def promote_pattern(
     client, pattern: str, data_source: str, split: str = "test", cfg: PromoteConfig | None = None
 ) -> PromotionRow:
-    """``promote`` for one pattern (the caller holds the store lock): its PromotionRow."""
+    """Move one pattern's aliases (``promote`` does it for each pattern, under the store lock).
+
+    Parameters
+    ----------
+    client : mlflow.MlflowClient
+    pattern, data_source, split : str
+        The beam pattern; only its versions tagged with this data source and split are compared.
+    cfg : PromoteConfig, optional
+        The guard; default on, ``max_rmse_increase`` 5 %.
+
+    Returns
+    -------
+    PromotionRow
+        Champion and newest version with their test VAF (None: none), the previous champion, the action
+        (first champion, promoted, kept, kept, newest blocked, unchanged, blocked, no versions) and the
+        blocked versions' reasons.
+
+    Raises
+    ------
+    MlflowException
+        A store error while reading an alias (a missing alias is not one: the guard must not be skipped).
+    """
     cfg = cfg or PromoteConfig()
     name = model_name(pattern)
     mine = [
@@ -320,31 +290,25 @@ def promote_pattern(
         if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split
     ]
     if not mine:
-        other = _alias_version(client, name, CHAMPION)
-        note = (
-            (
-                f"'{CHAMPION}' still points at v{other} of another data source (no {data_source} version): predict's "
-                f"default alias uses it; pin one with @{source_alias(CHAMPION, data_source)}"
-            )
-            if other
-            else ""
-        )
-        return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions", note=note)
+        return _no_versions(client, pattern, name, data_source)
     by_version = {str(v.version): v for v in mine}
     champ_alias, chall_alias = source_alias(CHAMPION, data_source), source_alias(CHALLENGER, data_source)
     incumbent = _alias_version(client, name, champ_alias)
     incumbent = incumbent if incumbent in by_version else None
     newest = mine[-1]
-    champion, blocked = _choose(mine, by_version.get(incumbent), cfg)
-    changed = any([_mark_blocked(client, name, by_version[v], r) for v, r in blocked.items()])
+    champion, blocked = choose(mine, by_version.get(incumbent), cfg)
+    changed = any([mark_blocked(client, name, by_version[v], r) for v, r in blocked.items()])
     newest_v = str(newest.version)
     if champion is None:  # every version is blocked: no champion, so no alias may stay on a rejected version
         dropped = [a for a in (champ_alias, CHAMPION) if _drop_alias_on(client, name, a, set(blocked))]
         note = f"removed {' and '.join(dropped)} from v{incumbent} (every version blocked)" if dropped else ""
         return PromotionRow(
-            pattern, name, data_source, None, None, newest_v, _fmt(_vaf(newest)), incumbent, "blocked", blocked, note
+            pattern, name, data_source, None, None, newest_v, _fmt(vaf(newest)), incumbent, "blocked", blocked, note
         )
     champ_v = str(champion.version)
+    if BLOCKED_TAG in champion.tags:  # crowned (e.g. with the guard off): its old verdict no longer holds
+        client.delete_model_version_tag(name, champ_v, BLOCKED_TAG)
+        changed = True
     changed |= _set_alias(client, name, champ_alias, champ_v)
     changed |= _set_alias(client, name, CHAMPION, champ_v)
     if newest_v != champ_v:
@@ -361,9 +325,9 @@ def promote_pattern(
         name,
         data_source,
         champ_v,
-        _fmt(_vaf(champion)),
+        _fmt(vaf(champion)),
         newest_v,
-        _fmt(_vaf(newest)),
+        _fmt(vaf(newest)),
         incumbent,
         action,
         blocked,
