@@ -7,25 +7,26 @@ outage durations, placed at random), median of ``--repeats`` rounds after a warm
 >= 100x real time for each scenario set (2,000 s in < 20 s). Also written: accuracy on the same
 mission (full beams vs LS-4, NIS, speed error at the end of 30-s / 120-s outages after >= 120 s of
 full beams, with the mean (error / sigma)^2), the covariance-step check, and with ``--pyins`` the
-same mission through pyins.filters.run_feedback_filter (one scenario, 6-15 min; without the flag a
-pyins block already in the output file is kept, with its date).
-Usage: python bench/ekf_speed.py [--repeats 3] [--pyins] [--out bench/results/ekf_speed.json]
+same mission through pyins.filters.run_feedback_filter (one scenario, 6-15 min; without the flag the
+``pyins.*`` values already in the output file are kept, marked ``pyins.carried_over`` = 1).
+Main figure (bench/harness.py schema): seconds of one ``run_filter`` call over the S = 56 scenarios,
+target < 20 s (``--seconds`` / 100); the rest under ``values``.
+Usage: python bench/ekf_speed.py [--repeats 3] [--pyins] [--tiny] [--out bench/results/ekf_speed.json]
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
-import platform
 import statistics
+import sys
 import time
 
+import harness
 import numba
 import numpy as np
 
-from libeamsnet.io import write_json
 from libeamsnet.nav.config import FilterConfig, with_error_model, with_vehicle
 from libeamsnet.nav.ekf import run_filter
 from libeamsnet.patterns import ALL_PATTERNS
@@ -34,9 +35,9 @@ from libeamsnet.simulator import SimulatorConfig, simulate_mission
 from libeamsnet.simulator.sensors import mounting_matrix
 
 SECONDS = 2000
+TINY_SECONDS = 300  # the shortest mission with a 120-s outage after 120 s of full beams
 DURATIONS = (10, 30, 60, 120, 300)
 LOSSES = [p.missing_idx for p in ALL_PATTERNS] + [[0, 1, 2, 3]]
-LIMIT_S = SECONDS / 100.0
 
 
 @dataclasses.dataclass
@@ -51,9 +52,9 @@ class Day:
     cfg: FilterConfig
 
 
-def make_day() -> Day:
+def make_day(seconds: int) -> Day:
     sim = SimulatorConfig()
-    traj, acc, gyro, dvl = simulate_mission(sim, "test", 0, SECONDS)
+    traj, acc, gyro, dvl = simulate_mission(sim, "test", 0, seconds)
     rng = np.random.default_rng(2024)
     synth = SynthesizeConfig()
     _, beams = synthesize_beams(dvl, synth, rng)
@@ -77,21 +78,14 @@ def outage_scenarios(beams: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.stack(out)
 
 
-def timed(day: Day, beams: np.ndarray, repeats: int, cfg: FilterConfig | None = None) -> dict:
-    cfg = cfg or day.cfg
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run_filter(day.imu, day.t, day.dvl_time, beams, day.attitude, cfg)
-        runs.append(time.perf_counter() - t0)
-    med = statistics.median(runs)
-    return {
+def timed(day: Day, beams: np.ndarray, repeats: int) -> tuple[list[float], dict]:
+    runs = harness.timed(lambda: run_filter(day.imu, day.t, day.dvl_time, beams, day.attitude, day.cfg), repeats)
+    med, seconds = statistics.median(runs), len(day.dvl)
+    return runs, {
         "scenarios": int(beams.shape[0]),
         "median_s": med,
-        "runs_s": runs,
-        "real_time_factor": SECONDS / med,
-        "scenario_seconds_per_s": SECONDS * beams.shape[0] / med,
-        "ok": med < LIMIT_S,
+        "real_time_factor": seconds / med,
+        "scenario_seconds_per_s": seconds * beams.shape[0] / med,
     }
 
 
@@ -209,55 +203,51 @@ def pyins_run(day: Day) -> dict:
     inc = strapdown.compute_increments_from_imu(imu, "rate")
     filters.run_feedback_filter(pva, 1.0, 1.0, 0.1, 1.0, inc, measurements=[meas], time_step=0.1)
     sec = time.perf_counter() - t0
-    return {
-        "what": "pyins 1.0.1 run_feedback_filter, 1 scenario, BodyVelocity (LS-4) at 1 Hz, time_step 0.1 s",
-        "seconds": sec,
-        "real_time_factor": SECONDS / sec,
-    }
+    # pyins 1.0.1 run_feedback_filter, 1 scenario, BodyVelocity (LS-4) at 1 Hz, time_step 0.1 s
+    return {"seconds": sec, "real_time_factor": len(day.dvl) / sec}
 
 
-def machine() -> dict:
-    return {
-        "cpu": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "numba_threads": numba.get_num_threads(),
-        "numba": numba.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-        "load_average_1min_at_start": os.getloadavg()[0],
-    }
+def kept_pyins(path: str) -> dict:
+    """The pyins figures of the previous result (~15 min to measure), marked as carried over (git log of
+    the result file says when they were measured)."""
+    if not os.path.isfile(path):
+        return {}
+    kept = {k: v for k, v in json.loads(open(path).read()).get("values", {}).items() if k.startswith("pyins.")}
+    return {**kept, "pyins.carried_over": 1} if kept else {}
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = harness.parser("ekf_speed", __doc__)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seconds", type=int, default=SECONDS, help="mission length [s]")
     p.add_argument("--pyins", action="store_true", help="also time pyins' feedback filter (~6 min)")
-    p.add_argument("--out", default="bench/results/ekf_speed.json")
     a = p.parse_args(argv)
-    mach = machine()
-    day = make_day()
+    if a.tiny:
+        a.seconds, a.repeats = TINY_SECONDS, 2
+    mach = {**harness.machine(), "numba": numba.__version__, "numba_threads": numba.get_num_threads()}
+    day = make_day(a.seconds)
     scen = outage_scenarios(day.beams, np.random.default_rng(7))
     run_filter(day.imu, day.t, day.dvl_time, day.beams, day.attitude, day.cfg)  # warm-up: numba cache
-    result = {
-        "what": f"nav.ekf.run_filter over the simulated {SECONDS}-s test mission (100 Hz IMU, 1 Hz DVL)",
-        "limit_s": LIMIT_S,
-        "machine": mach,
-        "S1": timed(day, day.beams[None], a.repeats),
-        "S56": timed(day, scen, a.repeats),
+    _, s1 = timed(day, day.beams[None], a.repeats)
+    runs, s56 = timed(day, scen, a.repeats)
+    values = {
+        "mission_s": a.seconds,
+        "S1": s1,
+        "S56": s56,
+        "accuracy_channel": accuracy(day, day.attitude),
+        "accuracy_leveling": accuracy(day, None),
+        "cov_step_check": cov_step_check(day),
     }
-    result["ok"] = result["S1"]["ok"] and result["S56"]["ok"]
-    result["accuracy_channel"] = accuracy(day, day.attitude)
-    result["accuracy_leveling"] = accuracy(day, None)
-    result["cov_step_check"] = cov_step_check(day)
+    values = harness.flatten(values)
     if a.pyins:
-        result["pyins"] = {**pyins_run(day), "measured": time.strftime("%Y-%m-%d %H:%M")}
-    elif os.path.isfile(a.out) and "pyins" in (old := json.loads(open(a.out).read())):
-        result["pyins"] = old["pyins"]  # ~15 min to measure: kept from the run that did (its date inside)
-    result["measured"] = time.strftime("%Y-%m-%d %H:%M")
-    write_json(a.out, result)
-    print({k: result[k] for k in ("S1", "S56", "ok")})
-    return 0 if result["ok"] else 1
+        values.update({**harness.flatten(pyins_run(day), "pyins"), "pyins.carried_over": 0})
+    else:
+        values.update(kept_pyins(a.out))
+    limit = a.seconds / 100.0
+    res = harness.record("ekf_speed", "s", runs, target=limit, values=values, mach=mach, argv=argv)
+    harness.write(a.out, res)
+    return 0 if res["median"] < limit and s1["median_s"] < limit else 1
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

@@ -5,31 +5,31 @@ The pipeline's windows (data/windows, ~10,400 training windows), pattern ``--pat
 of params.yaml (AdamW), a search space of train.lr (1e-4..1e-2, log) and train.weight_decay (1e-6..1e-2,
 log) only, ``--trials`` trials of ``--epochs`` epochs each, no pruning, TPE with seed 0 (its first 5 trials
 are random, so the same in both modes: their values must agree), a journal file in a temporary folder,
-MLflow off. The two modes alternate ``--rounds`` times; medians reported.
+MLflow off. The two modes alternate ``--rounds`` times. Main figure (bench/harness.py schema): batched
+trials per hour per round; ``values``: one at a time, their ratio, and how far the random start-up
+trials' values differ between the modes (they should not).
 Usage: python bench/hpo_batch.py [--pattern missing-1-3] [--trials 8] [--batch 8] [--epochs 3] [--rounds 2]
-       [--out bench/results/hpo_batch.json]
+       [--windows data/windows] [--params params.yaml] [--tiny] [--out bench/results/hpo_batch.json]
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
-import os
-import platform
+import sys
 import tempfile
 import time
 import warnings
 from pathlib import Path
 
+import harness
 import numpy as np
 
 from libeamsnet.config import build, load_section
 from libeamsnet.hpo.config import OptunaConfig
-from libeamsnet.io import write_json
 from libeamsnet.mlops.store import TrackingConfig
 from libeamsnet.models.config import load_model_config, load_train_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = harness.REPO
 FIXED = (
     "dropout",
     "batch_size",
@@ -68,12 +68,12 @@ def run(batch: int, a, tmp: Path, tag: str) -> dict:
         },
         "bench [optuna]",
     )
-    params = REPO / "params.yaml"
+    params = Path(a.params)
     # the default recipe warms up for 3 epochs: none here, so that trials of --epochs 3 are valid
     setup = StudySetup(
         load_model_config(params, []),
         load_train_config(params, ["train.warmup_epochs=0"]),
-        REPO / "data" / "windows",
+        Path(a.windows),
         tilt_deg=load_section("synthesize", params, []).tilt_deg,
         tracking_cfg=TrackingConfig(enabled=False),
         trial_dir=tmp / "trials",
@@ -96,14 +96,18 @@ def run(batch: int, a, tmp: Path, tag: str) -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = harness.parser("hpo_batch", __doc__)
     ap.add_argument("--pattern", default="missing-1-3")
     ap.add_argument("--trials", type=int, default=8)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--out", default=str(REPO / "bench/results/hpo_batch.json"))
+    ap.add_argument("--windows", default=str(REPO / "data" / "windows"))
+    ap.add_argument("--params", default=str(REPO / "params.yaml"))
     a = ap.parse_args(argv)
+    if a.tiny:
+        a.trials, a.batch, a.epochs, a.rounds = 2, 2, 1, 1
+    mach = harness.machine()
     import lightning.pytorch  # noqa: F401
     import optuna
 
@@ -124,24 +128,21 @@ def main(argv=None):
         for r0, r1 in zip(rows["one_at_a_time"], rows["batched"])
         for x, y in zip(r0["values"][:5], r1["values"][:5])
     ]  # the random startup trials: the same samples
-    out = {
-        "pattern": a.pattern,
+    values = {
+        "one_at_a_time_trials_per_hour": med["one_at_a_time"],
+        "ratio": med["batched"] / med["one_at_a_time"],
         "max_abs_diff_startup_values": max(same),
         "trials": a.trials,
         "batch_trials": a.batch,
         "epochs": a.epochs,
-        "rounds": a.rounds,
-        "runs": rows,
-        "trials_per_hour": med,
-        "ratio": med["batched"] / med["one_at_a_time"],
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "seconds": {k: [x["seconds"] for x in v] for k, v in rows.items()},
     }
-    write_json(a.out, out)
-    print(
-        f"trials per hour: one at a time {med['one_at_a_time']:.0f}, batched {med['batched']:.0f} "
-        f"(x{out['ratio']:.2f}); the 5 random trials' values agree to {out['max_abs_diff_startup_values']:.2g} -> {a.out}"
+    figures = [x["trials_per_hour"] for x in rows["batched"]]
+    harness.write(
+        a.out, harness.record("hpo_batch", "trials/h", figures, target=None, values=values, mach=mach, argv=argv)
     )
 
 
 if __name__ == "__main__":
     main()
+    sys.exit(0)

@@ -14,41 +14,38 @@ throughput = samples/s at batch ``--batch``, median of ``--batch-runs`` calls. T
 interleaved (10 blocks of calls each, A B C D A B ...), so that the load of a shared machine affects
 them alike. For each thread count in ``--threads`` (torch.set_num_threads; 1 is the fair vehicle
 setting for batch 1).
-Target: exported batch-1 latency < 0.2 ms (``ok`` in the JSON: the median over all calls, at the
-better thread count). The load average at start and end is recorded: on a shared machine compare
-``best_block_median_ms`` too.
-Usage: python bench/latency.py [--runs 3000] [--threads 1 2] [--batch 1024] [--out bench/results/latency.json]
+Main figure (bench/harness.py schema): the exported model's batch-1 latency [ms], the medians of the 10
+blocks at the better thread count; target < 0.2 ms. ``values`` holds every variant's figures per thread
+count (``exported_batch1_median_ms_best``: the median over all calls; ``best_block_median_ms``: the least
+disturbed stretch of a shared machine).
+Usage: python bench/latency.py [--runs 3000] [--threads 1 2] [--batch 1024] [--tiny] [--out bench/results/latency.json]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import harness
 import numpy as np
 import torch
 
 from libeamsnet.deploy import export
-from libeamsnet.io import write_json
 from libeamsnet.mlops import flavor
 from libeamsnet.models.config import ModelConfig
 from libeamsnet.models.net import LiBeamsNet
 from libeamsnet.patterns import get_pattern
 
 TARGET_MS = 0.2
-REPO = Path(__file__).resolve().parents[1]
 
 
-def build(pattern: str = "missing-2-4"):
+def build(norm_path: Path, pattern: str = "missing-2-4"):
     torch.manual_seed(0)
     model = LiBeamsNet(ModelConfig(normalize=True), get_pattern(pattern))
-    norm_path = REPO / "data" / "windows" / "norm.json"
     if norm_path.is_file():
         model.set_normalization(json.loads(norm_path.read_text()))
     return flavor.serving_from_model(model.eval(), 20.0)
@@ -106,16 +103,17 @@ def throughput_stats(ts: np.ndarray, batch: int) -> dict:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = harness.parser("latency", __doc__)
     ap.add_argument("--runs", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--batch-runs", type=int, default=30)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "latency.json"))
+    ap.add_argument("--norm", default=str(harness.REPO / "data" / "windows" / "norm.json"), help="used when present")
     a = ap.parse_args(argv)
-
-    load0 = os.getloadavg()
-    sv = build()
+    if a.tiny:
+        a.runs, a.batch, a.batch_runs, a.threads = 200, 64, 6, [1]
+    mach = harness.machine()
+    sv = build(Path(a.norm))
     with tempfile.TemporaryDirectory() as tmp:
         plain = export.export_serving(sv, Path(tmp) / "plain")
         opt = export.export_serving(sv, Path(tmp) / "opt", optimize=True)
@@ -130,13 +128,13 @@ def main(argv=None) -> dict:
         ref = sv(xb)
         max_diff = {k: float((f(xb) - ref).abs().max()) for k, f in variants.items()}
 
-    results: dict = {}
+    results, blocks = {}, {}
     for threads in a.threads:
         torch.set_num_threads(threads)
         block = {}
         with torch.inference_mode():
-            one = interleaved(variants, x1, a.runs, rounds=10, warmup=300)
-            many = interleaved(variants, xb, a.batch_runs, rounds=a.batch_runs // 3, warmup=3)
+            one = interleaved(variants, x1, a.runs, rounds=10, warmup=min(300, a.runs))
+            many = interleaved(variants, xb, a.batch_runs, rounds=max(1, a.batch_runs // 3), warmup=3)
             for name in variants:
                 block[name] = {"batch1": latency_stats(one[name]), "batch": throughput_stats(many[name], a.batch)}
                 print(
@@ -147,28 +145,18 @@ def main(argv=None) -> dict:
                     flush=True,
                 )
         results[f"threads_{threads}"] = block
-    best = min(results[k]["exported"]["batch1"]["median_ms"] for k in results)
-    out = {
-        "what": "LiBeamsNet missing-2-4 (paper-size network, normalisation on) inference on the CPU: batch-1 latency "
-        "and batch throughput, eager vs exported TorchScript (libeamsnet.export)",
-        "target_batch1_ms": TARGET_MS,
-        "exported_batch1_median_ms_best": best,
-        "ok": bool(best < TARGET_MS),
+        blocks[f"threads_{threads}"] = (np.median(one["exported"], axis=1) * 1e3).tolist()
+    best = min(results, key=lambda k: results[k]["exported"]["batch1"]["median_ms"])
+    values = {
+        "exported_batch1_median_ms_best": results[best]["exported"]["batch1"]["median_ms"],
+        "best_threads": int(best.removeprefix("threads_")),
         "max_abs_diff_vs_eager": max_diff,
-        "results": results,
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "cpu": platform.processor() or platform.machine(),
-        "cores": os.cpu_count(),
-        "loadavg_at_start": load0,
-        "loadavg_at_end": os.getloadavg(),
-        "note": "the development machine's 2 cores are shared with other jobs: medians, not means",
+        **results,
+        "loadavg_end_1min": os.getloadavg()[0],
     }
-    write_json(a.out, out)
-    print(
-        f"exported batch-1 median {best:.4f} ms (target < {TARGET_MS} ms: {'ok' if out['ok'] else 'MISSED'}) -> {a.out}"
-    )
-    return out
+    res = harness.record("latency", "ms", blocks[best], target=TARGET_MS, values=values, mach=mach, argv=argv)
+    harness.write(a.out, res)
+    return res
 
 
 if __name__ == "__main__":

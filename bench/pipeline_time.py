@@ -1,7 +1,8 @@
-"""The whole pipeline's time against the plain PyTorch loop, measured in one run (issue #14).
+"""The whole pipeline's time against the plain PyTorch loop, measured in one run.
 
     python bench/pipeline_time.py [--recipe default] [--recipe paper] [--epochs 4] [--rounds 3]
-                                  [--windows data/windows] [--no-repro] [--out bench/results/pipeline_time.json]
+                                  [--windows data/windows] [--params params.yaml] [--tiny]
+                                  [--out bench/results/pipeline_time.json]
 
 For each recipe, in this order and each in a fresh process:
 1. ``repro``: a from-scratch ``dvc repro`` of the default pipeline (all stages, every pattern of
@@ -20,6 +21,9 @@ The first epoch of each throughput run is warm-up and dropped; medians over ``--
 (patterns x the recipe's epochs x training windows at the plain loop's samples/s at the recipe's batch
 size); the target is <= 0.35. ``ratio`` = the stack's samples/s per model / the plain loop's at batch 32
 (target >= 4). Early stopping makes the pipeline do less than the nominal work: ``epochs_run`` says how much.
+Main figure (bench/harness.py schema): ``repro_seconds`` of the first recipe (one round); the ratios and
+throughputs of every recipe under ``values``. ``--tiny``: one recipe, 2 epochs, 1 round, batch 32 only
+(pass a tiny ``--params`` and ``--windows``).
 """
 
 from __future__ import annotations
@@ -27,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import statistics
 import subprocess
@@ -36,20 +39,23 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import harness
+
+ROOT = harness.REPO
+PARAMS = ROOT / "params.yaml"
 PATTERN = "missing-2-4"
 
 
-def configs(recipe: str, batch_size: int | None, epochs: int | None):
+def configs(recipe: str, batch_size: int | None, epochs: int | None, params: Path = PARAMS):
     from libeamsnet.models.config import load_model_config, load_train_config
 
     sets = [f"train.recipe={recipe}", "train.progress_bar=false"]
     sets += [f"train.batch_size={batch_size}"] if batch_size else []
     sets += [f"train.epochs={epochs}", "train.patience=0", "train.warmup_epochs=0"] if epochs else []
-    return load_model_config(ROOT / "params.yaml", sets), load_train_config(ROOT / "params.yaml", sets)
+    return load_model_config(params, sets), load_train_config(params, sets)
 
 
-def worker_plain(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
+def worker_plain(windows: Path, recipe: str, batch: int, epochs: int, params: Path = PARAMS) -> dict:
     import numpy as np
     import torch
 
@@ -57,7 +63,7 @@ def worker_plain(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
     from libeamsnet.models.lit_stack import make_net
     from libeamsnet.patterns import get_pattern
 
-    model_cfg, train_cfg = configs(recipe, batch, None)
+    model_cfg, train_cfg = configs(recipe, batch, None, params)
     p = get_pattern(PATTERN)
     with np.load(windows / "train.npz") as z:
         acc, gyro, beams = (torch.from_numpy(z[k]) for k in ("acc", "gyro", "beams_meas"))
@@ -83,13 +89,13 @@ def worker_plain(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
     return {"n_train": n, "train_s": times, "threads": torch.get_num_threads()}
 
 
-def worker_stack(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
+def worker_stack(windows: Path, recipe: str, batch: int, epochs: int, params: Path = PARAMS) -> dict:
     import yaml
 
     from libeamsnet.models.training import TrainOutputs, train_patterns
 
-    patterns = yaml.safe_load((ROOT / "params.yaml").read_text())["patterns"]
-    model_cfg, train_cfg = configs(recipe, batch, epochs)
+    patterns = yaml.safe_load(params.read_text())["patterns"]
+    model_cfg, train_cfg = configs(recipe, batch, epochs, params)
     with tempfile.TemporaryDirectory() as out:
         train_patterns(patterns, model_cfg, train_cfg, windows, TrainOutputs.in_root(out, patterns))
         import torch
@@ -100,14 +106,17 @@ def worker_stack(windows: Path, recipe: str, batch: int, epochs: int) -> dict:
     return {"n_train": n, "patterns": len(patterns), "train_s": [h["train_time_s"] for h in hist if h["epoch"] > 0]}
 
 
-def project_copy(dest: Path, recipe: str) -> Path:
+def project_copy(dest: Path, recipe: str, params_file: Path = PARAMS) -> Path:
+    """A throwaway copy of the project (dvc.yaml, pipelines/, src/; configs/ and results/ when present)
+    running ``params_file`` with ``train.recipe`` set, MLflow into the copy."""
     import yaml
 
     dest.mkdir(parents=True)
     shutil.copy(ROOT / "dvc.yaml", dest / "dvc.yaml")
-    for d in ("pipelines", "src"):
-        shutil.copytree(ROOT / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for d in ("pipelines", "src", "configs", "results"):
+        if (ROOT / d).is_dir():
+            shutil.copytree(ROOT / d, dest / d, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    params = yaml.safe_load(params_file.read_text())
     params["train"]["recipe"] = recipe
     params["download"]["progress"] = False
     params["train"]["progress_bar"] = False
@@ -120,12 +129,18 @@ def project_copy(dest: Path, recipe: str) -> Path:
     return dest
 
 
-def repro(recipe: str) -> dict:
+def dvc_env() -> dict:
+    """dvc.yaml's ``python`` must be this interpreter; the copy's MLflow store, not an inherited one."""
     env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def repro(recipe: str, params_file: Path) -> dict:
+    env = dvc_env()
     with tempfile.TemporaryDirectory() as tmp:
-        repo = project_copy(Path(tmp) / "repo", recipe)
+        repo = project_copy(Path(tmp) / "repo", recipe, params_file)
         env["LIBEAMSNET_MLFLOW_DIR"] = str(repo)
         t = time.perf_counter()
         r = subprocess.run([sys.executable, "-m", "dvc", "repro"], cwd=repo, env=env, capture_output=True, text=True)
@@ -133,10 +148,6 @@ def repro(recipe: str) -> dict:
         if r.returncode != 0:
             sys.exit(f"dvc repro ({recipe}) failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
         train = json.loads((repo / "metrics/train.json").read_text())
-        keep = ROOT / "bench/results" / f"pipeline_{recipe}"  # the run's tables, for docs/training.md
-        keep.mkdir(parents=True, exist_ok=True)
-        for f in ("summary.md", "summary.csv", "train.json", "promotion.json", "outage/summary.json"):
-            shutil.copy(repo / "metrics" / f, keep / f.replace("/", "_"))
         stages = [ln.split("'")[1] for ln in r.stdout.splitlines() if ln.startswith("Running stage")]
     first = next(iter(train.values()))
     return {
@@ -149,32 +160,20 @@ def repro(recipe: str) -> dict:
     }
 
 
-def run_worker(kind: str, windows: Path, recipe: str, batch: int, epochs: int) -> dict:
-    cmd = [
-        sys.executable,
-        __file__,
-        "--worker",
-        kind,
-        "--windows",
-        str(windows),
-        "--recipe",
-        recipe,
-        "--batch",
-        str(batch),
-        "--epochs",
-        str(epochs),
-    ]
+def run_worker(kind: str, windows: Path, recipe: str, batch: int, epochs: int, params: Path) -> dict:
+    cmd = [sys.executable, __file__, "--worker", kind, "--windows", str(windows), "--recipe", recipe]
+    cmd += ["--batch", str(batch), "--epochs", str(epochs), "--params", str(params)]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         sys.exit(f"{kind} worker failed:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def throughput(windows: Path, recipe: str, batch: int, epochs: int, rounds: int) -> dict:
+def throughput(windows: Path, recipe: str, batch: int, epochs: int, rounds: int, params: Path) -> dict:
     runs = {"plain": [], "stack": []}
     for r in range(rounds):
         for kind in runs:
-            runs[kind].append(run_worker(kind, windows, recipe, batch, epochs))
+            runs[kind].append(run_worker(kind, windows, recipe, batch, epochs, params))
             print(
                 f"{recipe} batch {batch} round {r + 1} {kind}: s/epoch "
                 f"{[round(x, 2) for x in runs[kind][-1]['train_s']]}",
@@ -189,89 +188,69 @@ def throughput(windows: Path, recipe: str, batch: int, epochs: int, rounds: int)
         "train_samples_per_s_per_model": round(stack, 1),
         "ratio": round(stack / plain, 3),
         "patterns": runs["stack"][0]["patterns"],
-        "runs": runs,
     }
 
 
 def measure(recipe: str, windows: Path, a) -> dict:
     import yaml
 
-    _, train_cfg = configs(recipe, None, None)
-    patterns = yaml.safe_load((ROOT / "params.yaml").read_text())["patterns"]
-    out = {"recipe": recipe, "recipe_batch_size": train_cfg.batch_size, "recipe_epochs": train_cfg.epochs}
-    if not a.no_repro:
-        out.update(repro(recipe))
-        print(f"{recipe}: dvc repro {out['repro_seconds']} s", flush=True)
-    batches = sorted({train_cfg.batch_size, 32})
-    out["throughput"] = {str(b): throughput(windows, recipe, b, a.epochs, a.rounds) for b in batches}
-    own, b32 = out["throughput"][str(train_cfg.batch_size)], out["throughput"]["32"]
+    params = Path(a.params).resolve()
+    _, train_cfg = configs(recipe, None, None, params)
+    patterns = yaml.safe_load(params.read_text())["patterns"]
+    out = {"recipe_batch_size": train_cfg.batch_size, "recipe_epochs": train_cfg.epochs}
+    out.update(repro(recipe, params))
+    print(f"{recipe}: dvc repro {out['repro_seconds']} s", flush=True)
+    batches = [32] if a.tiny else sorted({train_cfg.batch_size, 32})  # tiny: one batch size stands for both
+    out["throughput"] = {str(b): throughput(windows, recipe, b, a.epochs, a.rounds, params) for b in batches}
+    b32 = out["throughput"]["32"]
+    own = out["throughput"].get(str(train_cfg.batch_size), b32)
     out.update(
         plain_loop_samples_per_s=b32["plain_loop_samples_per_s"],
         train_samples_per_s_per_model=b32["train_samples_per_s_per_model"],
         ratio=b32["ratio"],
     )
-    if "repro_seconds" in out:
-        work = len(patterns) * train_cfg.epochs * out["n_train"]
-        plain_s = work / own["plain_loop_samples_per_s"]
-        out.update(
-            plain_loop_seconds_for_the_work=round(plain_s, 1), repro_ratio=round(out["repro_seconds"] / plain_s, 3)
-        )
+    work = len(patterns) * train_cfg.epochs * out["n_train"]
+    plain_s = work / own["plain_loop_samples_per_s"]
+    out.update(plain_loop_seconds_for_the_work=round(plain_s, 1), repro_ratio=round(out["repro_seconds"] / plain_s, 3))
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv=None) -> None:
+    ap = harness.parser("pipeline_time", __doc__)
     ap.add_argument("--recipe", action="append", default=None, help="default | paper (repeatable; default: both)")
     ap.add_argument("--epochs", type=int, default=4, help="epochs per throughput run (the first is warm-up)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--windows", default="data/windows", help="the pipeline's windows (for the throughput runs)")
-    ap.add_argument("--no-repro", action="store_true", help="throughput only")
-    ap.add_argument("--out", default=str(ROOT / "bench/results/pipeline_time.json"))
+    ap.add_argument("--params", default=str(PARAMS), help="the params file the project copy runs")
     ap.add_argument("--worker", choices=["plain", "stack"], help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, help=argparse.SUPPRESS)
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     if a.worker:
         fn = worker_plain if a.worker == "plain" else worker_stack
-        print(json.dumps(fn(Path(a.windows).resolve(), a.recipe[0], a.batch, a.epochs)))
+        print(json.dumps(fn(Path(a.windows).resolve(), a.recipe[0], a.batch, a.epochs, Path(a.params).resolve())))
         return
+    if a.tiny:
+        a.recipe, a.epochs, a.rounds = a.recipe or ["default"], 2, 1
     windows = Path(a.windows).resolve()
     if not (windows / "train.npz").is_file():
         sys.exit(f"{windows}/train.npz: not found (run `dvc repro window` first, or pass --windows)")
-    load0 = os.getloadavg()
+    mach = harness.machine()
     recipes = {r: measure(r, windows, a) for r in (a.recipe or ["default", "paper"])}
     first = next(iter(recipes.values()))
-    result = {
-        "command": " ".join(["python", "bench/pipeline_time.py", *sys.argv[1:]]),
-        **{
-            k: first.get(k)
-            for k in (
-                "repro_seconds",
-                "train_samples_per_s_per_model",
-                "plain_loop_samples_per_s",
-                "ratio",
-                "repro_ratio",
-            )
-        },
+    values = {
+        **{k: first[k] for k in ("repro_ratio", "ratio", "train_samples_per_s_per_model", "plain_loop_samples_per_s")},
         "recipes": recipes,
-        "host": {
-            "python": platform.python_version(),
-            "cpus": os.cpu_count(),
-            "loadavg_start": load0,
-            "loadavg_end": os.getloadavg(),
-            "torch": __import__("torch").__version__,
-            "machine": platform.processor() or platform.machine(),
-        },
+        "loadavg_end_1min": os.getloadavg()[0],
     }
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(out)
+    res = harness.record(
+        "pipeline_time", "s", [first["repro_seconds"]], target=None, values=values, mach=mach, argv=argv
+    )
+    harness.write(a.out, res)
     for r, m in recipes.items():
         print(
-            f"{r}: repro {m.get('repro_seconds')} s, repro_ratio {m.get('repro_ratio')}; batch 32: stack "
+            f"{r}: repro {m['repro_seconds']} s, repro_ratio {m['repro_ratio']}; batch 32: stack "
             f"{m['train_samples_per_s_per_model']} samples/s per model vs plain {m['plain_loop_samples_per_s']}"
-            f" -> {m['ratio']}x  ({out})"
+            f" -> {m['ratio']}x"
         )
 
 

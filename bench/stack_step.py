@@ -1,6 +1,7 @@
 """One training step of the six pair networks as a stack: batched kernels vs vmap vs one plain network.
 
-    python bench/stack_step.py [--windows data/windows] [--batch 32] [--rounds 7] [--out bench/results/stack_step.json]
+    python bench/stack_step.py [--windows data/windows] [--batch 32] [--rounds 7] [--tiny]
+                               [--out bench/results/stack_step.json]
 
 Per recipe (default, paper): the step = forward, MSE, backward, per-network clipping, one optimizer
 step (AdamW / RMSprop as the recipe), on random inputs of the windows' shape, timed as the median of
@@ -9,16 +10,18 @@ step (AdamW / RMSprop as the recipe), on random inputs of the windows' shape, ti
 ``StackedNets.forward_vmap``, ``fused`` through ``StackedNets.forward`` (``models/stack_forward.py``).
 Then the optimizer on subnormal moments: one fused AdamW step over (6, 256, 128) parameters whose first
 moment is 1e-3 (normal), 1e-39 (subnormal), and 1e-39 under flush-to-zero (``train.flush_denormal``).
+Main figure (bench/harness.py schema): the default recipe's fused stack step [ms] per round; the rest
+under ``values``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
+import harness
 import torch
 
 from libeamsnet.models.checkpoint import read_norm
@@ -28,7 +31,7 @@ from libeamsnet.models.lit_stack import make_net
 from libeamsnet.models.stack import StackedNets, clip_per_network
 from libeamsnet.patterns import get_pattern
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = harness.REPO
 PAIRS = ["missing-1-2", "missing-1-3", "missing-1-4", "missing-2-3", "missing-2-4", "missing-3-4"]
 
 
@@ -38,7 +41,7 @@ def optimizer(recipe: str, params):
     return torch.optim.AdamW(params, lr=1e-3, weight_decay=1e-4, fused=True)
 
 
-def steps(recipe: str, windows: Path, batch: int, rounds: int) -> dict:
+def steps(recipe: str, windows: Path, batch: int, rounds: int, n: int = 100) -> dict:
     cfg = load_model_config(ROOT / "params.yaml", [f"train.recipe={recipe}"])
     norm = read_norm(windows) if cfg.normalize else None
     acc, gyro = torch.randn(batch, 3, cfg.window), 0.1 * torch.randn(batch, 3, cfg.window)
@@ -71,12 +74,12 @@ def steps(recipe: str, windows: Path, batch: int, rounds: int) -> dict:
     times = {k: [] for k in fns}
     for _ in range(rounds):
         for k, f in fns.items():
-            for _ in range(10):
+            for _ in range(max(1, n // 10)):
                 f()
             t = time.perf_counter()
-            for _ in range(100):
+            for _ in range(n):
                 f()
-            times[k].append((time.perf_counter() - t) * 10)  # ms per step
+            times[k].append((time.perf_counter() - t) * 1e3 / n)  # ms per step
     ms = {k: round(statistics.median(v), 3) for k, v in times.items()}
     return {
         "ms_per_step": ms,
@@ -109,32 +112,31 @@ def subnormal_adamw() -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--windows", default=str(ROOT / "data/windows"))
+def main(argv=None) -> None:
+    ap = harness.parser("stack_step", __doc__)
+    ap.add_argument("--windows", default=str(ROOT / "data/windows"), help="for norm.json")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--out", default=str(ROOT / "bench/results/stack_step.json"))
-    a = ap.parse_args()
-    res = {
-        "command": "python bench/stack_step.py",
-        "threads": torch.get_num_threads(),
-        "torch": torch.__version__,
-        **{r: steps(r, Path(a.windows), a.batch, a.rounds) for r in ("default", "paper")},
-        "adamw": subnormal_adamw(),
-    }
-    Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+    ap.add_argument("--steps", type=int, default=100, help="timed steps per round")
+    a = ap.parse_args(argv)
+    if a.tiny:
+        a.rounds, a.steps = 2, 3
+    mach = harness.machine()
+    res = {r: steps(r, Path(a.windows), a.batch, a.rounds, a.steps) for r in ("default", "paper")}
     for r in ("default", "paper"):
         print(
             r,
             res[r]["ms_per_step"],
             "fused/vmap",
             res[r]["fused_vs_vmap"],
-            "work vs plain",
+            "vs plain",
             res[r]["stack_work_per_s_vs_plain"],
         )
-    print("adamw", res["adamw"])
+    fused = res["default"]["rounds_ms"]["fused"]
+    values = {**res, "adamw": subnormal_adamw()}
+    harness.write(a.out, harness.record("stack_step", "ms", fused, target=None, values=values, mach=mach, argv=argv))
 
 
 if __name__ == "__main__":
     main()
+    sys.exit(0)

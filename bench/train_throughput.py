@@ -2,7 +2,7 @@
 
     python bench/train_throughput.py [--n-train 10400] [--n-val 3500] [--epochs 4] [--rounds 3]
                                      [--threads 0] [--data data/windows] [--set train.<field>=<value> ...]
-                                     [--out bench/results/train_throughput.json]
+                                     [--tiny] [--out bench/results/train_throughput.json]
 
 Both run the paper's settings (batch 32, RMSprop lr 0.01, the paper model, pattern missing-2-4) on the
 same synthetic windows, each in a fresh process (so process-wide settings of one -- thread count,
@@ -15,6 +15,8 @@ epoch, forward, MSE, ``zero_grad``/``backward``/default ``torch.optim.RMSprop`` 
 lightning  = ``train()`` exactly as the pipeline calls it (progress bar off), incl. validation and
 checkpointing per epoch; samples/s counts the training steps only (the same work as the plain loop),
 ``epoch_s`` is the full epoch (training + validation + both checkpoints).
+Main figure (bench/harness.py schema): the Lightning path's training samples/s per round (median of the
+round's steady epochs); the plain loop's, the ratios and the per-stage estimates under ``values``.
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -30,8 +31,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import harness
+
 PATTERN = "missing-2-4"
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = harness.REPO
 
 
 def make_windows(path: Path, n_train: int, n_val: int, window: int = 100, seed: int = 0) -> None:
@@ -164,45 +167,67 @@ def run_worker(kind: str, windows: Path, epochs: int, overrides: list[str], thre
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def summarize(runs: dict, epochs: int) -> tuple[list[float], dict]:
+    """-> (Lightning samples/s per round, the other figures)."""
+
+    def steady(kind, key="train_s"):
+        return [x for res in runs[kind] for x in res[key][1:]]  # drop each run's warm-up epoch
+
+    n = runs["plain"][0]["n_train"]
+    per_round = [n / statistics.median(res["train_s"][1:]) for res in runs["lightning"]]
+    # Whole runs, warm-up epoch included: what a stage of this many epochs spends in training steps.
+    whole = {k: n * epochs / statistics.median(sum(res["train_s"]) for res in runs[k]) for k in runs}
+    sps = {k: n / statistics.median(steady(k)) for k in runs}
+    sps_best = {k: n / min(steady(k)) for k in runs}
+    # CPU time (both threads) per training epoch: barely affected by other processes' time slices.
+    sps_cpu = {k: n / statistics.median(steady(k, "train_cpu_s")) for k in runs}
+    epoch_s = statistics.median(steady("lightning", "epoch_s"))
+    first_epoch_s = statistics.median(res["epoch_s"][0] for res in runs["lightning"])
+    process_s = statistics.median(res["process_s"] for res in runs["lightning"])
+    # One pipeline stage = a fresh process: startup + imports + data + compile + epochs. process_s of a
+    # run with E epochs = overhead + first epoch + (E-1) * epoch_s; extrapolate to 50 epochs.
+    overhead_s = process_s - first_epoch_s - (epochs - 1) * epoch_s
+    stage_50_s = overhead_s + first_epoch_s + 49 * epoch_s
+    return per_round, {
+        "n_train": n,
+        "epochs_per_run": epochs,
+        "plain_samples_per_s": sps["plain"],
+        "lightning_samples_per_s": sps["lightning"],
+        "ratio": sps["lightning"] / sps["plain"],
+        "ratio_best_epoch": sps_best["lightning"] / sps_best["plain"],
+        "plain_samples_per_cpu_s": sps_cpu["plain"],
+        "lightning_samples_per_cpu_s": sps_cpu["lightning"],
+        "ratio_cpu_time": sps_cpu["lightning"] / sps_cpu["plain"],
+        "ratio_whole_run": whole["lightning"] / whole["plain"],
+        "lightning_epoch_s_full": epoch_s,
+        "lightning_first_epoch_s": first_epoch_s,
+        "lightning_process_overhead_s": overhead_s,
+        "estimate_stage_50_epochs_s": stage_50_s,
+    }
+
+
+def main(argv=None) -> None:
+    ap = harness.parser("train_throughput", __doc__)
     ap.add_argument("--n-train", type=int, default=10400)
     ap.add_argument("--n-val", type=int, default=3500)
     ap.add_argument("--epochs", type=int, default=4, help="per run, the first one is warm-up")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--set", action="append", default=[], help="train.<field>=<value> for the lightning run")
-    ap.add_argument(
-        "--threads",
-        type=int,
-        default=0,
-        help="torch threads for both runs (0: torch's default; 1 is steadier on a busy machine)",
-    )
-    ap.add_argument(
-        "--data",
-        help="train on an existing windows folder (e.g. data/windows, the pipeline's"
-        " data) instead of synthetic windows; with --epochs 50 this is a whole paper-settings run",
-    )
-    ap.add_argument("--out", default=str(ROOT / "bench/results/train_throughput.json"))
+    ap.add_argument("--threads", type=int, default=0, help="torch threads for both runs (0: torch's default)")
+    ap.add_argument("--data", help="train on an existing windows folder (e.g. data/windows) instead of synthetic")
     ap.add_argument("--worker", choices=["plain", "lightning"], help=argparse.SUPPRESS)
     ap.add_argument("--windows", help=argparse.SUPPRESS)
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     if a.worker:
         overrides = a.set + ([f"train.num_threads={a.threads}"] if a.threads > 0 else [])
-        fn = (
-            (lambda w, e: worker_plain(w, e, a.threads))
-            if a.worker == "plain"
-            else (lambda w, e: worker_lightning(w, e, overrides))
-        )
-        print(json.dumps(fn(Path(a.windows), a.epochs)))
+        if a.worker == "plain":
+            print(json.dumps(worker_plain(Path(a.windows), a.epochs, a.threads)))
+        else:
+            print(json.dumps(worker_lightning(Path(a.windows), a.epochs, overrides)))
         return
-
-    load0 = os.getloadavg()
-    if load0[0] > 0.5 * (os.cpu_count() or 1):
-        print(
-            f"note: load average {load0[0]:.1f} on {os.cpu_count()} CPUs: other processes share the CPU;"
-            " compare the ratios, not the absolute figures",
-            flush=True,
-        )
+    if a.tiny:
+        a.n_train, a.n_val, a.epochs, a.rounds = 256, 64, 2, 1
+    mach = harness.machine()
     runs = {"plain": [], "lightning": []}
     with tempfile.TemporaryDirectory() as tmp:
         windows = Path(a.data).resolve() if a.data else Path(tmp)
@@ -213,83 +238,10 @@ def main() -> None:
                 res = run_worker(kind, windows, a.epochs, a.set, a.threads)
                 runs[kind].append(res)
                 print(f"round {r + 1} {kind:9s} train s/epoch {[round(x, 3) for x in res['train_s']]}", flush=True)
-
-    def steady(kind, key="train_s"):
-        return [x for res in runs[kind] for x in res[key][1:]]  # drop each run's warm-up epoch
-
-    n = runs["plain"][0]["n_train"]
-    plain, lit = steady("plain"), steady("lightning")
-    # Whole runs, warm-up epoch included: what a stage of this many epochs spends in training steps.
-    whole = {k: n * a.epochs / statistics.median(sum(res["train_s"]) for res in runs[k]) for k in runs}
-    sps = {k: n / statistics.median(v) for k, v in (("plain", plain), ("lightning", lit))}
-    sps_best = {k: n / min(v) for k, v in (("plain", plain), ("lightning", lit))}
-    # CPU time (both threads) per training epoch: barely affected by other processes' time slices.
-    sps_cpu = {k: n / statistics.median(steady(k, "train_cpu_s")) for k in ("plain", "lightning")}
-    epoch_s = statistics.median(steady("lightning", "epoch_s"))
-    first_epoch_s = statistics.median(res["epoch_s"][0] for res in runs["lightning"])
-    process_s = statistics.median(res["process_s"] for res in runs["lightning"])
-    # One pipeline stage = a fresh process: startup + imports + data + compile + epochs. process_s of a
-    # run with E epochs = overhead + first epoch + (E-1) * epoch_s; extrapolate to 50 epochs.
-    overhead_s = process_s - first_epoch_s - (a.epochs - 1) * epoch_s
-    stage_50_s = overhead_s + first_epoch_s + 49 * epoch_s
-    result = {
-        "command": " ".join([Path(sys.executable).name, "bench/train_throughput.py", *sys.argv[1:]]),
-        "n_train": n,
-        "n_val": None if a.data else a.n_val,
-        "epochs_per_run": a.epochs,
-        "rounds": a.rounds,
-        "overrides": a.set,
-        "threads": a.threads,
-        "plain_samples_per_s": round(sps["plain"], 1),
-        "lightning_samples_per_s": round(sps["lightning"], 1),
-        "ratio": round(sps["lightning"] / sps["plain"], 3),
-        "plain_samples_per_s_best_epoch": round(sps_best["plain"], 1),
-        "lightning_samples_per_s_best_epoch": round(sps_best["lightning"], 1),
-        "ratio_best_epoch": round(sps_best["lightning"] / sps_best["plain"], 3),
-        "plain_samples_per_cpu_s": round(sps_cpu["plain"], 1),
-        "lightning_samples_per_cpu_s": round(sps_cpu["lightning"], 1),
-        "ratio_cpu_time": round(sps_cpu["lightning"] / sps_cpu["plain"], 3),
-        "data": str(a.data) if a.data else "synthetic",
-        "plain_samples_per_s_whole_run": round(whole["plain"], 1),
-        "lightning_samples_per_s_whole_run": round(whole["lightning"], 1),
-        "ratio_whole_run": round(whole["lightning"] / whole["plain"], 3),
-        "lightning_epoch_s_full": round(epoch_s, 3),
-        "lightning_first_epoch_s": round(first_epoch_s, 3),
-        "lightning_process_overhead_s": round(overhead_s, 2),
-        "estimate_stage_50_epochs_s": round(stage_50_s, 1),
-        "estimate_10_patterns_x_50_epochs_min": round(10 * stage_50_s / 60, 2),
-        "runs": runs,
-        "host": {
-            "python": platform.python_version(),
-            "cpus": os.cpu_count(),
-            "loadavg_start": load0,
-            "loadavg_end": os.getloadavg(),
-            "torch": __import__("torch").__version__,
-        },
-    }
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    print(
-        f"plain loop  {result['plain_samples_per_s']:8.0f} samples/s (median epoch; best {result['plain_samples_per_s_best_epoch']:.0f})"
-    )
-    print(
-        f"lightning   {result['lightning_samples_per_s']:8.0f} samples/s (median epoch; best {result['lightning_samples_per_s_best_epoch']:.0f})"
-    )
-    print(
-        f"ratio       {result['ratio']:8.2f}x (best-epoch ratio {result['ratio_best_epoch']:.2f}x,"
-        f" CPU-time ratio {result['ratio_cpu_time']:.2f}x: {sps_cpu['plain']:.0f} vs {sps_cpu['lightning']:.0f}"
-        " samples per CPU-second)"
-    )
-    print(
-        f"whole runs  {result['ratio_whole_run']:8.2f}x ({whole['plain']:.0f} vs {whole['lightning']:.0f} samples/s over"
-        f" all {a.epochs} epochs, warm-up included)"
-    )
-    print(
-        f"full epoch ({n} windows, incl. validation + checkpoints): {epoch_s:.2f} s; first epoch {first_epoch_s:.2f} s;"
-        f" per-process overhead {overhead_s:.1f} s"
-    )
-    print(f"estimate: one 50-epoch stage {stage_50_s:.0f} s; 10 patterns {10 * stage_50_s / 60:.1f} min  -> {out}")
+    per_round, values = summarize(runs, a.epochs)
+    values.update(threads=a.threads, loadavg_end_1min=os.getloadavg()[0])
+    res = harness.record("train_throughput", "samples/s", per_round, target=None, values=values, mach=mach, argv=argv)
+    harness.write(a.out, res)
 
 
 if __name__ == "__main__":

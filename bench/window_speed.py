@@ -1,20 +1,20 @@
-"""Benchmark: vectorised windowing of the full-size dataset vs a per-sample Python loop like the
-BeamsNet reference code. Writes bench/results/window_speed.json.
+"""Vectorised windowing of the full-size dataset vs a per-sample Python loop like the BeamsNet reference code.
 
-Usage: python bench/window_speed.py [--seconds 15900] [--repeats 3]
+Main figure (bench/harness.py schema): ``make_windows`` seconds per call over ``--repeats`` calls on
+``--seconds`` of random 100-Hz IMU data (15,900 s: the paper data's size); ``values``: the reference
+loop's seconds and the speed-up (best call of each). Both must give the same windows.
+Usage: python bench/window_speed.py [--seconds 15900] [--repeats 3] [--tiny] [--out bench/results/window_speed.json]
 """
 
-import argparse
-import json
-import platform
+import statistics
+import sys
 import time
-from pathlib import Path
 
+import harness
 import numpy as np
 
 from libeamsnet.data.rawdata import from_beamsnet_arrays
 from libeamsnet.data.windowing import WindowConfig, make_windows
-from libeamsnet.io import write_json
 
 
 def reference_loop(imu_in: np.ndarray, v: np.ndarray, beams: np.ndarray):
@@ -33,43 +33,44 @@ def reference_loop(imu_in: np.ndarray, v: np.ndarray, beams: np.ndarray):
     return X_acc.astype(np.float32), X_gyro.astype(np.float32), Y, Z
 
 
-def best_of(fn, repeats):
-    times = []
+def rounds(fn, repeats):
+    times, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
-    return min(times), out
+    return times, out
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None):
+    p = harness.parser("window_speed", __doc__)
     p.add_argument("--seconds", type=int, default=15_900, help="DVL samples (= seconds of data)")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--out", default=str(Path(__file__).parent / "results" / "window_speed.json"))
-    a = p.parse_args()
+    a = p.parse_args(argv)
+    if a.tiny:
+        a.seconds, a.repeats = 300, 2
+    mach = harness.machine()
     rng = np.random.default_rng(0)
     n = a.seconds
     imu_in = rng.normal(size=(3, 100 * n, 2))
     v = rng.normal(size=(3, n))
     beams = rng.normal(size=(n, 4))
     raw = from_beamsnet_arrays(imu_in, v)
-    t_vec, (w, _) = best_of(lambda: make_windows(raw, beams, beams, WindowConfig()), a.repeats)
-    t_loop, (acc, gyro, _, _) = best_of(lambda: reference_loop(imu_in, v, beams), a.repeats)
+    t_vec, (w, _) = rounds(lambda: make_windows(raw, beams, beams, WindowConfig()), a.repeats)
+    t_loop, (acc, gyro, _, _) = rounds(lambda: reference_loop(imu_in, v, beams), a.repeats)
     np.testing.assert_array_equal(w["acc"], acc)  # same windows, both ways
     np.testing.assert_array_equal(w["gyro"], gyro)
-    res = {
+    values = {
         "imu_samples": 100 * n,
         "dvl_samples": n,
-        "repeats": a.repeats,
-        "vectorised_s": round(t_vec, 4),
-        "reference_loop_s": round(t_loop, 4),
-        "speedup": round(t_loop / t_vec, 2),
-        "machine": f"{platform.machine()} {platform.processor()}",
+        "vectorised_best_s": min(t_vec),
+        "reference_loop_best_s": min(t_loop),
+        "reference_loop_median_s": statistics.median(t_loop),
+        "speedup_best": min(t_loop) / min(t_vec),
     }
-    write_json(a.out, res)
-    print(json.dumps(res, indent=2))
+    harness.write(a.out, harness.record("window_speed", "s", t_vec, target=None, values=values, mach=mach, argv=argv))
 
 
 if __name__ == "__main__":
     main()
+    sys.exit(0)
