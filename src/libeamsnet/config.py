@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from .errors import ConfigError
+from .errors import ConfigError, config_section
 from .uris import mask, redact
 
 # section name -> "module:Class". Imported lazily so that loading one section does not import torch.
@@ -112,10 +112,8 @@ def build(cls: type, data: Any, where: str, prefix: str = ""):
             raise ConfigError(where, f"{prefix}.{k}".lstrip("."), f"must be a non-negative integer, got {v}")
     obj = cls(**kwargs)
     if hasattr(obj, "check"):
-        try:
+        with config_section(where, prefix):
             obj.check()
-        except ConfigError as e:
-            raise ConfigError(where, f"{prefix}.{e.field}".lstrip("."), e.problem) from None
     return obj
 
 

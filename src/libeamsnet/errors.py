@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 from .uris import redact
 
 
@@ -16,6 +18,18 @@ class ConfigError(LibeamsnetError, ValueError):
     def __init__(self, where: str, field: str, problem: str):
         self.where, self.field, self.problem = where, field, redact(problem)
         super().__init__(f"{where}: {field}: {self.problem}")
+
+
+@contextmanager
+def config_section(where: str | None = None, prefix: str = ""):
+    """Re-raise a ConfigError of the block under the caller's section: ``where`` replaces its place (None
+    keeps it), ``prefix`` goes before its field (``akit`` + ``train`` -> ``akit.train``), so a nested
+    dataclass's check reports the key as the user writes it in params.yaml."""
+    try:
+        yield
+    except ConfigError as e:
+        field = f"{prefix}.{e.field}".lstrip(".") if prefix else e.field
+        raise ConfigError(e.where if where is None else where, field, e.problem) from None
 
 
 class DataError(LibeamsnetError, ValueError):

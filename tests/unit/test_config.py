@@ -132,3 +132,21 @@ def test_a_negative_seed_is_a_config_error(tmp_path, section):
     with pytest.raises(ConfigError, match=rf"\[{section}\]: {key}: must be a non-negative integer, got -1"):
         load_section(section, write(tmp_path, "{}"), [f"{section}.{key}=-1"])
     assert getattr(load_section(section, write(tmp_path, "{}"), [f"{section}.{key}=0"]), key) == 0
+
+
+def test_config_section_reports_a_nested_key_as_params_yaml_spells_it():
+    from libeamsnet.data.sources import DownloadConfig
+    from libeamsnet.errors import config_section
+
+    with pytest.raises(ConfigError) as e, config_section("download", "akit"):
+        raise ConfigError("inner", "train", "expected a list of runs")
+    assert (e.value.where, e.value.field) == ("download", "akit.train")
+    with pytest.raises(ConfigError) as e, config_section(prefix="akit"):
+        raise ConfigError("inner", "train", "x")
+    assert (e.value.where, e.value.field) == ("inner", "akit.train")  # None keeps the place
+    cfg = DownloadConfig()
+    cfg.retries = -1
+    with pytest.raises(ConfigError, match=r"^download: retries: must be >= 0"):
+        from libeamsnet.data.sources import load_source
+
+        load_source(cfg)

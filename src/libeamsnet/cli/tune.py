@@ -83,7 +83,7 @@ def main(argv=None):
         return None
 
     from ..config import build, load_section, read_params
-    from ..errors import ConfigError
+    from ..errors import config_section
     from ..hpo.config import OptunaConfig, load_config
     from ..hpo.space import apply_sample
     from ..mlops.store import load_config as tracking_config
@@ -107,10 +107,8 @@ def main(argv=None):
         cfg = build(OptunaConfig, {**dataclasses.asdict(cfg), **given}, "command line [optuna]")
     model_cfg = load_model_config(a.params, a.overrides)
     train_cfg = load_train_config(a.params, a.overrides)
-    try:  # the trials' fixed values (epochs cap ...) on the recipe, checked before a study opens
-        apply_sample({}, model_cfg, train_cfg, epochs=cfg.epochs)
-    except ConfigError as e:
-        raise ConfigError(f"{a.params} [train] with optuna.epochs={cfg.epochs}", e.field, e.problem) from None
+    with config_section(f"{a.params} [train] with optuna.epochs={cfg.epochs}"):
+        apply_sample({}, model_cfg, train_cfg, epochs=cfg.epochs)  # the trials' fixed values, before a study
     synth_cfg = load_section("synthesize", a.params, a.overrides)
     track_cfg = tracking_config(raw)
     patterns = [get_pattern(name) for name in cfg.patterns]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import require
-from ..errors import ConfigError, DataError
+from ..errors import DataError, config_section
 from ..io import load_npy, read_csv_columns
 from .akit import AKIT_DVL_COLUMNS, AKIT_GT_COLUMNS, AKIT_IMU_COLUMNS, TIME_COLUMN, load_akit_run
 from .download import fetch
@@ -108,10 +108,8 @@ class DownloadConfig:
         require(self.retries >= 0, "retries", f"must be >= 0, got {self.retries}")
         require(self.timeout_s > 0, "timeout_s", f"must be > 0, got {self.timeout_s}")
         for name in ("beamsnet", "akit"):
-            try:
+            with config_section(prefix=name):
                 getattr(self, name).check()
-            except ConfigError as e:  # report the nested key as config.build would: akit.train
-                raise ConfigError(e.where, f"{name}.{e.field}", e.problem) from None
 
 
 def _url(base_url: str, rel: str) -> str:
@@ -355,10 +353,8 @@ def vehicle(cfg: DownloadConfig, simulator_cfg=None) -> dict:
 
 def load_source(cfg: DownloadConfig, simulator_cfg=None) -> dict[str, RawSplit]:
     """The configured source's {"train", "val", "test"} splits, each validated."""
-    try:
+    with config_section("download"):
         cfg.check()  # also when built in code: e.g. an unknown trajectory fails before any download
-    except ConfigError as e:
-        raise ConfigError("download", e.field, e.problem) from None
     if cfg.source == "beamsnet":
         splits = load_beamsnet(cfg)
     elif cfg.source == "akit":

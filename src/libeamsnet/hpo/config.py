@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import build, read_params, require
-from ..errors import ConfigError
+from ..errors import config_section
 from ..models.config import NORMS, OPTIMIZERS
 from ..patterns import PATTERN_NAMES
 from ..uris import redact, scheme
@@ -76,10 +76,8 @@ class SearchSpace:
         for name in ("lr", "weight_decay", "dropout"):
             r = getattr(self, name)
             if r is not None:
-                try:
+                with config_section("", name):
                     r.check()
-                except ConfigError as e:
-                    raise ConfigError("", f"{name}.{e.field}", e.problem) from None
         if self.lr is not None:
             require(self.lr.low > 0, "lr.low", f"a learning rate must be > 0, got {self.lr.low}")
         if self.weight_decay is not None:
@@ -208,10 +206,8 @@ class OptunaConfig:
             "best_params_out",
             "must contain {pattern} when several patterns are tuned",
         )
-        try:
+        with config_section("", "space"):
             self.space.check()
-        except ConfigError as e:
-            raise ConfigError("", f"space.{e.field}", e.problem) from None
         _check_storage_syntax(self.storage)
 
     def study_for(self, pattern: str) -> str:

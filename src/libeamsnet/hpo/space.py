@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from ..config import SECTIONS, section_class
-from ..errors import ConfigError, DataError
+from ..errors import DataError, config_section
 from ..io import write_text
 from .config import SearchSpace
 
@@ -74,10 +74,8 @@ def apply_sample(sample: dict[str, Any], model_cfg, train_cfg, **train_fixed):
     m = dataclasses.replace(model_cfg, **by_section["model"])
     t = dataclasses.replace(train_cfg, **{**by_section["train"], **train_fixed})
     for cfg, section in ((m, "model"), (t, "train")):
-        try:
+        with config_section(f"[{section}] (trial sample)"):
             cfg.check()
-        except ConfigError as e:
-            raise ConfigError(f"[{section}] (trial sample)", e.field, e.problem) from None
     return m, t
 
 

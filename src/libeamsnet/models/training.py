@@ -25,7 +25,7 @@ import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, config_section
 from ..io import torch_save, write_json
 from ..patterns import Pattern, get_pattern
 from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm, windows_gravity
@@ -67,10 +67,8 @@ def tune_malloc() -> bool:
 
 
 def _check(cfg, section: str) -> None:
-    try:
+    with config_section(f"[{section}]"):
         cfg.check()
-    except ConfigError as e:
-        raise ConfigError(f"[{section}]", e.field, e.problem) from None
 
 
 def _resume_from(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import config_section
 from ..physics.beams import beam_matrix
 from ..physics.rotations import dcm, mounting_matrix
 from . import kernel
@@ -190,10 +190,8 @@ def _unpack(out: np.ndarray, inp: Inputs, init: kernel.Init, source: str, notes:
 
 def _checked(cfg: FilterConfig | None) -> FilterConfig:
     cfg = FilterConfig() if cfg is None else cfg
-    try:
+    with config_section("ekf"):
         cfg.check()
-    except ConfigError as e:
-        raise ConfigError("ekf", e.field, e.problem) from None
     return cfg
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..config import require
-from ..errors import ConfigError
+from ..errors import config_section
 
 DT = 0.01  # s, IMU sample period (100 Hz, the BeamsNet format)
 
@@ -31,10 +31,8 @@ def _triple(x: float, y: float, z: float):
 
 
 def _check_group(obj, name: str) -> None:
-    try:
+    with config_section(prefix=name):
         obj.check()
-    except ConfigError as e:
-        raise ConfigError(e.where, f"{name}.{e.field}", e.problem) from None
 
 
 @dataclass
