@@ -4,11 +4,11 @@ JSON answers equal to the pyfunc's, one-line 400s, 413 over the size limit, the 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import sys
 import urllib.error
 import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -77,7 +77,10 @@ def test_served_answers_strict_json_like_the_pyfunc(store_uri, tmp_path):
     cmd = [sys.executable, "-m", "libeamsnet.cli", "serve", "--tracking-uri", store_uri, "--port", str(port)]
     cmd += ["--pattern", PATTERNS[0], "--pattern", PATTERNS[1], "--max-request-mb", "0.5"]
     base = f"http://127.0.0.1:{port}"
-    with server_process(cmd, f"{base}/health", tmp_path / "serve.log", "libeamsnet serve", 180, cwd=Path.cwd()):
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
+    cwd = tmp_path / "elsewhere"  # the store comes from --tracking-uri alone, not from ./mlflow.db
+    cwd.mkdir()
+    with server_process(cmd, f"{base}/health", tmp_path / "serve.log", "libeamsnet serve", 180, cwd=cwd, env=env):
         pf = mlflow.pyfunc.load_model(f"models:/libeamsnet-{PATTERNS[0]}@champion")
         cols = flavor.input_columns(get_pattern(PATTERNS[0]))
         x = np.random.default_rng(0).normal(0, 0.1, (3, len(cols)))
@@ -101,3 +104,4 @@ def test_served_answers_strict_json_like_the_pyfunc(store_uri, tmp_path):
         assert status == 413
         status, got = _post(f"{base}/invocations", body)  # two patterns: the route must name one
         assert status == 404 and "missing-1-2-3" in got["error"]
+    assert not list(cwd.iterdir()), "serve wrote into its working directory (an empty ./mlflow.db?)"

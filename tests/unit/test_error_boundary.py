@@ -153,3 +153,36 @@ def test_a_checkpoint_temp_left_by_a_killed_save_is_removed_by_the_next(tmp_path
     (tmp_path / ".other.ckpt.x.tmp").write_bytes(b"")  # another file's: not this save's business
     atomic_checkpoint_io().save_checkpoint({"state": 1}, tmp_path / "last.ckpt")
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.ckpt.x.tmp", "last.ckpt"]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["download", "--out", "{blocked}/raw"],  # D17: before the download, not after it
+        ["synthesize", "--out", "{blocked}/beams"],
+        ["window", "--summary", "{blocked}/window_summary.json"],
+        ["train", "--out", "{blocked}/models"],
+        ["evaluate", "--plots", "{blocked}/speed"],
+        ["predict", "--input", "{rec}", "--out", "{blocked}/p.csv"],  # I17 (after 7 s of work before)
+        ["export", "--pattern", "missing-2-4", "--out", "{blocked}/exp"],  # E02
+        ["report", "--headline", "{blocked}/headline.json"],
+    ],
+)
+def test_an_output_that_cannot_be_made_is_refused_before_any_work(tmp_path, capsys, argv, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no params.yaml: a command that got past the check would fail differently
+    (tmp_path / "blocked").write_text("a file where a folder is needed")
+    (tmp_path / "rec.npz").write_bytes(b"")
+    assert main([a.format(blocked="blocked", rec="rec.npz") for a in argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("error: blocked/") and "is a file, so" in err[0], err
+    assert err[0].split(": ")[2].startswith("--"), err  # names the option
+
+
+def test_a_read_only_place_for_an_output_is_refused(tmp_path, capsys, monkeypatch):
+    import libeamsnet.io
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ro").mkdir()
+    monkeypatch.setattr(libeamsnet.io, "_read_only_fs", lambda folder: folder == tmp_path / "ro")  # as mount -o ro
+    assert main(["download", "--out", "ro/raw"]) == 2
+    assert "ro/raw: --out:" in capsys.readouterr().err and not (tmp_path / "ro" / "raw").exists()

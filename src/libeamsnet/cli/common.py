@@ -16,7 +16,7 @@ from ..patterns import PATTERN_NAMES, get_pattern
 from ..uris import redact
 
 # options that name what a command writes / reads (by argparse dest); an output may never be an input
-OUTPUT_DESTS = ("out", "summary", "plots", "estimates")
+OUTPUT_DESTS = ("out", "summary", "plots", "estimates", "headline", "figure")
 INPUT_DESTS = ("input", "dvl", "raw", "beams", "windows", "models", "history", "params", "prior", "rule")
 
 
@@ -29,8 +29,24 @@ def _overlap(out: Path, given: Path) -> bool:
     return out.resolve() in given.resolve().parents
 
 
+def _unwritable_place(out: Path) -> str | None:
+    """Why nothing can be written at ``out`` (a file or a folder to be made), None if it can: the nearest
+    folder above that exists must be a folder, writable, on a file system mounted read-write."""
+    from ..io import _read_only_fs
+
+    above = next((q for q in out.absolute().parents if q.exists()), None)
+    if above is None:
+        return None
+    if not above.is_dir():
+        return f"{above} is a file, so {out} cannot be made under it"
+    if not os.access(above, os.W_OK | os.X_OK) or _read_only_fs(above):
+        return f"{above} cannot be written (read-only or no permission), so {out} cannot"
+    return None
+
+
 class Parser(argparse.ArgumentParser):
-    """parse_args also refuses, before any work, an output option that names one of the inputs."""
+    """parse_args also refuses, before any work, an output option that names one of the inputs or a place
+    that cannot be written (a download or a training must not run for minutes first)."""
 
     def parse_args(self, args=None, namespace=None):
         a = super().parse_args(args, namespace)
@@ -42,6 +58,8 @@ class Parser(argparse.ArgumentParser):
                     raise ConfigError(
                         out, f"--{o}", f"is (or holds) the input --{i} {given}: the output would overwrite it"
                     )
+            if (why := _unwritable_place(Path(out))) is not None:
+                raise ConfigError(out, f"--{o}", why)
         return a
 
 
