@@ -2,7 +2,7 @@
 
 ``load_akit_run`` reads one run's IMU, DVL and GT files (columns by name, both GT column layouts),
 applies an explicit ``FrameCorrection`` (signs, clock model) and puts the GT attitude and velocity on
-the DVL times. ``gt_velocity_fit`` is the analysis behind the preset's lever arms (bench/akit_frames.py).
+the DVL times. ``gt_velocity_fit`` is the analysis behind the preset's lever arms (research/akit/akit_frames.py).
 """
 
 from __future__ import annotations
@@ -107,7 +107,7 @@ def gt_time_offset(correction: FrameCorrection, run: int, path: Path) -> float:
             TIME_COLUMN,
             f"correction {correction.name!r} has no measured GT clock offset for "
             f"run {run} (it has runs {sorted(offsets)}): measure it with "
-            "bench/akit_frames.py and pass dataclasses.replace(correction, ...)",
+            "research/akit/akit_frames.py and pass dataclasses.replace(correction, ...)",
         )
     return offsets[run]
 
@@ -160,7 +160,7 @@ def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOA
             f"on {correction.gt_layout!r} files (the later upstream commit 42af1b1 also negated the GT "
             "pitch and rotated the DVL, so this correction would apply twice): download the first upload "
             "(download.akit.base_url at commit c2168ed, the default) or measure a correction for these "
-            "files (bench/akit_frames.py, docs/frames.md)",
+            "files (research/akit/akit_frames.py, docs/frames.md)",
         )
     imu_v, gt_att, dvl_v = apply_correction(imu[:, 1:], gt[:, 7:10], dvl[:, 1:], correction)
     imu_time = _clock(imu[:, 0], correction.imu_rate_hz, 0.0)
@@ -195,7 +195,7 @@ def load_akit_run(folder, n: int, correction: FrameCorrection = AKIT_FIRST_UPLOA
     )
 
 
-# ---------------------------------------------------------------- analyses (bench/akit_frames.py)
+# ---------------------------------------------------------------- analyses (research/akit/akit_frames.py)
 
 
 def _rms(x) -> list[float]:

@@ -52,7 +52,7 @@ class FrameCorrection:
 
 NONE = FrameCorrection("none")  # identity: the simulator's data and anything already in these conventions
 
-# The A-KIT first upload (ansfl/A-KIT c2168ed), runs 1-9, every value measured by bench/akit_frames.py
+# The A-KIT first upload (ansfl/A-KIT c2168ed), runs 1-9, every value measured by research/akit/akit_frames.py
 # (docs/frames.md): acc-y and gyro-y flipped and the GT pitch negated w.r.t. a right-handed x-fwd/z-down
 # frame; the DVL/GT time column is linspace(0, 400, 400) while the samples are 1 s apart (and the IMU's
 # linspace(0, 400, 40000) while it runs at 100 Hz): DVL sample k is at k + 1.030 s of the IMU clock in

@@ -16,7 +16,7 @@ AKIT_HINT = "if these are A-KIT first-upload files, load them with correction=fr
 
 @dataclass(frozen=True)
 class ConsistencyLimits:
-    """Pass limits, from bench/akit_frames.py (docs/frames.md): >= 3x the worst of the corrected A-KIT
+    """Pass limits, from research/akit/akit_frames.py (docs/frames.md): >= 3x the worst of the corrected A-KIT
     runs 1-9 and of the simulator (whose accelerometers have ~15x A-KIT's bias), gravity 2.6x."""
 
     gravity_deg: float = 0.3  # A-KIT 0.034, simulator 0.114; without the acc-y flip >= 1.56
