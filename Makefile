@@ -12,11 +12,13 @@ STAMP := $(VENV)/.installed
 help: ## list the targets
 	@awk -F':.*## ' '/^[a-z][a-z-]*:.*## / {printf "  make %-11s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
-# torch first, pinned to the CPU wheel on this machine's disk: an unpinned torch would pull a CUDA build.
+# torch first and pinned: an unpinned torch would pull the newest (CUDA) build. TORCH_INDEX: another
+# index for it, e.g. make repro TORCH_INDEX=https://download.pytorch.org/whl/cpu (the CPU wheel).
+TORCH_INDEX ?=
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 

@@ -20,6 +20,7 @@ What the test changes in a command, and why (the doc keeps what a user types):
 * ``make repro`` runs ``dvc repro`` in the copy (make would install a venv there), ``make help`` runs the
   real Makefile's help; any other ``make X`` and ``pip install -e '.[extra]'`` are checked, not run: the
   target exists in the Makefile, the extra in pyproject.toml (the tests must not reinstall the project);
+* a command on the real A-KIT data skips where ../shared/data/akit is absent (no internet here);
 * a program of an optional extra that is not installed (``optuna-dashboard``, ``jupyter lab``) skips
   its command, naming the extra.
 
@@ -68,6 +69,7 @@ OPTIONAL = {  # program -> the extra of pyproject.toml that installs it
     "jupyter-notebook": "notebooks",
     "jupyter-nbconvert": "notebooks",
 }
+NEEDS_AKIT = ("A-KIT", "source=akit", "research/akit/", "shared/data")  # commands on the real data
 COPIED = ("docs", "research", "notebooks", "tests", "configs", "pyproject.toml", ".gitignore")
 
 COMMANDS = [c for path in dc.doc_files(REPO) for c in dc.extract(path, REPO)]
@@ -259,6 +261,10 @@ def test_doc_command(site, c):
         missing = set(wanted) - dc.extras(REPO / "pyproject.toml")
         assert not missing, f"pyproject.toml has no extra {sorted(missing)}"
         return None
+    if any(m in c.text for m in NEEDS_AKIT) and not (SHARED_DATA / "akit").is_dir():
+        pytest.skip(
+            f"the real A-KIT data is absent ({SHARED_DATA / 'akit'}): a download from GitHub needs the internet"
+        )
     prog = dc.program(text)
     if prog in OPTIONAL and shutil.which(prog, path=site.env["PATH"]) is None:
         pytest.skip(f"{prog} is not installed: the {OPTIONAL[prog]!r} extra (pip install -e '.[{OPTIONAL[prog]}]')")
@@ -273,6 +279,9 @@ def test_doc_command(site, c):
     except subprocess.TimeoutExpired as e:
         out = (e.stdout or b"").decode(errors="replace") + (e.stderr or b"").decode(errors="replace")
         pytest.fail(f"{c.id}: {text!r} still running after {timeout} s:\n{_tail(out)}")
+    finally:
+        if "dvc exp run" in text:  # -S edits the workspace's params.yaml: the next command starts from the doc's
+            subprocess.run(["git", "checkout", "--", "params.yaml"], cwd=site.repo, check=True, capture_output=True)
     out = r.stdout + r.stderr
     print(f"exit {r.returncode} in {time.monotonic() - start:.1f} s\n{_tail(out, 2000)}")
     assert r.returncode == 0, f"{c.id}: {text!r} exited {r.returncode}:\n{_tail(out)}"

@@ -190,7 +190,7 @@ def stage_sources(cli_module: str, edges: dict[str, set[str]]) -> set[str]:
         if m not in seen:
             seen.add(m)
             todo += edges.get(m, ())
-    seen |= {".".join(m.split(".")[:i]) for m in seen for i in range(1, len(m.split(".")))}  # parents run too
+            todo += [".".join(m.split(".")[:i]) for i in range(1, len(m.split(".")))]  # its packages' __init__ run too
     out = set()
     for m in seen:
         p = SRC.parent.joinpath(*m.split("."))

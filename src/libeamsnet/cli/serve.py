@@ -34,13 +34,9 @@ def main(argv=None):
     uri = a.tracking_uri or resolve_uri(load_config(raw))
     require_existing_store(uri, "serve")
     check_reachable(uri)
-    import mlflow
+    from mlflow import MlflowClient
 
-    # models:/ URIs are resolved by MLflow's global registry URI, not the client's: without this a store
-    # named by --tracking-uri or params.yaml would be ignored for ./mlflow.db (created empty)
-    mlflow.set_tracking_uri(uri)
-    mlflow.set_registry_uri(uri)
-    models = load_models(mlflow.MlflowClient(uri, registry_uri=uri), patterns, a.alias)
+    models = load_models(MlflowClient(uri, registry_uri=uri), patterns, a.alias)
     import uvicorn
 
     routes = "/invocations" if len(models) == 1 else "/invocations/<pattern>"

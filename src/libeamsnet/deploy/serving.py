@@ -47,6 +47,7 @@ def check_port(host: str, port: int) -> None:
 
 def load_models(client, patterns: list[str], alias: str) -> list[Served]:
     """Each pattern's ``alias`` version, checked (model, alias) before anything is loaded."""
+    import mlflow.artifacts
     import mlflow.pyfunc
     from mlflow.exceptions import MlflowException
 
@@ -62,8 +63,13 @@ def load_models(client, patterns: list[str], alias: str) -> list[Served]:
         except MlflowException:
             have = sorted(rm.aliases or {})
             raise ServeError(f"{name} has no alias {alias!r} (its aliases: {', '.join(have) or 'none'})") from None
-        found.append((p, v.version, f"models:/{name}@{alias}"))
-    return [Served(p, ver, mlflow.pyfunc.load_model(uri)) for p, ver, uri in found]
+        found.append((p, v.version, client.get_model_version_download_uri(name, v.version)))
+    # each version's artifact location, downloaded with this client's store: a models:/ URI would be
+    # resolved through the process-wide registry URI (./mlflow.db unless set), whatever the client's store
+    local = [
+        mlflow.artifacts.download_artifacts(artifact_uri=src, tracking_uri=client.tracking_uri) for *_, src in found
+    ]
+    return [Served(p, ver, mlflow.pyfunc.load_model(path)) for (p, ver, _), path in zip(found, local)]
 
 
 def strict(obj):
