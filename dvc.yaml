@@ -177,6 +177,11 @@ stages:
       - src/libeamsnet/models/components/__init__.py
       - src/libeamsnet/models/components/dropout.py
       - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/families/__init__.py
+      - src/libeamsnet/models/families/base.py
+      - src/libeamsnet/models/families/features.py
+      - src/libeamsnet/models/families/gbt.py
+      - src/libeamsnet/models/families/ridge.py
       - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py
@@ -391,6 +396,7 @@ stages:
       - src/libeamsnet/physics/rotations.py
       - src/libeamsnet/simulator/__init__.py
       - src/libeamsnet/simulator/config.py
+      - src/libeamsnet/simulator/missions.py
       - src/libeamsnet/simulator/motion.py
       - src/libeamsnet/simulator/sea.py
       - src/libeamsnet/simulator/sensors.py

@@ -139,6 +139,21 @@ CASES = {
     "bounds/flop_bound": lambda t, tmp, out: [
         *("--recipe", "default", "--windows", str(t["windows"]), "--epochs", "2", "--out", str(out))
     ],
+    "families/family_compare": lambda t, tmp, out: [
+        *("--windows", str(t["windows"]), "--eval-test", str(t["repo"] / "metrics" / "eval_test.json")),
+        *(
+            "--patterns",
+            "missing-2-4",
+            "--sets",
+            "base,all",
+            "--seeds",
+            "0,1",
+            "--n-estimators",
+            "30",
+            "--out",
+            str(out),
+        ),
+    ],
     "outage/hybrid_day_shift": lambda t, tmp, out: ["--outage-s", "5", "--out", str(out)],  # 60-s missions
     "outage/dead_reckoning": lambda t, tmp, out: [
         *("--every", "5", "--lead-s", "10", "--horizons", "5,10", "--out", str(out))

@@ -12,7 +12,8 @@ gyro x, y, z):
 
 Fitted on the training split only (features standardised with the training statistics; intercept not
 penalised); the ridge strength ``alpha`` is the one of ``ALPHAS`` with the lowest validation speed RMSE
-after LS. The test split never influences the fit or the choice. ``refit_ridge_reference``: the same
+after LS. The test split never influences the fit or the choice. The features and the ridge itself are
+the ``ridge`` model family's (models/families), at its default features. ``refit_ridge_reference``: the same
 ridge refitted on train + val at that strength (``linear_trainval``, like for like with a network trained
 with ``train.refit_skip``).
 """
@@ -23,28 +24,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..models.families.features import FeatureSpec, imu_statistics
+from ..models.families.features import design as family_design
+from ..models.families.ridge import ALPHAS, ridge, standardizer  # noqa: F401 (ridge, standardizer: the API)
 from ..patterns import Pattern
 from ..physics.beams import least_squares
 from ..physics.metrics import speed_metrics
 
-ALPHAS = tuple(float(a) for a in np.logspace(-3, 4, 15))  # relative to the number of training samples
 N_SUB = 4
 
 
 def imu_features(acc: np.ndarray, gyro: np.ndarray, n_sub: int = N_SUB) -> np.ndarray:
     """(N, 3, W) acc and gyro windows -> (N, 12 + 6 n_sub) float64 statistics (see the module docstring)."""
-    imu = np.concatenate([np.asarray(acc, np.float64), np.asarray(gyro, np.float64)], axis=1)  # (N, 6, W)
-    mean = imu.mean(axis=2)
-    std = imu.std(axis=2)
-    w = imu.shape[2] - imu.shape[2] % n_sub  # equal sub-windows (the last samples of an odd length are left out)
-    sub = imu[:, :, :w].reshape(len(imu), 6, n_sub, w // n_sub).mean(axis=3) - mean[:, :, None]
-    return np.concatenate([mean, std, sub.reshape(len(imu), -1)], axis=1)
+    return imu_statistics(acc, gyro, FeatureSpec(("mean", "std", "sub"), n_sub=n_sub))
 
 
 def design(pattern: Pattern, d: dict, n_sub: int = N_SUB) -> np.ndarray:
     """The features of every sample of a window split ``d`` (acc, gyro, beams_meas)."""
-    beams = np.asarray(d["beams_meas"], np.float64)[:, pattern.available_idx]
-    return np.concatenate([beams, imu_features(d["acc"], d["gyro"], n_sub)], axis=1)
+    return family_design(pattern, d, FeatureSpec(("mean", "std", "sub"), n_sub=n_sub))
 
 
 @dataclass(frozen=True)
@@ -68,23 +65,6 @@ class RidgeReference:
         full = np.array(d["beams_meas"], dtype=np.float64, copy=True)
         full[:, self.pattern.missing_idx] = self.predict_missing(d, x)
         return least_squares(H, full)
-
-
-def standardizer(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-feature (mean, std) of ``x``; a constant feature (e.g. a noise-free channel) carries nothing
-    and keeps std 1."""
-    sd = x.std(axis=0)
-    return x.mean(axis=0), np.where(sd > 1e-12, sd, 1.0)
-
-
-def ridge(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ridge on standardised ``x`` with an unpenalised intercept: (coef, intercept); ``alpha`` is
-    scaled by the number of samples (so one grid fits every split size)."""
-    xm, ym = x.mean(axis=0), y.mean(axis=0)
-    xc, yc = x - xm, y - ym
-    gram = xc.T @ xc + alpha * len(x) * np.eye(x.shape[1])
-    coef = np.linalg.solve(gram, xc.T @ yc)
-    return coef, ym - xm @ coef
 
 
 def fit_ridge_reference(
