@@ -43,9 +43,16 @@ def test_tracked_pipeline_parent_children_registry(tmp_path):
     promo = json.loads((repo / "metrics/promotion.json").read_text())
     assert set(promo["patterns"]) == set(PATTERNS)
 
-    # cached: nothing runs, nothing is logged twice
+    # cached: only promote runs (always_changed; its promotion.json now says "unchanged" instead of "first
+    # champion", so report, which shows it, follows once), nothing is logged twice; then promote alone
     again = dvc(repo, "repro")
-    assert [ln for ln in again.stdout.splitlines() if ln.startswith("Running stage")] == ["Running stage 'promote':"]
+    ran = [ln for ln in again.stdout.splitlines() if ln.startswith("Running stage")]
+    assert ran == ["Running stage 'promote':", "Running stage 'report':"]
+    assert {r["action"] for r in json.loads((repo / "metrics/promotion.json").read_text())["patterns"].values()} == {
+        "unchanged"
+    }
+    third = dvc(repo, "repro")
+    assert [ln for ln in third.stdout.splitlines() if ln.startswith("Running stage")] == ["Running stage 'promote':"]
     assert len(client.search_runs([exp.experiment_id])) == len(runs)
 
     # a changed setting: new parent, new versions; the champion follows the promotion rules
