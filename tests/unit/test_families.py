@@ -75,7 +75,7 @@ def test_a_fit_is_repeatable_and_records_its_curve_and_importances(fitted, data)
     assert set(m.importances) == set(feature_names(PATTERN, m.spec))
     assert sum(m.importances.values()) == pytest.approx(1.0)
     top = max(m.importances, key=m.importances.get)
-    assert top.startswith(("mean_acc", "sub_acc", "beam_")), top  # the velocity is in the acc window
+    assert top.startswith(("mean_acc", "sub_acc", "diff_acc", "beam_")), top  # the velocity is in the acc window
 
 
 def test_the_optuna_space_gives_params_that_fit_takes(fitted, data):

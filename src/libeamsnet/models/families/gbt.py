@@ -31,6 +31,7 @@ DEFAULTS = {
     "n_estimators": 2000,  # the most trees per beam; early stopping ends sooner
     "early_stopping_rounds": 50,
     "num_threads": 2,
+    "features": {"stats": ["mean", "std", "sub", "range", "diff", "bands"]},  # chosen on validation (reports/)
 }
 BOOSTER_KEYS = ("num_leaves", "learning_rate", "min_data_in_leaf", "feature_fraction", "bagging_fraction")
 
@@ -67,7 +68,7 @@ def fit(pattern: Pattern, train: dict, val: dict, H: np.ndarray, params: dict | 
     import lightgbm as lgb
 
     p = {**DEFAULTS, **(params or {})}
-    spec = FeatureSpec.from_dict(p.pop("features", {}))
+    spec = FeatureSpec.from_dict(p.pop("features"))
     x, x_val = design(pattern, train, spec), design(pattern, val, spec)
     names = feature_names(pattern, spec)
     boosters, curves = [], []
