@@ -202,3 +202,146 @@ def test_windows_npz(box, data):
         [win / "train.npz", win / "val.npz", params],
         box,
     )
+
+
+# ---- a download body, a served request, a checkpoint to resume
+
+
+@pytest.fixture(scope="module")
+def akit_www(tmp_path_factory):
+    """Three A-KIT runs as a mirror serves them (skips where the real data is absent)."""
+    import shutil
+
+    from helpers.paths import SHARED_DATA
+
+    src = SHARED_DATA / "akit" / "Data"
+    if not (src / "Trajectory3" / "DVL_trajectory3.csv").is_file():
+        pytest.skip(f"shared A-KIT data not found at {src}")
+    www = tmp_path_factory.mktemp("www")
+    for n in (1, 2, 3):
+        shutil.copytree(src / f"Trajectory{n}", www / "Data" / f"Trajectory{n}")
+    return www
+
+
+@given(data=st.data(), as_table=st.booleans())
+def test_download_body(box, akit_www, data, as_table):
+    """A mirror answers one DVL file with mutated bytes or a mutated table: the download refuses it in
+    one line (after one refetch) or, where the mutation still parses, succeeds; never a traceback."""
+    import tempfile
+
+    from helpers.httpserver import serve
+
+    served = akit_www / "Data" / "Trajectory2" / "DVL_trajectory2.csv"
+    good = served.read_bytes()
+    rows = list(csv.reader(io.StringIO(good.decode())))
+    served.write_bytes(_csv(mutate_table(rows, data.draw)) if as_table else mutate_bytes(good, data.draw))
+    work = Path(tempfile.mkdtemp(dir=box))  # a fresh cache: the verified cache would keep the good copy
+    try:
+        with serve(akit_www) as srv:
+            params = work / "p.yaml"
+            akit = {"base_url": srv.url, "train": [1], "val": [2], "test": [3]}
+            cfg = {"source": "akit", "cache_dir": str(work / "cache"), "progress": False, "retries": 0, "akit": akit}
+            params.write_text(yaml.safe_dump({"download": cfg}))
+            run_cli(["download", "--params", str(params), "--out", str(work / "raw")], [served, params], work)
+    finally:
+        served.write_bytes(good)
+
+
+@pytest.fixture(scope="module")
+def served_model(tmp_path_factory):
+    import mlflow.pyfunc
+
+    from helpers.mlflow_store import tiny_model
+    from libeamsnet.deploy.serving import Served
+    from libeamsnet.mlops import flavor
+
+    path = tmp_path_factory.mktemp("served") / "model"
+    flavor.save_model(path, serving=flavor.serving_from_model(tiny_model("missing-2-4"), 20.0))
+    return Served("missing-2-4", "1", mlflow.pyfunc.load_model(str(path)))
+
+
+REQUEST = None
+
+
+def _request(served) -> bytes:
+    from libeamsnet.mlops import flavor
+    from libeamsnet.patterns import get_pattern
+
+    cols = flavor.input_columns(get_pattern("missing-2-4"))
+    x = RNG.normal(0, 0.1, (2, len(cols))).round(4)
+    return json.dumps({"dataframe_split": {"columns": cols, "data": x.tolist()}}).encode()
+
+
+@given(data=st.data())
+def test_served_request(served_model, data):
+    """libeamsnet serve's answer to a mutated request body: 200 with strict JSON or 400 with one line."""
+    from libeamsnet.deploy.serving import answer
+
+    global REQUEST
+    REQUEST = REQUEST or _request(served_model)
+    status, body = answer(served_model, mutate_bytes(REQUEST, data.draw))
+    assert status in (200, 400), (status, body)
+    text = json.dumps(body, allow_nan=False)  # strict JSON: NaN would raise here
+    if status == 400:
+        assert "\n" not in body["error"] and body["error"], text
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A one-epoch training of missing-2-4 on random windows: its folder holds the last.ckpt to mutate."""
+    from libeamsnet.cli import main
+
+    d = tmp_path_factory.mktemp("trained")
+    win = d / "windows"
+    win.mkdir()
+    n, rng = 40, np.random.default_rng(1)
+    arrays = {
+        "acc": rng.normal(size=(n, 3, 100)).astype(np.float32),
+        "gyro": rng.normal(size=(n, 3, 100)).astype(np.float32),
+        "beams_meas": rng.normal(size=(n, 4)),
+        "beams_ref": rng.normal(size=(n, 4)),
+        "v": rng.normal(size=(n, 3)),
+    }
+    for split in ("train", "val"):
+        (win / f"{split}.npz").write_bytes(_npz_bytes(arrays))
+    params = d / "p.yaml"
+    train = {"epochs": 2, "warmup_epochs": 0, "resume": True}
+    params.write_text(yaml.safe_dump({"patterns": ["missing-2-4"], "tracking": {"enabled": False}, "train": train}))
+    assert main(["train", "--params", str(params), "--windows", str(win), "--out", str(d / "m")]) == 0
+    ckpt = next((d / "m").rglob("last.ckpt"))
+    return {"params": params, "windows": win, "out": d / "m", "ckpt": ckpt, "good": ckpt.read_bytes()}
+
+
+@given(data=st.data())
+def test_checkpoint_to_resume(trained, data):
+    """train.resume on a mutated last.ckpt: refused in one line or resumed, never a traceback."""
+    ckpt = trained["ckpt"]
+    ckpt.write_bytes(mutate_bytes(trained["good"], data.draw))
+    try:
+        argv = ["train", "--params", str(trained["params"]), "--windows", str(trained["windows"])]
+        run_cli([*argv, "--out", str(trained["out"])], [trained["windows"] / "train.npz"], trained["out"])
+    finally:
+        ckpt.write_bytes(trained["good"])
+
+
+@pytest.mark.parametrize("damage", ["drop_state_dict", "rename_a_weight", "epoch_as_text"])
+def test_a_checkpoint_that_loads_but_lost_a_part_is_one_line(trained, damage):
+    """Found by the long profile: a last.ckpt that unpickles but lost a key or a weight's name ended in
+    Lightning's KeyError / RuntimeError tracebacks."""
+    import torch
+
+    ckpt = torch.load(io.BytesIO(trained["good"]), map_location="cpu", weights_only=True)
+    if damage == "drop_state_dict":
+        del ckpt["state_dict"]
+    elif damage == "rename_a_weight":
+        k = next(iter(ckpt["state_dict"]))
+        ckpt["state_dict"]["x" + k] = ckpt["state_dict"].pop(k)
+    else:
+        ckpt["epoch"] = "one"
+    torch.save(ckpt, trained["ckpt"])
+    try:
+        argv = ["train", "--params", str(trained["params"]), "--windows", str(trained["windows"])]
+        rc, err = run_cli([*argv, "--out", str(trained["out"])], [trained["windows"] / "train.npz"], trained["out"])
+    finally:
+        trained["ckpt"].write_bytes(trained["good"])
+    assert rc == 2 and "last.ckpt" in err, err

@@ -281,7 +281,9 @@ def test_resume_accepts_a_checkpoint_that_predates_new_options(tmp_path):
         "model": {k: v for k, v in model.items() if k != "stats_log"},
         "train": {k: v for k, v in train_cfg.items() if k != "refit_skip"},
     }
-    torch.save({"hyper_parameters": old}, tmp_path / "last.ckpt")
+    lightning_keys = {"state_dict": {}, "epoch": 1, "global_step": 2, "pytorch-lightning_version": "2.6.0"}
+    lightning_keys |= {"loops": {}, "optimizer_states": [], "lr_schedulers": []}  # what every checkpoint has
+    torch.save({**lightning_keys, "hyper_parameters": old}, tmp_path / "last.ckpt")
     check_resume(tmp_path / "last.ckpt", [PATTERN], model, train_cfg)  # no error
     with pytest.raises(ConfigError, match="stats_log"):
         check_resume(tmp_path / "last.ckpt", [PATTERN], {**model, "stats_log": True}, train_cfg)

@@ -47,6 +47,37 @@ def data_fingerprint(windows_dir: Path) -> dict[str, str]:
     return {n: sha256_file(Path(windows_dir) / n) for n in names}
 
 
+# what Lightning's resume reads from a checkpoint, and the type each must have
+RESUME_KEYS = {
+    "state_dict": dict,
+    "epoch": int,
+    "global_step": int,
+    "pytorch-lightning_version": str,
+    "loops": dict,
+    "optimizer_states": list,
+    "lr_schedulers": list,
+    "hyper_parameters": dict,
+}
+
+
+def check_structure(ckpt, last: Path) -> None:
+    """DataError unless ``ckpt`` has what a resume reads (RESUME_KEYS; tensors in the state_dict): a
+    checkpoint that unpickles but lost a key would otherwise end in a KeyError inside Lightning."""
+    import torch
+
+    from ..errors import DataError
+
+    if not isinstance(ckpt, dict):
+        raise DataError(last, "file", f"expected a Lightning checkpoint (a dict), got a {type(ckpt).__name__}")
+    for key, kind in RESUME_KEYS.items():
+        if not isinstance(ckpt.get(key), kind) or isinstance(ckpt.get(key), bool):
+            got = "missing" if key not in ckpt else f"a {type(ckpt[key]).__name__}"
+            raise DataError(last, key, f"expected a {kind.__name__} in a Lightning checkpoint, got {got}: delete it")
+    bad = [k for k, v in ckpt["state_dict"].items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise DataError(last, "state_dict", f"{bad[0]!r} is not a tensor: delete the checkpoint")
+
+
 def check_resume(last: Path, patterns: list[str], model: dict, train: dict, data: dict | None = None) -> None:
     """A resume continues the run that wrote ``last`` only if it trains the same patterns with the same
     model and the same training settings (epochs - without a schedule - and the speed knobs may change)
@@ -59,6 +90,7 @@ def check_resume(last: Path, patterns: list[str], model: dict, train: dict, data
         ckpt = torch.load(last, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - truncated, not a checkpoint ...
         raise DataError(last, "file", f"cannot be read as a checkpoint ({type(e).__name__}: {e})") from e
+    check_structure(ckpt, last)
     hp = ckpt.get("hyper_parameters", {})
     was_data = (ckpt.get("libeamsnet_stack") or {}).get("data")
     if data is not None and was_data != data:
@@ -96,3 +128,27 @@ def check_resume(last: Path, patterns: list[str], model: dict, train: dict, data
             f"so resuming would not train what you asked for: {'; '.join(diff[:6])}. "
             "Start afresh with --set train.resume=false (or delete the checkpoint)",
         )
+
+
+RESTORE_FRAMES = ("_restore_modules_and_callbacks", "restore_training_state", "restore_model", "resume_start")
+
+
+def while_restoring(e: BaseException) -> bool:
+    """Raised while Lightning restored the checkpoint (the user's file), not while training."""
+    import traceback
+
+    return any(f.name in RESTORE_FRAMES for f in traceback.extract_tb(e.__traceback__))
+
+
+def first_line(e: BaseException) -> str:
+    lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+    return " ".join(lines[:2])[:300]
+
+
+def raise_if_restoring(e: BaseException, ckpt_path: str | None) -> None:
+    """``trainer.fit`` raised ``e``: a DataError naming the checkpoint when Lightning was restoring it (the
+    user's file lost a key, a weight or a type); nothing otherwise (the caller re-raises: a bug stays one)."""
+    from ..errors import DataError
+
+    if ckpt_path is not None and while_restoring(e):
+        raise DataError(ckpt_path, "file", f"cannot be resumed from ({type(e).__name__}: {first_line(e)})") from e

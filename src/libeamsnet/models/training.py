@@ -32,7 +32,7 @@ from .checkpoint import HELD_OUT_KEY, atomic_checkpoint_io, read_norm, windows_g
 from .components.numerics import flush_to_zero
 from .config import ModelConfig, TrainConfig
 from .fit_steps import epoch_zero, fit_stats_scaling, refit_skip_path, ridge_start
-from .resume import check_resume, data_fingerprint
+from .resume import check_resume, data_fingerprint, raise_if_restoring
 
 
 @dataclass
@@ -158,13 +158,16 @@ def _trainer(train_cfg: TrainConfig, state_dir: Path, callbacks, logger):
 
 
 def _fit(trainer, module, dm, ckpt_path: str | None, flush_denormal: bool = False) -> None:
-    # flush_to_zero: subnormal optimizer moments of dead units (components/numerics.py)
-    with flush_to_zero(flush_denormal), warnings.catch_warnings():
+    with flush_to_zero(flush_denormal), warnings.catch_warnings():  # flush: dead units' subnormal moments
         # In-memory tensors: worker processes would only add IPC; an existing out_dir is expected on resume.
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
         warnings.filterwarnings("ignore", message=".*treespec, LeafSpec.*")  # Lightning vs. torch 2.13
-        trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+        try:
+            trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+        except (KeyError, RuntimeError, TypeError, ValueError, IndexError) as e:
+            raise_if_restoring(e, ckpt_path)
+            raise
 
 
 def summarize_history(pattern: str, hist: list[dict], start: int, resumed: bool, stopped: int | None = None) -> dict:
