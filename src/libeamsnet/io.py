@@ -76,12 +76,25 @@ def check_writable_output(path: str | os.PathLike, option: str, inputs: dict | N
             raise errors.DataError(path, option, f"is the input of {name}: the output would overwrite it")
     if path.is_dir():
         raise errors.DataError(path, option, "is a directory: give a file name")
-    folder = next((p for p in (path.parent, *path.parent.parents) if p.exists()), Path("."))
-    if not folder.is_dir():
-        raise errors.DataError(folder, option, f"is a file, so {path} cannot be written")
-    if not os.access(folder, os.W_OK | os.X_OK) or _read_only_fs(folder):
-        raise errors.DataError(folder, option, f"cannot be written (read-only or no permission), so {path} cannot")
+    bad = unwritable_folder(path)
+    if bad is not None and bad[1] == "file":
+        raise errors.DataError(bad[0], option, f"is a file, so {path} cannot be written")
+    if bad is not None:
+        raise errors.DataError(bad[0], option, f"cannot be written (read-only or no permission), so {path} cannot")
     return path
+
+
+def unwritable_folder(path: str | os.PathLike) -> tuple[Path, str] | None:
+    """Why nothing can be made at ``path`` (a file or folder to be written): (the nearest existing folder
+    above it, ``"file"`` when that is a file or ``"read-only"`` when it cannot be written, also on a
+    read-only mount), or None when it can."""
+    path = Path(path)
+    folder = next((p for p in path.parents if p.exists()), Path("."))
+    if not folder.is_dir():
+        return folder, "file"
+    if not os.access(folder, os.W_OK | os.X_OK) or _read_only_fs(folder):
+        return folder, "read-only"
+    return None
 
 
 def _read_only_fs(folder: Path) -> bool:

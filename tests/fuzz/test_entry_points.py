@@ -260,10 +260,9 @@ def served_model(tmp_path_factory):
     return Served("missing-2-4", "1", mlflow.pyfunc.load_model(str(path)))
 
 
-REQUEST = None
-
-
-def _request(served) -> bytes:
+@pytest.fixture(scope="module")
+def request_body() -> bytes:
+    """A valid request of two pings for ``served_model``."""
     from libeamsnet.mlops import flavor
     from libeamsnet.patterns import get_pattern
 
@@ -273,13 +272,11 @@ def _request(served) -> bytes:
 
 
 @given(data=st.data())
-def test_served_request(served_model, data):
+def test_served_request(served_model, request_body, data):
     """libeamsnet serve's answer to a mutated request body: 200 with strict JSON or 400 with one line."""
     from libeamsnet.deploy.serving import answer
 
-    global REQUEST
-    REQUEST = REQUEST or _request(served_model)
-    status, body = answer(served_model, mutate_bytes(REQUEST, data.draw))
+    status, body = answer(served_model, mutate_bytes(request_body, data.draw))
     assert status in (200, 400), (status, body)
     text = json.dumps(body, allow_nan=False)  # strict JSON: NaN would raise here
     if status == 400:

@@ -30,18 +30,16 @@ def _overlap(out: Path, given: Path) -> bool:
 
 
 def _unwritable_place(out: Path) -> str | None:
-    """Why nothing can be written at ``out`` (a file or a folder to be made), None if it can: the nearest
-    folder above that exists must be a folder, writable, on a file system mounted read-write."""
-    from ..io import _read_only_fs
+    """Why nothing can be written at ``out`` (a file or a folder to be made), None if it can."""
+    from ..io import unwritable_folder
 
-    above = next((q for q in out.absolute().parents if q.exists()), None)
-    if above is None:
+    bad = unwritable_folder(out.absolute())
+    if bad is None:
         return None
-    if not above.is_dir():
+    above, why = bad
+    if why == "file":
         return f"{above} is a file, so {out} cannot be made under it"
-    if not os.access(above, os.W_OK | os.X_OK) or _read_only_fs(above):
-        return f"{above} cannot be written (read-only or no permission), so {out} cannot"
-    return None
+    return f"{above} cannot be written (read-only or no permission), so {out} cannot"
 
 
 class Parser(argparse.ArgumentParser):

@@ -24,24 +24,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..models.families import ridge as ridge_family
 from ..models.families.features import FeatureSpec, imu_statistics
 from ..models.families.features import design as family_design
 from ..models.families.ridge import ALPHAS, ridge, standardizer  # noqa: F401 (ridge, standardizer: the API)
 from ..patterns import Pattern
 from ..physics.beams import least_squares
-from ..physics.metrics import speed_metrics
 
 N_SUB = 4
+SPEC = FeatureSpec(("mean", "std", "sub"), n_sub=N_SUB)  # the reference's features
 
 
 def imu_features(acc: np.ndarray, gyro: np.ndarray, n_sub: int = N_SUB) -> np.ndarray:
     """(N, 3, W) acc and gyro windows -> (N, 12 + 6 n_sub) float64 statistics (see the module docstring)."""
-    return imu_statistics(acc, gyro, FeatureSpec(("mean", "std", "sub"), n_sub=n_sub))
+    return imu_statistics(acc, gyro, FeatureSpec(SPEC.stats, n_sub=n_sub))
 
 
 def design(pattern: Pattern, d: dict, n_sub: int = N_SUB) -> np.ndarray:
     """The features of every sample of a window split ``d`` (acc, gyro, beams_meas)."""
-    return family_design(pattern, d, FeatureSpec(("mean", "std", "sub"), n_sub=n_sub))
+    return family_design(pattern, d, FeatureSpec(SPEC.stats, n_sub=n_sub))
 
 
 @dataclass(frozen=True)
@@ -70,20 +71,10 @@ class RidgeReference:
 def fit_ridge_reference(
     pattern: Pattern, train: dict, val: dict, H: np.ndarray, target: str = "beams_meas", alphas=ALPHAS
 ) -> RidgeReference:
-    """Fit on ``train`` for every alpha; keep the one with the lowest validation speed RMSE after LS."""
-    x = design(pattern, train)
-    mu, sd = standardizer(x)
-    xs = (x - mu) / sd
-    y = np.asarray(train[target], np.float64)[:, pattern.missing_idx]
-    v_val, x_val = np.asarray(val["v"], np.float64), design(pattern, val)  # the features once, not per alpha
-    best = None
-    for alpha in alphas:
-        coef, b = ridge(xs, y, alpha)
-        ref = RidgeReference(pattern, mu, sd, coef, b, float(alpha))
-        rmse = speed_metrics(v_val, ref.velocity(val, H, x_val))["rmse"]
-        if best is None or rmse < best[0]:
-            best = (rmse, ref)
-    return best[1]
+    """Fit on ``train`` for every alpha; keep the one with the lowest validation speed RMSE after LS (the
+    ``ridge`` family's fit at the default features)."""
+    m = ridge_family.fit(pattern, train, val, H, {"alphas": alphas, "features": SPEC.as_dict()}, target=target)
+    return RidgeReference(pattern, m.mu, m.sd, m.coef, m.intercept, m.alpha)
 
 
 def refit_ridge_reference(ref: RidgeReference, train: dict, val: dict, target: str = "beams_meas") -> RidgeReference:
@@ -92,7 +83,6 @@ def refit_ridge_reference(ref: RidgeReference, train: dict, val: dict, target: s
     both = {
         k: np.concatenate([np.asarray(train[k]), np.asarray(val[k])]) for k in ("acc", "gyro", "beams_meas", target)
     }
-    x = design(ref.pattern, both, ref.n_sub)
-    mu, sd = standardizer(x)
-    coef, b = ridge((x - mu) / sd, np.asarray(both[target], np.float64)[:, ref.pattern.missing_idx], ref.alpha)
-    return RidgeReference(ref.pattern, mu, sd, coef, b, ref.alpha, ref.n_sub)
+    spec = FeatureSpec(SPEC.stats, n_sub=ref.n_sub)
+    m = ridge_family.fit_at(ref.pattern, both, ref.alpha, spec, target)
+    return RidgeReference(ref.pattern, m.mu, m.sd, m.coef, m.intercept, ref.alpha, ref.n_sub)

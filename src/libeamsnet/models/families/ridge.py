@@ -65,13 +65,21 @@ def fit_at(pattern: Pattern, train: dict, alpha: float, spec: FeatureSpec, targe
     return RidgeModel(NAME, pattern, params, mu=mu, sd=sd, coef=coef, intercept=b, alpha=float(alpha), spec=spec)
 
 
-def fit(pattern: Pattern, train: dict, val: dict, H: np.ndarray, params: dict | None = None, seed: int = 0):
+def fit(
+    pattern: Pattern,
+    train: dict,
+    val: dict,
+    H: np.ndarray,
+    params: dict | None = None,
+    seed: int = 0,
+    target: str = "beams_meas",
+):
     """Every strength of ``params['alphas']`` (default ``ALPHAS``) on train; the best on validation speed
     RMSE after LS. ``params['features']``: a FeatureSpec dict (default: mean, std, 4 sub-windows).
-    Deterministic: ``seed`` is not used."""
+    ``target``: the beams of ``train`` fitted. Deterministic: ``seed`` is not used."""
     params = dict(params or {})
     spec = FeatureSpec.from_dict(params.get("features", {}))
-    x, y = design(pattern, train, spec), np.asarray(train["beams_meas"], np.float64)[:, pattern.missing_idx]
+    x, y = design(pattern, train, spec), np.asarray(train[target], np.float64)[:, pattern.missing_idx]
     mu, sd = standardizer(x)
     xs, x_val, v_val = (x - mu) / sd, design(pattern, val, spec), np.asarray(val["v"], np.float64)
     best, curve = None, []
