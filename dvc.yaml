@@ -214,6 +214,67 @@ stages:
           y: speed
           y_label: speed [m/s]
 
+  families:                  # the other learners per pattern, chosen on validation (docs/mlflow.md "Families")
+    cmd: python pipelines/families.py --windows data/windows --models models --eval metrics/eval --out family_models --metrics metrics/families.json
+    deps:
+      - pipelines/families.py
+      - src/libeamsnet/__init__.py
+      - src/libeamsnet/cli/__init__.py
+      - src/libeamsnet/cli/common.py
+      - src/libeamsnet/cli/families.py
+      - src/libeamsnet/config.py
+      - src/libeamsnet/data/__init__.py
+      - src/libeamsnet/data/windows.py
+      - src/libeamsnet/errors.py
+      - src/libeamsnet/evaluation/__init__.py
+      - src/libeamsnet/evaluation/families.py
+      - src/libeamsnet/io.py
+      - src/libeamsnet/mlops/__init__.py
+      - src/libeamsnet/mlops/family_flavor.py
+      - src/libeamsnet/mlops/family_runs.py
+      - src/libeamsnet/mlops/flavor.py
+      - src/libeamsnet/mlops/guard.py
+      - src/libeamsnet/mlops/promotion_table.py
+      - src/libeamsnet/mlops/publish.py
+      - src/libeamsnet/mlops/registry.py
+      - src/libeamsnet/mlops/runs.py
+      - src/libeamsnet/mlops/store.py
+      - src/libeamsnet/models/__init__.py
+      - src/libeamsnet/models/checkpoint.py
+      - src/libeamsnet/models/components/__init__.py
+      - src/libeamsnet/models/components/dropout.py
+      - src/libeamsnet/models/config.py
+      - src/libeamsnet/models/families/__init__.py
+      - src/libeamsnet/models/families/base.py
+      - src/libeamsnet/models/families/config.py
+      - src/libeamsnet/models/families/features.py
+      - src/libeamsnet/models/families/gbt.py
+      - src/libeamsnet/models/families/ridge.py
+      - src/libeamsnet/models/net.py
+      - src/libeamsnet/models/stack.py
+      - src/libeamsnet/models/stack_forward.py
+      - src/libeamsnet/patterns.py
+      - src/libeamsnet/physics/__init__.py
+      - src/libeamsnet/physics/beams.py
+      - src/libeamsnet/physics/gravity.py
+      - src/libeamsnet/physics/metrics.py
+      - src/libeamsnet/uris.py
+      - data/windows
+      - metrics/eval
+      - models
+    params:
+      - patterns
+      - families
+      - synthesize
+      - window.length
+      - download.source
+      - tracking.enabled
+    outs:
+      - family_models
+    metrics:
+      - metrics/families.json:   # per pattern and learner: val/test speed RMSE and VAF, fit seconds
+          cache: false
+
   summarize:
     cmd: python pipelines/summarize.py --params params.yaml --metrics metrics/eval --out metrics/summary
     deps:
@@ -270,6 +331,7 @@ stages:
       - src/libeamsnet/patterns.py
       - src/libeamsnet/uris.py
       - metrics/eval          # after evaluate
+      - metrics/families.json # after families (the versions' validation choice)
     params:
       - patterns
       - download.source
@@ -456,6 +518,7 @@ stages:
       - metrics/promotion.json
       - metrics/outage/summary.json
       - metrics/train.json
+      - metrics/families.json
       - metrics/plots/speed
       - results/akit           # a committed A-KIT run's metrics (results/akit/README.md)
     params:

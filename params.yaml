@@ -188,6 +188,27 @@ evaluate:
   plot_split: test           # split written to speed.csv / estimates.npz (must be in splits)
   mmse_error_model: true     # MMSE subtracts the known bias b and uses (1+s)H from the synthesize section
 
+# The learners beside the network (stage families, docs/mlflow.md "Families"): each is fitted on train (early
+# stopping / strength on val) for every pattern; each pattern's candidate is chosen on validation speed RMSE.
+families:
+  names: [gbt, ridge]          # [] = the network alone
+  seed: 0                      # LightGBM's bagging and feature sampling
+  min_gain: 0.05               # another family displaces the network only if its val RMSE is >= 5 % lower
+  gbt:                         # LightGBM, one booster per missing beam (models/families/gbt.py)
+    num_leaves: 31
+    learning_rate: 0.05
+    min_data_in_leaf: 20
+    feature_fraction: 0.9
+    bagging_fraction: 0.8
+    bagging_freq: 1
+    lambda_l2: 0.0
+    n_estimators: 2000         # the most trees per beam; early stopping on val ends sooner
+    early_stopping_rounds: 50
+    num_threads: 2
+    features: {stats: [mean, std, sub, range, diff, bands], n_sub: 4, n_bands: 4, edge: 0.25}
+  ridge:                       # ridge regression (the evaluation's linear reference, models/families/ridge.py)
+    features: {stats: [mean, std, sub], n_sub: 4, n_bands: 4, edge: 0.25}
+
 # The INS/DVL error-state filter (docs/ekf.md). The vehicle (mounting, lever arm, latitude, gravity) comes from
 # data/raw/meta.json, the beam error model from the synthesize section.
 ekf:

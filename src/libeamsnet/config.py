@@ -37,6 +37,7 @@ SECTIONS: dict[str, str] = {
     "ekf": "libeamsnet.nav.config:FilterConfig",
     "outage": "libeamsnet.evaluation.outage:OutageConfig",
     "history": "libeamsnet.models.history:HistoryConfig",
+    "families": "libeamsnet.models.families.config:FamiliesConfig",
 }
 TOP_LEVEL_KEYS = {"patterns"}
 

@@ -129,3 +129,30 @@ def test_a_bad_feature_spec_names_the_key():
         FeatureSpec.from_dict({"stats": ["mean", "kurtosis"]})
     with pytest.raises(ConfigError, match="n_sub: must be >= 2"):
         FeatureSpec.from_dict({"n_sub": 1})
+
+
+def test_the_mlflow_model_of_a_family_answers_what_the_fitted_model_does(fitted, data, tmp_path):
+    """The pyfunc flavor (mlops/family_flavor) takes the network's named columns, in any order."""
+    import mlflow.pyfunc
+    import pandas as pd
+
+    from libeamsnet.mlops import family_flavor
+    from libeamsnet.physics.beams import beam_matrix
+
+    fam, m = fitted
+    test = data[2]
+    family_flavor.save_model(tmp_path / "mlm", family_flavor.FamilyServing(m, 20.0, 100))
+    pf = mlflow.pyfunc.load_model(str(tmp_path / "mlm"))
+    n = len(test["v"])
+    x = np.concatenate([test["acc"].reshape(n, -1), test["gyro"].reshape(n, -1), test["beams_meas"][:, [0, 2]]], 1)
+    cols = family_flavor.input_columns(PATTERN)
+    frame = pd.DataFrame(x, columns=cols)[cols[::-1]]  # reversed: matched by name
+    out = pf.predict(frame)
+    assert list(out.columns) == ["beam_2", "beam_4", "vx", "vy", "vz"]
+    np.testing.assert_allclose(out[["beam_2", "beam_4"]].to_numpy(), m.predict_missing(test), atol=1e-9)
+    np.testing.assert_allclose(out[["vx", "vy", "vz"]].to_numpy(), m.velocity(test, beam_matrix(20.0)), atol=1e-9)
+    assert pf.metadata.metadata["family"] == fam.NAME
+    from mlflow.exceptions import MlflowException
+
+    with pytest.raises(MlflowException, match="missing 1 of the 602 input columns: beam_3"):
+        pf.predict(frame.drop(columns=["beam_3"]))

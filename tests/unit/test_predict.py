@@ -96,11 +96,11 @@ def test_every_path_matches_a_direct_computation(champions):
 
 
 def test_model_runs_batched_once_per_pattern(champions, monkeypatch):
+    from libeamsnet.deploy import champions as ch
+
     calls = []
-    real = predict.predict_missing
-    monkeypatch.setattr(
-        predict, "predict_missing", lambda m, a, g, b, bs=4096: calls.append(len(b)) or real(m, a, g, b, bs)
-    )
+    real = ch.predict_missing
+    monkeypatch.setattr(ch, "predict_missing", lambda m, a, g, b, bs=4096: calls.append(len(b)) or real(m, a, g, b, bs))
     rec, _ = make_recording(n_cycles=3, extra=False)
     predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=champions))
     assert len(calls) == 10 and all(c == 3 * 2 for c in calls)  # one batched call per pattern
@@ -538,3 +538,39 @@ def test_the_segment_path_uses_the_champions_window_rule_and_says_when_attitude_
     got = predict_segment(rec, "libeamsnet", seg_models, TILT, champions=predict.StaticModels({"missing-2-4": g_net}))
     two = [k for k, i in enumerate(keep) if subset[i] == (0, 2)]
     assert set(got.flag[two]) == {"no_estimate"} and any("window.gravity: remove" in n for n in got.notes)
+
+
+def test_a_tree_champion_serves_its_pattern(tmp_path, template_db):
+    """predict routes each ping to its pattern's champion whatever the family: a gbt version here."""
+    from libeamsnet.mlops import family_flavor, runs
+    from libeamsnet.mlops import store as st
+    from libeamsnet.models.families import gbt
+    from libeamsnet.patterns import get_pattern
+
+    p = get_pattern("missing-2-4")
+    rng = np.random.default_rng(0)
+    acc = rng.normal(0, 0.3, (400, 3, 100)) + np.array([0, 0, -9.81])[None, :, None]
+    v = np.column_stack([1 + acc[:, 0].mean(1), acc[:, 1].mean(1), np.zeros(400)])
+    split = {"acc": acc, "gyro": rng.normal(0, 0.01, (400, 3, 100)), "v": v, "beams_meas": v @ H_by_hand().T}
+    fitted = gbt.fit(p, split, split, H_by_hand(), {"n_estimators": 30, "min_data_in_leaf": 5})
+    with copied_store(template_db, tmp_path / "mlruns") as uri:
+        t = runs.Tracker.open(st.TrackingConfig(), uri=uri)
+        run_id = t.start_child_run(p.name, t.get_or_create_parent("k", {"data_source": "simulated"}), {})
+        with t.active_run(run_id):
+            info = family_flavor.log_model(family_flavor.FamilyServing(fitted, TILT, 100))
+        mv = registry.register_version(run_id, info.model_uri, p.name, 90.0, "simulated", client=t.client)
+        registry.promote([p.name], "simulated", t.client)
+        rec, subset = make_recording(extra=False)
+        pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=uri, fallback="mmse"))
+    rows = [i for i, s in enumerate(subset) if s == (0, 2)]
+    assert rows and all(pred.path[i] == "model" and pred.model_version[i] == str(mv.version) for i in rows)
+    for i in rows:
+        win = rec.imu[100 * i : 100 * i + 100].T
+        beams = np.full((1, 4), np.nan)
+        beams[0, [0, 2]] = rec.beams[i, [0, 2]]
+        missing = fitted.predict_missing({"acc": win[None, :3], "gyro": win[None, 3:], "beams_meas": beams})[0]
+        full = rec.beams[i].copy()
+        full[[1, 3]] = missing
+        np.testing.assert_allclose(pred.velocity[i], np.linalg.lstsq(H_by_hand(), full, rcond=None)[0], atol=1e-6)
+    others = [i for i, s in enumerate(subset) if len(s) == 2 and s != (0, 2)]
+    assert all(pred.path[i] == "mmse" for i in others)  # no champion for those: the asked fallback

@@ -488,3 +488,33 @@ def test_an_evaluation_without_the_test_split_leaves_the_registered_version_alon
     assert again["version"] is None and after.tags == before.tags and after.description == before.description
     assert after.tags["test_rmse"] == repr(0.5) and registry.BLOCKED_TAG in after.tags
     assert t.client.get_run(run_id).data.metrics["val_rmse"] == pytest.approx(0.1)
+
+
+def test_the_validation_winner_of_a_run_competes_not_its_test_winner(reg):
+    """A pipeline run's learners are chosen among on validation (stage families); test VAF then ranks runs."""
+    from libeamsnet.evaluation.families import choose_on_validation
+    from libeamsnet.mlops.family_runs import tag_choice
+
+    t, _ = reg
+    p = "missing-1-3-4"
+
+    def run(group, scores):  # learner -> (val RMSE m/s, test VAF %)
+        vs = {f: str(add(reg, p, vaf, run=f"{group}-{f}").version) for f, (_, vaf) in scores.items()}
+        choice = choose_on_validation({f: rmse for f, (rmse, _) in scores.items()}, mmse_val_rmse=0.5)
+        tag_choice(t, p, vs, choice, group)
+        return vs
+
+    # the test winner (ridge, 97 %) lost on validation: the validation winner (gbt) is the champion
+    g1 = run("g1", {"libeamsnet": (0.30, 95.0), "gbt": (0.20, 90.0), "ridge": (0.40, 97.0)})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version) == ("first champion", g1["gbt"])
+    assert aliases(reg, p)["challenger"] == int(g1["libeamsnet"])  # the runner-up on validation
+    tags = t.client.get_model_version(registry.model_name(p), g1["ridge"]).tags
+    assert (tags["family"], tags["val_choice"], tags["choice_group"]) == ("ridge", "other", "g1")
+    assert float(tags["val_rmse"]) == 0.40
+
+    # a later run: its chosen learner (the network) beats the champion on test VAF and is promoted
+    g2 = run("g2", {"libeamsnet": (0.10, 92.0), "gbt": (0.15, 99.0), "ridge": (0.50, 80.0)})
+    (row,) = registry.promote([p], "simulated", t.client)
+    assert (row.action, row.champion_version, row.previous_champion) == ("promoted", g2["libeamsnet"], g1["gbt"])
+    assert aliases(reg, p)["challenger"] == int(g2["gbt"])  # gbt's 99 % never counted: it lost on validation

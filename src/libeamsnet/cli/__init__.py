@@ -24,6 +24,7 @@ COMMANDS = {
     "window": "pair each DVL sample with its 1 s IMU window -> data/windows (DVC stage window)",
     "train": "train every pattern's LiBeamsNet at once, as one stack -> models/ (DVC stage train)",
     "evaluate": "score every pattern's network against LS-4, MMSE, the IMU ablation (DVC stage evaluate)",
+    "families": "fit the other model families (trees, ridge), choose each pattern's on validation (DVC stage families)",
     "summarize": "one table of every pattern's metrics (DVC stage summarize)",
     "promote": "move the registry's champion/challenger aliases (DVC stage promote)",
     "train_history": "the history networks (missing beams from the past) -> history_models (DVC stage train_history)",

@@ -6,9 +6,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import LibeamsnetError
-from ..mlops import flavor, registry
+from ..mlops import family_flavor, flavor, registry
 from ..mlops.store import TrackingConfig, check_reachable, resolve_uri
+from ..models.inference import network_gravity, predict_missing
 from ..models.net import LiBeamsNet
 from ..patterns import get_pattern
 from ..uris import mask, redact, sqlite_path
@@ -20,7 +23,8 @@ class PredictError(LibeamsnetError):
 
 @dataclass
 class LoadedModel:
-    """A champion as loaded from the registry (``serving``: the LiBeamsNetServing wrapper)."""
+    """A champion as loaded from the registry (``serving``: flavor.LiBeamsNetServing for the network,
+    family_flavor.FamilyServing for another family)."""
 
     pattern: str
     serving: object
@@ -33,6 +37,27 @@ class LoadedModel:
     @property
     def uri(self) -> str:
         return f"models:/{self.name}/{self.version}"
+
+    @property
+    def family(self) -> str:
+        return getattr(self.serving, "family", "libeamsnet")
+
+    @property
+    def gravity(self) -> float:
+        """The g [m/s^2] its acc input is taken without (window.gravity: remove); 0: the raw specific force."""
+        return network_gravity(self.serving.model)
+
+    def missing(self, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray, batch_size: int) -> np.ndarray:
+        """(N, n_missing) m/s regressed missing beams, whatever the family (acc and gyro (N, 3, W))."""
+        return predict_missing(self.serving.model, acc, gyro, beams_avail, batch_size)
+
+
+def build_serving(model_dir: Path):
+    """The serving object of a downloaded MLflow model folder, network or other family."""
+    family_data = model_dir / flavor.DATA_DIR / "model"
+    if (family_data / family_flavor.SERVING_FILE).is_file():
+        return family_flavor.build_from_dir(family_data)
+    return flavor.build_from_dir(model_dir / flavor.DATA_DIR)
 
 
 class ChampionModels:
@@ -83,7 +108,7 @@ class ChampionModels:
                 f"models:/{name}/{mv.version} ({self.alias}) in {redact(self.uri)}: its files cannot be read "
                 f"({mask(str(e), self.uri).splitlines()[0][:300]})"
             ) from None
-        sv = flavor.build_from_dir(Path(local) / flavor.DATA_DIR)
+        sv = build_serving(Path(local))
         if sv.pattern.name != pattern:
             raise PredictError(f"{name} version {mv.version} holds a {sv.pattern.name} model, not {pattern}")
         run_id = mv.run_id or mv.tags.get("run_id")

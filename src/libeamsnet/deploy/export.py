@@ -307,7 +307,7 @@ def export_champion(
     PredictError
         No model of that pattern under the alias (the message lists what is registered), or no store.
     ExportError
-        As ``export_serving``.
+        As ``export_serving``; or the alias names another family's model (trees: no TorchScript).
     """
     from ..patterns import get_pattern
     from .champions import ChampionModels
@@ -317,6 +317,11 @@ def export_champion(
     lm = models.get(name)
     if lm is None:
         raise models.missing_error([name], fallback=False)
+    if lm.family != "libeamsnet":
+        raise ExportError(
+            f"{lm.uri} ({alias}) is a {lm.family} model: export writes the network's TorchScript only; serve this "
+            "one with libeamsnet serve or mlflow models serve, or export a network version (--alias)"
+        )
     mv = models.client.get_model_version(lm.name, lm.version)
     source = {
         "registered_model": lm.name,

@@ -54,10 +54,10 @@ from pathlib import Path
 import numpy as np
 
 from ..data.windowing import WindowConfig, gather_windows, window_starts
-from ..models.inference import model_acc, network_gravity, predict_missing
 from ..patterns import PATTERN_NAMES, get_pattern, labels
 from ..physics.baselines import GaussianPrior, mmse_from_config
 from ..physics.beams import SynthesizeConfig, beam_matrix, least_squares
+from ..physics.gravity import remove_gravity
 from .champions import ChampionModels, LoadedModel, PredictError, StaticModels
 from .prediction import (
     FLAGS,
@@ -193,23 +193,18 @@ def _model_rows(w: _Work, rows: np.ndarray, lm: LoadedModel, opts: PredictOption
     acc, gyro = gather_windows(w.rec.imu, starts[good], opts.window.length)
     finite = np.isfinite(acc).all(axis=(1, 2)) & np.isfinite(gyro).all(axis=(1, 2))
     w.flag[good[~finite]] = "imu_nan"
-    if network_gravity(lm.serving.model):  # trained with window.gravity: remove: the same from the attitude channel
+    if lm.gravity:  # trained with window.gravity: remove: the same from the attitude channel
         att = w.rec.attitude[good] if w.rec.attitude is not None else np.full((len(good), 3), np.nan)
         no_att = finite & ~np.isfinite(att[:, :2]).all(axis=1)
         w.flag[good[no_att]] = "no_attitude"
         finite &= ~no_att
-        acc = model_acc(lm.serving.model, acc, att)
+        acc = remove_gravity(acc, att, lm.gravity)  # NaN attitude rows -> NaN windows
     leftover = np.concatenate([rows[~win_ok], good[~finite]])
     good = good[finite]
     if len(good):
         beams = w.rec.beams
-        pred = predict_missing(
-            lm.serving.model,
-            acc[finite],
-            gyro[finite],
-            beams[np.ix_(good, pat.available_idx)].astype(np.float32),
-            opts.batch_size,
-        )
+        avail = beams[np.ix_(good, pat.available_idx)].astype(np.float32)
+        pred = lm.missing(acc[finite], gyro[finite], avail, opts.batch_size)
         full = beams[good].copy()
         full[:, pat.missing_idx] = pred
         w.velocity[good] = least_squares(w.H, full)

@@ -22,6 +22,8 @@ from ..errors import LibeamsnetError
 from ..mlops.registry import model_name
 from ..uris import redact
 
+DRAIN_FACTOR = 16  # an oversized body is read (and dropped) up to this many times the limit, then cut
+
 
 class ServeError(LibeamsnetError):
     """The server cannot start: a store, model, alias or port problem (one line)."""
@@ -137,17 +139,24 @@ def make_app(models: list[Served], max_bytes: int):
             return await send_json(send, 404, {"error": f"no route {method} {path} (POST /invocations, GET /health)"})
         if served is None:
             return await send_json(send, 404, {"error": f"serving {sorted(by_pattern)}: POST /invocations/<pattern>"})
-        length = dict(scope["headers"]).get(b"content-length")
-        if length is not None and int(length) > max_bytes:
+        length = dict(scope["headers"]).get(b"content-length", b"0")
+        if length.isdigit() and int(length) > DRAIN_FACTOR * max_bytes:  # not worth reading: 413 at once
             return await send_json(send, 413, {"error": f"request body over {max_bytes} bytes"})
-        body, more = b"", True
-        while more:
+        body, more = bytearray(), True
+        while more and len(body) <= max_bytes:
             msg = await receive()
             body += msg.get("body", b"")
             more = msg.get("more_body", False)
-            if len(body) > max_bytes:
-                return await send_json(send, 413, {"error": f"request body over {max_bytes} bytes"})
-        status, out = answer(served, body)
+        if len(body) > max_bytes:
+            # read on (and drop) up to DRAIN_FACTOR x the limit before answering: a 413 sent while the
+            # client still writes closes the socket under it, and the client sees a broken pipe, not the 413
+            seen = len(body)
+            while more and seen <= DRAIN_FACTOR * max_bytes:
+                msg = await receive()
+                seen += len(msg.get("body", b""))
+                more = msg.get("more_body", False)
+            return await send_json(send, 413, {"error": f"request body over {max_bytes} bytes"})
+        status, out = answer(served, bytes(body))
         await send_json(send, status, out)
 
     return app

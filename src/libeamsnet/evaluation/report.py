@@ -8,6 +8,8 @@ A results folder is the pipeline's ``metrics/`` (or a committed snapshot of anot
 * ``promotion.json``       per pattern: the registry's champion version and its test VAF (promote stage);
 * ``outage/summary.json``  per estimator, pattern and outage duration: speed RMSE and drift (outage stage);
 * ``train.json``           per pattern: best epoch, epochs run, dead units of the last layer (train stage);
+* ``families.json``        per pattern and learner: val/test speed RMSE and VAF, ``chosen`` 1/0 (families
+                           stage; optional: a run without it has no families table);
 * ``plots/speed/<pattern>.csv``  the speed per method over the test split (only the figure reads it).
 
 Every number the report prints comes from these files; a missing file or field is one DataError naming
@@ -33,6 +35,8 @@ EVAL_FILE = "eval_test.json"
 PROMOTION_FILE = "promotion.json"
 OUTAGE_FILE = "outage/summary.json"
 TRAIN_FILE = "train.json"
+FAMILIES_FILE = "families.json"
+FAMILY_FIELDS = ("val_rmse", "test_rmse", "chosen")
 SPEED_DIR = "plots/speed"
 
 # eval_test.json keys a pattern must have (the others may be absent: VAF is undefined on a constant speed)
@@ -54,6 +58,7 @@ class Promotion:
     candidate_version: int | None  # the version this run registered
     candidate_vaf: float | None
     blocked: str  # why the guard kept a version from becoming champion ("" if none)
+    champion_family: str = "libeamsnet"  # its version's tag family (stage families)
 
 
 @dataclass
@@ -68,6 +73,7 @@ class Results:
     outage: dict[str, dict[str, dict[str, dict]]]  # estimator -> pattern -> duration key -> cell
     durations: list[str]  # the outage duration keys, shortest first ("5", "10", ...)
     train: dict[str, dict[str, float | None]]
+    families: dict[str, dict[str, dict[str, float | None]]] | None = None  # pattern -> learner -> numbers
 
     @property
     def title(self) -> str:
@@ -152,6 +158,7 @@ def read_promotion(folder: Path, patterns: list[str]) -> tuple[str, dict[str, Pr
             candidate_version=_int_or_none(path, f"patterns.{p}.candidate_version", row.get("candidate_version")),
             candidate_vaf=_number(path, f"patterns.{p}.candidate_vaf", row.get("candidate_vaf"), False),
             blocked="; ".join(f"v{v}: {why}" for v, why in _mapping(path, f"patterns.{p}.blocked", blocked).items()),
+            champion_family=str(row.get("champion_family") or "libeamsnet"),
         )
     return source, out
 
@@ -199,6 +206,24 @@ def read_train(folder: Path, patterns: list[str]) -> dict[str, dict[str, float |
     return out
 
 
+def read_families(folder: Path, patterns: list[str]) -> dict | None:
+    """families.json (None where the run has none: an older results folder)."""
+    path = folder / FAMILIES_FILE
+    if not path.is_file():
+        return None
+    data = _mapping(path, "file", load_json(path))
+    out = {}
+    for p in patterns:
+        if p not in data:
+            raise DataError(path, p, "missing (run the families stage: dvc repro)")
+        learners = _mapping(path, p, data[p])
+        out[p] = {
+            n: {k: _number(path, f"{p}.{n}.{k}", _mapping(path, f"{p}.{n}", row).get(k), False) for k in FAMILY_FIELDS}
+            for n, row in learners.items()
+        }
+    return out
+
+
 def load_results(folder: str | Path, patterns: list[str] | None = None) -> Results:
     """Read a results folder (see the module docstring); ``patterns``: the rows (None: all it holds)."""
     folder = Path(folder)
@@ -217,6 +242,7 @@ def load_results(folder: str | Path, patterns: list[str] | None = None) -> Resul
         outage=outage,
         durations=durations,
         train=read_train(folder, names),
+        families=read_families(folder, names),
     )
 
 

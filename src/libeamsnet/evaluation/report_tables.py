@@ -91,7 +91,7 @@ def champion_cell(res: Results, pattern: str) -> str:
     pr = res.promotion[pattern]
     if pr.champion_version is None:
         return "none"
-    return f"v{pr.champion_version}, VAF {fmt(pr.champion_vaf, 1)}"
+    return f"v{pr.champion_version} {pr.champion_family}, VAF {fmt(pr.champion_vaf, 1)}"
 
 
 def headline_block(res: Results) -> list[str]:
@@ -193,6 +193,26 @@ def promotion_table(res: Results) -> list[str]:
     return table(header, rows)
 
 
+def families_table(res: Results) -> list[str]:
+    """Every learner's validation and test speed RMSE, the one chosen on validation in bold."""
+    learners = list(dict.fromkeys(n for p in res.patterns for n in res.families[p] if n != "mmse"))
+    rows = []
+    for p in res.patterns:
+        row = [p]
+        for n in learners:
+            c = res.families[p].get(n) or {}
+            cell = f"{fmt(c.get('val_rmse'))} / {fmt(c.get('test_rmse'))}"
+            row.append(f"**{cell}**" if c.get("chosen") == 1 else cell)
+        m = res.families[p].get("mmse") or {}
+        rows.append([*row, f"{fmt(m.get('val_rmse'))} / {fmt(m.get('test_rmse'))}"])
+    return [
+        "Speed RMSE [m/s], validation / test, of every learner; in bold the one chosen on validation (another",
+        "family displaces the network only by `families.min_gain`; docs/mlflow.md):",
+        "",
+        *table(["Pattern", *learners, "MMSE"], rows),
+    ]
+
+
 def train_table(res: Results) -> list[str]:
     rows = []
     for p in res.patterns:
@@ -241,6 +261,7 @@ def data_set_section(res: Results) -> list[str]:
         "",
         *eval_table(res),
         "",
+        *(["### Model families, chosen on validation", "", *families_table(res), ""] if res.families else []),
         "### The registry",
         "",
         *promotion_table(res),

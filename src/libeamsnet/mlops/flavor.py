@@ -50,6 +50,7 @@ from torch import nn
 
 from ..errors import DataError
 from ..models.config import ModelConfig
+from ..models.inference import network_gravity
 from ..models.net import LiBeamsNet
 from ..patterns import Pattern, get_pattern
 from ..physics.beams import beam_matrix
@@ -169,7 +170,7 @@ def serving_from_model(model: LiBeamsNet, tilt_deg: float) -> LiBeamsNetServing:
 
 
 # ----------------------------------------------------------------------------------- signature
-def make_signature(serving: LiBeamsNetServing):
+def make_signature(serving):
     """Named input and output columns. The inputs are declared optional although predict needs every one:
     MLflow checks required columns before predict runs and answers a missing one with the whole schema
     (602 columns) in its message; predict names what is missing in one line instead."""
@@ -217,12 +218,12 @@ def check_frame(serving: LiBeamsNetServing, data) -> np.ndarray:
     return data.to_numpy(dtype=np.float32)
 
 
-def make_input_example(serving: LiBeamsNetServing, n: int = 2):
+def make_input_example(serving, n: int = 2):
     """A small, plausible named-column example: level and at rest-ish IMU, 1 m/s forward."""
     rng = np.random.default_rng(0)
     w = serving.window
     acc = rng.normal(0.0, 0.05, (n, 3, w)).astype(np.float32)
-    if not serving.model.cfg.input_gravity:  # a raw specific force holds gravity; a gravity-free input does not
+    if not network_gravity(serving.model):  # a raw specific force holds gravity; a gravity-free input does not
         acc[:, 2] += -9.81
     gyro = rng.normal(0.0, 0.001, (n, 3, w)).astype(np.float32)
     beams = (np.array([1.0, 0.0, 0.0]) @ beam_matrix(serving.tilt_deg).T)[serving.pattern.available_idx]
@@ -288,14 +289,17 @@ def save_model(
     model.save(path / "MLmodel")
 
 
+def read_spec(data_path: str | Path, name: str = SPEC_FILE) -> dict:
+    """A model folder's JSON description (DataError naming the file when it is not one of ours)."""
+    spec_path = Path(data_path) / name
+    if not spec_path.is_file():
+        raise DataError(spec_path, "file", "missing: not a libeamsnet MLflow model (logged by libeamsnet.mlops)")
+    return json.loads(spec_path.read_text())
+
+
 def build_from_dir(data_path: str | Path) -> LiBeamsNetServing:
     data_path = Path(data_path)
-    spec_path = data_path / SPEC_FILE
-    if not spec_path.is_file():
-        raise DataError(
-            spec_path, "file", "missing: not a libeamsnet MLflow model (log it with libeamsnet.serving.log_model)"
-        )
-    spec = json.loads(spec_path.read_text())
+    spec = read_spec(data_path)
     cfg = ModelConfig(**spec["model_config"])
     model = LiBeamsNet(cfg, get_pattern(spec["pattern"]))
     state = torch.load(data_path / STATE_FILE, map_location="cpu", weights_only=True)

@@ -97,6 +97,9 @@ def promote_stage(
             print(f"promote: {r.pattern} v{v} not eligible: {reason}")
         if r.note:
             print(f"promote: {r.pattern}: {r.note}")
+        if r.champion_version is not None:  # which learner serves (the versions' tag family, stage families)
+            mv = with_retry(tracker.client.get_model_version, r.registered_model, str(r.champion_version))
+            d["champion_family"] = mv.tags.get("family", "libeamsnet")
         summary["patterns"][r.pattern] = d
     summary["parents_finished"] = close_parents(tracker, records, table, summary)
     return summary

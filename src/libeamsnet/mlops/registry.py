@@ -12,6 +12,10 @@
   its VAF (VAF ignores a constant offset); it gets the tag ``promotion_blocked`` with the reason, which stands
   in later promotes until the version is evaluated again (``refresh_scores``). Versions without RMSE tags
   (older ones) are judged by VAF only.
+* Families (stage ``families``): the learners of one pipeline run (the network, gbt, ridge) are versions tagged
+  ``family``, ``val_rmse`` and ``val_choice`` (chosen | runner-up | other, by validation speed RMSE). Only
+  the ``chosen`` ones (and versions without the tag) compete by test VAF; ``challenger`` is then the
+  runner-up of the champion's run (the test split ranks runs, never the learners within one).
 * Nothing else is deleted; an alias already on the right version is not set again (promote twice: no change).
 """
 
@@ -27,6 +31,7 @@ from .promotion_table import PromotionRow
 PREFIX = "libeamsnet-"
 CHAMPION = "champion"
 CHALLENGER = "challenger"
+CHOICE_TAG, CHOSEN = "val_choice", "chosen"  # set by the families stage on each learner's version
 VERSION_TAGS = ("test_vaf", "test_rmse", "test_mmse_rmse", "data_source", "run_id", "pattern", "split")
 
 
@@ -257,6 +262,18 @@ def _no_versions(client, pattern: str, name: str, data_source: str) -> Promotion
     return PromotionRow(pattern, name, data_source, None, None, None, None, None, "no versions", note=note)
 
 
+def runner_up(client, name: str, champion) -> str | None:
+    """The version second on validation in the champion's pipeline run (stage families), if it has one."""
+    group = champion.tags.get("choice_group")
+    if group is None:
+        return None
+    found = [v for v in versions(client, name) if v.tags.get("choice_group") == group]
+    found = [
+        v for v in found if v.tags.get(CHOICE_TAG) == "runner-up" and v.tags.get("split") == champion.tags.get("split")
+    ]
+    return str(found[-1].version) if found else None
+
+
 def promote_pattern(
     client, pattern: str, data_source: str, split: str = "test", cfg: PromoteConfig | None = None
 ) -> PromotionRow:
@@ -289,6 +306,8 @@ def promote_pattern(
         for v in versions(client, name)
         if v.tags.get("data_source") == data_source and v.tags.get("split", "test") == split
     ]
+    # the learners of one pipeline run competed on validation (stage families): only the chosen one goes on
+    mine = [v for v in mine if v.tags.get(CHOICE_TAG, CHOSEN) == CHOSEN]
     if not mine:
         return _no_versions(client, pattern, name, data_source)
     by_version = {str(v.version): v for v in mine}
@@ -311,9 +330,10 @@ def promote_pattern(
         changed = True
     changed |= _set_alias(client, name, champ_alias, champ_v)
     changed |= _set_alias(client, name, CHAMPION, champ_v)
-    if newest_v != champ_v:
-        changed |= _set_alias(client, name, chall_alias, newest_v)
-        changed |= _set_alias(client, name, CHALLENGER, newest_v)
+    challenger = runner_up(client, name, champion) or (newest_v if newest_v != champ_v else None)
+    if challenger is not None:
+        changed |= _set_alias(client, name, chall_alias, challenger)
+        changed |= _set_alias(client, name, CHALLENGER, challenger)
     if incumbent is None:
         action = "first champion"
     elif champ_v != incumbent:

@@ -274,7 +274,12 @@ class Tracker:
         return self.find_or_create_run(flt, tags, f"pipeline-{tags.get(TAG_DATA_SOURCE, 'unknown')}-{key[:8]}")
 
     def start_child_run(
-        self, pattern: str, parent_id: str, params_flat: dict[str, Any], tags: dict[str, str] | None = None
+        self,
+        pattern: str,
+        parent_id: str,
+        params_flat: dict[str, Any],
+        tags: dict[str, str] | None = None,
+        run_name: str | None = None,
     ) -> str:
         """A child run of ``parent_id`` for one variant, with the params logged; returns its id."""
         parent = with_retry(self.client.get_run, parent_id)
@@ -284,7 +289,7 @@ class Tracker:
             if k.startswith("libeamsnet.") and k != TAG_ROLE or k in (TAG_DATA_SOURCE, "mlflow.source.git.commit")
         }
         run_tags = {**inherited, **(tags or {}), PARENT_TAG: parent_id, TAG_ROLE: "variant", TAG_PATTERN: pattern}
-        run = self.write(self.client.create_run, self.experiment_id, tags=run_tags, run_name=pattern)
+        run = self.write(self.client.create_run, self.experiment_id, tags=run_tags, run_name=run_name or pattern)
         run_id = run.info.run_id
         self.log_params(run_id, {**params_flat, "pattern": pattern})
         return run_id

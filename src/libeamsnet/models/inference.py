@@ -22,7 +22,8 @@ def check_model(model, pattern: Pattern) -> int:
 
 def network_gravity(model) -> float:
     """The g [m/s^2] ``model`` was trained without (``cfg.input_gravity``, window.gravity: remove); 0: raw."""
-    return float(getattr(getattr(model, "cfg", None), "input_gravity", 0.0) or 0.0)
+    cfg = getattr(model, "cfg", model)  # a network's config, or a fitted family (models/families) itself
+    return float(getattr(cfg, "input_gravity", 0.0) or 0.0)
 
 
 def model_acc(model, acc: np.ndarray, attitude: np.ndarray | None) -> np.ndarray:
@@ -62,6 +63,8 @@ def predict_missing(
     ``acc`` / ``gyro`` may be (N, 3, W) or a single (3, W) window broadcast to every sample (the IMU
     ablation). The model's train/eval mode is restored afterwards.
     """
+    if not hasattr(model, "parameters"):  # a fitted family (models/families): no batches, no torch
+        return family_missing(model, acc, gyro, beams_avail)
     import torch
 
     n = len(beams_avail)
@@ -86,6 +89,18 @@ def predict_missing(
         raise DataError("<model>", "output", f"expected shape {(n, len(model.pattern.missing))}, got {pred.shape}")
     if not np.isfinite(pred).all():
         raise DataError("<model>", "output", "holds NaN/inf")
+    return pred
+
+
+def family_missing(fitted, acc: np.ndarray, gyro: np.ndarray, beams_avail: np.ndarray) -> np.ndarray:
+    """``predict_missing`` of a fitted family (``Fitted.predict_missing`` on a window split)."""
+    n = len(beams_avail)
+    acc, gyro = (np.broadcast_to(a, (n, *np.shape(a)[-2:])) for a in (acc, gyro))  # a (3, W) window: every sample
+    beams = np.full((n, 4), np.nan)
+    beams[:, fitted.pattern.available_idx] = beams_avail
+    pred = np.asarray(fitted.predict_missing({"acc": acc, "gyro": gyro, "beams_meas": beams}), np.float64)
+    if not np.isfinite(pred).all():
+        raise DataError("<model>", "output", f"{fitted.family}: holds NaN/inf")
     return pred
 
 

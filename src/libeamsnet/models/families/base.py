@@ -40,6 +40,7 @@ class Fitted:
     params: dict
     curve: list[float] = field(default_factory=list)  # validation RMSE of the missing beams per iteration [m/s]
     importances: dict[str, float] = field(default_factory=dict)  # feature name -> share (sums to 1)
+    input_gravity: float = 0.0  # g [m/s^2] its acc windows were taken without (window.gravity: remove); 0: raw
 
     def predict_missing(self, d: dict) -> np.ndarray:
         raise NotImplementedError

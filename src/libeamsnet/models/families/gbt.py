@@ -33,6 +33,7 @@ DEFAULTS = {
     "num_threads": 2,
     "features": {"stats": ["mean", "std", "sub", "range", "diff", "bands"]},  # chosen on validation (reports/)
 }
+PARAM_KEYS = tuple(DEFAULTS)  # what ``fit`` reads from params
 BOOSTER_KEYS = ("num_leaves", "learning_rate", "min_data_in_leaf", "feature_fraction", "bagging_fraction")
 
 
@@ -73,7 +74,7 @@ def fit(pattern: Pattern, train: dict, val: dict, H: np.ndarray, params: dict | 
     names = feature_names(pattern, spec)
     boosters, curves = [], []
     for j in pattern.missing_idx:
-        y, y_val = np.asarray(train["beams_meas"])[:, j], np.asarray(val["beams_meas"])[:, j]
+        y, y_val = (np.ascontiguousarray(np.asarray(d["beams_meas"])[:, j]) for d in (train, val))
         dtrain = lgb.Dataset(x, y, feature_name=names, free_raw_data=False)
         dval = lgb.Dataset(x_val, y_val, reference=dtrain)
         record: dict = {}

@@ -20,6 +20,7 @@ from .features import FeatureSpec, design, feature_names
 
 NAME = "ridge"
 ALPHAS = tuple(float(a) for a in np.logspace(-3, 4, 15))
+PARAM_KEYS = ("alphas", "features")  # what ``fit`` reads from params
 
 
 def standardizer(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
