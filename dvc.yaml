@@ -119,6 +119,7 @@ stages:
       - src/libeamsnet/models/config.py
       - src/libeamsnet/models/fit_steps.py
       - src/libeamsnet/models/health.py
+      - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/lit_stack.py
       - src/libeamsnet/models/membership.py
       - src/libeamsnet/models/net.py
@@ -250,6 +251,7 @@ stages:
       - src/libeamsnet/models/families/features.py
       - src/libeamsnet/models/families/gbt.py
       - src/libeamsnet/models/families/ridge.py
+      - src/libeamsnet/models/inference.py
       - src/libeamsnet/models/net.py
       - src/libeamsnet/models/stack.py
       - src/libeamsnet/models/stack_forward.py

@@ -676,3 +676,34 @@ def test_batched_trials_keep_their_heartbeat_on_rdb_storages(tmp_path, monkeypat
     with batch.heartbeats(journal, [journal.ask()]):  # no heartbeat on a journal: nothing to do
         pass
     assert beats == []
+
+
+@pytest.mark.parametrize("family", ["gbt", "ridge"])
+def test_tune_searches_a_familys_own_space_with_nested_mlflow_runs(family, tmp_path, windows, store, capsys):
+    """`libeamsnet tune --family F`: F's space, fitted per trial, scored on validation; best as families.F.*."""
+    from mlflow import MlflowClient
+
+    params = tmp_path / "params.yaml"
+    fam = {"gbt": {"n_estimators": 40, "early_stopping_rounds": 5, "min_data_in_leaf": 5}, "ridge": {}}[family]
+    params.write_text(yaml.safe_dump({"tracking": {"uri": store}, "families": {family: fam}}))
+    best = tmp_path / "best-{pattern}.yaml"
+    argv = ["--params", str(params), "--windows", str(windows), "--family", family, "--trials", "2"]
+    argv += ["--storage", f"journal:{tmp_path / 'j.log'}", "--set", f"optuna.best_params_out={best}"]
+    rc, out, err = _tune(argv + ["--set", "optuna.plots=false"], capsys)
+    assert rc == 0, err
+    study = optuna.load_study(study_name=f"libeamsnet-{PATTERN}-{family}", storage=hstorage.open_storage(
+        f"journal:{tmp_path / 'j.log'}", "/"))  # fmt: skip
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2 and study.user_attrs["family"] == family
+    assert 0 < study.best_value <= 100  # val VAF %
+    values = space.read_best_params(tmp_path / f"best-{PATTERN}-{family}.yaml")
+    assert values and all(k.startswith(f"families.{family}.") for k in values)
+    c = MlflowClient(store)
+    runs = c.search_runs([c.get_experiment_by_name("libeamsnet-optuna").experiment_id])
+    parent = next(r for r in runs if r.data.tags.get("libeamsnet.role") == "study")
+    trials = [r for r in runs if r.data.tags.get("libeamsnet.role") == "trial"]
+    assert parent.info.status == "FINISHED" and len(trials) == 2
+    assert all(r.data.tags["mlflow.parentRunId"] == parent.info.run_id for r in trials)
+    assert all(any(k.startswith(f"families.{family}.") for k in r.data.params) for r in trials)
+    assert {r.data.metrics["objective"] for r in trials} == {t.value for t in study.trials}
+    rc, out, _ = _tune(["--apply", str(tmp_path / f"best-{PATTERN}-{family}.yaml")], capsys)
+    assert rc == 0 and f"-S families.{family}." in out

@@ -1,6 +1,6 @@
 """Optuna hyperparameter study of LiBeamsNet, one study per missing-beam pattern (docs/hpo.md).
 
-usage: libeamsnet tune [--pattern missing-2-4 ...] [--trials N] [--timeout S] [--study-name NAME]
+usage: libeamsnet tune [--pattern missing-2-4 ...] [--family gbt] [--trials N] [--timeout S] [--study-name NAME]
                                 [--storage URI] [--seed N] [--epochs N] [--windows data/windows]
                                 [--params params.yaml] [--set optuna.pruner=hyperband ...]
        libeamsnet tune --apply optuna/best-missing-2-4.yaml [--apply-as set]  # print its -S (--set) flags
@@ -50,6 +50,11 @@ def _parser():
         "train as one stack (default: optuna.batch_trials)",
     )
     p.add_argument("--windows", default="data/windows", help="folder with train.npz, val.npz (norm.json)")
+    p.add_argument(
+        "--family",
+        default="libeamsnet",
+        help="the learner to tune: libeamsnet (the network, default) or a family of families.names, e.g. gbt",
+    )
     p.add_argument(
         "--apply", metavar="BEST_YAML", help="print the `dvc exp run` -S flags of a best-parameters file and exit"
     )
@@ -105,6 +110,8 @@ def main(argv=None):
     given = {k: v for k, v in flags.items() if v is not None}
     if given:  # through the loader again: the same checks and messages as params.yaml values
         cfg = build(OptunaConfig, {**dataclasses.asdict(cfg), **given}, "command line [optuna]")
+    if a.family != "libeamsnet":
+        return _tune_family(a, raw, cfg)
     model_cfg = load_model_config(a.params, a.overrides)
     train_cfg = load_train_config(a.params, a.overrides)
     with config_section(f"{a.params} [train] with optuna.epochs={cfg.epochs}"):
@@ -134,6 +141,38 @@ def main(argv=None):
             print(
                 f'best parameters: {res.best_params_path}\n  retrain: eval "dvc exp run '
                 f'$(libeamsnet tune --apply {res.best_params_path})"'
+            )
+        results.append(dataclasses.asdict(res))
+    print(json.dumps(results if len(results) > 1 else results[0]))
+    return results
+
+
+def _tune_family(a, raw: dict, cfg):
+    """``--family gbt``: the family's own space, fitted per trial (hpo/family_study.py)."""
+    from ..config import load_section
+    from ..hpo.family_study import FamilySetup, run_family_study
+    from ..mlops.store import load_config as tracking_config
+    from ..models.families import get_family
+    from ..patterns import get_pattern
+
+    get_family(a.family)  # an unknown name: one line naming the choices
+    fams = load_section("families", a.params, a.overrides)
+    setup = FamilySetup(
+        a.family,
+        Path(a.windows),
+        window=load_section("window", a.params, a.overrides).length,
+        tilt_deg=load_section("synthesize", a.params, a.overrides).tilt_deg,
+        base_params=fams.params(a.family),
+        seed=fams.seed,
+        tracking_cfg=tracking_config(raw),
+    )
+    results = []
+    for name in cfg.patterns:
+        res = run_family_study(get_pattern(name), cfg, setup)
+        print(res.summary())
+        if res.best_params_path:
+            print(
+                f'best parameters: {res.best_params_path}\n  refit: eval "dvc exp run $(libeamsnet tune --apply {res.best_params_path})"'
             )
         results.append(dataclasses.asdict(res))
     print(json.dumps(results if len(results) > 1 else results[0]))

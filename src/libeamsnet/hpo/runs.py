@@ -95,7 +95,17 @@ class StudyTracking:
         for i in range(0, len(params), 100):
             self.tracker.write(self.tracker.client.log_batch, run_id, params=params[i : i + 100])
 
-    def start_trial(self, number: int, pattern: str, sample: dict[str, Any], model_cfg, train_cfg, worker: str) -> str:
+    def start_trial(
+        self,
+        number: int,
+        pattern: str,
+        sample: dict[str, Any],
+        model_cfg,
+        train_cfg,
+        worker: str,
+        configs: dict | None = None,
+    ) -> str:
+        """A trial's child run; ``configs``: what to log instead of the model / train configs (a family's params)."""
         tags = {
             PARENT_TAG: self.parent_id,
             TAG_ROLE: "trial",
@@ -109,7 +119,8 @@ class StudyTracking:
         run = self.tracker.write(
             c.create_run, self.tracker.experiment_id, tags=tags, run_name=f"{self.study_name}-trial-{number}"
         )
-        params = {**sample, **flatten({"model": model_cfg, "train": train_cfg}), "optuna.trial_number": number}
+        configs = configs if configs is not None else {"model": model_cfg, "train": train_cfg}
+        params = {**sample, **flatten(configs), "optuna.trial_number": number}
         self.log_params(run.info.run_id, params)
         return run.info.run_id
 

@@ -79,6 +79,13 @@ class StudyResult:
     parent_run_id: str | None = None
     wall_time_s: float = 0.0
 
+    @classmethod
+    def of(cls, study, pattern: str, storage_display: str, cfg: OptunaConfig, ran, reaped, tracking) -> StudyResult:
+        """The result of a worker's run of ``study`` (counts read from the storage now)."""
+        parent = tracking.parent_id if tracking else None
+        return cls(pattern, study.study_name, storage_display, cfg.objective, cfg.direction, ran,
+                   reaped=reaped, parent_run_id=parent, **_counts(study))  # fmt: skip
+
     def summary(self) -> str:
         best = "none" if self.best_value is None else f"{self.best_value:.4f} (trial {self.best_trial})"
         return (
@@ -231,17 +238,7 @@ def run_study(
         if tracking is not None:
             tracking.kill()
         raise
-    res = StudyResult(
-        pattern.name,
-        study.study_name,
-        storage_display,
-        cfg.objective,
-        cfg.direction,
-        runner.ran,
-        reaped=reaped,
-        parent_run_id=tracking.parent_id if tracking else None,
-        **_counts(study),
-    )
+    res = StudyResult.of(study, pattern.name, storage_display, cfg, runner.ran, reaped, tracking)
     _finish(study, cfg, res, root, tracking)
     res.wall_time_s = round(time.perf_counter() - t0, 3)
     return res
