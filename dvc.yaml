@@ -273,8 +273,7 @@ stages:
       - tracking.enabled
     outs:
       - family_models
-    metrics:
-      - metrics/families.json:   # per pattern and learner: val/test speed RMSE and VAF, fit seconds
+      - metrics/families.json:   # per pattern and learner: val/test speed RMSE and VAF (report reads it)
           cache: false
 
   summarize:

@@ -1,4 +1,5 @@
-"""Inference latency of LiBeamsNet on this CPU: the exported TorchScript file vs the eager model.
+"""Inference latency on this CPU: LiBeamsNet's exported TorchScript file vs the eager model, and the
+other families (gbt, ridge) as they serve (mlops.family_flavor.FamilyServing: features, then the model).
 
 The paper's network (default ModelConfig, 6 conv filters, FC 512-256-64; normalisation on, with
 data/windows/norm.json when present), pattern missing-2-4, random weights (the cost does not depend on
@@ -8,6 +9,9 @@ them). Timed, each on the same inputs, under torch.inference_mode:
 * ``eager_rearranged``  export.LiBeamsNetExport run eagerly (the export's maths without TorchScript)
 * ``exported``          model.pt written by export.export_serving (scripted + frozen), torch.jit.load'ed
 * ``exported_optimized`` the same with --optimize (torch.jit.optimize_for_inference)
+* ``gbt``, ``ridge``    the families' serving objects, fitted for missing-2-4 on data/windows with
+                        families' defaults of params.yaml (--tiny: 400 synthetic windows); flat float64 row
+                        in, as the pyfunc model runs them (LightGBM with its own threads: num_threads)
 
 Single-sample latency = batch 1, median (and p10 / p90) of ``--runs`` calls after a warm-up;
 throughput = samples/s at batch ``--batch``, median of ``--batch-runs`` calls. The variants are timed
@@ -57,6 +61,37 @@ def inputs(sv, n: int, seed: int = 0) -> torch.Tensor:
     x[:, 200:300] -= 9.81  # acc z
     x[:, 600:] += 1.0
     return torch.from_numpy(x)
+
+
+def synthetic_split(rng, n: int, H: np.ndarray) -> dict:
+    """``n`` windows whose velocity is 1 m/s forward plus the mean acc of the window."""
+    acc = rng.normal(0, 0.3, (n, 3, 100))
+    v = 1.0 + acc.mean(axis=2)
+    return {"acc": acc, "gyro": rng.normal(0, 0.01, (n, 3, 100)), "v": v, "beams_meas": v @ H.T}
+
+
+def family_servings(windows: Path, tiny: bool) -> dict:
+    """gbt and ridge of missing-2-4 as served, fitted on ``windows`` (train, val) or synthetic windows."""
+    from libeamsnet.config import load_section
+    from libeamsnet.mlops.family_flavor import FamilyServing
+    from libeamsnet.models.families import get_family
+    from libeamsnet.physics.beams import beam_matrix
+
+    p, H = get_pattern("missing-2-4"), beam_matrix(20.0)
+    fams = load_section("families", harness.REPO / "params.yaml")
+    if not tiny and (windows / "train.npz").is_file():
+        from libeamsnet.data.windows import load_windows
+
+        keys = ("acc", "gyro", "v", "beams_meas")
+        train, val = (load_windows(windows / f"{s}.npz", 100, keys) for s in ("train", "val"))
+    else:
+        rng = np.random.default_rng(0)
+        train, val = (synthetic_split(rng, n, H) for n in (400, 200))
+    out = {}
+    for name in ("gbt", "ridge"):
+        params = {**fams.params(name), **({"n_estimators": 50} if tiny and name == "gbt" else {})}
+        out[name] = FamilyServing(get_family(name).fit(p, train, val, H, params, seed=0), 20.0, 100)
+    return out
 
 
 def _calls(fn, x: torch.Tensor, n: int) -> np.ndarray:
@@ -109,6 +144,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch-runs", type=int, default=30)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--norm", default=str(harness.REPO / "data" / "windows" / "norm.json"), help="used when present")
+    ap.add_argument("--windows", default=str(harness.REPO / "data" / "windows"), help="the families fit on them")
     a = ap.parse_args(argv)
     if a.tiny:
         a.runs, a.batch, a.batch_runs, a.threads = 200, 64, 6, [1]
@@ -127,6 +163,8 @@ def main(argv=None) -> dict:
     with torch.inference_mode():
         ref = sv(xb)
         max_diff = {k: float((f(xb) - ref).abs().max()) for k, f in variants.items()}
+    for name, fam in family_servings(Path(a.windows), a.tiny).items():
+        variants[name] = lambda x, fam=fam: fam(x.numpy())
 
     results, blocks = {}, {}
     for threads in a.threads:

@@ -126,13 +126,16 @@ def _build(root: Path) -> Site:
     repository (``dvc exp run`` needs one), plus the user's files that docs/usage.md names."""
     patterns = yaml.safe_load((REPO / "params.yaml").read_text())["patterns"]
     # guard off: 1-epoch networks may lose to MMSE, and then no champion would exist to predict with;
-    # optuna.epochs 1, trials 2: a study is as tiny as the pipeline's training
+    # optuna.epochs 1, trials 2: a study is as tiny as the pipeline's training; the network alone competes
+    # (families.names []): 1-epoch networks lose to the trees on validation, and `export` (TorchScript)
+    # refuses a tree champion; the families stage has its own pipeline tests (test_pipeline*.py)
     params = tiny_params_dict(
         {
             "patterns": patterns,
             "tracking": {"enabled": True},
             "promote": {"guard": False},
             "optuna": {"epochs": 1, "trials": 2},
+            "families": {"names": []},
         }
     )
     repo = make_pipeline_repo(root / "repo", params)
