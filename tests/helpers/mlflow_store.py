@@ -139,3 +139,30 @@ def register_champions(uri, patterns, source="simulated", seed0=0, tilt=20.0):
         )
     registry.promote(list(patterns), source, t.client)
     return t
+
+
+def register_tree_champion(uri, pattern="missing-2-4", source="simulated", tilt=20.0):
+    """A small gbt family model (mlops.family_flavor) registered and promoted as ``pattern``'s champion;
+    -> (the fitted model, its version). Its windows: 1 m/s forward plus the window's mean acc."""
+    import numpy as np
+
+    from libeamsnet.mlops import family_flavor, registry, runs
+    from libeamsnet.mlops import store as st
+    from libeamsnet.models.families import gbt
+    from libeamsnet.patterns import get_pattern
+    from libeamsnet.physics.beams import beam_matrix
+
+    p, H = get_pattern(pattern), beam_matrix(tilt)
+    rng = np.random.default_rng(0)
+    acc = rng.normal(0, 0.3, (400, 3, 100)) + np.array([0, 0, -9.81])[None, :, None]
+    v = np.column_stack([1 + acc[:, 0].mean(1), acc[:, 1].mean(1), np.zeros(400)])
+    split = {"acc": acc, "gyro": rng.normal(0, 0.01, (400, 3, 100)), "v": v, "beams_meas": v @ H.T}
+    fitted = gbt.fit(p, split, split, H, {"n_estimators": 30, "min_data_in_leaf": 5})
+    t = runs.Tracker.open(st.TrackingConfig(), uri=uri)
+    run_id = t.start_child_run(p.name, t.get_or_create_parent(f"tree-{pattern}", {"data_source": source}), {})
+    with t.active_run(run_id):
+        info = family_flavor.log_model(family_flavor.FamilyServing(fitted, tilt, 100))
+    mv = registry.register_version(run_id, info.model_uri, p.name, 90.0, source, client=t.client)
+    t.client.set_model_version_tag(registry.model_name(p.name), mv.version, "family", "gbt")
+    registry.promote([p.name], source, t.client)
+    return fitted, str(mv.version)

@@ -237,6 +237,21 @@ def test_export_without_champion_is_a_clear_error(store, tmp_path):
     assert list(out) == ["missing-2-4"] and (tmp_path / "all" / "missing-2-4" / "model.pt").is_file()
 
 
+def test_a_tree_champion_is_refused_in_one_line_and_all_skips_it(store, tmp_path, capsys):
+    from helpers.mlflow_store import register_tree_champion
+
+    register(store, normalized_model("missing-1-3"), "missing-1-3")
+    _, version = register_tree_champion(store, "missing-2-4")
+    with pytest.raises(export.ExportError, match=f"libeamsnet-missing-2-4/{version} \\(champion\\) is a gbt model"):
+        export.export_champion("missing-2-4", tmp_path / "x", tracking_uri=store)
+    assert not (tmp_path / "x").exists()
+    (tmp_path / "empty.yaml").write_text("{}\n")
+    argv = ["--params", str(tmp_path / "empty.yaml"), "--pattern", "all", "--out", str(tmp_path / "all")]
+    out = command_main("export")(argv + ["--tracking-uri", store])
+    assert list(out) == ["missing-1-3"] and not (tmp_path / "all" / "missing-2-4").exists()
+    assert "missing-2-4: skipped" in capsys.readouterr().out
+
+
 def test_a_gravity_free_network_says_so_in_its_metadata_and_its_export(tmp_path):
     """model.input_gravity > 0 (window.gravity: remove): the MLmodel metadata, the export's model.json
     and the input example all state that acc comes without gravity; a raw network says 0."""

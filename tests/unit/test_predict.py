@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers.data import H_by_hand, make_recording
-from helpers.mlflow_store import copied_store, register_champions, run_python, tiny_model
+from helpers.mlflow_store import copied_store, register_champions, register_tree_champion, run_python, tiny_model
 from libeamsnet.cli import command_main
 from libeamsnet.deploy import predict
 from libeamsnet.deploy.predict import PredictError, Recording
@@ -542,28 +542,12 @@ def test_the_segment_path_uses_the_champions_window_rule_and_says_when_attitude_
 
 def test_a_tree_champion_serves_its_pattern(tmp_path, template_db):
     """predict routes each ping to its pattern's champion whatever the family: a gbt version here."""
-    from libeamsnet.mlops import family_flavor, runs
-    from libeamsnet.mlops import store as st
-    from libeamsnet.models.families import gbt
-    from libeamsnet.patterns import get_pattern
-
-    p = get_pattern("missing-2-4")
-    rng = np.random.default_rng(0)
-    acc = rng.normal(0, 0.3, (400, 3, 100)) + np.array([0, 0, -9.81])[None, :, None]
-    v = np.column_stack([1 + acc[:, 0].mean(1), acc[:, 1].mean(1), np.zeros(400)])
-    split = {"acc": acc, "gyro": rng.normal(0, 0.01, (400, 3, 100)), "v": v, "beams_meas": v @ H_by_hand().T}
-    fitted = gbt.fit(p, split, split, H_by_hand(), {"n_estimators": 30, "min_data_in_leaf": 5})
     with copied_store(template_db, tmp_path / "mlruns") as uri:
-        t = runs.Tracker.open(st.TrackingConfig(), uri=uri)
-        run_id = t.start_child_run(p.name, t.get_or_create_parent("k", {"data_source": "simulated"}), {})
-        with t.active_run(run_id):
-            info = family_flavor.log_model(family_flavor.FamilyServing(fitted, TILT, 100))
-        mv = registry.register_version(run_id, info.model_uri, p.name, 90.0, "simulated", client=t.client)
-        registry.promote([p.name], "simulated", t.client)
+        fitted, version = register_tree_champion(uri, "missing-2-4")
         rec, subset = make_recording(extra=False)
         pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=uri, fallback="mmse"))
     rows = [i for i, s in enumerate(subset) if s == (0, 2)]
-    assert rows and all(pred.path[i] == "model" and pred.model_version[i] == str(mv.version) for i in rows)
+    assert rows and all(pred.path[i] == "model" and pred.model_version[i] == version for i in rows)
     for i in rows:
         win = rec.imu[100 * i : 100 * i + 100].T
         beams = np.full((1, 4), np.nan)

@@ -4,7 +4,7 @@ Writes <out>/model.pt (frozen TorchScript, normalisation and LS inside; loads wi
 <out>/model.json (pattern, beams, geometry H / tilt, input and output layout, registry version,
 self-test). The export is checked against the MLflow model (1e-5) before it is written.
 Usage: libeamsnet export --pattern missing-2-4 [--out exports/missing-2-4] [--alias champion]
-       [--optimize] [--tracking-uri sqlite:///...]        (--pattern all: every pattern with a champion)
+       [--optimize] [--tracking-uri sqlite:///...]        (--pattern all: every pattern whose champion is a network)
 """
 
 from pathlib import Path
@@ -20,7 +20,7 @@ def main(argv=None):
         "--pattern",
         required=True,
         action="append",
-        help="missing-beam pattern, e.g. missing-2-4 (repeatable; 'all' = every pattern with a champion)",
+        help="missing-beam pattern, e.g. missing-2-4 (repeatable; 'all' = every pattern whose champion is a network)",
     )
     p.add_argument(
         "--out",
@@ -50,9 +50,13 @@ def main(argv=None):
     uri = a.tracking_uri or resolve_uri(load_config(raw) if raw else None)
     alignment = str((raw.get("window") or {}).get("alignment", "forward"))
     names = [n for n in a.pattern if n != "all"]
-    if "all" in a.pattern:
+    if "all" in a.pattern:  # every pattern whose champion is a network (the other families do not export)
         models = ChampionModels(uri, a.alias)
-        names += [n for n in PATTERN_NAMES if n not in names and models.get(n) is not None]
+        found = {n: lm for n in PATTERN_NAMES if n not in names and (lm := models.get(n)) is not None}
+        for n, lm in found.items():
+            if lm.family != "libeamsnet":
+                print(f"export: {n}: skipped, {lm.uri} ({a.alias}) is a {lm.family} model (no TorchScript)")
+        names += [n for n, lm in found.items() if lm.family == "libeamsnet"]
     names = [get_pattern(n).name for n in names]
     if not names:
         raise PredictError(f"no pattern has a '{a.alias}' model in {redact(uri)}: nothing to export")
