@@ -28,8 +28,9 @@ repro: $(STAMP) ## install if needed, then run the whole DVC pipeline (dvc repro
 smoke: $(STAMP) ## the whole pipeline, tiny (configs/smoke.yaml), in a temporary copy (under 3 min)
 	. $(VENV)/bin/activate && PYTHONPATH=tests python -m helpers.pipeline
 
-# the test files spread over up to 2 processes, each file's tests in one (the docs' commands run in order)
-TEST_WORKERS ?= auto --maxprocesses 2
+# the test files spread over one process per core (at most 4), each file's tests in one (the docs' commands
+# run in order)
+TEST_WORKERS ?= auto --maxprocesses 4
 test: $(STAMP) ## install if needed, then run all the tests
 	. $(VENV)/bin/activate && python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
