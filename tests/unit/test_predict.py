@@ -542,10 +542,14 @@ def test_the_segment_path_uses_the_champions_window_rule_and_says_when_attitude_
 
 def test_a_tree_champion_serves_its_pattern(tmp_path, template_db):
     """predict routes each ping to its pattern's champion whatever the family: a gbt version here."""
+    from libeamsnet.physics.baselines import fit_gaussian_prior
+
     with copied_store(template_db, tmp_path / "mlruns") as uri:
         fitted, version = register_tree_champion(uri, "missing-2-4")
         rec, subset = make_recording(extra=False)
-        pred = predict.predict_recording(rec, opts=predict.PredictOptions(tracking_uri=uri, fallback="mmse"))
+        prior = fit_gaussian_prior(np.random.default_rng(1).normal([1.0, 0.0, 0.0], 0.1, (50, 3)))
+        opts = predict.PredictOptions(tracking_uri=uri, fallback="mmse", prior=prior)  # the others: MMSE
+        pred = predict.predict_recording(rec, opts=opts)
     rows = [i for i, s in enumerate(subset) if s == (0, 2)]
     assert rows and all(pred.path[i] == "model" and pred.model_version[i] == version for i in rows)
     for i in rows:
