@@ -22,3 +22,5 @@ history:
   max_outage_s: 10.0
 tracking:
   enabled: false             # no MLflow store (the tracking tests set their own)
+families:                    # the trees of a tiny run: fewer rounds, one thread (the tests run two at once)
+  gbt: {n_estimators: 200, early_stopping_rounds: 20, num_threads: 1}
