@@ -17,8 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import flatten
-from ..data.windows import load_windows
-from ..evaluation.families import KEYS, score_fitted
+from ..evaluation.families import load_splits, score_fitted
 from ..models.families import get_family
 from ..patterns import Pattern
 from ..physics.beams import beam_matrix
@@ -65,7 +64,8 @@ def run_family_study(pattern: Pattern, cfg: OptunaConfig, setup: FamilySetup) ->
     cfg.check()
     root = Path(setup.root) if setup.root is not None else _repo_root()
     storage_display = check_storage(cfg.storage, root)
-    train, val = (load_windows(Path(setup.windows_dir) / f"{s}.npz", setup.window, KEYS) for s in ("train", "val"))
+    data = load_splits(setup.windows_dir, setup.window, ("train", "val"))  # test.npz is never opened
+    train, val = data["train"], data["val"]
     H = beam_matrix(setup.tilt_deg)
     tracking = _open_tracking(pattern, cfg, setup.tracking_cfg, storage_display)
     study = optuna.create_study(
